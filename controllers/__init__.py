@@ -1,0 +1,35 @@
+"""Per-agent protocol objects of the paper, written once over a leading agent axis.
+
+Every protocol holds its per-agent parameters as arrays with a leading agent axis
+``k``; a single agent's controller is the ``k = 1`` case and a fleet of identical
+agents steps in one call (STYLE.md habit 2).  This package imports only numpy.
+
+Protocols
+---------
+StaticCoupling       Theorem 1, (3)-(5)
+AdaptiveObserver     Theorem 2 / Theorem 3, (17)-(21); ``sigma = 0`` is "no filter"
+LvBaseline           ref. [30] (NOTES.md §9)
+NoControl            u = 0
+Each with the disturbance observer (7) read algebraically (NOTES.md §4), which can be
+switched off (``observer=False``).
+"""
+
+from controllers.protocols import (
+    AdaptiveObserver,
+    LvBaseline,
+    NoControl,
+    Protocol,
+    StaticCoupling,
+    StateLayout,
+    make_protocol,
+)
+
+__all__ = [
+    "Protocol",
+    "StateLayout",
+    "StaticCoupling",
+    "AdaptiveObserver",
+    "LvBaseline",
+    "NoControl",
+    "make_protocol",
+]

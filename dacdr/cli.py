@@ -1,0 +1,124 @@
+"""The ``dacdr`` command line: ``design``, ``run``, ``plot``.
+
+Any failure is one line on stderr and exit code 2; no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from dacdr.errors import DacdrError
+
+__all__ = ["main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        self.exit(2, f"dacdr: error: {message} (see dacdr --help)\n")
+
+
+def _cmd_design(args) -> int:
+    from dacdr.config import load_experiment
+    from dacdr.setup import build_design
+
+    exp = load_experiment(args.file)
+    graph, model, S, des = build_design(exp)
+    d = des.to_dict()
+    p = exp.protocol
+    if p.kind == "static":
+        ok = p.rho >= des.rho_min
+        d["checks"]["theorem1_bound"] = {"passed": bool(ok), "detail": f"rho = {p.rho} vs 4 c g_max / lambda_0 = {des.rho_min:.6g}"}
+    if args.json:
+        print(json.dumps(d, indent=2))
+        return 0
+    np.set_printoptions(precision=4, suppress=True, linewidth=120)
+    print(f"experiment   {exp.experiment.name}  ({exp.source})")
+    print(f"followers    {list(graph.followers)}   leaders {list(graph.leaders)}")
+    print(f"c            {des.c:.6g}")
+    print(f"g            {np.round(des.g, 6).tolist()}")
+    print(f"lambda0      {des.lambda0:.6g}")
+    print(f"rho_min      {des.rho_min:.6g}   (Theorem 1: rho >= 4 c g_max / lambda_0)")
+    for name in ("P", "K", "Gamma", "L", "F"):
+        print(f"{name} =\n{np.asarray(d[name])}")
+    print("checks:")
+    for name, chk in d["checks"].items():
+        print(f"  [{'ok' if chk['passed'] else 'FAIL'}] {name}: {chk['detail']}")
+    return 0
+
+
+def _cmd_run(args) -> int:
+    from dacdr.config import load_experiment
+    from dacdr.runner import run_experiment
+
+    exp = load_experiment(args.file)
+    out = run_experiment(exp, Path(args.out) if args.out else None, seed=args.seed, duration=args.duration,
+                         plant=args.plant, quiet=False)
+    summary = json.loads((out / "summary.json").read_text())
+    ct = summary["convergence_time"]
+    print(f"{out}  converged={summary['converged']}  "
+          f"convergence_time={'-' if ct is None else f'{ct:.3f} s'}  final_error={summary['final_error']:.3e}  "
+          f"peak_control={summary['peak_control']:.4g}  wall={summary['wall_time_s']:.2f} s")
+    return 0
+
+
+def _cmd_plot(args) -> int:
+    from dacdr.figures import plot_compare, plot_run
+    from dacdr.runlog import load_run
+
+    run = load_run(args.run)
+    outdir = Path(args.out) if args.out else (Path(args.run) / "figures" if Path(args.run).is_dir() else Path("figures"))
+    paths = plot_run(run, outdir)
+    if args.compare:
+        paths += plot_compare(run, load_run(args.compare), outdir)
+    for p in paths:
+        print(p)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="dacdr", description="Distributed adaptive consensus disturbance rejection testbed")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    d = sub.add_parser("design", help="print the gain design and the checks of an experiment file")
+    d.add_argument("file")
+    d.add_argument("--json", action="store_true", help="print a JSON object")
+    d.set_defaults(func=_cmd_design)
+    r = sub.add_parser("run", help="run an experiment file and write a run directory")
+    r.add_argument("file")
+    r.add_argument("--out", help="run directory (default runs/<name>-<UTC time>/)")
+    r.add_argument("--plant", choices=("linear", "linear-sampled", "mujoco"))
+    r.add_argument("--seed", type=int)
+    r.add_argument("--duration", type=float)
+    r.set_defaults(func=_cmd_run)
+    p = sub.add_parser("plot", help="plot a run (Fig. 2); --compare adds another run's alpha dashed")
+    p.add_argument("run")
+    p.add_argument("--compare")
+    p.add_argument("--out")
+    p.set_defaults(func=_cmd_plot)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if getattr(args, "duration", None) is not None and not args.duration > 0:
+        print(f"dacdr: error: --duration should be > 0: got {args.duration}", file=sys.stderr)
+        return 2
+    if getattr(args, "seed", None) is not None and args.seed < 0:
+        print(f"dacdr: error: --seed should be >= 0: got {args.seed}", file=sys.stderr)
+        return 2
+    try:
+        return args.func(args)
+    except DacdrError as exc:
+        print(f"dacdr: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("dacdr: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,504 @@
+"""Experiment files: TOML parsed into frozen, validated objects (STYLE.md habit 5).
+
+``load_experiment(path)`` reads a file; ``Experiment.resolve()`` draws every
+``{ uniform = [lo, hi] }`` from the seed and returns an experiment whose initial
+values are all explicit, and ``Experiment.to_toml()`` writes it back so that running
+the written file again gives the identical run.  Unknown keys, wrong types and
+shapes, and out-of-range values raise :class:`~dacdr.errors.ConfigError` naming the key.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dacdr.errors import ConfigError
+from dacdr.tomlio import dumps_toml, load_toml, loads_toml
+
+__all__ = ["Experiment", "load_experiment", "parse_experiment", "PLANTS", "PROTOCOLS"]
+
+PLANTS = ("linear", "linear-sampled", "mujoco")
+PROTOCOLS = ("static", "adaptive", "lv", "none")
+INITIAL_KEYS = ("x", "theta", "z", "d", "alpha", "b")
+
+_SCHEMA = {
+    "experiment": {"name", "duration", "seed", "plant", "log_rate", "tolerance", "rtol", "atol", "method",
+                   "physics_rate", "control_rate"},
+    "dynamics": {"model", "eta0", "A", "B", "E"},
+    "graph": {"leaders", "followers", "edges", "weights"},
+    "disturbance": {"omega", "S"},
+    "protocol": {"kind", "c", "rho", "k", "sigma", "filter_rate", "tau", "observer", "mu", "P",
+                 "allow_below_bound", "lmi_margin"},
+    "initial": set(INITIAL_KEYS),
+    "spacecraft": {"mass", "inertia", "max_thrust"},
+}
+_REQUIRED_SECTIONS = ("experiment", "dynamics", "graph", "protocol")
+
+_DEFAULT_INITIAL = {
+    "x": {"uniform": [-10.0, 10.0]},
+    "theta": {"uniform": [-10.0, 10.0]},
+    "z": {"uniform": [-10.0, 10.0]},
+    "d": {"uniform": [-5.0, 5.0]},
+    "alpha": {"uniform": [3.0, 10.0]},
+    "b": {"uniform": [0.0, 2.0]},
+}
+
+
+# ----------------------------------------------------------------------------- readers
+def _type_name(v) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list",
+            dict: "a table"}.get(type(v), type(v).__name__)
+
+
+def _number(tbl, key, where, default=None, *, positive=False, nonneg=False, required=False):
+    if key not in tbl:
+        if required:
+            raise ConfigError(f"{where}.{key} is missing")
+        return default
+    v = tbl[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(f"{where}.{key} should be a number: got {_type_name(v)} ({v!r:.60})")
+    v = float(v)
+    if not math.isfinite(v):
+        raise ConfigError(f"{where}.{key} should be finite: got {v}")
+    if positive and not v > 0:
+        raise ConfigError(f"{where}.{key} should be > 0: got {v}")
+    if nonneg and v < 0:
+        raise ConfigError(f"{where}.{key} should be >= 0: got {v}")
+    return v
+
+
+def _integer(tbl, key, where, default=None, *, nonneg=False):
+    if key not in tbl:
+        return default
+    v = tbl[key]
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ConfigError(f"{where}.{key} should be an integer: got {_type_name(v)} ({v!r:.60})")
+    if nonneg and v < 0:
+        raise ConfigError(f"{where}.{key} should be >= 0: got {v}")
+    return v
+
+
+def _string(tbl, key, where, default=None, *, choices=None):
+    if key not in tbl:
+        return default
+    v = tbl[key]
+    if not isinstance(v, str):
+        raise ConfigError(f"{where}.{key} should be a string: got {_type_name(v)} ({v!r:.60})")
+    if choices is not None and v not in choices:
+        raise ConfigError(f"{where}.{key} should be one of {', '.join(repr(c) for c in choices)}: got {v!r}")
+    return v
+
+
+def _boolean(tbl, key, where, default):
+    if key not in tbl:
+        return default
+    v = tbl[key]
+    if not isinstance(v, bool):
+        raise ConfigError(f"{where}.{key} should be true or false: got {_type_name(v)} ({v!r:.60})")
+    return v
+
+
+def _array(v, key, *, shape=None, ndim=None):
+    """Numeric array from nested lists, with the shape checked (None entries = any)."""
+    def bad_leaf(x):
+        if isinstance(x, list):
+            return any(bad_leaf(y) for y in x)
+        return isinstance(x, bool) or not isinstance(x, (int, float))
+    if not isinstance(v, list) or bad_leaf(v):
+        raise ConfigError(f"{key} should be a list of numbers (nested lists for matrices): got {v!r:.80}")
+    try:
+        a = np.array(v, dtype=float)
+    except ValueError:
+        raise ConfigError(f"{key} has rows of unequal length") from None
+    if ndim is not None and a.ndim != ndim:
+        raise ConfigError(f"{key} should be {ndim}-dimensional; got an array of shape {a.shape}")
+    if shape is not None:
+        if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+            want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
+            raise ConfigError(f"{key} has the wrong shape; expected {want}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ConfigError(f"{key} has non-finite entries")
+    return a
+
+
+def _table(doc, name, where="the experiment file"):
+    t = doc.get(name, {})
+    if not isinstance(t, dict):
+        raise ConfigError(f"[{name}] should be a table in {where}: got {_type_name(t)}")
+    unknown = sorted(set(t) - _SCHEMA[name])
+    if unknown:
+        raise ConfigError(f"unknown key {name}.{unknown[0]} (known keys of [{name}]: {', '.join(sorted(_SCHEMA[name]))})")
+    return t
+
+
+# ----------------------------------------------------------------------------- objects
+@dataclass(frozen=True)
+class Uniform:
+    """``{ uniform = [lo, hi] }``: values drawn from the seed."""
+
+    lo: float
+    hi: float
+
+
+@dataclass(frozen=True)
+class ExperimentSection:
+    name: str
+    duration: float
+    seed: int
+    plant: str
+    log_rate: float
+    tolerance: float
+    rtol: float
+    atol: float
+    method: str
+    physics_rate: float
+    control_rate: float
+
+
+@dataclass(frozen=True)
+class DynamicsSection:
+    model: str
+    eta0: float | None
+    A: np.ndarray | None
+    B: np.ndarray | None
+    E: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class GraphSection:
+    leaders: tuple
+    followers: tuple | None
+    edges: tuple
+    weights: tuple | None
+
+
+@dataclass(frozen=True)
+class DisturbanceSection:
+    omega: tuple | None
+    S: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class ProtocolSection:
+    kind: str
+    c: float
+    rho: float | None
+    k: float
+    sigma: float
+    filter_rate: float
+    tau: float
+    observer: bool
+    mu: float
+    P: np.ndarray | None
+    allow_below_bound: bool
+    lmi_margin: float
+
+
+@dataclass(frozen=True)
+class SpacecraftSection:
+    mass: float
+    inertia: tuple
+    max_thrust: float
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A validated experiment; ``initial`` values are arrays or :class:`Uniform`."""
+
+    experiment: ExperimentSection
+    dynamics: DynamicsSection
+    graph: GraphSection
+    disturbance: DisturbanceSection
+    protocol: ProtocolSection
+    initial: dict
+    spacecraft: SpacecraftSection
+    doc: dict = field(repr=False)
+    source: str = "<string>"
+
+    # ------------------------------------------------------------------ derived
+    def build_graph(self):
+        from dacdr.graphs import Digraph
+        g = self.graph
+        return Digraph.from_edges(g.leaders, g.edges, weights=g.weights, followers=g.followers)
+
+    def build_model(self):
+        from dacdr.models import LinearModel, hill
+        d = self.dynamics
+        if d.model == "hill":
+            return hill(d.eta0)
+        return LinearModel.from_matrices(d.A, d.B, d.E, where="dynamics")
+
+    def exosystems(self, graph, model) -> np.ndarray:
+        """S_i of every follower in ascending id, shape (N, s, s), with Assumption 2 checked."""
+        from dacdr.models import check_exosystems, harmonic_S
+        N, s = graph.n_followers, model.s
+        d = self.disturbance
+        if d.omega is not None:
+            if len(d.omega) != N:
+                raise ConfigError(f"disturbance.omega has the wrong length; expected {N} (one per follower "
+                                  f"{list(graph.followers)}), got {len(d.omega)}")
+            if s != 2:
+                raise ConfigError(f"disturbance.omega builds 2x2 S_i, but E has {s} columns; give disturbance.S")
+            S = np.array([harmonic_S(w) for w in d.omega])
+        else:
+            S = d.S
+            if S.shape[0] != N:
+                raise ConfigError(f"disturbance.S has the wrong number of matrices; expected {N} (one per follower "
+                                  f"{list(graph.followers)}), got {S.shape[0]}")
+            if S.shape[1:] != (s, s):
+                raise ConfigError(f"disturbance.S has the wrong shape; expected ({N}, {s}, {s}) (s = columns of E), "
+                                  f"got {S.shape}")
+        check_exosystems(S, graph.followers)
+        return S
+
+    def initial_shapes(self, graph, model) -> dict:
+        N, n, s = graph.n_followers, model.n, model.s
+        return {"x": (graph.n_leaders + N, n), "theta": (N, n), "z": (N, s), "d": (N, s), "alpha": (N,), "b": (N,)}
+
+    # --------------------------------------------------------------- resolution
+    def resolve(self, *, seed=None, duration=None, plant=None) -> "Experiment":
+        """Draw every uniform initial value; return an experiment with explicit values only."""
+        doc = copy.deepcopy(self.doc)
+        exp = doc.setdefault("experiment", {})
+        if seed is not None:
+            exp["seed"] = int(seed)
+        if duration is not None:
+            exp["duration"] = float(duration)
+        if plant is not None:
+            exp["plant"] = plant
+        base = parse_experiment(doc, source=self.source)
+        e = base.experiment
+        # write every default explicitly so the resolved file stands on its own
+        doc["experiment"] = {"name": e.name, "duration": e.duration, "seed": e.seed, "plant": e.plant,
+                             "log_rate": e.log_rate, "tolerance": e.tolerance, "rtol": e.rtol, "atol": e.atol,
+                             "method": e.method, "physics_rate": e.physics_rate, "control_rate": e.control_rate}
+        p = base.protocol
+        prot = {"kind": p.kind, "c": p.c, "k": p.k, "sigma": p.sigma, "filter_rate": p.filter_rate, "tau": p.tau,
+                "observer": p.observer, "mu": p.mu, "allow_below_bound": p.allow_below_bound,
+                "lmi_margin": p.lmi_margin}
+        if p.rho is not None:
+            prot["rho"] = p.rho
+        if p.P is not None:
+            prot["P"] = p.P.tolist()
+        doc["protocol"] = prot
+        sc = base.spacecraft
+        doc["spacecraft"] = {"mass": sc.mass, "inertia": list(sc.inertia), "max_thrust": sc.max_thrust}
+        graph, model = base.build_graph(), base.build_model()
+        shapes = base.initial_shapes(graph, model)
+        init = {}
+        for i, key in enumerate(INITIAL_KEYS):
+            v = base.initial[key]
+            if isinstance(v, Uniform):
+                rng = np.random.default_rng([e.seed, i])  # one stream per key: independent draws
+                v = rng.uniform(v.lo, v.hi, size=shapes[key])
+            init[key] = np.asarray(v, float).tolist()
+        doc["initial"] = init
+        doc = {k: doc[k] for k in _SCHEMA if k in doc}
+        return parse_experiment(doc, source=self.source)
+
+    @property
+    def resolved(self) -> bool:
+        return not any(isinstance(v, Uniform) for v in self.initial.values())
+
+    def to_toml(self, *, header: str = "") -> str:
+        return dumps_toml(self.doc, header=header)
+
+    def with_plant(self, plant: str) -> "Experiment":
+        doc = copy.deepcopy(self.doc)
+        doc.setdefault("experiment", {})["plant"] = plant
+        return parse_experiment(doc, source=self.source)
+
+
+# ----------------------------------------------------------------------------- parsing
+def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
+    """Validate a TOML document (a dict) into an :class:`Experiment`."""
+    unknown = sorted(set(doc) - set(_SCHEMA))
+    if unknown:
+        raise ConfigError(f"unknown section [{unknown[0]}] (known sections: {', '.join(_SCHEMA)})")
+    for name in _REQUIRED_SECTIONS:
+        if name not in doc:
+            raise ConfigError(f"section [{name}] is missing")
+
+    t = _table(doc, "experiment")
+    default_name = Path(source).stem if source not in ("<string>", "") else "experiment"
+    physics_rate = _number(t, "physics_rate", "experiment", 1000.0, positive=True)
+    experiment = ExperimentSection(
+        name=_string(t, "name", "experiment", default_name),
+        duration=_number(t, "duration", "experiment", 40.0, positive=True),
+        seed=_integer(t, "seed", "experiment", 0, nonneg=True),
+        plant=_string(t, "plant", "experiment", "linear", choices=PLANTS),
+        log_rate=_number(t, "log_rate", "experiment", 100.0, positive=True),
+        tolerance=_number(t, "tolerance", "experiment", 1e-3, positive=True),
+        rtol=_number(t, "rtol", "experiment", 1e-8, positive=True),
+        atol=_number(t, "atol", "experiment", 1e-10, positive=True),
+        method=_string(t, "method", "experiment", "Radau", choices=("Radau", "BDF")),
+        physics_rate=physics_rate,
+        control_rate=_number(t, "control_rate", "experiment", physics_rate, positive=True),
+    )
+    if not experiment.name or any(ch in experiment.name for ch in "/\\\0"):
+        raise ConfigError(f"experiment.name should be a non-empty name without slashes: got {experiment.name!r}")
+
+    t = _table(doc, "dynamics")
+    model = _string(t, "model", "dynamics", "hill", choices=("hill", "matrices"))
+    if model == "hill":
+        extra = sorted({"A", "B", "E"} & set(t))
+        if extra:
+            raise ConfigError(f"dynamics.{extra[0]} is only used with model = \"matrices\"; the hill model builds A, B, E")
+        dynamics = DynamicsSection(model, _number(t, "eta0", "dynamics", 0.001, positive=True), None, None, None)
+    else:
+        if "eta0" in t:
+            raise ConfigError("dynamics.eta0 is only used with model = \"hill\"")
+        mats = {}
+        for key in ("A", "B", "E"):
+            if key not in t:
+                raise ConfigError(f"dynamics.{key} is missing (model = \"matrices\" needs A, B and E)")
+            mats[key] = _array(t[key], f"dynamics.{key}", ndim=2)
+        dynamics = DynamicsSection(model, None, mats["A"], mats["B"], mats["E"])
+
+    t = _table(doc, "graph")
+    if "leaders" not in t:
+        raise ConfigError("graph.leaders is missing")
+    if "edges" not in t:
+        raise ConfigError("graph.edges is missing")
+    leaders = _int_list(t["leaders"], "graph.leaders")
+    followers = _int_list(t["followers"], "graph.followers") if "followers" in t else None
+    edges = t["edges"]
+    if not isinstance(edges, list) or not all(
+            isinstance(e, list) and len(e) == 2 and all(isinstance(k, int) and not isinstance(k, bool) for k in e)
+            for e in edges):
+        raise ConfigError(f"graph.edges should be a list of [receiver, sender] integer pairs: got {edges!r:.80}")
+    if any(k < 0 for e in edges for k in e):
+        raise ConfigError("graph.edges has negative agent ids")
+    weights = None
+    if "weights" in t:
+        w = t["weights"]
+        if not isinstance(w, list) or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in w):
+            raise ConfigError(f"graph.weights should be a list of numbers: got {w!r:.80}")
+        weights = tuple(float(x) for x in w)
+    graph = GraphSection(tuple(leaders), None if followers is None else tuple(followers),
+                         tuple(tuple(e) for e in edges), weights)
+
+    t = _table(doc, "disturbance")
+    if "omega" in t and "S" in t:
+        raise ConfigError("give either disturbance.omega or disturbance.S, not both")
+    if "omega" in t:
+        om = t["omega"]
+        if not isinstance(om, list) or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in om):
+            raise ConfigError(f"disturbance.omega should be a list of numbers (rad/s): got {om!r:.80}")
+        disturbance = DisturbanceSection(tuple(float(x) for x in om), None)
+    elif "S" in t:
+        disturbance = DisturbanceSection(None, _array(t["S"], "disturbance.S", ndim=3))
+    else:
+        raise ConfigError("[disturbance] needs omega (one frequency per follower) or S (one matrix per follower)")
+
+    t = _table(doc, "protocol")
+    if "kind" not in t:
+        raise ConfigError(f"protocol.kind is missing (one of {', '.join(PROTOCOLS)})")
+    kind = _string(t, "kind", "protocol", choices=PROTOCOLS)
+    rho = _number(t, "rho", "protocol", None, positive=True)
+    if kind == "static" and rho is None:
+        raise ConfigError("protocol.rho is missing: the static protocol (Theorem 1) needs the coupling rho of (4)")
+    protocol = ProtocolSection(
+        kind=kind,
+        c=_number(t, "c", "protocol", 1.0, positive=True),
+        rho=rho,
+        k=_number(t, "k", "protocol", 1.0, positive=True),
+        sigma=_number(t, "sigma", "protocol", 0.5, nonneg=True),
+        filter_rate=_number(t, "filter_rate", "protocol", 1.0, positive=True),
+        tau=_number(t, "tau", "protocol", 1.0, positive=True),
+        observer=_boolean(t, "observer", "protocol", True),
+        mu=_number(t, "mu", "protocol", 1.0, positive=True),
+        P=_array(t["P"], "protocol.P", ndim=2) if "P" in t else None,
+        allow_below_bound=_boolean(t, "allow_below_bound", "protocol", False),
+        lmi_margin=_number(t, "lmi_margin", "protocol", 1e-2, positive=True),
+    )
+
+    t = _table(doc, "initial")
+    initial = {}
+    for key in INITIAL_KEYS:
+        v = t.get(key, _DEFAULT_INITIAL[key])
+        if isinstance(v, dict):
+            if set(v) != {"uniform"}:
+                raise ConfigError(f"initial.{key} should be {{ uniform = [lo, hi] }} or explicit values: got keys {sorted(v)}")
+            r = v["uniform"]
+            if (not isinstance(r, list) or len(r) != 2
+                    or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in r)):
+                raise ConfigError(f"initial.{key}.uniform should be [lo, hi] (two numbers): got {r!r:.60}")
+            lo, hi = float(r[0]), float(r[1])
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                raise ConfigError(f"initial.{key}.uniform should be finite: got {r}")
+            if lo > hi:
+                raise ConfigError(f"initial.{key}.uniform has lo > hi: got [{lo}, {hi}]")
+            initial[key] = Uniform(lo, hi)
+        else:
+            initial[key] = _array(v, f"initial.{key}", ndim=1 if key in ("alpha", "b") else 2)
+
+    t = _table(doc, "spacecraft")
+    inertia = t.get("inertia", [0.1, 0.1, 0.1])
+    inertia = _array(inertia, "spacecraft.inertia", shape=(3,))
+    if np.any(inertia <= 0):
+        raise ConfigError(f"spacecraft.inertia should be > 0 (kg m^2): got {inertia.tolist()}")
+    spacecraft = SpacecraftSection(
+        mass=_number(t, "mass", "spacecraft", 1.0, positive=True),
+        inertia=tuple(inertia.tolist()),
+        max_thrust=_number(t, "max_thrust", "spacecraft", 1000.0, positive=True),
+    )
+    exp = Experiment(experiment=experiment, dynamics=dynamics, graph=graph, disturbance=disturbance,
+                     protocol=protocol, initial=initial, spacecraft=spacecraft, doc=copy.deepcopy(doc), source=source)
+    _check_initial_shapes(exp)
+    return exp
+
+
+def _int_list(v, key):
+    if not isinstance(v, list) or any(isinstance(x, bool) or not isinstance(x, int) for x in v):
+        raise ConfigError(f"{key} should be a list of integer agent ids: got {v!r:.80}")
+    if any(x < 0 for x in v):
+        raise ConfigError(f"{key} has negative agent ids: {v}")
+    return v
+
+
+def _check_initial_shapes(exp: Experiment) -> None:
+    """Explicit initial values must fit the graph and the model; Lemma 4 for alpha > b."""
+    explicit = {k: v for k, v in exp.initial.items() if not isinstance(v, Uniform)}
+    if not explicit and exp.protocol.kind != "adaptive":
+        return
+    graph, model = exp.build_graph(), exp.build_model()
+    shapes = exp.initial_shapes(graph, model)
+    what = {"x": "one row of n per agent, ascending id, leaders included", "theta": "one row of n per follower",
+            "z": "one row of s per follower", "d": "one row of s per follower", "alpha": "one number per follower",
+            "b": "one number per follower"}
+    for key, v in explicit.items():
+        if v.shape != shapes[key]:
+            raise ConfigError(f"initial.{key} has the wrong shape; expected {shapes[key]} ({what[key]}), got {v.shape}")
+    if exp.protocol.kind == "adaptive":
+        a, b = exp.initial["alpha"], exp.initial["b"]
+        if isinstance(a, Uniform) and isinstance(b, Uniform):
+            if a.lo <= b.hi:
+                raise ConfigError(f"initial.alpha {{uniform = [{a.lo}, {a.hi}]}} may draw values <= initial.b "
+                                  f"{{uniform = [{b.lo}, {b.hi}]}}; Lemma 4 needs alpha_i(0) > b_i(0): make alpha's lo > b's hi")
+        elif not isinstance(a, Uniform) and not isinstance(b, Uniform):
+            bad = [graph.followers[i] for i in np.flatnonzero(a <= b)]
+            if bad:
+                raise ConfigError(f"initial alpha_i <= b_i for followers {', '.join(map(str, bad))}; "
+                                  "Lemma 4 needs alpha_i(0) > b_i(0)")
+        else:
+            lo_a = a.lo if isinstance(a, Uniform) else a
+            hi_b = b.hi if isinstance(b, Uniform) else b
+            bad = [graph.followers[i] for i in np.flatnonzero(np.broadcast_to(lo_a <= hi_b, (graph.n_followers,)))]
+            if bad:
+                raise ConfigError(f"initial alpha_i may be <= b_i for followers {', '.join(map(str, bad))}; "
+                                  "Lemma 4 needs alpha_i(0) > b_i(0)")
+
+
+def load_experiment(path) -> Experiment:
+    """Read and validate an experiment file."""
+    return parse_experiment(load_toml(path), source=str(path))
+
+
+def loads_experiment(text: str, *, source: str = "<string>") -> Experiment:
+    return parse_experiment(loads_toml(text, source=source), source=source)

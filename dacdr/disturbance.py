@@ -1,0 +1,47 @@
+"""Harmonic disturbances ``d_i' = S_i d_i``, evaluated exactly.
+
+Under Assumption 2 every S_i has distinct imaginary eigenvalues, so it is
+diagonalisable, ``S_i = V_i diag(lambda_i) V_i^{-1}``, and
+
+.. math::
+
+    d_i(t) = e^{S_i t} d_i(0) = \\mathrm{Re}\\left(V_i\\, e^{\\lambda_i t} \\odot V_i^{-1} d_i(0)\\right)
+
+which costs one complex exponential per mode: no ODE, no step-size error.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["HarmonicDisturbance"]
+
+
+class HarmonicDisturbance:
+    """Exact exosystem trajectories of N followers.
+
+    Parameters
+    ----------
+    S : (N, s, s) ndarray
+        Exosystem matrices.
+    d0 : (N, s) ndarray
+        Initial disturbance states.
+    """
+
+    def __init__(self, S, d0):
+        self.S = np.asarray(S, float)
+        self.d0 = np.asarray(d0, float)
+        lam, V = np.linalg.eig(self.S)                       # (N, s), (N, s, s)
+        self._lam = lam
+        self._V = V
+        self._c = np.linalg.solve(V, self.d0.astype(complex)[..., None])[..., 0]  # V^{-1} d0
+
+    def at(self, t: float) -> np.ndarray:
+        """d(t), shape (N, s)."""
+        return np.einsum("kij,kj->ki", self._V, np.exp(self._lam * t) * self._c).real
+
+    def at_times(self, t) -> np.ndarray:
+        """d at each time of ``t`` (T,), shape (T, N, s)."""
+        t = np.asarray(t, float)
+        ph = np.exp(self._lam[None] * t[:, None, None]) * self._c[None]
+        return np.einsum("kij,tkj->tki", self._V, ph).real

@@ -1,0 +1,28 @@
+"""Exceptions raised by dacdr.
+
+They subclass Python's built-ins (as python-control does) so callers can catch
+``ValueError`` without knowing dacdr; the command line turns any of them into one
+line on stderr and exit code 2.
+"""
+
+__all__ = ["DacdrError", "ConfigError", "GraphError", "DesignError", "RunError"]
+
+
+class DacdrError(Exception):
+    """Base class of every error dacdr raises on purpose (bad input, failed checks)."""
+
+
+class ConfigError(DacdrError, ValueError):
+    """An experiment file or argument is malformed: names the key, expected vs got."""
+
+
+class GraphError(DacdrError, ValueError):
+    """The communication graph violates an assumption: names the agents involved."""
+
+
+class DesignError(DacdrError, ValueError):
+    """The gain design cannot be done (matching, stabilizability, LMI, bounds)."""
+
+
+class RunError(DacdrError, RuntimeError):
+    """A run could not be carried out or its output could not be read."""

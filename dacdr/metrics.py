@@ -1,0 +1,62 @@
+"""Run metrics for ``summary.json``: consensus/containment error, convergence time, peaks."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["error_norms", "stacked_error", "convergence_time", "summarize"]
+
+
+def error_norms(xi: np.ndarray) -> np.ndarray:
+    """Per-follower consensus error norms ||xi_i||, (T, N)."""
+    return np.linalg.norm(xi, axis=2)
+
+
+def containment_error(x: np.ndarray, agents, leaders, W: np.ndarray) -> np.ndarray:
+    """x_F - (W (x) I) x_L, (T, N, n), followers and leaders in ascending id."""
+    ids = np.asarray(agents)
+    lead = np.isin(ids, leaders)
+    return x[:, ~lead] - np.einsum("ij,tjk->tik", W, x[:, lead])
+
+
+def stacked_error(err: np.ndarray) -> np.ndarray:
+    """Stacked 2-norm over followers and components, (T,)."""
+    return np.sqrt(np.sum(err.reshape(err.shape[0], -1) ** 2, axis=1))
+
+
+def convergence_time(t: np.ndarray, err: np.ndarray, tol: float):
+    """First time after which ``err`` stays below ``tol``; None when it does not end below."""
+    above = np.flatnonzero(err >= tol)
+    if len(above) == 0:
+        return float(t[0])
+    last = above[-1]
+    if last + 1 >= len(t):
+        return None
+    return float(t[last + 1])
+
+
+def summarize(t, out: dict, *, tolerance: float, containment: bool, agents, leaders, W=None) -> dict:
+    """The metrics of ``summary.json`` from logged arrays."""
+    if containment:
+        err = stacked_error(containment_error(out["x"], agents, leaders, W))
+        kind = "containment: ||x_F - (W (x) I) x_L||"
+    else:
+        err = stacked_error(out["xi"])
+        kind = "tracking: ||xi|| stacked"
+    ct = convergence_time(t, err, tolerance)
+    unorm = np.linalg.norm(out["u"], axis=2)
+    k_peak = np.unravel_index(np.argmax(unorm), unorm.shape)
+    alpha, b = out["alpha"][-1], out["b"][-1]
+    return {
+        "converged": ct is not None,
+        "convergence_time": ct,
+        "final_error": float(err[-1]),
+        "max_error": float(np.max(err)),
+        "error_kind": kind,
+        "tolerance": tolerance,
+        "peak_control": float(unorm[k_peak]),
+        "peak_control_time": float(t[k_peak[0]]),
+        "peak_control_agent": int(np.asarray(agents)[k_peak[1]]),
+        "final_alpha": None if np.all(np.isnan(alpha)) else alpha.tolist(),
+        "final_b": None if np.all(np.isnan(b)) else b.tolist(),
+    }

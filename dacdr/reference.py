@@ -1,0 +1,214 @@
+"""Continuous-time linear reference: the whole closed loop as one stiff ODE.
+
+State ``y = [x_F (N n), x_L (M n), q (N p)]`` with followers' and leaders' plant
+states and each follower's packed controller state ``q_i = [theta_i, z_i, alpha_i, b_i]``.
+
+.. math::
+
+    \\dot x_i = A x_i + B u_i + E d_i(t), \\qquad \\dot x_0 = A x_0, \\qquad \\dot q_i = f(q_i, \\xi_i, e_i, w_i)
+
+with ``xi = (L1 (x) I) x_F + (L2 (x) I) x_L``, ``e = (L1 (x) I) theta`` and
+``w = (L1 (x) I) u_nom``, evaluated with sparse products (cost linear in the number of
+edges).  The disturbance ``d_i(t) = expm(S_i t) d_i(0)`` is exact.  The Jacobian is
+analytic: the protocol's per-agent partials chained through the graph, sparse, so the
+stiff solver (Radau by default, NOTES.md §8) factorises a sparse matrix.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.integrate import solve_ivp
+
+from controllers import Protocol
+from dacdr.disturbance import HarmonicDisturbance
+from dacdr.errors import RunError
+from dacdr.graphs import Digraph
+from dacdr.models import LinearModel
+
+__all__ = ["ClosedLoop", "ReferenceResult", "simulate_reference"]
+
+
+def _block_diag(blocks: np.ndarray) -> sp.bsr_matrix:
+    """Block-diagonal sparse matrix from (k, a, b) blocks."""
+    k, a, b = blocks.shape
+    return sp.bsr_matrix((blocks, np.arange(k), np.arange(k + 1)), shape=(k * a, k * b))
+
+
+@dataclass
+class ReferenceResult:
+    """Samples of the closed loop at ``t``.
+
+    Attributes
+    ----------
+    t : (T,) ndarray
+    y : (T, ny) ndarray
+    nfev, njev, nlu : int
+    wall_time_s : float
+    """
+
+    t: np.ndarray
+    y: np.ndarray
+    nfev: int
+    njev: int
+    nlu: int
+    wall_time_s: float
+
+
+class ClosedLoop:
+    """The closed loop of N followers and M leaders on the linear model.
+
+    Parameters
+    ----------
+    model : LinearModel
+    graph : Digraph
+    protocol : controllers.Protocol
+        Built for the N followers (ascending id).
+    disturbance : HarmonicDisturbance
+    """
+
+    def __init__(self, model: LinearModel, graph: Digraph, protocol: Protocol, disturbance: HarmonicDisturbance):
+        self.model, self.graph, self.protocol, self.disturbance = model, graph, protocol, disturbance
+        n, m = model.n, model.m
+        N, M = graph.n_followers, graph.n_leaders
+        p = protocol.layout.p
+        self.n, self.m, self.N, self.M, self.p = n, m, N, M, p
+        self.L1 = graph.L1.tocsr()
+        self.L2 = graph.L2.tocsr()
+        self.ny = N * n + M * n + N * p
+        self._sl_xF = slice(0, N * n)
+        self._sl_xL = slice(N * n, N * n + M * n)
+        self._sl_q = slice(N * n + M * n, self.ny)
+        # network maps of the Jacobian, built once
+        In, Im = sp.identity(n, format="csr"), sp.identity(m, format="csr")
+        sel_theta = sp.csr_matrix((np.ones(n), (np.arange(n), np.arange(n))), shape=(n, p))
+        Z = lambda r, c: sp.csr_matrix((r, c))  # noqa: E731
+        Lk, L2k = sp.kron(self.L1, In, format="csr"), sp.kron(self.L2, In, format="csr")
+        self._dxi = sp.hstack([Lk, L2k, Z(N * n, N * p)], format="csr")
+        self._de = sp.hstack([Z(N * n, N * n + M * n), sp.kron(self.L1, sel_theta, format="csr")], format="csr")
+        self._dq = sp.hstack([Z(N * p, N * n + M * n), sp.identity(N * p, format="csr")], format="csr")
+        self._Lm = sp.kron(self.L1, Im, format="csr")
+        self._IA_F = sp.hstack([sp.kron(sp.identity(N), model.A, format="csr"), Z(N * n, M * n + N * p)], format="csr")
+        self._IA_L = sp.hstack([Z(M * n, N * n), sp.kron(sp.identity(M), model.A, format="csr"), Z(M * n, N * p)],
+                               format="csr")
+        self._IB = sp.kron(sp.identity(N), model.B, format="csr")
+
+    # ------------------------------------------------------------------ packing
+    def pack(self, xF, xL, q) -> np.ndarray:
+        return np.concatenate([np.ravel(xF), np.ravel(xL), np.ravel(q)])
+
+    def unpack(self, y):
+        """Views of y as xF (N, n), xL (M, n), q (N, p); works on (..., ny) too."""
+        lead = y.shape[:-1]
+        xF = y[..., self._sl_xF].reshape(lead + (self.N, self.n))
+        xL = y[..., self._sl_xL].reshape(lead + (self.M, self.n))
+        q = y[..., self._sl_q].reshape(lead + (self.N, self.p))
+        return xF, xL, q
+
+    def signals(self, xF, xL, q):
+        """Relative signals xi, e (N, n) and w (N, m) (w only when the protocol needs it)."""
+        th = q[:, self.protocol.layout.theta]
+        xi = self.L1 @ xF + self.L2 @ xL
+        e = self.L1 @ th
+        w = None
+        if self.protocol.needs_w:
+            w = self.L1 @ self.protocol.nominal(q, xi, e)
+        return xi, e, w
+
+    # --------------------------------------------------------------- dynamics
+    def rhs(self, t, y):
+        xF, xL, q = self.unpack(y)
+        xi, e, w = self.signals(xF, xL, q)
+        pr = self.protocol
+        u = pr.control(q, xi, e)
+        A, B, E = self.model.A, self.model.B, self.model.E
+        dxF = xF @ A.T + u @ B.T + self.disturbance.at(t) @ E.T
+        dxL = xL @ A.T
+        dq = pr.rates(q, xi, e, w)
+        return np.concatenate([dxF.ravel(), dxL.ravel(), dq.ravel()])
+
+    def jac(self, t, y):
+        xF, xL, q = self.unpack(y)
+        xi, e, _ = self.signals(xF, xL, q)
+        J = self.protocol.jacobians(q, xi, e)
+        bd = _block_diag
+        dxi, de, dq = self._dxi, self._de, self._dq
+        du = bd(J["Uq"]) @ dq + bd(J["Uxi"]) @ dxi + bd(J["Ue"]) @ de
+        dqdot = bd(J["Fq"]) @ dq + bd(J["Fxi"]) @ dxi + bd(J["Fe"]) @ de
+        if self.protocol.needs_w:
+            dunom = bd(J["Nq"]) @ dq + bd(J["Nxi"]) @ dxi + bd(J["Ne"]) @ de
+            dqdot = dqdot + bd(J["Fw"]) @ (self._Lm @ dunom)
+        dxF = self._IA_F + self._IB @ du
+        return sp.vstack([dxF, self._IA_L, dqdot], format="csc")
+
+    # ---------------------------------------------------------------- outputs
+    def outputs(self, t, Y):
+        """Logged quantities at samples ``t`` (T,) of states ``Y`` (T, ny).
+
+        Returns a dict of arrays: x (T, n_agents, n) and u (T, n_agents, m) in
+        ascending agent id; xi, theta (T, N, n); d, dhat (T, N, s); alpha, b (T, N).
+        """
+        T = len(t)
+        pr = self.protocol
+        lay = pr.layout
+        xF, xL, q = self.unpack(Y)
+        xi = np.empty((T, self.N, self.n))
+        u = np.empty((T, self.N, self.m))
+        dhat = np.empty((T, self.N, lay.s))
+        for k in range(T):  # loop over samples; each call is vectorised over agents
+            xik, ek, _ = self.signals(xF[k], xL[k], q[k])
+            xi[k] = xik
+            u[k] = pr.control(q[k], xik, ek)
+            dhat[k] = pr.dhat(q[k], xik)
+        order = self.graph.agent_order
+        x_all = np.concatenate([xL, xF], axis=1)[:, order]
+        u_all = np.concatenate([np.zeros((T, self.M, self.m)), u], axis=1)[:, order]
+        alpha = q[:, :, lay.alpha].copy() if pr.uses_alpha else np.full((T, self.N), np.nan)
+        b = q[:, :, lay.b].copy() if pr.kind == "adaptive" else np.full((T, self.N), np.nan)
+        theta = q[:, :, lay.theta].copy() if pr.uses_theta else np.full((T, self.N, self.n), np.nan)
+        return {
+            "x": x_all, "u": u_all, "xi": xi, "theta": theta,
+            "d": self.disturbance.at_times(t), "dhat": dhat if pr.observer else np.full_like(dhat, np.nan),
+            "alpha": alpha, "b": b,
+        }
+
+
+def simulate_reference(loop: ClosedLoop, y0, t_eval, *, rtol: float = 1e-8, atol: float = 1e-10,
+                       method: str = "Radau", progress=None) -> ReferenceResult:
+    """Integrate the closed loop with a stiff solver and its analytic sparse Jacobian.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+    y0 : (ny,) ndarray
+    t_eval : (T,) ndarray
+        Sample times (s), starting at 0; the solver's dense output gives the samples.
+    rtol, atol : float
+        Solver tolerances.
+    method : str
+        A stiff method of ``scipy.integrate.solve_ivp`` ("Radau" or "BDF").
+    progress : callable, optional
+        Called with the solver's current time (s).
+
+    Raises
+    ------
+    RunError
+        When the solver fails; its message is included.
+    """
+    t_eval = np.asarray(t_eval, float)
+    fun = loop.rhs
+    if progress is not None:
+        def fun(t, y, _f=loop.rhs):
+            progress(t)
+            return _f(t, y)
+    t0 = time.perf_counter()
+    sol = solve_ivp(fun, (float(t_eval[0]), float(t_eval[-1])), np.asarray(y0, float), method=method,
+                    t_eval=t_eval, jac=loop.jac, rtol=rtol, atol=atol)
+    wall = time.perf_counter() - t0
+    if not sol.success:
+        raise RunError(f"the continuous-time reference failed at t = {sol.t[-1] if len(sol.t) else 0:.6g} s: "
+                       f"{sol.message}")
+    return ReferenceResult(t=sol.t, y=sol.y.T.copy(), nfev=sol.nfev, njev=sol.njev, nlu=sol.nlu, wall_time_s=wall)

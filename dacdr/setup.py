@@ -1,0 +1,90 @@
+"""From a validated experiment to the objects a plant runs: graph, model, design, protocol.
+
+Every theory check happens here, before any run directory exists, so that bad input
+never leaves anything half-written.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers import Protocol, make_protocol
+from dacdr.config import Experiment
+from dacdr.design import Design, design
+from dacdr.disturbance import HarmonicDisturbance
+from dacdr.errors import ConfigError, DesignError
+from dacdr.graphs import Digraph
+from dacdr.models import LinearModel
+
+__all__ = ["Setup", "build_setup", "build_design"]
+
+
+@dataclass(frozen=True)
+class Setup:
+    """Everything built from an experiment (all initial values explicit)."""
+
+    experiment: Experiment
+    graph: Digraph
+    model: LinearModel
+    design: Design
+    S: np.ndarray
+    protocol: Protocol
+    disturbance: HarmonicDisturbance
+
+    @property
+    def initial(self) -> dict:
+        return {k: np.asarray(v, float) for k, v in self.experiment.initial.items()}
+
+    @property
+    def containment(self) -> bool:
+        return self.graph.n_leaders > 1
+
+
+def build_design(exp: Experiment) -> tuple[Digraph, LinearModel, np.ndarray, Design]:
+    """Graph, model, exosystems and the checked design of an experiment."""
+    graph = exp.build_graph()
+    model = exp.build_model()
+    S = exp.exosystems(graph, model)
+    p = exp.protocol
+    des = design(model, graph, c=p.c, mu=p.mu, P=p.P, lmi_margin=p.lmi_margin)
+    return graph, model, S, des
+
+
+def build_setup(exp: Experiment) -> Setup:
+    """Build and check everything; the experiment must be resolved (no uniform draws left)."""
+    if not exp.resolved:
+        raise ConfigError("the experiment has unresolved uniform initial values; call Experiment.resolve() first")
+    graph, model, S, des = build_design(exp)
+    p = exp.protocol
+    if p.kind == "static" and p.rho < des.rho_min and not p.allow_below_bound:
+        raise DesignError(
+            f"protocol.rho = {p.rho} is below Theorem 1's bound 4 c g_max / lambda_0 = {des.rho_min:.4f}; "
+            "raise rho or set protocol.allow_below_bound = true")
+    if p.kind == "lv":
+        a0 = np.asarray(exp.initial["alpha"], float)
+        bad = [graph.followers[i] for i in np.flatnonzero(a0 <= 0)]
+        if bad:
+            raise ConfigError(f"initial.alpha must be > 0 for the [30] baseline's gain; not so for followers "
+                              f"{', '.join(map(str, bad))}")
+    protocol = make_protocol(p.kind, A=model.A, B=model.B, K=des.K, Pinv=des.Pinv, Gamma=des.Gamma, L=des.L,
+                             F=des.F, c=des.c, S=S, observer=p.observer, rho=p.rho, k_gain=p.k, sigma=p.sigma,
+                             filter_rate=p.filter_rate, tau=p.tau)
+    disturbance = HarmonicDisturbance(S, np.asarray(exp.initial["d"], float))
+    return Setup(experiment=exp, graph=graph, model=model, design=des, S=S, protocol=protocol,
+                 disturbance=disturbance)
+
+
+def split_initial_x(setup: Setup):
+    """Initial x (ascending id) split into followers (N, n) and leaders (M, n), ascending id each."""
+    x = setup.initial["x"]
+    ids = np.array(setup.graph.agents)
+    lead = np.isin(ids, setup.graph.leaders)
+    return x[~lead], x[lead]
+
+
+def initial_q(setup: Setup) -> np.ndarray:
+    """Packed initial controller states of the followers, (N, p)."""
+    ini = setup.initial
+    return setup.protocol.layout.pack(ini["theta"], ini["z"], ini["alpha"], ini["b"])

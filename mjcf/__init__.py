@@ -1,0 +1,1 @@
+"""MJCF assets shipped with dacdr (installed as ``dacdr.mjcf``)."""
