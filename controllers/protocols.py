@@ -71,12 +71,12 @@ def _mv(M, v):
     """Batched matrix-vector product: (k, a, b) x (k, b) -> (k, a); M may be (a, b)."""
     if M.ndim == 2:
         return v @ M.T
-    return np.einsum("kij,kj->ki", M, v)
+    return np.matmul(M, v[:, :, None])[:, :, 0]
 
 
 def _quad(v, M):
     """Batched quadratic form v_k^T M v_k, (k, n) -> (k,)."""
-    return np.einsum("ki,ij,kj->k", v, M, v)
+    return np.sum((v @ M) * v, axis=1)
 
 
 class Protocol:
@@ -234,6 +234,10 @@ class _ThetaObserver(Protocol):
         gain, _ = self._gain(q, beta)
         # (4)/(18): theta' = (A + c B K) theta + gain * B K (e - xi)
         dq[:, lay.theta] = q[:, lay.theta] @ self.Acl.T + gain[:, None] * (r @ self.BK.T)
+        self._coupling_rates(q, r, dq)
+
+    def _coupling_rates(self, q, r, dq):
+        """Rates of the adaptive coupling states (none for static coupling)."""
 
     def _observer_jacobians(self, q, xi, e, J):
         lay = self.layout
@@ -307,10 +311,8 @@ class AdaptiveObserver(_ThetaObserver):
     def _gain(self, q, beta):
         return q[:, self.layout.alpha] + beta, np.ones_like(beta)
 
-    def _observer_rates(self, q, xi, e, dq):
-        super()._observer_rates(q, xi, e, dq)
+    def _coupling_rates(self, q, r, dq):
         lay = self.layout
-        r = e - xi
         alpha, b = q[:, lay.alpha], q[:, lay.b]
         # (19) adaptive coupling
         dq[:, lay.alpha] = self.k_gain * _quad(r, self.Gamma) - self.k_gain * self.sigma * (alpha - b)

@@ -22,11 +22,17 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"dacdr: error: {message} (see dacdr --help)\n")
 
 
-def _cmd_design(args) -> int:
+def _load(file):
+    from dacdr.assets import find_experiment
     from dacdr.config import load_experiment
+
+    return load_experiment(find_experiment(file))
+
+
+def _cmd_design(args) -> int:
     from dacdr.setup import build_design
 
-    exp = load_experiment(args.file)
+    exp = _load(args.file)
     graph, model, S, des = build_design(exp)
     d = des.to_dict()
     p = exp.protocol
@@ -52,10 +58,9 @@ def _cmd_design(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from dacdr.config import load_experiment
     from dacdr.runner import run_experiment
 
-    exp = load_experiment(args.file)
+    exp = _load(args.file)
     out = run_experiment(exp, Path(args.out) if args.out else None, seed=args.seed, duration=args.duration,
                          plant=args.plant, quiet=False)
     summary = json.loads((out / "summary.json").read_text())
@@ -80,6 +85,14 @@ def _cmd_plot(args) -> int:
     return 0
 
 
+def _cmd_list(args) -> int:
+    from dacdr.assets import experiments_dir, list_experiments
+
+    for name in list_experiments():
+        print(f"{name:28s} {experiments_dir() / (name + '.toml')}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="dacdr", description="Distributed adaptive consensus disturbance rejection testbed")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -99,6 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compare")
     p.add_argument("--out")
     p.set_defaults(func=_cmd_plot)
+    ls = sub.add_parser("experiments", help="list the experiment files shipped with dacdr")
+    ls.set_defaults(func=_cmd_list)
     return ap
 
 

@@ -219,19 +219,26 @@ def lemma2(L1):
     return g, lam0
 
 
-def random_digraph(n_followers: int, *, extra_in_degree: int = 2, seed: int = 0) -> Digraph:
+def random_digraph(n_followers: int, *, extra_in_degree: int = 2, seed: int = 0, window: int | None = None) -> Digraph:
     """A random digraph with one leader (id 0) that satisfies Assumption 1.
 
     A random spanning tree rooted at the leader (each follower hears one earlier agent),
     plus ``extra_in_degree`` random extra in-edges per follower from other followers,
-    so that directed cycles exist.  Used by benchmarks and tests.
+    so that directed cycles exist.  With ``window`` every sender is drawn among the
+    ``window`` agents nearest in id (a formation where spacecraft hear their neighbours);
+    without it senders are drawn from the whole fleet (an expander graph, the worst case
+    for sparse factorisation).  Used by benchmarks and tests.
     """
     rng = np.random.default_rng(seed)
     edges = set()
     for i in range(1, n_followers + 1):
-        edges.add((i, int(rng.integers(0, i))))
+        lo = 0 if window is None else max(0, i - window)
+        edges.add((i, int(rng.integers(lo, i))))
         for _ in range(extra_in_degree):
-            j = int(rng.integers(1, n_followers + 1))
+            if window is None:
+                j = int(rng.integers(1, n_followers + 1))
+            else:
+                j = int(rng.integers(max(1, i - window), min(n_followers, i + window) + 1))
             if j != i:
                 edges.add((i, j))
     return Digraph.from_edges([0], sorted(edges))

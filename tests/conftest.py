@@ -1,0 +1,38 @@
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "experiments" / "paper"
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture(scope="session")
+def paper_dir():
+    return PAPER
+
+
+def _run_cached(tmp_path_factory, name, plant="linear", **kw):
+    from dacdr.config import load_experiment
+    from dacdr.runlog import load_run
+    from dacdr.runner import run_experiment
+
+    key = (name, plant, tuple(sorted(kw.items())))
+    if key not in _CACHE:
+        out = tmp_path_factory.mktemp(f"{name}-{plant}") / "run"
+        run_experiment(load_experiment(PAPER / f"{name}.toml"), out, plant=plant, figures=False, **kw)
+        _CACHE[key] = load_run(out)
+    return _CACHE[key]
+
+
+_CACHE: dict = {}
+
+
+@pytest.fixture(scope="session")
+def paper_run(tmp_path_factory):
+    """``paper_run(name, plant)``: run an experiment of experiments/paper once per session."""
+    def get(name, plant="linear", **kw):
+        return _run_cached(tmp_path_factory, name, plant, **kw)
+    return get

@@ -1,0 +1,158 @@
+"""Every bad input of the core issue: exit code 2, one line naming the key or agents, nothing written."""
+
+import copy
+import subprocess
+import sys
+import tomllib
+
+import pytest
+
+from dacdr.cli import main
+from dacdr.tomlio import dumps_toml
+
+
+@pytest.fixture(scope="module")
+def case1(paper_dir):
+    return tomllib.loads((paper_dir / "case1.toml").read_text())
+
+
+def edit(doc, section, key, value):
+    doc = copy.deepcopy(doc)
+    if value is DELETE:
+        doc[section].pop(key)
+    else:
+        doc.setdefault(section, {})[key] = value
+    return doc
+
+
+DELETE = object()
+A_NOSTAB = [[1.0, 0.0], [0.0, -1.0]]
+
+CASES = [
+    ("no spanning tree", lambda d: edit(d, "graph", "edges", [[1, 0], [3, 1], [2, 5], [4, 2], [5, 4]]),
+     r"followers 2, 4, 5 are not reachable from the leader"),
+    ("edge into a leader", lambda d: edit(d, "graph", "edges", d["graph"]["edges"] + [[0, 3]]),
+     r"leaders 0 have in-edges \[\[0, 3\]\]"),
+    ("self-loop", lambda d: edit(d, "graph", "edges", d["graph"]["edges"] + [[2, 2]]),
+     r"self-loops are not allowed: .* agents 2"),
+    ("unknown agent", lambda d: edit(edit(d, "graph", "followers", [1, 2, 3, 4, 5]), "graph", "edges",
+                                     d["graph"]["edges"] + [[3, 9]]),
+     r"edges name agents 9, which are neither leaders nor followers"),
+    ("weights count", lambda d: edit(d, "graph", "weights", [1.0, 1.0]),
+     r"graph.weights has the wrong length; expected 7 \(one per edge\), got 2"),
+    ("weights <= 0", lambda d: edit(d, "graph", "weights", [1.0, 1.0, -2.0, 1.0, 1.0, 1.0, 1.0]),
+     r"graph.weights must be > 0; got -2.0 for edge \[2, 5\]"),
+    ("omega count", lambda d: edit(d, "disturbance", "omega", [1.0, 2.0]),
+     r"disturbance.omega has the wrong length; expected 5 .*got 2"),
+    ("S count", lambda d: edit(edit(d, "disturbance", "omega", DELETE), "disturbance", "S", [[[0.0, 1.0], [-1.0, 0.0]]]),
+     r"disturbance.S has the wrong number of matrices; expected 5 .*got 1"),
+    ("S off axis", lambda d: edit(edit(d, "disturbance", "omega", DELETE), "disturbance", "S",
+                                  [[[0.0, 1.0], [-1.0, 0.0]]] * 3 + [[[-0.5, 1.0], [-1.0, 0.0]]] + [[[0.0, 2.0], [-2.0, 0.0]]]),
+     r"Assumption 2 fails: S_i has eigenvalues off the imaginary axis for followers 4"),
+    ("S repeated", lambda d: edit(d, "disturbance", "omega", [1.0, 2.0, 0.0, 0.5, 2.5]),
+     r"Assumption 2 fails: S_i has repeated eigenvalues for followers 3"),
+    ("E outside range", lambda d: edit_matrices(d, E=[[1.0, 0], [0, 0], [0, 0], [0, 0], [0, 1.0], [0, 0]]),
+     r"E is not in the range of B"),
+    ("B rows", lambda d: edit_matrices(d, B=[[0.0, 0, 0]] * 2 + [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]),
+     r"dynamics.B has the wrong number of rows; expected 6 \(rows of A\), got 5"),
+    ("A not square", lambda d: edit_matrices(d, A=[[0.0] * 6] * 5),
+     r"dynamics.A must be square; got shape \(5, 6\)"),
+    ("not stabilizable", lambda d: edit(edit_matrices(d, A=A_NOSTAB, B=[[0.0], [1.0]], E=[[0.0], [1.0]]),
+                                        "disturbance", "omega", [1.0] * 5) | {"disturbance": {"S": [[[0.0]]] * 5}},
+     r"\(A, B\) is not stabilizable"),
+    ("LMI fails for the given P", lambda d: edit(d, "protocol", "P", [[1.0 if i == j else 0.0 for j in range(6)] for i in range(6)]),
+     r"P does not satisfy the LMI \(6\)"),
+    ("c <= 0", lambda d: edit(d, "protocol", "c", 0.0), r"protocol.c should be > 0: got 0.0"),
+    ("mu <= 0", lambda d: edit(d, "protocol", "mu", -1.0), r"protocol.mu should be > 0: got -1.0"),
+    ("duration <= 0", lambda d: edit(d, "experiment", "duration", -4.0), r"experiment.duration should be > 0: got -4.0"),
+    ("lo > hi", lambda d: edit(d, "initial", "x", {"uniform": [10.0, -10.0]}),
+     r"initial.x.uniform has lo > hi: got \[10.0, -10.0\]"),
+    ("unknown key", lambda d: edit(d, "protocol", "gamma", 1.0), r"unknown key protocol.gamma"),
+    ("unknown section", lambda d: d | {"solver": {"x": 1}}, r"unknown section \[solver\]"),
+    ("unknown protocol kind", lambda d: edit(d, "protocol", "kind", "pid"),
+     r"protocol.kind should be one of 'static', 'adaptive', 'lv', 'none': got 'pid'"),
+    ("string for number", lambda d: edit(d, "protocol", "rho", "32"), r"protocol.rho should be a number: got a string"),
+    ("rho below bound", lambda d: edit(d, "protocol", "rho", 20.0),
+     r"protocol.rho = 20.0 is below Theorem 1's bound 4 c g_max / lambda_0 = 31.2517"),
+    ("explicit x shape", lambda d: edit(d, "initial", "x", [[0.0] * 6] * 5),
+     r"initial.x has the wrong shape; expected \(6, 6\)"),
+    ("alpha <= b", lambda d: edit(edit(edit(d, "protocol", "kind", "adaptive"), "initial", "alpha", [1.0, 5.0, 5.0, 5.0, 0.5]),
+                                  "initial", "b", [1.0, 1.0, 1.0, 1.0, 1.0]),
+     r"initial alpha_i <= b_i for followers 1, 5; Lemma 4"),
+]
+
+
+def edit_matrices(d, **mats):
+    d = copy.deepcopy(d)
+    from dacdr.models import hill
+    m = hill(0.001)
+    dyn = {"model": "matrices", "A": m.A.tolist(), "B": m.B.tolist(), "E": m.E.tolist()}
+    dyn.update(mats)
+    d["dynamics"] = dyn
+    if "B" in mats or "A" in mats or "E" in mats:
+        d["protocol"].pop("P", None)
+    return d
+
+
+@pytest.mark.parametrize("label, change, match", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_exit_2_one_line_nothing_written(tmp_path, capsys, case1, label, change, match):
+    import re
+    f = tmp_path / "bad.toml"
+    f.write_text(dumps_toml(change(case1)))
+    out = tmp_path / "run"
+    code = main(["run", str(f), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("dacdr: error: ")
+    assert re.search(match, lines[0]), lines[0]
+    assert "Traceback" not in err
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == [f]           # no partial directory either
+
+
+def test_allow_below_bound_runs_the_static_protocol(tmp_path, case1):
+    d = edit(edit(case1, "protocol", "rho", 20.0), "protocol", "allow_below_bound", True)
+    f = tmp_path / "below.toml"
+    f.write_text(dumps_toml(edit(d, "experiment", "duration", 0.5)))
+    assert main(["run", str(f), "--out", str(tmp_path / "run")]) == 0
+    assert (tmp_path / "run" / "summary.json").is_file()
+
+
+def test_invalid_toml_and_missing_file(tmp_path, capsys):
+    f = tmp_path / "broken.toml"
+    f.write_text("[experiment\nname = 1\n")
+    assert main(["design", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert f"{f} is not valid TOML" in err and len(err.strip().splitlines()) == 1
+    assert main(["run", str(tmp_path / "nope.toml")]) == 2
+    assert "cannot read experiment file" in capsys.readouterr().err
+
+
+def test_out_directory_not_empty_refused(tmp_path, capsys, paper_dir):
+    out = tmp_path / "taken"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    assert main(["run", str(paper_dir / "case1.toml"), "--out", str(out), "--duration", "0.1"]) == 2
+    assert "already exists and is not empty" in capsys.readouterr().err
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+
+
+def test_bad_arguments_exit_2(capsys, paper_dir):
+    assert main(["run", str(paper_dir / "case1.toml"), "--duration", "-1"]) == 2
+    assert "--duration should be > 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["run", str(paper_dir / "case1.toml"), "--plant", "analog"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "invalid choice: 'analog'" in err
+
+
+def test_console_script_prints_one_line_no_traceback(tmp_path, case1):
+    f = tmp_path / "bad.toml"
+    f.write_text(dumps_toml(edit(case1, "protocol", "c", "fast")))
+    proc = subprocess.run([sys.executable, "-m", "dacdr.cli", "design", str(f)], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "dacdr: error: protocol.c should be a number: got a string ('fast')"
+    assert proc.stdout == ""

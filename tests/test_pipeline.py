@@ -1,0 +1,107 @@
+"""The run pipeline: run directory, log contents, bit-for-bit re-runs, packaging, layering."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from dacdr.cli import main
+from dacdr.runlog import load_run
+
+FIELDS = ("x", "u", "xi", "theta", "d", "dhat", "alpha", "b")
+
+
+def test_resolved_config_reproduces_the_run_bit_for_bit(tmp_path, paper_dir, capsys):
+    first = tmp_path / "first"
+    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(first), "--duration", "6"]) == 0
+    resolved = first / "config.resolved.toml"
+    text = resolved.read_text()
+    assert "uniform" not in text and "seed = 1" in text and "duration = 6.0" in text
+    second = tmp_path / "second"
+    assert main(["run", str(resolved), "--out", str(second)]) == 0
+    a, b = load_run(first), load_run(second)
+    np.testing.assert_array_equal(a.t, b.t)
+    for f in FIELDS:
+        assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), f
+    assert (second / "config.resolved.toml").read_text().split("\n", 1)[1] == text.split("\n", 1)[1]
+    sa, sb = a.summary, b.summary
+    for key in ("final_error", "peak_control", "final_alpha", "final_b", "convergence_time"):
+        assert sa[key] == sb[key]
+    # a different seed draws different states
+    third = tmp_path / "third"
+    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(third), "--duration", "1", "--seed", "2"]) == 0
+    assert not np.array_equal(load_run(third).x[0], a.x[0])
+
+
+def test_run_directory_and_log_contents(paper_run):
+    run = paper_run("case2")
+    T = len(run.t)
+    assert T == 4001 and run.t[1] - run.t[0] == pytest.approx(0.01)          # log_rate 100 Hz, 40 s
+    assert run.x.shape == (T, 6, 6) and run.u.shape == (T, 6, 3)
+    assert run.xi.shape == run.theta.shape == (T, 5, 6)
+    assert run.d.shape == run.dhat.shape == (T, 5, 2)
+    assert run.alpha.shape == run.b.shape == (T, 5)
+    assert run.agents == [0, 1, 2, 3, 4, 5] and run.leaders == [0]
+    np.testing.assert_array_equal(run.u[:, 0], 0.0)                         # the leader is unforced
+    # the logged xi is the relative state of the logged x through the graph (1)
+    L = np.array([[0, 0, 0, 0, 0, 0], [-1, 2, 0, 0, 0, -1], [0, 0, 1, 0, 0, -1], [0, -1, -1, 2, 0, 0],
+                  [0, 0, 0, -1, 1, 0], [0, 0, 0, 0, -1, 1]], float)
+    np.testing.assert_allclose(run.xi, np.einsum("ij,tjk->tik", L, run.x)[:, 1:], rtol=1e-12, atol=1e-9)
+    for key in ("g", "lambda0", "rho_min", "P", "K", "Gamma", "L", "F", "checks"):
+        assert key in run.design
+    assert run.config["experiment"]["name"] == "paper-case2"
+    s = run.summary
+    for key in ("converged", "convergence_time", "final_error", "peak_control", "final_alpha", "final_b",
+                "wall_time_s", "plant"):
+        assert key in s
+    assert s["plant"] == "linear"
+    assert s["final_alpha"] == pytest.approx(run.alpha[-1].tolist())
+    assert s["peak_control"] == pytest.approx(np.max(np.linalg.norm(run.u, axis=2)))
+
+
+def test_figures_written_and_compare(tmp_path, paper_dir, capsys):
+    a, b = tmp_path / "filtered", tmp_path / "nofilter"
+    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(a), "--duration", "3"]) == 0
+    assert main(["run", str(paper_dir / "case2_nofilter.toml"), "--out", str(b), "--duration", "3"]) == 0
+    assert (a / "figures" / "error_norms.png").stat().st_size > 10_000
+    assert (a / "figures" / "alpha_b.png").stat().st_size > 10_000
+    capsys.readouterr()
+    assert main(["plot", str(a), "--compare", str(b)]) == 0
+    printed = capsys.readouterr().out.split()
+    cmp = [p for p in printed if "alpha_b_vs_" in p]
+    assert cmp and (a / "figures" / "alpha_b_vs_paper-case2-nofilter.png").stat().st_size > 10_000
+    import matplotlib.image as mpimg
+    img = mpimg.imread(a / "figures" / "error_norms.png")
+    assert img.shape[0] > 300 and img.std() > 0.05                      # a real picture, not blank
+
+
+def test_design_json_cli(capsys, paper_dir):
+    assert main(["design", str(paper_dir / "case1.toml"), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["g"] == [5.0, 10.0, 9.0, 17.0, 16.0]
+    assert round(d["lambda0"], 4) == 1.7919
+    assert d["checks"]["theorem1_bound"]["passed"] and d["checks"]["lmi"]["passed"]
+    assert main(["design", str(paper_dir / "case1.toml")]) == 0
+    assert "rho_min      31.2517" in capsys.readouterr().out
+
+
+def test_installed_copy_finds_its_experiments(tmp_path, monkeypatch, capsys):
+    from dacdr.assets import find_experiment, list_experiments
+    monkeypatch.chdir(tmp_path)                       # no experiments/ folder here
+    names = list_experiments()
+    for n in ("paper/case1", "paper/case2", "paper/case2_nofilter", "paper/case1_noobserver",
+              "paper/containment", "paper/baseline_lv"):
+        assert n in names
+    p = find_experiment("experiments/paper/case2.toml")
+    assert p.is_file() and p.name == "case2.toml"
+    assert main(["design", "paper/case2", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["g"] == [5.0, 10.0, 9.0, 17.0, 16.0]
+
+
+def test_import_dacdr_does_not_import_mujoco():
+    code = ("import sys, dacdr, dacdr.reference, dacdr.runner, dacdr.cli, controllers; "
+            "print(any(m == 'mujoco' or m.startswith('mujoco.') or m.startswith('dm_control') for m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
