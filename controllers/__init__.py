@@ -23,6 +23,7 @@ from controllers.protocols import (
     StateLayout,
     make_protocol,
 )
+from controllers.agent import AgentController
 
 __all__ = [
     "Protocol",
@@ -32,4 +33,5 @@ __all__ = [
     "LvBaseline",
     "NoControl",
     "make_protocol",
+    "AgentController",
 ]

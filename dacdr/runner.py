@@ -68,7 +68,22 @@ def simulate(setup: Setup, *, progress=None):
     if e.plant == "linear":
         from dacdr.plants.linear import run_linear
         return run_linear(setup, t_log, progress=progress)
-    raise ConfigError(f"experiment.plant = {e.plant!r} is not available in this build; use 'linear'")
+    from dacdr.sampled import LinearSampledPlant, check_rates, run_sampled
+    timing = check_rates(physics_rate=e.physics_rate, control_rate=e.control_rate, log_rate=e.log_rate,
+                         duration=e.duration)
+    if e.plant == "linear-sampled":
+        plant = LinearSampledPlant(setup, timing.control_dt)
+        out = run_sampled(setup, plant, timing, progress=progress)
+        info = {"control_rate": e.control_rate}
+    elif e.plant == "mujoco":
+        from dacdr.testbed.plant import MujocoPlant
+        with MujocoPlant(setup, timing) as plant:
+            out = run_sampled(setup, plant, timing, progress=progress)
+            info = plant.info()
+    else:  # pragma: no cover - the parser only lets known plants through
+        raise ConfigError(f"unknown experiment.plant {e.plant!r}")
+    info["controller_split_periods"] = int(out.pop("_controller_splits"))
+    return out, info
 
 
 def default_run_dir(name: str) -> Path:

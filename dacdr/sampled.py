@@ -1,0 +1,216 @@
+"""Sampled-data closed loops: controllers at ``control_rate`` on a plant that advances
+between updates with the input held.
+
+Timing has one owner (STYLE.md habit 4): :func:`check_rates` fixes the physics step,
+the control period (an integer multiple of it) and the log period (an integer multiple
+of the control period), and says so when they do not divide.
+
+The loop gives each controller only what its agent can know: the **sensing layer**
+forms its measured relative states to its in-neighbours and leaders from the plant's
+measured states, ``xi_i = sum_j a_ij (x_i - x_j) + a_i0 (x_i - x_0)``; the
+**communication layer** delivers the messages its in-neighbours sent along the directed
+graph (``theta_j``, and for the [30] baseline with observer the nominal inputs), summed
+with the agent's own in-edge weights.  Both are one sparse product over the fleet.
+
+This module is theory-side: it imports no MuJoCo.  The plants are duck-typed objects with
+``measure() -> (x_F, x_L)``, ``apply(u_F)`` (held input), ``advance(dt)``,
+``extras() -> dict`` (what the plant logs beside the states).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.linalg import expm
+
+from controllers import AgentController
+from dacdr.errors import ConfigError
+from dacdr.graphs import Digraph
+from dacdr.setup import Setup, initial_q, split_initial_x
+
+__all__ = ["Timing", "check_rates", "Sensing", "Network", "LinearSampledPlant", "run_sampled"]
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Physics step, control period and log period (s) and their integer ratios."""
+
+    physics_dt: float
+    control_dt: float
+    log_dt: float
+    physics_per_control: int
+    controls_per_log: int
+    n_controls: int
+
+
+def _ratio(num: float, den: float):
+    r = num / den
+    k = int(round(r))
+    return k if k >= 1 and abs(r - k) <= 1e-9 * max(1.0, r) else None
+
+
+def check_rates(*, physics_rate: float, control_rate: float, log_rate: float, duration: float) -> Timing:
+    """Check that the rates divide and return the timing of a sampled run."""
+    ppc = _ratio(physics_rate, control_rate)
+    if ppc is None:
+        raise ConfigError(f"experiment.physics_rate ({physics_rate:g} Hz) must be an integer multiple of "
+                          f"experiment.control_rate ({control_rate:g} Hz); got a ratio of {physics_rate / control_rate:.6g}")
+    cpl = _ratio(control_rate, log_rate)
+    if cpl is None:
+        raise ConfigError(f"experiment.control_rate ({control_rate:g} Hz) must be an integer multiple of "
+                          f"experiment.log_rate ({log_rate:g} Hz); got a ratio of {control_rate / log_rate:.6g}")
+    n = _ratio(duration * control_rate, 1.0)
+    if n is None:
+        raise ConfigError(f"experiment.duration ({duration:g} s) must be a whole number of control periods "
+                          f"(1/{control_rate:g} s)")
+    return Timing(physics_dt=1.0 / physics_rate, control_dt=1.0 / control_rate, log_dt=1.0 / log_rate,
+                  physics_per_control=ppc, controls_per_log=cpl, n_controls=n)
+
+
+class Sensing:
+    """Measured relative states of each follower to its in-neighbours, summed with its weights."""
+
+    def __init__(self, graph: Digraph):
+        self.L1, self.L2 = graph.L1.tocsr(), graph.L2.tocsr()
+
+    def xi(self, xF, xL) -> np.ndarray:
+        """(N, n): sum_j a_ij (x_i - x_j) + a_i0 (x_i - x_0)."""
+        return self.L1 @ xF + self.L2 @ xL
+
+
+class Network:
+    """Message delivery along the directed graph: agent i hears j when a_ij > 0.
+
+    Leaders send theta = 0 and u_nom = 0 (Theorem 3), so only follower-to-follower
+    edges carry messages.
+    """
+
+    def __init__(self, graph: Digraph):
+        L1 = graph.L1.tocsr()
+        self.in_degree = graph.in_degree
+        self.A_FF = (sp.diags(L1.diagonal()) - L1).tocsr()   # a_ij between followers
+
+    def inbox(self, sent: np.ndarray) -> np.ndarray:
+        """(N, ...) weighted sums sum_j a_ij msg_j of what each follower's in-neighbours sent."""
+        return self.A_FF @ sent
+
+
+class LinearSampledPlant:
+    """The linear model discretised exactly under held input, with the harmonic
+    disturbance integrated exactly.
+
+    Over a period h, per follower,
+
+    .. math::
+
+        \\exp\\left(\\begin{bmatrix} A & E & B \\\\ 0 & S_i & 0 \\\\ 0 & 0 & 0\\end{bmatrix} h\\right)
+        = \\begin{bmatrix} \\Phi & \\Gamma_{d,i} & \\Gamma_u \\\\ \\cdot & \\cdot & \\cdot \\end{bmatrix},
+        \\qquad x_{k+1} = \\Phi x_k + \\Gamma_{d,i} d_i(t_k) + \\Gamma_u u_k
+
+    with ``d_i(t_k)`` from the exact exosystem solution.
+    """
+
+    def __init__(self, setup: Setup, control_dt: float):
+        model, S = setup.model, setup.S
+        n, m, s = model.n, model.m, model.s
+        N = S.shape[0]
+        self.h = control_dt
+        self.dist = setup.disturbance
+        Gd = np.empty((N, n, s))
+        for i in range(N):
+            Mx = np.zeros((n + s + m, n + s + m))
+            Mx[:n, :n], Mx[:n, n:n + s], Mx[:n, n + s:] = model.A, model.E, model.B
+            Mx[n:n + s, n:n + s] = S[i]
+            Ex = expm(Mx * control_dt)
+            Gd[i] = Ex[:n, n:n + s]
+            if i == 0:
+                self.Phi, self.Gu = Ex[:n, :n].copy(), Ex[:n, n + s:].copy()
+        self.Gd = Gd
+        self.xF, self.xL = (a.copy() for a in split_initial_x(setup))
+        self.t = 0.0
+        self.k = 0
+
+        self.u = np.zeros((N, m))
+
+    def measure(self):
+        return self.xF.copy(), self.xL.copy()
+
+    def apply(self, uF: np.ndarray) -> None:
+        self.u = np.array(uF, dtype=float)
+
+    def advance(self, dt: float) -> None:
+        if abs(dt - self.h) > 1e-12 * self.h:
+            raise ValueError(f"this plant was discretised for steps of {self.h} s: got {dt}")
+        d = self.dist.at(self.t)
+        self.xF = self.xF @ self.Phi.T + np.matmul(self.Gd, d[:, :, None])[:, :, 0] + self.u @ self.Gu.T
+        self.xL = self.xL @ self.Phi.T
+        self.k += 1
+        self.t = self.k * self.h
+
+    def extras(self) -> dict:
+        return {}
+
+
+def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None) -> dict:
+    """Run controllers at the control rate on ``plant``; returns logged outputs with ``t``.
+
+    The sequence at each update t_k: the plant is measured, the sensing layer forms
+    xi_i, the communication layer delivers the neighbours' messages, each controller
+    outputs u_i, the plant takes it (held until t_{k+1}), the sample is logged, the plant
+    advances one control period, and each controller advances its own states over it.
+    """
+    graph, pr = setup.graph, setup.protocol
+    ctrl = AgentController(pr, initial_q(setup), graph.in_degree)
+    sensing, net = Sensing(graph), Network(graph)
+    N, M, n, m, s = graph.n_followers, graph.n_leaders, setup.model.n, setup.model.m, setup.model.s
+    n_log = timing.n_controls // timing.controls_per_log + 1
+    rec = {"t": np.empty(n_log), "xF": np.empty((n_log, N, n)), "xL": np.empty((n_log, M, n)),
+           "u": np.empty((n_log, N, m)), "xi": np.empty((n_log, N, n)), "q": np.empty((n_log, N, pr.layout.p)),
+           "dhat": np.empty((n_log, N, s))}
+    extras: dict = {}
+    j = 0
+    for k in range(timing.n_controls + 1):
+        t = k * timing.control_dt
+        xF, xL = plant.measure()
+        xi = sensing.xi(xF, xL)
+        inbox_theta = net.inbox(ctrl.theta)
+        inbox_unom = net.inbox(ctrl.nominal(xi, inbox_theta)) if pr.needs_w else None
+        u = ctrl.control(xi, inbox_theta)
+        plant.apply(u)
+        if k % timing.controls_per_log == 0:
+            rec["t"][j], rec["xF"][j], rec["xL"][j], rec["u"][j], rec["xi"][j] = t, xF, xL, u, xi
+            rec["q"][j], rec["dhat"][j] = ctrl.q, ctrl.dhat(xi)
+            for key, val in plant.extras().items():
+                extras.setdefault(key, np.empty((n_log,) + np.shape(val)))[j] = val
+            j += 1
+            if progress is not None:
+                progress(t)
+        if k == timing.n_controls:
+            break
+        plant.advance(timing.control_dt)
+        ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom)
+    return _outputs(setup, rec, extras, ctrl)
+
+
+def _outputs(setup: Setup, rec: dict, extras: dict, ctrl: AgentController) -> dict:
+    graph, pr = setup.graph, setup.protocol
+    lay = pr.layout
+    T = len(rec["t"])
+    order = graph.agent_order
+    q = rec["q"]
+    out = {
+        "t": rec["t"],
+        "x": np.concatenate([rec["xL"], rec["xF"]], axis=1)[:, order],
+        "u": np.concatenate([np.zeros((T, graph.n_leaders, pr.m)), rec["u"]], axis=1)[:, order],
+        "xi": rec["xi"],
+        "theta": q[:, :, lay.theta].copy() if pr.uses_theta else np.full((T, graph.n_followers, pr.n), np.nan),
+        "d": setup.disturbance.at_times(rec["t"]),
+        "dhat": rec["dhat"] if pr.observer else np.full_like(rec["dhat"], np.nan),
+        "alpha": q[:, :, lay.alpha].copy() if pr.uses_alpha else np.full((T, graph.n_followers), np.nan),
+        "b": q[:, :, lay.b].copy() if pr.kind == "adaptive" else np.full((T, graph.n_followers), np.nan),
+    }
+    out.update(extras)
+    out["_controller_splits"] = ctrl.splits
+    return out

@@ -1,0 +1,178 @@
+"""The ``mujoco`` plant: free rigid spacecraft in the Hill frame, moved by thrusters.
+
+At every RK4 stage (through MuJoCo's control callback) each spacecraft receives, as
+``xfrc_applied`` at its centre of mass,
+
+* the Hill-frame terms of A: ``m (A1 p + A2 v)`` (gravity gradient and Coriolis),
+* for followers, the harmonic disturbance wrench ``m E_a d_i(t)``, with
+  ``d_i(t) = expm(S_i t) d_i(0)`` exact at the stage time (``E_a``: the acceleration rows
+  of E; the disturbance torque is zero),
+* the thrust of its twelve thrusters, held over the control period in the body frame and
+  rotated by the stage attitude,
+* the torque of an attitude controller (PD on the attitude error to the Hill frame,
+  critically damped at ``ATTITUDE_BANDWIDTH``) standing for reaction wheels.
+
+Evaluating the state- and time-dependent forces at each stage keeps RK4 fourth order;
+held over a whole step they would be first order.
+
+The sensing layer reads the state after each ``mj_step`` from ``qpos``/``qvel`` (MuJoCo's
+world frame is the Hill frame): sensor data after ``mj_step`` describes the state before
+the step.  Controllers never see the MuJoCo data.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import mujoco
+
+from dacdr.errors import ConfigError
+from dacdr.sampled import Timing
+from dacdr.setup import Setup, split_initial_x
+from dacdr.testbed.callbacks import control_callback
+from dacdr.testbed.scene import build_scene
+from dacdr.testbed.thrusters import allocate, wrench
+
+__all__ = ["MujocoPlant", "quat_to_mat", "ATTITUDE_BANDWIDTH"]
+
+ATTITUDE_BANDWIDTH = 2.0   # rad/s, natural frequency of the attitude loop
+
+
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (k, 3, 3) of unit quaternions (k, 4) in MuJoCo's (w, x, y, z) order."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    R = np.empty((q.shape[0], 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - w * z)
+    R[:, 0, 2] = 2 * (x * z + w * y)
+    R[:, 1, 0] = 2 * (x * y + w * z)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - w * x)
+    R[:, 2, 0] = 2 * (x * z - w * y)
+    R[:, 2, 1] = 2 * (y * z + w * x)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+class MujocoPlant:
+    """A formation of spacecraft in MuJoCo, stepped at ``physics_rate`` with RK4.
+
+    Use as a context manager: the force callback is installed on entry and removed on exit.
+    """
+
+    def __init__(self, setup: Setup, timing: Timing):
+        exp = setup.experiment
+        if exp.dynamics.model != "hill":
+            raise ConfigError("experiment.plant = 'mujoco' needs dynamics.model = 'hill' (the spacecraft move in "
+                              f"the Hill frame); got dynamics.model = {exp.dynamics.model!r}: use plant 'linear' or "
+                              "'linear-sampled' for other models")
+        model = setup.model
+        graph = setup.graph
+        sc = exp.spacecraft
+        self.timing = timing
+        self.mass = sc.mass
+        self.max_thrust = sc.max_thrust
+        self.inertia = np.asarray(sc.inertia, float)
+        self.A1, self.A2 = model.A[3:, :3].copy(), model.A[3:, 3:].copy()
+        self.Ea = model.E[3:].copy()                                    # (3, s) acceleration rows
+        self.dist = setup.disturbance
+        agents = graph.agents
+        self.agents = agents
+        lead = np.isin(agents, graph.leaders)
+        self.lead_rows, self.foll_rows = np.flatnonzero(lead), np.flatnonzero(~lead)
+        x0 = setup.initial["x"]
+        self.scene = build_scene(agents, graph.leaders, mass=sc.mass, inertia=sc.inertia,
+                                 physics_dt=timing.physics_dt, positions=x0[:, :3])
+        sc_ = self.scene
+        self.m, self.d = sc_.model, sc_.data
+        qa, da = sc_.qpos_adr, sc_.dof_adr
+        self._pos = qa[:, None] + np.arange(3)
+        self._quat = qa[:, None] + np.arange(3, 7)
+        self._lin = da[:, None] + np.arange(3)
+        self._ang = da[:, None] + np.arange(3, 6)
+        self._body = sc_.body_id
+        d = self.d
+        d.qpos[self._pos] = x0[:, :3]
+        d.qpos[self._quat] = [1.0, 0.0, 0.0, 0.0]
+        d.qvel[self._lin] = x0[:, 3:]
+        d.qvel[self._ang] = 0.0
+        d.time = 0.0
+        mujoco.mj_forward(self.m, d)
+        self.kp = self.inertia * ATTITUDE_BANDWIDTH**2
+        self.kd = 2.0 * self.inertia * ATTITUDE_BANDWIDTH
+        n_agents = len(agents)
+        self.thrust = np.zeros((n_agents, 12))
+        self._f_thr = np.zeros((n_agents, 3))
+        self._tau_thr = np.zeros((n_agents, 3))
+        self.saturated_periods = 0
+        self.max_attitude_error = 0.0
+        self._ctx = None
+
+    # ------------------------------------------------------------ context
+    def __enter__(self):
+        self._ctx = control_callback(self.d, self._forces)
+        self._ctx.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        self._ctx.__exit__(*exc)
+        self._ctx = None
+        return False
+
+    # ------------------------------------------------------------ forces
+    def _forces(self, m, d):
+        """Every RK4 stage: Hill terms, disturbance, held thrust, attitude torque."""
+        p = d.qpos[self._pos]
+        v = d.qvel[self._lin]
+        q = d.qpos[self._quat]
+        w = d.qvel[self._ang]                                   # body frame (free joint)
+        R = quat_to_mat(q / np.linalg.norm(q, axis=1, keepdims=True))
+        F = self.mass * (p @ self.A1.T + v @ self.A2.T)         # m (A1 p + A2 v)
+        F[self.foll_rows] += self.mass * (self.dist.at(d.time) @ self.Ea.T)   # m E_a d_i(t)
+        F += np.matmul(R, self._f_thr[:, :, None])[:, :, 0]
+        # attitude PD to the Hill frame: q_err = q (target identity); torque in body frame
+        sgn = np.where(q[:, :1] < 0, -1.0, 1.0)
+        tau_b = -self.kp * (2.0 * sgn * q[:, 1:]) - self.kd * w + self._tau_thr
+        tau = np.matmul(R, tau_b[:, :, None])[:, :, 0]
+        xf = d.xfrc_applied
+        xf[self._body, :3] = F
+        xf[self._body, 3:] = tau
+
+    # ------------------------------------------------------------ plant interface
+    def measure(self):
+        """Measured states (Hill frame) of followers and leaders, ascending id each."""
+        d = self.d
+        x = np.concatenate([d.qpos[self._pos], d.qvel[self._lin]], axis=1)
+        return x[self.foll_rows], x[self.lead_rows]
+
+    def apply(self, uF: np.ndarray) -> None:
+        """Allocate the followers' desired accelerations u (N, 3) to thrusters, held for the period."""
+        q = self.d.qpos[self._quat]
+        R = quat_to_mat(q / np.linalg.norm(q, axis=1, keepdims=True))
+        f_world = np.zeros((len(self.agents), 3))
+        f_world[self.foll_rows] = self.mass * uF
+        f_body = np.matmul(np.transpose(R, (0, 2, 1)), f_world[:, :, None])[:, :, 0]
+        mag = allocate(f_body, self.scene.thruster_axis, self.max_thrust)
+        if np.any(mag >= self.max_thrust):
+            self.saturated_periods += 1
+        self.thrust = mag
+        self._f_thr, self._tau_thr = wrench(mag, self.scene.thruster_pos, self.scene.thruster_axis)
+
+    def advance(self, dt: float) -> None:
+        if self._ctx is None:
+            raise RuntimeError("MujocoPlant must be used as a context manager (it installs the force callback)")
+        mujoco.mj_step(self.m, self.d, nstep=self.timing.physics_per_control)
+        q = self.d.qpos[self._quat]
+        err = 2.0 * np.arcsin(np.clip(np.linalg.norm(q[:, 1:], axis=1), 0.0, 1.0))
+        self.max_attitude_error = max(self.max_attitude_error, float(np.max(err)))
+
+    def extras(self) -> dict:
+        d = self.d
+        return {"quat": d.qpos[self._quat].copy(), "omega": d.qvel[self._ang].copy(), "thrust": self.thrust.copy()}
+
+    def info(self) -> dict:
+        return {"physics_rate": 1.0 / self.timing.physics_dt, "control_rate": 1.0 / self.timing.control_dt,
+                "integrator": "RK4 (forces at every stage via mjcb_control)",
+                "actuation": "thruster forces along site axes through xfrc_applied",
+                "max_thrust": self.max_thrust, "saturated_control_periods": self.saturated_periods,
+                "max_attitude_error_rad": self.max_attitude_error, "mujoco_version": mujoco.__version__}

@@ -1,0 +1,95 @@
+"""Compose an experiment's scene with dm_control.mjcf: one attached spacecraft per agent.
+
+Names inside each attached model are namespaced automatically (``agent_3/bus``); the code
+keeps element handles and reads ids through ``physics.bind``.  The scene is built and
+compiled once per run; the compiled ``MjModel`` is then stepped directly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+import dacdr.testbed  # noqa: F401  (sets MUJOCO_GL before dm_control is imported)
+from dm_control import mjcf
+
+from dacdr.assets import mjcf_dir
+
+__all__ = ["Scene", "build_scene", "THRUSTERS", "LEADER_RGBA", "FOLLOWER_RGBA"]
+
+#: thruster site names in the order of the logged thrust array
+THRUSTERS = ("px_a", "px_b", "nx_a", "nx_b", "py_a", "py_b", "ny_a", "ny_b", "pz_a", "pz_b", "nz_a", "nz_b")
+LEADER_RGBA = (0.95, 0.75, 0.15, 1.0)     # gold hull for leaders
+FOLLOWER_RGBA = (0.78, 0.8, 0.84, 1.0)    # grey hull for followers
+LEADER_MARKER = (0.9, 0.2, 0.15, 1.0)
+
+
+@dataclass
+class Scene:
+    """The compiled scene and the index arrays of each agent (ascending agent id)."""
+
+    physics: "mjcf.Physics"
+    model: object            # mujoco.MjModel
+    data: object             # mujoco.MjData
+    agents: tuple
+    qpos_adr: np.ndarray     # (n_agents,) start of each free joint in qpos
+    dof_adr: np.ndarray      # (n_agents,) start of each free joint in qvel
+    body_id: np.ndarray      # (n_agents,) the bus bodies (force targets)
+    thruster_pos: np.ndarray  # (12, 3) body-frame positions
+    thruster_axis: np.ndarray  # (12, 3) body-frame thrust directions
+    mjcf_xml: str
+
+
+def build_scene(agents, leaders, *, mass: float, inertia, physics_dt: float, positions=None) -> Scene:
+    """Build and compile the formation scene.
+
+    Parameters
+    ----------
+    agents : sequence of int
+        All agent ids, ascending.
+    leaders : sequence of int
+        Leader ids (gold hulls, red markers).
+    mass : float
+        kg.
+    inertia : (3,) sequence
+        Principal inertia, kg m^2.
+    physics_dt : float
+        The physics step (s).
+    positions : (n_agents, 3) array, optional
+        Initial positions (m), Hill frame.
+    """
+    scene = mjcf.from_path(str(mjcf_dir() / "scene.xml"))
+    scene.option.timestep = physics_dt
+    joints, buses, frames = [], [], []
+    lead = set(leaders)
+    for k, a in enumerate(agents):
+        sc = mjcf.from_path(str(mjcf_dir() / "spacecraft.xml"))
+        sc.model = f"agent_{a}"
+        bus = sc.find("body", "bus")
+        bus.inertial.mass = mass
+        bus.inertial.diaginertia = list(inertia)
+        if a in lead:
+            sc.find("material", "hull").rgba = LEADER_RGBA
+            sc.find("material", "marker").rgba = LEADER_MARKER
+        frame = scene.attach(sc)
+        if positions is not None:
+            frame.pos = list(np.asarray(positions[k], float))
+        joints.append(frame.add("freejoint"))
+        buses.append(bus)
+        frames.append(sc)
+    physics = mjcf.Physics.from_mjcf_model(scene)
+    m, d = physics.model.ptr, physics.data.ptr
+    jb = physics.bind(joints)
+    sites0 = [frames[0].find("site", f"thruster_{t}") for t in THRUSTERS]
+    sb = physics.bind(sites0)
+    bus0 = physics.bind(buses[0])
+    mujoco.mj_kinematics(m, d)
+    R0 = d.xmat[bus0.element_id].reshape(3, 3)
+    pos = (np.asarray(sb.xpos) - d.xpos[bus0.element_id]) @ R0
+    axis = np.asarray(sb.xmat).reshape(-1, 3, 3)[:, :, 2] @ R0     # site z axes, body frame
+    return Scene(physics=physics, model=m, data=d, agents=tuple(agents),
+                 qpos_adr=np.asarray(jb.qposadr, int).ravel(), dof_adr=np.asarray(jb.dofadr, int).ravel(),
+                 body_id=np.asarray(physics.bind(buses).element_id, int).ravel(),
+                 thruster_pos=pos, thruster_axis=axis, mjcf_xml=scene.to_xml_string())
