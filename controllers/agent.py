@@ -14,11 +14,13 @@ and its own in-degree ``sum_j a_ij + a_i0`` (its own edge weights).  It outputs 
 ``u_i`` held for the period and advances its own states over the period.
 
 The observers are stiff (NOTES.md §8: Jacobian spectral radius ~1e6 at t = 0), so the
-own states are advanced with the 2-stage Radau IIA method (order 3, L-stable), implicit
-in the agent's own states with the measurements and the neighbours' messages held for
-the period.  The Newton iteration is solved agent by agent in one batched call; when it
-does not converge the period is split in 2, 4, ... substeps (still implicit), so no step
-size is a stability limit.
+own states are advanced by a method implicit in the agent's own states, with the
+measurements and the neighbours' messages held for the period: by default ROS2, a
+2-stage L-stable Rosenbrock method (order 2, one exact Jacobian and one factorisation
+per step, no iteration); ``method="radau"`` selects the 2-stage Radau IIA method
+(order 3, L-stable, simplified Newton).  The linear algebra is agent by agent in one
+batched call.  When a step fails its check the period is split in 2, 4, ... substeps
+(still implicit), so no step size is a stability limit.
 """
 
 from __future__ import annotations
@@ -48,8 +50,11 @@ class AgentController:
         Newton tolerance, relative to ``1 + |q|``.
     """
 
-    def __init__(self, protocol: Protocol, q0, in_degree, *, newton_tol: float = 1e-11, max_newton: int = 8,
-                 max_split: int = 12):
+    def __init__(self, protocol: Protocol, q0, in_degree, *, method: str = "ros2", newton_tol: float = 1e-11,
+                 max_newton: int = 8, max_split: int = 12):
+        if method not in ("ros2", "radau"):
+            raise ValueError(f"method should be 'ros2' or 'radau': got {method!r}")
+        self.method = method
         self.protocol = protocol
         self.q = np.array(q0, dtype=float)
         self.deg = np.asarray(in_degree, float).reshape(-1)
@@ -59,7 +64,11 @@ class AgentController:
             raise ValueError(f"in_degree should have shape ({protocol.k},): got {self.deg.shape}")
         self.newton_tol, self.max_newton, self.max_split = newton_tol, max_newton, max_split
         self.splits = 0            # periods that needed substeps (diagnostics)
-        self._unom = np.zeros((protocol.k, protocol.m))
+        # both Radau stages of every agent evaluated in one call: the protocol for [agents, agents]
+        k = protocol.k
+        self._pr2 = protocol.subset(np.concatenate([np.arange(k), np.arange(k)]))
+        self._deg2 = np.concatenate([self.deg, self.deg])
+        self._Z_prev = None          # last converged stage increments and their step: Newton's first guess
 
     # ----------------------------------------------------------------- messages
     @property
@@ -114,8 +123,9 @@ class AgentController:
             h = dt / n_sub
             q = self.q
             ok = True
+            step = self._ros2_step if self.method == "ros2" else self._radau_step
             for _ in range(n_sub):
-                q_new = self._radau_step(q, h, xi, inbox_theta, inbox_unom)
+                q_new = step(q, h, xi, inbox_theta, inbox_unom)
                 if q_new is None:
                     ok = False
                     break
@@ -128,6 +138,36 @@ class AgentController:
         raise FloatingPointError(f"the controller's implicit step did not converge even with {2 ** self.max_split} "
                                  f"substeps of a {dt:g} s period")
 
+    def _ros2_step(self, q0, h, xi, inbox_theta, inbox_unom):
+        """ROS2 (Verwer et al. 1999): 2-stage Rosenbrock, order 2, L-stable, exact own Jacobian.
+
+        (I - g h J) k1 = f(q0);  (I - g h J) k2 = f(q0 + h k1) - 2 k1;
+        q1 = q0 + h (3 k1 + k2) / 2,  g = 1 + 1/sqrt(2).
+        Linearly implicit: one Jacobian and one factorisation per step, no iteration.
+        """
+        k, p = q0.shape
+        g = 1.0 + 1.0 / np.sqrt(2.0)
+        J = self.own_jacobian(q0, xi, inbox_theta)
+        Minv = np.linalg.inv(np.eye(p) - (g * h) * J)
+        k1 = np.matmul(Minv, self.rates(q0, xi, inbox_theta, inbox_unom)[:, :, None])[:, :, 0]
+        f1 = self.rates(q0 + h * k1, xi, inbox_theta, inbox_unom)
+        k2 = np.matmul(Minv, (f1 - 2.0 * k1)[:, :, None])[:, :, 0]
+        q1 = q0 + h * (1.5 * k1 + 0.5 * k2)
+        if not np.all(np.isfinite(q1)):
+            return None
+        # embedded first-order solution q0 + h k1: a step whose two solutions disagree grossly
+        # (nonlinearity beyond the linearisation) is split
+        if np.max(np.abs(0.5 * h * (k2 - k1)) / (1.0 + np.abs(q1))) > 0.1:
+            return None
+        return q1
+
+    def _stage_rates(self, Y, xi2, inbox2, unom2):
+        """Rates at both stages, Y (2k, p) = [stage 1 of every agent, stage 2 of every agent]."""
+        pr = self._pr2
+        e = self._deg2[:, None] * Y[:, pr.layout.theta] - inbox2
+        w = self._deg2[:, None] * pr.nominal(Y, xi2, e) - unom2 if pr.needs_w else None
+        return pr.rates(Y, xi2, e, w)
+
     def _radau_step(self, q0, h, xi, inbox_theta, inbox_unom):
         k, p = q0.shape
         A = RADAU_A
@@ -137,21 +177,34 @@ class AgentController:
         for a in range(2):
             for b in range(2):
                 M[:, a * p:(a + 1) * p, b * p:(b + 1) * p] = (a == b) * eye - h * A[a, b] * J0
-        Z = np.zeros((k, 2, p))
+        Minv = np.linalg.inv(M)                                      # reused by every iteration
+        xi2 = np.concatenate([xi, xi])
+        inbox2 = np.concatenate([inbox_theta, inbox_theta])
+        unom2 = np.concatenate([inbox_unom, inbox_unom]) if inbox_unom is not None else None
+        # first guess: the previous step's stage increments (they change slowly once the
+        # transient is over); zero for a new step size
+        if self._Z_prev is not None and self._Z_prev[0] == h:
+            Z = self._Z_prev[1].copy()
+        else:
+            Z = np.zeros((2, k, p))                                  # stage increments
         scale = 1.0 + np.abs(q0)
         prev = np.inf
         for _ in range(self.max_newton):
-            F1 = self.rates(q0 + Z[:, 0], xi, inbox_theta, inbox_unom)
-            F2 = self.rates(q0 + Z[:, 1], xi, inbox_theta, inbox_unom)
-            G = Z - h * np.stack([A[0, 0] * F1 + A[0, 1] * F2, A[1, 0] * F1 + A[1, 1] * F2], axis=1)
-            dZ = np.linalg.solve(M, -G.reshape(k, 2 * p, 1)).reshape(k, 2, p)
+            Fs = self._stage_rates((q0 + Z).reshape(2 * k, p), xi2, inbox2, unom2).reshape(2, k, p)
+            G = Z - h * np.einsum("ab,bkp->akp", A, Fs)
+            rhs = -G.transpose(1, 0, 2).reshape(k, 2 * p, 1)
+            dZ = np.matmul(Minv, rhs).reshape(k, 2, p).transpose(1, 0, 2)
             Z = Z + dZ
             if not np.all(np.isfinite(Z)):
+                self._Z_prev = None
                 return None
-            err = np.max(np.abs(dZ) / scale[:, None, :])
+            err = np.max(np.abs(dZ) / scale[None])
             if err <= self.newton_tol:
-                return q0 + Z[:, 1]
+                self._Z_prev = (h, Z)
+                return q0 + Z[1]
             if err >= prev and err > 1e3 * self.newton_tol:   # not contracting: split the period
+                self._Z_prev = None
                 return None
             prev = err
+        self._Z_prev = None
         return None

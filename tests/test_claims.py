@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-PLANTS = ["linear"]
+PLANTS = ["linear", "mujoco"]
 
 
 def stacked(xi):

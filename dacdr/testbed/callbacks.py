@@ -5,7 +5,8 @@ handler for one ``MjData`` only; a single dispatcher is installed while any hand
 registered and calls the handler of the data being stepped (or the callback that was
 installed before, for any other data).  Leaving the context unregisters the handler,
 and the previous callback is restored when none is left, so two simulations in one
-process cannot interfere.
+process cannot interfere.  Compiling a model while a callback is installed fails in
+MuJoCo's bindings, so scenes are compiled inside :func:`suspended`.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from contextlib import contextmanager
 
 import mujoco
 
-__all__ = ["control_callback"]
+__all__ = ["control_callback", "suspended"]
 
 _lock = threading.Lock()
 _handlers: dict[int, object] = {}
@@ -28,6 +29,20 @@ def _dispatch(model, data):
         h(model, data)
     elif _previous is not None:
         _previous(model, data)
+
+
+@contextmanager
+def suspended():
+    """Remove ``mjcb_control`` for the duration (model compilation calls it with data the
+    Python bindings cannot wrap, which fails the compile), then put it back."""
+    with _lock:
+        current = mujoco.get_mjcb_control()
+        mujoco.set_mjcb_control(None)
+    try:
+        yield
+    finally:
+        with _lock:
+            mujoco.set_mjcb_control(current)
 
 
 @contextmanager

@@ -38,6 +38,17 @@ __all__ = ["MujocoPlant", "quat_to_mat", "ATTITUDE_BANDWIDTH"]
 ATTITUDE_BANDWIDTH = 2.0   # rad/s, natural frequency of the attitude loop
 
 
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors v (k, 3) by unit quaternions q (k, 4), (w, x, y, z): R(q) v."""
+    w = q[:, :1]
+    ux, uy, uz = q[:, 1], q[:, 2], q[:, 3]
+    vx, vy, vz = v[:, 0], v[:, 1], v[:, 2]
+    # t = 2 u x v ; v' = v + w t + u x t
+    tx, ty, tz = 2 * (uy * vz - uz * vy), 2 * (uz * vx - ux * vz), 2 * (ux * vy - uy * vx)
+    t = np.stack([tx, ty, tz], axis=1)
+    return v + w * t + np.stack([uy * tz - uz * ty, uz * tx - ux * tz, ux * ty - uy * tx], axis=1)
+
+
 def quat_to_mat(q: np.ndarray) -> np.ndarray:
     """Rotation matrices (k, 3, 3) of unit quaternions (k, 4) in MuJoCo's (w, x, y, z) order."""
     w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
@@ -91,6 +102,18 @@ class MujocoPlant:
         self._lin = da[:, None] + np.arange(3)
         self._ang = da[:, None] + np.arange(3, 6)
         self._body = sc_.body_id
+        n_agents = len(agents)
+        # the scene is ours: free joints in agent order, one bus body per agent at a fixed stride,
+        # so the per-stage work uses strided views instead of gathers
+        if not (np.array_equal(qa, 7 * np.arange(n_agents)) and np.array_equal(da, 6 * np.arange(n_agents))
+                and self.m.nq == 7 * n_agents and self.m.nv == 6 * n_agents):
+            raise RuntimeError("unexpected joint layout in the composed scene (free joints in agent order expected)")
+        b0, stride = int(self._body[0]), int(self._body[1] - self._body[0]) if n_agents > 1 else 1
+        if not np.array_equal(self._body, b0 + stride * np.arange(n_agents)):
+            raise RuntimeError("unexpected body layout in the composed scene (one bus body per agent expected)")
+        self._qpos_view = lambda d: d.qpos.reshape(n_agents, 7)
+        self._qvel_view = lambda d: d.qvel.reshape(n_agents, 6)
+        self._xfrc_view = lambda d: d.xfrc_applied[b0::stride][:n_agents]
         d = self.d
         d.qpos[self._pos] = x0[:, :3]
         d.qpos[self._quat] = [1.0, 0.0, 0.0, 0.0]
@@ -100,8 +123,8 @@ class MujocoPlant:
         mujoco.mj_forward(self.m, d)
         self.kp = self.inertia * ATTITUDE_BANDWIDTH**2
         self.kd = 2.0 * self.inertia * ATTITUDE_BANDWIDTH
-        n_agents = len(agents)
         self.thrust = np.zeros((n_agents, 12))
+        self._ft = np.zeros((n_agents, 3, 2))
         self._f_thr = np.zeros((n_agents, 3))
         self._tau_thr = np.zeros((n_agents, 3))
         self.saturated_periods = 0
@@ -122,21 +145,23 @@ class MujocoPlant:
     # ------------------------------------------------------------ forces
     def _forces(self, m, d):
         """Every RK4 stage: Hill terms, disturbance, held thrust, attitude torque."""
-        p = d.qpos[self._pos]
-        v = d.qvel[self._lin]
-        q = d.qpos[self._quat]
-        w = d.qvel[self._ang]                                   # body frame (free joint)
-        R = quat_to_mat(q / np.linalg.norm(q, axis=1, keepdims=True))
+        qpos, qvel = self._qpos_view(d), self._qvel_view(d)
+        p, q = qpos[:, :3], qpos[:, 3:]
+        v, w = qvel[:, :3], qvel[:, 3:]                         # w: body frame (free joint)
+        q = q / np.sqrt(np.sum(q * q, axis=1, keepdims=True))
         F = self.mass * (p @ self.A1.T + v @ self.A2.T)         # m (A1 p + A2 v)
         F[self.foll_rows] += self.mass * (self.dist.at(d.time) @ self.Ea.T)   # m E_a d_i(t)
-        F += np.matmul(R, self._f_thr[:, :, None])[:, :, 0]
-        # attitude PD to the Hill frame: q_err = q (target identity); torque in body frame
+        # attitude PD to the Hill frame (target: identity); torque in the body frame
         sgn = np.where(q[:, :1] < 0, -1.0, 1.0)
         tau_b = -self.kp * (2.0 * sgn * q[:, 1:]) - self.kd * w + self._tau_thr
-        tau = np.matmul(R, tau_b[:, :, None])[:, :, 0]
-        xf = d.xfrc_applied
-        xf[self._body, :3] = F
-        xf[self._body, 3:] = tau
+        # held body-frame thrust and all torques rotated by the stage attitude, in one product
+        ft = self._ft
+        ft[:, :, 0] = self._f_thr
+        ft[:, :, 1] = tau_b
+        world = np.matmul(quat_to_mat(q), ft)                   # (k, 3, 2)
+        xf = self._xfrc_view(d)
+        xf[:, :3] = F + world[:, :, 0]
+        xf[:, 3:] = world[:, :, 1]
 
     # ------------------------------------------------------------ plant interface
     def measure(self):
@@ -148,10 +173,11 @@ class MujocoPlant:
     def apply(self, uF: np.ndarray) -> None:
         """Allocate the followers' desired accelerations u (N, 3) to thrusters, held for the period."""
         q = self.d.qpos[self._quat]
-        R = quat_to_mat(q / np.linalg.norm(q, axis=1, keepdims=True))
+        q = q / np.linalg.norm(q, axis=1, keepdims=True)
         f_world = np.zeros((len(self.agents), 3))
         f_world[self.foll_rows] = self.mass * uF
-        f_body = np.matmul(np.transpose(R, (0, 2, 1)), f_world[:, :, None])[:, :, 0]
+        qc = q * np.array([1.0, -1.0, -1.0, -1.0])                   # conjugate: world -> body
+        f_body = quat_rotate(qc, f_world)
         mag = allocate(f_body, self.scene.thruster_axis, self.max_thrust)
         if np.any(mag >= self.max_thrust):
             self.saturated_periods += 1

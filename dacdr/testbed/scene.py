@@ -16,6 +16,7 @@ import dacdr.testbed  # noqa: F401  (sets MUJOCO_GL before dm_control is importe
 from dm_control import mjcf
 
 from dacdr.assets import mjcf_dir
+from dacdr.testbed.callbacks import suspended
 
 __all__ = ["Scene", "build_scene", "THRUSTERS", "LEADER_RGBA", "FOLLOWER_RGBA"]
 
@@ -79,7 +80,8 @@ def build_scene(agents, leaders, *, mass: float, inertia, physics_dt: float, pos
         joints.append(frame.add("freejoint"))
         buses.append(bus)
         frames.append(sc)
-    physics = mjcf.Physics.from_mjcf_model(scene)
+    with suspended():
+        physics = mjcf.Physics.from_mjcf_model(scene)
     m, d = physics.model.ptr, physics.data.ptr
     jb = physics.bind(joints)
     sites0 = [frames[0].find("site", f"thruster_{t}") for t in THRUSTERS]

@@ -1,0 +1,153 @@
+"""The MuJoCo testbed against closed-form solutions and the linear plants."""
+
+import copy
+import tomllib
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+pytest.importorskip("mujoco")
+pytest.importorskip("dm_control")
+
+from dacdr.config import parse_experiment  # noqa: E402
+from dacdr.errors import ConfigError  # noqa: E402
+from dacdr.models import hill  # noqa: E402
+from dacdr.runner import simulate  # noqa: E402
+from dacdr.setup import build_setup  # noqa: E402
+
+
+def _doc(paper_dir, name):
+    return tomllib.loads((paper_dir / f"{name}.toml").read_text())
+
+
+def _setup(doc, **resolve):
+    return build_setup(parse_experiment(copy.deepcopy(doc)).resolve(**resolve))
+
+
+def _pos_rel(x, ref):
+    """max over time and agents of the position error, divided by the largest position."""
+    return np.max(np.abs(x[..., :3] - ref[..., :3])) / np.max(np.abs(ref[..., :3]))
+
+
+def test_free_drift_follows_hill_solution_over_one_orbit(paper_dir):
+    doc = _doc(paper_dir, "case1")
+    eta0 = doc["dynamics"]["eta0"]
+    orbit = 2 * np.pi / eta0                                    # 6283.2 s
+    doc["experiment"].update(physics_rate=10.0, control_rate=10.0, log_rate=0.1,
+                             duration=float(np.ceil(orbit / 10.0) * 10.0))
+    doc["protocol"] = {"kind": "none", "c": doc["protocol"]["c"], "P": doc["protocol"]["P"]}
+    doc["initial"]["d"] = {"uniform": [0.0, 0.0]}
+    setup = _setup(doc, plant="mujoco")
+    out, info = simulate(setup)
+    assert out["t"][-1] >= orbit
+    A = hill(eta0).A
+    x0 = out["x"][0]
+    exact = np.stack([x0 @ expm(A * t).T for t in out["t"]])
+    assert _pos_rel(out["x"], exact) < 1e-6
+    # the leaders' and followers' attitude never leaves the Hill frame (no torque acts)
+    assert info["max_attitude_error_rad"] < 1e-9
+
+
+def test_open_loop_disturbance_matches_exact_solution(paper_dir):
+    doc = _doc(paper_dir, "case1")
+    doc["experiment"].update(duration=60.0, log_rate=10.0)
+    doc["protocol"] = {"kind": "none", "c": doc["protocol"]["c"], "P": doc["protocol"]["P"]}
+    setup = _setup(doc, plant="mujoco")
+    out, _ = simulate(setup)
+    m = setup.model
+    n, s = m.n, m.s
+    lead = np.isin(setup.graph.agents, setup.graph.leaders)
+    d0 = setup.initial["d"]
+    exact = np.empty_like(out["x"])
+    for k, t in enumerate(out["t"]):
+        exact[k, lead] = out["x"][0, lead] @ expm(m.A * t).T
+        for i, row in enumerate(np.flatnonzero(~lead)):
+            Mx = np.zeros((n + s, n + s))
+            Mx[:n, :n], Mx[:n, n:], Mx[n:, n:] = m.A, m.E, setup.S[i]
+            exact[k, row] = (expm(Mx * t) @ np.concatenate([out["x"][0, row], d0[i]]))[:n]
+    assert np.max(np.abs(d0)) > 1.0                             # a real disturbance acts
+    assert np.max(np.abs(exact[-1, ~lead, :3] - out["x"][0, ~lead, :3])) > 1.0
+    assert _pos_rel(out["x"], exact) < 1e-6
+
+
+@pytest.mark.parametrize("case", ["case1", "case2"])
+def test_mujoco_agrees_with_linear_sampled(paper_run, case):
+    mj = paper_run(case, "mujoco")
+    ls = paper_run(case, "linear-sampled")
+    assert _pos_rel(mj.x, ls.x) < 1e-6
+    np.testing.assert_allclose(mj.summary["convergence_time"], ls.summary["convergence_time"], rtol=0, atol=0.011)
+
+
+def test_attitude_stays_aligned_during_paper_cases(paper_run):
+    for case in ("case1", "case2", "containment"):
+        run = paper_run(case, "mujoco")
+        ang = 2 * np.arcsin(np.clip(np.linalg.norm(run.quat[..., 1:], axis=-1), 0, 1))
+        assert np.max(ang) < 1e-6, case                         # stated bound: 1 microradian
+        assert run.summary["max_attitude_error_rad"] < 1e-6
+        assert run.thrust.shape == run.quat.shape[:2] + (12,)
+        assert np.all(run.thrust >= 0)                          # unidirectional thrusters
+
+
+def test_thrust_applied_is_the_commanded_force(paper_run):
+    """With the body aligned, the twelve thrusters' net force equals m u (no saturation)."""
+    run = paper_run("case2", "mujoco")
+    from dacdr.testbed.scene import THRUSTERS
+    axis = {"px": [1, 0, 0], "nx": [-1, 0, 0], "py": [0, 1, 0], "ny": [0, -1, 0], "pz": [0, 0, 1], "nz": [0, 0, -1]}
+    ax = np.array([axis[t[:2]] for t in THRUSTERS], float)
+    mass = run.config["spacecraft"]["mass"]
+    np.testing.assert_allclose(run.thrust @ ax, mass * run.u, rtol=1e-12, atol=1e-9)
+
+
+def test_mujoco_refuses_other_models(paper_dir):
+    doc = _doc(paper_dir, "case1")
+    m = hill(0.001)
+    doc["dynamics"] = {"model": "matrices", "A": m.A.tolist(), "B": m.B.tolist(), "E": m.E.tolist()}
+    with pytest.raises(ConfigError, match="plant = 'mujoco' needs dynamics.model = 'hill'"):
+        simulate(_setup(doc, plant="mujoco", duration=0.01))
+
+
+def test_rates_must_divide(paper_dir):
+    doc = _doc(paper_dir, "case1")
+    doc["experiment"].update(physics_rate=1000.0, control_rate=300.0)
+    with pytest.raises(ConfigError, match=r"physics_rate \(1000 Hz\) must be an integer multiple of "
+                                          r"experiment.control_rate \(300 Hz\)"):
+        simulate(_setup(doc, plant="linear-sampled", duration=0.1))
+
+
+def test_callbacks_are_scoped(paper_dir):
+    import mujoco
+    from dacdr.sampled import check_rates
+    from dacdr.testbed.plant import MujocoPlant
+    doc = _doc(paper_dir, "case1")
+    setup = _setup(doc, plant="mujoco", duration=0.01)
+    timing = check_rates(physics_rate=1000.0, control_rate=1000.0, log_rate=100.0, duration=0.01)
+    assert mujoco.get_mjcb_control() is None
+    with MujocoPlant(setup, timing) as a, MujocoPlant(setup, timing) as b:
+        a.apply(np.ones((5, 3)))
+        b.apply(np.zeros((5, 3)))
+        a.advance(0.001)
+        b.advance(0.001)
+        va, vb = a.measure()[0][:, 3:], b.measure()[0][:, 3:]
+        assert not np.allclose(va, vb)                          # each stepped with its own forces
+    assert mujoco.get_mjcb_control() is None                    # restored
+    with pytest.raises(RuntimeError, match="context manager"):
+        a.advance(0.001)
+
+
+def test_attitude_controller_recovers_from_an_error(paper_dir):
+    """Start a spacecraft 0.2 rad off the Hill frame: the attitude loop brings it back."""
+    from dacdr.sampled import check_rates
+    from dacdr.testbed.plant import MujocoPlant
+    setup = _setup(_doc(paper_dir, "case1"), plant="mujoco", duration=0.01)
+    timing = check_rates(physics_rate=1000.0, control_rate=100.0, log_rate=100.0, duration=0.01)
+    with MujocoPlant(setup, timing) as plant:
+        half = 0.1
+        plant.d.qpos[plant._quat[2]] = [np.cos(half), np.sin(half), 0.0, 0.0]
+        plant.apply(np.zeros((5, 3)))
+        errs = []
+        for _ in range(500):                                   # 5 s
+            plant.advance(0.01)
+            q = plant.d.qpos[plant._quat[2]]
+            errs.append(2 * np.arcsin(min(1.0, np.linalg.norm(q[1:]))))
+    assert errs[0] > 0.15 and errs[-1] < 1e-3
