@@ -104,6 +104,8 @@ class Protocol:
     #: True when agents exchange theta_j
     uses_theta = True
     uses_alpha = False
+    #: False when the controller has no states that move (nothing to integrate)
+    has_dynamics = True
 
     def __init__(self, *, A, B, K, Pinv, Gamma, L, F, c, S, observer=True):
         self.A = np.asarray(A, float)
@@ -405,6 +407,7 @@ class NoControl(Protocol):
 
     kind = "none"
     uses_theta = False
+    has_dynamics = False
 
     def __init__(self, **kw):
         kw["observer"] = False

@@ -331,7 +331,7 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
         name=_string(t, "name", "experiment", default_name),
         duration=_number(t, "duration", "experiment", 40.0, positive=True),
         seed=_integer(t, "seed", "experiment", 0, nonneg=True),
-        plant=_string(t, "plant", "experiment", "linear", choices=PLANTS),
+        plant=_string(t, "plant", "experiment", "mujoco", choices=PLANTS),
         log_rate=_number(t, "log_rate", "experiment", 100.0, positive=True),
         tolerance=_number(t, "tolerance", "experiment", 1e-3, positive=True),
         rtol=_number(t, "rtol", "experiment", 1e-8, positive=True),

@@ -61,16 +61,28 @@ class _Progress:
             sys.stderr.write("\n")
 
 
+def check_plant(setup: Setup):
+    """Plant-specific checks, made before anything is written; returns the sampled timing or None."""
+    e = setup.experiment.experiment
+    if e.plant == "linear":
+        return None
+    from dacdr.sampled import check_rates
+    timing = check_rates(physics_rate=e.physics_rate, control_rate=e.control_rate, log_rate=e.log_rate,
+                         duration=e.duration)
+    if e.plant == "mujoco":
+        from dacdr.testbed.plant import check_model
+        check_model(setup.experiment)
+    return timing
+
+
 def simulate(setup: Setup, *, progress=None):
     """Run the setup's plant; returns (outputs dict with t, info dict)."""
     e = setup.experiment.experiment
-    t_log = log_times(e.duration, e.log_rate)
+    timing = check_plant(setup)
     if e.plant == "linear":
         from dacdr.plants.linear import run_linear
-        return run_linear(setup, t_log, progress=progress)
-    from dacdr.sampled import LinearSampledPlant, check_rates, run_sampled
-    timing = check_rates(physics_rate=e.physics_rate, control_rate=e.control_rate, log_rate=e.log_rate,
-                         duration=e.duration)
+        return run_linear(setup, log_times(e.duration, e.log_rate), progress=progress)
+    from dacdr.sampled import LinearSampledPlant, run_sampled
     if e.plant == "linear-sampled":
         plant = LinearSampledPlant(setup, timing.control_dt)
         out = run_sampled(setup, plant, timing, progress=progress)
@@ -106,6 +118,7 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
     """
     resolved = exp.resolve(seed=seed, duration=duration, plant=plant)
     setup = build_setup(resolved)          # every check before anything is written
+    check_plant(setup)
     e = resolved.experiment
     out = Path(out) if out is not None else default_run_dir(e.name)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):

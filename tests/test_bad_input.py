@@ -76,6 +76,10 @@ CASES = [
      r"protocol.rho = 20.0 is below Theorem 1's bound 4 c g_max / lambda_0 = 31.2517"),
     ("explicit x shape", lambda d: edit(d, "initial", "x", [[0.0] * 6] * 5),
      r"initial.x has the wrong shape; expected \(6, 6\)"),
+    ("rates do not divide", lambda d: edit(edit(d, "experiment", "physics_rate", 1000.0), "experiment", "control_rate", 300.0),
+     r"experiment.physics_rate \(1000 Hz\) must be an integer multiple of experiment.control_rate \(300 Hz\)"),
+    ("mujoco needs hill", lambda d: edit(edit_matrices(d), "experiment", "plant", "mujoco"),
+     r"experiment.plant = 'mujoco' needs dynamics.model = 'hill'"),
     ("alpha <= b", lambda d: edit(edit(edit(d, "protocol", "kind", "adaptive"), "initial", "alpha", [1.0, 5.0, 5.0, 5.0, 0.5]),
                                   "initial", "b", [1.0, 1.0, 1.0, 1.0, 1.0]),
      r"initial alpha_i <= b_i for followers 1, 5; Lemma 4"),
@@ -116,7 +120,7 @@ def test_allow_below_bound_runs_the_static_protocol(tmp_path, case1):
     d = edit(edit(case1, "protocol", "rho", 20.0), "protocol", "allow_below_bound", True)
     f = tmp_path / "below.toml"
     f.write_text(dumps_toml(edit(d, "experiment", "duration", 0.5)))
-    assert main(["run", str(f), "--out", str(tmp_path / "run")]) == 0
+    assert main(["run", str(f), "--out", str(tmp_path / "run"), "--plant", "linear"]) == 0
     assert (tmp_path / "run" / "summary.json").is_file()
 
 

@@ -15,10 +15,10 @@ FIELDS = ("x", "u", "xi", "theta", "d", "dhat", "alpha", "b")
 
 def test_resolved_config_reproduces_the_run_bit_for_bit(tmp_path, paper_dir, capsys):
     first = tmp_path / "first"
-    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(first), "--duration", "6"]) == 0
+    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(first), "--duration", "6", "--plant", "linear"]) == 0
     resolved = first / "config.resolved.toml"
     text = resolved.read_text()
-    assert "uniform" not in text and "seed = 1" in text and "duration = 6.0" in text
+    assert "uniform" not in text and "seed = 1" in text and "duration = 6.0" in text and 'plant = "linear"' in text
     second = tmp_path / "second"
     assert main(["run", str(resolved), "--out", str(second)]) == 0
     a, b = load_run(first), load_run(second)
@@ -31,8 +31,26 @@ def test_resolved_config_reproduces_the_run_bit_for_bit(tmp_path, paper_dir, cap
         assert sa[key] == sb[key]
     # a different seed draws different states
     third = tmp_path / "third"
-    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(third), "--duration", "1", "--seed", "2"]) == 0
+    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(third), "--duration", "1", "--seed", "2",
+                 "--plant", "linear"]) == 0
     assert not np.array_equal(load_run(third).x[0], a.x[0])
+
+
+@pytest.mark.parametrize("plant", ["mujoco", "linear-sampled"])
+def test_sampled_runs_reproduce_bit_for_bit(tmp_path, paper_dir, plant):
+    pytest.importorskip("mujoco")
+    first, second = tmp_path / "a", tmp_path / "b"
+    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(first), "--duration", "1", "--plant", plant]) == 0
+    assert main(["run", str(first / "config.resolved.toml"), "--out", str(second)]) == 0
+    a, b = load_run(first), load_run(second)
+    assert a.summary["plant"] == b.summary["plant"] == plant
+    for f in FIELDS:
+        assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), f
+
+
+def test_main_job_defaults_to_mujoco(paper_dir):
+    from dacdr.config import load_experiment
+    assert load_experiment(paper_dir / "case2.toml").experiment.plant == "mujoco"
 
 
 def test_run_directory_and_log_contents(paper_run):
@@ -63,8 +81,9 @@ def test_run_directory_and_log_contents(paper_run):
 
 def test_figures_written_and_compare(tmp_path, paper_dir, capsys):
     a, b = tmp_path / "filtered", tmp_path / "nofilter"
-    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(a), "--duration", "3"]) == 0
-    assert main(["run", str(paper_dir / "case2_nofilter.toml"), "--out", str(b), "--duration", "3"]) == 0
+    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(a), "--duration", "3", "--plant", "linear"]) == 0
+    assert main(["run", str(paper_dir / "case2_nofilter.toml"), "--out", str(b), "--duration", "3",
+                 "--plant", "linear"]) == 0
     assert (a / "figures" / "error_norms.png").stat().st_size > 10_000
     assert (a / "figures" / "alpha_b.png").stat().st_size > 10_000
     capsys.readouterr()

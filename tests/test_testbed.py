@@ -151,3 +151,42 @@ def test_attitude_controller_recovers_from_an_error(paper_dir):
             q = plant.d.qpos[plant._quat[2]]
             errs.append(2 * np.arcsin(min(1.0, np.linalg.norm(q[1:]))))
     assert errs[0] > 0.15 and errs[-1] < 1e-3
+
+
+_SAMPLED: dict = {}
+
+
+def _sampled_vs_continuous(paper_dir, ref):
+    """Case 2 on mujoco at 1 kHz and 10 kHz against the continuous reference (run once)."""
+    if _SAMPLED:
+        return _SAMPLED["errs"], _SAMPLED["conv"]
+    errs, conv = {}, {}
+    for rate in (1000.0, 10000.0):
+        doc = _doc(paper_dir, "case2")
+        doc["experiment"].update(physics_rate=rate, control_rate=rate)
+        out, _ = simulate(_setup(doc, plant="mujoco"))
+        np.testing.assert_array_equal(out["x"][0], ref.x[0])      # started from the same state
+        errs[rate] = _pos_rel(out["x"], ref.x)
+        from dacdr.metrics import convergence_time, stacked_error
+        conv[rate] = convergence_time(out["t"], stacked_error(out["xi"]), 1e-3)
+    _SAMPLED.update(errs=errs, conv=conv)
+    return errs, conv
+
+
+def test_sampled_data_approaches_continuous_time(paper_dir, paper_run):
+    """mujoco at 1 kHz within 3e-2 of the continuous reference, at 10 kHz within 5e-3, the error
+    decreasing with the period; convergence times within 2 %."""
+    ref = paper_run("case2", "linear")
+    errs, conv = _sampled_vs_continuous(paper_dir, ref)
+    assert errs[1000.0] < 3e-2                                   # measured 9.5e-5
+    assert errs[10000.0] < 5e-3                                  # measured 2.2e-5
+    assert errs[10000.0] < errs[1000.0]
+    for rate in conv:
+        assert abs(conv[rate] - ref.summary["convergence_time"]) < 0.02 * ref.summary["convergence_time"]
+
+
+@pytest.mark.xfail(strict=True, reason="not met: the error shrinks ~4.4x from 1 kHz to 10 kHz, not 10x "
+                                       "(stiff transient; measured 9.5e-5 -> 2.2e-5)")
+def test_sampled_data_error_proportional_to_period(paper_dir, paper_run):
+    errs, _ = _sampled_vs_continuous(paper_dir, paper_run("case2", "linear"))
+    assert errs[10000.0] <= errs[1000.0] / 10.0

@@ -33,7 +33,7 @@ from dacdr.testbed.callbacks import control_callback
 from dacdr.testbed.scene import build_scene
 from dacdr.testbed.thrusters import allocate, wrench
 
-__all__ = ["MujocoPlant", "quat_to_mat", "ATTITUDE_BANDWIDTH"]
+__all__ = ["MujocoPlant", "check_model", "quat_to_mat", "quat_rotate", "ATTITUDE_BANDWIDTH"]
 
 ATTITUDE_BANDWIDTH = 2.0   # rad/s, natural frequency of the attitude loop
 
@@ -65,6 +65,14 @@ def quat_to_mat(q: np.ndarray) -> np.ndarray:
     return R
 
 
+def check_model(exp) -> None:
+    """The testbed flies spacecraft in the Hill frame: only the hill model applies."""
+    if exp.dynamics.model != "hill":
+        raise ConfigError("experiment.plant = 'mujoco' needs dynamics.model = 'hill' (the spacecraft move in "
+                          f"the Hill frame); got dynamics.model = {exp.dynamics.model!r}: use plant 'linear' or "
+                          "'linear-sampled' for other models")
+
+
 class MujocoPlant:
     """A formation of spacecraft in MuJoCo, stepped at ``physics_rate`` with RK4.
 
@@ -73,10 +81,7 @@ class MujocoPlant:
 
     def __init__(self, setup: Setup, timing: Timing):
         exp = setup.experiment
-        if exp.dynamics.model != "hill":
-            raise ConfigError("experiment.plant = 'mujoco' needs dynamics.model = 'hill' (the spacecraft move in "
-                              f"the Hill frame); got dynamics.model = {exp.dynamics.model!r}: use plant 'linear' or "
-                              "'linear-sampled' for other models")
+        check_model(exp)
         model = setup.model
         graph = setup.graph
         sc = exp.spacecraft

@@ -1,0 +1,88 @@
+"""Benchmark: per-step cost of the whole MuJoCo testbed against a bare mj_step.
+
+For 5, 100 and 1000 followers (random local digraphs, the adaptive protocol of
+Theorem 2 with the observer, 1 kHz physics and control), prints from one run:
+
+* bare: ``mujoco.mj_step`` of the same compiled scene (RK4, no callback),
+* testbed: one control period of the whole loop: physics with the Hill-frame forces,
+  disturbance and thrust at every RK4 stage, sensing, communication, every controller's
+  implicit step, thruster allocation and logging,
+
+and their ratio, then the wall time of the paper's case 2 (40 s at 1 kHz) on ``mujoco``.
+
+    python benchmarks/bench_testbed.py [--steps 400] [--skip-case2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+import mujoco
+
+from dacdr.assets import find_experiment
+from dacdr.config import load_experiment, parse_experiment
+from dacdr.graphs import random_digraph
+from dacdr.runner import simulate
+from dacdr.sampled import check_rates, run_sampled
+from dacdr.setup import build_setup
+from dacdr.testbed.plant import MujocoPlant
+
+
+def experiment(N: int, steps: int, seed: int = 0):
+    g = random_digraph(N, extra_in_degree=2, seed=seed, window=10)
+    rng = np.random.default_rng(seed)
+    doc = {
+        "experiment": {"name": f"bench-{N}", "duration": steps / 1000.0, "seed": seed, "plant": "mujoco",
+                       "physics_rate": 1000.0, "control_rate": 1000.0, "log_rate": 100.0},
+        "dynamics": {"model": "hill", "eta0": 0.001},
+        "graph": {"leaders": [0], "edges": [list(e) for e in g.edges]},
+        "disturbance": {"omega": rng.uniform(0.5, 2.5, N).tolist()},
+        "protocol": {"kind": "adaptive", "c": 14 / 17},
+    }
+    return build_setup(parse_experiment(doc).resolve())
+
+
+def bench(N: int, steps: int) -> None:
+    setup = experiment(N, steps)
+    e = setup.experiment.experiment
+    timing = check_rates(physics_rate=e.physics_rate, control_rate=e.control_rate, log_rate=e.log_rate,
+                         duration=e.duration)
+    t0 = time.perf_counter()
+    plant = MujocoPlant(setup, timing)
+    build = time.perf_counter() - t0
+    # bare mj_step on a copy of the same compiled scene and state, no callback installed
+    m = plant.m
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = plant.d.qpos, plant.d.qvel
+    mujoco.mj_step(m, d, nstep=10)
+    t0 = time.perf_counter()
+    mujoco.mj_step(m, d, nstep=steps)
+    bare = (time.perf_counter() - t0) / steps
+    with plant:
+        t0 = time.perf_counter()
+        run_sampled(setup, plant, timing)
+        full = (time.perf_counter() - t0) / steps
+    print(f"N = {N:5d} followers ({len(setup.graph.edges):5d} edges): bare mj_step {bare * 1e3:8.3f} ms, "
+          f"testbed {full * 1e3:8.3f} ms per step, ratio {full / bare:6.2f}x   (scene built in {build:.1f} s)",
+          flush=True)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=400)
+    ap.add_argument("--skip-case2", action="store_true")
+    args = ap.parse_args()
+    for N in (5, 100, 1000):
+        bench(N, args.steps if N < 1000 else max(50, args.steps // 4))
+    if not args.skip_case2:
+        exp = load_experiment(find_experiment("paper/case2")).resolve(plant="mujoco")
+        t0 = time.perf_counter()
+        simulate(build_setup(exp))
+        print(f"paper case 2 on mujoco (40 s at 1 kHz): {time.perf_counter() - t0:.1f} s wall")
+
+
+if __name__ == "__main__":
+    main()
