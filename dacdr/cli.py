@@ -61,13 +61,35 @@ def _cmd_run(args) -> int:
     from dacdr.runner import run_experiment
 
     exp = _load(args.file)
+    video = {"width": args.width, "height": args.height, "fps": args.fps} if args.video else None
     out = run_experiment(exp, Path(args.out) if args.out else None, seed=args.seed, duration=args.duration,
-                         plant=args.plant, quiet=False)
+                         plant=args.plant, quiet=False, video=args.video, video_options=video)
     summary = json.loads((out / "summary.json").read_text())
-    ct = summary["convergence_time"]
+    ct, fe, pk = summary["convergence_time"], summary["final_error"], summary["peak_control"]
     print(f"{out}  converged={summary['converged']}  "
-          f"convergence_time={'-' if ct is None else f'{ct:.3f} s'}  final_error={summary['final_error']:.3e}  "
-          f"peak_control={summary['peak_control']:.4g}  wall={summary['wall_time_s']:.2f} s")
+          f"convergence_time={'-' if ct is None else f'{ct:.3f} s'}  "
+          f"final_error={'-' if fe is None else f'{fe:.3e}'}  peak_control={'-' if pk is None else f'{pk:.4g}'}  "
+          f"wall={summary['wall_time_s']:.2f} s" + ("  (interrupted)" if summary.get("interrupted") else ""))
+    return 130 if summary.get("interrupted") else 0
+
+
+def _cmd_render(args) -> int:
+    from dacdr.render import render_run
+    from dacdr.runlog import load_run
+
+    run = load_run(args.run)
+    out = Path(args.out) if args.out else (Path(args.run) / "video.mp4" if Path(args.run).is_dir()
+                                           else Path(args.run).with_suffix(".mp4"))
+    info = render_run(run, out, width=args.width, height=args.height, fps=args.fps, speed=args.speed)
+    print(f"{out}  {info['frames']} frames {info['width']}x{info['height']} at {info['fps']:g} fps ({info['gl']})")
+    return 0
+
+
+def _cmd_report(args) -> int:
+    from dacdr.report import write_report
+
+    out = Path(args.out) if args.out else Path(args.runs[0]) / "report.html"
+    print(write_report(args.runs, out))
     return 0
 
 
@@ -93,6 +115,22 @@ def _cmd_list(args) -> int:
     return 0
 
 
+def _positive_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"should be a positive integer: got {text!r}") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"should be a positive integer: got {v}")
+    return v
+
+
+def _video_args(p) -> None:
+    p.add_argument("--width", type=_positive_int, default=640)
+    p.add_argument("--height", type=_positive_int, default=480)
+    p.add_argument("--fps", type=float, default=30.0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="dacdr", description="Distributed adaptive consensus disturbance rejection testbed")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -106,7 +144,19 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--plant", choices=("linear", "linear-sampled", "mujoco"))
     r.add_argument("--seed", type=int)
     r.add_argument("--duration", type=float)
+    r.add_argument("--video", action="store_true", help="also render video.mp4 (offscreen, EGL)")
+    _video_args(r)
     r.set_defaults(func=_cmd_run)
+    v = sub.add_parser("render", help="render a finished run to MP4 from its log")
+    v.add_argument("run")
+    v.add_argument("--out")
+    v.add_argument("--speed", type=float, default=4.0, help="sim seconds per video second")
+    _video_args(v)
+    v.set_defaults(func=_cmd_render)
+    rp = sub.add_parser("report", help="one HTML page: design, metrics side by side, plots, videos")
+    rp.add_argument("runs", nargs="+")
+    rp.add_argument("--out")
+    rp.set_defaults(func=_cmd_report)
     p = sub.add_parser("plot", help="plot a run (Fig. 2); --compare adds another run's alpha dashed")
     p.add_argument("run")
     p.add_argument("--compare")

@@ -2,23 +2,33 @@
 
 Each logged quantity has its own channel with a JSON schema, one message per log
 sample, ``log_time`` = sim time in ns.  Arrays are nested lists, agent-major in
-ascending id, so that Foxglove's plot panel can chart ``/followers/xi.xi[2][0]``.
-The resolved configuration (TOML), the design (JSON) and the agent layout are MCAP
-metadata records.  Floats are written with ``repr`` so they read back bit for bit.
+ascending id, so that Foxglove's plot panel can chart ``/followers/error_norm.error_norm[2]``.
+Beside them, the Foxglove channels of :mod:`dacdr.foxglove` (``/tf``, ``/scene``, ``/log``).
+The resolved configuration (TOML), the design (JSON), the agent layout and the package
+versions are MCAP metadata records; the experiment file and the MJCF are attachments.
+Floats are written with ``repr`` so they read back bit for bit.
+
+Crash safety: the writer streams samples as the run makes them and flushes a complete
+chunk at least every ``flush_sim_s`` of sim time and every ``flush_wall_s`` of wall time,
+so a killed run leaves a file readable up to its last flush; :func:`load_run` streams
+such a torn file to its last valid chunk and warns how much it recovered.
 """
 
 from __future__ import annotations
 
 import json
+import time
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from dacdr.errors import RunError
+from dacdr import foxglove
 
-__all__ = ["TOPICS", "RunWriter", "Run", "load_run"]
+__all__ = ["TOPICS", "RunWriter", "Run", "load_run", "TornLogWarning"]
 
 #: topic -> (field name, who: "agents" or "followers")
 TOPICS = {
@@ -35,9 +45,14 @@ TOPICS = {
     "/followers/alpha": ("alpha", "followers"),
     "/followers/b": ("b", "followers"),
 }
-_UNITS = {"x": "m, m/s (Hill frame)", "u": "m/s^2 (force per mass)", "quat": "w, x, y, z",
-          "omega": "rad/s (body)", "thrust": "N per thruster", "xi": "m, m/s", "error_norm": "m",
-          "theta": "m, m/s", "d": "m/s^2", "dhat": "m/s^2", "alpha": "-", "b": "-"}
+CORE = ("x", "u", "xi", "theta", "d", "dhat", "alpha", "b")
+_UNITS = {"x": "m, m/s (Hill frame)", "u": "m/s^2 (commanded force per mass)", "quat": "w, x, y, z",
+          "omega": "rad/s (body)", "thrust": "N per thruster (applied, after saturation)", "xi": "m, m/s",
+          "error_norm": "||xi_i||", "theta": "m, m/s", "d": "m/s^2", "dhat": "m/s^2", "alpha": "-", "b": "-"}
+
+
+class TornLogWarning(UserWarning):
+    """A run log ended before its footer (killed run): only a prefix was recovered."""
 
 
 def _schema(fieldname: str, ndim: int) -> bytes:
@@ -59,7 +74,7 @@ def _nan_to_none(a: np.ndarray):
 
 
 class RunWriter:
-    """Writes ``run.mcap``.
+    """Writes ``run.mcap`` as the run goes.
 
     Parameters
     ----------
@@ -69,52 +84,96 @@ class RunWriter:
     design : dict
         As printed by ``dacdr design --json``.
     layout : dict
-        ``agents``, ``leaders``, ``followers`` id lists.
+        ``agents``, ``leaders``, ``followers`` id lists and ``edges``.
+    metadata : dict, optional
+        More ``dacdr.run`` metadata (plant, versions, git revision).
+    attachments : dict, optional
+        name -> (media type, bytes).
+    flush_sim_s, flush_wall_s : float
+        Flush a complete chunk at least this often in sim time and in wall time (s).
+    scene_every_s : float
+        Period of the ``/scene`` updates (s of sim time).
     """
 
-    def __init__(self, path, *, config_toml: str, design: dict, layout: dict, extra_metadata: dict | None = None):
+    def __init__(self, path, *, config_toml: str, design: dict, layout: dict, metadata: dict | None = None,
+                 attachments: dict | None = None, flush_sim_s: float = 1.0, flush_wall_s: float = 1.0,
+                 scene_every_s: float = 0.1):
         from mcap.writer import CompressionType, Writer
 
         self._fh = open(path, "wb")
-        self._w = Writer(self._fh, compression=CompressionType.ZSTD if _has_zstd() else CompressionType.NONE)
+        self._w = Writer(self._fh, compression=CompressionType.ZSTD)
         self._w.start(profile="", library="dacdr")
         self._w.add_metadata("dacdr.config", {"toml": config_toml})
         self._w.add_metadata("dacdr.design", {"json": json.dumps(design)})
         self._w.add_metadata("dacdr.layout", {k: json.dumps(v) for k, v in layout.items()})
-        if extra_metadata:
-            self._w.add_metadata("dacdr.run", {k: str(v) for k, v in extra_metadata.items()})
+        self._w.add_metadata("dacdr.run", {k: str(v) for k, v in (metadata or {}).items()})
+        for name, (media, data) in (attachments or {}).items():
+            self._w.add_attachment(create_time=time.time_ns(), log_time=0, name=name, media_type=media, data=data)
+        self._w.flush()
+        self.layout = layout
         self._channels: dict[str, int] = {}
+        self.flush_sim_s, self.flush_wall_s = flush_sim_s, flush_wall_s
+        self._last_flush_t, self._last_flush_wall = 0.0, time.monotonic()
+        self._scene_every, self._next_scene = scene_every_s, 0.0
+        self.samples = 0
+        self.flushed_until = None       # sim time of the last sample made durable
 
-    def _channel(self, topic: str, ndim: int) -> int:
+    def _channel(self, topic: str, schema_name: str, schema: bytes) -> int:
         if topic not in self._channels:
-            name = TOPICS[topic][0]
-            sid = self._w.register_schema(name=f"dacdr.{name}", encoding="jsonschema", data=_schema(name, ndim))
+            sid = self._w.register_schema(name=schema_name, encoding="jsonschema", data=schema)
             self._channels[topic] = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
         return self._channels[topic]
 
-    def write(self, t: np.ndarray, arrays: dict) -> None:
-        """Write samples: ``t`` (T,) and arrays (T, ...) keyed by field name."""
+    def _add(self, topic, schema_name, schema, t, data: bytes):
+        ns = int(round(float(t) * 1e9))
+        self._w.add_message(channel_id=self._channel(topic, schema_name, schema), log_time=ns, publish_time=ns,
+                            data=data)
+
+    def write_sample(self, t: float, sample: dict) -> None:
+        """One log sample: arrays of one time keyed by field name (x, u, xi, ...)."""
         for topic, (name, _) in TOPICS.items():
-            if name not in arrays:
+            if name not in sample:
                 continue
-            a = np.asarray(arrays[name], float)
-            ch = self._channel(topic, a.ndim - 1)
-            for k in range(len(t)):
-                ns = int(round(float(t[k]) * 1e9))
-                data = json.dumps({"t": float(t[k]), name: _nan_to_none(a[k])}).encode()
-                self._w.add_message(channel_id=ch, log_time=ns, publish_time=ns, data=data)
+            a = np.asarray(sample[name], float)
+            self._add(topic, f"dacdr.{name}", _schema(name, a.ndim), t,
+                      json.dumps({"t": float(t), name: _nan_to_none(a)}).encode())
+        agents = self.layout["agents"]
+        self._add("/tf", "foxglove.FrameTransforms", _fox_schema("foxglove.FrameTransforms"), t,
+                  foxglove.frame_transforms(t, agents, np.asarray(sample["x"]), sample.get("quat")))
+        if t >= self._next_scene - 1e-12:
+            self._add("/scene", "foxglove.SceneUpdate", _fox_schema("foxglove.SceneUpdate"), t,
+                      foxglove.scene_update(t, agents, self.layout["leaders"], self.layout["edges"],
+                                            np.asarray(sample["x"])))
+            self._next_scene = t + self._scene_every
+        self.samples += 1
+        now = time.monotonic()
+        if t - self._last_flush_t >= self.flush_sim_s - 1e-12 or now - self._last_flush_wall >= self.flush_wall_s:
+            self.flush(t)
+
+    def write(self, t: np.ndarray, arrays: dict) -> None:
+        """Many samples: ``t`` (T,) and arrays (T, ...) keyed by field name."""
+        for k in range(len(t)):
+            self.write_sample(float(t[k]), {name: a[k] for name, a in arrays.items()})
+
+    def event(self, t: float, level: str, message: str) -> None:
+        """An event on ``/log`` (foxglove.Log): convergence, saturation, warnings."""
+        self._add("/log", "foxglove.Log", _fox_schema("foxglove.Log"), t, foxglove.log_message(t, level, message))
+
+    def flush(self, t: float | None = None) -> None:
+        """Close the current chunk and push it to the file."""
+        self._w.flush()
+        self._last_flush_wall = time.monotonic()
+        if t is not None:
+            self._last_flush_t = t
+            self.flushed_until = t
 
     def close(self) -> None:
         self._w.finish()
         self._fh.close()
 
 
-def _has_zstd() -> bool:
-    try:
-        import zstandard  # noqa: F401
-        return True
-    except ImportError:
-        return False
+def _fox_schema(name: str) -> bytes:
+    return json.dumps(foxglove.SCHEMAS[name]).encode()
 
 
 @dataclass
@@ -135,6 +194,10 @@ class Run:
         Same keys as ``dacdr design --json``.
     summary : dict or None
         ``summary.json`` when a run directory was given.
+    torn : bool
+        True when the log ended before its footer and only a prefix was recovered.
+    quat (T, n_agents, 4), omega (T, n_agents, 3), thrust (T, n_agents, 12)
+        On the mujoco plant.
     """
 
     t: np.ndarray
@@ -153,6 +216,8 @@ class Run:
     followers: list
     summary: dict | None = None
     path: Path | None = None
+    torn: bool = False
+    metadata: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
 
     def __getattr__(self, name):
@@ -162,47 +227,67 @@ class Run:
         raise AttributeError(name)
 
 
+def _read_records(fh):
+    """Stream every record; returns (metadata, series, times, torn)."""
+    from mcap.records import Channel, Footer, Message, Metadata
+    from mcap.stream_reader import StreamReader
+
+    meta, series, times, channels = {}, {}, {}, {}
+    torn = True
+    try:
+        for rec in StreamReader(fh, validate_crcs=True).records:
+            if isinstance(rec, Metadata):
+                meta[rec.name] = dict(rec.metadata)
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec.topic
+            elif isinstance(rec, Message):
+                topic = channels.get(rec.channel_id)
+                if topic in TOPICS:
+                    name = TOPICS[topic][0]
+                    obj = json.loads(rec.data)
+                    series.setdefault(name, []).append(obj[name])
+                    times.setdefault(name, []).append(obj["t"])
+            elif isinstance(rec, Footer):
+                torn = False
+    except Exception:  # a truncated record: keep everything before it
+        torn = True
+    return meta, series, times, torn
+
+
 def load_run(path) -> Run:
     """Read a run directory (or its ``run.mcap``) into numpy arrays.
+
+    A log cut short by a killed run is streamed to its last valid chunk; a
+    :class:`TornLogWarning` says how much was recovered.
 
     Raises
     ------
     RunError
         When there is no readable log at ``path``.
     """
-    from mcap.reader import make_reader
-
     p = Path(path)
     mcap_path = p / "run.mcap" if p.is_dir() else p
     if not mcap_path.is_file():
         raise RunError(f"no run log at {mcap_path}")
-    series: dict[str, list] = {}
-    times: dict[str, list] = {}
-    meta = {}
-    try:
-        with open(mcap_path, "rb") as fh:
-            reader = make_reader(fh)
-            for rec in reader.iter_metadata():
-                meta[rec.name] = dict(rec.metadata)
-            for _schema, channel, message in reader.iter_messages(log_time_order=True):
-                if channel.topic not in TOPICS:
-                    continue
-                name = TOPICS[channel.topic][0]
-                obj = json.loads(message.data)
-                series.setdefault(name, []).append(obj[name])
-                times.setdefault(name, []).append(obj["t"])
-    except Exception as exc:  # the mcap reader raises several kinds
-        raise RunError(f"cannot read {mcap_path}: {exc}") from None
-    if "dacdr.config" not in meta:
-        raise RunError(f"{mcap_path} is not a dacdr run (no dacdr.config metadata)")
-    arrays = {k: np.array(v, dtype=float) for k, v in series.items()}
-    t = np.array(times["x"], dtype=float)
+    with open(mcap_path, "rb") as fh:
+        meta, series, times, torn = _read_records(fh)
+    if "dacdr.config" not in meta or "dacdr.layout" not in meta:
+        raise RunError(f"{mcap_path} is not a readable dacdr run (no dacdr.config metadata)")
+    if "x" not in series:
+        raise RunError(f"{mcap_path} holds no samples (the run ended before its first flush)")
+    # the common prefix of every quantity (a torn chunk can end between two topics of a sample)
+    T = min(len(v) for v in series.values())
+    arrays = {k: np.array(v[:T], dtype=float) for k, v in series.items()}
+    t = np.array(times["x"][:T], dtype=float)
+    if torn:
+        warnings.warn(f"{mcap_path} ends before its footer (the run was killed): recovered {T} samples, "
+                      f"t = 0 .. {t[-1]:.6g} s", TornLogWarning, stacklevel=2)
     layout = {k: json.loads(v) for k, v in meta["dacdr.layout"].items()}
     summary = None
     if p.is_dir() and (p / "summary.json").is_file():
         summary = json.loads((p / "summary.json").read_text())
-    core = ("x", "u", "xi", "theta", "d", "dhat", "alpha", "b")
-    return Run(t=t, **{k: arrays[k] for k in core}, config=tomllib.loads(meta["dacdr.config"]["toml"]),
-               design=json.loads(meta["dacdr.design"]["json"]), agents=layout["agents"], leaders=layout["leaders"],
-               followers=layout["followers"], summary=summary, path=p,
-               extra={k: v for k, v in arrays.items() if k not in core})
+    cfg = tomllib.loads(meta["dacdr.config"]["toml"])
+    return Run(t=t, **{k: arrays[k] for k in CORE}, config=cfg, design=json.loads(meta["dacdr.design"]["json"]),
+               agents=layout["agents"], leaders=layout["leaders"], followers=layout["followers"], summary=summary,
+               path=p, torn=torn, metadata=meta.get("dacdr.run", {}),
+               extra={k: v for k, v in arrays.items() if k not in CORE})

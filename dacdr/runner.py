@@ -75,27 +75,90 @@ def check_plant(setup: Setup):
     return timing
 
 
-def simulate(setup: Setup, *, progress=None):
-    """Run the setup's plant; returns (outputs dict with t, info dict)."""
+def simulate(setup: Setup, *, progress=None, sink=None, on_plant=None):
+    """Run the setup's plant; returns (outputs dict with t, info dict).
+
+    ``sink(t, sample)`` receives each log sample as it is made (sampled plants stream;
+    the continuous reference hands its samples over when its solve ends).  ``on_plant``
+    is called with the plant object once it is built (the runner reads the MJCF from it).
+    """
     e = setup.experiment.experiment
     timing = check_plant(setup)
     if e.plant == "linear":
         from dacdr.plants.linear import run_linear
-        return run_linear(setup, log_times(e.duration, e.log_rate), progress=progress)
+        try:
+            out, info = run_linear(setup, log_times(e.duration, e.log_rate), progress=progress)
+        except KeyboardInterrupt:
+            return {"t": np.zeros(0)}, {"interrupted": True}
+        out["error_norm"] = np.linalg.norm(out["xi"], axis=2)
+        if sink is not None:
+            for k, t in enumerate(out["t"]):
+                sink(float(t), {key: a[k] for key, a in out.items() if key != "t"})
+        info["interrupted"] = False
+        return out, info
     from dacdr.sampled import LinearSampledPlant, run_sampled
     if e.plant == "linear-sampled":
         plant = LinearSampledPlant(setup, timing.control_dt)
-        out = run_sampled(setup, plant, timing, progress=progress)
+        if on_plant is not None:
+            on_plant(plant)
+        out = run_sampled(setup, plant, timing, progress=progress, sink=sink)
         info = {"control_rate": e.control_rate}
     elif e.plant == "mujoco":
         from dacdr.testbed.plant import MujocoPlant
         with MujocoPlant(setup, timing) as plant:
-            out = run_sampled(setup, plant, timing, progress=progress)
+            if on_plant is not None:
+                on_plant(plant)
+            out = run_sampled(setup, plant, timing, progress=progress, sink=sink)
             info = plant.info()
     else:  # pragma: no cover - the parser only lets known plants through
         raise ConfigError(f"unknown experiment.plant {e.plant!r}")
     info["controller_split_periods"] = int(out.pop("_controller_splits"))
+    info["interrupted"] = bool(out.pop("_interrupted"))
     return out, info
+
+
+def run_metadata(plant: str, source: str) -> dict:
+    """Package versions and the git revision, for the log's metadata."""
+    import importlib.metadata as md
+    import subprocess
+
+    meta = {"plant": plant, "source": source}
+    for pkg in ("dacdr", "numpy", "scipy", "cvxpy", "clarabel", "mcap", "mujoco", "dm-control", "matplotlib"):
+        try:
+            meta[f"version.{pkg}"] = md.version(pkg)
+        except md.PackageNotFoundError:
+            meta[f"version.{pkg}"] = "not installed"
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
+                             text=True, timeout=5)
+        meta["git_revision"] = rev.stdout.strip() if rev.returncode == 0 else "unknown (not a git checkout)"
+    except (OSError, subprocess.SubprocessError):
+        meta["git_revision"] = "unknown"
+    return meta
+
+
+def _source_bytes(exp: Experiment, fallback: str) -> bytes:
+    try:
+        return Path(exp.source).read_bytes()
+    except OSError:
+        return fallback.encode()
+
+
+def _log_events(writer: RunWriter, summary: dict, info: dict, t) -> None:
+    """Events for Foxglove's log panel (foxglove.Log on /log)."""
+    end = float(t[-1]) if len(t) else 0.0
+    if summary.get("converged"):
+        writer.event(summary["convergence_time"], "info",
+                     f"converged: error below {summary['tolerance']:g} from t = {summary['convergence_time']:.3f} s")
+    elif len(t):
+        writer.event(end, "warning", f"not converged: final error {summary['final_error']:.3e}")
+    if info.get("saturated_control_periods"):
+        writer.event(end, "warning", f"thrusters saturated in {info['saturated_control_periods']} control periods")
+    if info.get("controller_split_periods"):
+        writer.event(end, "info", f"controllers split {info['controller_split_periods']} control periods into "
+                                   "implicit substeps (stiff transient)")
+    if info.get("interrupted"):
+        writer.event(end, "warning", f"interrupted at t = {end:.3f} s")
 
 
 def default_run_dir(name: str) -> Path:
@@ -104,7 +167,8 @@ def default_run_dir(name: str) -> Path:
 
 
 def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, duration=None, plant=None,
-                   figures: bool = True, quiet: bool = True) -> Path:
+                   figures: bool = True, quiet: bool = True, video: bool = False, video_options=None,
+                   flush_sim_s: float = 1.0, flush_wall_s: float = 1.0) -> Path:
     """Run an experiment and write its run directory; returns its path.
 
     Parameters
@@ -115,6 +179,14 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
         Run directory; ``runs/<name>-<UTC time>/`` by default.  Must not exist or be empty.
     seed, duration, plant : optional
         Overrides of ``[experiment]``.
+    video : bool
+        Also render ``video.mp4`` from the log (after the run).
+    flush_sim_s, flush_wall_s : float
+        The log flushes a complete chunk at least this often (sim s, wall s).
+
+    The log streams while the run goes, so a killed run leaves ``.NAME.partial/run.mcap``
+    readable to its last flush.  Ctrl-C ends the run cleanly: the log is finished and the
+    summary says ``"interrupted": true``.
     """
     resolved = exp.resolve(seed=seed, duration=duration, plant=plant)
     setup = build_setup(resolved)          # every check before anything is written
@@ -131,32 +203,46 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
     try:
         config_toml = resolved.to_toml(header=f"resolved from {exp.source}: every draw made explicit (seed {e.seed})")
         (tmp / "config.resolved.toml").write_text(config_toml)
+        layout = {"agents": list(setup.graph.agents), "leaders": list(setup.graph.leaders),
+                  "followers": list(setup.graph.followers), "edges": [list(ed) for ed in setup.graph.edges]}
+        attachments = {"experiment.toml": ("application/toml", _source_bytes(exp, config_toml)),
+                       "config.resolved.toml": ("application/toml", config_toml.encode())}
+        if e.plant == "mujoco":
+            from dacdr.assets import mjcf_dir
+            for name in ("scene.xml", "spacecraft.xml"):
+                attachments[f"mjcf/{name}"] = ("application/xml", (mjcf_dir() / name).read_bytes())
+        writer = RunWriter(tmp / "run.mcap", config_toml=config_toml, design=setup.design.to_dict(), layout=layout,
+                           metadata=run_metadata(e.plant, exp.source), attachments=attachments,
+                           flush_sim_s=flush_sim_s, flush_wall_s=flush_wall_s)
         bar = _Progress(e.duration, e.name) if not quiet else None
         t0 = time.perf_counter()
-        outputs, info = simulate(setup, progress=bar)
+        outputs, info = simulate(setup, progress=bar, sink=writer.write_sample)
         wall = time.perf_counter() - t0
         if bar is not None:
             bar.close()
         t = outputs.pop("t")
-        outputs["error_norm"] = np.linalg.norm(outputs["xi"], axis=2)
-        des = setup.design.to_dict()
-        layout = {"agents": list(setup.graph.agents), "leaders": list(setup.graph.leaders),
-                  "followers": list(setup.graph.followers)}
-        writer = RunWriter(tmp / "run.mcap", config_toml=config_toml, design=des, layout=layout,
-                           extra_metadata={"plant": e.plant, "source": exp.source})
-        writer.write(t, outputs)
-        writer.close()
-        W = setup.graph.containment_weights if setup.containment else None
-        summary = summarize(t, outputs, tolerance=e.tolerance, containment=setup.containment,
-                            agents=setup.graph.agents, leaders=setup.graph.leaders, W=W)
+        interrupted = bool(info.get("interrupted"))
+        if len(t):
+            W = setup.graph.containment_weights if setup.containment else None
+            summary = summarize(t, outputs, tolerance=e.tolerance, containment=setup.containment,
+                                agents=setup.graph.agents, leaders=setup.graph.leaders, W=W)
+        else:
+            summary = {"converged": False, "convergence_time": None, "final_error": None, "peak_control": None,
+                       "final_alpha": None, "final_b": None}
         summary.update({"name": e.name, "plant": e.plant, "protocol": resolved.protocol.kind,
                         "observer": resolved.protocol.observer, "duration": e.duration, "seed": e.seed,
                         "n_followers": setup.graph.n_followers, "n_leaders": setup.graph.n_leaders,
-                        "wall_time_s": wall, "interrupted": False, **info})
+                        "samples": int(len(t)), "simulated_until": float(t[-1]) if len(t) else 0.0,
+                        "wall_time_s": wall, **info, "interrupted": interrupted})
+        _log_events(writer, summary, info, t)
+        writer.close()
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        if figures:
+        if figures and len(t):
             from dacdr.figures import plot_run
             plot_run(load_run(tmp), tmp / "figures")
+        if video and len(t):
+            from dacdr.render import render_run
+            render_run(load_run(tmp), tmp / "video.mp4", **(video_options or {}))
         if out.exists():
             out.rmdir()
         tmp.rename(out)

@@ -153,64 +153,67 @@ class LinearSampledPlant:
         return {}
 
 
-def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None) -> dict:
+def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None) -> dict:
     """Run controllers at the control rate on ``plant``; returns logged outputs with ``t``.
 
     The sequence at each update t_k: the plant is measured, the sensing layer forms
     xi_i, the communication layer delivers the neighbours' messages, each controller
     outputs u_i, the plant takes it (held until t_{k+1}), the sample is logged, the plant
     advances one control period, and each controller advances its own states over it.
+
+    ``sink(t, sample)`` receives every log sample as it is made (the streaming log).  On
+    Ctrl-C the loop stops and returns what it logged, with ``interrupted`` set.
     """
     graph, pr = setup.graph, setup.protocol
     ctrl = AgentController(pr, initial_q(setup), graph.in_degree)
     sensing, net = Sensing(graph), Network(graph)
-    N, M, n, m, s = graph.n_followers, graph.n_leaders, setup.model.n, setup.model.m, setup.model.s
-    n_log = timing.n_controls // timing.controls_per_log + 1
-    rec = {"t": np.empty(n_log), "xF": np.empty((n_log, N, n)), "xL": np.empty((n_log, M, n)),
-           "u": np.empty((n_log, N, m)), "xi": np.empty((n_log, N, n)), "q": np.empty((n_log, N, pr.layout.p)),
-           "dhat": np.empty((n_log, N, s))}
-    extras: dict = {}
-    j = 0
-    for k in range(timing.n_controls + 1):
-        t = k * timing.control_dt
-        xF, xL = plant.measure()
-        xi = sensing.xi(xF, xL)
-        inbox_theta = net.inbox(ctrl.theta)
-        inbox_unom = net.inbox(ctrl.nominal(xi, inbox_theta)) if pr.needs_w else None
-        u = ctrl.control(xi, inbox_theta)
-        plant.apply(u)
-        if k % timing.controls_per_log == 0:
-            rec["t"][j], rec["xF"][j], rec["xL"][j], rec["u"][j], rec["xi"][j] = t, xF, xL, u, xi
-            rec["q"][j], rec["dhat"][j] = ctrl.q, ctrl.dhat(xi)
-            for key, val in plant.extras().items():
-                extras.setdefault(key, np.empty((n_log,) + np.shape(val)))[j] = val
-            j += 1
-            if progress is not None:
-                progress(t)
-        if k == timing.n_controls:
-            break
-        plant.advance(timing.control_dt)
-        ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom)
-    return _outputs(setup, rec, extras, ctrl)
+    samples: list[dict] = []
+    interrupted = False
+    try:
+        for k in range(timing.n_controls + 1):
+            t = k * timing.control_dt
+            xF, xL = plant.measure()
+            xi = sensing.xi(xF, xL)
+            inbox_theta = net.inbox(ctrl.theta)
+            inbox_unom = net.inbox(ctrl.nominal(xi, inbox_theta)) if pr.needs_w else None
+            u = ctrl.control(xi, inbox_theta)
+            plant.apply(u)
+            if k % timing.controls_per_log == 0:
+                sample = log_sample(setup, t, xF, xL, u, xi, ctrl.q, ctrl.dhat(xi))
+                sample.update(plant.extras())
+                samples.append(sample)
+                if sink is not None:
+                    sink(t, sample)
+                if progress is not None:
+                    progress(t)
+            if k == timing.n_controls:
+                break
+            plant.advance(timing.control_dt)
+            ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom)
+    except KeyboardInterrupt:
+        interrupted = True
+    out = {key: np.stack([smp[key] for smp in samples]) for key in samples[0]} if samples else {}
+    out["t"] = np.array([smp["t"] for smp in samples])
+    out["_controller_splits"] = ctrl.splits
+    out["_interrupted"] = interrupted
+    return out
 
 
-def _outputs(setup: Setup, rec: dict, extras: dict, ctrl: AgentController) -> dict:
+def log_sample(setup: Setup, t: float, xF, xL, uF, xi, q, dhat) -> dict:
+    """One log sample: x, u (n_agents, ...) in ascending id; the followers' xi, theta, d, dhat, alpha, b."""
     graph, pr = setup.graph, setup.protocol
     lay = pr.layout
-    T = len(rec["t"])
     order = graph.agent_order
-    q = rec["q"]
-    out = {
-        "t": rec["t"],
-        "x": np.concatenate([rec["xL"], rec["xF"]], axis=1)[:, order],
-        "u": np.concatenate([np.zeros((T, graph.n_leaders, pr.m)), rec["u"]], axis=1)[:, order],
-        "xi": rec["xi"],
-        "theta": q[:, :, lay.theta].copy() if pr.uses_theta else np.full((T, graph.n_followers, pr.n), np.nan),
-        "d": setup.disturbance.at_times(rec["t"]),
-        "dhat": rec["dhat"] if pr.observer else np.full_like(rec["dhat"], np.nan),
-        "alpha": q[:, :, lay.alpha].copy() if pr.uses_alpha else np.full((T, graph.n_followers), np.nan),
-        "b": q[:, :, lay.b].copy() if pr.kind == "adaptive" else np.full((T, graph.n_followers), np.nan),
+    N = graph.n_followers
+    return {
+        "t": float(t),
+        "x": np.concatenate([xL, xF])[order],
+        "u": np.concatenate([np.zeros((graph.n_leaders, pr.m)), uF])[order],
+        "xi": xi,
+        "error_norm": np.linalg.norm(xi, axis=1),
+        "theta": q[:, lay.theta].copy() if pr.uses_theta else np.full((N, pr.n), np.nan),
+        "d": setup.disturbance.at(t),
+        "dhat": dhat if pr.observer else np.full_like(dhat, np.nan),
+        "alpha": q[:, lay.alpha].copy() if pr.uses_alpha else np.full(N, np.nan),
+        "b": q[:, lay.b].copy() if pr.kind == "adaptive" else np.full(N, np.nan),
     }
-    out.update(extras)
-    out["_controller_splits"] = ctrl.splits
-    return out

@@ -1,0 +1,140 @@
+"""Issue 4: the log in Foxglove's terms, crash safety, video, report."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+from dacdr.cli import main
+from dacdr.runlog import TornLogWarning, load_run
+
+FIELDS = ("x", "u", "xi", "theta", "d", "dhat", "alpha", "b")
+
+
+@pytest.fixture(scope="module")
+def mujoco_run(tmp_path_factory, paper_dir):
+    pytest.importorskip("mujoco")
+    out = tmp_path_factory.mktemp("fox") / "run"
+    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(out), "--duration", "2"]) == 0
+    return out
+
+
+def test_mcap_opens_with_foxglove_schemas_topics_metadata_attachments(mujoco_run):
+    from mcap.reader import make_reader
+    with open(mujoco_run / "run.mcap", "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        schemas = {s.name for s in summary.schemas.values()}
+        topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+        assert {"foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.Log"} <= schemas
+        assert topics["/tf"] == "foxglove.FrameTransforms"
+        assert topics["/scene"] == "foxglove.SceneUpdate"
+        assert topics["/log"] == "foxglove.Log"
+        for t in ("/agents/x", "/agents/u", "/agents/quat", "/agents/thrust", "/followers/xi",
+                  "/followers/error_norm", "/followers/alpha", "/followers/b", "/followers/dhat"):
+            assert t in topics
+        assert all(c.message_encoding == "json" for c in summary.channels.values())
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert "toml" in meta["dacdr.config"] and "json" in meta["dacdr.design"]
+        run_meta = meta["dacdr.run"]
+        assert run_meta["plant"] == "mujoco" and run_meta["version.mujoco"] not in ("", "not installed")
+        assert "git_revision" in run_meta and "version.numpy" in run_meta
+        att = {a.name: a for a in reader.iter_attachments()}
+        assert {"experiment.toml", "config.resolved.toml", "mjcf/scene.xml", "mjcf/spacecraft.xml"} <= set(att)
+        assert b"<mujoco" in att["mjcf/spacecraft.xml"].data
+        # log_time is sim time in ns; the transforms name every spacecraft
+        msgs = list(reader.iter_messages(topics=["/tf"]))
+        assert msgs[1][2].log_time == 10_000_000                  # second sample at t = 0.01 s
+        tf = json.loads(msgs[0][2].data)
+        assert [x["child_frame_id"] for x in tf["transforms"]] == [f"agent_{a}" for a in range(6)]
+        scene = json.loads(next(reader.iter_messages(topics=["/scene"]))[2].data)
+        graph = [e for e in scene["entities"] if e["id"] == "graph"][0]
+        assert len(graph["lines"][0]["points"]) == 2 * 7           # one segment per edge
+        logs = [json.loads(m[2].data)["message"] for m in reader.iter_messages(topics=["/log"])]
+        assert logs                                               # at least the convergence verdict
+
+
+def test_sigkill_leaves_a_readable_prefix(tmp_path, paper_dir):
+    """Kill a running `dacdr run` with SIGKILL; the torn log equals an uninterrupted run on its prefix."""
+    pytest.importorskip("mujoco")
+    out = tmp_path / "killed"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "dacdr.cli", "run", str(paper_dir / "case2.toml"), "--out",
+                             str(out), "--plant", "linear-sampled"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    partial = tmp_path / ".killed.partial" / "run.mcap"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:                          # wait for a few flushes
+        if partial.exists() and partial.stat().st_size > 400_000:
+            break
+        time.sleep(0.2)
+    time.sleep(2.5)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not out.exists()                                     # no run directory that looks complete
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        torn = load_run(partial)
+    assert torn.torn and any(issubclass(x.category, TornLogWarning) for x in w)
+    assert "recovered" in str(w[0].message)
+    assert len(torn.t) > 100                                    # more than a second of samples
+    # every sample up to the last flush interval before the kill: flushes are <= 1 s wall apart
+    full = tmp_path / "full"
+    assert main(["run", str(out.parent / ".killed.partial" / "config.resolved.toml"), "--out", str(full),
+                 "--duration", f"{min(40.0, torn.t[-1] + 0.5):.2f}"]) == 0
+    ref = load_run(full)
+    T = len(torn.t)
+    np.testing.assert_array_equal(torn.t, ref.t[:T])
+    for f in FIELDS:
+        assert np.array_equal(getattr(torn, f), getattr(ref, f)[:T], equal_nan=True), f
+
+
+def test_ctrl_c_finishes_log_and_marks_summary(tmp_path, paper_dir):
+    pytest.importorskip("mujoco")
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen([sys.executable, "-m", "dacdr.cli", "run", str(paper_dir / "case2.toml"), "--out",
+                             str(out), "--plant", "linear-sampled"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    partial = tmp_path / ".interrupted.partial" / "run.mcap"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (partial.exists() and partial.stat().st_size > 200_000):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=120)
+    assert proc.returncode == 130
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True and 0 < summary["simulated_until"] < 40.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                          # a finished log: no torn warning
+        run = load_run(out)
+    assert not run.torn and len(run.t) == summary["samples"]
+
+
+def test_video_renders_with_egl(tmp_path, mujoco_run):
+    pytest.importorskip("mujoco")
+    import imageio_ffmpeg
+    out = tmp_path / "v.mp4"
+    assert main(["render", str(mujoco_run), "--out", str(out), "--width", "320", "--height", "240", "--fps", "20",
+                 "--speed", "1"]) == 0
+    gen = imageio_ffmpeg.read_frames(str(out))
+    meta = next(gen)
+    assert tuple(meta["size"]) == (320, 240)
+    assert meta["codec"].startswith("h264")
+    frames = [np.frombuffer(f, np.uint8).reshape(240, 320, 3) for f in gen]
+    assert len(frames) == 41                                    # 2 s at 1 sim s per video s, 20 fps
+    assert all(f.std() > 5 for f in frames)                      # not blank
+    diffs = [np.abs(frames[k + 10].astype(int) - frames[k].astype(int)).mean() for k in range(0, 30, 10)]
+    assert min(diffs) > 0.5                                     # the picture changes over time
+
+
+def test_report_html(tmp_path, mujoco_run):
+    out = tmp_path / "report.html"
+    assert main(["report", str(mujoco_run), "--out", str(out)]) == 0
+    page = out.read_text()
+    assert "<h2>Metrics</h2>" in page and "paper-case2" in page and "data:image/png;base64," in page
+    assert "lambda0 = 1.79" in page
