@@ -9,14 +9,23 @@ from pathlib import Path
 __all__ = ["experiments_dir", "mjcf_dir", "find_experiment", "list_experiments"]
 
 
+def _asset_dir(package: str, folder: str) -> Path:
+    # installed (wheel or editable): the subpackage; run from a source checkout without
+    # installing (e.g. the checkout first on sys.path): the folder beside dacdr/
+    try:
+        return Path(str(resources.files(package)))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parent.parent / folder
+
+
 def experiments_dir() -> Path:
     """Folder of the shipped experiment files (``experiments/`` of the checkout)."""
-    return Path(str(resources.files("dacdr.experiments")))
+    return _asset_dir("dacdr.experiments", "experiments")
 
 
 def mjcf_dir() -> Path:
     """Folder of the shipped MJCF models (``mjcf/`` of the checkout)."""
-    return Path(str(resources.files("dacdr.mjcf")))
+    return _asset_dir("dacdr.mjcf", "mjcf")
 
 
 def list_experiments() -> list[str]:

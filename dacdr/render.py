@@ -9,28 +9,12 @@ view.  They are encoded to H.264 MP4 by the ffmpeg that imageio-ffmpeg carries.
 
 from __future__ import annotations
 
-import ctypes.util
-import os
-
 import numpy as np
 
 from dacdr.errors import RunError
+from dacdr.gl import select_gl
 
-__all__ = ["select_gl", "render_run"]
-
-
-def select_gl() -> str:
-    """Set ``MUJOCO_GL`` (egl, else osmesa) unless the user set it; return the backend."""
-    if "MUJOCO_GL" in os.environ:
-        return os.environ["MUJOCO_GL"]
-    if ctypes.util.find_library("EGL"):
-        os.environ["MUJOCO_GL"] = "egl"
-    elif ctypes.util.find_library("OSMesa"):
-        os.environ["MUJOCO_GL"] = "osmesa"
-    else:
-        raise RunError("offscreen rendering needs EGL or OSMesa, and neither libEGL nor libOSMesa was found; "
-                       "install Mesa's libegl1 (EGL) or libosmesa6 (OSMesa), or set MUJOCO_GL")
-    return os.environ["MUJOCO_GL"]
+__all__ = ["render_run"]
 
 
 # a 5x7 bitmap font for the time stamp ("t = 12.34 s")

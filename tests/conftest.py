@@ -8,6 +8,11 @@ PAPER = ROOT / "experiments" / "paper"
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+# MuJoCo reads MUJOCO_GL when first imported, and test modules import it at collection
+from dacdr.gl import select_gl  # noqa: E402
+
+select_gl(required=False)
+
 
 @pytest.fixture(scope="session")
 def paper_dir():

@@ -98,8 +98,11 @@ def test_sigkill_leaves_a_readable_prefix(tmp_path, paper_dir):
 def test_ctrl_c_finishes_log_and_marks_summary(tmp_path, paper_dir):
     pytest.importorskip("mujoco")
     out = tmp_path / "interrupted"
+    # a child of a background job inherits SIGINT ignored; give it the default so Python maps it
+    # to KeyboardInterrupt, as in a terminal
     proc = subprocess.Popen([sys.executable, "-m", "dacdr.cli", "run", str(paper_dir / "case2.toml"), "--out",
-                             str(out), "--plant", "linear-sampled"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                             str(out), "--plant", "linear-sampled"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     partial = tmp_path / ".interrupted.partial" / "run.mcap"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not (partial.exists() and partial.stat().st_size > 200_000):

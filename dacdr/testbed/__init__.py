@@ -1,11 +1,11 @@
 """The MuJoCo testbed: spacecraft composed with dm_control.mjcf, moved by thrusters, with
 Hill-frame forces and disturbance wrenches evaluated at every RK4 stage.
 
-This is the only part of dacdr that imports mujoco and dm_control.  It sets
-``MUJOCO_GL=egl`` (when unset) before they are imported, so that nothing tries to open
-a window on a headless machine.
+This is the only part of dacdr that imports mujoco and dm_control.  It chooses
+``MUJOCO_GL`` (EGL, else OSMesa; see :mod:`dacdr.gl`) before they are imported, so that
+nothing tries to open a window on a headless machine.
 """
 
-import os
+from dacdr.gl import select_gl
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+select_gl(required=False)
