@@ -61,22 +61,29 @@ def bench(N: int, steps: int) -> None:
     t0 = time.perf_counter()
     mujoco.mj_step(m, d, nstep=steps)
     bare = (time.perf_counter() - t0) / steps
+    stamps = []
     with plant:
         t0 = time.perf_counter()
-        run_sampled(setup, plant, timing)
+        run_sampled(setup, plant, timing, progress=lambda t: stamps.append((t, time.perf_counter())))
         full = (time.perf_counter() - t0) / steps
-    print(f"N = {N:5d} followers ({len(setup.graph.edges):5d} edges): bare mj_step {bare * 1e3:8.3f} ms, "
-          f"testbed {full * 1e3:8.3f} ms per step, ratio {full / bare:6.2f}x   (scene built in {build:.1f} s)",
-          flush=True)
+    # the first third (the stiff transient: controllers split periods) and the last third
+    ts = np.array(stamps)
+    third = len(ts) // 3
+    first = (ts[third, 1] - ts[0, 1]) / ((ts[third, 0] - ts[0, 0]) * 1000.0)
+    last = (ts[-1, 1] - ts[-1 - third, 1]) / ((ts[-1, 0] - ts[-1 - third, 0]) * 1000.0)
+    print(f"N = {N:5d} followers ({len(setup.graph.edges):5d} edges): bare mj_step {bare * 1e3:8.3f} ms | testbed "
+          f"{full * 1e3:8.3f} ms per step overall, ratio {full / bare:6.1f}x | first third {first * 1e3:8.3f} ms "
+          f"({first / bare:6.1f}x), last third {last * 1e3:8.3f} ms ({last / bare:6.1f}x)   "
+          f"(scene built in {build:.1f} s)", flush=True)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=400)
+    ap.add_argument("--steps", type=int, default=600, help="control periods (1 ms) at 5 and 100 followers")
     ap.add_argument("--skip-case2", action="store_true")
     args = ap.parse_args()
     for N in (5, 100, 1000):
-        bench(N, args.steps if N < 1000 else max(50, args.steps // 4))
+        bench(N, args.steps if N < 1000 else max(60, args.steps // 4))
     if not args.skip_case2:
         exp = load_experiment(find_experiment("paper/case2")).resolve(plant="mujoco")
         t0 = time.perf_counter()

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dacdr.metrics import error_norms
+
 __all__ = ["plot_run", "plot_compare"]
 
 
@@ -26,7 +28,7 @@ def plot_errors(run, path, *, title=None) -> Path:
     """Fig. 2a/2b: ||xi_i(t)|| per follower, log scale."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 4.0), constrained_layout=True)
-    err = np.linalg.norm(run.xi, axis=2)
+    err = error_norms(run.xi)
     many = err.shape[1] > 20
     for i, (fid, c) in enumerate(zip(run.followers, _colors(len(run.followers)))):
         ax.semilogy(run.t, np.maximum(err[:, i], 1e-16), color=c, lw=0.6 if many else 1.2,

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["error_norms", "stacked_error", "convergence_time", "summarize"]
+__all__ = ["error_norms", "containment_error", "stacked_error", "convergence_time", "summarize"]
 
 
 def error_norms(xi: np.ndarray) -> np.ndarray:
-    """Per-follower consensus error norms ||xi_i||, (T, N)."""
-    return np.linalg.norm(xi, axis=2)
+    """Per-follower consensus error norms ||xi_i||: (T, N) from (T, N, n), or (N,) from (N, n)."""
+    return np.linalg.norm(xi, axis=-1)
 
 
 def containment_error(x: np.ndarray, agents, leaders, W: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ import numpy as np
 
 from dacdr.config import Experiment
 from dacdr.errors import ConfigError, RunError
-from dacdr.metrics import summarize
+from dacdr.metrics import error_norms, summarize
 from dacdr.runlog import RunWriter, load_run
 from dacdr.setup import Setup, build_setup
 
@@ -90,7 +90,7 @@ def simulate(setup: Setup, *, progress=None, sink=None, on_plant=None):
             out, info = run_linear(setup, log_times(e.duration, e.log_rate), progress=progress)
         except KeyboardInterrupt:
             return {"t": np.zeros(0)}, {"interrupted": True}
-        out["error_norm"] = np.linalg.norm(out["xi"], axis=2)
+        out["error_norm"] = error_norms(out["xi"])
         if sink is not None:
             for k, t in enumerate(out["t"]):
                 sink(float(t), {key: a[k] for key, a in out.items() if key != "t"})

@@ -28,6 +28,7 @@ from scipy.linalg import expm
 from controllers import AgentController
 from dacdr.errors import ConfigError
 from dacdr.graphs import Digraph
+from dacdr.metrics import error_norms
 from dacdr.setup import Setup, initial_q, split_initial_x
 
 __all__ = ["Timing", "check_rates", "Sensing", "Network", "LinearSampledPlant", "run_sampled"]
@@ -210,7 +211,7 @@ def log_sample(setup: Setup, t: float, xF, xL, uF, xi, q, dhat) -> dict:
         "x": np.concatenate([xL, xF])[order],
         "u": np.concatenate([np.zeros((graph.n_leaders, pr.m)), uF])[order],
         "xi": xi,
-        "error_norm": np.linalg.norm(xi, axis=1),
+        "error_norm": error_norms(xi),
         "theta": q[:, lay.theta].copy() if pr.uses_theta else np.full((N, pr.n), np.nan),
         "d": setup.disturbance.at(t),
         "dhat": dhat if pr.observer else np.full_like(dhat, np.nan),

@@ -74,9 +74,15 @@ def test_sigkill_leaves_a_readable_prefix(tmp_path, paper_dir):
         if partial.exists() and partial.stat().st_size > 400_000:
             break
         time.sleep(0.2)
+    import shutil
+    snapshot = tmp_path / "snapshot.mcap"
+    shutil.copyfile(partial, snapshot)                          # what was durable 2.5 s before the kill
     time.sleep(2.5)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", TornLogWarning)
+        before = load_run(snapshot)
     assert not out.exists()                                     # no run directory that looks complete
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
@@ -84,6 +90,10 @@ def test_sigkill_leaves_a_readable_prefix(tmp_path, paper_dir):
     assert torn.torn and any(issubclass(x.category, TornLogWarning) for x in w)
     assert "recovered" in str(w[0].message)
     assert len(torn.t) > 100                                    # more than a second of samples
+    # the writer flushes at least every 1 s of wall time: what the run made in the 2.5 s before
+    # the kill, up to its last flush, is there too
+    assert len(torn.t) > len(before.t)
+    np.testing.assert_array_equal(torn.t[:len(before.t)], before.t)
     # every sample up to the last flush interval before the kill: flushes are <= 1 s wall apart
     full = tmp_path / "full"
     assert main(["run", str(out.parent / ".killed.partial" / "config.resolved.toml"), "--out", str(full),
