@@ -75,12 +75,11 @@ def check_plant(setup: Setup):
     return timing
 
 
-def simulate(setup: Setup, *, progress=None, sink=None, on_plant=None):
+def simulate(setup: Setup, *, progress=None, sink=None):
     """Run the setup's plant; returns (outputs dict with t, info dict).
 
     ``sink(t, sample)`` receives each log sample as it is made (sampled plants stream;
-    the continuous reference hands its samples over when its solve ends).  ``on_plant``
-    is called with the plant object once it is built (the runner reads the MJCF from it).
+    the continuous reference hands its samples over when its solve ends).
     """
     e = setup.experiment.experiment
     timing = check_plant(setup)
@@ -99,15 +98,11 @@ def simulate(setup: Setup, *, progress=None, sink=None, on_plant=None):
     from dacdr.sampled import LinearSampledPlant, run_sampled
     if e.plant == "linear-sampled":
         plant = LinearSampledPlant(setup, timing.control_dt)
-        if on_plant is not None:
-            on_plant(plant)
         out = run_sampled(setup, plant, timing, progress=progress, sink=sink)
         info = {"control_rate": e.control_rate}
     elif e.plant == "mujoco":
         from dacdr.testbed.plant import MujocoPlant
         with MujocoPlant(setup, timing) as plant:
-            if on_plant is not None:
-                on_plant(plant)
             out = run_sampled(setup, plant, timing, progress=progress, sink=sink)
             info = plant.info()
     else:  # pragma: no cover - the parser only lets known plants through
