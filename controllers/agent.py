@@ -16,7 +16,8 @@ and its own in-degree ``sum_j a_ij + a_i0`` (its own edge weights).  It outputs 
 The observers are stiff (NOTES.md §8: Jacobian spectral radius ~1e6 at t = 0), so the
 own states are advanced by a method implicit in the agent's own states, with the
 measurements and the neighbours' messages held for the period: by default the 2-stage
-Radau IIA method (order 3, L-stable, simplified Newton to 1e-11).  ``method="ros2"``
+Radau IIA method (order 3, L-stable, simplified Newton to 1e-11, its iteration matrix
+kept across periods and rebuilt only when the iteration does not converge with it).  ``method="ros2"``
 selects ROS2, a 2-stage L-stable Rosenbrock method (order 2, no iteration, about 1.6x
 cheaper), which is stable but, being only linearly implicit, lets alpha_i - b_i dip
 below Lemma 4's bound in the stiff first 0.1 s (measured: by 0.049 in case 2 at 1 kHz);
@@ -70,6 +71,7 @@ class AgentController:
         self._pr2 = protocol.subset(np.concatenate([np.arange(k), np.arange(k)]))
         self._deg2 = np.concatenate([self.deg, self.deg])
         self._Z_prev = None          # last converged stage increments and their step: Newton's first guess
+        self._newton = None          # (h, inverse Newton matrix) reused across periods
 
     # ----------------------------------------------------------------- messages
     @property
@@ -168,15 +170,32 @@ class AgentController:
         return pr.rates(Y, xi2, e, w)
 
     def _radau_step(self, q0, h, xi, inbox_theta, inbox_unom):
+        # simplified Newton: the iteration matrix is kept from the last period of the same length
+        # and rebuilt (from J at q0) only when the iteration does not converge with it
+        if self._newton is not None and self._newton[0] == h:
+            q1 = self._radau_newton(q0, h, xi, inbox_theta, inbox_unom, self._newton[1])
+            if q1 is not None:
+                return q1
+        Minv = self._newton_matrix(q0, h, xi, inbox_theta)
+        q1 = self._radau_newton(q0, h, xi, inbox_theta, inbox_unom, Minv)
+        self._newton = (h, Minv) if q1 is not None else None
+        return q1
+
+    def _newton_matrix(self, q0, h, xi, inbox_theta):
+        """Inverse of I - h (A (x) J) with J the own Jacobian at q0, (k, 2p, 2p)."""
         k, p = q0.shape
         A = RADAU_A
-        J0 = self.own_jacobian(q0, xi, inbox_theta)                  # simplified Newton: J at q0
+        J0 = self.own_jacobian(q0, xi, inbox_theta)
         eye = np.eye(p)
         M = np.empty((k, 2 * p, 2 * p))
         for a in range(2):
             for b in range(2):
                 M[:, a * p:(a + 1) * p, b * p:(b + 1) * p] = (a == b) * eye - h * A[a, b] * J0
-        Minv = np.linalg.inv(M)                                      # reused by every iteration
+        return np.linalg.inv(M)
+
+    def _radau_newton(self, q0, h, xi, inbox_theta, inbox_unom, Minv):
+        k, p = q0.shape
+        A = RADAU_A
         xi2 = np.concatenate([xi, xi])
         inbox2 = np.concatenate([inbox_theta, inbox_theta])
         unom2 = np.concatenate([inbox_unom, inbox_unom]) if inbox_unom is not None else None
