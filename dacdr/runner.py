@@ -217,6 +217,10 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
             bar.close()
         t = outputs.pop("t")
         interrupted = bool(info.get("interrupted"))
+        if interrupted and writer.samples < len(t):
+            # Ctrl-C inside the log's write of a sample: that sample is not whole in the log
+            t = t[:writer.samples]
+            outputs = {k: v[:writer.samples] for k, v in outputs.items()}
         if len(t):
             W = setup.graph.containment_weights if setup.containment else None
             summary = summarize(t, outputs, tolerance=e.tolerance, containment=setup.containment,
