@@ -17,12 +17,13 @@ The observers are stiff (NOTES.md §8: Jacobian spectral radius ~1e6 at t = 0), 
 own states are advanced by a method implicit in the agent's own states, with the
 measurements and the neighbours' messages held for the period: by default the 2-stage
 Radau IIA method (order 3, L-stable, simplified Newton to 1e-11, its iteration matrix
-kept across periods and rebuilt only when the iteration does not converge with it).  ``method="ros2"``
-selects ROS2, a 2-stage L-stable Rosenbrock method (order 2, no iteration, about 1.6x
-cheaper), which is stable but, being only linearly implicit, lets alpha_i - b_i dip
-below Lemma 4's bound in the stiff first 0.1 s (measured: by 0.049 in case 2 at 1 kHz);
-Radau keeps it.  The linear algebra is agent by agent in one batched call.  When a step fails its check the period is split in 2, 4, ... substeps
-(still implicit), so no step size is a stability limit.
+kept across periods and rebuilt only when the iteration does not converge with it).
+``method="ros2"`` selects ROS2, a 2-stage L-stable Rosenbrock method (order 2, no
+iteration, about 1.6x cheaper), which is stable but, being only linearly implicit, lets
+alpha_i - b_i dip below Lemma 4's bound in the stiff first 0.1 s (measured: by 0.049 in
+case 2 at 1 kHz); Radau keeps it.  The linear algebra is agent by agent in one batched
+call.  When Newton does not contract the period is split in 2, 4, ... substeps (still
+implicit), so no step size is a stability limit.
 """
 
 from __future__ import annotations
