@@ -144,37 +144,6 @@ class ClosedLoop:
         dxF = self._IA_F + self._IB @ du
         return sp.vstack([dxF, self._IA_L, dqdot], format="csc")
 
-    # ---------------------------------------------------------------- outputs
-    def outputs(self, t, Y):
-        """Logged quantities at samples ``t`` (T,) of states ``Y`` (T, ny).
-
-        Returns a dict of arrays: x (T, n_agents, n) and u (T, n_agents, m) in
-        ascending agent id; xi, theta (T, N, n); d, dhat (T, N, s); alpha, b (T, N).
-        """
-        T = len(t)
-        pr = self.protocol
-        lay = pr.layout
-        xF, xL, q = self.unpack(Y)
-        xi = np.empty((T, self.N, self.n))
-        u = np.empty((T, self.N, self.m))
-        dhat = np.empty((T, self.N, lay.s))
-        for k in range(T):  # loop over samples; each call is vectorised over agents
-            xik, ek, _ = self.signals(xF[k], xL[k], q[k])
-            xi[k] = xik
-            u[k] = pr.control(q[k], xik, ek)
-            dhat[k] = pr.dhat(q[k], xik)
-        order = self.graph.agent_order
-        x_all = np.concatenate([xL, xF], axis=1)[:, order]
-        u_all = np.concatenate([np.zeros((T, self.M, self.m)), u], axis=1)[:, order]
-        alpha = q[:, :, lay.alpha].copy() if pr.uses_alpha else np.full((T, self.N), np.nan)
-        b = q[:, :, lay.b].copy() if pr.kind == "adaptive" else np.full((T, self.N), np.nan)
-        theta = q[:, :, lay.theta].copy() if pr.uses_theta else np.full((T, self.N, self.n), np.nan)
-        return {
-            "x": x_all, "u": u_all, "xi": xi, "theta": theta,
-            "d": self.disturbance.at_times(t), "dhat": dhat if pr.observer else np.full_like(dhat, np.nan),
-            "alpha": alpha, "b": b,
-        }
-
 
 def simulate_reference(loop: ClosedLoop, y0, t_eval, *, rtol: float = 1e-8, atol: float = 1e-10,
                        method: str = "Radau", progress=None) -> ReferenceResult:

@@ -19,7 +19,7 @@ import numpy as np
 
 from dacdr.config import Experiment
 from dacdr.errors import ConfigError, RunError
-from dacdr.metrics import error_norms, summarize
+from dacdr.metrics import summarize
 from dacdr.runlog import RunWriter, load_run
 from dacdr.setup import Setup, build_setup
 
@@ -89,7 +89,6 @@ def simulate(setup: Setup, *, progress=None, sink=None):
             out, info = run_linear(setup, log_times(e.duration, e.log_rate), progress=progress)
         except KeyboardInterrupt:
             return {"t": np.zeros(0)}, {"interrupted": True}
-        out["error_norm"] = error_norms(out["xi"])
         if sink is not None:
             for k, t in enumerate(out["t"]):
                 sink(float(t), {key: a[k] for key, a in out.items() if key != "t"})
@@ -236,12 +235,13 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
         _log_events(writer, summary, info, t)
         writer.close()
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        if figures and len(t):
+        logged = load_run(tmp) if (figures or video) and len(t) else None
+        if figures and logged is not None:
             from dacdr.figures import plot_run
-            plot_run(load_run(tmp), tmp / "figures")
-        if video and len(t):
+            plot_run(logged, tmp / "figures")
+        if video and logged is not None:
             from dacdr.render import render_run
-            render_run(load_run(tmp), tmp / "video.mp4", **(video_options or {}))
+            render_run(logged, tmp / "video.mp4", **(video_options or {}))
         if out.exists():
             out.rmdir()
         tmp.rename(out)

@@ -28,8 +28,7 @@ from scipy.linalg import expm
 from controllers import AgentController
 from dacdr.errors import ConfigError
 from dacdr.graphs import Digraph
-from dacdr.metrics import error_norms
-from dacdr.setup import Setup, initial_q, split_initial_x
+from dacdr.setup import Setup, initial_q, log_sample, split_initial_x, stack_samples
 
 __all__ = ["Timing", "check_rates", "Sensing", "Network", "LinearSampledPlant", "run_sampled"]
 
@@ -193,28 +192,7 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
             ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom)
     except KeyboardInterrupt:
         interrupted = True
-    out = {key: np.stack([smp[key] for smp in samples]) for key in samples[0]} if samples else {}
-    out["t"] = np.array([smp["t"] for smp in samples])
+    out = stack_samples(samples)
     out["_controller_splits"] = ctrl.splits
     out["_interrupted"] = interrupted
     return out
-
-
-def log_sample(setup: Setup, t: float, xF, xL, uF, xi, q, dhat) -> dict:
-    """One log sample: x, u (n_agents, ...) in ascending id; the followers' xi, theta, d, dhat, alpha, b."""
-    graph, pr = setup.graph, setup.protocol
-    lay = pr.layout
-    order = graph.agent_order
-    N = graph.n_followers
-    return {
-        "t": float(t),
-        "x": np.concatenate([xL, xF])[order],
-        "u": np.concatenate([np.zeros((graph.n_leaders, pr.m)), uF])[order],
-        "xi": xi,
-        "error_norm": error_norms(xi),
-        "theta": q[:, lay.theta].copy() if pr.uses_theta else np.full((N, pr.n), np.nan),
-        "d": setup.disturbance.at(t),
-        "dhat": dhat if pr.observer else np.full_like(dhat, np.nan),
-        "alpha": q[:, lay.alpha].copy() if pr.uses_alpha else np.full(N, np.nan),
-        "b": q[:, lay.b].copy() if pr.kind == "adaptive" else np.full(N, np.nan),
-    }

@@ -16,9 +16,10 @@ from dacdr.design import Design, design
 from dacdr.disturbance import HarmonicDisturbance
 from dacdr.errors import ConfigError, DesignError
 from dacdr.graphs import Digraph
+from dacdr.metrics import error_norms
 from dacdr.models import LinearModel
 
-__all__ = ["Setup", "build_setup", "build_design"]
+__all__ = ["Setup", "build_setup", "build_design", "log_sample", "stack_samples"]
 
 
 @dataclass(frozen=True)
@@ -88,3 +89,30 @@ def initial_q(setup: Setup) -> np.ndarray:
     """Packed initial controller states of the followers, (N, p)."""
     ini = setup.initial
     return setup.protocol.layout.pack(ini["theta"], ini["z"], ini["alpha"], ini["b"])
+
+
+def log_sample(setup: Setup, t: float, xF, xL, uF, xi, q, dhat) -> dict:
+    """One log sample: x, u (n_agents, ...) in ascending id; the followers' xi, theta, d, dhat, alpha, b."""
+    graph, pr = setup.graph, setup.protocol
+    lay = pr.layout
+    order = graph.agent_order
+    N = graph.n_followers
+    return {
+        "t": float(t),
+        "x": np.concatenate([xL, xF])[order],
+        "u": np.concatenate([np.zeros((graph.n_leaders, pr.m)), uF])[order],
+        "xi": xi,
+        "error_norm": error_norms(xi),
+        "theta": q[:, lay.theta].copy() if pr.uses_theta else np.full((N, pr.n), np.nan),
+        "d": setup.disturbance.at(t),
+        "dhat": dhat if pr.observer else np.full_like(dhat, np.nan),
+        "alpha": q[:, lay.alpha].copy() if pr.uses_alpha else np.full(N, np.nan),
+        "b": q[:, lay.b].copy() if pr.kind == "adaptive" else np.full(N, np.nan),
+    }
+
+
+def stack_samples(samples: list[dict]) -> dict:
+    """Log samples (dicts of one time) stacked into arrays with a leading time axis; ``t`` (T,)."""
+    out = {key: np.stack([smp[key] for smp in samples]) for key in samples[0]} if samples else {}
+    out["t"] = np.array([smp["t"] for smp in samples])
+    return out

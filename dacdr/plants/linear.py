@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from dacdr.reference import ClosedLoop, simulate_reference
-from dacdr.setup import Setup, initial_q, split_initial_x
+from dacdr.setup import Setup, initial_q, log_sample, split_initial_x, stack_samples
 
 __all__ = ["run_linear", "closed_loop"]
 
@@ -22,8 +22,13 @@ def run_linear(setup: Setup, t_log: np.ndarray, *, progress=None):
     e = setup.experiment.experiment
     loop, y0 = closed_loop(setup)
     res = simulate_reference(loop, y0, t_log, rtol=e.rtol, atol=e.atol, method=e.method, progress=progress)
-    out = loop.outputs(res.t, res.y)
-    out["t"] = res.t
+    pr = setup.protocol
+    samples = []
+    for t, y in zip(res.t, res.y):  # one sample at a time, each vectorised over agents
+        xF, xL, q = loop.unpack(y)
+        xi, eo, _ = loop.signals(xF, xL, q)
+        samples.append(log_sample(setup, t, xF, xL, pr.control(q, xi, eo), xi, q, pr.dhat(q, xi)))
+    out = stack_samples(samples)
     info = {"solver": e.method, "rtol": e.rtol, "atol": e.atol, "nfev": int(res.nfev), "njev": int(res.njev),
             "nlu": int(res.nlu), "integration_wall_time_s": res.wall_time_s}
     return out, info
