@@ -24,12 +24,19 @@ alpha_i - b_i dip below Lemma 4's bound in the stiff first 0.1 s (measured: by 0
 case 2 at 1 kHz); Radau keeps it.  The linear algebra is agent by agent in one batched
 call.  When Newton does not contract the period is split in 2, 4, ... substeps (still
 implicit), so no step size is a stability limit.
+
+For the built-in protocols (static, adaptive, [30]) the Radau step runs compiled
+(:mod:`controllers.kernels`, numba): the same method agent by agent, each agent keeping its
+own iteration matrix and splitting only its own period when its iteration does not
+converge.  ``backend="numpy"`` forces the vectorised numpy path (any protocol subclass
+runs there).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from controllers import kernels
 from controllers.protocols import Protocol
 
 __all__ = ["AgentController", "RADAU_A"]
@@ -54,9 +61,11 @@ class AgentController:
     """
 
     def __init__(self, protocol: Protocol, q0, in_degree, *, method: str = "radau", newton_tol: float = 1e-11,
-                 max_newton: int = 8, max_split: int = 12):
+                 max_newton: int = 8, max_split: int = 12, backend: str = "auto"):
         if method not in ("ros2", "radau"):
             raise ValueError(f"method should be 'ros2' or 'radau': got {method!r}")
+        if backend not in ("auto", "numpy", "compiled"):
+            raise ValueError(f"backend should be 'auto', 'numpy' or 'compiled': got {backend!r}")
         self.method = method
         self.protocol = protocol
         self.q = np.array(q0, dtype=float)
@@ -73,6 +82,22 @@ class AgentController:
         self._deg2 = np.concatenate([self.deg, self.deg])
         self._Z_prev = None          # last converged stage increments and their step: Newton's first guess
         self._newton = None          # (h, inverse Newton matrix) reused across periods
+        self._kernel = None
+        prm = kernels.kernel_params(protocol) if method == "radau" and kernels.available() else None
+        if backend == "compiled" and prm is None:
+            raise ValueError(f"no compiled step for protocol {type(protocol).__name__} with method {method!r}"
+                             + ("" if kernels.available() else " (numba is not installed)"))
+        if backend != "numpy" and prm is not None:
+            p = protocol.layout.p
+            s_ = protocol.s
+            self._kernel = {
+                "prm": prm, "LUz": np.zeros((k, 2 * s_, 2 * s_)), "pivz": np.zeros((k, 2 * s_), np.int64),
+                "luz_h": np.full(k, -1.0), "splits": np.zeros(k, np.int64), "iters": np.zeros(k, np.int64),
+                "no_unom": np.zeros((k, protocol.m)),
+                # one chunk per thread, none under 16 agents (a thread's start costs more)
+                "chunks": max(1, min(kernels.threads(), k // 16)),
+            }
+        self.backend = "compiled" if self._kernel is not None else "numpy"
 
     # ----------------------------------------------------------------- messages
     @property
@@ -124,6 +149,8 @@ class AgentController:
         """Advance the own states over one control period ``dt`` (s), inputs held."""
         if not self.protocol.has_dynamics:
             return
+        if self._kernel is not None:
+            return self._advance_compiled(dt, xi, inbox_theta, inbox_unom)
         for split in range(self.max_split + 1):
             n_sub = 2 ** split
             h = dt / n_sub
@@ -143,6 +170,23 @@ class AgentController:
                 return
         raise FloatingPointError(f"the controller's implicit step did not converge even with {2 ** self.max_split} "
                                  f"substeps of a {dt:g} s period")
+
+    def _advance_compiled(self, dt, xi, inbox_theta, inbox_unom):
+        kn = self._kernel
+        before = int(kn["splits"].sum())
+        unom = kn["no_unom"] if inbox_unom is None else np.ascontiguousarray(inbox_unom, float)
+        q = self.q.copy()             # a new array each period: whoever holds the old one keeps it
+        failed = kernels.radau_advance(kn["prm"], q, float(dt), np.ascontiguousarray(xi, float),
+                                       np.ascontiguousarray(inbox_theta, float), unom, self.deg, kn["LUz"],
+                                       kn["pivz"], kn["luz_h"], self.newton_tol,
+                                       self.max_newton, self.max_split, kn["splits"], kn["iters"],
+                                       kn["chunks"])
+        if failed >= 0:
+            raise FloatingPointError(f"agent row {failed}: the controller's implicit step did not converge even "
+                                     f"with {2 ** self.max_split} substeps of a {dt:g} s period")
+        self.q = q
+        if int(kn["splits"].sum()) > before:
+            self.splits += 1
 
     def _ros2_step(self, q0, h, xi, inbox_theta, inbox_unom):
         """ROS2 (Verwer et al. 1999): 2-stage Rosenbrock, order 2, L-stable, exact own Jacobian.

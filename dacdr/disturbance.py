@@ -36,6 +36,10 @@ class HarmonicDisturbance:
         self._V = V
         self._c = np.linalg.solve(V, self.d0.astype(complex)[..., None])[..., 0]  # V^{-1} d0
 
+    def modes(self):
+        """``(V, lambda, c)`` with ``d_i(t) = Re(V_i (exp(lambda_i t) * c_i))``: (N, s, s), (N, s), (N, s) complex."""
+        return self._V, self._lam, self._c
+
     def at(self, t: float) -> np.ndarray:
         """d(t), shape (N, s)."""
         return np.einsum("kij,kj->ki", self._V, np.exp(self._lam * t) * self._c).real

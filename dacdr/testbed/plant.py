@@ -1,7 +1,8 @@
 """The ``mujoco`` plant: free rigid spacecraft in the Hill frame, moved by thrusters.
 
-At every RK4 stage (through MuJoCo's control callback) each spacecraft receives, as
-``xfrc_applied`` at its centre of mass,
+At every RK4 stage (through MuJoCo's control callback, one compiled call of
+:func:`dacdr.testbed.forces.stage_forces`) each spacecraft receives, as ``xfrc_applied`` at
+its centre of mass (as the generalised force of its free joint, ``qfrc_applied``),
 
 * the Hill-frame terms of A: ``m (A1 p + A2 v)`` (gravity gradient and Coriolis),
 * for followers, the harmonic disturbance wrench ``m E_a d_i(t)``, with
@@ -30,10 +31,11 @@ from dacdr.errors import ConfigError
 from dacdr.sampled import Timing
 from dacdr.setup import Setup, split_initial_x
 from dacdr.testbed.callbacks import control_callback
+from dacdr.testbed.forces import stage_forces
 from dacdr.testbed.scene import build_scene
 from dacdr.testbed.thrusters import allocate, wrench
 
-__all__ = ["MujocoPlant", "check_model", "quat_to_mat", "quat_rotate", "ATTITUDE_BANDWIDTH"]
+__all__ = ["MujocoPlant", "check_model", "quat_rotate", "ATTITUDE_BANDWIDTH"]
 
 ATTITUDE_BANDWIDTH = 2.0   # rad/s, natural frequency of the attitude loop
 
@@ -47,22 +49,6 @@ def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     tx, ty, tz = 2 * (uy * vz - uz * vy), 2 * (uz * vx - ux * vz), 2 * (ux * vy - uy * vx)
     t = np.stack([tx, ty, tz], axis=1)
     return v + w * t + np.stack([uy * tz - uz * ty, uz * tx - ux * tz, ux * ty - uy * tx], axis=1)
-
-
-def quat_to_mat(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices (k, 3, 3) of unit quaternions (k, 4) in MuJoCo's (w, x, y, z) order."""
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    R = np.empty((q.shape[0], 3, 3))
-    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    R[:, 0, 1] = 2 * (x * y - w * z)
-    R[:, 0, 2] = 2 * (x * z + w * y)
-    R[:, 1, 0] = 2 * (x * y + w * z)
-    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    R[:, 1, 2] = 2 * (y * z - w * x)
-    R[:, 2, 0] = 2 * (x * z - w * y)
-    R[:, 2, 1] = 2 * (y * z + w * x)
-    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return R
 
 
 def check_model(exp) -> None:
@@ -108,17 +94,17 @@ class MujocoPlant:
         self._ang = da[:, None] + np.arange(3, 6)
         self._body = sc_.body_id
         n_agents = len(agents)
-        # the scene is ours: free joints in agent order, one bus body per agent at a fixed stride,
-        # so the per-stage work uses strided views instead of gathers
+        # the scene is ours: free joints in agent order, which the compiled stage forces assume
         if not (np.array_equal(qa, 7 * np.arange(n_agents)) and np.array_equal(da, 6 * np.arange(n_agents))
                 and self.m.nq == 7 * n_agents and self.m.nv == 6 * n_agents):
             raise RuntimeError("unexpected joint layout in the composed scene (free joints in agent order expected)")
-        b0, stride = int(self._body[0]), int(self._body[1] - self._body[0]) if n_agents > 1 else 1
-        if not np.array_equal(self._body, b0 + stride * np.arange(n_agents)):
-            raise RuntimeError("unexpected body layout in the composed scene (one bus body per agent expected)")
-        self._qpos_view = lambda d: d.qpos.reshape(n_agents, 7)
-        self._qvel_view = lambda d: d.qvel.reshape(n_agents, 6)
-        self._xfrc_view = lambda d: d.xfrc_applied[b0::stride][:n_agents]
+        # the wrench goes on the free joint's dofs: the centre of mass must be at the joint
+        if np.any(self.m.body_ipos[self._body] != 0.0) or np.any(self.m.jnt_pos[self.m.body_jntadr[self._body]] != 0.0):
+            raise RuntimeError("the spacecraft's centre of mass must be at its free joint (inertial pos = 0)")
+        drow = np.full(n_agents, -1, np.int64)
+        drow[self.foll_rows] = np.arange(len(self.foll_rows))   # follower rows of the disturbance
+        self._force_args = (self.mass * self.A1, self.mass * self.A2, self.mass * self.Ea, drow,
+                            *(np.ascontiguousarray(a, complex) for a in self.dist.modes()))
         d = self.d
         d.qpos[self._pos] = x0[:, :3]
         d.qpos[self._quat] = [1.0, 0.0, 0.0, 0.0]
@@ -129,7 +115,6 @@ class MujocoPlant:
         self.kp = self.inertia * ATTITUDE_BANDWIDTH**2
         self.kd = 2.0 * self.inertia * ATTITUDE_BANDWIDTH
         self.thrust = np.zeros((n_agents, 12))
-        self._ft = np.zeros((n_agents, 3, 2))
         self._f_thr = np.zeros((n_agents, 3))
         self._tau_thr = np.zeros((n_agents, 3))
         self.saturated_periods = 0
@@ -150,23 +135,8 @@ class MujocoPlant:
     # ------------------------------------------------------------ forces
     def _forces(self, m, d):
         """Every RK4 stage: Hill terms, disturbance, held thrust, attitude torque."""
-        qpos, qvel = self._qpos_view(d), self._qvel_view(d)
-        p, q = qpos[:, :3], qpos[:, 3:]
-        v, w = qvel[:, :3], qvel[:, 3:]                         # w: body frame (free joint)
-        q = q / np.sqrt(np.sum(q * q, axis=1, keepdims=True))
-        F = self.mass * (p @ self.A1.T + v @ self.A2.T)         # m (A1 p + A2 v)
-        F[self.foll_rows] += self.mass * (self.dist.at(d.time) @ self.Ea.T)   # m E_a d_i(t)
-        # attitude PD to the Hill frame (target: identity); torque in the body frame
-        sgn = np.where(q[:, :1] < 0, -1.0, 1.0)
-        tau_b = -self.kp * (2.0 * sgn * q[:, 1:]) - self.kd * w + self._tau_thr
-        # held body-frame thrust and all torques rotated by the stage attitude, in one product
-        ft = self._ft
-        ft[:, :, 0] = self._f_thr
-        ft[:, :, 1] = tau_b
-        world = np.matmul(quat_to_mat(q), ft)                   # (k, 3, 2)
-        xf = self._xfrc_view(d)
-        xf[:, :3] = F + world[:, :, 0]
-        xf[:, 3:] = world[:, :, 1]
+        stage_forces(d.qpos, d.qvel, d.qfrc_applied, d.time, *self._force_args,
+                     self._f_thr, self._tau_thr, self.kp, self.kd)
 
     # ------------------------------------------------------------ plant interface
     def measure(self):
@@ -204,6 +174,6 @@ class MujocoPlant:
     def info(self) -> dict:
         return {"physics_rate": 1.0 / self.timing.physics_dt, "control_rate": 1.0 / self.timing.control_dt,
                 "integrator": "RK4 (forces at every stage via mjcb_control)",
-                "actuation": "thruster forces along site axes through xfrc_applied",
+                "actuation": "thruster forces along site axes, as the free joints' generalised forces (qfrc_applied)",
                 "max_thrust": self.max_thrust, "saturated_control_periods": self.saturated_periods,
                 "max_attitude_error_rad": self.max_attitude_error, "mujoco_version": mujoco.__version__}

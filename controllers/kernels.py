@@ -1,0 +1,424 @@
+"""Compiled per-agent Radau IIA step for the built-in protocols (numba).
+
+The same method as :class:`controllers.AgentController`'s numpy path (2-stage Radau IIA,
+implicit in the agent's own states with measurements and neighbours' messages held,
+simplified Newton with the iteration matrix kept across periods), written as one loop
+over agents compiled with numba, so that a control period costs a few microseconds per
+agent instead of tens of numpy calls per Newton iteration.  Being per agent, it also
+decides per agent: an agent whose iteration does not converge rebuilds its own matrix
+and, if that fails too, splits its own period into 2, 4, ... substeps; the others are
+not touched.
+
+Protocol kinds (the rates and own Jacobians of ``controllers/protocols.py``, per agent):
+
+* ``STATIC``  (4)-(5):   theta' = (A + cBK) theta + rho (1 + beta) BK r
+* ``ADAPTIVE`` (18)-(21): theta' = (A + cBK) theta + (alpha + beta) BK r, alpha', b'
+* ``LV``      ref. [30]:  alpha' = tau xi^T Gamma xi, observer input w from the nominal inputs
+
+with ``r = e - xi``, ``e = deg theta - inbox``, and for all the observer (7)
+``z' = S_i z + M_i xi - LB w`` (``w = c K e`` for the theta protocols).
+
+The structure is used, not approximated: z enters no other rate, and its own rate is linear
+in z, so Newton runs on the core ``[theta, alpha, b]`` only (2 (n + 2) unknowns for both
+stages) and the z stages then follow from one linear solve with the constant matrix
+``I - h (A (x) S_i)`` (factorised once per step length).  For [30] alpha' is constant over a
+period (xi held), so its step needs no iteration at all.  The result is the Radau solution
+of the whole system, as on the numpy path; tests check the two against each other.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+try:
+    import numba
+    from numba import njit
+except ImportError:                                        # pragma: no cover - numba is a dependency
+    numba = None
+
+__all__ = ["available", "threads", "kernel_params", "radau_advance", "STATIC", "ADAPTIVE", "LV"]
+
+STATIC, ADAPTIVE, LV = 0, 1, 2
+
+# Radau IIA, 2 stages
+_A11, _A12, _A21, _A22 = 5.0 / 12.0, -1.0 / 12.0, 3.0 / 4.0, 1.0 / 4.0
+
+
+def available() -> bool:
+    return numba is not None
+
+
+def threads() -> int:
+    """Threads the compiled step may use (numba's, set by NUMBA_NUM_THREADS)."""
+    return numba.get_num_threads() if numba is not None else 1
+
+
+def kernel_params(protocol):
+    """The protocol's parameters for the kernel, or None when it is not a built-in kind."""
+    from controllers.protocols import AdaptiveObserver, LvBaseline, StaticCoupling
+    t = type(protocol)
+    if t is StaticCoupling:
+        kind = STATIC
+    elif t is AdaptiveObserver:
+        kind = ADAPTIVE
+    elif t is LvBaseline:
+        kind = LV
+    else:
+        return None
+    pr, k = protocol, protocol.k
+
+    def per_agent(name, default=0.0):
+        v = getattr(pr, name, default)
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(v, float), (k,)))
+
+    return (kind, np.ascontiguousarray(pr.Acl), np.ascontiguousarray(pr.BK), np.ascontiguousarray(pr.Pinv),
+            np.ascontiguousarray(pr.Gamma), np.ascontiguousarray(pr.K), np.ascontiguousarray(pr.LB),
+            np.ascontiguousarray(pr.LB @ pr.K), np.ascontiguousarray(pr.S), np.ascontiguousarray(pr.M),
+            per_agent("k_gain"), per_agent("sigma"), per_agent("filter_rate"), float(getattr(pr, "rho", 0.0)),
+            per_agent("tau"), float(pr.c), bool(pr.observer), pr.n, pr.s)
+
+
+if numba is not None:
+    @njit(cache=True, error_model="numpy")
+    def _core_rates(prm, i, y, xi, inb, deg, out, r):
+        """Rates of the core y = [theta (n), alpha, b] of a theta protocol; r: scratch (n,)."""
+        (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
+        for a in range(n):
+            r[a] = deg * y[a] - inb[a] - xi[a]
+        beta = 0.0
+        for a in range(n):
+            pa = 0.0
+            for b in range(n):
+                pa += Pinv[a, b] * r[b]
+            beta += pa * r[a]
+        g = rho * (1.0 + beta) if kind == STATIC else y[n] + beta
+        for a in range(n):
+            acc = 0.0
+            bk = 0.0
+            for b in range(n):
+                acc += Acl[a, b] * y[b]
+                bk += BK[a, b] * r[b]
+            out[a] = acc + g * bk
+        if kind == ADAPTIVE:
+            quad = 0.0
+            for a in range(n):
+                ga = 0.0
+                for b in range(n):
+                    ga += Gamma[a, b] * r[b]
+                quad += ga * r[a]
+            dab = y[n] - y[n + 1]
+            out[n] = kg[i] * quad - kg[i] * sg[i] * dab
+            out[n + 1] = fr[i] * dab
+        else:
+            out[n] = 0.0
+            out[n + 1] = 0.0
+
+    @njit(cache=True, error_model="numpy")
+    def _core_jacobian(prm, i, y, xi, inb, deg, J, r, Pr, BKr):
+        """d core' / d core (n + 2, n + 2), measurements and messages held."""
+        (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
+        nc = n + 2
+        for a in range(nc):
+            for b in range(nc):
+                J[a, b] = 0.0
+        for a in range(n):
+            r[a] = deg * y[a] - inb[a] - xi[a]
+        beta = 0.0
+        for a in range(n):
+            pa = 0.0
+            bk = 0.0
+            for b in range(n):
+                pa += Pinv[a, b] * r[b]
+                bk += BK[a, b] * r[b]
+            Pr[a] = pa
+            BKr[a] = bk
+            beta += pa * r[a]
+        if kind == STATIC:
+            g, dg = rho * (1.0 + beta), rho
+        else:
+            g, dg = y[n] + beta, 1.0
+        for a in range(n):
+            for b in range(n):
+                J[a, b] = Acl[a, b] + deg * (g * BK[a, b] + 2.0 * dg * BKr[a] * Pr[b])
+        if kind == ADAPTIVE:
+            for a in range(n):
+                J[a, n] = BKr[a]
+                ga = 0.0
+                for b in range(n):
+                    ga += Gamma[a, b] * r[b]
+                J[n, a] = 2.0 * kg[i] * deg * ga
+            ks = kg[i] * sg[i]
+            J[n, n] = -ks
+            J[n, n + 1] = ks
+            J[n + 1, n] = fr[i]
+            J[n + 1, n + 1] = -fr[i]
+
+    @njit(cache=True, error_model="numpy")
+    def _z_forcing(prm, i, theta, alpha, xi, inb, unom, deg, out):
+        """The part of z' = S_i z + g that does not depend on z: g (s,)."""
+        (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
+        for a in range(s):
+            acc = 0.0
+            for b in range(n):
+                acc += M[i, a, b] * xi[b]
+            out[a] = acc
+        if kind == LV:
+            if observer:
+                # w = deg u_nom - sum_j a_ij u_nom_j,  u_nom = (alpha + xi^T P^-1 xi) K xi
+                bxi = 0.0
+                for a in range(n):
+                    pa = 0.0
+                    for b in range(n):
+                        pa += Pinv[a, b] * xi[b]
+                    bxi += pa * xi[a]
+                m = K.shape[0]
+                for mm in range(m):
+                    kx = 0.0
+                    for b in range(n):
+                        kx += K[mm, b] * xi[b]
+                    w = deg * (alpha + bxi) * kx - unom[mm]
+                    for a in range(s):
+                        out[a] -= LB[a, mm] * w
+        else:
+            # w = c K e,  e = deg theta - inbox
+            for b in range(n):
+                eb = deg * theta[b] - inb[b]
+                for a in range(s):
+                    out[a] -= c * LBK[a, b] * eb
+
+    @njit(cache=True, error_model="numpy")
+    def _lu(Mx, piv):
+        """In-place LU with partial pivoting; False when singular."""
+        nn = Mx.shape[0]
+        for col in range(nn):
+            best = col
+            bv = abs(Mx[col, col])
+            for row in range(col + 1, nn):
+                v = abs(Mx[row, col])
+                if v > bv:
+                    bv, best = v, row
+            if bv == 0.0 or not np.isfinite(bv):
+                return False
+            piv[col] = best
+            if best != col:
+                for b in range(nn):
+                    tmp = Mx[col, b]
+                    Mx[col, b] = Mx[best, b]
+                    Mx[best, b] = tmp
+            inv = 1.0 / Mx[col, col]
+            for row in range(col + 1, nn):
+                f = Mx[row, col] * inv
+                if f != 0.0:
+                    Mx[row, col] = f
+                    for b in range(col + 1, nn):
+                        Mx[row, b] -= f * Mx[col, b]
+        return True
+
+    @njit(cache=True, error_model="numpy")
+    def _lu_solve(Mx, piv, x):
+        nn = Mx.shape[0]
+        for col in range(nn):
+            pc = piv[col]
+            if pc != col:
+                tmp = x[col]
+                x[col] = x[pc]
+                x[pc] = tmp
+        for row in range(nn):
+            acc = x[row]
+            for b in range(row):
+                acc -= Mx[row, b] * x[b]
+            x[row] = acc
+        for row in range(nn - 1, -1, -1):
+            acc = x[row]
+            for b in range(row + 1, nn):
+                acc -= Mx[row, b] * x[b]
+            x[row] = acc / Mx[row, row]
+
+    @njit(cache=True, error_model="numpy")
+    def _radau_matrix(J, h, LU):
+        """I - h (A (x) J) for the 2-stage Radau IIA matrix A."""
+        nn = J.shape[0]
+        for a in range(nn):
+            for b in range(nn):
+                d = 1.0 if a == b else 0.0
+                LU[a, b] = d - h * _A11 * J[a, b]
+                LU[a, nn + b] = -h * _A12 * J[a, b]
+                LU[nn + a, b] = -h * _A21 * J[a, b]
+                LU[nn + a, nn + b] = d - h * _A22 * J[a, b]
+
+    @njit(cache=True, error_model="numpy")
+    def _z_step(prm, i, q, h, g1, g2, LUz, pivz, luz_h, rhs):
+        """The z stages from the forcings at both stages (linear: one solve); q[z] advanced."""
+        (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
+        if luz_h[i] != h:
+            Jz = np.empty((s, s))
+            for a in range(s):
+                for b in range(s):
+                    Jz[a, b] = S[i, a, b]
+            _radau_matrix(Jz, h, LUz[i])
+            if not _lu(LUz[i], pivz[i]):
+                return False
+            luz_h[i] = h
+        # Zz = h (A (x) I) [S z0 + g1; S z0 + g2] + h (A (x) S) Zz
+        for a in range(s):
+            sz = 0.0
+            for b in range(s):
+                sz += S[i, a, b] * q[n + b]
+            f1, f2 = sz + g1[a], sz + g2[a]
+            rhs[a] = h * (_A11 * f1 + _A12 * f2)
+            rhs[s + a] = h * (_A21 * f1 + _A22 * f2)
+        _lu_solve(LUz[i], pivz[i], rhs)
+        for a in range(s):
+            q[n + a] += rhs[s + a]
+        return True
+
+    @njit(cache=True, error_model="numpy")
+    def _core_newton(prm, i, y0, h, xi, inb, deg, LU, piv, Z, tol, max_newton, work, iters):
+        """Simplified Newton on the core stage increments Z (2 nc,), in place; True when converged.
+
+        Stops when the increment, or the remaining error estimated from the observed
+        contraction kappa, ``kappa / (1 - kappa) |dZ|`` (Hairer & Wanner, IV.8), is below tol
+        (relative to 1 + |y0|).
+        """
+        nc = y0.shape[0]
+        n = xi.shape[0]
+        Y = work[0:nc]
+        F1 = work[nc:2 * nc]
+        F2 = work[2 * nc:3 * nc]
+        rhs = work[3 * nc:5 * nc]
+        r = work[5 * nc:5 * nc + n]
+        prev = np.inf
+        for _ in range(max_newton):
+            iters[i] += 1
+            for j in range(nc):
+                Y[j] = y0[j] + Z[j]
+            _core_rates(prm, i, Y, xi, inb, deg, F1, r)
+            for j in range(nc):
+                Y[j] = y0[j] + Z[nc + j]
+            _core_rates(prm, i, Y, xi, inb, deg, F2, r)
+            for j in range(nc):
+                rhs[j] = -(Z[j] - h * (_A11 * F1[j] + _A12 * F2[j]))
+                rhs[nc + j] = -(Z[nc + j] - h * (_A21 * F1[j] + _A22 * F2[j]))
+            _lu_solve(LU, piv, rhs)
+            err = 0.0
+            for j in range(2 * nc):
+                Z[j] += rhs[j]
+                if not np.isfinite(Z[j]):
+                    return False
+                v = abs(rhs[j]) / (1.0 + abs(y0[j % nc]))
+                if v > err:
+                    err = v
+            if err <= tol:
+                return True
+            if prev < np.inf:
+                kappa = err / prev
+                if kappa < 0.5 and kappa / (1.0 - kappa) * err <= tol:
+                    return True
+            if err >= prev and err > 1e3 * tol:
+                return False
+            prev = err
+        return False
+
+    @njit(cache=True, error_model="numpy")
+    def _step(prm, i, q, h, xi, inb, unom, deg, ws, tol, max_newton, iters):
+        """One Radau step of agent i over h, q (p,) updated in place; False when it fails."""
+        (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
+        LU, piv, LUz, pivz, luz_h, Z, work, J, y0, g1, g2 = ws
+        ia, ib = n + s, n + s + 1
+        if kind == LV:
+            # alpha' = tau xi^T Gamma xi is constant over the period: alpha at the stages is exact
+            quad = 0.0
+            for a in range(n):
+                ga = 0.0
+                for b in range(n):
+                    ga += Gamma[a, b] * xi[b]
+                quad += ga * xi[a]
+            da = tau[i] * quad
+            _z_forcing(prm, i, q, q[ia] + h * (_A11 + _A12) * da, xi, inb, unom, deg, g1)
+            _z_forcing(prm, i, q, q[ia] + h * da, xi, inb, unom, deg, g2)
+            if not _z_step(prm, i, q, h, g1, g2, LUz, pivz, luz_h, work):
+                return False
+            q[ia] += h * da
+            return True
+        nc = n + 2
+        for a in range(n):
+            y0[a] = q[a]
+        y0[n] = q[ia]
+        y0[n + 1] = q[ib]
+        r, Pr, BKr = work[0:n], work[n:2 * n], work[2 * n:3 * n]
+        _core_jacobian(prm, i, y0, xi, inb, deg, J, r, Pr, BKr)
+        _radau_matrix(J, h, LU)
+        if not _lu(LU, piv):
+            return False
+        for j in range(2 * nc):
+            Z[j] = 0.0
+        if not _core_newton(prm, i, y0, h, xi, inb, deg, LU, piv, Z, tol, max_newton, work, iters):
+            return False
+        # z from the converged theta stages
+        for a in range(n):
+            Y = work[0:n]
+        for a in range(n):
+            Y[a] = y0[a] + Z[a]
+        _z_forcing(prm, i, Y, 0.0, xi, inb, unom, deg, g1)
+        for a in range(n):
+            Y[a] = y0[a] + Z[nc + a]
+        _z_forcing(prm, i, Y, 0.0, xi, inb, unom, deg, g2)
+        if not _z_step(prm, i, q, h, g1, g2, LUz, pivz, luz_h, work[n:]):
+            return False
+        for a in range(n):
+            q[a] += Z[nc + a]
+        q[ia] += Z[nc + n]
+        q[ib] += Z[nc + n + 1]
+        return True
+
+    @njit(cache=True, error_model="numpy")
+    def _advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, LUz, pivz, luz_h, tol, max_newton, max_split, split_count,
+                      iters, lo, hi):
+        (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
+        p = Q.shape[1]
+        nc = n + 2
+        ws = (np.empty((2 * nc, 2 * nc)), np.empty(2 * nc, np.int64), LUz, pivz, luz_h, np.empty(2 * nc),
+              np.empty(5 * nc + 3 * n + 2 * s), np.empty((nc, nc)), np.empty(nc), np.empty(s), np.empty(s))
+        q = np.empty(p)
+        for i in range(lo, hi):
+            done = False
+            for split in range(max_split + 1):
+                nsub = 1 << split
+                h = dt / nsub
+                for j in range(p):
+                    q[j] = Q[i, j]
+                ok = True
+                for _ in range(nsub):
+                    if not _step(prm, i, q, h, XI[i], INB[i], UNOM[i], DEG[i], ws, tol, max_newton, iters):
+                        ok = False
+                        break
+                if ok:
+                    if split:
+                        split_count[i] += 1
+                    for j in range(p):
+                        Q[i, j] = q[j]
+                    done = True
+                    break
+            if not done:
+                return i
+        return -1
+
+    @njit(cache=True, error_model="numpy", parallel=True)
+    def radau_advance(prm, Q, dt, XI, INB, UNOM, DEG, LUz, pivz, luz_h, tol, max_newton, max_split,
+                      split_count, iters, n_chunks):
+        """Advance every agent's own states Q (k, p) over dt; returns the index of an agent that
+        failed even with 2**max_split substeps, or -1.  ``iters`` counts Newton iterations,
+        ``split_count`` the periods each agent had to split.  The agents are cut into
+        ``n_chunks`` contiguous chunks run on numba's threads (agents are independent within a
+        period: each has only its own states and what it received)."""
+        k = Q.shape[0]
+        failed = np.full(n_chunks, -1, np.int64)
+        for c_ in numba.prange(n_chunks):
+            lo = (k * c_) // n_chunks
+            hi = (k * (c_ + 1)) // n_chunks
+            failed[c_] = _advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, LUz, pivz, luz_h, tol, max_newton,
+                                       max_split, split_count, iters, lo, hi)
+        for c_ in range(n_chunks):
+            if failed[c_] >= 0:
+                return failed[c_]
+        return -1

@@ -1,0 +1,83 @@
+"""The forces applied at every RK4 stage, compiled (numba).
+
+MuJoCo calls the control callback at each of the four RK4 stages of a step with that
+stage's time and state; the callback calls :func:`stage_forces` once, which writes every
+spacecraft's wrench at its centre of mass as the generalised force of its free joint
+(``qfrc_applied``): the world-frame force on the three translational dofs and the
+body-frame torque on the three rotational ones (MuJoCo's free-joint rotational dofs are
+body-frame axes, and the centre of mass is at the joint: checked when the plant is built).
+That is exactly what ``xfrc_applied`` at the centre of mass maps to, without MuJoCo's
+per-body Jacobian products (measured at 1000 spacecraft: 4.6 ms a step through
+``xfrc_applied``, 3.4 ms through ``qfrc_applied``, 2.9 ms with no force). The wrench:
+
+* ``m (A1 p + A2 v)``: the Hill-frame terms of A (gravity gradient and Coriolis),
+* ``m E_a d_i(t)`` for followers, with ``d_i(t) = Re(V_i (exp(lambda_i t) * c_i))`` the exact
+  exosystem solution (:class:`dacdr.disturbance.HarmonicDisturbance`) at the stage time,
+* the held body-frame thrust rotated to the world frame by the stage attitude,
+* the attitude controller's torque (body frame): PD on the attitude error to the Hill frame.
+
+One compiled call per stage instead of some twenty numpy calls keeps the per-stage cost
+at a few microseconds plus a few nanoseconds per spacecraft.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["stage_forces"]
+
+
+@njit(cache=True, error_model="numpy")
+def stage_forces(qpos, qvel, qfrc, t, mA1, mA2, mEa, drow, V, lam, c, f_thr, tau_thr, kp, kd):
+    """Write the stage forces of every spacecraft into ``qfrc`` (6 k,).
+
+    qpos (7 k,), qvel (6 k,), qfrc (6 k,): free joints in agent order; ``drow[i]``: agent i's row in the disturbance (-1 for leaders); f_thr, tau_thr (k, 3):
+    held body-frame thrust force and torque; kp, kd (3,): attitude gains.
+    """
+    k = f_thr.shape[0]
+    s = lam.shape[1]
+    d = np.empty(s)
+    F = np.empty(3)
+    for i in range(k):
+        p0, v0 = 7 * i, 6 * i
+        # Hill-frame terms
+        for a in range(3):
+            acc = 0.0
+            for b in range(3):
+                acc += mA1[a, b] * qpos[p0 + b] + mA2[a, b] * qvel[v0 + b]
+            F[a] = acc
+        # exact harmonic disturbance at the stage time
+        r = drow[i]
+        if r >= 0:
+            for a in range(s):
+                d[a] = 0.0
+            for j in range(s):
+                ph = np.exp(lam[r, j] * t) * c[r, j]
+                for a in range(s):
+                    d[a] += (V[r, a, j] * ph).real
+            for a in range(3):
+                acc = 0.0
+                for j in range(s):
+                    acc += mEa[a, j] * d[j]
+                F[a] += acc
+        # stage attitude (w, x, y, z), normalised
+        w, x, y, z = qpos[p0 + 3], qpos[p0 + 4], qpos[p0 + 5], qpos[p0 + 6]
+        nq = np.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w / nq, x / nq, y / nq, z / nq
+        sg = -1.0 if w < 0.0 else 1.0
+        # attitude PD (target: identity), torque in the body frame
+        tb0 = -kp[0] * 2.0 * sg * x - kd[0] * qvel[v0 + 3] + tau_thr[i, 0]
+        tb1 = -kp[1] * 2.0 * sg * y - kd[1] * qvel[v0 + 4] + tau_thr[i, 1]
+        tb2 = -kp[2] * 2.0 * sg * z - kd[2] * qvel[v0 + 5] + tau_thr[i, 2]
+        # thrust: rotation matrix body -> world
+        R00, R01, R02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+        R10, R11, R12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+        R20, R21, R22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        f0, f1, f2 = f_thr[i, 0], f_thr[i, 1], f_thr[i, 2]
+        qfrc[v0 + 0] = F[0] + R00 * f0 + R01 * f1 + R02 * f2
+        qfrc[v0 + 1] = F[1] + R10 * f0 + R11 * f1 + R12 * f2
+        qfrc[v0 + 2] = F[2] + R20 * f0 + R21 * f1 + R22 * f2
+        qfrc[v0 + 3] = tb0
+        qfrc[v0 + 4] = tb1
+        qfrc[v0 + 5] = tb2
