@@ -187,6 +187,13 @@ if numba is not None:
                     out[a] -= c * LBK[a, b] * eb
 
     @njit(cache=True, error_model="numpy")
+    def _finite(q):
+        for j in range(q.shape[0]):
+            if not np.isfinite(q[j]):
+                return False
+        return True
+
+    @njit(cache=True, error_model="numpy")
     def _lu(Mx, piv):
         """In-place LU with partial pivoting; False when singular."""
         nn = Mx.shape[0]
@@ -339,7 +346,7 @@ if numba is not None:
             if not _z_step(prm, i, q, h, g1, g2, LUz, pivz, luz_h, work):
                 return False
             q[ia] += h * da
-            return True
+            return _finite(q)
         nc = n + 2
         for a in range(n):
             y0[a] = q[a]
@@ -355,8 +362,7 @@ if numba is not None:
         if not _core_newton(prm, i, y0, h, xi, inb, deg, LU, piv, Z, tol, max_newton, work, iters):
             return False
         # z from the converged theta stages
-        for a in range(n):
-            Y = work[0:n]
+        Y = work[0:n]
         for a in range(n):
             Y[a] = y0[a] + Z[a]
         _z_forcing(prm, i, Y, 0.0, xi, inb, unom, deg, g1)
@@ -369,7 +375,7 @@ if numba is not None:
             q[a] += Z[nc + a]
         q[ia] += Z[nc + n]
         q[ib] += Z[nc + n + 1]
-        return True
+        return _finite(q)
 
     @njit(cache=True, error_model="numpy")
     def _advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, LUz, pivz, luz_h, tol, max_newton, max_split, split_count,

@@ -99,6 +99,35 @@ def test_thrust_applied_is_the_commanded_force(paper_run):
     np.testing.assert_allclose(run.thrust @ ax, mass * run.u, rtol=1e-12, atol=1e-9)
 
 
+def test_compiled_thrust_command_matches_the_allocation():
+    """The plant's compiled allocation against thrusters.allocate/wrench with scipy's rotation,
+    at random attitudes, with saturation."""
+    from scipy.spatial.transform import Rotation
+
+    from dacdr.testbed.forces import command_thrust
+    from dacdr.testbed.scene import THRUSTERS
+    from dacdr.testbed.thrusters import allocate, wrench
+    axis = {"px": [1, 0, 0], "nx": [-1, 0, 0], "py": [0, 1, 0], "ny": [0, -1, 0], "pz": [0, 0, 1], "nz": [0, 0, -1]}
+    ax = np.array([axis[t[:2]] for t in THRUSTERS], float)
+    rng = np.random.default_rng(3)
+    pos = rng.normal(size=(12, 3))
+    k = 50
+    quat = rng.normal(size=(k, 4))                          # (w, x, y, z), not normalised on purpose
+    qpos = np.zeros((k, 7))
+    qpos[:, 3:] = quat
+    f_world = rng.normal(scale=3.0, size=(k, 3))
+    R = Rotation.from_quat(quat[:, [1, 2, 3, 0]])           # scipy: (x, y, z, w)
+    f_body_ref = R.inv().apply(f_world)
+    mag_ref = allocate(f_body_ref, ax, 1.0)
+    f_ref, tau_ref = wrench(mag_ref, pos, ax)
+    mag, f, tau = np.empty((k, 12)), np.empty((k, 3)), np.empty((k, 3))
+    sat = command_thrust(qpos.ravel(), f_world, ax, np.cross(pos, ax), 1.0, mag, f, tau)
+    assert sat == bool(np.any(mag_ref >= 1.0)) and sat
+    np.testing.assert_allclose(mag, mag_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(f, f_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(tau, tau_ref, rtol=0, atol=1e-12)
+
+
 def test_mujoco_refuses_other_models(paper_dir):
     doc = _doc(paper_dir, "case1")
     m = hill(0.001)

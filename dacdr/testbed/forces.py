@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["stage_forces"]
+__all__ = ["stage_forces", "command_thrust", "max_tilt"]
 
 
 @njit(cache=True, error_model="numpy")
@@ -81,3 +81,60 @@ def stage_forces(qpos, qvel, qfrc, t, mA1, mA2, mEa, drow, V, lam, c, f_thr, tau
         qfrc[v0 + 3] = tb0
         qfrc[v0 + 4] = tb1
         qfrc[v0 + 5] = tb2
+
+
+@njit(cache=True, error_model="numpy")
+def command_thrust(qpos, f_world, axis, r_x_axis, max_thrust, mag, f_body, tau_body):
+    """Allocate world-frame desired forces (k, 3) to each spacecraft's thrusters.
+
+    The force is rotated into the body frame by the current attitude, projected on each
+    thruster's axis (12, 3); the pair facing it takes half each (no net torque), each
+    saturated at ``max_thrust``.  Writes the magnitudes ``mag`` (k, 12) and the body-frame
+    force and torque they make (``r_x_axis``: r_j x a_j); returns True if any saturated.
+    Same allocation as :func:`dacdr.testbed.thrusters.allocate` and ``wrench``.
+    """
+    k = f_world.shape[0]
+    nt = axis.shape[0]
+    sat = False
+    for i in range(k):
+        p0 = 7 * i
+        w, x, y, z = qpos[p0 + 3], qpos[p0 + 4], qpos[p0 + 5], qpos[p0 + 6]
+        nq = np.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w / nq, x / nq, y / nq, z / nq
+        g0, g1, g2 = f_world[i, 0], f_world[i, 1], f_world[i, 2]
+        # R^T g (world -> body)
+        b0 = (1 - 2 * (y * y + z * z)) * g0 + 2 * (x * y + w * z) * g1 + 2 * (x * z - w * y) * g2
+        b1 = 2 * (x * y - w * z) * g0 + (1 - 2 * (x * x + z * z)) * g1 + 2 * (y * z + w * x) * g2
+        b2 = 2 * (x * z + w * y) * g0 + 2 * (y * z - w * x) * g1 + (1 - 2 * (x * x + y * y)) * g2
+        f0 = f1 = f2 = t0 = t1 = t2 = 0.0
+        for j in range(nt):
+            proj = b0 * axis[j, 0] + b1 * axis[j, 1] + b2 * axis[j, 2]
+            mg = 0.5 * proj if proj > 0.0 else 0.0
+            if mg >= max_thrust:
+                mg = max_thrust
+                sat = True
+            mag[i, j] = mg
+            f0 += mg * axis[j, 0]
+            f1 += mg * axis[j, 1]
+            f2 += mg * axis[j, 2]
+            t0 += mg * r_x_axis[j, 0]
+            t1 += mg * r_x_axis[j, 1]
+            t2 += mg * r_x_axis[j, 2]
+        f_body[i, 0], f_body[i, 1], f_body[i, 2] = f0, f1, f2
+        tau_body[i, 0], tau_body[i, 1], tau_body[i, 2] = t0, t1, t2
+    return sat
+
+
+@njit(cache=True, error_model="numpy")
+def max_tilt(qpos, k):
+    """Largest rotation angle (rad) of the k free bodies' attitudes from the Hill frame."""
+    worst = 0.0
+    for i in range(k):
+        p0 = 7 * i
+        w, x, y, z = qpos[p0 + 3], qpos[p0 + 4], qpos[p0 + 5], qpos[p0 + 6]
+        nq = np.sqrt(w * w + x * x + y * y + z * z)
+        v = min(np.sqrt(x * x + y * y + z * z) / nq, 1.0)
+        a = 2.0 * np.arcsin(v)
+        if a > worst:
+            worst = a
+    return worst

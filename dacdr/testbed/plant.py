@@ -31,24 +31,12 @@ from dacdr.errors import ConfigError
 from dacdr.sampled import Timing
 from dacdr.setup import Setup, split_initial_x
 from dacdr.testbed.callbacks import control_callback
-from dacdr.testbed.forces import stage_forces
+from dacdr.testbed.forces import command_thrust, max_tilt, stage_forces
 from dacdr.testbed.scene import build_scene
-from dacdr.testbed.thrusters import allocate, wrench
 
-__all__ = ["MujocoPlant", "check_model", "quat_rotate", "ATTITUDE_BANDWIDTH"]
+__all__ = ["MujocoPlant", "check_model", "ATTITUDE_BANDWIDTH"]
 
 ATTITUDE_BANDWIDTH = 2.0   # rad/s, natural frequency of the attitude loop
-
-
-def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors v (k, 3) by unit quaternions q (k, 4), (w, x, y, z): R(q) v."""
-    w = q[:, :1]
-    ux, uy, uz = q[:, 1], q[:, 2], q[:, 3]
-    vx, vy, vz = v[:, 0], v[:, 1], v[:, 2]
-    # t = 2 u x v ; v' = v + w t + u x t
-    tx, ty, tz = 2 * (uy * vz - uz * vy), 2 * (uz * vx - ux * vz), 2 * (ux * vy - uy * vx)
-    t = np.stack([tx, ty, tz], axis=1)
-    return v + w * t + np.stack([uy * tz - uz * ty, uz * tx - ux * tz, ux * ty - uy * tx], axis=1)
 
 
 def check_model(exp) -> None:
@@ -117,6 +105,9 @@ class MujocoPlant:
         self.thrust = np.zeros((n_agents, 12))
         self._f_thr = np.zeros((n_agents, 3))
         self._tau_thr = np.zeros((n_agents, 3))
+        self._f_world = np.zeros((n_agents, 3))                      # leaders' rows stay zero
+        self._axis = np.ascontiguousarray(sc_.thruster_axis, float)
+        self._r_x_axis = np.cross(sc_.thruster_pos, sc_.thruster_axis)
         self.saturated_periods = 0
         self.max_attitude_error = 0.0
         self._ctx = None
@@ -147,25 +138,20 @@ class MujocoPlant:
 
     def apply(self, uF: np.ndarray) -> None:
         """Allocate the followers' desired accelerations u (N, 3) to thrusters, held for the period."""
-        q = self.d.qpos[self._quat]
-        q = q / np.linalg.norm(q, axis=1, keepdims=True)
-        f_world = np.zeros((len(self.agents), 3))
+        f_world = self._f_world
         f_world[self.foll_rows] = self.mass * uF
-        qc = q * np.array([1.0, -1.0, -1.0, -1.0])                   # conjugate: world -> body
-        f_body = quat_rotate(qc, f_world)
-        mag = allocate(f_body, self.scene.thruster_axis, self.max_thrust)
-        if np.any(mag >= self.max_thrust):
+        mag = np.empty((len(self.agents), len(self.scene.thruster_axis)))
+        f_thr, tau_thr = np.empty((len(self.agents), 3)), np.empty((len(self.agents), 3))
+        if command_thrust(self.d.qpos, f_world, self._axis, self._r_x_axis, float(self.max_thrust), mag, f_thr,
+                          tau_thr):
             self.saturated_periods += 1
-        self.thrust = mag
-        self._f_thr, self._tau_thr = wrench(mag, self.scene.thruster_pos, self.scene.thruster_axis)
+        self.thrust, self._f_thr, self._tau_thr = mag, f_thr, tau_thr
 
     def advance(self, dt: float) -> None:
         if self._ctx is None:
             raise RuntimeError("MujocoPlant must be used as a context manager (it installs the force callback)")
         mujoco.mj_step(self.m, self.d, nstep=self.timing.physics_per_control)
-        q = self.d.qpos[self._quat]
-        err = 2.0 * np.arcsin(np.clip(np.linalg.norm(q[:, 1:], axis=1), 0.0, 1.0))
-        self.max_attitude_error = max(self.max_attitude_error, float(np.max(err)))
+        self.max_attitude_error = max(self.max_attitude_error, max_tilt(self.d.qpos, len(self.agents)))
 
     def extras(self) -> dict:
         d = self.d

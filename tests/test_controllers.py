@@ -1,0 +1,93 @@
+"""The compiled controller step (controllers.kernels) against the numpy path of the protocols."""
+
+import copy
+import tomllib
+
+import numpy as np
+import pytest
+
+from controllers import AgentController, kernels
+from dacdr.config import parse_experiment
+from dacdr.sampled import LinearSampledPlant, Network, Sensing
+from dacdr.setup import build_setup, initial_q
+
+pytestmark = pytest.mark.skipif(not kernels.available(), reason="numba not installed")
+
+
+def _loop(setup, periods, dt=1e-3):
+    """Run the numpy-path controllers on the linear-sampled plant; return the controller and
+    the held inputs of the last period."""
+    g, pr = setup.graph, setup.protocol
+    ctrl = AgentController(pr, initial_q(setup), g.in_degree, backend="numpy")
+    plant, sens, net = LinearSampledPlant(setup, dt), Sensing(g), Network(g)
+    for _ in range(periods):
+        xF, xL = plant.measure()
+        xi = sens.xi(xF, xL)
+        inbox = net.inbox(ctrl.theta)
+        unom = net.inbox(ctrl.nominal(xi, inbox)) if pr.needs_w else None
+        plant.apply(ctrl.control(xi, inbox))
+        plant.advance(dt)
+        ctrl.advance(dt, xi, inbox, unom)
+    xF, xL = plant.measure()
+    xi = sens.xi(xF, xL)
+    inbox = net.inbox(ctrl.theta)
+    unom = net.inbox(ctrl.nominal(xi, inbox)) if pr.needs_w else None
+    return ctrl, xi, inbox, unom
+
+
+@pytest.mark.parametrize("case", ["case1", "case2", "case2_nofilter", "baseline_lv"])
+def test_compiled_step_equals_numpy_step(paper_dir, case):
+    """One period of 1 ms and one of 0.1 ms from the same state (after 50 periods, past the
+    splitting of the first ones; 1 for [30]): the compiled per-agent step and the numpy fleet step agree
+    to 1e-11 relative to 1 + |q| (Newton to 1e-12; measured ~1e-14).  [30]'s step is exact
+    in the compiled path (alpha' is constant over a period, z' linear) and Newton to 1e-9 on
+    the numpy path, whose inputs are ~1e5 there."""
+    doc = tomllib.loads((paper_dir / f"{case}.toml").read_text())
+    setup = build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear-sampled"))
+    # [30] without thrust saturation diverges on linear-sampled at 1 kHz within 5 ms (its input
+    # bursts): take its state before that
+    ctrl, xi, inbox, unom = _loop(setup, 1 if case == "baseline_lv" else 50)
+    tol, agree = (1e-9, 1e-8) if case == "baseline_lv" else (1e-12, 1e-11)
+    for dt in (1e-3, 1e-4):
+        q0 = ctrl.q.copy()
+        out = {}
+        for backend in ("numpy", "compiled"):
+            c = AgentController(setup.protocol, q0, setup.graph.in_degree, backend=backend, newton_tol=tol)
+            assert c.backend == backend
+            c.advance(dt, xi, inbox, unom)
+            assert c.splits == 0
+            out[backend] = c.q
+        assert not np.array_equal(out["numpy"], q0)
+        scale = 1.0 + np.abs(q0)
+        assert np.max(np.abs(out["compiled"] - out["numpy"]) / scale) < agree, (case, dt)
+
+
+def test_compiled_step_splits_only_the_agents_that_need_it(paper_dir):
+    """At t = 0 of case 2 (beta in the thousands) a 1 ms period needs substeps; two followers
+    are put on their quasi-steady state (e_i = xi_i, beta_i = 0) and take it whole, with the
+    same result as alone, while the others split."""
+    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
+    setup = build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear-sampled"))
+    ctrl, xi, inbox, unom = _loop(setup, 0)
+    q = ctrl.q.copy()
+    deg = setup.graph.in_degree
+    lay = setup.protocol.layout
+    q[:2, lay.theta] = (inbox[:2] + xi[:2]) / deg[:2, None]
+    ctrl.q = q
+    c = AgentController(setup.protocol, ctrl.q, deg, backend="compiled")
+    c.advance(1e-3, xi, inbox)
+    split = c._kernel["splits"]
+    assert np.all(split[:2] == 0) and np.all(split[2:] == 1)
+    assert np.all(np.isfinite(c.q))
+    for i in np.flatnonzero(split == 0):
+        one = AgentController(setup.protocol.subset([i]), ctrl.q[[i]], setup.graph.in_degree[[i]],
+                              backend="compiled")
+        one.advance(1e-3, xi[[i]], inbox[[i]])
+        np.testing.assert_array_equal(one.q[0], c.q[i])
+
+
+def test_compiled_backend_refuses_what_it_cannot_run(paper_dir):
+    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
+    setup = build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear-sampled"))
+    with pytest.raises(ValueError, match="no compiled step for protocol AdaptiveObserver with method 'ros2'"):
+        AgentController(setup.protocol, initial_q(setup), setup.graph.in_degree, method="ros2", backend="compiled")
