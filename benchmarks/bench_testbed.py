@@ -45,7 +45,7 @@ def experiment(N: int, steps: int, seed: int = 0):
     return build_setup(parse_experiment(doc).resolve())
 
 
-def bench(N: int, steps: int) -> None:
+def bench(N: int, steps: int, quiet: bool = False) -> None:
     setup = experiment(N, steps)
     e = setup.experiment.experiment
     timing = check_rates(physics_rate=e.physics_rate, control_rate=e.control_rate, log_rate=e.log_rate,
@@ -71,6 +71,8 @@ def bench(N: int, steps: int) -> None:
     third = len(ts) // 3
     first = (ts[third, 1] - ts[0, 1]) / ((ts[third, 0] - ts[0, 0]) * 1000.0)
     last = (ts[-1, 1] - ts[-1 - third, 1]) / ((ts[-1, 0] - ts[-1 - third, 0]) * 1000.0)
+    if quiet:
+        return
     print(f"N = {N:5d} followers ({len(setup.graph.edges):5d} edges): bare mj_step {bare * 1e3:8.3f} ms | testbed "
           f"{full * 1e3:8.3f} ms per step overall, ratio {full / bare:6.1f}x | first third {first * 1e3:8.3f} ms "
           f"({first / bare:6.1f}x), last third {last * 1e3:8.3f} ms ({last / bare:6.1f}x)   "
@@ -82,13 +84,20 @@ def main():
     ap.add_argument("--steps", type=int, default=600, help="control periods (1 ms) at 5 and 100 followers")
     ap.add_argument("--skip-case2", action="store_true")
     args = ap.parse_args()
+    from controllers import kernels
+    print(f"controllers: compiled step on {kernels.threads()} numba thread(s); bare mj_step is single-threaded")
+    bench(5, 20, quiet=True)        # load the compiled kernels (numba's cache) before timing anything
     for N in (5, 100, 1000):
         bench(N, args.steps if N < 1000 else max(60, args.steps // 4))
     if not args.skip_case2:
         exp = load_experiment(find_experiment("paper/case2")).resolve(plant="mujoco")
         t0 = time.perf_counter()
-        simulate(build_setup(exp))
-        print(f"paper case 2 on mujoco (40 s at 1 kHz): {time.perf_counter() - t0:.1f} s wall")
+        setup = build_setup(exp)
+        t1 = time.perf_counter()
+        simulate(setup)
+        t2 = time.perf_counter()
+        print(f"paper case 2 on mujoco (40 s at 1 kHz): {t2 - t1:.1f} s wall (design and setup before it "
+              f"{t1 - t0:.1f} s)")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,8 @@
 
 Every protocol holds its per-agent parameters as arrays with a leading agent axis
 ``k``; a single agent's controller is the ``k = 1`` case and a fleet of identical
-agents steps in one call (STYLE.md habit 2).  This package imports only numpy.
+agents steps in one call (STYLE.md habit 2).  This package imports numpy, and numba for
+the compiled step of the built-in protocols (:mod:`controllers.kernels`).
 
 Protocols
 ---------
