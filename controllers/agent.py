@@ -16,8 +16,9 @@ and its own in-degree ``sum_j a_ij + a_i0`` (its own edge weights).  It outputs 
 The observers are stiff (NOTES.md §8: Jacobian spectral radius ~1e6 at t = 0), so the
 own states are advanced by a method implicit in the agent's own states, with the
 measurements and the neighbours' messages held for the period: by default the 2-stage
-Radau IIA method (order 3, L-stable, simplified Newton to 1e-11, its iteration matrix
-kept across periods and rebuilt only when the iteration does not converge with it).
+Radau IIA method (order 3, L-stable, simplified Newton to 1e-11; on the numpy path its
+iteration matrix is kept across periods and rebuilt only when the iteration does not
+converge with it).
 ``method="ros2"`` selects ROS2, a 2-stage L-stable Rosenbrock method (order 2, no
 iteration, about 1.6x cheaper), which is stable but, being only linearly implicit, lets
 alpha_i - b_i dip below Lemma 4's bound in the stiff first 0.1 s (measured: by 0.049 in
@@ -26,9 +27,9 @@ call.  When Newton does not contract the period is split in 2, 4, ... substeps (
 implicit), so no step size is a stability limit.
 
 For the built-in protocols (static, adaptive, [30]) the Radau step runs compiled
-(:mod:`controllers.kernels`, numba): the same method agent by agent, each agent keeping its
-own iteration matrix and splitting only its own period when its iteration does not
-converge.  ``backend="numpy"`` forces the vectorised numpy path (any protocol subclass
+(:mod:`controllers.kernels`, numba): the same method agent by agent, each agent building
+its Newton matrix from its own Jacobian at the start of each step (16 unknowns: z is solved
+apart) and splitting only its own period when its iteration does not converge.  ``backend="numpy"`` forces the vectorised numpy path (any protocol subclass
 runs there).
 """
 
@@ -88,7 +89,6 @@ class AgentController:
             raise ValueError(f"no compiled step for protocol {type(protocol).__name__} with method {method!r}"
                              + ("" if kernels.available() else " (numba is not installed)"))
         if backend != "numpy" and prm is not None:
-            p = protocol.layout.p
             s_ = protocol.s
             self._kernel = {
                 "prm": prm, "LUz": np.zeros((k, 2 * s_, 2 * s_)), "pivz": np.zeros((k, 2 * s_), np.int64),

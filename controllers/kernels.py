@@ -2,7 +2,7 @@
 
 The same method as :class:`controllers.AgentController`'s numpy path (2-stage Radau IIA,
 implicit in the agent's own states with measurements and neighbours' messages held,
-simplified Newton with the iteration matrix kept across periods), written as one loop
+simplified Newton with the own Jacobian at the start of the step), written as one loop
 over agents compiled with numba, so that a control period costs a few microseconds per
 agent instead of tens of numpy calls per Newton iteration.  Being per agent, it also
 decides per agent: an agent whose iteration does not converge rebuilds its own matrix

@@ -1,8 +1,8 @@
 """The ``mujoco`` plant: free rigid spacecraft in the Hill frame, moved by thrusters.
 
 At every RK4 stage (through MuJoCo's control callback, one compiled call of
-:func:`dacdr.testbed.forces.stage_forces`) each spacecraft receives, as ``xfrc_applied`` at
-its centre of mass (as the generalised force of its free joint, ``qfrc_applied``),
+:func:`dacdr.testbed.forces.stage_forces`) each spacecraft receives a wrench at its centre
+of mass, written as the generalised force of its free joint (``qfrc_applied``), made of
 
 * the Hill-frame terms of A: ``m (A1 p + A2 v)`` (gravity gradient and Coriolis),
 * for followers, the harmonic disturbance wrench ``m E_a d_i(t)``, with
