@@ -80,17 +80,23 @@ def kernel_params(protocol):
 
 if numba is not None:
     @njit(cache=True, error_model="numpy")
+    def _quad(Mx, v):
+        """v^T Mx v."""
+        acc = 0.0
+        for a in range(v.shape[0]):
+            row = 0.0
+            for b in range(v.shape[0]):
+                row += Mx[a, b] * v[b]
+            acc += row * v[a]
+        return acc
+
+    @njit(cache=True, error_model="numpy")
     def _core_rates(prm, i, y, xi, inb, deg, out, r):
         """Rates of the core y = [theta (n), alpha, b] of a theta protocol; r: scratch (n,)."""
         (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
         for a in range(n):
             r[a] = deg * y[a] - inb[a] - xi[a]
-        beta = 0.0
-        for a in range(n):
-            pa = 0.0
-            for b in range(n):
-                pa += Pinv[a, b] * r[b]
-            beta += pa * r[a]
+        beta = _quad(Pinv, r)
         g = rho * (1.0 + beta) if kind == STATIC else y[n] + beta
         for a in range(n):
             acc = 0.0
@@ -100,12 +106,7 @@ if numba is not None:
                 bk += BK[a, b] * r[b]
             out[a] = acc + g * bk
         if kind == ADAPTIVE:
-            quad = 0.0
-            for a in range(n):
-                ga = 0.0
-                for b in range(n):
-                    ga += Gamma[a, b] * r[b]
-                quad += ga * r[a]
+            quad = _quad(Gamma, r)
             dab = y[n] - y[n + 1]
             out[n] = kg[i] * quad - kg[i] * sg[i] * dab
             out[n + 1] = fr[i] * dab
@@ -165,12 +166,7 @@ if numba is not None:
         if kind == LV:
             if observer:
                 # w = deg u_nom - sum_j a_ij u_nom_j,  u_nom = (alpha + xi^T P^-1 xi) K xi
-                bxi = 0.0
-                for a in range(n):
-                    pa = 0.0
-                    for b in range(n):
-                        pa += Pinv[a, b] * xi[b]
-                    bxi += pa * xi[a]
+                bxi = _quad(Pinv, xi)
                 m = K.shape[0]
                 for mm in range(m):
                     kx = 0.0
@@ -334,13 +330,7 @@ if numba is not None:
         ia, ib = n + s, n + s + 1
         if kind == LV:
             # alpha' = tau xi^T Gamma xi is constant over the period: alpha at the stages is exact
-            quad = 0.0
-            for a in range(n):
-                ga = 0.0
-                for b in range(n):
-                    ga += Gamma[a, b] * xi[b]
-                quad += ga * xi[a]
-            da = tau[i] * quad
+            da = tau[i] * _quad(Gamma, xi)
             _z_forcing(prm, i, q, q[ia] + h * (_A11 + _A12) * da, xi, inb, unom, deg, g1)
             _z_forcing(prm, i, q, q[ia] + h * da, xi, inb, unom, deg, g2)
             if not _z_step(prm, i, q, h, g1, g2, LUz, pivz, luz_h, work):

@@ -29,6 +29,22 @@ __all__ = ["stage_forces", "command_thrust", "max_tilt"]
 
 
 @njit(cache=True, error_model="numpy")
+def _unit_quat(qpos, p0):
+    """The free joint's attitude (w, x, y, z) at qpos[p0 + 3:p0 + 7], normalised."""
+    w, x, y, z = qpos[p0 + 3], qpos[p0 + 4], qpos[p0 + 5], qpos[p0 + 6]
+    nq = np.sqrt(w * w + x * x + y * y + z * z)
+    return w / nq, x / nq, y / nq, z / nq
+
+
+@njit(cache=True, error_model="numpy")
+def _rotation(w, x, y, z):
+    """Entries R00, R01, ..., R22 of the rotation (body -> world) of a unit quaternion."""
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+
+
+@njit(cache=True, error_model="numpy")
 def stage_forces(qpos, qvel, qfrc, t, mA1, mA2, mEa, drow, V, lam, c, f_thr, tau_thr, kp, kd):
     """Write the stage forces of every spacecraft into ``qfrc`` (6 k,).
 
@@ -61,19 +77,14 @@ def stage_forces(qpos, qvel, qfrc, t, mA1, mA2, mEa, drow, V, lam, c, f_thr, tau
                 for j in range(s):
                     acc += mEa[a, j] * d[j]
                 F[a] += acc
-        # stage attitude (w, x, y, z), normalised
-        w, x, y, z = qpos[p0 + 3], qpos[p0 + 4], qpos[p0 + 5], qpos[p0 + 6]
-        nq = np.sqrt(w * w + x * x + y * y + z * z)
-        w, x, y, z = w / nq, x / nq, y / nq, z / nq
+        w, x, y, z = _unit_quat(qpos, p0)                   # stage attitude
         sg = -1.0 if w < 0.0 else 1.0
         # attitude PD (target: identity), torque in the body frame
         tb0 = -kp[0] * 2.0 * sg * x - kd[0] * qvel[v0 + 3] + tau_thr[i, 0]
         tb1 = -kp[1] * 2.0 * sg * y - kd[1] * qvel[v0 + 4] + tau_thr[i, 1]
         tb2 = -kp[2] * 2.0 * sg * z - kd[2] * qvel[v0 + 5] + tau_thr[i, 2]
         # thrust: rotation matrix body -> world
-        R00, R01, R02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-        R10, R11, R12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-        R20, R21, R22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        R00, R01, R02, R10, R11, R12, R20, R21, R22 = _rotation(w, x, y, z)
         f0, f1, f2 = f_thr[i, 0], f_thr[i, 1], f_thr[i, 2]
         qfrc[v0 + 0] = F[0] + R00 * f0 + R01 * f1 + R02 * f2
         qfrc[v0 + 1] = F[1] + R10 * f0 + R11 * f1 + R12 * f2
@@ -97,15 +108,12 @@ def command_thrust(qpos, f_world, axis, r_x_axis, max_thrust, mag, f_body, tau_b
     nt = axis.shape[0]
     sat = False
     for i in range(k):
-        p0 = 7 * i
-        w, x, y, z = qpos[p0 + 3], qpos[p0 + 4], qpos[p0 + 5], qpos[p0 + 6]
-        nq = np.sqrt(w * w + x * x + y * y + z * z)
-        w, x, y, z = w / nq, x / nq, y / nq, z / nq
+        R00, R01, R02, R10, R11, R12, R20, R21, R22 = _rotation(*_unit_quat(qpos, 7 * i))
         g0, g1, g2 = f_world[i, 0], f_world[i, 1], f_world[i, 2]
         # R^T g (world -> body)
-        b0 = (1 - 2 * (y * y + z * z)) * g0 + 2 * (x * y + w * z) * g1 + 2 * (x * z - w * y) * g2
-        b1 = 2 * (x * y - w * z) * g0 + (1 - 2 * (x * x + z * z)) * g1 + 2 * (y * z + w * x) * g2
-        b2 = 2 * (x * z + w * y) * g0 + 2 * (y * z - w * x) * g1 + (1 - 2 * (x * x + y * y)) * g2
+        b0 = R00 * g0 + R10 * g1 + R20 * g2
+        b1 = R01 * g0 + R11 * g1 + R21 * g2
+        b2 = R02 * g0 + R12 * g1 + R22 * g2
         f0 = f1 = f2 = t0 = t1 = t2 = 0.0
         for j in range(nt):
             proj = b0 * axis[j, 0] + b1 * axis[j, 1] + b2 * axis[j, 2]
@@ -130,10 +138,8 @@ def max_tilt(qpos, k):
     """Largest rotation angle (rad) of the k free bodies' attitudes from the Hill frame."""
     worst = 0.0
     for i in range(k):
-        p0 = 7 * i
-        w, x, y, z = qpos[p0 + 3], qpos[p0 + 4], qpos[p0 + 5], qpos[p0 + 6]
-        nq = np.sqrt(w * w + x * x + y * y + z * z)
-        v = min(np.sqrt(x * x + y * y + z * z) / nq, 1.0)
+        w, x, y, z = _unit_quat(qpos, 7 * i)
+        v = min(np.sqrt(x * x + y * y + z * z), 1.0)
         a = 2.0 * np.arcsin(v)
         if a > worst:
             worst = a
