@@ -214,8 +214,38 @@ def test_sampled_data_approaches_continuous_time(paper_dir, paper_run):
         assert abs(conv[rate] - ref.summary["convergence_time"]) < 0.02 * ref.summary["convergence_time"]
 
 
-@pytest.mark.xfail(strict=True, reason="not met: the error shrinks ~4.4x from 1 kHz to 10 kHz, not 10x "
-                                       "(stiff transient; measured 9.5e-5 -> 2.2e-5)")
+@pytest.mark.xfail(strict=True, reason="not met from t = 0: the error shrinks ~4.4x from 1 kHz to 10 kHz, not 10x "
+                                       "(measured 9.5e-5 -> 2.2e-5); the part not proportional to the period is made "
+                                       "in the first 2 ms, see the test below")
 def test_sampled_data_error_proportional_to_period(paper_dir, paper_run):
     errs, _ = _sampled_vs_continuous(paper_dir, paper_run("case2", "linear"))
+    assert errs[10000.0] <= errs[1000.0] / 10.0
+
+
+def test_sampled_data_error_proportional_to_period_past_the_first_periods(paper_dir):
+    """Case 2 restarted from the continuous reference's state at t = 10 ms (x, theta, z, d, alpha, b of every
+    agent): from there the mujoco run's error to the continuous reference shrinks at least 10x from 1 kHz to
+    10 kHz (measured 1.98e-3 -> 1.76e-4, 11.2x; the same from 2 ms, 50 ms and 100 ms, and 1.95-2.1x per doubling
+    from 1 to 20 kHz).  What is not proportional in the run from t = 0 is made in its first 2 ms, the stiff
+    collapse of the random theta_i(0) onto the observers' coupled fast manifold, which the continuous
+    reference makes within microseconds and a sampled controller with neighbours' theta_j held per period
+    makes over its first periods."""
+    doc = _doc(paper_dir, "case2")
+    doc["experiment"].update(duration=0.01, log_rate=100.0)
+    setup0 = _setup(doc, plant="linear")
+    r0, _ = simulate(setup0)
+    assert r0["t"][-1] == pytest.approx(0.01)
+    later = _doc(paper_dir, "case2")
+    later["initial"] = {"x": r0["x"][-1].tolist(), "theta": r0["theta"][-1].tolist(),
+                        "z": (r0["dhat"][-1] - r0["xi"][-1] @ setup0.protocol.L.T).tolist(),
+                        "d": r0["d"][-1].tolist(), "alpha": r0["alpha"][-1].tolist(), "b": r0["b"][-1].tolist()}
+    later["experiment"].update(duration=3.0, log_rate=100.0)
+    ref, _ = simulate(_setup(later, plant="linear"))
+    errs = {}
+    for rate in (1000.0, 10000.0):
+        later["experiment"].update(physics_rate=rate, control_rate=rate)
+        out, _ = simulate(_setup(later, plant="mujoco"))
+        np.testing.assert_array_equal(out["x"][0], ref["x"][0])              # from the same state
+        errs[rate] = _pos_rel(out["x"], ref["x"])
+    assert errs[1000.0] < 3e-2
     assert errs[10000.0] <= errs[1000.0] / 10.0

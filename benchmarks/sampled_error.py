@@ -1,0 +1,73 @@
+"""Sampled-data error against the control period (a measurement script, not a test).
+
+The paper's case 2 on a sampled plant (``linear-sampled`` by default: it agrees with
+``mujoco`` to 1e-12 and is faster) against the continuous-time reference started from the
+same state, at control rates from 500 Hz to 20 kHz.  For each rate it prints the error
+(max over time and agents of the position error, divided by the largest reference
+position) and the error times the rate in kHz, which is constant where the error is
+proportional to the period.  It does so twice: from t = 0, and restarted from the
+continuous reference's state at ``--restart`` seconds (every agent's x, theta, z, d,
+alpha, b), past the first control periods.
+
+    python benchmarks/sampled_error.py [--duration 3] [--restart 0.01] [--plant linear-sampled]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+
+import numpy as np
+
+from dacdr.assets import find_experiment
+from dacdr.config import load_experiment, parse_experiment
+from dacdr.runner import simulate
+from dacdr.setup import build_setup
+
+
+def _run(doc: dict, plant: str, rate: float | None = None) -> dict:
+    doc = copy.deepcopy(doc)
+    if rate is not None:
+        doc["experiment"].update(physics_rate=rate, control_rate=rate)
+    return simulate(build_setup(parse_experiment(doc).resolve(plant=plant)))[0]
+
+
+def _sweep(doc: dict, plant: str, rates, label: str) -> None:
+    ref = _run(doc, "linear")
+    scale = np.max(np.abs(ref["x"][..., :3]))
+    print(f"\n{label}")
+    print(f"{'rate (Hz)':>10} {'error':>10} {'error * rate/kHz':>17} {'vs previous':>12}")
+    prev = None
+    for rate in rates:
+        out = _run(doc, plant, rate)
+        err = float(np.max(np.abs(out["x"][..., :3] - ref["x"][..., :3])) / scale)
+        ratio = f"{prev / err:.2f}x" if prev is not None else ""
+        print(f"{rate:10.0f} {err:10.3e} {err * rate / 1e3:17.3e} {ratio:>12}")
+        prev = err
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=3.0)
+    ap.add_argument("--restart", type=float, default=0.01, help="restart time (s), past the first periods")
+    ap.add_argument("--plant", default="linear-sampled", choices=["linear-sampled", "mujoco"])
+    ap.add_argument("--rates", default="500,1000,2000,4000,10000,20000")
+    args = ap.parse_args(argv)
+    rates = [float(r) for r in args.rates.split(",")]
+    base = copy.deepcopy(load_experiment(find_experiment("paper/case2")).doc)
+    base["experiment"].update(duration=args.duration, log_rate=100.0)
+    _sweep(base, args.plant, rates, f"case 2 from t = 0, {args.duration:g} s on {args.plant}")
+
+    head = copy.deepcopy(base)
+    head["experiment"].update(duration=args.restart, log_rate=1.0 / args.restart)
+    setup0 = build_setup(parse_experiment(head).resolve(plant="linear"))
+    r0, _ = simulate(setup0)
+    later = copy.deepcopy(base)
+    later["initial"] = {"x": r0["x"][-1].tolist(), "theta": r0["theta"][-1].tolist(),
+                        "z": (r0["dhat"][-1] - r0["xi"][-1] @ setup0.protocol.L.T).tolist(),
+                        "d": r0["d"][-1].tolist(), "alpha": r0["alpha"][-1].tolist(), "b": r0["b"][-1].tolist()}
+    _sweep(later, args.plant, rates, f"restarted from the reference's state at t = {args.restart:g} s")
+
+
+if __name__ == "__main__":
+    main()
