@@ -40,7 +40,7 @@ import numpy as np
 from controllers import kernels
 from controllers.protocols import Protocol
 
-__all__ = ["AgentController", "RADAU_A"]
+__all__ = ["AgentController", "ChunkedStep", "RADAU_A"]
 
 #: Butcher matrix of the 2-stage Radau IIA method (c = 1/3, 1; stiffly accurate)
 RADAU_A = np.array([[5.0 / 12.0, -1.0 / 12.0], [3.0 / 4.0, 1.0 / 4.0]])
@@ -98,6 +98,44 @@ class AgentController:
                 "chunks": max(1, min(kernels.threads(), k // 16)),
             }
         self.backend = "compiled" if self._kernel is not None else "numpy"
+        # the built-in theta protocols' output (3)/(17) is linear, u = c K theta - F (z + L xi):
+        # one product with the packed state and one with xi instead of some ten numpy calls
+        self._out = None
+        if self._kernel is not None and prm[0] in (kernels.STATIC, kernels.ADAPTIVE):
+            lay = protocol.layout
+            Cq = np.zeros((protocol.m, lay.p))
+            Cq[:, lay.theta] = protocol.c * protocol.K
+            Cx = np.zeros((protocol.m, protocol.n))
+            if protocol.observer:
+                Cq[:, lay.z] = -protocol.F
+                Cx = -protocol.F @ protocol.L
+            self._out = (Cq.T.copy(), Cx.T.copy())
+
+    def share_cores(self, busy: int) -> None:
+        """Leave ``busy`` cores to work running beside the controllers' step (a physics
+        thread): the compiled step then uses at most ``threads - busy`` threads, and none
+        beyond the calling one under 256 agents per thread (a sleeping thread's wake-up and
+        the cores' contention cost more than it saves there)."""
+        if self._kernel is not None:
+            k = self.protocol.k
+            self._kernel["chunks"] = max(1, min(kernels.threads() - int(busy), k // 256))
+            self._kernel["shared"] = int(busy)
+
+    def chunked_step(self, dt: float, xi, inbox_theta, inbox_unom=None):
+        """This period's step cut into chunks of agents that the caller and a thread beside
+        it (the physics thread, once its own work is done) take in turn: a
+        :class:`ChunkedStep`, or None where :meth:`advance` should run instead (numpy
+        backend, nothing to integrate, or more than two threads: numba's threads then split
+        the step, see :meth:`share_cores`)."""
+        kn = self._kernel
+        if kn is None or not self.protocol.has_dynamics or kernels.threads() - kn.get("shared", 0) > 1:
+            return None
+        unom = kn["no_unom"] if inbox_unom is None else np.ascontiguousarray(inbox_unom, float)
+        q = self.q.copy()
+        args = (kn["prm"], q, float(dt), np.ascontiguousarray(xi, float), np.ascontiguousarray(inbox_theta, float),
+                unom, self.deg, kn["LUz"], kn["pivz"], kn["luz_h"], self.newton_tol, self.max_newton, self.max_split,
+                kn["splits"], kn["iters"])
+        return ChunkedStep(self, args, dt)
 
     # ----------------------------------------------------------------- messages
     @property
@@ -121,6 +159,8 @@ class AgentController:
     # ------------------------------------------------------------------ output
     def control(self, xi, inbox_theta) -> np.ndarray:
         """(3)/(17): the input to hold over the coming period, (k, m)."""
+        if self._out is not None:
+            return self.q @ self._out[0] + xi @ self._out[1]
         return self.protocol.control(self.q, xi, self._e(self.q, inbox_theta))
 
     def dhat(self, xi) -> np.ndarray:
@@ -176,11 +216,13 @@ class AgentController:
         before = int(kn["splits"].sum())
         unom = kn["no_unom"] if inbox_unom is None else np.ascontiguousarray(inbox_unom, float)
         q = self.q.copy()             # a new array each period: whoever holds the old one keeps it
-        failed = kernels.radau_advance(kn["prm"], q, float(dt), np.ascontiguousarray(xi, float),
-                                       np.ascontiguousarray(inbox_theta, float), unom, self.deg, kn["LUz"],
-                                       kn["pivz"], kn["luz_h"], self.newton_tol,
-                                       self.max_newton, self.max_split, kn["splits"], kn["iters"],
-                                       kn["chunks"])
+        args = (kn["prm"], q, float(dt), np.ascontiguousarray(xi, float), np.ascontiguousarray(inbox_theta, float),
+                unom, self.deg, kn["LUz"], kn["pivz"], kn["luz_h"], self.newton_tol, self.max_newton, self.max_split,
+                kn["splits"], kn["iters"])
+        if kn["chunks"] > 1:
+            failed = kernels.radau_advance(*args, kn["chunks"])
+        else:
+            failed = kernels.radau_advance_serial(*args)
         if failed >= 0:
             raise FloatingPointError(f"agent row {failed}: the controller's implicit step did not converge even "
                                      f"with {2 ** self.max_split} substeps of a {dt:g} s period")
@@ -271,3 +313,46 @@ class AgentController:
             prev = err
         self._Z_prev = None
         return None
+
+
+class ChunkedStep:
+    """One period of the compiled step in chunks of agents (about 16 each) that any thread
+    may take: :meth:`work` takes chunks until none is left (threads may call it at once;
+    each chunk runs without the interpreter lock), :meth:`finish` (once every caller of
+    :meth:`work` has returned) commits the new states or raises as :meth:`AgentController.advance`.
+    The result does not depend on who took which chunk: agents are independent within a period.
+    """
+
+    def __init__(self, ctrl: AgentController, args: tuple, dt: float):
+        import threading
+        self._ctrl, self._args, self._dt = ctrl, args, dt
+        self._before = int(ctrl._kernel["splits"].sum())
+        k = ctrl.protocol.k
+        size = max(16, k // 32)
+        self._bounds = [(lo, min(k, lo + size)) for lo in range(0, k, size)]
+        self._next = 0
+        self._failed = -1
+        self._lock = threading.Lock()
+
+    def work(self) -> None:
+        while True:
+            with self._lock:
+                c = self._next
+                self._next += 1
+            if c >= len(self._bounds):
+                return
+            lo, hi = self._bounds[c]
+            failed = kernels.advance_rows(*self._args, lo, hi)
+            if failed >= 0:
+                self._failed = failed
+
+    def finish(self) -> None:
+        ctrl, dt = self._ctrl, self._dt
+        if self._next < len(self._bounds):
+            raise RuntimeError("ChunkedStep.finish called before every chunk was taken")
+        if self._failed >= 0:
+            raise FloatingPointError(f"agent row {self._failed}: the controller's implicit step did not converge "
+                                     f"even with {2 ** ctrl.max_split} substeps of a {dt:g} s period")
+        ctrl.q = self._args[1]
+        if int(ctrl._kernel["splits"].sum()) > self._before:
+            ctrl.splits += 1

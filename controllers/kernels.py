@@ -36,7 +36,9 @@ try:
 except ImportError:                                        # pragma: no cover - numba is a dependency
     numba = None
 
-__all__ = ["available", "threads", "kernel_params", "radau_advance", "STATIC", "ADAPTIVE", "LV"]
+__all__ = ["available", "threads", "kernel_params", "radau_advance", "radau_advance_serial", "advance_rows",
+           "STATIC",
+           "ADAPTIVE", "LV"]
 
 STATIC, ADAPTIVE, LV = 0, 1, 2
 
@@ -367,9 +369,10 @@ if numba is not None:
         q[ib] += Z[nc + n + 1]
         return _finite(q)
 
-    @njit(cache=True, error_model="numpy")
-    def _advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, LUz, pivz, luz_h, tol, max_newton, max_split, split_count,
-                      iters, lo, hi):
+    @njit(cache=True, error_model="numpy", nogil=True)
+    def advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, LUz, pivz, luz_h, tol, max_newton, max_split, split_count,
+                     iters, lo, hi):
+        """Advance the agents of rows lo..hi-1 (on the calling thread); returns a failed row or -1."""
         (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
         p = Q.shape[1]
         nc = n + 2
@@ -399,7 +402,7 @@ if numba is not None:
                 return i
         return -1
 
-    @njit(cache=True, error_model="numpy", parallel=True)
+    @njit(cache=True, error_model="numpy", parallel=True, nogil=True)
     def radau_advance(prm, Q, dt, XI, INB, UNOM, DEG, LUz, pivz, luz_h, tol, max_newton, max_split,
                       split_count, iters, n_chunks):
         """Advance every agent's own states Q (k, p) over dt; returns the index of an agent that
@@ -412,9 +415,17 @@ if numba is not None:
         for c_ in numba.prange(n_chunks):
             lo = (k * c_) // n_chunks
             hi = (k * (c_ + 1)) // n_chunks
-            failed[c_] = _advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, LUz, pivz, luz_h, tol, max_newton,
+            failed[c_] = advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, LUz, pivz, luz_h, tol, max_newton,
                                        max_split, split_count, iters, lo, hi)
         for c_ in range(n_chunks):
             if failed[c_] >= 0:
                 return failed[c_]
         return -1
+
+    @njit(cache=True, error_model="numpy", nogil=True)
+    def radau_advance_serial(prm, Q, dt, XI, INB, UNOM, DEG, LUz, pivz, luz_h, tol, max_newton, max_split,
+                             split_count, iters):
+        """:func:`radau_advance` on the calling thread alone (no parallel region: nothing to wake
+        or to spin beside a physics thread)."""
+        return advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, LUz, pivz, luz_h, tol, max_newton, max_split,
+                             split_count, iters, 0, Q.shape[0])

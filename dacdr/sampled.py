@@ -10,11 +10,17 @@ forms its measured relative states to its in-neighbours and leaders from the pla
 measured states, ``xi_i = sum_j a_ij (x_i - x_j) + a_i0 (x_i - x_0)``; the
 **communication layer** delivers the messages its in-neighbours sent along the directed
 graph (``theta_j``, and for the [30] baseline with observer the nominal inputs), summed
-with the agent's own in-edge weights.  Both are one sparse product over the fleet.
+with the agent's own in-edge weights.  Both are sparse products over the fleet, compiled
+(numba) over the graph's CSR rows: scipy's sparse product costs some 10 us a call whatever
+the size, more than the rest of a period's sensing at 100 agents.
 
 This module is theory-side: it imports no MuJoCo.  The plants are duck-typed objects with
 ``measure() -> (x_F, x_L)``, ``apply(u_F)`` (held input), ``advance(dt)``,
-``extras() -> dict`` (what the plant logs beside the states).
+``extras() -> dict`` (what the plant logs beside the states), and optionally
+``advance_begin(dt, then=None)`` / ``advance_end()``: a plant that has them steps while
+the controllers compute their own period; one that ``steps_concurrently`` (on a thread of
+its own) calls ``then()`` on that thread once its step is done, to take a share of the
+controllers' step.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 from scipy.linalg import expm
 
 from controllers import AgentController
@@ -69,15 +76,39 @@ def check_rates(*, physics_rate: float, control_rate: float, log_rate: float, du
                   physics_per_control=ppc, controls_per_log=cpl, n_controls=n)
 
 
+@njit(cache=True, error_model="numpy")
+def _csr_product(indptr, indices, data, X, out, accumulate):
+    """out (+)= A @ X for A in CSR form and X (cols, d) dense."""
+    d = X.shape[1]
+    for i in range(indptr.shape[0] - 1):
+        for c in range(d):
+            acc = out[i, c] if accumulate else 0.0
+            for k in range(indptr[i], indptr[i + 1]):
+                acc += data[k] * X[indices[k], c]
+            out[i, c] = acc
+
+
+def _csr(A) -> tuple:
+    A = sp.csr_matrix(A)
+    A.sum_duplicates()
+    return (np.ascontiguousarray(A.indptr, np.int64), np.ascontiguousarray(A.indices, np.int64),
+            np.ascontiguousarray(A.data, float))
+
+
 class Sensing:
     """Measured relative states of each follower to its in-neighbours, summed with its weights."""
 
     def __init__(self, graph: Digraph):
         self.L1, self.L2 = graph.L1.tocsr(), graph.L2.tocsr()
+        self._L1, self._L2 = _csr(self.L1), _csr(self.L2)
 
     def xi(self, xF, xL) -> np.ndarray:
         """(N, n): sum_j a_ij (x_i - x_j) + a_i0 (x_i - x_0)."""
-        return self.L1 @ xF + self.L2 @ xL
+        xF, xL = np.ascontiguousarray(xF, float), np.ascontiguousarray(xL, float)
+        out = np.empty((self.L1.shape[0], xF.shape[1]))
+        _csr_product(*self._L1, xF, out, False)
+        _csr_product(*self._L2, xL, out, True)
+        return out
 
 
 class Network:
@@ -91,10 +122,16 @@ class Network:
         L1 = graph.L1.tocsr()
         self.in_degree = graph.in_degree
         self.A_FF = (sp.diags(L1.diagonal()) - L1).tocsr()   # a_ij between followers
+        self._A = _csr(self.A_FF)
 
     def inbox(self, sent: np.ndarray) -> np.ndarray:
-        """(N, ...) weighted sums sum_j a_ij msg_j of what each follower's in-neighbours sent."""
-        return self.A_FF @ sent
+        """(N, d) weighted sums sum_j a_ij msg_j of what each follower's in-neighbours sent."""
+        sent = np.ascontiguousarray(sent, float)
+        if sent.ndim != 2:
+            return self.A_FF @ sent
+        out = np.empty((self.A_FF.shape[0], sent.shape[1]))
+        _csr_product(*self._A, sent, out, False)
+        return out
 
 
 class LinearSampledPlant:
@@ -167,6 +204,10 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
     graph, pr = setup.graph, setup.protocol
     ctrl = AgentController(pr, initial_q(setup), graph.in_degree)
     sensing, net = Sensing(graph), Network(graph)
+    begin = getattr(plant, "advance_begin", None)
+    concurrent = begin is not None and bool(getattr(plant, "steps_concurrently", False))
+    if concurrent:
+        ctrl.share_cores(1)
     samples: list[dict] = []
     interrupted = False
     try:
@@ -188,8 +229,24 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
                     progress(t)
             if k == timing.n_controls:
                 break
-            plant.advance(timing.control_dt)
-            ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom)
+            if begin is not None:
+                # the plant steps (on its own thread) while the controllers compute: the two
+                # are independent over a period (held input; measurements and messages of t_k).
+                # On two cores the physics thread then takes chunks of the controllers' step too.
+                step = ctrl.chunked_step(timing.control_dt, xi, inbox_theta, inbox_unom) if concurrent else None
+                begin(timing.control_dt, then=step.work if step is not None else None)
+                try:
+                    if step is not None:
+                        step.work()
+                    else:
+                        ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom)
+                finally:
+                    plant.advance_end()
+                if step is not None:
+                    step.finish()
+            else:
+                plant.advance(timing.control_dt)
+                ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom)
     except KeyboardInterrupt:
         interrupted = True
     out = stack_samples(samples)

@@ -18,14 +18,24 @@ per-body Jacobian products (measured at 1000 spacecraft: 4.6 ms a step through
 
 One compiled call per stage instead of some twenty numpy calls keeps the per-stage cost
 at a few microseconds plus a few nanoseconds per spacecraft.
+
+:func:`native_stage_callback` goes one step further: a C callback (a numba ``cfunc``) that
+MuJoCo calls directly, without the Python interpreter or its lock, and that finds the
+arrays of the simulation being stepped in a table (:class:`NativeSlot`).  Stepping then
+never enters Python, so the physics can run on another thread while the controllers
+compute (:class:`dacdr.testbed.plant.MujocoPlant`).
 """
 
 from __future__ import annotations
 
-import numpy as np
-from numba import njit
+import ctypes
+import threading
 
-__all__ = ["stage_forces", "command_thrust", "max_tilt"]
+import numpy as np
+from numba import carray, cfunc, njit, types
+from numba.core.extending import intrinsic
+
+__all__ = ["stage_forces", "command_thrust", "max_tilt", "gather_states", "NativeSlot", "native_stage_callback"]
 
 
 @njit(cache=True, error_model="numpy")
@@ -44,7 +54,7 @@ def _rotation(w, x, y, z):
             2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def stage_forces(qpos, qvel, qfrc, t, mA1, mA2, mEa, drow, V, lam, c, f_thr, tau_thr, kp, kd):
     """Write the stage forces of every spacecraft into ``qfrc`` (6 k,).
 
@@ -144,3 +154,147 @@ def max_tilt(qpos, k):
         if a > worst:
             worst = a
     return worst
+
+
+@njit(cache=True, error_model="numpy")
+def gather_states(qpos, qvel, rows):
+    """The Hill-frame states [p, v] (len(rows), 6) of the free bodies ``rows``."""
+    x = np.empty((rows.shape[0], 6))
+    for r in range(rows.shape[0]):
+        p0, v0 = 7 * rows[r], 6 * rows[r]
+        for a in range(3):
+            x[r, a] = qpos[p0 + a]
+            x[r, 3 + a] = qvel[v0 + a]
+    return x
+
+
+# ----------------------------------------------------------------------------- native callback
+#: columns of a row of the native table: the mjData address, sizes, then array addresses
+_COLS = ("data", "k", "s", "nf", "qpos", "qvel", "qfrc", "mA1", "mA2", "mEa", "drow", "V", "lam", "c",
+         "f_thr", "tau_thr", "kp", "kd")
+_MAX_SLOTS = 64
+_TABLE = np.zeros((_MAX_SLOTS, len(_COLS)), np.int64)       # row 0 of a free slot: data = 0
+_lock = threading.Lock()
+_native = {}                                                # the compiled callback, made once per process
+
+
+@intrinsic
+def _as_ptr(typingctx, addr):
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(types.voidptr))
+    return types.voidptr(types.int64), codegen
+
+
+@intrinsic
+def _as_int(typingctx, ptr):
+    def codegen(context, builder, signature, args):
+        return builder.ptrtoint(args[0], context.get_value_type(types.int64))
+    return types.int64(types.voidptr), codegen
+
+
+def _time_offset():
+    """Byte offset of ``time`` in MuJoCo's mjData, found in a probe and checked, or None.
+
+    The bindings give no offsets; the probe's ``time`` is set to two distinct values and
+    looked for, and the field three words after ``energy[2]``, ``buffer``, ``arena`` must be
+    the ``qpos`` pointer (mjdata.h order).  Any mismatch: None (the Python callback is used).
+    """
+    import mujoco
+    m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><freejoint/><geom size='1'/></body>"
+                                       "</worldbody></mujoco>")
+    d = mujoco.MjData(m)
+    base, hits = d._address, None
+    for val in (1.2345678901234567e-3 * np.pi, -98.76543210987654 * np.e):
+        d.time = val
+        pat, found, off = np.float64(val).tobytes(), set(), 0
+        while off < (1 << 21) and not found:                # time lies some 160 kB into the struct
+            buf = ctypes.string_at(base + off, 264)         # never more than 264 bytes past it
+            i = buf.find(pat)
+            while 0 <= i < 256:
+                if (off + i) % 8 == 0:
+                    found.add(off + i)
+                i = buf.find(pat, i + 1)
+            off += 256
+        hits = found if hits is None else hits & found
+    if not hits or len(hits) != 1:
+        return None
+    toff = hits.pop()
+    qpos_ptr = int.from_bytes(ctypes.string_at(base + toff + 40, 8), "little", signed=False)
+    return toff if qpos_ptr == d.qpos.ctypes.data else None
+
+
+def native_stage_callback():
+    """The C function pointer (ctypes) that applies :func:`stage_forces` for every simulation
+    in the table, or None where this MuJoCo's mjData layout could not be checked.
+    Compiled on first use (about half a second), once per process."""
+    with _lock:
+        if "fn" not in _native:
+            _native["fn"] = _compile_native()
+        return _native["fn"]
+
+
+def _compile_native():
+    toff = _time_offset()
+    if toff is None:
+        return None
+    taddr, nslots, ncols = _TABLE.ctypes.data, _MAX_SLOTS, len(_COLS)
+
+    @cfunc(types.void(types.voidptr, types.voidptr), error_model="numpy")
+    def callback(m_, d_):
+        tab = carray(_as_ptr(taddr), (nslots, ncols), np.int64)
+        da = _as_int(d_)
+        for slot in range(nslots):
+            r = tab[slot]
+            if r[0] != da:
+                continue
+            k, s, nf = r[1], r[2], r[3]
+            t = carray(_as_ptr(da + toff), (1,), np.float64)[0]
+            stage_forces(carray(_as_ptr(r[4]), (7 * k,), np.float64), carray(_as_ptr(r[5]), (6 * k,), np.float64),
+                         carray(_as_ptr(r[6]), (6 * k,), np.float64), t,
+                         carray(_as_ptr(r[7]), (3, 3), np.float64), carray(_as_ptr(r[8]), (3, 3), np.float64),
+                         carray(_as_ptr(r[9]), (3, s), np.float64), carray(_as_ptr(r[10]), (k,), np.int64),
+                         carray(_as_ptr(r[11]), (nf, s, s), np.complex128),
+                         carray(_as_ptr(r[12]), (nf, s), np.complex128),
+                         carray(_as_ptr(r[13]), (nf, s), np.complex128),
+                         carray(_as_ptr(r[14]), (k, 3), np.float64), carray(_as_ptr(r[15]), (k, 3), np.float64),
+                         carray(_as_ptr(r[16]), (3,), np.float64), carray(_as_ptr(r[17]), (3,), np.float64))
+            return
+
+    return ctypes.cast(callback.address, ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p))
+
+
+class NativeSlot:
+    """One simulation's row in the native table: the arrays :func:`stage_forces` takes.
+
+    The arrays are kept here (the table holds only their addresses); they must not be
+    replaced while registered, only written in place.  ``register()`` returns False when
+    the table is full.
+    """
+
+    def __init__(self, data, qpos, qvel, qfrc, mA1, mA2, mEa, drow, V, lam, c, f_thr, tau_thr, kp, kd):
+        f64 = [np.ascontiguousarray(a, float) for a in (mA1, mA2, mEa)]
+        cpx = [np.ascontiguousarray(a, complex) for a in (V, lam, c)]
+        self.arrays = (qpos, qvel, qfrc, *f64, np.ascontiguousarray(drow, np.int64), *cpx, f_thr, tau_thr,
+                       np.ascontiguousarray(kp, float), np.ascontiguousarray(kd, float))
+        for a in (qpos, qvel, qfrc, f_thr, tau_thr):
+            if not (a.flags.c_contiguous and a.dtype == np.float64):
+                raise ValueError("the native callback writes and reads float64 arrays in place")
+        k, s, nf = f_thr.shape[0], f64[2].shape[1], cpx[1].shape[0]
+        self.row = np.array([data._address, k, s, nf] + [a.ctypes.data for a in self.arrays], np.int64)
+        self.slot = None
+
+    def register(self) -> bool:
+        with _lock:
+            free = np.flatnonzero(_TABLE[:, 0] == 0)
+            if not len(free):
+                return False
+            self.slot = int(free[0])
+            _TABLE[self.slot, 1:] = self.row[1:]
+            _TABLE[self.slot, 0] = self.row[0]           # last: the row is whole before it can match
+        return True
+
+    def unregister(self) -> None:
+        with _lock:
+            if self.slot is not None:
+                _TABLE[self.slot] = 0
+                self.slot = None

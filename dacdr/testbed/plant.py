@@ -14,7 +14,13 @@ of mass, written as the generalised force of its free joint (``qfrc_applied``), 
   critically damped at ``ATTITUDE_BANDWIDTH``) standing for reaction wheels.
 
 Evaluating the state- and time-dependent forces at each stage keeps RK4 fourth order;
-held over a whole step they would be first order.
+held over a whole step they would be first order.  The callback MuJoCo calls is a C
+function (a numba ``cfunc`` running the same compiled forces), so stepping never enters
+Python; the plant then steps each control period on a thread of its own while the
+controllers compute theirs, which on two cores also takes chunks of the controllers' step
+once its physics is done.  Where the C callback cannot be installed (another
+``mjcb_control`` was there first, or this MuJoCo's mjData layout could not be checked) the
+Python callback runs the same forces, bit for bit, and the plant steps on the caller's thread.
 
 The sensing layer reads the state after each ``mj_step`` from ``qpos``/``qvel`` (MuJoCo's
 world frame is the Hill frame): sensor data after ``mj_step`` describes the state before
@@ -30,8 +36,8 @@ import mujoco
 from dacdr.errors import ConfigError
 from dacdr.sampled import Timing
 from dacdr.setup import Setup, split_initial_x
-from dacdr.testbed.callbacks import control_callback
-from dacdr.testbed.forces import command_thrust, max_tilt, stage_forces
+from dacdr.testbed.callbacks import control_callback, native_active
+from dacdr.testbed.forces import NativeSlot, command_thrust, gather_states, max_tilt, stage_forces
 from dacdr.testbed.scene import build_scene
 
 __all__ = ["MujocoPlant", "check_model", "ATTITUDE_BANDWIDTH"]
@@ -51,9 +57,13 @@ class MujocoPlant:
     """A formation of spacecraft in MuJoCo, stepped at ``physics_rate`` with RK4.
 
     Use as a context manager: the force callback is installed on entry and removed on exit.
+    The callback is the C one of :func:`dacdr.testbed.forces.native_stage_callback` where it
+    can be (``native_callback=False`` asks for the Python one: the same forces, bit for bit);
+    with it, ``mj_step`` runs on a physics thread of the plant's own, beside the controllers
+    (:meth:`advance_begin`).
     """
 
-    def __init__(self, setup: Setup, timing: Timing):
+    def __init__(self, setup: Setup, timing: Timing, *, native_callback: bool = True):
         exp = setup.experiment
         check_model(exp)
         model = setup.model
@@ -102,7 +112,8 @@ class MujocoPlant:
         mujoco.mj_forward(self.m, d)
         self.kp = self.inertia * ATTITUDE_BANDWIDTH**2
         self.kd = 2.0 * self.inertia * ATTITUDE_BANDWIDTH
-        self.thrust = np.zeros((n_agents, 12))
+        # written in place each period (the native callback holds their addresses)
+        self.thrust = np.zeros((n_agents, len(sc_.thruster_axis)))
         self._f_thr = np.zeros((n_agents, 3))
         self._tau_thr = np.zeros((n_agents, 3))
         self._f_world = np.zeros((n_agents, 3))                      # leaders' rows stay zero
@@ -111,14 +122,24 @@ class MujocoPlant:
         self.saturated_periods = 0
         self.max_attitude_error = 0.0
         self._ctx = None
+        self._native = NativeSlot(d, d.qpos, d.qvel, d.qfrc_applied, *self._force_args, self._f_thr, self._tau_thr,
+                                  self.kp, self.kd)
+        self._physics = None          # the physics thread, while the C callback is installed
+        self._use_native = bool(native_callback)
 
     # ------------------------------------------------------------ context
     def __enter__(self):
-        self._ctx = control_callback(self.d, self._forces)
+        self._ctx = control_callback(self.d, self._forces, native=self._native if self._use_native else None)
         self._ctx.__enter__()
+        if native_active():
+            # stepping never enters Python: it can run beside the controllers (advance_begin/end)
+            self._physics = _PhysicsThread(self.m, self.d, self.timing.physics_per_control)
         return self
 
     def __exit__(self, *exc):
+        if self._physics is not None:
+            self._physics.close()
+            self._physics = None
         self._ctx.__exit__(*exc)
         self._ctx = None
         return False
@@ -133,24 +154,45 @@ class MujocoPlant:
     def measure(self):
         """Measured states (Hill frame) of followers and leaders, ascending id each."""
         d = self.d
-        x = np.concatenate([d.qpos[self._pos], d.qvel[self._lin]], axis=1)
-        return x[self.foll_rows], x[self.lead_rows]
+        return gather_states(d.qpos, d.qvel, self.foll_rows), gather_states(d.qpos, d.qvel, self.lead_rows)
 
     def apply(self, uF: np.ndarray) -> None:
         """Allocate the followers' desired accelerations u (N, 3) to thrusters, held for the period."""
         f_world = self._f_world
         f_world[self.foll_rows] = self.mass * uF
-        mag = np.empty((len(self.agents), len(self.scene.thruster_axis)))
-        f_thr, tau_thr = np.empty((len(self.agents), 3)), np.empty((len(self.agents), 3))
-        if command_thrust(self.d.qpos, f_world, self._axis, self._r_x_axis, float(self.max_thrust), mag, f_thr,
-                          tau_thr):
+        if command_thrust(self.d.qpos, f_world, self._axis, self._r_x_axis, float(self.max_thrust), self.thrust,
+                          self._f_thr, self._tau_thr):
             self.saturated_periods += 1
-        self.thrust, self._f_thr, self._tau_thr = mag, f_thr, tau_thr
+
+    @property
+    def steps_concurrently(self) -> bool:
+        """True when :meth:`advance_begin` steps on the physics thread (the C callback is in)."""
+        return self._physics is not None
 
     def advance(self, dt: float) -> None:
+        self.advance_begin(dt)
+        self.advance_end()
+
+    def advance_begin(self, dt: float, then=None) -> None:
+        """Start stepping one control period (``dt``, the timing's control period); on the
+        physics thread when there is one, so the caller may compute meanwhile, touching
+        neither this plant nor its data until :meth:`advance_end`.  ``then()``, if given,
+        runs after the step (on the physics thread, or here): a share of other work."""
         if self._ctx is None:
             raise RuntimeError("MujocoPlant must be used as a context manager (it installs the force callback)")
-        mujoco.mj_step(self.m, self.d, nstep=self.timing.physics_per_control)
+        if abs(dt - self.timing.control_dt) > 1e-12 * self.timing.control_dt:
+            raise ValueError(f"this plant steps control periods of {self.timing.control_dt} s: got {dt}")
+        if self._physics is not None:
+            self._physics.start(then)
+        else:
+            mujoco.mj_step(self.m, self.d, nstep=self.timing.physics_per_control)
+            if then is not None:
+                then()
+
+    def advance_end(self) -> None:
+        """Wait for the period started by :meth:`advance_begin`."""
+        if self._physics is not None:
+            self._physics.wait()
         self.max_attitude_error = max(self.max_attitude_error, max_tilt(self.d.qpos, len(self.agents)))
 
     def extras(self) -> dict:
@@ -161,5 +203,65 @@ class MujocoPlant:
         return {"physics_rate": 1.0 / self.timing.physics_dt, "control_rate": 1.0 / self.timing.control_dt,
                 "integrator": "RK4 (forces at every stage via mjcb_control)",
                 "actuation": "thruster forces along site axes, as the free joints' generalised forces (qfrc_applied)",
+                "force_callback": "C (numba cfunc), physics on its own thread" if self._physics is not None
+                                  else "Python",
                 "max_thrust": self.max_thrust, "saturated_control_periods": self.saturated_periods,
                 "max_attitude_error_rad": self.max_attitude_error, "mujoco_version": mujoco.__version__}
+
+
+class _PhysicsThread:
+    """A thread that runs ``mj_step`` for one control period when told to.
+
+    Only used while the C force callback is installed: ``mj_step`` then releases the
+    interpreter lock for the whole period, and the controllers compute meanwhile.
+    """
+
+    def __init__(self, m, d, nstep: int):
+        import threading
+        self.m, self.d, self.nstep = m, d, nstep
+        self._go, self._done = threading.Lock(), threading.Lock()
+        self._go.acquire()
+        self._done.acquire()
+        self._busy = False
+        self._stop = False
+        self._error = None
+        self._then = None
+        self._thread = threading.Thread(target=self._run, name="dacdr-physics", daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while True:
+            self._go.acquire()
+            if self._stop:
+                return
+            try:
+                mujoco.mj_step(self.m, self.d, nstep=self.nstep)
+                if self._then is not None:
+                    self._then()
+            except BaseException as exc:                   # handed to the caller in wait()
+                self._error = exc
+            self._done.release()
+
+    def start(self, then=None):
+        if self._busy:
+            raise RuntimeError("advance_begin called twice without advance_end")
+        self._busy = True
+        self._then = then
+        self._go.release()
+
+    def wait(self):
+        if not self._busy:
+            return
+        self._done.acquire()
+        self._busy = False
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise err
+
+    def close(self):
+        if self._busy:
+            self._done.acquire()                           # let the period in flight finish
+            self._busy = False
+        self._stop = True
+        self._go.release()
+        self._thread.join()
