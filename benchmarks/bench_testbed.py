@@ -5,7 +5,8 @@ Theorem 2 with the observer, 1 kHz physics and control), prints from one run:
 
 * bare: ``mujoco.mj_step`` of the same compiled scene (RK4, no callback),
 * testbed: one control period of the whole loop: physics with the Hill-frame forces,
-  disturbance and thrust at every RK4 stage, sensing, communication, every controller's
+  disturbance and thrust at every RK4 stage (the C callback; the physics on the plant's
+  thread while the controllers compute), sensing, communication, every controller's
   implicit step, thruster allocation and logging,
 
 and their ratio, then the wall time of the paper's case 2 (40 s at 1 kHz) on ``mujoco``.
@@ -85,8 +86,10 @@ def main():
     ap.add_argument("--skip-case2", action="store_true")
     args = ap.parse_args()
     from controllers import kernels
-    print(f"controllers: compiled step on {kernels.threads()} numba thread(s); bare mj_step is single-threaded")
-    bench(5, 20, quiet=True)        # load the compiled kernels (numba's cache) before timing anything
+    print(f"controllers: compiled step, {kernels.threads()} numba thread(s); forces: C callback, physics on its "
+          f"own thread beside the controllers (sharing their step on 2 cores); bare mj_step: one thread")
+    for warm in (5, 40):            # load the compiled kernels (numba's cache: serial and parallel step)
+        bench(warm, 20, quiet=True)  # before timing anything
     for N in (5, 100, 1000):
         bench(N, args.steps if N < 1000 else max(60, args.steps // 4))
     if not args.skip_case2:

@@ -27,10 +27,12 @@ call.  When Newton does not contract the period is split in 2, 4, ... substeps (
 implicit), so no step size is a stability limit.
 
 For the built-in protocols (static, adaptive, [30]) the Radau step runs compiled
-(:mod:`controllers.kernels`, numba): the same method agent by agent, each agent building
-its Newton matrix from its own Jacobian at the start of each step (16 unknowns: z is solved
-apart) and splitting only its own period when its iteration does not converge.  ``backend="numpy"`` forces the vectorised numpy path (any protocol subclass
-runs there).
+(:mod:`controllers.kernels`, numba): the same method agent by agent, each agent keeping
+its own Newton matrix (16 unknowns: z is solved apart) across periods while its iteration
+converges within 3 iterations, rebuilding it from its own Jacobian otherwise, and splitting
+only its own period when even that does not converge.  ``backend="numpy"`` forces the
+vectorised numpy path (any protocol subclass runs there).  :meth:`AgentController.chunked_step`
+cuts a period's compiled step into chunks of agents that two threads may share.
 """
 
 from __future__ import annotations
@@ -91,8 +93,11 @@ class AgentController:
         if backend != "numpy" and prm is not None:
             s_ = protocol.s
             self._kernel = {
-                "prm": prm, "LUz": np.zeros((k, 2 * s_, 2 * s_)), "pivz": np.zeros((k, 2 * s_), np.int64),
-                "luz_h": np.full(k, -1.0), "splits": np.zeros(k, np.int64), "iters": np.zeros(k, np.int64),
+                "prm": prm, "splits": np.zeros(k, np.int64), "iters": np.zeros(k, np.int64),
+                # per agent: the z stages' LU (by step length) and the core Newton matrix's LU, kept
+                "store": (np.zeros((k, 2 * s_, 2 * s_)), np.zeros((k, 2 * s_), np.int64), np.full(k, -1.0),
+                          np.zeros((k, 2 * (protocol.n + 2), 2 * (protocol.n + 2))),
+                          np.zeros((k, 2 * (protocol.n + 2)), np.int64), np.full(k, -1.0)),
                 "no_unom": np.zeros((k, protocol.m)),
                 # one chunk per thread, none under 16 agents (a thread's start costs more)
                 "chunks": max(1, min(kernels.threads(), k // 16)),
@@ -133,7 +138,7 @@ class AgentController:
         unom = kn["no_unom"] if inbox_unom is None else np.ascontiguousarray(inbox_unom, float)
         q = self.q.copy()
         args = (kn["prm"], q, float(dt), np.ascontiguousarray(xi, float), np.ascontiguousarray(inbox_theta, float),
-                unom, self.deg, kn["LUz"], kn["pivz"], kn["luz_h"], self.newton_tol, self.max_newton, self.max_split,
+                unom, self.deg, kn["store"], self.newton_tol, self.max_newton, self.max_split,
                 kn["splits"], kn["iters"])
         return ChunkedStep(self, args, dt)
 
@@ -217,7 +222,7 @@ class AgentController:
         unom = kn["no_unom"] if inbox_unom is None else np.ascontiguousarray(inbox_unom, float)
         q = self.q.copy()             # a new array each period: whoever holds the old one keeps it
         args = (kn["prm"], q, float(dt), np.ascontiguousarray(xi, float), np.ascontiguousarray(inbox_theta, float),
-                unom, self.deg, kn["LUz"], kn["pivz"], kn["luz_h"], self.newton_tol, self.max_newton, self.max_split,
+                unom, self.deg, kn["store"], self.newton_tol, self.max_newton, self.max_split,
                 kn["splits"], kn["iters"])
         if kn["chunks"] > 1:
             failed = kernels.radau_advance(*args, kn["chunks"])

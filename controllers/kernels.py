@@ -2,12 +2,13 @@
 
 The same method as :class:`controllers.AgentController`'s numpy path (2-stage Radau IIA,
 implicit in the agent's own states with measurements and neighbours' messages held,
-simplified Newton with the own Jacobian at the start of the step), written as one loop
-over agents compiled with numba, so that a control period costs a few microseconds per
-agent instead of tens of numpy calls per Newton iteration.  Being per agent, it also
-decides per agent: an agent whose iteration does not converge rebuilds its own matrix
-and, if that fails too, splits its own period into 2, 4, ... substeps; the others are
-not touched.
+simplified Newton with an iteration matrix from the own Jacobian, kept across periods),
+written as one loop over agents compiled with numba, so that a control period costs a few
+microseconds per agent instead of tens of numpy calls per Newton iteration.  Being per
+agent, it also decides per agent: an agent keeps its matrix while its iteration converges
+within 3 iterations, rebuilds it from its Jacobian at the step's start when it slows or
+fails and, if that fails too, splits its own period into 2, 4, ... substeps; the others
+are not touched.
 
 Protocol kinds (the rates and own Jacobians of ``controllers/protocols.py``, per agent):
 
@@ -325,10 +326,17 @@ if numba is not None:
         return False
 
     @njit(cache=True, error_model="numpy")
-    def _step(prm, i, q, h, xi, inb, unom, deg, ws, tol, max_newton, iters):
-        """One Radau step of agent i over h, q (p,) updated in place; False when it fails."""
+    def _step(prm, i, q, h, xi, inb, unom, deg, ws, luc_h, tol, max_newton, iters):
+        """One Radau step of agent i over h, q (p,) updated in place; False when it fails.
+
+        The agent's Newton matrix (LU of I - h (A (x) J), J its own Jacobian) is kept from its
+        last step of the same length while the iteration keeps converging with it within 3
+        iterations; otherwise (or when it fails with the old one) it is rebuilt from J here,
+        as on the numpy path.  ``luc_h[i]`` is the step length of the kept matrix (-1: none).
+        """
         (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
-        LU, piv, LUz, pivz, luz_h, Z, work, J, y0, g1, g2 = ws
+        LUc, pivc, LUz, pivz, luz_h, Z, work, J, y0, g1, g2 = ws
+        LU, piv = LUc[i], pivc[i]
         ia, ib = n + s, n + s + 1
         if kind == LV:
             # alpha' = tau xi^T Gamma xi is constant over the period: alpha at the stages is exact
@@ -344,15 +352,27 @@ if numba is not None:
             y0[a] = q[a]
         y0[n] = q[ia]
         y0[n + 1] = q[ib]
-        r, Pr, BKr = work[0:n], work[n:2 * n], work[2 * n:3 * n]
-        _core_jacobian(prm, i, y0, xi, inb, deg, J, r, Pr, BKr)
-        _radau_matrix(J, h, LU)
-        if not _lu(LU, piv):
-            return False
-        for j in range(2 * nc):
-            Z[j] = 0.0
-        if not _core_newton(prm, i, y0, h, xi, inb, deg, LU, piv, Z, tol, max_newton, work, iters):
-            return False
+        converged = False
+        if luc_h[i] == h:                                   # the kept matrix first
+            for j in range(2 * nc):
+                Z[j] = 0.0
+            before = iters[i]
+            converged = _core_newton(prm, i, y0, h, xi, inb, deg, LU, piv, Z, tol, max_newton, work, iters)
+            if not converged or iters[i] - before > 3:
+                luc_h[i] = -1.0                             # rebuild at the next step (or now)
+        if not converged:
+            r, Pr, BKr = work[0:n], work[n:2 * n], work[2 * n:3 * n]
+            _core_jacobian(prm, i, y0, xi, inb, deg, J, r, Pr, BKr)
+            _radau_matrix(J, h, LU)
+            if not _lu(LU, piv):
+                luc_h[i] = -1.0
+                return False
+            luc_h[i] = h
+            for j in range(2 * nc):
+                Z[j] = 0.0
+            if not _core_newton(prm, i, y0, h, xi, inb, deg, LU, piv, Z, tol, max_newton, work, iters):
+                luc_h[i] = -1.0
+                return False
         # z from the converged theta stages
         Y = work[0:n]
         for a in range(n):
@@ -370,13 +390,14 @@ if numba is not None:
         return _finite(q)
 
     @njit(cache=True, error_model="numpy", nogil=True)
-    def advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, LUz, pivz, luz_h, tol, max_newton, max_split, split_count,
+    def advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton, max_split, split_count,
                      iters, lo, hi):
         """Advance the agents of rows lo..hi-1 (on the calling thread); returns a failed row or -1."""
         (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
         p = Q.shape[1]
         nc = n + 2
-        ws = (np.empty((2 * nc, 2 * nc)), np.empty(2 * nc, np.int64), LUz, pivz, luz_h, np.empty(2 * nc),
+        LUz, pivz, luz_h, LUc, pivc, luc_h = store
+        ws = (LUc, pivc, LUz, pivz, luz_h, np.empty(2 * nc),
               np.empty(5 * nc + 3 * n + 2 * s), np.empty((nc, nc)), np.empty(nc), np.empty(s), np.empty(s))
         q = np.empty(p)
         for i in range(lo, hi):
@@ -388,7 +409,7 @@ if numba is not None:
                     q[j] = Q[i, j]
                 ok = True
                 for _ in range(nsub):
-                    if not _step(prm, i, q, h, XI[i], INB[i], UNOM[i], DEG[i], ws, tol, max_newton, iters):
+                    if not _step(prm, i, q, h, XI[i], INB[i], UNOM[i], DEG[i], ws, luc_h, tol, max_newton, iters):
                         ok = False
                         break
                 if ok:
@@ -403,7 +424,7 @@ if numba is not None:
         return -1
 
     @njit(cache=True, error_model="numpy", parallel=True, nogil=True)
-    def radau_advance(prm, Q, dt, XI, INB, UNOM, DEG, LUz, pivz, luz_h, tol, max_newton, max_split,
+    def radau_advance(prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton, max_split,
                       split_count, iters, n_chunks):
         """Advance every agent's own states Q (k, p) over dt; returns the index of an agent that
         failed even with 2**max_split substeps, or -1.  ``iters`` counts Newton iterations,
@@ -415,7 +436,7 @@ if numba is not None:
         for c_ in numba.prange(n_chunks):
             lo = (k * c_) // n_chunks
             hi = (k * (c_ + 1)) // n_chunks
-            failed[c_] = advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, LUz, pivz, luz_h, tol, max_newton,
+            failed[c_] = advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton,
                                        max_split, split_count, iters, lo, hi)
         for c_ in range(n_chunks):
             if failed[c_] >= 0:
@@ -423,9 +444,9 @@ if numba is not None:
         return -1
 
     @njit(cache=True, error_model="numpy", nogil=True)
-    def radau_advance_serial(prm, Q, dt, XI, INB, UNOM, DEG, LUz, pivz, luz_h, tol, max_newton, max_split,
+    def radau_advance_serial(prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton, max_split,
                              split_count, iters):
         """:func:`radau_advance` on the calling thread alone (no parallel region: nothing to wake
         or to spin beside a physics thread)."""
-        return advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, LUz, pivz, luz_h, tol, max_newton, max_split,
+        return advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton, max_split,
                              split_count, iters, 0, Q.shape[0])

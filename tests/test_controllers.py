@@ -91,3 +91,84 @@ def test_compiled_backend_refuses_what_it_cannot_run(paper_dir):
     setup = build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear-sampled"))
     with pytest.raises(ValueError, match="no compiled step for protocol AdaptiveObserver with method 'ros2'"):
         AgentController(setup.protocol, initial_q(setup), setup.graph.in_degree, method="ros2", backend="compiled")
+
+
+def _case(paper_dir, case, periods):
+    doc = tomllib.loads((paper_dir / f"{case}.toml").read_text())
+    setup = build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear-sampled"))
+    return setup, _loop(setup, periods)
+
+
+@pytest.mark.parametrize("periods", [0, 50])
+def test_chunked_step_equals_the_whole_step(paper_dir, periods):
+    """The step cut into chunks of agents, taken by two threads at once, gives the step of all
+    agents bit for bit (agents are independent within a period), the stiff first period included."""
+    import threading
+    setup, (ctrl, xi, inbox, unom) = _case(paper_dir, "case2", periods)
+    pr, deg = setup.protocol, setup.graph.in_degree
+    whole = AgentController(pr, ctrl.q, deg, backend="compiled")
+    whole.advance(1e-3, xi, inbox, unom)
+    shared = AgentController(pr, ctrl.q, deg, backend="compiled")
+    shared.share_cores(1)
+    step = shared.chunked_step(1e-3, xi, inbox, unom)
+    if kernels.threads() > 2:                                 # numba's threads split it instead
+        assert step is None
+        return
+    other = threading.Thread(target=step.work)
+    other.start()
+    step.work()
+    other.join()
+    step.finish()
+    np.testing.assert_array_equal(shared.q, whole.q)
+    assert shared.splits == whole.splits == (1 if periods == 0 else 0)
+
+
+@pytest.mark.parametrize("case", ["case1", "case2", "case2_nofilter", "case1_noobserver", "baseline_lv"])
+def test_compiled_output_and_sensing_equal_the_protocol_and_scipy(paper_dir, case):
+    """The theta protocols' output in one product with the packed state equals (3)/(17) as the
+    protocol writes it; the compiled sensing and message sums equal scipy's sparse products."""
+    setup, (ctrl, xi, inbox, unom) = _case(paper_dir, case, 1 if case == "baseline_lv" else 20)
+    fast = AgentController(setup.protocol, ctrl.q, setup.graph.in_degree, backend="compiled")
+    ref = setup.protocol.control(ctrl.q, xi, fast._e(ctrl.q, inbox))
+    np.testing.assert_allclose(fast.control(xi, inbox), ref, rtol=1e-13, atol=1e-13 * np.max(np.abs(ref)))
+    assert (fast._out is not None) == (case != "baseline_lv")
+    plant = LinearSampledPlant(setup, 1e-3)
+    xF, xL = plant.measure()
+    sens, net = Sensing(setup.graph), Network(setup.graph)
+    np.testing.assert_allclose(sens.xi(xF, xL), sens.L1 @ xF + sens.L2 @ xL, rtol=1e-14, atol=1e-12)
+    np.testing.assert_allclose(net.inbox(ctrl.theta), net.A_FF @ ctrl.theta, rtol=1e-14, atol=1e-12)
+
+
+def test_compiled_trajectory_keeps_newton_matrices_and_follows_the_numpy_path(paper_dir):
+    """From case 2's state after 50 periods (past the first periods, where the numpy path splits
+    the whole fleet's period and the compiled one only the agents that need it: different
+    substeps, so different roundings), 250 more periods with each backend closing the loop on its
+    own copy of the linear-sampled plant.  The compiled step keeps each agent's Newton matrix
+    across periods (rebuilding it when the iteration slows), as the numpy path keeps the fleet's;
+    the trajectories agree within the sum of the periods' Newton tolerances (1e-11 each)."""
+    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
+    setup = build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear-sampled"))
+    g, pr = setup.graph, setup.protocol
+    start = AgentController(pr, initial_q(setup), g.in_degree, backend="numpy")
+    plant0, sens, net = LinearSampledPlant(setup, 1e-3), Sensing(g), Network(g)
+
+    def run(ctrl, plant, periods):
+        for _ in range(periods):
+            xF, xL = plant.measure()
+            xi = sens.xi(xF, xL)
+            inbox = net.inbox(ctrl.theta)
+            plant.apply(ctrl.control(xi, inbox))
+            plant.advance(1e-3)
+            ctrl.advance(1e-3, xi, inbox)
+
+    run(start, plant0, 50)
+    qs = {}
+    for backend in ("numpy", "compiled"):
+        ctrl = AgentController(pr, start.q, g.in_degree, backend=backend)
+        run(ctrl, copy.deepcopy(plant0), 250)
+        assert ctrl.splits == 0
+        qs[backend] = ctrl.q
+        if backend == "compiled":
+            assert np.sum(ctrl._kernel["store"][5] == 1e-3) >= 3   # most agents end on a kept matrix
+    # each period's Newton stops within 1e-11: at most their sum over 250 periods (measured 4.9e-10)
+    assert np.max(np.abs(qs["compiled"] - qs["numpy"]) / (1.0 + np.abs(qs["numpy"]))) < 250 * 1e-11

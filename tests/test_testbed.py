@@ -10,6 +10,8 @@ from scipy.linalg import expm
 pytest.importorskip("mujoco")
 pytest.importorskip("dm_control")
 
+import mujoco  # noqa: E402
+
 from dacdr.config import parse_experiment  # noqa: E402
 from dacdr.errors import ConfigError  # noqa: E402
 from dacdr.models import hill  # noqa: E402
@@ -145,14 +147,15 @@ def test_rates_must_divide(paper_dir):
 
 
 def test_callbacks_are_scoped(paper_dir):
-    import mujoco
     from dacdr.sampled import check_rates
+    from dacdr.testbed.callbacks import native_active
     from dacdr.testbed.plant import MujocoPlant
     doc = _doc(paper_dir, "case1")
     setup = _setup(doc, plant="mujoco", duration=0.01)
     timing = check_rates(physics_rate=1000.0, control_rate=1000.0, log_rate=100.0, duration=0.01)
     assert mujoco.get_mjcb_control() is None
     with MujocoPlant(setup, timing) as a, MujocoPlant(setup, timing) as b:
+        assert native_active()                                  # one C callback, a row for each
         a.apply(np.ones((5, 3)))
         b.apply(np.zeros((5, 3)))
         a.advance(0.001)
@@ -162,6 +165,59 @@ def test_callbacks_are_scoped(paper_dir):
     assert mujoco.get_mjcb_control() is None                    # restored
     with pytest.raises(RuntimeError, match="context manager"):
         a.advance(0.001)
+
+
+def test_c_callback_and_physics_thread_match_the_python_callback(paper_dir):
+    """The C force callback with the physics on the plant's own thread (and the controllers'
+    step shared with it) gives the Python callback's sequential run bit for bit: case 2,
+    0.3 s from t = 0 (the stiff start, where agents split periods), states, inputs, thrust, attitude."""
+    from dacdr.sampled import check_rates, run_sampled
+    from dacdr.testbed.callbacks import native_active
+    from dacdr.testbed.plant import MujocoPlant
+    setup = _setup(_doc(paper_dir, "case2"), plant="mujoco", duration=0.3)
+    timing = check_rates(physics_rate=1000.0, control_rate=1000.0, log_rate=100.0, duration=0.3)
+    outs = {}
+    for native, threaded in ((False, False), (True, False), (True, True)):
+        with MujocoPlant(setup, timing, native_callback=native,
+                         physics_thread_min_bodies=1 if threaded else 10 ** 9) as plant:
+            assert native_active() == native and plant.steps_concurrently == threaded
+            outs[native, threaded] = run_sampled(setup, plant, timing)
+            assert plant.info()["force_callback"] == {(False, False): "Python", (True, False): "C (numba cfunc)",
+                                                      (True, True): "C (numba cfunc), physics on its own thread"}[
+                native, threaded]
+    assert mujoco.get_mjcb_control() is None
+    assert outs[False, False]["_controller_splits"] > 0         # the stiff start was in it
+    for key in ("x", "u", "thrust", "quat", "omega", "theta", "alpha"):
+        np.testing.assert_array_equal(outs[True, False][key], outs[False, False][key])
+        np.testing.assert_array_equal(outs[True, True][key], outs[False, False][key])
+
+
+def test_someone_elses_callback_keeps_the_python_path(paper_dir):
+    """With another mjcb_control installed first, the plant uses the Python dispatcher (which
+    also serves the other callback's data), steps on the caller's thread, and restores it."""
+    from dacdr.sampled import check_rates
+    from dacdr.testbed.callbacks import native_active
+    from dacdr.testbed.plant import MujocoPlant
+    setup = _setup(_doc(paper_dir, "case1"), plant="mujoco", duration=0.01)
+    timing = check_rates(physics_rate=1000.0, control_rate=1000.0, log_rate=100.0, duration=0.01)
+    other_m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><freejoint/><geom size='1'/></body>"
+                                             "</worldbody></mujoco>")
+    other_d = mujoco.MjData(other_m)
+    calls = []
+    def theirs(m, d):
+        calls.append(d.time)
+    mujoco.set_mjcb_control(theirs)
+    try:
+        with MujocoPlant(setup, timing) as plant:
+            assert not native_active() and not plant.steps_concurrently
+            plant.apply(np.ones((5, 3)))
+            plant.advance(0.001)
+            assert np.any(plant.d.qfrc_applied != 0.0)
+            mujoco.mj_step(other_m, other_d)                      # their data still reaches them
+            assert calls
+        assert mujoco.get_mjcb_control() is theirs
+    finally:
+        mujoco.set_mjcb_control(None)
 
 
 def test_attitude_controller_recovers_from_an_error(paper_dir):

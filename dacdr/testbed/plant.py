@@ -16,9 +16,9 @@ of mass, written as the generalised force of its free joint (``qfrc_applied``), 
 Evaluating the state- and time-dependent forces at each stage keeps RK4 fourth order;
 held over a whole step they would be first order.  The callback MuJoCo calls is a C
 function (a numba ``cfunc`` running the same compiled forces), so stepping never enters
-Python; the plant then steps each control period on a thread of its own while the
-controllers compute theirs, which on two cores also takes chunks of the controllers' step
-once its physics is done.  Where the C callback cannot be installed (another
+Python; from ``PHYSICS_THREAD_MIN_BODIES`` bodies the plant then steps each control period
+on a thread of its own while the controllers compute theirs, which on two cores also takes
+chunks of the controllers' step once its physics is done.  Where the C callback cannot be installed (another
 ``mjcb_control`` was there first, or this MuJoCo's mjData layout could not be checked) the
 Python callback runs the same forces, bit for bit, and the plant steps on the caller's thread.
 
@@ -43,6 +43,9 @@ from dacdr.testbed.scene import build_scene
 __all__ = ["MujocoPlant", "check_model", "ATTITUDE_BANDWIDTH"]
 
 ATTITUDE_BANDWIDTH = 2.0   # rad/s, natural frequency of the attitude loop
+#: bodies from which the physics steps on its own thread beside the controllers: below, waking
+#: a thread twice a period (~0.1 ms measured on 2 cores) costs more than the overlap saves
+PHYSICS_THREAD_MIN_BODIES = 256
 
 
 def check_model(exp) -> None:
@@ -59,11 +62,12 @@ class MujocoPlant:
     Use as a context manager: the force callback is installed on entry and removed on exit.
     The callback is the C one of :func:`dacdr.testbed.forces.native_stage_callback` where it
     can be (``native_callback=False`` asks for the Python one: the same forces, bit for bit);
-    with it, ``mj_step`` runs on a physics thread of the plant's own, beside the controllers
-    (:meth:`advance_begin`).
+    with it, and from ``physics_thread_min_bodies`` bodies, ``mj_step`` runs on a physics
+    thread of the plant's own, beside the controllers (:meth:`advance_begin`).
     """
 
-    def __init__(self, setup: Setup, timing: Timing, *, native_callback: bool = True):
+    def __init__(self, setup: Setup, timing: Timing, *, native_callback: bool = True,
+                 physics_thread_min_bodies: int = PHYSICS_THREAD_MIN_BODIES):
         exp = setup.experiment
         check_model(exp)
         model = setup.model
@@ -126,12 +130,15 @@ class MujocoPlant:
                                   self.kp, self.kd)
         self._physics = None          # the physics thread, while the C callback is installed
         self._use_native = bool(native_callback)
+        self._thread_min = int(physics_thread_min_bodies)
+        self._native_in = False
 
     # ------------------------------------------------------------ context
     def __enter__(self):
         self._ctx = control_callback(self.d, self._forces, native=self._native if self._use_native else None)
         self._ctx.__enter__()
-        if native_active():
+        self._native_in = native_active()
+        if self._native_in and len(self.agents) >= self._thread_min:
             # stepping never enters Python: it can run beside the controllers (advance_begin/end)
             self._physics = _PhysicsThread(self.m, self.d, self.timing.physics_per_control)
         return self
@@ -203,8 +210,8 @@ class MujocoPlant:
         return {"physics_rate": 1.0 / self.timing.physics_dt, "control_rate": 1.0 / self.timing.control_dt,
                 "integrator": "RK4 (forces at every stage via mjcb_control)",
                 "actuation": "thruster forces along site axes, as the free joints' generalised forces (qfrc_applied)",
-                "force_callback": "C (numba cfunc), physics on its own thread" if self._physics is not None
-                                  else "Python",
+                "force_callback": ("Python" if not self._native_in else "C (numba cfunc)"
+                                   + (", physics on its own thread" if self._physics is not None else "")),
                 "max_thrust": self.max_thrust, "saturated_control_periods": self.saturated_periods,
                 "max_attitude_error_rad": self.max_attitude_error, "mujoco_version": mujoco.__version__}
 
