@@ -22,7 +22,7 @@ import numpy as np
 from dacdr.assets import find_experiment
 from dacdr.config import load_experiment, parse_experiment
 from dacdr.runner import simulate
-from dacdr.setup import build_setup
+from dacdr.setup import build_setup, initial_from_log
 
 
 def _run(doc: dict, plant: str, rate: float | None = None) -> dict:
@@ -63,9 +63,7 @@ def main(argv=None) -> None:
     setup0 = build_setup(parse_experiment(head).resolve(plant="linear"))
     r0, _ = simulate(setup0)
     later = copy.deepcopy(base)
-    later["initial"] = {"x": r0["x"][-1].tolist(), "theta": r0["theta"][-1].tolist(),
-                        "z": (r0["dhat"][-1] - r0["xi"][-1] @ setup0.protocol.L.T).tolist(),
-                        "d": r0["d"][-1].tolist(), "alpha": r0["alpha"][-1].tolist(), "b": r0["b"][-1].tolist()}
+    later["initial"] = initial_from_log(setup0, r0)
     _sweep(later, args.plant, rates, f"restarted from the reference's state at t = {args.restart:g} s")
 
 

@@ -135,12 +135,7 @@ class AgentController:
         kn = self._kernel
         if kn is None or not self.protocol.has_dynamics or kernels.threads() - kn.get("shared", 0) > 1:
             return None
-        unom = kn["no_unom"] if inbox_unom is None else np.ascontiguousarray(inbox_unom, float)
-        q = self.q.copy()
-        args = (kn["prm"], q, float(dt), np.ascontiguousarray(xi, float), np.ascontiguousarray(inbox_theta, float),
-                unom, self.deg, kn["store"], self.newton_tol, self.max_newton, self.max_split,
-                kn["splits"], kn["iters"])
-        return ChunkedStep(self, args, dt)
+        return ChunkedStep(self, self._kernel_args(dt, xi, inbox_theta, inbox_unom))
 
     # ----------------------------------------------------------------- messages
     @property
@@ -216,24 +211,33 @@ class AgentController:
         raise FloatingPointError(f"the controller's implicit step did not converge even with {2 ** self.max_split} "
                                  f"substeps of a {dt:g} s period")
 
+    def _kernel_args(self, dt, xi, inbox_theta, inbox_unom) -> tuple:
+        """The compiled step's arguments up to its rows; args[1] is the new state array."""
+        kn = self._kernel
+        unom = kn["no_unom"] if inbox_unom is None else np.ascontiguousarray(inbox_unom, float)
+        q = self.q.copy()             # a new array each period: whoever holds the old one keeps it
+        return (kn["prm"], q, float(dt), np.ascontiguousarray(xi, float), np.ascontiguousarray(inbox_theta, float),
+                unom, self.deg, kn["store"], self.newton_tol, self.max_newton, self.max_split,
+                kn["splits"], kn["iters"])
+
+    def _commit_compiled(self, args, failed: int, splits_before: int) -> None:
+        """Take the compiled step's new states, or raise as :meth:`advance` does."""
+        if failed >= 0:
+            raise FloatingPointError(f"agent row {failed}: the controller's implicit step did not converge even "
+                                     f"with {2 ** self.max_split} substeps of a {args[2]:g} s period")
+        self.q = args[1]
+        if int(self._kernel["splits"].sum()) > splits_before:
+            self.splits += 1
+
     def _advance_compiled(self, dt, xi, inbox_theta, inbox_unom):
         kn = self._kernel
         before = int(kn["splits"].sum())
-        unom = kn["no_unom"] if inbox_unom is None else np.ascontiguousarray(inbox_unom, float)
-        q = self.q.copy()             # a new array each period: whoever holds the old one keeps it
-        args = (kn["prm"], q, float(dt), np.ascontiguousarray(xi, float), np.ascontiguousarray(inbox_theta, float),
-                unom, self.deg, kn["store"], self.newton_tol, self.max_newton, self.max_split,
-                kn["splits"], kn["iters"])
+        args = self._kernel_args(dt, xi, inbox_theta, inbox_unom)
         if kn["chunks"] > 1:
             failed = kernels.radau_advance(*args, kn["chunks"])
-        else:
-            failed = kernels.radau_advance_serial(*args)
-        if failed >= 0:
-            raise FloatingPointError(f"agent row {failed}: the controller's implicit step did not converge even "
-                                     f"with {2 ** self.max_split} substeps of a {dt:g} s period")
-        self.q = q
-        if int(kn["splits"].sum()) > before:
-            self.splits += 1
+        else:                         # no parallel region: nothing to wake or to spin beside a physics thread
+            failed = kernels.advance_rows(*args, 0, self.protocol.k)
+        self._commit_compiled(args, failed, before)
 
     def _ros2_step(self, q0, h, xi, inbox_theta, inbox_unom):
         """ROS2 (Verwer et al. 1999): 2-stage Rosenbrock, order 2, L-stable, exact own Jacobian.
@@ -328,9 +332,9 @@ class ChunkedStep:
     The result does not depend on who took which chunk: agents are independent within a period.
     """
 
-    def __init__(self, ctrl: AgentController, args: tuple, dt: float):
+    def __init__(self, ctrl: AgentController, args: tuple):
         import threading
-        self._ctrl, self._args, self._dt = ctrl, args, dt
+        self._ctrl, self._args = ctrl, args
         self._before = int(ctrl._kernel["splits"].sum())
         k = ctrl.protocol.k
         size = max(16, k // 32)
@@ -352,12 +356,6 @@ class ChunkedStep:
                 self._failed = failed
 
     def finish(self) -> None:
-        ctrl, dt = self._ctrl, self._dt
         if self._next < len(self._bounds):
             raise RuntimeError("ChunkedStep.finish called before every chunk was taken")
-        if self._failed >= 0:
-            raise FloatingPointError(f"agent row {self._failed}: the controller's implicit step did not converge "
-                                     f"even with {2 ** ctrl.max_split} substeps of a {dt:g} s period")
-        ctrl.q = self._args[1]
-        if int(ctrl._kernel["splits"].sum()) > self._before:
-            ctrl.splits += 1
+        self._ctrl._commit_compiled(self._args, self._failed, self._before)

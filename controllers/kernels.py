@@ -37,9 +37,7 @@ try:
 except ImportError:                                        # pragma: no cover - numba is a dependency
     numba = None
 
-__all__ = ["available", "threads", "kernel_params", "radau_advance", "radau_advance_serial", "advance_rows",
-           "STATIC",
-           "ADAPTIVE", "LV"]
+__all__ = ["available", "threads", "kernel_params", "radau_advance", "advance_rows", "STATIC", "ADAPTIVE", "LV"]
 
 STATIC, ADAPTIVE, LV = 0, 1, 2
 
@@ -442,11 +440,3 @@ if numba is not None:
             if failed[c_] >= 0:
                 return failed[c_]
         return -1
-
-    @njit(cache=True, error_model="numpy", nogil=True)
-    def radau_advance_serial(prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton, max_split,
-                             split_count, iters):
-        """:func:`radau_advance` on the calling thread alone (no parallel region: nothing to wake
-        or to spin beside a physics thread)."""
-        return advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton, max_split,
-                             split_count, iters, 0, Q.shape[0])

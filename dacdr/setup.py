@@ -19,7 +19,7 @@ from dacdr.graphs import Digraph
 from dacdr.metrics import error_norms
 from dacdr.models import LinearModel
 
-__all__ = ["Setup", "build_setup", "build_design", "log_sample", "stack_samples"]
+__all__ = ["Setup", "build_setup", "build_design", "log_sample", "stack_samples", "initial_from_log"]
 
 
 @dataclass(frozen=True)
@@ -116,3 +116,11 @@ def stack_samples(samples: list[dict]) -> dict:
     out = {key: np.stack([smp[key] for smp in samples]) for key in samples[0]} if samples else {}
     out["t"] = np.array([smp["t"] for smp in samples])
     return out
+
+
+def initial_from_log(setup: Setup, out: dict, k: int = -1) -> dict:
+    """The ``[initial]`` values (lists) of every agent's state at log sample ``k`` of a run of
+    ``setup``: x, theta, z (from dhat = z + L xi), d, alpha, b, to restart an experiment there."""
+    return {"x": out["x"][k].tolist(), "theta": out["theta"][k].tolist(),
+            "z": (out["dhat"][k] - out["xi"][k] @ setup.protocol.L.T).tolist(),
+            "d": out["d"][k].tolist(), "alpha": out["alpha"][k].tolist(), "b": out["b"][k].tolist()}

@@ -16,7 +16,7 @@ from dacdr.config import parse_experiment  # noqa: E402
 from dacdr.errors import ConfigError  # noqa: E402
 from dacdr.models import hill  # noqa: E402
 from dacdr.runner import simulate  # noqa: E402
-from dacdr.setup import build_setup  # noqa: E402
+from dacdr.setup import build_setup, initial_from_log  # noqa: E402
 
 
 def _doc(paper_dir, name):
@@ -292,9 +292,7 @@ def test_sampled_data_error_proportional_to_period_past_the_first_periods(paper_
     r0, _ = simulate(setup0)
     assert r0["t"][-1] == pytest.approx(0.01)
     later = _doc(paper_dir, "case2")
-    later["initial"] = {"x": r0["x"][-1].tolist(), "theta": r0["theta"][-1].tolist(),
-                        "z": (r0["dhat"][-1] - r0["xi"][-1] @ setup0.protocol.L.T).tolist(),
-                        "d": r0["d"][-1].tolist(), "alpha": r0["alpha"][-1].tolist(), "b": r0["b"][-1].tolist()}
+    later["initial"] = initial_from_log(setup0, r0)
     later["experiment"].update(duration=3.0, log_rate=100.0)
     ref, _ = simulate(_setup(later, plant="linear"))
     errs = {}

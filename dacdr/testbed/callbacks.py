@@ -61,7 +61,6 @@ def native_active() -> bool:
 def _install() -> None:
     """Put the right callback in the slot for the handlers now registered (lock held)."""
     global _installed
-    want = None
     if _handlers:
         want = _dispatch
         if _previous is None and len(_natives) == len(_handlers):

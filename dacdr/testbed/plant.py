@@ -18,9 +18,10 @@ held over a whole step they would be first order.  The callback MuJoCo calls is 
 function (a numba ``cfunc`` running the same compiled forces), so stepping never enters
 Python; from ``PHYSICS_THREAD_MIN_BODIES`` bodies the plant then steps each control period
 on a thread of its own while the controllers compute theirs, which on two cores also takes
-chunks of the controllers' step once its physics is done.  Where the C callback cannot be installed (another
-``mjcb_control`` was there first, or this MuJoCo's mjData layout could not be checked) the
-Python callback runs the same forces, bit for bit, and the plant steps on the caller's thread.
+chunks of the controllers' step once its physics is done.  Where the C callback cannot be
+installed (another ``mjcb_control`` was there first, or this MuJoCo's mjData layout could
+not be checked) the Python callback runs the same forces, bit for bit, and the plant steps
+on the caller's thread.
 
 The sensing layer reads the state after each ``mj_step`` from ``qpos``/``qvel`` (MuJoCo's
 world frame is the Hill frame): sensor data after ``mj_step`` describes the state before
