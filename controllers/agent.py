@@ -97,7 +97,9 @@ class AgentController:
                 # per agent: the z stages' LU (by step length) and the core Newton matrix's LU, kept
                 "store": (np.zeros((k, 2 * s_, 2 * s_)), np.zeros((k, 2 * s_), np.int64), np.full(k, -1.0),
                           np.zeros((k, 2 * (protocol.n + 2), 2 * (protocol.n + 2))),
-                          np.zeros((k, 2 * (protocol.n + 2)), np.int64), np.full(k, -1.0)),
+                          np.zeros((k, 2 * (protocol.n + 2)), np.int64), np.full(k, -1.0),
+                          np.zeros(k, np.int64),      # the substep level it ended its last period on
+                          np.zeros((k, 4 * (protocol.n + 2))), np.full(k, -1.0)),  # its last core increments
                 "no_unom": np.zeros((k, protocol.m)),
                 # one chunk per thread, none under 16 agents (a thread's start costs more)
                 "chunks": max(1, min(kernels.threads(), k // 16)),

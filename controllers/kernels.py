@@ -7,8 +7,8 @@ written as one loop over agents compiled with numba, so that a control period co
 microseconds per agent instead of tens of numpy calls per Newton iteration.  Being per
 agent, it also decides per agent: an agent keeps its matrix while its iteration converges
 within 3 iterations, rebuilds it from its Jacobian at the step's start when it slows or
-fails and, if that fails too, splits its own period into 2, 4, ... substeps; the others
-are not touched.
+fails and, if that fails too, halves its own substep there (and doubles it again once past
+the stiff part); the others are not touched.
 
 Protocol kinds (the rates and own Jacobians of ``controllers/protocols.py``, per agent):
 
@@ -282,7 +282,9 @@ if numba is not None:
 
         Stops when the increment, or the remaining error estimated from the observed
         contraction kappa, ``kappa / (1 - kappa) |dZ|`` (Hairer & Wanner, IV.8), is below tol
-        (relative to 1 + |y0|).
+        (relative to 1 + |y0|); gives up as soon as kappa >= 1, or when at that contraction
+        the iterations left would not bring the error near tol (``kappa**left / (1 - kappa)
+        |dZ| > 1e3 tol``), so that a substep too long costs a few iterations, not all.
         """
         nc = y0.shape[0]
         n = xi.shape[0]
@@ -292,7 +294,7 @@ if numba is not None:
         rhs = work[3 * nc:5 * nc]
         r = work[5 * nc:5 * nc + n]
         prev = np.inf
-        for _ in range(max_newton):
+        for it in range(max_newton):
             iters[i] += 1
             for j in range(nc):
                 Y[j] = y0[j] + Z[j]
@@ -318,8 +320,9 @@ if numba is not None:
                 kappa = err / prev
                 if kappa < 0.5 and kappa / (1.0 - kappa) * err <= tol:
                     return True
-            if err >= prev and err > 1e3 * tol:
-                return False
+                # diverging, or contracting too slowly to reach tol in the iterations left
+                if kappa >= 1.0 or kappa ** (max_newton - it - 1) / (1.0 - kappa) * err > 1e3 * tol:
+                    return False
             prev = err
         return False
 
@@ -330,10 +333,11 @@ if numba is not None:
         The agent's Newton matrix (LU of I - h (A (x) J), J its own Jacobian) is kept from its
         last step of the same length while the iteration keeps converging with it within 3
         iterations; otherwise (or when it fails with the old one) it is rebuilt from J here,
-        as on the numpy path.  ``luc_h[i]`` is the step length of the kept matrix (-1: none).
+        as on the numpy path.  ``luc_h[i]`` is the step length of the kept matrix (-1: none),
+        ``zp_h[i]`` that of the increments ``Zp[i]`` kept as the next first guess.
         """
         (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
-        LUc, pivc, LUz, pivz, luz_h, Z, work, J, y0, g1, g2 = ws
+        LUc, pivc, LUz, pivz, luz_h, Zp, zp_h, Z, work, J, y0, g1, g2 = ws
         LU, piv = LUc[i], pivc[i]
         ia, ib = n + s, n + s + 1
         if kind == LV:
@@ -350,10 +354,14 @@ if numba is not None:
             y0[a] = q[a]
         y0[n] = q[ia]
         y0[n + 1] = q[ib]
+        # Newton's first guess: this agent's last stage increments where they were of this step
+        # length (they change slowly once the transient is over), else zero; zero after a failure
+        guess = zp_h[i] == h
         converged = False
         if luc_h[i] == h:                                   # the kept matrix first
             for j in range(2 * nc):
-                Z[j] = 0.0
+                Z[j] = Zp[i, j] if guess else 0.0
+            guess = False
             before = iters[i]
             converged = _core_newton(prm, i, y0, h, xi, inb, deg, LU, piv, Z, tol, max_newton, work, iters)
             if not converged or iters[i] - before > 3:
@@ -367,10 +375,14 @@ if numba is not None:
                 return False
             luc_h[i] = h
             for j in range(2 * nc):
-                Z[j] = 0.0
+                Z[j] = Zp[i, j] if guess else 0.0
             if not _core_newton(prm, i, y0, h, xi, inb, deg, LU, piv, Z, tol, max_newton, work, iters):
                 luc_h[i] = -1.0
+                zp_h[i] = -1.0
                 return False
+        for j in range(2 * nc):
+            Zp[i, j] = Z[j]
+        zp_h[i] = h
         # z from the converged theta stages
         Y = work[0:n]
         for a in range(n):
@@ -390,35 +402,52 @@ if numba is not None:
     @njit(cache=True, error_model="numpy", nogil=True)
     def advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton, max_split, split_count,
                      iters, lo, hi):
-        """Advance the agents of rows lo..hi-1 (on the calling thread); returns a failed row or -1."""
+        """Advance the agents of rows lo..hi-1 (on the calling thread); returns a failed row or -1.
+
+        Each agent crosses the period in dyadic substeps dt / 2**s of its own: a substep that
+        fails is retried at s + 1 from the same state, and after one that succeeds s falls by
+        one wherever the position is aligned with the coarser grid, so an agent stiff only at
+        the period's start takes fine substeps there and coarse ones after.  The period starts
+        at the level this agent ended its last one on (``level``, 0 once nothing is stiff:
+        one step of the whole period).  It fails when a substep fails at s = max_split.
+        """
         (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
         p = Q.shape[1]
         nc = n + 2
-        LUz, pivz, luz_h, LUc, pivc, luc_h = store
-        ws = (LUc, pivc, LUz, pivz, luz_h, np.empty(2 * nc),
+        LUz, pivz, luz_h, LUc, pivc, luc_h, level, Zp, zp_h = store
+        ws = (LUc, pivc, LUz, pivz, luz_h, Zp, zp_h, np.empty(2 * nc),
               np.empty(5 * nc + 3 * n + 2 * s), np.empty((nc, nc)), np.empty(nc), np.empty(s), np.empty(s))
         q = np.empty(p)
+        trial = np.empty(p)
+        full = 1 << max_split                   # the period in units of its finest substep
         for i in range(lo, hi):
-            done = False
-            for split in range(max_split + 1):
-                nsub = 1 << split
-                h = dt / nsub
+            for j in range(p):
+                q[j] = Q[i, j]
+            lev = min(max(level[i], 0), max_split)
+            pos = 0
+            split = False
+            while pos < full:
+                width = 1 << (max_split - lev)
                 for j in range(p):
-                    q[j] = Q[i, j]
-                ok = True
-                for _ in range(nsub):
-                    if not _step(prm, i, q, h, XI[i], INB[i], UNOM[i], DEG[i], ws, luc_h, tol, max_newton, iters):
-                        ok = False
-                        break
-                if ok:
-                    if split:
-                        split_count[i] += 1
+                    trial[j] = q[j]
+                if _step(prm, i, trial, dt / (1 << lev), XI[i], INB[i], UNOM[i], DEG[i], ws, luc_h, tol,
+                         max_newton, iters):
                     for j in range(p):
-                        Q[i, j] = q[j]
-                    done = True
-                    break
-            if not done:
-                return i
+                        q[j] = trial[j]
+                    pos += width
+                    if lev > 0:
+                        split = True
+                        if pos % (2 * width) == 0:
+                            lev -= 1
+                elif lev < max_split:
+                    lev += 1
+                else:
+                    return i
+            level[i] = lev
+            if split:
+                split_count[i] += 1
+            for j in range(p):
+                Q[i, j] = q[j]
         return -1
 
     @njit(cache=True, error_model="numpy", parallel=True, nogil=True)
