@@ -3,11 +3,12 @@
 For 5, 100 and 1000 followers (random local digraphs, the adaptive protocol of
 Theorem 2 with the observer, 1 kHz physics and control), prints from one run:
 
-* bare: ``mujoco.mj_step`` of the same compiled scene (RK4, no callback),
+* bare: ``mujoco.mj_step`` of the same compiled scene (RK4, no callback), timed before and
+  after the testbed, the faster of the two,
 * testbed: one control period of the whole loop: physics with the Hill-frame forces,
-  disturbance and thrust at every RK4 stage (the C callback; the physics on the plant's
-  thread while the controllers compute), sensing, communication, every controller's
-  implicit step, thruster allocation and logging,
+  disturbance and thrust at every RK4 stage (the C callback; C mj_step run on one of the
+  controllers' threads, which then takes its share of their step), sensing,
+  communication, every controller's implicit step, thruster allocation and logging,
 
 and their ratio, then the wall time of the paper's case 2 (40 s at 1 kHz) on ``mujoco``.
 
@@ -59,14 +60,21 @@ def bench(N: int, steps: int, quiet: bool = False) -> None:
     d = mujoco.MjData(m)
     d.qpos[:], d.qvel[:] = plant.d.qpos, plant.d.qvel
     mujoco.mj_step(m, d, nstep=10)
-    t0 = time.perf_counter()
-    mujoco.mj_step(m, d, nstep=steps)
-    bare = (time.perf_counter() - t0) / steps
+
+    def bare_step() -> float:
+        t0 = time.perf_counter()
+        mujoco.mj_step(m, d, nstep=steps)
+        return (time.perf_counter() - t0) / steps
+
+    bare = bare_step()
     stamps = []
     with plant:
         t0 = time.perf_counter()
         run_sampled(setup, plant, timing, progress=lambda t: stamps.append((t, time.perf_counter())))
         full = (time.perf_counter() - t0) / steps
+    # timed before and after the testbed, the faster kept: this machine's speed drifts by tens
+    # of percent over seconds, and a slow bare step would flatter the ratio
+    bare = min(bare, bare_step())
     # the first third (the stiff transient: controllers split periods) and the last third
     ts = np.array(stamps)
     third = len(ts) // 3
@@ -86,10 +94,10 @@ def main():
     ap.add_argument("--skip-case2", action="store_true")
     args = ap.parse_args()
     from controllers import kernels
-    print(f"controllers: compiled step, {kernels.threads()} numba thread(s); forces: C callback, physics on its "
-          f"own thread beside the controllers (sharing their step on 2 cores); bare mj_step: one thread")
-    for warm in (5, 40):            # load the compiled kernels (numba's cache: serial and parallel step)
-        bench(warm, 20, quiet=True)  # before timing anything
+    print(f"controllers: compiled step, {kernels.threads()} numba thread(s); forces: C callback; physics: C mj_step "
+          f"on one of the controllers' threads beside their step; bare mj_step: one thread")
+    for warm in (5, 40):            # load the compiled kernels (numba's cache) before timing anything
+        bench(warm, 20, quiet=True)
     for N in (5, 100, 1000):
         bench(N, args.steps if N < 1000 else max(60, args.steps // 4))
     if not args.skip_case2:

@@ -31,8 +31,9 @@ For the built-in protocols (static, adaptive, [30]) the Radau step runs compiled
 its own Newton matrix (16 unknowns: z is solved apart) across periods while its iteration
 converges within 3 iterations, rebuilding it from its own Jacobian otherwise, and splitting
 only its own period when even that does not converge.  ``backend="numpy"`` forces the
-vectorised numpy path (any protocol subclass runs there).  :meth:`AgentController.chunked_step`
-cuts a period's compiled step into chunks of agents that two threads may share.
+vectorised numpy path (any protocol subclass runs there).  Threads share a period's
+compiled step in chunks of agents, and one of them may first run a C function beside it (a
+plant's physics for the period: ``advance(..., beside=...)``).
 """
 
 from __future__ import annotations
@@ -42,7 +43,10 @@ import numpy as np
 from controllers import kernels
 from controllers.protocols import Protocol
 
-__all__ = ["AgentController", "ChunkedStep", "RADAU_A"]
+__all__ = ["AgentController", "RADAU_A"]
+
+#: agents a thread takes at a time from a shared compiled step
+_CHUNK = 8
 
 #: Butcher matrix of the 2-stage Radau IIA method (c = 1/3, 1; stiffly accurate)
 RADAU_A = np.array([[5.0 / 12.0, -1.0 / 12.0], [3.0 / 4.0, 1.0 / 4.0]])
@@ -101,8 +105,9 @@ class AgentController:
                           np.zeros(k, np.int64),      # the substep level it ended its last period on
                           np.zeros((k, 4 * (protocol.n + 2))), np.full(k, -1.0)),  # its last core increments
                 "no_unom": np.zeros((k, protocol.m)),
-                # one chunk per thread, none under 16 agents (a thread's start costs more)
-                "chunks": max(1, min(kernels.threads(), k // 16)),
+                # threads sharing a step without a job beside it: none but the caller's under
+                # 16 agents a thread (waking one costs more)
+                "threads": max(1, min(kernels.threads(), k // 16)),
             }
         self.backend = "compiled" if self._kernel is not None else "numpy"
         # the built-in theta protocols' output (3)/(17) is linear, u = c K theta - F (z + L xi):
@@ -117,27 +122,6 @@ class AgentController:
                 Cq[:, lay.z] = -protocol.F
                 Cx = -protocol.F @ protocol.L
             self._out = (Cq.T.copy(), Cx.T.copy())
-
-    def share_cores(self, busy: int) -> None:
-        """Leave ``busy`` cores to work running beside the controllers' step (a physics
-        thread): the compiled step then uses at most ``threads - busy`` threads, and none
-        beyond the calling one under 256 agents per thread (a sleeping thread's wake-up and
-        the cores' contention cost more than it saves there)."""
-        if self._kernel is not None:
-            k = self.protocol.k
-            self._kernel["chunks"] = max(1, min(kernels.threads() - int(busy), k // 256))
-            self._kernel["shared"] = int(busy)
-
-    def chunked_step(self, dt: float, xi, inbox_theta, inbox_unom=None):
-        """This period's step cut into chunks of agents that the caller and a thread beside
-        it (the physics thread, once its own work is done) take in turn: a
-        :class:`ChunkedStep`, or None where :meth:`advance` should run instead (numpy
-        backend, nothing to integrate, or more than two threads: numba's threads then split
-        the step, see :meth:`share_cores`)."""
-        kn = self._kernel
-        if kn is None or not self.protocol.has_dynamics or kernels.threads() - kn.get("shared", 0) > 1:
-            return None
-        return ChunkedStep(self, self._kernel_args(dt, xi, inbox_theta, inbox_unom))
 
     # ----------------------------------------------------------------- messages
     @property
@@ -187,12 +171,22 @@ class AgentController:
             Jq += self.deg[:, None, None] * np.matmul(J["Fw"], dN)
         return Jq
 
-    def advance(self, dt: float, xi, inbox_theta, inbox_unom=None) -> None:
-        """Advance the own states over one control period ``dt`` (s), inputs held."""
+    def advance(self, dt: float, xi, inbox_theta, inbox_unom=None, *, beside=None) -> None:
+        """Advance the own states over one control period ``dt`` (s), inputs held.
+
+        ``beside = (fn, a, b, n)``: a C function ``void fn(void *a, void *b)`` (addresses as
+        ints) to call n times in this period beside the step, without the interpreter lock,
+        e.g. a plant's physics for the period.  On the compiled backend one of the step's
+        threads runs it first and then takes its share of the agents; otherwise it runs
+        before the step.  The function must not touch these controllers' arrays.
+        """
+        if beside is not None and (self._kernel is None or not self.protocol.has_dynamics):
+            kernels.run_c(*beside)
+            beside = None
         if not self.protocol.has_dynamics:
             return
         if self._kernel is not None:
-            return self._advance_compiled(dt, xi, inbox_theta, inbox_unom)
+            return self._advance_compiled(dt, xi, inbox_theta, inbox_unom, beside)
         for split in range(self.max_split + 1):
             n_sub = 2 ** split
             h = dt / n_sub
@@ -231,13 +225,15 @@ class AgentController:
         if int(self._kernel["splits"].sum()) > splits_before:
             self.splits += 1
 
-    def _advance_compiled(self, dt, xi, inbox_theta, inbox_unom):
+    def _advance_compiled(self, dt, xi, inbox_theta, inbox_unom, beside=None):
         kn = self._kernel
         before = int(kn["splits"].sum())
         args = self._kernel_args(dt, xi, inbox_theta, inbox_unom)
-        if kn["chunks"] > 1:
-            failed = kernels.radau_advance(*args, kn["chunks"])
-        else:                         # no parallel region: nothing to wake or to spin beside a physics thread
+        if beside is not None:
+            failed = kernels.advance_shared(*beside, *args, kernels.threads(), _CHUNK)
+        elif kn["threads"] > 1:
+            failed = kernels.advance_shared(0, 0, 0, 0, *args, kn["threads"], _CHUNK)
+        else:                         # no parallel region: nothing to wake
             failed = kernels.advance_rows(*args, 0, self.protocol.k)
         self._commit_compiled(args, failed, before)
 
@@ -324,40 +320,3 @@ class AgentController:
             prev = err
         self._Z_prev = None
         return None
-
-
-class ChunkedStep:
-    """One period of the compiled step in chunks of agents (about 16 each) that any thread
-    may take: :meth:`work` takes chunks until none is left (threads may call it at once;
-    each chunk runs without the interpreter lock), :meth:`finish` (once every caller of
-    :meth:`work` has returned) commits the new states or raises as :meth:`AgentController.advance`.
-    The result does not depend on who took which chunk: agents are independent within a period.
-    """
-
-    def __init__(self, ctrl: AgentController, args: tuple):
-        import threading
-        self._ctrl, self._args = ctrl, args
-        self._before = int(ctrl._kernel["splits"].sum())
-        k = ctrl.protocol.k
-        size = max(16, k // 32)
-        self._bounds = [(lo, min(k, lo + size)) for lo in range(0, k, size)]
-        self._next = 0
-        self._failed = -1
-        self._lock = threading.Lock()
-
-    def work(self) -> None:
-        while True:
-            with self._lock:
-                c = self._next
-                self._next += 1
-            if c >= len(self._bounds):
-                return
-            lo, hi = self._bounds[c]
-            failed = kernels.advance_rows(*self._args, lo, hi)
-            if failed >= 0:
-                self._failed = failed
-
-    def finish(self) -> None:
-        if self._next < len(self._bounds):
-            raise RuntimeError("ChunkedStep.finish called before every chunk was taken")
-        self._ctrl._commit_compiled(self._args, self._failed, self._before)

@@ -33,11 +33,14 @@ import numpy as np
 
 try:
     import numba
-    from numba import njit
+    from llvmlite import ir
+    from numba import njit, types
+    from numba.core import cgutils
+    from numba.extending import intrinsic
 except ImportError:                                        # pragma: no cover - numba is a dependency
     numba = None
 
-__all__ = ["available", "threads", "kernel_params", "radau_advance", "advance_rows", "STATIC", "ADAPTIVE", "LV"]
+__all__ = ["available", "threads", "kernel_params", "advance_shared", "advance_rows", "run_c", "STATIC", "ADAPTIVE", "LV"]
 
 STATIC, ADAPTIVE, LV = 0, 1, 2
 
@@ -450,22 +453,65 @@ if numba is not None:
                 Q[i, j] = q[j]
         return -1
 
+    @intrinsic
+    def _call_c(typingctx, fn, a, b):
+        """Call the C function ``void fn(void *a, void *b)`` at address fn (int64 addresses)."""
+        sig = types.void(types.int64, types.int64, types.int64)
+
+        def codegen(context, builder, signature, args):
+            f, x, y = args
+            vp = ir.IntType(8).as_pointer()
+            fp = builder.inttoptr(f, ir.FunctionType(ir.VoidType(), [vp, vp]).as_pointer())
+            builder.call(fp, [builder.inttoptr(x, vp), builder.inttoptr(y, vp)])
+            return context.get_dummy_value()
+        return sig, codegen
+
+    @intrinsic
+    def _fetch_add(typingctx, counter, v):
+        """Atomically add v to counter[0] (int64 array); returns the value before."""
+        sig = types.int64(counter, types.int64)
+
+        def codegen(context, builder, signature, args):
+            arr, val = args
+            ary = context.make_array(signature.args[0])(context, builder, arr)
+            ptr = cgutils.get_item_pointer(context, builder, signature.args[0], ary,
+                                           [context.get_constant(types.intp, 0)])
+            return builder.atomic_rmw("add", ptr, val, "seq_cst")
+        return sig, codegen
+
+    @njit(cache=True, nogil=True)
+    def run_c(job, job_a, job_b, job_n):
+        """Call the C function ``job(job_a, job_b)`` job_n times, without the interpreter lock."""
+        for _ in range(job_n):
+            _call_c(job, job_a, job_b)
+
     @njit(cache=True, error_model="numpy", parallel=True, nogil=True)
-    def radau_advance(prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton, max_split,
-                      split_count, iters, n_chunks):
-        """Advance every agent's own states Q (k, p) over dt; returns the index of an agent that
-        failed even with 2**max_split substeps, or -1.  ``iters`` counts Newton iterations,
-        ``split_count`` the periods each agent had to split.  The agents are cut into
-        ``n_chunks`` contiguous chunks run on numba's threads (agents are independent within a
-        period: each has only its own states and what it received)."""
+    def advance_shared(job, job_a, job_b, job_n, prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton,
+                       max_split, split_count, iters, n_threads, chunk):
+        """Advance every agent's own states Q (k, p) over dt on ``n_threads`` threads that take
+        chunks of ``chunk`` agents in turn (agents are independent within a period: each has
+        only its own states and what it received, so who takes which chunk changes nothing).
+        First, where ``job`` is not 0, one thread calls the C function ``job(job_a, job_b)``
+        ``job_n`` times (a plant's physics for the period, which needs no Python), then takes
+        chunks too.  Returns the index of an agent that failed even with 2**max_split
+        substeps, or -1.  ``iters`` counts Newton iterations, ``split_count`` the periods each
+        agent had to split."""
         k = Q.shape[0]
-        failed = np.full(n_chunks, -1, np.int64)
-        for c_ in numba.prange(n_chunks):
-            lo = (k * c_) // n_chunks
-            hi = (k * (c_ + 1)) // n_chunks
-            failed[c_] = advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton,
-                                       max_split, split_count, iters, lo, hi)
-        for c_ in range(n_chunks):
-            if failed[c_] >= 0:
-                return failed[c_]
+        counter = np.zeros(1, np.int64)
+        failed = np.full(n_threads, -1, np.int64)
+        for t in numba.prange(n_threads):
+            if t == 0 and job != 0:
+                for _ in range(job_n):
+                    _call_c(job, job_a, job_b)
+            while True:
+                lo = _fetch_add(counter, chunk)
+                if lo >= k:
+                    break
+                f = advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton, max_split,
+                                 split_count, iters, lo, min(k, lo + chunk))
+                if f >= 0:
+                    failed[t] = f
+        for t in range(n_threads):
+            if failed[t] >= 0:
+                return failed[t]
         return -1

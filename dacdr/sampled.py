@@ -17,10 +17,10 @@ the size, more than the rest of a period's sensing at 100 agents.
 This module is theory-side: it imports no MuJoCo.  The plants are duck-typed objects with
 ``measure() -> (x_F, x_L)``, ``apply(u_F)`` (held input), ``advance(dt)``,
 ``extras() -> dict`` (what the plant logs beside the states), and optionally
-``advance_begin(dt, then=None)`` / ``advance_end()``: a plant that has them steps while
-the controllers compute their own period; one that ``steps_concurrently`` (on a thread of
-its own) calls ``then()`` on that thread once its step is done, to take a share of the
-controllers' step.
+``native_step(dt) -> (fn, a, b, n) | None`` and ``stepped()``: a C function that steps its
+period (``fn(a, b)``, n times) without Python, which the controllers' step then runs on
+one of its threads beside theirs (``AgentController.advance(..., beside=...)``), and the
+plant's bookkeeping after it.
 """
 
 from __future__ import annotations
@@ -204,10 +204,7 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
     graph, pr = setup.graph, setup.protocol
     ctrl = AgentController(pr, initial_q(setup), graph.in_degree)
     sensing, net = Sensing(graph), Network(graph)
-    begin = getattr(plant, "advance_begin", None)
-    concurrent = begin is not None and bool(getattr(plant, "steps_concurrently", False))
-    if concurrent:
-        ctrl.share_cores(1)
+    native = getattr(plant, "native_step", None)
     samples: list[dict] = []
     interrupted = False
     try:
@@ -229,21 +226,13 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
                     progress(t)
             if k == timing.n_controls:
                 break
-            if begin is not None:
-                # the plant steps (on its own thread) while the controllers compute: the two
-                # are independent over a period (held input; measurements and messages of t_k).
-                # On two cores the physics thread then takes chunks of the controllers' step too.
-                step = ctrl.chunked_step(timing.control_dt, xi, inbox_theta, inbox_unom) if concurrent else None
-                begin(timing.control_dt, then=step.work if step is not None else None)
-                try:
-                    if step is not None:
-                        step.work()
-                    else:
-                        ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom)
-                finally:
-                    plant.advance_end()
-                if step is not None:
-                    step.finish()
+            job = native(timing.control_dt) if native is not None else None
+            if job is not None:
+                # the plant's physics for the period is a C call (its force callback is C too):
+                # one of the controllers' threads runs it, then takes its share of their step.
+                # The two are independent over a period (held input; measurements and messages of t_k).
+                ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom, beside=job)
+                plant.stepped()
             else:
                 plant.advance(timing.control_dt)
                 ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom)

@@ -100,27 +100,36 @@ def _case(paper_dir, case, periods):
 
 
 @pytest.mark.parametrize("periods", [0, 50])
-def test_chunked_step_equals_the_whole_step(paper_dir, periods):
-    """The step cut into chunks of agents, taken by two threads at once, gives the step of all
-    agents bit for bit (agents are independent within a period), the stiff first period included."""
-    import threading
+def test_shared_step_equals_the_serial_step(paper_dir, periods):
+    """The step shared by numba's threads in chunks of agents, alone and with a C function run
+    beside it on one of them (as a plant's physics is), gives the serial step of all agents
+    bit for bit (agents are independent within a period), the stiff first period included;
+    the C function runs as often as asked."""
+    from numba import carray, cfunc, types
+
+    @cfunc(types.void(types.voidptr, types.voidptr))
+    def count(a, b):
+        c = carray(a, (1,), np.int64)
+        c[0] += 1
+
     setup, (ctrl, xi, inbox, unom) = _case(paper_dir, "case2", periods)
     pr, deg = setup.protocol, setup.graph.in_degree
-    whole = AgentController(pr, ctrl.q, deg, backend="compiled")
-    whole.advance(1e-3, xi, inbox, unom)
-    shared = AgentController(pr, ctrl.q, deg, backend="compiled")
-    shared.share_cores(1)
-    step = shared.chunked_step(1e-3, xi, inbox, unom)
-    if kernels.threads() > 2:                                 # numba's threads split it instead
-        assert step is None
-        return
-    other = threading.Thread(target=step.work)
-    other.start()
-    step.work()
-    other.join()
-    step.finish()
-    np.testing.assert_array_equal(shared.q, whole.q)
-    assert shared.splits == whole.splits == (1 if periods == 0 else 0)
+    serial = AgentController(pr, ctrl.q, deg, backend="compiled")
+    serial._kernel["threads"] = 1
+    serial.advance(1e-3, xi, inbox, unom)
+    calls = np.zeros(1, np.int64)
+    for beside in (None, (count.address, calls.ctypes.data, 0, 7)):
+        shared = AgentController(pr, ctrl.q, deg, backend="compiled")
+        shared._kernel["threads"] = kernels.threads()
+        shared.advance(1e-3, xi, inbox, unom, beside=beside)
+        np.testing.assert_array_equal(shared.q, serial.q)
+        np.testing.assert_array_equal(shared._kernel["iters"], serial._kernel["iters"])
+        assert shared.splits == serial.splits == (1 if periods == 0 else 0)
+    assert calls[0] == 7
+    # without a compiled step to share (numpy backend) the function runs before the step
+    slow = AgentController(pr, ctrl.q, deg, backend="numpy")
+    slow.advance(1e-3, xi, inbox, unom, beside=(count.address, calls.ctypes.data, 0, 3))
+    assert calls[0] == 10
 
 
 @pytest.mark.parametrize("case", ["case1", "case2", "case2_nofilter", "case1_noobserver", "baseline_lv"])

@@ -167,25 +167,28 @@ def test_callbacks_are_scoped(paper_dir):
         a.advance(0.001)
 
 
-def test_c_callback_and_physics_thread_match_the_python_callback(paper_dir):
-    """The C force callback with the physics on the plant's own thread (and the controllers'
-    step shared with it) gives the Python callback's sequential run bit for bit: case 2,
-    0.3 s from t = 0 (the stiff start, where agents split periods), states, inputs, thrust, attitude."""
+def test_c_callback_and_stepping_beside_the_controllers_match_the_python_callback(paper_dir):
+    """The C force callback, with the plant stepped by the caller before the controllers and
+    with C mj_step run on one of the controllers' threads beside their step, gives the Python
+    callback's run bit for bit: case 2, 0.3 s from t = 0 (the stiff start, where agents split
+    periods), states, inputs, thrust, attitude, observer states."""
     from dacdr.sampled import check_rates, run_sampled
-    from dacdr.testbed.callbacks import native_active
+    from dacdr.testbed.callbacks import c_mj_step, native_active
     from dacdr.testbed.plant import MujocoPlant
     setup = _setup(_doc(paper_dir, "case2"), plant="mujoco", duration=0.3)
     timing = check_rates(physics_rate=1000.0, control_rate=1000.0, log_rate=100.0, duration=0.3)
     outs = {}
-    for native, threaded in ((False, False), (True, False), (True, True)):
-        with MujocoPlant(setup, timing, native_callback=native,
-                         physics_thread_min_bodies=1 if threaded else 10 ** 9) as plant:
-            assert native_active() == native and plant.steps_concurrently == threaded
-            outs[native, threaded] = run_sampled(setup, plant, timing)
+    for native, beside in ((False, False), (True, False), (True, True)):
+        with MujocoPlant(setup, timing, native_callback=native) as plant:
+            assert native_active() == native and (c_mj_step() is not None) == native
+            if native and not beside:
+                plant.native_step = lambda dt: None             # the caller steps the plant itself
+            outs[native, beside] = run_sampled(setup, plant, timing)
+            assert (plant.native_step(timing.control_dt) is not None) == beside
             assert plant.info()["force_callback"] == {(False, False): "Python", (True, False): "C (numba cfunc)",
-                                                      (True, True): "C (numba cfunc), physics on its own thread"}[
-                native, threaded]
-    assert mujoco.get_mjcb_control() is None
+                                                      (True, True): "C (numba cfunc), stepped beside the "
+                                                                    "controllers"}[native, beside]
+    assert mujoco.get_mjcb_control() is None and c_mj_step() is None
     assert outs[False, False]["_controller_splits"] > 0         # the stiff start was in it
     for key in ("x", "u", "thrust", "quat", "omega", "theta", "alpha"):
         np.testing.assert_array_equal(outs[True, False][key], outs[False, False][key])
@@ -209,7 +212,7 @@ def test_someone_elses_callback_keeps_the_python_path(paper_dir):
     mujoco.set_mjcb_control(theirs)
     try:
         with MujocoPlant(setup, timing) as plant:
-            assert not native_active() and not plant.steps_concurrently
+            assert not native_active() and plant.native_step(0.001) is None
             plant.apply(np.ones((5, 3)))
             plant.advance(0.001)
             assert np.any(plant.d.qfrc_applied != 0.0)

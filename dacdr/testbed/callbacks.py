@@ -12,17 +12,22 @@ A handler may come with a native twin (:class:`dacdr.testbed.forces.NativeSlot`)
 every registered handler has one and no callback of someone else's was installed before,
 the slot is the C callback of :func:`dacdr.testbed.forces.native_stage_callback`, which
 MuJoCo calls without entering Python (same forces, bit for bit).  Otherwise the Python
-dispatcher runs every handler.  ``native_active()`` says which is installed.
+dispatcher runs every handler.  ``native_active()`` says which is installed, and while the
+C callback is, :func:`c_mj_step` gives the address of MuJoCo's C ``mj_step`` itself, so that
+a period's physics can be stepped from compiled code on any thread, beside other work.
 """
 
 from __future__ import annotations
 
+import ctypes
+import glob
+import os
 import threading
 from contextlib import contextmanager
 
 import mujoco
 
-__all__ = ["control_callback", "suspended", "native_active"]
+__all__ = ["control_callback", "suspended", "native_active", "c_mj_step"]
 
 _lock = threading.Lock()
 _handlers: dict[int, object] = {}
@@ -56,6 +61,38 @@ def suspended():
 def native_active() -> bool:
     """True while the C callback (no Python per stage) is the installed ``mjcb_control``."""
     return _installed is not None and _installed is not _dispatch
+
+
+def c_mj_step() -> int | None:
+    """The address of C ``mj_step(const mjModel *, mjData *)`` in the MuJoCo library the
+    bindings run, while the C callback is installed (stepping then never enters Python);
+    else None.  The library is checked to be the bindings' own: its ``mjcb_control`` must
+    be the C callback installed through the bindings (a second copy of the library would
+    step without it)."""
+    if not native_active():
+        return None
+    if "mj_step" not in _lib:
+        _lib["mj_step"] = _find_mj_step()
+    found = _lib["mj_step"]
+    if found is None:
+        return None
+    step, cb_slot = found
+    return step if cb_slot.value == ctypes.cast(_installed, ctypes.c_void_p).value else None
+
+
+_lib: dict = {}
+
+
+def _find_mj_step():
+    here = os.path.dirname(mujoco.__file__)
+    for path in sorted(glob.glob(os.path.join(here, "libmujoco.so*")) + glob.glob(os.path.join(here, "libmujoco*.dylib"))
+                       + glob.glob(os.path.join(here, "mujoco.dll"))):
+        try:
+            lib = ctypes.CDLL(path)
+            return (ctypes.cast(lib.mj_step, ctypes.c_void_p).value, ctypes.c_void_p.in_dll(lib, "mjcb_control"))
+        except (OSError, AttributeError, ValueError):
+            continue
+    return None
 
 
 def _install() -> None:

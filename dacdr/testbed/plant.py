@@ -16,12 +16,12 @@ of mass, written as the generalised force of its free joint (``qfrc_applied``), 
 Evaluating the state- and time-dependent forces at each stage keeps RK4 fourth order;
 held over a whole step they would be first order.  The callback MuJoCo calls is a C
 function (a numba ``cfunc`` running the same compiled forces), so stepping never enters
-Python; from ``PHYSICS_THREAD_MIN_BODIES`` bodies the plant then steps each control period
-on a thread of its own while the controllers compute theirs, which on two cores also takes
-chunks of the controllers' step once its physics is done.  Where the C callback cannot be
-installed (another ``mjcb_control`` was there first, or this MuJoCo's mjData layout could
-not be checked) the Python callback runs the same forces, bit for bit, and the plant steps
-on the caller's thread.
+Python: the plant then hands the sampled loop C ``mj_step`` with its model and data
+(:meth:`MujocoPlant.native_step`), which one of the controllers' threads runs for the
+period before taking its share of their step (no Python thread, no interpreter lock).
+Where the C callback cannot be installed (another ``mjcb_control`` was there first, or this
+MuJoCo's mjData layout could not be checked) the Python callback runs the same forces, bit
+for bit, and the plant steps on the caller's thread before the controllers.
 
 The sensing layer reads the state after each ``mj_step`` from ``qpos``/``qvel`` (MuJoCo's
 world frame is the Hill frame): sensor data after ``mj_step`` describes the state before
@@ -37,16 +37,13 @@ import mujoco
 from dacdr.errors import ConfigError
 from dacdr.sampled import Timing
 from dacdr.setup import Setup, split_initial_x
-from dacdr.testbed.callbacks import control_callback, native_active
+from dacdr.testbed.callbacks import c_mj_step, control_callback, native_active
 from dacdr.testbed.forces import NativeSlot, command_thrust, gather_states, max_tilt, stage_forces
 from dacdr.testbed.scene import build_scene
 
 __all__ = ["MujocoPlant", "check_model", "ATTITUDE_BANDWIDTH"]
 
 ATTITUDE_BANDWIDTH = 2.0   # rad/s, natural frequency of the attitude loop
-#: bodies from which the physics steps on its own thread beside the controllers: below, waking
-#: a thread twice a period (~0.1 ms measured on 2 cores) costs more than the overlap saves
-PHYSICS_THREAD_MIN_BODIES = 256
 
 
 def check_model(exp) -> None:
@@ -63,12 +60,10 @@ class MujocoPlant:
     Use as a context manager: the force callback is installed on entry and removed on exit.
     The callback is the C one of :func:`dacdr.testbed.forces.native_stage_callback` where it
     can be (``native_callback=False`` asks for the Python one: the same forces, bit for bit);
-    with it, and from ``physics_thread_min_bodies`` bodies, ``mj_step`` runs on a physics
-    thread of the plant's own, beside the controllers (:meth:`advance_begin`).
+    with it, :meth:`native_step` lets the caller step the period from compiled code.
     """
 
-    def __init__(self, setup: Setup, timing: Timing, *, native_callback: bool = True,
-                 physics_thread_min_bodies: int = PHYSICS_THREAD_MIN_BODIES):
+    def __init__(self, setup: Setup, timing: Timing, *, native_callback: bool = True):
         exp = setup.experiment
         check_model(exp)
         model = setup.model
@@ -129,25 +124,18 @@ class MujocoPlant:
         self._ctx = None
         self._native = NativeSlot(d, d.qpos, d.qvel, d.qfrc_applied, *self._force_args, self._f_thr, self._tau_thr,
                                   self.kp, self.kd)
-        self._physics = None          # the physics thread, while the C callback is installed
         self._use_native = bool(native_callback)
-        self._thread_min = int(physics_thread_min_bodies)
         self._native_in = False
+        self._stepped_beside = False
 
     # ------------------------------------------------------------ context
     def __enter__(self):
         self._ctx = control_callback(self.d, self._forces, native=self._native if self._use_native else None)
         self._ctx.__enter__()
         self._native_in = native_active()
-        if self._native_in and len(self.agents) >= self._thread_min:
-            # stepping never enters Python: it can run beside the controllers (advance_begin/end)
-            self._physics = _PhysicsThread(self.m, self.d, self.timing.physics_per_control)
         return self
 
     def __exit__(self, *exc):
-        if self._physics is not None:
-            self._physics.close()
-            self._physics = None
         self._ctx.__exit__(*exc)
         self._ctx = None
         return False
@@ -172,36 +160,35 @@ class MujocoPlant:
                           self._f_thr, self._tau_thr):
             self.saturated_periods += 1
 
-    @property
-    def steps_concurrently(self) -> bool:
-        """True when :meth:`advance_begin` steps on the physics thread (the C callback is in)."""
-        return self._physics is not None
-
     def advance(self, dt: float) -> None:
-        self.advance_begin(dt)
-        self.advance_end()
+        """Step one control period (``dt``, the timing's control period), input held."""
+        self._check_period(dt)
+        mujoco.mj_step(self.m, self.d, nstep=self.timing.physics_per_control)
+        self.stepped()
 
-    def advance_begin(self, dt: float, then=None) -> None:
-        """Start stepping one control period (``dt``, the timing's control period); on the
-        physics thread when there is one, so the caller may compute meanwhile, touching
-        neither this plant nor its data until :meth:`advance_end`.  ``then()``, if given,
-        runs after the step (on the physics thread, or here): a share of other work."""
+    def native_step(self, dt: float):
+        """``(fn, model, data, n)``: C ``mj_step`` (address), this plant's mjModel and mjData
+        (addresses) and the physics steps of one control period ``dt``, for a caller that
+        steps the period from compiled code, beside work of its own and without the
+        interpreter lock (``AgentController.advance(..., beside=...)``), touching neither this
+        plant nor its data meanwhile, and then calls :meth:`stepped`.  None unless the C force
+        callback is installed (stepping then never enters Python): call :meth:`advance`."""
+        self._check_period(dt)
+        fn = c_mj_step()
+        if fn is None or not self._native_in:
+            return None
+        self._stepped_beside = True
+        return (fn, self.m._address, self.d._address, self.timing.physics_per_control)
+
+    def stepped(self) -> None:
+        """Bookkeeping once a control period has been stepped (here or by :meth:`native_step`'s caller)."""
+        self.max_attitude_error = max(self.max_attitude_error, max_tilt(self.d.qpos, len(self.agents)))
+
+    def _check_period(self, dt: float) -> None:
         if self._ctx is None:
             raise RuntimeError("MujocoPlant must be used as a context manager (it installs the force callback)")
         if abs(dt - self.timing.control_dt) > 1e-12 * self.timing.control_dt:
             raise ValueError(f"this plant steps control periods of {self.timing.control_dt} s: got {dt}")
-        if self._physics is not None:
-            self._physics.start(then)
-        else:
-            mujoco.mj_step(self.m, self.d, nstep=self.timing.physics_per_control)
-            if then is not None:
-                then()
-
-    def advance_end(self) -> None:
-        """Wait for the period started by :meth:`advance_begin`."""
-        if self._physics is not None:
-            self._physics.wait()
-        self.max_attitude_error = max(self.max_attitude_error, max_tilt(self.d.qpos, len(self.agents)))
 
     def extras(self) -> dict:
         d = self.d
@@ -212,64 +199,6 @@ class MujocoPlant:
                 "integrator": "RK4 (forces at every stage via mjcb_control)",
                 "actuation": "thruster forces along site axes, as the free joints' generalised forces (qfrc_applied)",
                 "force_callback": ("Python" if not self._native_in else "C (numba cfunc)"
-                                   + (", physics on its own thread" if self._physics is not None else "")),
+                                   + (", stepped beside the controllers" if self._stepped_beside else "")),
                 "max_thrust": self.max_thrust, "saturated_control_periods": self.saturated_periods,
                 "max_attitude_error_rad": self.max_attitude_error, "mujoco_version": mujoco.__version__}
-
-
-class _PhysicsThread:
-    """A thread that runs ``mj_step`` for one control period when told to.
-
-    Only used while the C force callback is installed: ``mj_step`` then releases the
-    interpreter lock for the whole period, and the controllers compute meanwhile.
-    """
-
-    def __init__(self, m, d, nstep: int):
-        import threading
-        self.m, self.d, self.nstep = m, d, nstep
-        self._go, self._done = threading.Lock(), threading.Lock()
-        self._go.acquire()
-        self._done.acquire()
-        self._busy = False
-        self._stop = False
-        self._error = None
-        self._then = None
-        self._thread = threading.Thread(target=self._run, name="dacdr-physics", daemon=True)
-        self._thread.start()
-
-    def _run(self):
-        while True:
-            self._go.acquire()
-            if self._stop:
-                return
-            try:
-                mujoco.mj_step(self.m, self.d, nstep=self.nstep)
-                if self._then is not None:
-                    self._then()
-            except BaseException as exc:                   # handed to the caller in wait()
-                self._error = exc
-            self._done.release()
-
-    def start(self, then=None):
-        if self._busy:
-            raise RuntimeError("advance_begin called twice without advance_end")
-        self._busy = True
-        self._then = then
-        self._go.release()
-
-    def wait(self):
-        if not self._busy:
-            return
-        self._done.acquire()
-        self._busy = False
-        if self._error is not None:
-            err, self._error = self._error, None
-            raise err
-
-    def close(self):
-        if self._busy:
-            self._done.acquire()                           # let the period in flight finish
-            self._busy = False
-        self._stop = True
-        self._go.release()
-        self._thread.join()
