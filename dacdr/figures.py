@@ -68,14 +68,17 @@ def plot_adaptive(run, path, *, compare=None, title=None) -> Path:
     return Path(path)
 
 
+def figure_names(run) -> list[str]:
+    """The files :func:`plot_run` writes for this run."""
+    return ["error_norms.png"] + ([] if np.all(np.isnan(run.alpha)) else ["alpha_b.png"])
+
+
 def plot_run(run, outdir) -> list[Path]:
     """All figures of a run into ``outdir``."""
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    paths = [plot_errors(run, outdir / "error_norms.png")]
-    if not np.all(np.isnan(run.alpha)):
-        paths.append(plot_adaptive(run, outdir / "alpha_b.png"))
-    return paths
+    plot = {"error_norms.png": plot_errors, "alpha_b.png": plot_adaptive}
+    return [plot[name](run, outdir / name) for name in figure_names(run)]
 
 
 def plot_compare(run, other, outdir) -> list[Path]:

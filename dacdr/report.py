@@ -2,7 +2,10 @@
 
 The page holds the design of the first run, a metrics table of every run side by side,
 the Fig. 2-style plots of each run (embedded as PNG) and its video where there is one.
-It is a single self-contained file (images inlined as base64; videos linked).
+It is a single self-contained file (images inlined as base64; videos linked).  The plots
+are the run's own ``figures/`` where ``dacdr run`` left them (every one there, none older
+than the log); otherwise they are drawn afresh in a temporary folder: a report never writes
+into the runs it reads.
 """
 
 from __future__ import annotations
@@ -10,11 +13,12 @@ from __future__ import annotations
 import base64
 import html
 import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from dacdr.figures import plot_run
+from dacdr.figures import figure_names, plot_run
 from dacdr.runlog import load_run
 
 __all__ = ["write_report"]
@@ -40,6 +44,17 @@ def _fmt(v) -> str:
 def _matrix(M) -> str:
     rows = "".join("<tr>" + "".join(f"<td>{x: .4f}</td>" for x in row) + "</tr>" for row in np.atleast_2d(M))
     return f"<table class='m'>{rows}</table>"
+
+
+def run_figures(run, src, scratch) -> list[Path]:
+    """The run's plots: its own ``figures/`` when complete and newer than its log, else drawn
+    into ``scratch``."""
+    src = Path(src)
+    log = src / "run.mcap" if src.is_dir() else src
+    own = [src / "figures" / name for name in figure_names(run)] if src.is_dir() else []
+    if own and all(f.is_file() and f.stat().st_mtime >= log.stat().st_mtime for f in own):
+        return own
+    return plot_run(run, scratch)
 
 
 def write_report(runs, out) -> Path:
@@ -69,12 +84,12 @@ def write_report(runs, out) -> Path:
         parts.append(f"<tr><td>{label}</td>" + "".join(
             f"<td>{_fmt((r.summary or {}).get(key))}</td>" for r in loaded) + "</tr>")
     parts.append("</table>")
-    for r, src in zip(loaded, runs):
+    for k, (r, src) in enumerate(zip(loaded, runs)):
         parts.append(f"<h2>{html.escape(r.config['experiment']['name'])}</h2>")
-        figdir = Path(src) / "figures" if Path(src).is_dir() else out.parent / "figures"
-        for png in plot_run(r, figdir):
-            b64 = base64.b64encode(png.read_bytes()).decode()
-            parts.append(f"<img alt='{png.stem}' src='data:image/png;base64,{b64}'>")
+        with tempfile.TemporaryDirectory(prefix="dacdr-report-") as scratch:
+            for png in run_figures(r, src, scratch):
+                b64 = base64.b64encode(png.read_bytes()).decode()
+                parts.append(f"<img alt='{png.stem}' src='data:image/png;base64,{b64}'>")
         video = Path(src) / "video.mp4"
         if video.is_file():
             rel = os.path.relpath(video, out.parent)

@@ -151,3 +151,26 @@ def test_report_html(tmp_path, mujoco_run):
     page = out.read_text()
     assert "<h2>Metrics</h2>" in page and "paper-case2" in page and "data:image/png;base64," in page
     assert "lambda0 = 1.79" in page
+
+
+def test_report_reuses_the_runs_figures_and_writes_nothing_into_runs(tmp_path, mujoco_run):
+    """The report embeds the PNGs `dacdr run` left in figures/, byte for byte; a run without
+    them gets plots drawn elsewhere, and its folder is left as it was."""
+    import base64
+    import shutil
+    figs = sorted((mujoco_run / "figures").glob("*.png"))
+    assert [f.name for f in figs] == ["alpha_b.png", "error_norms.png"]
+    stamps = [f.stat().st_mtime_ns for f in figs]
+    out = tmp_path / "a.html"
+    assert main(["report", str(mujoco_run), "--out", str(out)]) == 0
+    assert [f.stat().st_mtime_ns for f in figs] == stamps         # read, not drawn again
+    page = out.read_text()
+    for f in figs:
+        assert base64.b64encode(f.read_bytes()).decode() in page
+    bare = tmp_path / "bare"
+    shutil.copytree(mujoco_run, bare)
+    shutil.rmtree(bare / "figures")
+    before = sorted(str(p.relative_to(bare)) for p in bare.rglob("*"))
+    assert main(["report", str(bare), "--out", str(tmp_path / "b.html")]) == 0
+    assert sorted(str(p.relative_to(bare)) for p in bare.rglob("*")) == before
+    assert (tmp_path / "b.html").read_text().count("data:image/png;base64,") == 2
