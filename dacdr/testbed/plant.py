@@ -172,7 +172,11 @@ class MujocoPlant:
         steps the period from compiled code, beside work of its own and without the
         interpreter lock (``AgentController.advance(..., beside=...)``), touching neither this
         plant nor its data meanwhile, and then calls :meth:`stepped`.  None unless the C force
-        callback is installed (stepping then never enters Python): call :meth:`advance`."""
+        callback is installed (stepping then never enters Python): call :meth:`advance`.
+        Called this way, a MuJoCo *error* inside ``mj_step`` (``mju_error``) would end the
+        process with MuJoCo's message, as in a C program, instead of raising; these scenes
+        (free bodies, no contacts, an arena sized by the compiler) give none.  Warnings are
+        still recorded in ``data.warning``."""
         self._check_period(dt)
         fn = c_mj_step()
         if fn is None or not self._native_in:
