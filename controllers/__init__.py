@@ -24,7 +24,7 @@ from controllers.protocols import (
     StateLayout,
     make_protocol,
 )
-from controllers.agent import AgentController
+from controllers.agent import AgentController, StepFailed
 
 __all__ = [
     "Protocol",
@@ -35,4 +35,5 @@ __all__ = [
     "NoControl",
     "make_protocol",
     "AgentController",
+    "StepFailed",
 ]

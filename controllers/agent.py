@@ -43,13 +43,22 @@ import numpy as np
 from controllers import kernels
 from controllers.protocols import Protocol
 
-__all__ = ["AgentController", "RADAU_A"]
+__all__ = ["AgentController", "StepFailed", "RADAU_A"]
 
 #: agents a thread takes at a time from a shared compiled step
 _CHUNK = 8
 
 #: Butcher matrix of the 2-stage Radau IIA method (c = 1/3, 1; stiffly accurate)
 RADAU_A = np.array([[5.0 / 12.0, -1.0 / 12.0], [3.0 / 4.0, 1.0 / 4.0]])
+
+
+class StepFailed(FloatingPointError):
+    """The implicit step did not converge even with the finest substeps; ``row`` is the
+    agent's row (None on the numpy path, which steps the agents together)."""
+
+    def __init__(self, message: str, row: int | None = None):
+        super().__init__(message)
+        self.row = row
 
 
 class AgentController:
@@ -204,7 +213,7 @@ class AgentController:
                     self.splits += 1
                 self.q = q
                 return
-        raise FloatingPointError(f"the controller's implicit step did not converge even with {2 ** self.max_split} "
+        raise StepFailed(f"the controllers' implicit step did not converge even with {2 ** self.max_split} "
                                  f"substeps of a {dt:g} s period")
 
     def _kernel_args(self, dt, xi, inbox_theta, inbox_unom) -> tuple:
@@ -219,8 +228,8 @@ class AgentController:
     def _commit_compiled(self, args, failed: int, splits_before: int) -> None:
         """Take the compiled step's new states, or raise as :meth:`advance` does."""
         if failed >= 0:
-            raise FloatingPointError(f"agent row {failed}: the controller's implicit step did not converge even "
-                                     f"with {2 ** self.max_split} substeps of a {args[2]:g} s period")
+            raise StepFailed(f"agent row {failed}: the controller's implicit step did not converge even "
+                             f"with {2 ** self.max_split} substeps of a {args[2]:g} s period", int(failed))
         self.q = args[1]
         if int(self._kernel["splits"].sum()) > splits_before:
             self.splits += 1

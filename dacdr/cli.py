@@ -70,6 +70,9 @@ def _cmd_run(args) -> int:
           f"convergence_time={'-' if ct is None else f'{ct:.3f} s'}  "
           f"final_error={'-' if fe is None else f'{fe:.3e}'}  peak_control={'-' if pk is None else f'{pk:.4g}'}  "
           f"wall={summary['wall_time_s']:.2f} s" + ("  (interrupted)" if summary.get("interrupted") else ""))
+    if summary.get("diverged"):
+        print(f"dacdr: the run diverged: {summary['diverged']} (its log is kept in {out})", file=sys.stderr)
+        return 1
     return 130 if summary.get("interrupted") else 0
 
 

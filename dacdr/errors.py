@@ -5,7 +5,7 @@ They subclass Python's built-ins (as python-control does) so callers can catch
 line on stderr and exit code 2.
 """
 
-__all__ = ["DacdrError", "ConfigError", "GraphError", "DesignError", "RunError"]
+__all__ = ["DacdrError", "ConfigError", "GraphError", "DesignError", "RunError", "DivergedError"]
 
 
 class DacdrError(Exception):
@@ -26,3 +26,9 @@ class DesignError(DacdrError, ValueError):
 
 class RunError(DacdrError, RuntimeError):
     """A run could not be carried out or its output could not be read."""
+
+
+class DivergedError(RunError):
+    """A simulation became unstable: a plant state that is not finite (or that MuJoCo reset),
+    or a controller step that does not converge.  Sampled runs stop at the last sample before
+    it and keep their log."""

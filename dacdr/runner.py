@@ -108,6 +108,7 @@ def simulate(setup: Setup, *, progress=None, sink=None):
         raise ConfigError(f"unknown experiment.plant {e.plant!r}")
     info["controller_split_periods"] = int(out.pop("_controller_splits"))
     info["interrupted"] = bool(out.pop("_interrupted"))
+    info["diverged"] = out.pop("_diverged")
     return out, info
 
 
@@ -153,6 +154,8 @@ def _log_events(writer: RunWriter, summary: dict, info: dict, t) -> None:
                                    "implicit substeps (stiff transient)")
     if info.get("interrupted"):
         writer.event(end, "warning", f"interrupted at t = {end:.3f} s")
+    if info.get("diverged"):
+        writer.event(end, "error", f"diverged: {info['diverged']}")
 
 
 def default_run_dir(name: str) -> Path:

@@ -32,8 +32,8 @@ import scipy.sparse as sp
 from numba import njit
 from scipy.linalg import expm
 
-from controllers import AgentController
-from dacdr.errors import ConfigError
+from controllers import AgentController, StepFailed
+from dacdr.errors import ConfigError, DivergedError
 from dacdr.graphs import Digraph
 from dacdr.setup import Setup, initial_q, log_sample, split_initial_x, stack_samples
 
@@ -166,6 +166,7 @@ class LinearSampledPlant:
                 self.Phi, self.Gu = Ex[:n, :n].copy(), Ex[:n, n + s:].copy()
         self.Gd = Gd
         self.xF, self.xL = (a.copy() for a in split_initial_x(setup))
+        self.followers = setup.graph.followers
         self.t = 0.0
         self.k = 0
 
@@ -185,6 +186,9 @@ class LinearSampledPlant:
         self.xL = self.xL @ self.Phi.T
         self.k += 1
         self.t = self.k * self.h
+        if not np.all(np.isfinite(self.xF)):
+            bad = int(np.flatnonzero(~np.all(np.isfinite(self.xF), axis=1))[0])
+            raise DivergedError(f"follower {self.followers[bad]}'s state is no longer finite")
 
     def extras(self) -> dict:
         return {}
@@ -199,7 +203,10 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
     advances one control period, and each controller advances its own states over it.
 
     ``sink(t, sample)`` receives every log sample as it is made (the streaming log).  On
-    Ctrl-C the loop stops and returns what it logged, with ``interrupted`` set.
+    Ctrl-C the loop stops and returns what it logged, with ``interrupted`` set; when the
+    plant or the controllers become unstable (:class:`~dacdr.errors.DivergedError` from the
+    plant, :class:`controllers.StepFailed` from the controllers) it stops too and says so in
+    ``_diverged``.
     """
     graph, pr = setup.graph, setup.protocol
     ctrl = AgentController(pr, initial_q(setup), graph.in_degree)
@@ -207,6 +214,7 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
     native = getattr(plant, "native_step", None)
     samples: list[dict] = []
     interrupted = False
+    diverged = None
     try:
         for k in range(timing.n_controls + 1):
             t = k * timing.control_dt
@@ -227,18 +235,29 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
             if k == timing.n_controls:
                 break
             job = native(timing.control_dt) if native is not None else None
-            if job is not None:
-                # the plant's physics for the period is a C call (its force callback is C too):
-                # one of the controllers' threads runs it, then takes its share of their step.
-                # The two are independent over a period (held input; measurements and messages of t_k).
-                ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom, beside=job)
-                plant.stepped()
-            else:
-                plant.advance(timing.control_dt)
-                ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom)
+            try:
+                if job is not None:
+                    # the plant's physics for the period is a C call (its force callback is C
+                    # too): one of the controllers' threads runs it, then takes its share of
+                    # their step.  The two are independent over a period (held input;
+                    # measurements and messages of t_k).
+                    ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom, beside=job)
+                    plant.stepped()
+                else:
+                    plant.advance(timing.control_dt)
+                    ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom)
+            except (DivergedError, StepFailed) as exc:
+                who = ""
+                if isinstance(exc, StepFailed):
+                    who = "" if exc.row is None else f"follower {graph.followers[exc.row]}: "
+                    exc = f"the controllers' implicit step did not converge even with {2 ** ctrl.max_split} substeps"
+                diverged = (f"unstable in the control period from t = {t:.6g} s: {who}{exc}; the run stops at its "
+                            f"last sample before it")
+                break
     except KeyboardInterrupt:
         interrupted = True
     out = stack_samples(samples)
     out["_controller_splits"] = ctrl.splits
     out["_interrupted"] = interrupted
+    out["_diverged"] = diverged
     return out

@@ -5,6 +5,7 @@ import subprocess
 import sys
 import tomllib
 
+import numpy as np
 import pytest
 
 from dacdr.cli import main
@@ -160,3 +161,47 @@ def test_console_script_prints_one_line_no_traceback(tmp_path, case1):
     assert proc.returncode == 2
     assert proc.stderr.strip() == "dacdr: error: protocol.c should be a number: got a string ('fast')"
     assert proc.stdout == ""
+
+
+@pytest.mark.parametrize("plant, who", [("linear-sampled", "follower 1's state is no longer finite"),
+                                        ("mujoco", "MuJoCo found an acceleration that is not finite or is huge "
+                                                   r"\(spacecraft 1\) and reset its state")])
+def test_a_diverging_run_stops_says_where_and_keeps_its_log(tmp_path, paper_dir, capsys, plant, who):
+    """The [30] baseline with unlimited thrust bursts (claim 4) and, sampled at 1 kHz, diverges within
+    5 ms: the run stops there with one line naming the period and the agent (exit code 1, no
+    traceback; on mujoco before MuJoCo's reset of the state would restart the run from t = 0), and
+    keeps its log, summary and a /log event."""
+    import json
+    import re
+
+    from dacdr.runlog import load_run
+    pytest.importorskip("mujoco")
+    doc = tomllib.loads((paper_dir / "baseline_lv.toml").read_text())
+    doc["experiment"].update(plant=plant, duration=0.05, log_rate=1000.0)
+    doc["spacecraft"] = {"max_thrust": 1e12}
+    f = tmp_path / "lv.toml"
+    f.write_text(dumps_toml(doc))
+    out = tmp_path / "run"
+    with pytest.warns(RuntimeWarning) if plant == "linear-sampled" else _nothing():
+        assert main(["run", str(f), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert re.search(r"dacdr: the run diverged: unstable in the control period from t = 0\.00\d s: " + who, err), err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["diverged"] and not summary["converged"]
+    run = load_run(out)
+    t_end = float(re.search(r"from t = ([0-9.]+) s", err).group(1))
+    assert run.t[-1] == pytest.approx(t_end) and len(run.t) == round(t_end * 1000) + 1   # every sample before it
+    assert np.all(np.isfinite(run.x))
+    from mcap.reader import make_reader
+    with open(out / "run.mcap", "rb") as fh:
+        logs = [json.loads(m[2].data) for m in make_reader(fh).iter_messages(topics=["/log"])]
+    assert any(m["level"] == 4 and m["message"].startswith("diverged: unstable in the control period") for m in logs)
+
+
+class _nothing:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False

@@ -34,7 +34,7 @@ import numpy as np
 
 import mujoco
 
-from dacdr.errors import ConfigError
+from dacdr.errors import ConfigError, DivergedError
 from dacdr.sampled import Timing
 from dacdr.setup import Setup, split_initial_x
 from dacdr.testbed.callbacks import c_mj_step, control_callback, native_active
@@ -44,6 +44,9 @@ from dacdr.testbed.scene import build_scene
 __all__ = ["MujocoPlant", "check_model", "ATTITUDE_BANDWIDTH"]
 
 ATTITUDE_BANDWIDTH = 2.0   # rad/s, natural frequency of the attitude loop
+# MuJoCo's warnings for a state it resets (mj_checkPos, mj_checkVel, mj_checkAcc)
+_BAD_STATE = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+_BAD_STATE_NAME = ("a position", "a velocity", "an acceleration")
 
 
 def check_model(exp) -> None:
@@ -127,6 +130,7 @@ class MujocoPlant:
         self._use_native = bool(native_callback)
         self._native_in = False
         self._stepped_beside = False
+        self._bad_seen = (0, 0, 0)
 
     # ------------------------------------------------------------ context
     def __enter__(self):
@@ -185,7 +189,19 @@ class MujocoPlant:
         return (fn, self.m._address, self.d._address, self.timing.physics_per_control)
 
     def stepped(self) -> None:
-        """Bookkeeping once a control period has been stepped (here or by :meth:`native_step`'s caller)."""
+        """Bookkeeping once a control period has been stepped (here or by :meth:`native_step`'s
+        caller).  Raises :class:`~dacdr.errors.DivergedError` when MuJoCo found a position,
+        velocity or acceleration that is not finite (or is huge) in the period: it then resets
+        the state, and the run would go on from the initial one."""
+        w = self.d.warning
+        seen = tuple(int(w[k].number) for k in _BAD_STATE)
+        if seen != self._bad_seen:
+            k = next(j for j in range(len(seen)) if seen[j] != self._bad_seen[j])
+            self._bad_seen = seen
+            dof = int(w[_BAD_STATE[k]].lastinfo)
+            who = f"spacecraft {self.agents[dof // 6]}" if 0 <= dof < 6 * len(self.agents) else f"dof {dof}"
+            raise DivergedError(f"MuJoCo found {_BAD_STATE_NAME[k]} that is not finite or is huge ({who}) and "
+                                f"reset its state")
         self.max_attitude_error = max(self.max_attitude_error, max_tilt(self.d.qpos, len(self.agents)))
 
     def _check_period(self, dt: float) -> None:
