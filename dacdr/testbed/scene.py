@@ -80,8 +80,10 @@ def build_scene(agents, leaders, *, mass: float, inertia, physics_dt: float, pos
         joints.append(frame.add("freejoint"))
         buses.append(bus)
         frames.append(sc)
+    # what Physics.from_mjcf_model does, keeping the XML (writing it costs as much as compiling)
+    xml = scene.to_xml_string()
     with suspended():
-        physics = mjcf.Physics.from_mjcf_model(scene)
+        physics = mjcf.Physics.from_xml_string(xml_string=xml, assets=scene.get_assets())
     m, d = physics.model.ptr, physics.data.ptr
     jb = physics.bind(joints)
     sites0 = [frames[0].find("site", f"thruster_{t}") for t in THRUSTERS]
@@ -94,4 +96,4 @@ def build_scene(agents, leaders, *, mass: float, inertia, physics_dt: float, pos
     return Scene(physics=physics, model=m, data=d, agents=tuple(agents),
                  qpos_adr=np.asarray(jb.qposadr, int).ravel(), dof_adr=np.asarray(jb.dofadr, int).ravel(),
                  body_id=np.asarray(physics.bind(buses).element_id, int).ravel(),
-                 thruster_pos=pos, thruster_axis=axis, mjcf_xml=scene.to_xml_string())
+                 thruster_pos=pos, thruster_axis=axis, mjcf_xml=xml)
