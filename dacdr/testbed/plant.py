@@ -131,6 +131,7 @@ class MujocoPlant:
         self._native_in = False
         self._stepped_beside = False
         self._bad_seen = (0, 0, 0)
+        self._t_stepped = None        # data.time after the last period stepped
 
     # ------------------------------------------------------------ context
     def __enter__(self):
@@ -193,6 +194,15 @@ class MujocoPlant:
         caller).  Raises :class:`~dacdr.errors.DivergedError` when MuJoCo found a position,
         velocity or acceleration that is not finite (or is huge) in the period: it then resets
         the state, and the run would go on from the initial one."""
+        t = self.d.time
+        if self._t_stepped is None or not t > self._t_stepped:
+            # a reset puts the time back to zero: only then (and after the first period) are
+            # the warnings read, which costs ten times as much
+            self._check_reset()
+        self._t_stepped = t
+        self.max_attitude_error = max(self.max_attitude_error, max_tilt(self.d.qpos, len(self.agents)))
+
+    def _check_reset(self) -> None:
         w = self.d.warning
         seen = tuple(int(w[k].number) for k in _BAD_STATE)
         if seen != self._bad_seen:
@@ -202,7 +212,6 @@ class MujocoPlant:
             who = f"spacecraft {self.agents[dof // 6]}" if 0 <= dof < 6 * len(self.agents) else f"dof {dof}"
             raise DivergedError(f"MuJoCo found {_BAD_STATE_NAME[k]} that is not finite or is huge ({who}) and "
                                 f"reset its state")
-        self.max_attitude_error = max(self.max_attitude_error, max_tilt(self.d.qpos, len(self.agents)))
 
     def _check_period(self, dt: float) -> None:
         if self._ctx is None:
