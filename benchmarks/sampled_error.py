@@ -7,7 +7,9 @@ same state, at control rates from 500 Hz to 20 kHz.  For each rate it prints the
 position) and the error times the rate in kHz, which is constant where the error is
 proportional to the period.  It does so twice: from t = 0, and restarted from the
 continuous reference's state at ``--restart`` seconds (every agent's x, theta, z, d,
-alpha, b), past the first control periods.
+alpha, b), past the first control periods.  Then, at 1 and 10 kHz, it restarts from the
+reference's state with parts of it replaced by the sampled run's at ``--restart``, to show
+which part carries what is not proportional from t = 0.
 
     python benchmarks/sampled_error.py [--duration 3] [--restart 0.01] [--plant linear-sampled]
 """
@@ -65,6 +67,29 @@ def main(argv=None) -> None:
     later = copy.deepcopy(base)
     later["initial"] = initial_from_log(setup0, r0)
     _sweep(later, args.plant, rates, f"restarted from the reference's state at t = {args.restart:g} s")
+    _carriers(head, setup0, later, args.plant, args.restart)
+
+
+def _carriers(head: dict, setup0, later: dict, plant: str, t_r: float) -> None:
+    """Which part of the sampled run's state at t_r carries what is not proportional: restart
+    from the reference's state with some parts replaced by the sampled run's at t_r."""
+    ref_ini = later["initial"]
+    sampled = {rate: initial_from_log(setup0, _run(head, plant, rate)) for rate in (1000.0, 10000.0)}
+    ref = _run(later, "linear")
+    scale = np.max(np.abs(ref["x"][..., :3]))
+    dev = {rate: np.max(np.abs(np.subtract(sampled[rate]["theta"], ref_ini["theta"]))) for rate in sampled}
+    print(f"\nmax |theta - theta_ref| at t = {t_r:g} s: {dev[1000.0]:.3e} at 1 kHz, {dev[10000.0]:.3e} at 10 kHz "
+          f"({dev[1000.0] / dev[10000.0]:.2f}x)")
+    print(f"restarted at t = {t_r:g} s from the reference's state with these parts the sampled run's")
+    print(f"{'sampled parts':>24} {'1 kHz':>10} {'10 kHz':>10} {'ratio':>7}")
+    for parts in ((), ("x",), ("theta",), ("z",), ("alpha", "b"), ("x", "theta", "z", "alpha", "b")):
+        errs = []
+        for rate in (1000.0, 10000.0):
+            doc = copy.deepcopy(later)
+            doc["initial"] = {k: (sampled[rate][k] if k in parts else v) for k, v in ref_ini.items()}
+            out = _run(doc, plant, rate)
+            errs.append(float(np.max(np.abs(out["x"][..., :3] - ref["x"][..., :3])) / scale))
+        print(f"{', '.join(parts) or 'none':>24} {errs[0]:10.3e} {errs[1]:10.3e} {errs[0] / errs[1]:6.2f}x")
 
 
 if __name__ == "__main__":

@@ -275,7 +275,9 @@ def test_sampled_data_approaches_continuous_time(paper_dir, paper_run):
 
 @pytest.mark.xfail(strict=True, reason="not met from t = 0: the error shrinks ~4.4x from 1 kHz to 10 kHz, not 10x "
                                        "(measured 9.5e-5 -> 2.2e-5); the part not proportional to the period is made "
-                                       "in the first 2 ms, see the test below")
+                                       "in the first 2 ms and carried by theta (restarting from the reference at 10 ms "
+                                       "with only the sampled theta gives 5.1x, with the sampled x, z or alpha, b "
+                                       "10.9-11.3x: benchmarks/sampled_error.py), see the test below")
 def test_sampled_data_error_proportional_to_period(paper_dir, paper_run):
     errs, _ = _sampled_vs_continuous(paper_dir, paper_run("case2", "linear"))
     assert errs[10000.0] <= errs[1000.0] / 10.0
