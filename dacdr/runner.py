@@ -11,8 +11,11 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import shutil
+import signal
 import sys
+import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -158,6 +161,41 @@ def _log_events(writer: RunWriter, summary: dict, info: dict, t) -> None:
         writer.event(end, "error", f"diverged: {info['diverged']}")
 
 
+@contextmanager
+def _whole_samples(write):
+    """``write`` wrapped so that Ctrl-C never lands inside it: while a sample (and the chunk it
+    may flush) is being written, SIGINT is held and raised as KeyboardInterrupt once the write
+    is done.  Elsewhere Ctrl-C acts at once, as usual.  Only in the main thread (where Python
+    delivers signals) and where SIGINT is not ignored; otherwise ``write`` is returned as it is."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) in (
+            signal.SIG_IGN, None):
+        yield write
+        return
+    state = {"inside": False, "held": False}
+
+    def on_sigint(signum, frame):
+        if state["inside"]:
+            state["held"] = True
+        else:
+            raise KeyboardInterrupt
+
+    def whole(t, sample):
+        state["inside"] = True
+        try:
+            write(t, sample)
+        finally:
+            state["inside"] = False
+        if state["held"]:
+            state["held"] = False
+            raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield whole
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def default_run_dir(name: str) -> Path:
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
     return Path("runs") / f"{name}-{stamp}"
@@ -213,7 +251,8 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
                            flush_sim_s=flush_sim_s, flush_wall_s=flush_wall_s)
         bar = _Progress(e.duration, e.name) if not quiet else None
         t0 = time.perf_counter()
-        outputs, info = simulate(setup, progress=bar, sink=writer.write_sample)
+        with _whole_samples(writer.write_sample) as sink:
+            outputs, info = simulate(setup, progress=bar, sink=sink)
         wall = time.perf_counter() - t0
         if bar is not None:
             bar.close()

@@ -174,3 +174,25 @@ def test_report_reuses_the_runs_figures_and_writes_nothing_into_runs(tmp_path, m
     assert main(["report", str(bare), "--out", str(tmp_path / "b.html")]) == 0
     assert sorted(str(p.relative_to(bare)) for p in bare.rglob("*")) == before
     assert (tmp_path / "b.html").read_text().count("data:image/png;base64,") == 2
+
+
+def test_ctrl_c_inside_a_log_write_lands_after_it():
+    """Ctrl-C that arrives while a sample (and the chunk it may flush) is being written is held
+    until the write is done, so the log never loses what it counted; outside a write it acts at once."""
+    from dacdr.runner import _whole_samples
+    done = []
+
+    def write(t, sample):
+        os.kill(os.getpid(), signal.SIGINT)                  # arrives in the middle of the write
+        time.sleep(0.01)
+        done.append(t)
+
+    before = signal.getsignal(signal.SIGINT)
+    with _whole_samples(write) as sink:
+        with pytest.raises(KeyboardInterrupt):
+            sink(0.0, {})
+        assert done == [0.0]
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)
+    assert signal.getsignal(signal.SIGINT) is before
