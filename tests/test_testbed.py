@@ -273,6 +273,23 @@ def test_sampled_data_approaches_continuous_time(paper_dir, paper_run):
         assert abs(conv[rate] - ref.summary["convergence_time"]) < 0.02 * ref.summary["convergence_time"]
 
 
+def test_sampled_data_at_the_longest_control_period(paper_dir, paper_run):
+    """Controllers at 100 Hz (10 ms periods, the longest of the range; physics at 1 kHz) integrate their
+    stiff observers stably from t = 0 on mujoco: case 2 converges within 2 % of the continuous reference's
+    time, stays within 3e-2 of it (measured 1.8e-3 on linear-sampled), and alpha_i - b_i never drops
+    below 0 (Lemma 4)."""
+    from dacdr.metrics import convergence_time, stacked_error
+    ref = paper_run("case2", "linear")
+    doc = _doc(paper_dir, "case2")
+    doc["experiment"].update(physics_rate=1000.0, control_rate=100.0)
+    out, info = simulate(_setup(doc, plant="mujoco"))
+    assert np.all(np.isfinite(out["x"])) and info["diverged"] is None
+    assert _pos_rel(out["x"], ref.x) < 3e-2
+    conv = convergence_time(out["t"], stacked_error(out["xi"]), 1e-3)
+    assert abs(conv - ref.summary["convergence_time"]) < 0.02 * ref.summary["convergence_time"]
+    assert np.min(out["alpha"] - out["b"]) >= -1e-9
+
+
 @pytest.mark.xfail(strict=True, reason="not met from t = 0: the error shrinks ~4.4x from 1 kHz to 10 kHz, not 10x "
                                        "(measured 9.5e-5 -> 2.2e-5); the part not proportional to the period is made "
                                        "in the first 2 ms and carried by theta (restarting from the reference at 10 ms "
