@@ -2,8 +2,9 @@
 
 Prints, from one run:
 
-* the paper's case 2 on mujoco with the streaming log at 100 Hz against the same run with
-  logging off, at 5 followers (40 s) and at 1000 followers (a short horizon);
+* the time the paper's case 2 on mujoco spends writing its streaming log at 100 Hz, timed
+  inside the run, as a share of the rest of the run, at 5 followers (40 s) and at 1000
+  followers (a short horizon), beside the same run with logging off;
 * the cost and size of one /tf sample (foxglove.FrameTransforms) encoded as JSON (what
   dacdr writes) and as protobuf (foxglove-schemas-protobuf), when that package is installed;
 * offscreen rendering throughput at 640x480 in frames/s (render only, and render + H.264).
@@ -37,18 +38,30 @@ def _writer(path, setup):
 
 
 def overhead(label, setup):
+    """The time the run spends writing its log, timed inside the run (one run, no run-to-run
+    noise), beside a run with logging off (whose wall time differs by noise and warm-up too)."""
     t0 = time.perf_counter()
     simulate(setup)
     off = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:
         w = _writer(Path(tmp) / "run.mcap", setup)
+        spent = [0.0]
+
+        def sink(t, sample):
+            t1 = time.perf_counter()
+            w.write_sample(t, sample)
+            spent[0] += time.perf_counter() - t1
+
         t0 = time.perf_counter()
-        simulate(setup, sink=w.write_sample)
+        simulate(setup, sink=sink)
+        t1 = time.perf_counter()
         w.close()
+        spent[0] += time.perf_counter() - t1
         on = time.perf_counter() - t0
         size = (Path(tmp) / "run.mcap").stat().st_size
-    print(f"{label:44s} logging off {off:8.2f} s | on (100 Hz) {on:8.2f} s | overhead {100 * (on / off - 1):6.1f} % "
-          f"| {size / 1e6:.1f} MB", flush=True)
+    print(f"{label:44s} log writes {spent[0]:6.2f} s of the run's {on:6.2f} s: {100 * spent[0] / (on - spent[0]):5.1f} % "
+          f"on top | {w.samples} samples, {spent[0] / w.samples * 1e3:.3f} ms each | {size / 1e6:.1f} MB "
+          f"| logging off {off:6.2f} s", flush=True)
 
 
 def big_setup(N, horizon):

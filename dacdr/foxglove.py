@@ -11,9 +11,8 @@ Messages are JSON with the schema names Foxglove knows (``foxglove.FrameTransfor
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
+import orjson
 
 __all__ = ["SCHEMAS", "frame_transforms", "scene_update", "log_message", "LOG_LEVELS"]
 
@@ -59,7 +58,7 @@ SCHEMAS = {
 
 
 def _stamp(t: float) -> dict:
-    ns = int(round(t * 1e9))
+    ns = int(round(float(t) * 1e9))
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
@@ -76,7 +75,7 @@ def frame_transforms(t: float, agents, x: np.ndarray, quat: np.ndarray | None) -
         tfs.append({"timestamp": st, "parent_frame_id": "world", "child_frame_id": f"agent_{a}",
                     "translation": _v(x[k, :3]),
                     "rotation": {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]), "w": float(q[0])}})
-    return json.dumps({"transforms": tfs}).encode()
+    return orjson.dumps({"transforms": tfs})
 
 
 LEADER = {"r": 0.95, "g": 0.75, "b": 0.15, "a": 1.0}
@@ -103,9 +102,9 @@ def scene_update(t: float, agents, leaders, edges, x: np.ndarray, *, size: float
                  "lifetime": {"sec": 0, "nsec": 0},
                  "lines": [{"type": 2, "pose": _IDENTITY, "thickness": 2.0, "scale_invariant": True,
                             "points": pts, "color": EDGE}]})      # type 2: LINE_LIST
-    return json.dumps({"deletions": [], "entities": ents}).encode()
+    return orjson.dumps({"deletions": [], "entities": ents})
 
 
 def log_message(t: float, level: str, message: str, *, name: str = "dacdr") -> bytes:
-    return json.dumps({"timestamp": _stamp(t), "level": LOG_LEVELS[level], "message": message, "name": name,
-                       "file": "", "line": 0}).encode()
+    return orjson.dumps({"timestamp": _stamp(t), "level": LOG_LEVELS[level], "message": message, "name": name,
+                         "file": "", "line": 0})

@@ -6,7 +6,8 @@ ascending id, so that Foxglove's plot panel can chart ``/followers/error_norm.er
 Beside them, the Foxglove channels of :mod:`dacdr.foxglove` (``/tf``, ``/scene``, ``/log``).
 The resolved configuration (TOML), the design (JSON), the agent layout and the package
 versions are MCAP metadata records; the experiment file and the MJCF are attachments.
-Floats are written with ``repr`` so they read back bit for bit.
+Messages are encoded with orjson (arrays straight from numpy): floats in their shortest
+round-trip form, so they read back bit for bit; NaN (and +-inf) become JSON null.
 
 Crash safety: the writer streams samples as the run makes them and flushes a complete
 chunk at least every ``flush_sim_s`` of sim time and every ``flush_wall_s`` of wall time,
@@ -17,13 +18,16 @@ such a torn file to its last valid chunk and warns how much it recovered.
 from __future__ import annotations
 
 import json
+import struct
 import time
 import tomllib
 import warnings
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+import orjson
 
 from dacdr.errors import RunError
 from dacdr import foxglove
@@ -55,6 +59,7 @@ class TornLogWarning(UserWarning):
     """A run log ended before its footer (killed run): only a prefix was recovered."""
 
 
+@lru_cache(maxsize=None)
 def _schema(fieldname: str, ndim: int) -> bytes:
     item = {"type": "number"}
     for _ in range(ndim):
@@ -67,10 +72,69 @@ def _schema(fieldname: str, ndim: int) -> bytes:
     }).encode()
 
 
-def _nan_to_none(a: np.ndarray):
-    if np.isnan(a).any():
-        return np.where(np.isnan(a), None, a.astype(object)).tolist()
-    return a.tolist()
+_MESSAGE = struct.Struct("<BQHIQQ")     # MCAP message record: opcode, length, channel, sequence, log, publish
+
+
+class _Messages:
+    """Appends messages of one log time to an ``mcap.writer.Writer``'s open chunk, in one write.
+
+    What ``Writer.add_message`` does per message (a record, the chunk's message index, the
+    file's statistics), done for a whole sample at once: ``add_message`` costs ~10 us of Python
+    a message, and a sample is 14 of them. Uses the writer's private chunk builder and
+    statistics; where this mcap version lays them out otherwise, ``ok`` is False and the
+    writer goes through ``add_message`` (the output is the same byte for byte: a test checks).
+    """
+
+    def __init__(self, w):
+        from mcap.records import MessageIndex
+
+        class _MessageIndex(MessageIndex):
+            def write(self, stream):                        # MessageIndex.write, the pairs at once
+                stream.start_record(0x07)
+                stream.write2(self.channel_id)
+                stream.write4(len(self.records) * 16)
+                stream.write(np.asarray(self.records, dtype="<u8").tobytes())
+                stream.finish_record()
+
+        self._w, self._MessageIndex = w, _MessageIndex
+        self._cb = getattr(w, "_Writer__chunk_builder", None)
+        self._stats = getattr(w, "_Writer__statistics", None)
+        self._finalize = getattr(w, "_Writer__maybe_finalize_chunk", None)
+        rw = getattr(self._cb, "record_writer", None)
+        self.ok = (self._stats is not None and self._finalize is not None and rw is not None
+                   and hasattr(rw, "_buffer") and all(hasattr(self._cb, a) for a in (
+                       "message_indices", "num_messages", "message_start_time", "message_end_time"))
+                   and all(hasattr(self._stats, a) for a in (
+                       "message_count", "message_start_time", "message_end_time", "channel_message_counts")))
+
+    def add(self, ns: int, msgs) -> None:
+        """``msgs``: [(channel id, data bytes)], all at log time ``ns`` (publish time the same)."""
+        if not self.ok:
+            for cid, data in msgs:
+                self._w.add_message(channel_id=cid, log_time=ns, publish_time=ns, data=data)
+            return
+        cb, st = self._cb, self._stats
+        buf = cb.record_writer._buffer
+        offset = buf.tell()
+        parts, indices, counts = [], cb.message_indices, st.channel_message_counts
+        for cid, data in msgs:
+            head = _MESSAGE.pack(5, 22 + len(data), cid, 0, ns, ns)
+            index = indices.get(cid)
+            if not index:
+                index = indices[cid] = self._MessageIndex(channel_id=cid, records=[])
+            index.records.append((ns, offset))
+            offset += len(head) + len(data)
+            parts += (head, data)
+            counts[cid] += 1
+        buf.write(b"".join(parts))
+        n = len(msgs)
+        cb.message_start_time = ns if cb.num_messages == 0 else min(cb.message_start_time, ns)
+        cb.message_end_time = max(cb.message_end_time, ns)
+        cb.num_messages += n
+        st.message_start_time = ns if st.message_count == 0 else min(st.message_start_time, ns)
+        st.message_end_time = max(st.message_end_time, ns)
+        st.message_count += n
+        self._finalize()
 
 
 class RunWriter:
@@ -110,6 +174,7 @@ class RunWriter:
         for name, (media, data) in (attachments or {}).items():
             self._w.add_attachment(create_time=time.time_ns(), log_time=0, name=name, media_type=media, data=data)
         self._w.flush()
+        self._messages = _Messages(self._w)
         self.layout = layout
         self._channels: dict[str, int] = {}
         self.flush_sim_s, self.flush_wall_s = flush_sim_s, flush_wall_s
@@ -131,20 +196,24 @@ class RunWriter:
 
     def write_sample(self, t: float, sample: dict) -> None:
         """One log sample: arrays of one time keyed by field name (x, u, xi, ...)."""
+        msgs = []
         for topic, (name, _) in TOPICS.items():
             if name not in sample:
                 continue
-            a = np.asarray(sample[name], float)
-            self._add(topic, f"dacdr.{name}", _schema(name, a.ndim), t,
-                      json.dumps({"t": float(t), name: _nan_to_none(a)}).encode())
+            a = np.ascontiguousarray(sample[name], float)
+            cid = self._channels.get(topic)
+            if cid is None:
+                cid = self._channel(topic, f"dacdr.{name}", _schema(name, a.ndim))
+            msgs.append((cid, orjson.dumps({"t": float(t), name: a}, option=orjson.OPT_SERIALIZE_NUMPY)))
         agents = self.layout["agents"]
-        self._add("/tf", "foxglove.FrameTransforms", _fox_schema("foxglove.FrameTransforms"), t,
-                  foxglove.frame_transforms(t, agents, np.asarray(sample["x"]), sample.get("quat")))
+        x = np.asarray(sample["x"])
+        msgs.append((self._channel("/tf", "foxglove.FrameTransforms", _fox_schema("foxglove.FrameTransforms")),
+                     foxglove.frame_transforms(t, agents, x, sample.get("quat"))))
         if t >= self._next_scene - 1e-12:
-            self._add("/scene", "foxglove.SceneUpdate", _fox_schema("foxglove.SceneUpdate"), t,
-                      foxglove.scene_update(t, agents, self.layout["leaders"], self.layout["edges"],
-                                            np.asarray(sample["x"])))
+            msgs.append((self._channel("/scene", "foxglove.SceneUpdate", _fox_schema("foxglove.SceneUpdate")),
+                         foxglove.scene_update(t, agents, self.layout["leaders"], self.layout["edges"], x)))
             self._next_scene = t + self._scene_every
+        self._messages.add(int(round(float(t) * 1e9)), msgs)
         self.samples += 1
         now = time.monotonic()
         if t - self._last_flush_t >= self.flush_sim_s - 1e-12 or now - self._last_flush_wall >= self.flush_wall_s:
@@ -172,6 +241,7 @@ class RunWriter:
         self._fh.close()
 
 
+@lru_cache(maxsize=None)
 def _fox_schema(name: str) -> bytes:
     return json.dumps(foxglove.SCHEMAS[name]).encode()
 
@@ -244,7 +314,10 @@ def _read_records(fh):
                 topic = channels.get(rec.channel_id)
                 if topic in TOPICS:
                     name = TOPICS[topic][0]
-                    obj = json.loads(rec.data)
+                    try:
+                        obj = orjson.loads(rec.data)
+                    except orjson.JSONDecodeError:              # logs written before orjson: Infinity
+                        obj = json.loads(rec.data)
                     series.setdefault(name, []).append(obj[name])
                     times.setdefault(name, []).append(obj["t"])
             elif isinstance(rec, Footer):

@@ -66,8 +66,8 @@ def test_sigkill_leaves_a_readable_prefix(tmp_path, paper_dir):
     out = tmp_path / "killed"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, "-m", "dacdr.cli", "run", str(paper_dir / "case2.toml"), "--out",
-                             str(out), "--plant", "linear-sampled"], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
+                             str(out), "--plant", "linear-sampled", "--duration", "400"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)   # long enough to be alive at the kill
     partial = tmp_path / ".killed.partial" / "run.mcap"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:                          # wait for a few flushes
@@ -97,7 +97,7 @@ def test_sigkill_leaves_a_readable_prefix(tmp_path, paper_dir):
     # every sample up to the last flush interval before the kill: flushes are <= 1 s wall apart
     full = tmp_path / "full"
     assert main(["run", str(out.parent / ".killed.partial" / "config.resolved.toml"), "--out", str(full),
-                 "--duration", f"{min(40.0, torn.t[-1] + 0.5):.2f}"]) == 0
+                 "--duration", f"{torn.t[-1] + 0.5:.2f}"]) == 0
     ref = load_run(full)
     T = len(torn.t)
     np.testing.assert_array_equal(torn.t, ref.t[:T])
@@ -111,8 +111,8 @@ def test_ctrl_c_finishes_log_and_marks_summary(tmp_path, paper_dir):
     # a child of a background job inherits SIGINT ignored; give it the default so Python maps it
     # to KeyboardInterrupt, as in a terminal
     proc = subprocess.Popen([sys.executable, "-m", "dacdr.cli", "run", str(paper_dir / "case2.toml"), "--out",
-                             str(out), "--plant", "linear-sampled"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                             str(out), "--plant", "linear-sampled", "--duration", "400"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     partial = tmp_path / ".interrupted.partial" / "run.mcap"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not (partial.exists() and partial.stat().st_size > 200_000):
@@ -121,7 +121,7 @@ def test_ctrl_c_finishes_log_and_marks_summary(tmp_path, paper_dir):
     proc.wait(timeout=120)
     assert proc.returncode == 130
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["interrupted"] is True and 0 < summary["simulated_until"] < 40.0
+    assert summary["interrupted"] is True and 0 < summary["simulated_until"] < 400.0
     with warnings.catch_warnings():
         warnings.simplefilter("error")                          # a finished log: no torn warning
         run = load_run(out)
@@ -196,3 +196,44 @@ def test_ctrl_c_inside_a_log_write_lands_after_it():
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.01)
     assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_batched_message_writes_match_mcaps_own_writer_byte_for_byte(tmp_path):
+    """The writer appends a sample's messages to the open chunk in one go (dacdr.runlog._Messages);
+    the file is the same, byte for byte, as the one mcap's Writer.add_message makes, and reads back
+    (statistics, chunk and message indexes, NaN as NaN) with the mcap reader."""
+    from mcap.reader import make_reader
+    from dacdr.runlog import RunWriter
+    rng = np.random.default_rng(3)
+    layout = {"agents": [0, 1, 2, 3], "leaders": [0], "followers": [1, 2, 3], "edges": [[0, 1], [1, 2], [2, 3]]}
+    samples = []
+    for k in range(250):
+        s = {"x": rng.normal(size=(4, 6)), "u": rng.normal(size=(4, 3)), "xi": rng.normal(size=(3, 6)),
+             "error_norm": rng.random(3), "theta": rng.normal(size=(3, 6)), "d": rng.normal(size=(3, 2)),
+             "dhat": rng.normal(size=(3, 2)), "alpha": rng.random(3), "b": rng.random(3),
+             "quat": np.tile([1.0, 0, 0, 0], (4, 1))}
+        if k == 7:
+            s["xi"][1, 2] = np.nan
+        samples.append((k * 0.01, s))
+    files = {}
+    for fast in (True, False):
+        path = tmp_path / f"{fast}.mcap"
+        w = RunWriter(path, config_toml="", design={}, layout=layout, flush_sim_s=0.5, flush_wall_s=1e9)
+        assert w._messages.ok                                   # this mcap's layout is the one it knows
+        w._messages.ok = fast                                   # False: through Writer.add_message
+        for t, s in samples:
+            w.write_sample(t, s)
+        w.event(2.0, "info", "done")
+        w.close()
+        files[fast] = path.read_bytes()
+    assert files[True] == files[False]
+    with open(tmp_path / "True.mcap", "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        msgs = list(reader.iter_messages())
+    n_per = 10 + 1                                              # ten fields and /tf; /scene every 0.1 s
+    assert summary.statistics.message_count == len(msgs) == 250 * n_per + 25 + 1
+    assert summary.statistics.message_start_time == 0 and summary.statistics.message_end_time == 2_490_000_000
+    assert len(summary.chunk_indexes) == 5                      # flushed at 0.5, 1, 1.5, 2 s; then the rest
+    xi = load_run(tmp_path / "True.mcap").xi
+    assert np.isnan(xi[7, 1, 2]) and np.array_equal(xi, np.stack([s["xi"] for _, s in samples]), equal_nan=True)
