@@ -82,7 +82,10 @@ class _Messages:
     file's statistics), done for a whole sample at once: ``add_message`` costs ~10 us of Python
     a message, and a sample is 14 of them. Uses the writer's private chunk builder and
     statistics; where this mcap version lays them out otherwise, ``ok`` is False and the
-    writer goes through ``add_message`` (the output is the same byte for byte: a test checks).
+    writer goes through ``add_message``. The records are the same byte for byte (a test
+    checks), except that a chunk outgrowing the writer's ``chunk_size`` (1 MiB: at ~100
+    agents a sample outgrows it) is closed after the sample rather than after the message
+    that crossed the size.
     """
 
     def __init__(self, w):
