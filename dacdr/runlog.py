@@ -83,8 +83,8 @@ class _Messages:
     a message, and a sample is 14 of them. Uses the writer's private chunk builder and
     statistics; where this mcap version lays them out otherwise, ``ok`` is False and the
     writer goes through ``add_message``. The records are the same byte for byte (a test
-    checks), except that a chunk outgrowing the writer's ``chunk_size`` (1 MiB: at ~100
-    agents a sample outgrows it) is closed after the sample rather than after the message
+    checks), except that a chunk outgrowing the writer's ``chunk_size`` (1 MiB: a sample of
+    1000 agents is ~1.2 MB) is closed after the sample rather than after the message
     that crossed the size.
     """
 
