@@ -291,13 +291,34 @@ def test_sampled_data_at_the_longest_control_period(paper_dir, paper_run):
 
 
 @pytest.mark.xfail(strict=True, reason="not met from t = 0: the error shrinks ~4.4x from 1 kHz to 10 kHz, not 10x "
-                                       "(measured 9.5e-5 -> 2.2e-5); the part not proportional to the period is made "
-                                       "in the first 2 ms and carried by theta (restarting from the reference at 10 ms "
-                                       "with only the sampled theta gives 5.1x, with the sampled x, z or alpha, b "
-                                       "10.9-11.3x: benchmarks/sampled_error.py), see the test below")
+                                       "(measured 9.5e-5 -> 2.2e-5). It is first order in the period from ~5 kHz up "
+                                       "(1.96x from 10 to 20 kHz, the test below), and at 1 kHz it lies below that "
+                                       "line (error x rate 2.65e-3 at 1 kHz against 6.2e-3 at 10-20 kHz, 1 s); what is "
+                                       "not proportional is made in the first 2 ms and carried by theta (restarting from the "
+                                       "reference at 10 ms with only the sampled theta gives 5.1x, with the sampled "
+                                       "x, z or alpha, b 10.9-11.3x: benchmarks/sampled_error.py), see the tests below")
 def test_sampled_data_error_proportional_to_period(paper_dir, paper_run):
     errs, _ = _sampled_vs_continuous(paper_dir, paper_run("case2", "linear"))
     assert errs[10000.0] <= errs[1000.0] / 10.0
+
+
+def test_sampled_data_error_is_first_order_in_the_period_from_t0(paper_dir):
+    """From t = 0 on mujoco (1 s of case 2, where the largest errors are), the sampled-data error
+    to the continuous reference halves with the period once the period is short against the
+    observers' fast modes: 10 kHz -> 20 kHz shrinks 1.9-2.1x (measured 1.96x; zero-order hold
+    is first order, so not 4x either), error x rate 6.1e-3 and 6.2e-3.  At 1 kHz the error
+    (2.65e-3) is below that line (6.2e-3 at 1 ms), which is why 1 -> 10 kHz gives only 4.4x."""
+    doc = _doc(paper_dir, "case2")
+    doc["experiment"].update(duration=1.0, log_rate=100.0)
+    ref, _ = simulate(_setup(doc, plant="linear"))
+    errs = {}
+    for rate in (1000.0, 10000.0, 20000.0):
+        doc["experiment"].update(physics_rate=rate, control_rate=rate)
+        out, _ = simulate(_setup(doc, plant="mujoco"))
+        np.testing.assert_array_equal(out["x"][0], ref["x"][0])
+        errs[rate] = _pos_rel(out["x"], ref["x"])
+    assert 1.9 <= errs[10000.0] / errs[20000.0] <= 2.1
+    assert errs[1000.0] < 20.0 * errs[20000.0]                   # 1 kHz below the first-order line
 
 
 def test_sampled_data_error_proportional_to_period_past_the_first_periods(paper_dir):
