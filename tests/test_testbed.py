@@ -303,7 +303,7 @@ def test_sampled_data_error_proportional_to_period(paper_dir, paper_run):
 
 
 def test_sampled_data_error_is_first_order_in_the_period_from_t0(paper_dir):
-    """From t = 0 on mujoco (1 s of case 2, where the largest errors are), the sampled-data error
+    """From t = 0 on mujoco (the first 1 s of case 2), the sampled-data error
     to the continuous reference halves with the period once the period is short against the
     observers' fast modes: 10 kHz -> 20 kHz shrinks 1.9-2.1x (measured 1.96x; zero-order hold
     is first order, so not 4x either), error x rate 6.1e-3 and 6.2e-3.  At 1 kHz the error
