@@ -72,6 +72,11 @@ def _schema(fieldname: str, ndim: int) -> bytes:
     }).encode()
 
 
+def _ns(t: float) -> int:
+    """Sim time (s) as an MCAP log time (ns)."""
+    return int(round(float(t) * 1e9))
+
+
 _MESSAGE = struct.Struct("<BQHIQQ")     # MCAP message record: opcode, length, channel, sequence, log, publish
 
 
@@ -193,9 +198,7 @@ class RunWriter:
         return self._channels[topic]
 
     def _add(self, topic, schema_name, schema, t, data: bytes):
-        ns = int(round(float(t) * 1e9))
-        self._w.add_message(channel_id=self._channel(topic, schema_name, schema), log_time=ns, publish_time=ns,
-                            data=data)
+        self._messages.add(_ns(t), [(self._channel(topic, schema_name, schema), data)])
 
     def write_sample(self, t: float, sample: dict) -> None:
         """One log sample: arrays of one time keyed by field name (x, u, xi, ...)."""
@@ -204,10 +207,8 @@ class RunWriter:
             if name not in sample:
                 continue
             a = np.ascontiguousarray(sample[name], float)
-            cid = self._channels.get(topic)
-            if cid is None:
-                cid = self._channel(topic, f"dacdr.{name}", _schema(name, a.ndim))
-            msgs.append((cid, orjson.dumps({"t": float(t), name: a}, option=orjson.OPT_SERIALIZE_NUMPY)))
+            msgs.append((self._channel(topic, f"dacdr.{name}", _schema(name, a.ndim)),
+                         orjson.dumps({"t": float(t), name: a}, option=orjson.OPT_SERIALIZE_NUMPY)))
         agents = self.layout["agents"]
         x = np.asarray(sample["x"])
         msgs.append((self._channel("/tf", "foxglove.FrameTransforms", _fox_schema("foxglove.FrameTransforms")),
@@ -216,7 +217,7 @@ class RunWriter:
             msgs.append((self._channel("/scene", "foxglove.SceneUpdate", _fox_schema("foxglove.SceneUpdate")),
                          foxglove.scene_update(t, agents, self.layout["leaders"], self.layout["edges"], x)))
             self._next_scene = t + self._scene_every
-        self._messages.add(int(round(float(t) * 1e9)), msgs)
+        self._messages.add(_ns(t), msgs)
         self.samples += 1
         now = time.monotonic()
         if t - self._last_flush_t >= self.flush_sim_s - 1e-12 or now - self._last_flush_wall >= self.flush_wall_s:
