@@ -12,7 +12,12 @@ Theorem 2 with the observer, 1 kHz physics and control), prints from one run:
 
 and their ratio, then the wall time of the paper's case 2 (40 s at 1 kHz) on ``mujoco``.
 
-    python benchmarks/bench_testbed.py [--steps 400] [--skip-case2]
+Every N runs the same window (``--steps`` control periods from t = 0, 0.6 s by default), so
+the stiff start (the first ~10 periods, where agents split their periods: ~0.1 s of extra
+controller time at 1000 followers) weighs the same in each ratio; the first and last thirds
+of the window are printed beside the whole.
+
+    python benchmarks/bench_testbed.py [--steps 600] [--skip-case2]
 """
 
 from __future__ import annotations
@@ -90,7 +95,7 @@ def bench(N: int, steps: int, quiet: bool = False) -> None:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=600, help="control periods (1 ms) at 5 and 100 followers")
+    ap.add_argument("--steps", type=int, default=600, help="control periods (1 ms) from t = 0, for every N")
     ap.add_argument("--skip-case2", action="store_true")
     args = ap.parse_args()
     from controllers import kernels
@@ -99,7 +104,7 @@ def main():
     for warm in (5, 40):            # load the compiled kernels (numba's cache) before timing anything
         bench(warm, 20, quiet=True)
     for N in (5, 100, 1000):
-        bench(N, args.steps if N < 1000 else max(60, args.steps // 4))
+        bench(N, args.steps)
     if not args.skip_case2:
         exp = load_experiment(find_experiment("paper/case2")).resolve(plant="mujoco")
         t0 = time.perf_counter()

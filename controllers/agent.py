@@ -155,7 +155,9 @@ class AgentController:
     def control(self, xi, inbox_theta) -> np.ndarray:
         """(3)/(17): the input to hold over the coming period, (k, m)."""
         if self._out is not None:
-            return self.q @ self._out[0] + xi @ self._out[1]
+            u = np.empty((self.protocol.k, self.protocol.m))
+            kernels.output(self.q, np.ascontiguousarray(xi, float), *self._out, u)
+            return u
         return self.protocol.control(self.q, xi, self._e(self.q, inbox_theta))
 
     def dhat(self, xi) -> np.ndarray:
@@ -245,6 +247,26 @@ class AgentController:
         else:                         # no parallel region: nothing to wake
             failed = kernels.advance_rows(*args, 0, self.protocol.k)
         self._commit_compiled(args, failed, before)
+
+    def compiled_parts(self) -> dict | None:
+        """What a compiled loop needs to run this controller's output and step itself, period
+        after period (:mod:`dacdr.testbed.loop`), or None where it cannot: no compiled step,
+        an output that is not linear in the state (static/adaptive protocols only), or
+        messages beyond theta (the [30] baseline with observer sends nominal inputs).  The
+        loop writes a copy of :attr:`q`; :meth:`took_periods` takes it back."""
+        kn = self._kernel
+        if kn is None or self._out is None or self.protocol.needs_w or not self.protocol.has_dynamics:
+            return None
+        return {"prm": kn["prm"], "store": kn["store"], "splits": kn["splits"], "iters": kn["iters"],
+                "deg": self.deg, "tol": float(self.newton_tol), "max_newton": int(self.max_newton),
+                "max_split": int(self.max_split), "CqT": self._out[0], "CxT": self._out[1],
+                "no_unom": kn["no_unom"], "n_theta": int(self.protocol.n), "chunk": _CHUNK}
+
+    def took_periods(self, q: np.ndarray, split_periods: int) -> None:
+        """The states a compiled loop advanced (see :meth:`compiled_parts`), and how many of its
+        periods needed substeps."""
+        self.q = q
+        self.splits += int(split_periods)
 
     def _ros2_step(self, q0, h, xi, inbox_theta, inbox_unom):
         """ROS2 (Verwer et al. 1999): 2-stage Rosenbrock, order 2, L-stable, exact own Jacobian.

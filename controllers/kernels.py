@@ -40,7 +40,8 @@ try:
 except ImportError:                                        # pragma: no cover - numba is a dependency
     numba = None
 
-__all__ = ["available", "threads", "kernel_params", "advance_shared", "advance_rows", "run_c", "STATIC", "ADAPTIVE", "LV"]
+__all__ = ["available", "threads", "kernel_params", "advance_shared", "advance_rows", "run_c", "output", "STATIC",
+           "ADAPTIVE", "LV"]
 
 STATIC, ADAPTIVE, LV = 0, 1, 2
 
@@ -452,6 +453,20 @@ if numba is not None:
             for j in range(p):
                 Q[i, j] = q[j]
         return -1
+
+    @njit(cache=True, error_model="numpy", nogil=True)
+    def output(Q, XI, CqT, CxT, out):
+        """out = Q CqT + XI CxT (k, m): a theta protocol's output (3)/(17), linear in the packed
+        state and xi; one compiled function for the sampled loop's Python and compiled paths,
+        so the two give the same bits."""
+        for i in range(Q.shape[0]):
+            for c in range(CqT.shape[1]):
+                acc = 0.0
+                for j in range(Q.shape[1]):
+                    acc += Q[i, j] * CqT[j, c]
+                for j in range(XI.shape[1]):
+                    acc += XI[i, j] * CxT[j, c]
+                out[i, c] = acc
 
     @intrinsic
     def _call_c(typingctx, fn, a, b):

@@ -194,13 +194,21 @@ class LinearSampledPlant:
         return {}
 
 
-def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None) -> dict:
+#: most periods one compiled call of the plant's ``periods_runner`` runs (Ctrl-C is heard between calls)
+WHOLE_PERIODS = 50
+
+
+def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None, whole_periods: bool = True) -> dict:
     """Run controllers at the control rate on ``plant``; returns logged outputs with ``t``.
 
     The sequence at each update t_k: the plant is measured, the sensing layer forms
     xi_i, the communication layer delivers the neighbours' messages, each controller
     outputs u_i, the plant takes it (held until t_{k+1}), the sample is logged, the plant
     advances one control period, and each controller advances its own states over it.
+    Where the plant offers ``periods_runner(ctrl, sensing, network)`` (the ``mujoco`` plant
+    with its C callback, for the built-in theta protocols), the periods between log samples
+    run that same sequence in one compiled call, bit for bit (``whole_periods=False``: every
+    period from Python).
 
     ``sink(t, sample)`` receives every log sample as it is made (the streaming log).  On
     Ctrl-C the loop stops and returns what it logged, with ``interrupted`` set; when the
@@ -212,11 +220,22 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
     ctrl = AgentController(pr, initial_q(setup), graph.in_degree)
     sensing, net = Sensing(graph), Network(graph)
     native = getattr(plant, "native_step", None)
+    runner = getattr(plant, "periods_runner", None)
+    whole = runner(ctrl, sensing, net) if runner is not None and whole_periods else None
     samples: list[dict] = []
     interrupted = False
     diverged = None
+
+    def unstable(t, exc):
+        who = ""
+        if isinstance(exc, StepFailed):
+            who = "" if exc.row is None else f"follower {graph.followers[exc.row]}: "
+            exc = f"the controllers' implicit step did not converge even with {2 ** ctrl.max_split} substeps"
+        return f"unstable in the control period from t = {t:.6g} s: {who}{exc}; the run stops at its last sample before it"
+
     try:
-        for k in range(timing.n_controls + 1):
+        k = 0
+        while True:
             t = k * timing.control_dt
             xF, xL = plant.measure()
             xi = sensing.xi(xF, xL)
@@ -247,13 +266,29 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
                     plant.advance(timing.control_dt)
                     ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom)
             except (DivergedError, StepFailed) as exc:
-                who = ""
-                if isinstance(exc, StepFailed):
-                    who = "" if exc.row is None else f"follower {graph.followers[exc.row]}: "
-                    exc = f"the controllers' implicit step did not converge even with {2 ** ctrl.max_split} substeps"
-                diverged = (f"unstable in the control period from t = {t:.6g} s: {who}{exc}; the run stops at its "
-                            f"last sample before it")
+                diverged = unstable(t, exc)
                 break
+            k += 1
+            # the periods up to the next log sample (at most WHOLE_PERIODS at a time, so that
+            # Ctrl-C is heard) need no Python: one compiled call where the plant offers one
+            n = min(-k % timing.controls_per_log, timing.n_controls - k, WHOLE_PERIODS)
+            if whole is not None and n > 0:
+                res = whole(n)
+                if res is None:                   # the plant can no longer run them compiled
+                    whole = None
+                    continue
+                done, failed, stalled = res
+                k += done
+                if failed >= 0:
+                    diverged = unstable(k * timing.control_dt, StepFailed("", failed))
+                    break
+                if stalled:
+                    try:
+                        plant.stepped()
+                    except DivergedError as exc:
+                        diverged = unstable(k * timing.control_dt, exc)
+                        break
+                    k += 1
     except KeyboardInterrupt:
         interrupted = True
     out = stack_samples(samples)

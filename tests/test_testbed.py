@@ -168,31 +168,104 @@ def test_callbacks_are_scoped(paper_dir):
 
 
 def test_c_callback_and_stepping_beside_the_controllers_match_the_python_callback(paper_dir):
-    """The C force callback, with the plant stepped by the caller before the controllers and
-    with C mj_step run on one of the controllers' threads beside their step, gives the Python
-    callback's run bit for bit: case 2, 0.3 s from t = 0 (the stiff start, where agents split
-    periods), states, inputs, thrust, attitude, observer states."""
+    """The C force callback, with the plant stepped by the caller before the controllers, with
+    C mj_step run on one of the controllers' threads beside their step, and with the periods
+    between log samples run whole in one compiled call (dacdr/testbed/loop.py), gives the
+    Python callback's run bit for bit: case 2, 0.3 s from t = 0 (the stiff start, where agents
+    split periods), states, inputs, thrust, attitude, observer states."""
     from dacdr.sampled import check_rates, run_sampled
     from dacdr.testbed.callbacks import c_mj_step, native_active
     from dacdr.testbed.plant import MujocoPlant
     setup = _setup(_doc(paper_dir, "case2"), plant="mujoco", duration=0.3)
     timing = check_rates(physics_rate=1000.0, control_rate=1000.0, log_rate=100.0, duration=0.3)
-    outs = {}
-    for native, beside in ((False, False), (True, False), (True, True)):
+    outs, info = {}, {}
+    modes = ((False, False, False), (True, False, False), (True, True, False), (True, True, True))
+    for native, beside, whole in modes:
         with MujocoPlant(setup, timing, native_callback=native) as plant:
             assert native_active() == native and (c_mj_step() is not None) == native
             if native and not beside:
                 plant.native_step = lambda dt: None             # the caller steps the plant itself
-            outs[native, beside] = run_sampled(setup, plant, timing)
+            outs[native, beside, whole] = run_sampled(setup, plant, timing, whole_periods=whole)
             assert (plant.native_step(timing.control_dt) is not None) == beside
-            assert plant.info()["force_callback"] == {(False, False): "Python", (True, False): "C (numba cfunc)",
-                                                      (True, True): "C (numba cfunc), stepped beside the "
-                                                                    "controllers"}[native, beside]
+            info[native, beside, whole] = plant.info()
     assert mujoco.get_mjcb_control() is None and c_mj_step() is None
-    assert outs[False, False]["_controller_splits"] > 0         # the stiff start was in it
-    for key in ("x", "u", "thrust", "quat", "omega", "theta", "alpha"):
-        np.testing.assert_array_equal(outs[True, False][key], outs[False, False][key])
-        np.testing.assert_array_equal(outs[True, True][key], outs[False, False][key])
+    assert [info[m]["force_callback"] for m in modes] == [
+        "Python", "C (numba cfunc)", "C (numba cfunc), stepped beside the controllers",
+        "C (numba cfunc), stepped beside the controllers"]
+    # 30 log samples of 10 periods: the 9 between each pair run compiled
+    assert [info[m]["compiled_periods"] for m in modes] == [0, 0, 0, 30 * 9]
+    ref = outs[False, False, False]
+    assert ref["_controller_splits"] > 0                        # the stiff start was in it
+    for m in modes[1:]:
+        assert outs[m]["_controller_splits"] == ref["_controller_splits"]
+        assert info[m]["max_attitude_error_rad"] == info[modes[0]]["max_attitude_error_rad"]
+        for key in ("x", "u", "thrust", "quat", "omega", "theta", "alpha", "b", "dhat"):
+            np.testing.assert_array_equal(outs[m][key], ref[key])
+
+
+@pytest.mark.parametrize("fault", ["disturbance", "controller"])
+def test_a_fault_in_a_compiled_period_stops_the_run_there_as_the_python_loop_does(paper_dir, fault):
+    """A fault injected just before period 21 (t = 0.021 s, inside the periods between two log
+    samples that run compiled): a disturbance wrench too large for MuJoCo (it resets the state
+    in that period's first step; the controllers, who do not measure it, step on) or a
+    controller state that is no longer finite (its implicit step cannot converge). Both loops
+    stop in that period with the same line, naming it and the spacecraft or follower, and keep
+    the samples before it."""
+    from controllers import AgentController
+    from dacdr.sampled import check_rates, run_sampled
+    from dacdr.testbed.plant import MujocoPlant
+    timing = check_rates(physics_rate=1000.0, control_rate=1000.0, log_rate=100.0, duration=0.05)
+    held = {}
+
+    def inject(plant):
+        if fault == "disturbance":
+            plant._native.arrays[9][1] *= 1e12                  # d_i(0) modes (V, lam, c), follower row 1: agent 2
+        else:
+            held["ctrl"].q[2, 0] = np.nan                       # follower row 2: agent 3
+
+    outs = {}
+    for whole in (False, True):
+        setup = _setup(_doc(paper_dir, "case2"), plant="mujoco", duration=0.05)   # the fault edits its arrays
+        real_init = AgentController.__init__
+
+        def init(self, *a, **kw):
+            real_init(self, *a, **kw)
+            held["ctrl"] = self
+        with MujocoPlant(setup, timing) as plant:
+            if whole:
+                real_runner = plant.periods_runner
+
+                def periods_runner(ctrl, sensing, network):
+                    run = real_runner(ctrl, sensing, network)
+
+                    def faulty(n):
+                        if round(plant.d.time * 1000) == 21:
+                            inject(plant)
+                        return run(n)
+                    return faulty
+                plant.periods_runner = periods_runner
+            else:
+                real_native = plant.native_step
+
+                def native_step(dt):
+                    if round(plant.d.time * 1000) == 21:
+                        inject(plant)
+                    return real_native(dt)
+                plant.native_step = native_step
+            AgentController.__init__ = init
+            try:
+                outs[whole] = run_sampled(setup, plant, timing, whole_periods=whole)
+            finally:
+                AgentController.__init__ = real_init
+            assert (plant.compiled_periods > 0) == whole
+    who = ("MuJoCo found an acceleration that is not finite or is huge (spacecraft 2) and reset its state"
+           if fault == "disturbance" else "follower 3: the controllers' implicit step did not converge even with 4096 "
+                                       "substeps")
+    assert outs[True]["_diverged"] == outs[False]["_diverged"] == (
+        f"unstable in the control period from t = 0.021 s: {who}; the run stops at its last sample before it")
+    for whole in (False, True):
+        np.testing.assert_array_equal(outs[whole]["t"], [0.0, 0.01, 0.02])
+        np.testing.assert_array_equal(outs[whole]["x"], outs[False]["x"])
 
 
 def test_someone_elses_callback_keeps_the_python_path(paper_dir):

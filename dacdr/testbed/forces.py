@@ -35,7 +35,8 @@ import numpy as np
 from numba import carray, cfunc, njit, types
 from numba.core.extending import intrinsic
 
-__all__ = ["stage_forces", "command_thrust", "max_tilt", "gather_states", "NativeSlot", "native_stage_callback"]
+__all__ = ["stage_forces", "command_thrust", "max_tilt", "gather_states", "NativeSlot", "native_stage_callback",
+           "time_offset", "read_f64"]
 
 
 @njit(cache=True, error_model="numpy")
@@ -185,6 +186,12 @@ def _as_ptr(typingctx, addr):
     return types.voidptr(types.int64), codegen
 
 
+@njit(cache=True, inline="always")
+def read_f64(addr):
+    """The float64 at address ``addr`` (an int)."""
+    return carray(_as_ptr(addr), (1,), np.float64)[0]
+
+
 @intrinsic
 def _as_int(typingctx, ptr):
     def codegen(context, builder, signature, args):
@@ -233,10 +240,17 @@ def native_stage_callback():
         return _native["fn"]
 
 
+def time_offset():
+    """Byte offset of ``time`` in this MuJoCo's mjData (as the C callback reads it), or None
+    where the C callback could not be made."""
+    return _native.get("toff") if native_stage_callback() is not None else None
+
+
 def _compile_native():
     toff = _time_offset()
     if toff is None:
         return None
+    _native["toff"] = toff
     taddr, nslots, ncols = _TABLE.ctypes.data, _MAX_SLOTS, len(_COLS)
 
     @cfunc(types.void(types.voidptr, types.voidptr), error_model="numpy")

@@ -132,6 +132,7 @@ class MujocoPlant:
         self._stepped_beside = False
         self._bad_seen = (0, 0, 0)
         self._t_stepped = None        # data.time after the last period stepped
+        self.compiled_periods = 0     # periods run whole by periods_runner's compiled loop
 
     # ------------------------------------------------------------ context
     def __enter__(self):
@@ -189,6 +190,56 @@ class MujocoPlant:
         self._stepped_beside = True
         return (fn, self.m._address, self.d._address, self.timing.physics_per_control)
 
+    def periods_runner(self, ctrl, sensing, network):
+        """A function ``run(n) -> (done, failed, stalled)`` that runs ``n`` whole control periods
+        of the sampled loop (measure, sense, communicate, output, thrust, physics beside the
+        controllers' step) in one compiled call, bit for bit what
+        :func:`dacdr.sampled.run_sampled` does period by period (:mod:`dacdr.testbed.loop`),
+        keeping this plant's and the controllers' bookkeeping; None where the C callback is not
+        installed or the controllers have no compiled output and step.  ``done``: the periods
+        completed; ``failed``: the row of an agent whose step failed in the next period (its
+        physics stepped), else -1; ``stalled``: MuJoCo's time did not advance in the next period
+        (stepped whole): call :meth:`stepped`, which says why.  ``run`` returns None, running
+        nothing, once the C callback is no longer the installed one."""
+        from controllers import kernels
+        from dacdr.testbed.forces import time_offset
+        from dacdr.testbed.loop import STALLED, run_periods
+
+        parts = ctrl.compiled_parts()
+        toff = time_offset()
+        if parts is None or toff is None or self.native_step(self.timing.control_dt) is None:
+            return None
+        d = self.d
+        qpos, qvel = d.qpos, d.qvel
+        fixed = (c_mj_step(), self.m._address, d._address, self.timing.physics_per_control, d._address + toff,
+                 qpos, qvel, np.ascontiguousarray(self.foll_rows, np.int64),
+                 np.ascontiguousarray(self.lead_rows, np.int64), float(self.mass), self._f_world, self._axis,
+                 np.ascontiguousarray(self._r_x_axis, float), float(self.max_thrust), self.thrust, self._f_thr,
+                 self._tau_thr, sensing._L1, sensing._L2, network._A, parts["prm"])
+        dt = float(self.timing.control_dt)
+        rest = (parts["deg"], parts["no_unom"], parts["CqT"], parts["CxT"], parts["n_theta"], parts["store"],
+                parts["tol"], parts["max_newton"], parts["max_split"], parts["splits"], parts["iters"],
+                kernels.threads(), parts["chunk"])
+        report = np.zeros(5, np.int64)
+
+        def run(n: int):
+            if c_mj_step() != fixed[0]:                      # the C callback was replaced meanwhile
+                return None
+            Q = ctrl.q.copy()
+            worst = run_periods(int(n), *fixed, Q, dt, *rest, report)
+            done, status, row = int(report[0]), int(report[1]), int(report[2])
+            self.compiled_periods += done + (status == STALLED)
+            self.saturated_periods += int(report[3])
+            self.max_attitude_error = max(self.max_attitude_error, float(worst))
+            ctrl.took_periods(Q, int(report[4]))
+            if status == STALLED:
+                self._t_stepped = None                       # stepped() reads the warnings
+            else:
+                self._t_stepped = self.d.time
+            return done, row, status == STALLED
+
+        return run
+
     def stepped(self) -> None:
         """Bookkeeping once a control period has been stepped (here or by :meth:`native_step`'s
         caller).  Raises :class:`~dacdr.errors.DivergedError` when MuJoCo found a position,
@@ -229,5 +280,6 @@ class MujocoPlant:
                 "actuation": "thruster forces along site axes, as the free joints' generalised forces (qfrc_applied)",
                 "force_callback": ("Python" if not self._native_in else "C (numba cfunc)"
                                    + (", stepped beside the controllers" if self._stepped_beside else "")),
+                "compiled_periods": self.compiled_periods,
                 "max_thrust": self.max_thrust, "saturated_control_periods": self.saturated_periods,
                 "max_attitude_error_rad": self.max_attitude_error, "mujoco_version": mujoco.__version__}

@@ -1,0 +1,95 @@
+"""Whole control periods of the sampled loop on the ``mujoco`` plant, compiled.
+
+:func:`dacdr.sampled.run_sampled` makes each period from Python: measure, sense,
+communicate, output, allocate thrust, step physics and controllers, bookkeeping.  At a
+few followers those dozen calls (some 70 us) cost more than the physics and the
+controllers together.  Between log samples nothing needs Python, so there the loop hands
+the periods to :func:`run_periods`, which does the same in one compiled call with the same
+compiled functions in the same order (the sensing and communication products of
+:mod:`dacdr.sampled`, the controllers' output and step of :mod:`controllers.kernels`, the
+thrust allocation, C ``mj_step`` with the C force callback): the results are bit for bit
+those of the Python loop (tested).  It stops early, and says why, where the Python loop
+would raise: a controller's step that fails, or a period after which MuJoCo's time did not
+advance (MuJoCo reset a bad state; the plant's :meth:`~dacdr.testbed.plant.MujocoPlant.stepped`
+then says what it found).
+
+Available where the plant's C callback is installed and the controllers are a built-in
+theta protocol on the compiled step (:meth:`controllers.AgentController.compiled_parts`);
+elsewhere the Python loop runs every period.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from controllers import kernels
+from dacdr.sampled import _csr_product
+from dacdr.testbed.forces import command_thrust, gather_states, max_tilt, read_f64
+
+__all__ = ["run_periods", "OK", "FAILED", "STALLED"]
+
+#: status of :func:`run_periods`: all periods done; a controller's step failed (in period
+#: ``done``: its physics was stepped); MuJoCo's time did not advance in period ``done``
+#: (stepped whole, controllers included)
+OK, FAILED, STALLED = 0, 1, 2
+
+
+@njit(cache=True, nogil=True)
+def run_periods(n, step_fn, m_addr, d_addr, n_phys, time_addr, qpos, qvel, foll_rows, lead_rows, mass, f_world, axis,
+                r_x_axis, max_thrust, thrust, f_thr, tau_thr, L1, L2, A_FF, prm, Q, dt, DEG, UNOM, CqT, CxT,
+                n_theta, store, tol, max_newton, max_split, split_count, iters, n_threads, chunk, report):
+    """Run ``n`` whole periods; ``report`` (int64 array of 5) gets: periods done, status,
+    failed agent row (-1), periods that saturated a thruster, periods in which an agent split;
+    returns the largest attitude error (rad) after any of them.  Q is advanced in place."""
+    k = Q.shape[0]
+    m = CqT.shape[1]
+    XI = np.empty((k, 6))                   # xi: Hill-frame states [p, v]
+    INB = np.empty((k, n_theta))
+    TH = np.empty((k, n_theta))
+    U = np.empty((k, m))
+    n_agents = qpos.shape[0] // 7
+    worst = 0.0
+    report[0] = 0
+    report[1] = OK
+    report[2] = -1
+    report[3] = 0
+    report[4] = 0
+    for period in range(n):
+        t_before = read_f64(time_addr)
+        xF = gather_states(qpos, qvel, foll_rows)
+        xL = gather_states(qpos, qvel, lead_rows)
+        _csr_product(L1[0], L1[1], L1[2], xF, XI, False)
+        _csr_product(L2[0], L2[1], L2[2], xL, XI, True)
+        for i in range(k):
+            for a in range(n_theta):
+                TH[i, a] = Q[i, a]
+        _csr_product(A_FF[0], A_FF[1], A_FF[2], TH, INB, False)
+        kernels.output(Q, XI, CqT, CxT, U)
+        for r in range(k):
+            for a in range(m):
+                f_world[foll_rows[r], a] = mass * U[r, a]
+        if command_thrust(qpos, f_world, axis, r_x_axis, max_thrust, thrust, f_thr, tau_thr):
+            report[3] += 1
+        splits_before = 0
+        for i in range(k):
+            splits_before += split_count[i]
+        failed = kernels.advance_shared(step_fn, m_addr, d_addr, n_phys, prm, Q, dt, XI, INB, UNOM, DEG, store, tol,
+                                        max_newton, max_split, split_count, iters, n_threads, chunk)
+        if failed >= 0:
+            report[1] = FAILED
+            report[2] = failed
+            return worst
+        splits_after = 0
+        for i in range(k):
+            splits_after += split_count[i]
+        if splits_after > splits_before:
+            report[4] += 1
+        tilt = max_tilt(qpos, n_agents)
+        if tilt > worst:
+            worst = tilt
+        if not read_f64(time_addr) > t_before:
+            report[1] = STALLED
+            return worst
+        report[0] += 1
+    return worst
