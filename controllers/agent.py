@@ -61,6 +61,10 @@ class StepFailed(FloatingPointError):
         self.row = row
 
 
+#: the finest substep a period is split into by default (s): 1 ms / 4096
+FINEST_SUBSTEP = 1e-3 / 4096
+
+
 class AgentController:
     """Controllers of ``k`` agents running one protocol.
 
@@ -74,10 +78,16 @@ class AgentController:
         Each agent's weighted in-degree, ``sum_j a_ij + a_i0``.
     newton_tol : float
         Newton tolerance, relative to ``1 + |q|``.
+    max_split : int, optional
+        A period is split into at most ``2**max_split`` substeps where Newton does not
+        contract.  By default it follows the period (:meth:`levels`): at least 12 levels, and
+        enough for substeps of :data:`FINEST_SUBSTEP` (1 ms / 4096, what 1 kHz control needs
+        at the stiff start of the paper's cases): 16 at 10 ms, where 12 would stop the static
+        protocol (rho = 32) of case 1 at t = 0.
     """
 
     def __init__(self, protocol: Protocol, q0, in_degree, *, method: str = "radau", newton_tol: float = 1e-11,
-                 max_newton: int = 8, max_split: int = 12, backend: str = "auto"):
+                 max_newton: int = 8, max_split: int | None = None, backend: str = "auto"):
         if method not in ("ros2", "radau"):
             raise ValueError(f"method should be 'ros2' or 'radau': got {method!r}")
         if backend not in ("auto", "numpy", "compiled"):
@@ -198,7 +208,8 @@ class AgentController:
             return
         if self._kernel is not None:
             return self._advance_compiled(dt, xi, inbox_theta, inbox_unom, beside)
-        for split in range(self.max_split + 1):
+        levels = self.levels(dt)
+        for split in range(levels + 1):
             n_sub = 2 ** split
             h = dt / n_sub
             q = self.q
@@ -215,8 +226,15 @@ class AgentController:
                     self.splits += 1
                 self.q = q
                 return
-        raise StepFailed(f"the controllers' implicit step did not converge even with {2 ** self.max_split} "
-                                 f"substeps of a {dt:g} s period")
+        raise StepFailed(f"the controllers' implicit step did not converge even with {2 ** levels} "
+                         f"substeps of a {dt:g} s period")
+
+    def levels(self, dt: float) -> int:
+        """How many times a period ``dt`` may be halved: ``max_split`` where given, else at
+        least 12 and enough for substeps of :data:`FINEST_SUBSTEP`."""
+        if self.max_split is not None:
+            return int(self.max_split)
+        return max(12, int(np.ceil(np.log2(dt / FINEST_SUBSTEP) - 1e-9)))
 
     def _kernel_args(self, dt, xi, inbox_theta, inbox_unom) -> tuple:
         """The compiled step's arguments up to its rows; args[1] is the new state array."""
@@ -224,14 +242,14 @@ class AgentController:
         unom = kn["no_unom"] if inbox_unom is None else np.ascontiguousarray(inbox_unom, float)
         q = self.q.copy()             # a new array each period: whoever holds the old one keeps it
         return (kn["prm"], q, float(dt), np.ascontiguousarray(xi, float), np.ascontiguousarray(inbox_theta, float),
-                unom, self.deg, kn["store"], self.newton_tol, self.max_newton, self.max_split,
+                unom, self.deg, kn["store"], self.newton_tol, self.max_newton, self.levels(dt),
                 kn["splits"], kn["iters"])
 
     def _commit_compiled(self, args, failed: int, splits_before: int) -> None:
         """Take the compiled step's new states, or raise as :meth:`advance` does."""
         if failed >= 0:
             raise StepFailed(f"agent row {failed}: the controller's implicit step did not converge even "
-                             f"with {2 ** self.max_split} substeps of a {args[2]:g} s period", int(failed))
+                             f"with {2 ** args[10]} substeps of a {args[2]:g} s period", int(failed))
         self.q = args[1]
         if int(self._kernel["splits"].sum()) > splits_before:
             self.splits += 1
@@ -248,18 +266,18 @@ class AgentController:
             failed = kernels.advance_rows(*args, 0, self.protocol.k)
         self._commit_compiled(args, failed, before)
 
-    def compiled_parts(self) -> dict | None:
+    def compiled_parts(self, dt: float) -> dict | None:
         """What a compiled loop needs to run this controller's output and step itself, period
         after period (:mod:`dacdr.testbed.loop`), or None where it cannot: no compiled step,
         an output that is not linear in the state (static/adaptive protocols only), or
         messages beyond theta (the [30] baseline with observer sends nominal inputs).  The
-        loop writes a copy of :attr:`q`; :meth:`took_periods` takes it back."""
+        loop writes a copy of :attr:`q`; :meth:`took_periods` takes it back.  ``dt``: the period."""
         kn = self._kernel
         if kn is None or self._out is None or self.protocol.needs_w or not self.protocol.has_dynamics:
             return None
         return {"prm": kn["prm"], "store": kn["store"], "splits": kn["splits"], "iters": kn["iters"],
                 "deg": self.deg, "tol": float(self.newton_tol), "max_newton": int(self.max_newton),
-                "max_split": int(self.max_split), "CqT": self._out[0], "CxT": self._out[1],
+                "max_split": self.levels(dt), "CqT": self._out[0], "CxT": self._out[1],
                 "no_unom": kn["no_unom"], "n_theta": int(self.protocol.n), "chunk": _CHUNK}
 
     def took_periods(self, q: np.ndarray, split_periods: int) -> None:

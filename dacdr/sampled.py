@@ -230,7 +230,7 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
         who = ""
         if isinstance(exc, StepFailed):
             who = "" if exc.row is None else f"follower {graph.followers[exc.row]}: "
-            exc = f"the controllers' implicit step did not converge even with {2 ** ctrl.max_split} substeps"
+            exc = f"the controllers' implicit step did not converge even with {2 ** ctrl.levels(timing.control_dt)} substeps"
         return f"unstable in the control period from t = {t:.6g} s: {who}{exc}; the run stops at its last sample before it"
 
     try:

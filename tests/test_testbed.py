@@ -346,21 +346,25 @@ def test_sampled_data_approaches_continuous_time(paper_dir, paper_run):
         assert abs(conv[rate] - ref.summary["convergence_time"]) < 0.02 * ref.summary["convergence_time"]
 
 
-def test_sampled_data_at_the_longest_control_period(paper_dir, paper_run):
+@pytest.mark.parametrize("case", ["case1", "case2"])
+def test_sampled_data_at_the_longest_control_period(paper_dir, paper_run, case):
     """Controllers at 100 Hz (10 ms periods, the longest of the range; physics at 1 kHz) integrate their
-    stiff observers stably from t = 0 on mujoco: case 2 converges within 2 % of the continuous reference's
-    time, stays within 3e-2 of it (measured 1.8e-3 on linear-sampled), and alpha_i - b_i never drops
+    stiff observers stably from t = 0 on mujoco: the static protocol of case 1 (rho = 32: its stiff start
+    needs substeps of 0.15 us, 2**16 to a period; with 2**12 it stopped at t = 0) and the adaptive one of
+    case 2 converge within 2 % of the continuous reference's time (measured 24.61 s vs 24.40 s and
+    24.68 s vs 24.66 s) and stay within 3e-2 of it (2.1e-3, 1.8e-3); in case 2 alpha_i - b_i never drops
     below 0 (Lemma 4)."""
     from dacdr.metrics import convergence_time, stacked_error
-    ref = paper_run("case2", "linear")
-    doc = _doc(paper_dir, "case2")
+    ref = paper_run(case, "linear")
+    doc = _doc(paper_dir, case)
     doc["experiment"].update(physics_rate=1000.0, control_rate=100.0)
     out, info = simulate(_setup(doc, plant="mujoco"))
     assert np.all(np.isfinite(out["x"])) and info["diverged"] is None
     assert _pos_rel(out["x"], ref.x) < 3e-2
     conv = convergence_time(out["t"], stacked_error(out["xi"]), 1e-3)
     assert abs(conv - ref.summary["convergence_time"]) < 0.02 * ref.summary["convergence_time"]
-    assert np.min(out["alpha"] - out["b"]) >= -1e-9
+    if case == "case2":
+        assert np.min(out["alpha"] - out["b"]) >= -1e-9
 
 
 @pytest.mark.xfail(strict=True, reason="not met from t = 0: the error shrinks ~4.4x from 1 kHz to 10 kHz, not 10x "

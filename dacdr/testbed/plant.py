@@ -205,7 +205,7 @@ class MujocoPlant:
         from dacdr.testbed.forces import time_offset
         from dacdr.testbed.loop import STALLED, run_periods
 
-        parts = ctrl.compiled_parts()
+        parts = ctrl.compiled_parts(self.timing.control_dt)
         toff = time_offset()
         if parts is None or toff is None or self.native_step(self.timing.control_dt) is None:
             return None
