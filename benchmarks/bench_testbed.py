@@ -8,7 +8,8 @@ Theorem 2 with the observer, 1 kHz physics and control), prints from one run:
 * testbed: one control period of the whole loop: physics with the Hill-frame forces,
   disturbance and thrust at every RK4 stage (the C callback; C mj_step run on one of the
   controllers' threads, which then takes its share of their step), sensing,
-  communication, every controller's implicit step, thruster allocation and logging,
+  communication, every controller's implicit step, thruster allocation and log samples
+  (100 Hz; the periods between them run whole in one compiled call, dacdr/testbed/loop.py),
 
 and their ratio, then the wall time of the paper's case 2 (40 s at 1 kHz) on ``mujoco``.
 

@@ -172,11 +172,14 @@ def test_c_callback_and_stepping_beside_the_controllers_match_the_python_callbac
     C mj_step run on one of the controllers' threads beside their step, and with the periods
     between log samples run whole in one compiled call (dacdr/testbed/loop.py), gives the
     Python callback's run bit for bit: case 2, 0.3 s from t = 0 (the stiff start, where agents
-    split periods), states, inputs, thrust, attitude, observer states."""
+    split periods), with thrusters of 5 N that saturate (case 2 asks up to 59 N), states, inputs, thrust,
+    attitude, observer states."""
     from dacdr.sampled import check_rates, run_sampled
     from dacdr.testbed.callbacks import c_mj_step, native_active
     from dacdr.testbed.plant import MujocoPlant
-    setup = _setup(_doc(paper_dir, "case2"), plant="mujoco", duration=0.3)
+    doc = _doc(paper_dir, "case2")
+    doc["spacecraft"] = {"max_thrust": 5.0}
+    setup = _setup(doc, plant="mujoco", duration=0.3)
     timing = check_rates(physics_rate=1000.0, control_rate=1000.0, log_rate=100.0, duration=0.3)
     outs, info = {}, {}
     modes = ((False, False, False), (True, False, False), (True, True, False), (True, True, True))
@@ -196,9 +199,11 @@ def test_c_callback_and_stepping_beside_the_controllers_match_the_python_callbac
     assert [info[m]["compiled_periods"] for m in modes] == [0, 0, 0, 30 * 9]
     ref = outs[False, False, False]
     assert ref["_controller_splits"] > 0                        # the stiff start was in it
+    assert info[modes[0]]["saturated_control_periods"] > 0
     for m in modes[1:]:
         assert outs[m]["_controller_splits"] == ref["_controller_splits"]
-        assert info[m]["max_attitude_error_rad"] == info[modes[0]]["max_attitude_error_rad"]
+        for key in ("max_attitude_error_rad", "saturated_control_periods"):
+            assert info[m][key] == info[modes[0]][key]
         for key in ("x", "u", "thrust", "quat", "omega", "theta", "alpha", "b", "dhat"):
             np.testing.assert_array_equal(outs[m][key], ref[key])
 
