@@ -141,6 +141,13 @@ class AgentController:
                 Cq[:, lay.z] = -protocol.F
                 Cx = -protocol.F @ protocol.L
             self._out = (Cq.T.copy(), Cx.T.copy())
+        # the [30] baseline's nominal input and output, compiled (lv_output)
+        self._lv = None
+        if self._kernel is not None and prm[0] == kernels.LV:
+            lay = protocol.layout
+            self._lv = tuple(np.ascontiguousarray(a, float) for a in (protocol.K, protocol.Pinv, protocol.F,
+                                                                     protocol.L)) + (
+                int(lay.alpha), int(lay.z.start), bool(protocol.observer))
 
     # ----------------------------------------------------------------- messages
     @property
@@ -150,7 +157,15 @@ class AgentController:
 
     def nominal(self, xi, inbox_theta) -> np.ndarray:
         """Nominal inputs at the current states (sent to out-neighbours by [30]), (k, m)."""
+        if self._lv is not None:
+            return self._lv_output(xi)[0]
         return self.protocol.nominal(self.q, xi, self._e(self.q, inbox_theta))
+
+    def _lv_output(self, xi):
+        k, m = self.protocol.k, self.protocol.m
+        unom, u = np.empty((k, m)), np.empty((k, m))
+        kernels.lv_output(self.q, np.ascontiguousarray(xi, float), *self._lv, unom, u)
+        return unom, u
 
     def _e(self, q, inbox_theta):
         # e_i = sum_j a_ij (theta_i - theta_j) + a_i0 theta_i
@@ -168,6 +183,8 @@ class AgentController:
             u = np.empty((self.protocol.k, self.protocol.m))
             kernels.output(self.q, np.ascontiguousarray(xi, float), *self._out, u)
             return u
+        if self._lv is not None:
+            return self._lv_output(xi)[1]
         return self.protocol.control(self.q, xi, self._e(self.q, inbox_theta))
 
     def dhat(self, xi) -> np.ndarray:
@@ -268,17 +285,27 @@ class AgentController:
 
     def compiled_parts(self, dt: float) -> dict | None:
         """What a compiled loop needs to run this controller's output and step itself, period
-        after period (:mod:`dacdr.testbed.loop`), or None where it cannot: no compiled step,
-        an output that is not linear in the state (static/adaptive protocols only), or
-        messages beyond theta (the [30] baseline with observer sends nominal inputs).  The
-        loop writes a copy of :attr:`q`; :meth:`took_periods` takes it back.  ``dt``: the period."""
+        after period (:mod:`dacdr.testbed.loop`), or None where it cannot: no compiled step
+        (a protocol of your own, or the ROS2 method) or nothing to integrate.  ``out_kind``:
+        0 for the theta protocols' linear output (``CqT``, ``CxT``), 1 for the [30] baseline
+        (``lv``: its :func:`controllers.kernels.lv_output` parameters; ``needs_w``: its nominal
+        inputs are sent).  The loop writes a copy of :attr:`q`; :meth:`took_periods` takes it
+        back.  ``dt``: the period."""
         kn = self._kernel
-        if kn is None or self._out is None or self.protocol.needs_w or not self.protocol.has_dynamics:
+        if kn is None or (self._out is None and self._lv is None) or not self.protocol.has_dynamics:
             return None
+        m, n = self.protocol.m, self.protocol.n
+        if self._out is not None:
+            out_kind, CqT, CxT = 0, self._out[0], self._out[1]
+            lv = (np.zeros((m, n)), np.zeros((n, n)), np.zeros((m, self.protocol.s)), np.zeros((self.protocol.s, n)),
+                  0, 0, False)
+        else:
+            out_kind, CqT, CxT, lv = 1, np.zeros((self.protocol.layout.p, m)), np.zeros((n, m)), self._lv
         return {"prm": kn["prm"], "store": kn["store"], "splits": kn["splits"], "iters": kn["iters"],
                 "deg": self.deg, "tol": float(self.newton_tol), "max_newton": int(self.max_newton),
-                "max_split": self.levels(dt), "CqT": self._out[0], "CxT": self._out[1],
-                "no_unom": kn["no_unom"], "n_theta": int(self.protocol.n), "chunk": _CHUNK}
+                "max_split": self.levels(dt), "out_kind": out_kind, "CqT": CqT, "CxT": CxT, "lv": lv,
+                "needs_w": bool(self.protocol.needs_w), "no_unom": kn["no_unom"], "n_theta": int(n),
+                "chunk": _CHUNK}
 
     def took_periods(self, q: np.ndarray, split_periods: int) -> None:
         """The states a compiled loop advanced (see :meth:`compiled_parts`), and how many of its

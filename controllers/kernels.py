@@ -40,7 +40,8 @@ try:
 except ImportError:                                        # pragma: no cover - numba is a dependency
     numba = None
 
-__all__ = ["available", "threads", "kernel_params", "advance_shared", "advance_rows", "run_c", "output", "STATIC",
+__all__ = ["available", "threads", "kernel_params", "advance_shared", "advance_rows", "run_c", "output", "lv_output",
+           "STATIC",
            "ADAPTIVE", "LV"]
 
 STATIC, ADAPTIVE, LV = 0, 1, 2
@@ -467,6 +468,36 @@ if numba is not None:
                 for j in range(XI.shape[1]):
                     acc += XI[i, j] * CxT[j, c]
                 out[i, c] = acc
+
+    @njit(cache=True, error_model="numpy", nogil=True)
+    def lv_output(Q, XI, K, Pinv, F, L, ia, z0, observer, UNOM, U):
+        """The [30] baseline's nominal inputs UNOM = (alpha + xi^T P^-1 xi) K xi and output
+        U = UNOM - F (z + L xi) (observer on; else U = UNOM), (k, m) each; one compiled function
+        for the sampled loop's Python and compiled paths."""
+        n = XI.shape[1]
+        m = K.shape[0]
+        s = L.shape[0]
+        for i in range(Q.shape[0]):
+            bxi = 0.0
+            for a in range(n):
+                row = 0.0
+                for b in range(n):
+                    row += Pinv[a, b] * XI[i, b]
+                bxi += row * XI[i, a]
+            gain = Q[i, ia] + bxi
+            for mm in range(m):
+                kx = 0.0
+                for b in range(n):
+                    kx += K[mm, b] * XI[i, b]
+                UNOM[i, mm] = gain * kx
+                U[i, mm] = UNOM[i, mm]
+            if observer:
+                for a in range(s):
+                    dh = Q[i, z0 + a]
+                    for b in range(n):
+                        dh += L[a, b] * XI[i, b]
+                    for mm in range(m):
+                        U[i, mm] -= F[mm, a] * dh
 
     @intrinsic
     def _call_c(typingctx, fn, a, b):

@@ -206,7 +206,7 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
     outputs u_i, the plant takes it (held until t_{k+1}), the sample is logged, the plant
     advances one control period, and each controller advances its own states over it.
     Where the plant offers ``periods_runner(ctrl, sensing, network)`` (the ``mujoco`` plant
-    with its C callback, for the built-in theta protocols), the periods between log samples
+    with its C callback, for the built-in protocols), the periods between log samples
     run that same sequence in one compiled call, bit for bit (``whole_periods=False``: every
     period from Python).
 

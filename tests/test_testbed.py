@@ -167,17 +167,18 @@ def test_callbacks_are_scoped(paper_dir):
         a.advance(0.001)
 
 
-def test_c_callback_and_stepping_beside_the_controllers_match_the_python_callback(paper_dir):
+@pytest.mark.parametrize("case", ["case2", "baseline_lv"])
+def test_c_callback_and_stepping_beside_the_controllers_match_the_python_callback(paper_dir, case):
     """The C force callback, with the plant stepped by the caller before the controllers, with
     C mj_step run on one of the controllers' threads beside their step, and with the periods
     between log samples run whole in one compiled call (dacdr/testbed/loop.py), gives the
     Python callback's run bit for bit: case 2, 0.3 s from t = 0 (the stiff start, where agents
-    split periods), with thrusters of 5 N that saturate (case 2 asks up to 59 N), states, inputs, thrust,
-    attitude, observer states."""
+    split periods) and the [30] baseline (nominal inputs sent to neighbours), with thrusters of 5 N that
+    saturate (case 2 asks up to 59 N), states, inputs, thrust, attitude, observer states."""
     from dacdr.sampled import check_rates, run_sampled
     from dacdr.testbed.callbacks import c_mj_step, native_active
     from dacdr.testbed.plant import MujocoPlant
-    doc = _doc(paper_dir, "case2")
+    doc = _doc(paper_dir, case)
     doc["spacecraft"] = {"max_thrust": 5.0}
     setup = _setup(doc, plant="mujoco", duration=0.3)
     timing = check_rates(physics_rate=1000.0, control_rate=1000.0, log_rate=100.0, duration=0.3)
@@ -198,14 +199,14 @@ def test_c_callback_and_stepping_beside_the_controllers_match_the_python_callbac
     # 30 log samples of 10 periods: the 9 between each pair run compiled
     assert [info[m]["compiled_periods"] for m in modes] == [0, 0, 0, 30 * 9]
     ref = outs[False, False, False]
-    assert ref["_controller_splits"] > 0                        # the stiff start was in it
+    assert ref["_controller_splits"] > 0 or case == "baseline_lv"   # the stiff start was in it ([30]: no Newton)
     assert info[modes[0]]["saturated_control_periods"] > 0
     for m in modes[1:]:
         assert outs[m]["_controller_splits"] == ref["_controller_splits"]
         for key in ("max_attitude_error_rad", "saturated_control_periods"):
             assert info[m][key] == info[modes[0]][key]
         for key in ("x", "u", "thrust", "quat", "omega", "theta", "alpha", "b", "dhat"):
-            np.testing.assert_array_equal(outs[m][key], ref[key])
+            np.testing.assert_array_equal(outs[m][key], ref[key])     # NaN where a protocol has no such state
 
 
 @pytest.mark.parametrize("fault", ["disturbance", "controller"])

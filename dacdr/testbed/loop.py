@@ -14,8 +14,9 @@ advance (MuJoCo reset a bad state; the plant's :meth:`~dacdr.testbed.plant.Mujoc
 then says what it found).
 
 Available where the plant's C callback is installed and the controllers are a built-in
-theta protocol on the compiled step (:meth:`controllers.AgentController.compiled_parts`);
-elsewhere the Python loop runs every period.
+protocol on the compiled step (static, adaptive, the [30] baseline:
+:meth:`controllers.AgentController.compiled_parts`); elsewhere (a protocol of your own) the
+Python loop runs every period.
 """
 
 from __future__ import annotations
@@ -37,17 +38,23 @@ OK, FAILED, STALLED = 0, 1, 2
 
 @njit(cache=True, nogil=True)
 def run_periods(n, step_fn, m_addr, d_addr, n_phys, time_addr, qpos, qvel, foll_rows, lead_rows, mass, f_world, axis,
-                r_x_axis, max_thrust, thrust, f_thr, tau_thr, L1, L2, A_FF, prm, Q, dt, DEG, UNOM, CqT, CxT,
-                n_theta, store, tol, max_newton, max_split, split_count, iters, n_threads, chunk, report):
+                r_x_axis, max_thrust, thrust, f_thr, tau_thr, L1, L2, A_FF, prm, Q, dt, DEG, NO_UNOM, out_kind, CqT,
+                CxT, lv, needs_w, n_theta, store, tol, max_newton, max_split, split_count, iters, n_threads, chunk,
+                report):
     """Run ``n`` whole periods; ``report`` (int64 array of 5) gets: periods done, status,
     failed agent row (-1), periods that saturated a thruster, periods in which an agent split;
-    returns the largest attitude error (rad) after any of them.  Q is advanced in place."""
+    returns the largest attitude error (rad) after any of them.  Q is advanced in place.
+    ``out_kind`` 0: the theta protocols' output ``Q CqT + XI CxT``; 1: the [30] baseline's
+    (:func:`controllers.kernels.lv_output` with ``lv``), whose nominal inputs the neighbours
+    receive where ``needs_w``."""
     k = Q.shape[0]
-    m = CqT.shape[1]
+    m = CqT.shape[1] if out_kind == 0 else lv[0].shape[0]
     XI = np.empty((k, 6))                   # xi: Hill-frame states [p, v]
     INB = np.empty((k, n_theta))
     TH = np.empty((k, n_theta))
     U = np.empty((k, m))
+    UN = np.empty((k, m))                   # the [30] baseline's nominal inputs
+    INBU = np.empty((k, m)) if needs_w else NO_UNOM
     n_agents = qpos.shape[0] // 7
     worst = 0.0
     report[0] = 0
@@ -65,7 +72,12 @@ def run_periods(n, step_fn, m_addr, d_addr, n_phys, time_addr, qpos, qvel, foll_
             for a in range(n_theta):
                 TH[i, a] = Q[i, a]
         _csr_product(A_FF[0], A_FF[1], A_FF[2], TH, INB, False)
-        kernels.output(Q, XI, CqT, CxT, U)
+        if out_kind == 0:
+            kernels.output(Q, XI, CqT, CxT, U)
+        else:
+            kernels.lv_output(Q, XI, lv[0], lv[1], lv[2], lv[3], lv[4], lv[5], lv[6], UN, U)
+            if needs_w:
+                _csr_product(A_FF[0], A_FF[1], A_FF[2], UN, INBU, False)
         for r in range(k):
             for a in range(m):
                 f_world[foll_rows[r], a] = mass * U[r, a]
@@ -74,7 +86,7 @@ def run_periods(n, step_fn, m_addr, d_addr, n_phys, time_addr, qpos, qvel, foll_
         splits_before = 0
         for i in range(k):
             splits_before += split_count[i]
-        failed = kernels.advance_shared(step_fn, m_addr, d_addr, n_phys, prm, Q, dt, XI, INB, UNOM, DEG, store, tol,
+        failed = kernels.advance_shared(step_fn, m_addr, d_addr, n_phys, prm, Q, dt, XI, INB, INBU, DEG, store, tol,
                                         max_newton, max_split, split_count, iters, n_threads, chunk)
         if failed >= 0:
             report[1] = FAILED

@@ -196,11 +196,12 @@ class MujocoPlant:
         controllers' step) in one compiled call, bit for bit what
         :func:`dacdr.sampled.run_sampled` does period by period (:mod:`dacdr.testbed.loop`),
         keeping this plant's and the controllers' bookkeeping; None where the C callback is not
-        installed or the controllers have no compiled output and step.  ``done``: the periods
-        completed; ``failed``: the row of an agent whose step failed in the next period (its
-        physics stepped), else -1; ``stalled``: MuJoCo's time did not advance in the next period
-        (stepped whole): call :meth:`stepped`, which says why.  ``run`` returns None, running
-        nothing, once the C callback is no longer the installed one."""
+        installed or the controllers have no compiled output and step (a protocol of your own).
+        ``done``: the periods completed; ``failed``: the row of an agent whose step failed in
+        the next period (its physics stepped), else -1; ``stalled``: MuJoCo's time did not
+        advance in the next period (stepped whole): call :meth:`stepped`, which says why.
+        ``run`` returns None, running nothing, once the C callback is no longer the installed
+        one."""
         from controllers import kernels
         from dacdr.testbed.forces import time_offset
         from dacdr.testbed.loop import STALLED, run_periods
@@ -217,7 +218,8 @@ class MujocoPlant:
                  np.ascontiguousarray(self._r_x_axis, float), float(self.max_thrust), self.thrust, self._f_thr,
                  self._tau_thr, sensing._L1, sensing._L2, network._A, parts["prm"])
         dt = float(self.timing.control_dt)
-        rest = (parts["deg"], parts["no_unom"], parts["CqT"], parts["CxT"], parts["n_theta"], parts["store"],
+        rest = (parts["deg"], parts["no_unom"], parts["out_kind"], parts["CqT"], parts["CxT"], parts["lv"],
+                parts["needs_w"], parts["n_theta"], parts["store"],
                 parts["tol"], parts["max_newton"], parts["max_split"], parts["splits"], parts["iters"],
                 kernels.threads(), parts["chunk"])
         report = np.zeros(5, np.int64)
