@@ -135,12 +135,16 @@ def test_shared_step_equals_the_serial_step(paper_dir, periods):
 @pytest.mark.parametrize("case", ["case1", "case2", "case2_nofilter", "case1_noobserver", "baseline_lv"])
 def test_compiled_output_and_sensing_equal_the_protocol_and_scipy(paper_dir, case):
     """The theta protocols' output in one product with the packed state equals (3)/(17) as the
-    protocol writes it; the compiled sensing and message sums equal scipy's sparse products."""
+    protocol writes it, the [30] baseline's compiled nominal input and output equal its own
+    (NOTES §9); the compiled sensing and message sums equal scipy's sparse products."""
     setup, (ctrl, xi, inbox, unom) = _case(paper_dir, case, 1 if case == "baseline_lv" else 20)
     fast = AgentController(setup.protocol, ctrl.q, setup.graph.in_degree, backend="compiled")
-    ref = setup.protocol.control(ctrl.q, xi, fast._e(ctrl.q, inbox))
+    e = fast._e(ctrl.q, inbox)
+    ref = setup.protocol.control(ctrl.q, xi, e)
     np.testing.assert_allclose(fast.control(xi, inbox), ref, rtol=1e-13, atol=1e-13 * np.max(np.abs(ref)))
-    assert (fast._out is not None) == (case != "baseline_lv")
+    ref = setup.protocol.nominal(ctrl.q, xi, e)
+    np.testing.assert_allclose(fast.nominal(xi, inbox), ref, rtol=1e-13, atol=1e-13 * np.max(np.abs(ref)))
+    assert (fast._out is not None) == (case != "baseline_lv") and (fast._lv is not None) == (case == "baseline_lv")
     plant = LinearSampledPlant(setup, 1e-3)
     xF, xL = plant.measure()
     sens, net = Sensing(setup.graph), Network(setup.graph)
