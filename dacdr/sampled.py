@@ -37,7 +37,8 @@ from dacdr.errors import ConfigError, DivergedError
 from dacdr.graphs import Digraph
 from dacdr.setup import Setup, initial_q, log_sample, split_initial_x, stack_samples
 
-__all__ = ["Timing", "check_rates", "Sensing", "Network", "LinearSampledPlant", "run_sampled"]
+__all__ = ["Timing", "check_rates", "Sensing", "Network", "LinearSampledPlant", "run_sampled", "csr_product",
+           "WHOLE_PERIODS"]
 
 
 @dataclass(frozen=True)
@@ -77,7 +78,7 @@ def check_rates(*, physics_rate: float, control_rate: float, log_rate: float, du
 
 
 @njit(cache=True, error_model="numpy")
-def _csr_product(indptr, indices, data, X, out, accumulate):
+def csr_product(indptr, indices, data, X, out, accumulate):
     """out (+)= A @ X for A in CSR form and X (cols, d) dense."""
     d = X.shape[1]
     for i in range(indptr.shape[0] - 1):
@@ -100,14 +101,15 @@ class Sensing:
 
     def __init__(self, graph: Digraph):
         self.L1, self.L2 = graph.L1.tocsr(), graph.L2.tocsr()
-        self._L1, self._L2 = _csr(self.L1), _csr(self.L2)
+        # (indptr, indices, data) of L1 and L2 for the compiled products (also the compiled loop's)
+        self.L1_csr, self.L2_csr = _csr(self.L1), _csr(self.L2)
 
     def xi(self, xF, xL) -> np.ndarray:
         """(N, n): sum_j a_ij (x_i - x_j) + a_i0 (x_i - x_0)."""
         xF, xL = np.ascontiguousarray(xF, float), np.ascontiguousarray(xL, float)
         out = np.empty((self.L1.shape[0], xF.shape[1]))
-        _csr_product(*self._L1, xF, out, False)
-        _csr_product(*self._L2, xL, out, True)
+        csr_product(*self.L1_csr, xF, out, False)
+        csr_product(*self.L2_csr, xL, out, True)
         return out
 
 
@@ -122,7 +124,7 @@ class Network:
         L1 = graph.L1.tocsr()
         self.in_degree = graph.in_degree
         self.A_FF = (sp.diags(L1.diagonal()) - L1).tocsr()   # a_ij between followers
-        self._A = _csr(self.A_FF)
+        self.A_csr = _csr(self.A_FF)                          # (indptr, indices, data)
 
     def inbox(self, sent: np.ndarray) -> np.ndarray:
         """(N, d) weighted sums sum_j a_ij msg_j of what each follower's in-neighbours sent."""
@@ -130,7 +132,7 @@ class Network:
         if sent.ndim != 2:
             return self.A_FF @ sent
         out = np.empty((self.A_FF.shape[0], sent.shape[1]))
-        _csr_product(*self._A, sent, out, False)
+        csr_product(*self.A_csr, sent, out, False)
         return out
 
 

@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 
 from controllers import kernels
-from dacdr.sampled import _csr_product
+from dacdr.sampled import csr_product
 from dacdr.testbed.forces import command_thrust, gather_states, max_tilt, read_f64
 
 __all__ = ["run_periods", "OK", "FAILED", "STALLED"]
@@ -66,18 +66,18 @@ def run_periods(n, step_fn, m_addr, d_addr, n_phys, time_addr, qpos, qvel, foll_
         t_before = read_f64(time_addr)
         xF = gather_states(qpos, qvel, foll_rows)
         xL = gather_states(qpos, qvel, lead_rows)
-        _csr_product(L1[0], L1[1], L1[2], xF, XI, False)
-        _csr_product(L2[0], L2[1], L2[2], xL, XI, True)
+        csr_product(L1[0], L1[1], L1[2], xF, XI, False)
+        csr_product(L2[0], L2[1], L2[2], xL, XI, True)
         for i in range(k):
             for a in range(n_theta):
                 TH[i, a] = Q[i, a]
-        _csr_product(A_FF[0], A_FF[1], A_FF[2], TH, INB, False)
+        csr_product(A_FF[0], A_FF[1], A_FF[2], TH, INB, False)
         if out_kind == 0:
             kernels.output(Q, XI, CqT, CxT, U)
         else:
             kernels.lv_output(Q, XI, lv[0], lv[1], lv[2], lv[3], lv[4], lv[5], lv[6], UN, U)
             if needs_w:
-                _csr_product(A_FF[0], A_FF[1], A_FF[2], UN, INBU, False)
+                csr_product(A_FF[0], A_FF[1], A_FF[2], UN, INBU, False)
         for r in range(k):
             for a in range(m):
                 f_world[foll_rows[r], a] = mass * U[r, a]

@@ -216,7 +216,7 @@ class MujocoPlant:
                  qpos, qvel, np.ascontiguousarray(self.foll_rows, np.int64),
                  np.ascontiguousarray(self.lead_rows, np.int64), float(self.mass), self._f_world, self._axis,
                  np.ascontiguousarray(self._r_x_axis, float), float(self.max_thrust), self.thrust, self._f_thr,
-                 self._tau_thr, sensing._L1, sensing._L2, network._A, parts["prm"])
+                 self._tau_thr, sensing.L1_csr, sensing.L2_csr, network.A_csr, parts["prm"])
         dt = float(self.timing.control_dt)
         rest = (parts["deg"], parts["no_unom"], parts["out_kind"], parts["CqT"], parts["CxT"], parts["lv"],
                 parts["needs_w"], parts["n_theta"], parts["store"],
