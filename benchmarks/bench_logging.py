@@ -3,7 +3,8 @@
 Prints, from one run:
 
 * the time the paper's case 2 on mujoco spends writing its streaming log at 100 Hz, timed
-  inside the run, as a share of the rest of the run, at 5 followers (40 s) and at 1000
+  inside the run, as a share of the rest of the run and of its stepping alone (from the
+  first sample on, without building the scene), at 5 followers (40 s) and at 1000
   followers (a short horizon), beside the same run with logging off;
 * the cost and size of one /tf sample (foxglove.FrameTransforms) encoded as JSON (what
   dacdr writes) and as protobuf (foxglove-schemas-protobuf), when that package is installed;
@@ -45,10 +46,12 @@ def overhead(label, setup):
     off = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:
         w = _writer(Path(tmp) / "run.mcap", setup)
-        spent = [0.0]
+        spent, first = [0.0], []
 
         def sink(t, sample):
             t1 = time.perf_counter()
+            if not first:
+                first.append(t1)            # the first sample: the scene is built, stepping starts
             w.write_sample(t, sample)
             spent[0] += time.perf_counter() - t1
 
@@ -58,9 +61,11 @@ def overhead(label, setup):
         w.close()
         spent[0] += time.perf_counter() - t1
         on = time.perf_counter() - t0
+        stepping = t1 - first[0]
         size = (Path(tmp) / "run.mcap").stat().st_size
     print(f"{label:44s} log writes {spent[0]:6.2f} s of the run's {on:6.2f} s: {100 * spent[0] / (on - spent[0]):5.1f} % "
-          f"on top | {w.samples} samples, {spent[0] / w.samples * 1e3:.3f} ms each | {size / 1e6:.1f} MB "
+          f"on top ({100 * spent[0] / (stepping - spent[0]):5.1f} % on top of its stepping alone, {stepping:5.2f} s from "
+          f"the first sample) | {w.samples} samples, {spent[0] / w.samples * 1e3:.3f} ms each | {size / 1e6:.1f} MB "
           f"| logging off {off:6.2f} s", flush=True)
 
 

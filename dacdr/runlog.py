@@ -7,7 +7,8 @@ Beside them, the Foxglove channels of :mod:`dacdr.foxglove` (``/tf``, ``/scene``
 The resolved configuration (TOML), the design (JSON), the agent layout and the package
 versions are MCAP metadata records; the experiment file and the MJCF are attachments.
 Messages are encoded with orjson (arrays straight from numpy): floats in their shortest
-round-trip form, so they read back bit for bit; NaN (and +-inf) become JSON null.
+round-trip form, so they read back bit for bit; NaN (and +-inf) become JSON null.  Chunks
+are zstd-compressed at level 1 (:class:`_ZstdLevel1`).
 
 Crash safety: the writer streams samples as the run makes them and flushes a complete
 chunk at least every ``flush_sim_s`` of sim time and every ``flush_wall_s`` of wall time,
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import json
 import struct
+import threading
 import time
 import tomllib
 import warnings
@@ -75,6 +77,66 @@ def _schema(fieldname: str, ndim: int) -> bytes:
 def _ns(t: float) -> int:
     """Sim time (s) as an MCAP log time (ns)."""
     return int(round(float(t) * 1e9))
+
+
+#: zstd level of the log's chunks (mcap's writer would use zstandard's default, 3)
+ZSTD_LEVEL = 1
+_zstd_lock = threading.RLock()
+
+
+class _ZstdAtLevel:
+    """Stands for the ``zstandard`` module in ``mcap.writer`` (which calls
+    ``zstandard.compress(chunk_data)``), compressing at :data:`ZSTD_LEVEL`; the rest is the module's."""
+
+    def __init__(self, module):
+        self._module = module
+
+    def compress(self, data):
+        return self._module.compress(data, ZSTD_LEVEL)
+
+    def __getattr__(self, name):
+        return getattr(self._module, name)
+
+
+class _ZstdLevel1:
+    """While a :class:`RunWriter` writes (``with _zstd_level_1:``), mcap's writer compresses
+    chunks at level 1.
+
+    Measured on these logs (case 2 at 5 followers; 1000 followers): level 1 is faster than
+    level 3 and its files are smaller too (0.133 -> 0.117 ms a sample and 9.8 -> 9.2 MB;
+    15.1 -> 9.8 ms a sample and 18.2 -> 17.5 MB).  mcap's Writer has no level setting, so
+    ``mcap.writer.zstandard`` is swapped for :class:`_ZstdAtLevel` for the duration and put
+    back (re-entrant; a lock keeps concurrent writers from restoring each other's swap; what
+    anyone else writes with mcap meanwhile is valid zstd either way).  Where mcap no longer
+    calls it so, nothing changes: its own level is used."""
+
+    def __init__(self):
+        self._mw = None
+        self._saved = []
+
+    def __enter__(self):
+        _zstd_lock.acquire()
+        mw = self._mw
+        if mw is None:
+            import mcap.writer as mw
+            self._mw = mw
+        real = getattr(mw, "zstandard", None)
+        if real is None or isinstance(real, _ZstdAtLevel):
+            self._saved.append(None)
+        else:
+            self._saved.append(real)
+            mw.zstandard = _ZstdAtLevel(real)
+        return self
+
+    def __exit__(self, *exc):
+        real = self._saved.pop()
+        if real is not None:
+            self._mw.zstandard = real
+        _zstd_lock.release()
+        return False
+
+
+_zstd_level_1 = _ZstdLevel1()
 
 
 _MESSAGE = struct.Struct("<BQHIQQ")     # MCAP message record: opcode, length, channel, sequence, log, publish
@@ -173,7 +235,7 @@ class RunWriter:
         from mcap.writer import CompressionType, Writer
 
         self._fh = open(path, "wb")
-        self._w = Writer(self._fh, compression=CompressionType.ZSTD)
+        self._w = Writer(self._fh, compression=CompressionType.ZSTD)         # at ZSTD_LEVEL: _ZstdLevel1
         self._w.start(profile="", library="dacdr")
         self._w.add_metadata("dacdr.config", {"toml": config_toml})
         self._w.add_metadata("dacdr.design", {"json": json.dumps(design)})
@@ -198,10 +260,15 @@ class RunWriter:
         return self._channels[topic]
 
     def _add(self, topic, schema_name, schema, t, data: bytes):
-        self._messages.add(_ns(t), [(self._channel(topic, schema_name, schema), data)])
+        with _zstd_level_1:
+            self._messages.add(_ns(t), [(self._channel(topic, schema_name, schema), data)])
 
     def write_sample(self, t: float, sample: dict) -> None:
         """One log sample: arrays of one time keyed by field name (x, u, xi, ...)."""
+        with _zstd_level_1:
+            self._write_sample(t, sample)
+
+    def _write_sample(self, t: float, sample: dict) -> None:
         msgs = []
         for topic, (name, _) in TOPICS.items():
             if name not in sample:
@@ -234,14 +301,16 @@ class RunWriter:
 
     def flush(self, t: float | None = None) -> None:
         """Close the current chunk and push it to the file."""
-        self._w.flush()
+        with _zstd_level_1:
+            self._w.flush()
         self._last_flush_wall = time.monotonic()
         if t is not None:
             self._last_flush_t = t
             self.flushed_until = t
 
     def close(self) -> None:
-        self._w.finish()
+        with _zstd_level_1:
+            self._w.finish()
         self._fh.close()
 
 

@@ -198,6 +198,30 @@ def test_ctrl_c_inside_a_log_write_lands_after_it():
     assert signal.getsignal(signal.SIGINT) is before
 
 
+def test_log_chunks_are_zstd_level_1_and_mcap_is_left_as_it_was(tmp_path):
+    """Every chunk of a run log is zstd at level 1 (its data is exactly zstandard's level-1
+    frame of its records) and, once written, mcap's writer compresses with zstandard again."""
+    import mcap.writer
+    import zstandard
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+    from dacdr.runlog import RunWriter
+    rng = np.random.default_rng(5)
+    layout = {"agents": [0, 1, 2], "leaders": [0], "followers": [1, 2], "edges": [[1, 0], [2, 1]]}
+    w = RunWriter(tmp_path / "run.mcap", config_toml="", design={}, layout=layout, flush_sim_s=0.5, flush_wall_s=1e9)
+    for k in range(120):
+        w.write_sample(k * 0.01, {"x": rng.normal(size=(3, 6)), "xi": rng.normal(size=(2, 6))})
+    w.event(1.2, "info", "done")
+    w.close()
+    assert mcap.writer.zstandard is zstandard
+    with open(tmp_path / "run.mcap", "rb") as fh:
+        chunks = [r for r in StreamReader(fh, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(chunks) == 3 and all(c.compression == "zstd" for c in chunks)
+    for c in chunks:
+        raw = zstandard.decompress(c.data, c.uncompressed_size)
+        assert c.data == zstandard.compress(raw, 1) != zstandard.compress(raw, 3)
+
+
 def test_batched_message_writes_match_mcaps_own_writer_byte_for_byte(tmp_path):
     """The writer appends a sample's messages to the open chunk in one go (dacdr.runlog._Messages);
     the file is the same, byte for byte, as the one mcap's Writer.add_message makes, and reads back
