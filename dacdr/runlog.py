@@ -270,12 +270,15 @@ class RunWriter:
 
     def _write_sample(self, t: float, sample: dict) -> None:
         msgs = []
+        channels, tt = self._channels, float(t)
         for topic, (name, _) in TOPICS.items():
             if name not in sample:
                 continue
             a = np.ascontiguousarray(sample[name], float)
-            msgs.append((self._channel(topic, f"dacdr.{name}", _schema(name, a.ndim)),
-                         orjson.dumps({"t": float(t), name: a}, option=orjson.OPT_SERIALIZE_NUMPY)))
+            cid = channels.get(topic)
+            if cid is None:
+                cid = self._channel(topic, f"dacdr.{name}", _schema(name, a.ndim))
+            msgs.append((cid, orjson.dumps({"t": tt, name: a}, option=orjson.OPT_SERIALIZE_NUMPY)))
         agents = self.layout["agents"]
         x = np.asarray(sample["x"])
         msgs.append((self._channel("/tf", "foxglove.FrameTransforms", _fox_schema("foxglove.FrameTransforms")),
