@@ -36,7 +36,7 @@ import mujoco
 
 from dacdr.errors import ConfigError, DivergedError
 from dacdr.sampled import Timing
-from dacdr.setup import Setup, split_initial_x
+from dacdr.setup import Setup
 from dacdr.testbed.callbacks import c_mj_step, control_callback, native_active
 from dacdr.testbed.forces import NativeSlot, command_thrust, gather_states, max_tilt, stage_forces
 from dacdr.testbed.scene import build_scene
