@@ -208,9 +208,10 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
     outputs u_i, the plant takes it (held until t_{k+1}), the sample is logged, the plant
     advances one control period, and each controller advances its own states over it.
     Where the plant offers ``periods_runner(ctrl, sensing, network)`` (the ``mujoco`` plant
-    with its C callback, for the built-in protocols), the periods between log samples
-    run that same sequence in one compiled call, bit for bit (``whole_periods=False``: every
-    period from Python).
+    with its C callback, for the built-in protocols), a log sample's period is started from
+    Python and its step, with the whole periods up to the next sample, runs that same
+    sequence in one compiled call, bit for bit (``whole_periods=False``: every period from
+    Python).
 
     ``sink(t, sample)`` receives every log sample as it is made (the streaming log).  On
     Ctrl-C the loop stops and returns what it logged, with ``interrupted`` set; when the
@@ -255,6 +256,27 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
                     progress(t)
             if k == timing.n_controls:
                 break
+            if whole is not None:
+                # this period's step and the whole periods up to the next log sample (at most
+                # WHOLE_PERIODS at a time, so that Ctrl-C is heard) need no Python: one compiled
+                # call, given this period's start as made above
+                n = min((k // timing.controls_per_log + 1) * timing.controls_per_log, timing.n_controls) - k
+                res = whole(min(n, WHOLE_PERIODS), (xi, inbox_theta, inbox_unom))
+                if res is not None:
+                    done, failed, stalled = res
+                    k += done
+                    if failed >= 0:
+                        diverged = unstable(k * timing.control_dt, StepFailed("", failed))
+                        break
+                    if stalled:
+                        try:
+                            plant.stepped()
+                        except DivergedError as exc:
+                            diverged = unstable(k * timing.control_dt, exc)
+                            break
+                        k += 1
+                    continue
+                whole = None                      # the plant can no longer run them compiled
             job = native(timing.control_dt) if native is not None else None
             try:
                 if job is not None:
@@ -271,26 +293,6 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
                 diverged = unstable(t, exc)
                 break
             k += 1
-            # the periods up to the next log sample (at most WHOLE_PERIODS at a time, so that
-            # Ctrl-C is heard) need no Python: one compiled call where the plant offers one
-            n = min(-k % timing.controls_per_log, timing.n_controls - k, WHOLE_PERIODS)
-            if whole is not None and n > 0:
-                res = whole(n)
-                if res is None:                   # the plant can no longer run them compiled
-                    whole = None
-                    continue
-                done, failed, stalled = res
-                k += done
-                if failed >= 0:
-                    diverged = unstable(k * timing.control_dt, StepFailed("", failed))
-                    break
-                if stalled:
-                    try:
-                        plant.stepped()
-                    except DivergedError as exc:
-                        diverged = unstable(k * timing.control_dt, exc)
-                        break
-                    k += 1
     except KeyboardInterrupt:
         interrupted = True
     out = stack_samples(samples)

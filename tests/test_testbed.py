@@ -196,8 +196,8 @@ def test_c_callback_and_stepping_beside_the_controllers_match_the_python_callbac
     assert [info[m]["force_callback"] for m in modes] == [
         "Python", "C (numba cfunc)", "C (numba cfunc), stepped beside the controllers",
         "C (numba cfunc), stepped beside the controllers"]
-    # 30 log samples of 10 periods: the 9 between each pair run compiled
-    assert [info[m]["compiled_periods"] for m in modes] == [0, 0, 0, 30 * 9]
+    # each log sample's period is started from Python, stepped compiled with the 9 after it
+    assert [info[m]["compiled_periods"] for m in modes] == [0, 0, 0, 300]   # all 300 periods stepped compiled
     ref = outs[False, False, False]
     assert ref["_controller_splits"] > 0 or case == "baseline_lv"   # the stiff start was in it ([30]: no Newton)
     assert info[modes[0]]["saturated_control_periods"] > 0
@@ -211,12 +211,12 @@ def test_c_callback_and_stepping_beside_the_controllers_match_the_python_callbac
 
 @pytest.mark.parametrize("fault", ["disturbance", "controller"])
 def test_a_fault_in_a_compiled_period_stops_the_run_there_as_the_python_loop_does(paper_dir, fault):
-    """A fault injected just before period 21 (t = 0.021 s, inside the periods between two log
-    samples that run compiled): a disturbance wrench too large for MuJoCo (it resets the state
-    in that period's first step; the controllers, who do not measure it, step on) or a
-    controller state that is no longer finite (its implicit step cannot converge). Both loops
-    stop in that period with the same line, naming it and the spacecraft or follower, and keep
-    the samples before it."""
+    """A fault injected once period 20 (t = 0.02 s, a log sample's) has been started and before
+    it is stepped (by one compiled call with the 9 periods after it, or from Python): a
+    disturbance wrench too large for MuJoCo (it resets the state in that period's first step;
+    the controllers, who do not measure it, step on) or a controller state that is no longer
+    finite (its implicit step cannot converge). Both loops stop in that period with the same
+    line, naming it and the spacecraft or follower, and keep the samples up to its start."""
     from controllers import AgentController
     from dacdr.sampled import check_rates, run_sampled
     from dacdr.testbed.plant import MujocoPlant
@@ -244,17 +244,17 @@ def test_a_fault_in_a_compiled_period_stops_the_run_there_as_the_python_loop_doe
                 def periods_runner(ctrl, sensing, network):
                     run = real_runner(ctrl, sensing, network)
 
-                    def faulty(n):
-                        if round(plant.d.time * 1000) == 21:
+                    def faulty(n, given=None):
+                        if round(plant.d.time * 1000) == 20:
                             inject(plant)
-                        return run(n)
+                        return run(n, given)
                     return faulty
                 plant.periods_runner = periods_runner
             else:
                 real_native = plant.native_step
 
                 def native_step(dt):
-                    if round(plant.d.time * 1000) == 21:
+                    if round(plant.d.time * 1000) == 20:
                         inject(plant)
                     return real_native(dt)
                 plant.native_step = native_step
@@ -268,7 +268,7 @@ def test_a_fault_in_a_compiled_period_stops_the_run_there_as_the_python_loop_doe
            if fault == "disturbance" else "follower 3: the controllers' implicit step did not converge even with 4096 "
                                        "substeps")
     assert outs[True]["_diverged"] == outs[False]["_diverged"] == (
-        f"unstable in the control period from t = 0.021 s: {who}; the run stops at its last sample before it")
+        f"unstable in the control period from t = 0.02 s: {who}; the run stops at its last sample before it")
     for whole in (False, True):
         np.testing.assert_array_equal(outs[whole]["t"], [0.0, 0.01, 0.02])
         np.testing.assert_array_equal(outs[whole]["x"], outs[False]["x"])

@@ -37,16 +37,44 @@ OK, FAILED, STALLED = 0, 1, 2
 
 
 @njit(cache=True, nogil=True)
+def _prologue(qpos, qvel, foll_rows, lead_rows, L1, L2, A_FF, Q, XI, TH, INB, out_kind, CqT, CxT, lv, UN, needs_w, INBU,
+              U, f_world, mass, axis, r_x_axis, max_thrust, thrust, f_thr, tau_thr, n_theta, report):
+    """A period's start, as the sampled loop makes it: measure, sense (xi), communicate (theta
+    and, for [30], nominal-input inboxes), output, allocate and hold the thrust."""
+    k, m = U.shape
+    xF = gather_states(qpos, qvel, foll_rows)
+    xL = gather_states(qpos, qvel, lead_rows)
+    csr_product(L1[0], L1[1], L1[2], xF, XI, False)
+    csr_product(L2[0], L2[1], L2[2], xL, XI, True)
+    for i in range(k):
+        for a in range(n_theta):
+            TH[i, a] = Q[i, a]
+    csr_product(A_FF[0], A_FF[1], A_FF[2], TH, INB, False)
+    if out_kind == 0:
+        kernels.output(Q, XI, CqT, CxT, U)
+    else:
+        kernels.lv_output(Q, XI, lv[0], lv[1], lv[2], lv[3], lv[4], lv[5], lv[6], UN, U)
+        if needs_w:
+            csr_product(A_FF[0], A_FF[1], A_FF[2], UN, INBU, False)
+    for r in range(k):
+        for a in range(m):
+            f_world[foll_rows[r], a] = mass * U[r, a]
+    if command_thrust(qpos, f_world, axis, r_x_axis, max_thrust, thrust, f_thr, tau_thr):
+        report[3] += 1
+
+
+@njit(cache=True, nogil=True)
 def run_periods(n, step_fn, m_addr, d_addr, n_phys, time_addr, qpos, qvel, foll_rows, lead_rows, mass, f_world, axis,
                 r_x_axis, max_thrust, thrust, f_thr, tau_thr, L1, L2, A_FF, prm, Q, dt, DEG, NO_UNOM, out_kind, CqT,
                 CxT, lv, needs_w, n_theta, store, tol, max_newton, max_split, split_count, iters, n_threads, chunk,
-                report):
+                given, XI0, INB0, INBU0, report):
     """Run ``n`` whole periods; ``report`` (int64 array of 5) gets: periods done, status,
     failed agent row (-1), periods that saturated a thruster, periods in which an agent split;
     returns the largest attitude error (rad) after any of them.  Q is advanced in place.
     ``out_kind`` 0: the theta protocols' output ``Q CqT + XI CxT``; 1: the [30] baseline's
     (:func:`controllers.kernels.lv_output` with ``lv``), whose nominal inputs the neighbours
-    receive where ``needs_w``."""
+    receive where ``needs_w``.  ``given``: the first period's start (measure to thrust) was
+    made by the caller, with xi and the inboxes ``XI0, INB0, INBU0``: only its step runs here."""
     k = Q.shape[0]
     m = CqT.shape[1] if out_kind == 0 else lv[0].shape[0]
     XI = np.empty((k, 6))                   # xi: Hill-frame states [p, v]
@@ -64,25 +92,15 @@ def run_periods(n, step_fn, m_addr, d_addr, n_phys, time_addr, qpos, qvel, foll_
     report[4] = 0
     for period in range(n):
         t_before = read_f64(time_addr)
-        xF = gather_states(qpos, qvel, foll_rows)
-        xL = gather_states(qpos, qvel, lead_rows)
-        csr_product(L1[0], L1[1], L1[2], xF, XI, False)
-        csr_product(L2[0], L2[1], L2[2], xL, XI, True)
-        for i in range(k):
-            for a in range(n_theta):
-                TH[i, a] = Q[i, a]
-        csr_product(A_FF[0], A_FF[1], A_FF[2], TH, INB, False)
-        if out_kind == 0:
-            kernels.output(Q, XI, CqT, CxT, U)
-        else:
-            kernels.lv_output(Q, XI, lv[0], lv[1], lv[2], lv[3], lv[4], lv[5], lv[6], UN, U)
+        if period == 0 and given:
+            XI[:, :] = XI0
+            INB[:, :] = INB0
             if needs_w:
-                csr_product(A_FF[0], A_FF[1], A_FF[2], UN, INBU, False)
-        for r in range(k):
-            for a in range(m):
-                f_world[foll_rows[r], a] = mass * U[r, a]
-        if command_thrust(qpos, f_world, axis, r_x_axis, max_thrust, thrust, f_thr, tau_thr):
-            report[3] += 1
+                INBU[:, :] = INBU0
+        else:
+            _prologue(qpos, qvel, foll_rows, lead_rows, L1, L2, A_FF, Q, XI, TH, INB, out_kind, CqT, CxT, lv, UN,
+                      needs_w, INBU, U, f_world, mass, axis, r_x_axis, max_thrust, thrust, f_thr, tau_thr, n_theta,
+                      report)
         splits_before = 0
         for i in range(k):
             splits_before += split_count[i]
