@@ -266,7 +266,7 @@ class AgentController:
         """Take the compiled step's new states, or raise as :meth:`advance` does."""
         if failed >= 0:
             raise StepFailed(f"agent row {failed}: the controller's implicit step did not converge even "
-                             f"with {2 ** args[10]} substeps of a {args[2]:g} s period", int(failed))
+                             f"with {2 ** self.levels(args[2])} substeps of a {args[2]:g} s period", int(failed))
         self.q = args[1]
         if int(self._kernel["splits"].sum()) > splits_before:
             self.splits += 1

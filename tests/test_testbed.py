@@ -244,7 +244,7 @@ def test_a_fault_in_a_compiled_period_stops_the_run_there_as_the_python_loop_doe
                 def periods_runner(ctrl, sensing, network):
                     run = real_runner(ctrl, sensing, network)
 
-                    def faulty(n, given=None):
+                    def faulty(n, given):
                         if round(plant.d.time * 1000) == 20:
                             inject(plant)
                         return run(n, given)

@@ -3,8 +3,9 @@
 :func:`dacdr.sampled.run_sampled` makes each period from Python: measure, sense,
 communicate, output, allocate thrust, step physics and controllers, bookkeeping.  At a
 few followers those dozen calls (some 70 us) cost more than the physics and the
-controllers together.  Between log samples nothing needs Python, so there the loop hands
-the periods to :func:`run_periods`, which does the same in one compiled call with the same
+controllers together.  Between log samples nothing needs Python, so the loop starts a log
+sample's period itself and hands its step, with the periods up to the next sample, to
+:func:`run_periods`, which does the same in one compiled call with the same
 compiled functions in the same order (the sensing and communication products of
 :mod:`dacdr.sampled`, the controllers' output and step of :mod:`controllers.kernels`, the
 thrust allocation, C ``mj_step`` with the C force callback): the results are bit for bit
@@ -67,14 +68,14 @@ def _prologue(qpos, qvel, foll_rows, lead_rows, L1, L2, A_FF, Q, XI, TH, INB, ou
 def run_periods(n, step_fn, m_addr, d_addr, n_phys, time_addr, qpos, qvel, foll_rows, lead_rows, mass, f_world, axis,
                 r_x_axis, max_thrust, thrust, f_thr, tau_thr, L1, L2, A_FF, prm, Q, dt, DEG, NO_UNOM, out_kind, CqT,
                 CxT, lv, needs_w, n_theta, store, tol, max_newton, max_split, split_count, iters, n_threads, chunk,
-                given, XI0, INB0, INBU0, report):
+                XI0, INB0, INBU0, report):
     """Run ``n`` whole periods; ``report`` (int64 array of 5) gets: periods done, status,
     failed agent row (-1), periods that saturated a thruster, periods in which an agent split;
     returns the largest attitude error (rad) after any of them.  Q is advanced in place.
     ``out_kind`` 0: the theta protocols' output ``Q CqT + XI CxT``; 1: the [30] baseline's
     (:func:`controllers.kernels.lv_output` with ``lv``), whose nominal inputs the neighbours
-    receive where ``needs_w``.  ``given``: the first period's start (measure to thrust) was
-    made by the caller, with xi and the inboxes ``XI0, INB0, INBU0``: only its step runs here."""
+    receive where ``needs_w``.  The first period's start (measure to thrust) was made by the
+    caller, with xi and the inboxes ``XI0, INB0, INBU0``: only its step runs here."""
     k = Q.shape[0]
     m = CqT.shape[1] if out_kind == 0 else lv[0].shape[0]
     XI = np.empty((k, 6))                   # xi: Hill-frame states [p, v]
@@ -92,7 +93,7 @@ def run_periods(n, step_fn, m_addr, d_addr, n_phys, time_addr, qpos, qvel, foll_
     report[4] = 0
     for period in range(n):
         t_before = read_f64(time_addr)
-        if period == 0 and given:
+        if period == 0:
             XI[:, :] = XI0
             INB[:, :] = INB0
             if needs_w:

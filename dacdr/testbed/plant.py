@@ -191,14 +191,15 @@ class MujocoPlant:
         return (fn, self.m._address, self.d._address, self.timing.physics_per_control)
 
     def periods_runner(self, ctrl, sensing, network):
-        """A function ``run(n, given=None) -> (done, failed, stalled)`` that runs ``n`` whole
+        """A function ``run(n, given) -> (done, failed, stalled)`` that runs ``n`` whole
         control periods of the sampled loop (measure, sense, communicate, output, thrust,
         physics beside the controllers' step) in one compiled call, bit for bit what
         :func:`dacdr.sampled.run_sampled` does period by period (:mod:`dacdr.testbed.loop`),
         keeping this plant's and the controllers' bookkeeping; None where the C callback is not
         installed or the controllers have no compiled output and step (a protocol of your own).
         ``given = (xi, inbox_theta, inbox_unom)``: the first period's start (measure to thrust)
-        was made by the caller, with these; only its step runs.
+        was made by the caller, with these (``inbox_unom`` None where no nominal inputs are
+        sent); only its step runs.
         ``done``: the periods completed; ``failed``: the row of an agent whose step failed in
         the next period (its physics stepped), else -1; ``stalled``: MuJoCo's time did not
         advance in the next period (stepped whole): call :meth:`stepped`, which says why.
@@ -225,17 +226,15 @@ class MujocoPlant:
                 parts["tol"], parts["max_newton"], parts["max_split"], parts["splits"], parts["iters"],
                 kernels.threads(), parts["chunk"])
         report = np.zeros(5, np.int64)
-        k, n_state = len(self.foll_rows), 6
-        none = (np.zeros((k, n_state)), np.zeros((k, parts["n_theta"])), parts["no_unom"])
 
-        def run(n: int, given=None):
+        def run(n: int, given):
             if c_mj_step() != fixed[0]:                      # the C callback was replaced meanwhile
                 return None
-            start = none if given is None else (
-                np.ascontiguousarray(given[0], float), np.ascontiguousarray(given[1], float),
-                parts["no_unom"] if given[2] is None else np.ascontiguousarray(given[2], float))
+            xi, inbox_theta, inbox_unom = given
+            start = (np.ascontiguousarray(xi, float), np.ascontiguousarray(inbox_theta, float),
+                     parts["no_unom"] if inbox_unom is None else np.ascontiguousarray(inbox_unom, float))
             Q = ctrl.q.copy()
-            worst = run_periods(int(n), *fixed, Q, dt, *rest, given is not None, *start, report)
+            worst = run_periods(int(n), *fixed, Q, dt, *rest, *start, report)
             done, status, row = int(report[0]), int(report[1]), int(report[2])
             self.compiled_periods += done + (status == STALLED)
             self.saturated_periods += int(report[3])
