@@ -6,8 +6,9 @@ Prints, from one run:
   inside the run, as a share of the rest of the run and of its stepping alone (from the
   first sample on, without building the scene), at 5 followers (40 s) and at 1000
   followers (a short horizon), beside the same run with logging off;
-* the cost and size of one /tf sample (foxglove.FrameTransforms) encoded as JSON (what
-  dacdr writes) and as protobuf (foxglove-schemas-protobuf), when that package is installed;
+* the cost and size of one /tf sample (foxglove.FrameTransforms) encoded as JSON (as dicts,
+  and from the template dacdr writes with: the same bytes) and as protobuf
+  (foxglove-schemas-protobuf), when that package is installed;
 * offscreen rendering throughput at 640x480 in frames/s (render only, and render + H.264).
 
     python benchmarks/bench_logging.py [--horizon-1000 0.3]
@@ -24,7 +25,7 @@ import numpy as np
 
 from dacdr.assets import find_experiment
 from dacdr.config import load_experiment, parse_experiment
-from dacdr.foxglove import frame_transforms
+from dacdr.foxglove import FrameTransformsEncoder, frame_transforms
 from dacdr.graphs import random_digraph
 from dacdr.runlog import RunWriter, load_run
 from dacdr.runner import simulate
@@ -94,7 +95,15 @@ def encodings():
         for _ in range(reps):
             js = frame_transforms(0.5, agents, x, q)
         tj = (time.perf_counter() - t0) / reps
-        line = f"/tf sample, {N + 1:5d} agents: JSON {tj * 1e3:7.3f} ms, {len(js):8d} B"
+        enc = FrameTransformsEncoder(agents)
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            jt = enc(0.5, x, q)
+        tt = (time.perf_counter() - t0) / reps
+        assert jt == js
+        line = (f"/tf sample, {N + 1:5d} agents: JSON as dicts {tj * 1e3:7.3f} ms, from the template (what the log "
+                f"writes, the same bytes) {tt * 1e3:7.3f} ms ({tj / tt:4.1f}x), {len(js):8d} B")
+        tj = tt
         if FrameTransforms is not None:
             t0 = time.perf_counter()
             for _ in range(reps):

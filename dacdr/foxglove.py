@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import orjson
 
-__all__ = ["SCHEMAS", "frame_transforms", "scene_update", "log_message", "LOG_LEVELS"]
+__all__ = ["SCHEMAS", "frame_transforms", "FrameTransformsEncoder", "SceneUpdateEncoder", "scene_update", "log_message", "LOG_LEVELS"]
 
 LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 
@@ -67,7 +67,10 @@ def _v(p) -> dict:
 
 
 def frame_transforms(t: float, agents, x: np.ndarray, quat: np.ndarray | None) -> bytes:
-    """World -> agent_<id> for every agent; ``x`` (n_agents, 6), ``quat`` (n_agents, 4) w, x, y, z."""
+    """World -> agent_<id> for every agent; ``x`` (n_agents, 6), ``quat`` (n_agents, 4) w, x, y, z.
+
+    The message built as a dict and encoded by orjson: what :class:`FrameTransformsEncoder`
+    writes byte for byte, faster."""
     st = _stamp(t)
     tfs = []
     for k, a in enumerate(agents):
@@ -78,6 +81,44 @@ def frame_transforms(t: float, agents, x: np.ndarray, quat: np.ndarray | None) -
     return orjson.dumps({"transforms": tfs})
 
 
+
+class FrameTransformsEncoder:
+    """:func:`frame_transforms` for a fixed list of agents, byte for byte, without building a
+    dict per agent: the message's fixed text is made once, and a sample's 7 numbers per agent
+    are encoded by one orjson call over a numpy array and slotted in (orjson writes a float64
+    array's elements as it writes Python floats; a test checks the bytes against
+    :func:`frame_transforms`), the time stamp put in where the fixed text holds a NUL byte
+    (JSON text has none).  1001 agents: about 4x cheaper."""
+
+    def __init__(self, agents):
+        agents = list(agents)
+        self.n = len(agents)
+        frags = [b'{"transforms":[']
+        for k, a in enumerate(agents):
+            frags[-1] += (b',' if k else b'') + b'{"timestamp":\x00,"parent_frame_id":"world","child_frame_id":' \
+                + orjson.dumps(f"agent_{a}") + b',"translation":{"x":'
+            frags += [b',"y":', b',"z":', b'},"rotation":{"x":', b',"y":', b',"z":', b',"w":', b'}}']
+        frags[-1] += b']}'
+        self._parts = [b""] * (14 * self.n + 1)
+        self._parts[0::2] = frags            # 7 n + 1 pieces around the 7 n numbers
+        self._vals = np.empty((self.n, 7))
+        self._vals[:, 3:] = (0.0, 0.0, 0.0, 1.0)
+
+    def __call__(self, t: float, x: np.ndarray, quat: np.ndarray | None) -> bytes:
+        if self.n == 0:
+            return b'{"transforms":[]}'
+        v = self._vals
+        v[:, :3] = np.asarray(x)[:, :3]
+        if quat is not None:
+            quat = np.asarray(quat)
+            v[:, 3:6] = quat[:, 1:4]
+            v[:, 6] = quat[:, 0]
+        else:
+            v[:, 3:] = (0.0, 0.0, 0.0, 1.0)
+        self._parts[1::2] = orjson.dumps(v.reshape(-1), option=orjson.OPT_SERIALIZE_NUMPY)[1:-1].split(b",")
+        return b"".join(self._parts).replace(b"\x00", orjson.dumps(_stamp(t)))
+
+
 LEADER = {"r": 0.95, "g": 0.75, "b": 0.15, "a": 1.0}
 FOLLOWER = {"r": 0.78, "g": 0.8, "b": 0.84, "a": 1.0}
 EDGE = {"r": 0.3, "g": 0.7, "b": 1.0, "a": 0.8}
@@ -85,7 +126,10 @@ _IDENTITY = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.
 
 
 def scene_update(t: float, agents, leaders, edges, x: np.ndarray, *, size: float = 0.3) -> bytes:
-    """Spacecraft cubes (in their own frames) and graph edges sender -> receiver (world frame)."""
+    """Spacecraft cubes (in their own frames) and graph edges sender -> receiver (world frame).
+
+    The message built as dicts and encoded by orjson: what :class:`SceneUpdateEncoder` writes
+    byte for byte, faster."""
     st = _stamp(t)
     lead = set(leaders)
     ents = []
@@ -103,6 +147,42 @@ def scene_update(t: float, agents, leaders, edges, x: np.ndarray, *, size: float
                  "lines": [{"type": 2, "pose": _IDENTITY, "thickness": 2.0, "scale_invariant": True,
                             "points": pts, "color": EDGE}]})      # type 2: LINE_LIST
     return orjson.dumps({"deletions": [], "entities": ents})
+
+
+
+class SceneUpdateEncoder:
+    """:func:`scene_update` for fixed agents, leaders and edges, byte for byte: everything but the
+    time stamp and the edges' end points is made once (the cubes sit in the agents' own frames);
+    a sample's end points are gathered by numpy, encoded by one orjson call and slotted in, the
+    stamp put in where the fixed text holds a NUL byte.  1000 agents and 2757 edges: ~9 ms a
+    message as dicts."""
+
+    def __init__(self, agents, leaders, edges, *, size: float = 0.3):
+        agents = list(agents)
+        row = {a: k for k, a in enumerate(agents)}
+        self._rows = np.array([[row[j], row[i]] for i, j in edges], dtype=np.int64).reshape(-1)  # sender, receiver
+        # the message with no edge points, its stamps marked, cut where the points go
+        marked = scene_update(0.0, agents, leaders, [], np.zeros((len(agents), 3)), size=size)
+        marked = marked.replace(b'"timestamp":{"sec":0,"nsec":0}', b'"timestamp":\x00')
+        head, tail = marked.split(b'"points":[]')
+        n = 3 * len(self._rows)
+        if n == 0:
+            self._parts = None
+            self._whole = marked
+            return
+        frags = [head + b'"points":[{"x":']
+        for k in range(len(self._rows)):
+            frags += [b',"y":', b',"z":', b'},{"x":' if k + 1 < len(self._rows) else b'}]' + tail]
+        self._parts = [b""] * (2 * n + 1)
+        self._parts[0::2] = frags
+
+    def __call__(self, t: float, x: np.ndarray) -> bytes:
+        stamp = orjson.dumps(_stamp(t))
+        if self._parts is None:
+            return self._whole.replace(b"\x00", stamp)
+        pts = np.ascontiguousarray(np.asarray(x)[self._rows, :3], float).reshape(-1)
+        self._parts[1::2] = orjson.dumps(pts, option=orjson.OPT_SERIALIZE_NUMPY)[1:-1].split(b",")
+        return b"".join(self._parts).replace(b"\x00", stamp)
 
 
 def log_message(t: float, level: str, message: str, *, name: str = "dacdr") -> bytes:

@@ -246,6 +246,9 @@ class RunWriter:
         self._w.flush()
         self._messages = _Messages(self._w)
         self.layout = layout
+        # the Foxglove messages from templates: byte for byte foxglove.frame_transforms and scene_update
+        self._tf = foxglove.FrameTransformsEncoder(layout["agents"])
+        self._scene = foxglove.SceneUpdateEncoder(layout["agents"], layout["leaders"], layout["edges"])
         self._channels: dict[str, int] = {}
         self.flush_sim_s, self.flush_wall_s = flush_sim_s, flush_wall_s
         self._last_flush_t, self._last_flush_wall = 0.0, time.monotonic()
@@ -279,13 +282,12 @@ class RunWriter:
             if cid is None:
                 cid = self._channel(topic, f"dacdr.{name}", _schema(name, a.ndim))
             msgs.append((cid, orjson.dumps({"t": tt, name: a}, option=orjson.OPT_SERIALIZE_NUMPY)))
-        agents = self.layout["agents"]
         x = np.asarray(sample["x"])
         msgs.append((self._channel("/tf", "foxglove.FrameTransforms", _fox_schema("foxglove.FrameTransforms")),
-                     foxglove.frame_transforms(t, agents, x, sample.get("quat"))))
+                     self._tf(t, x, sample.get("quat"))))
         if t >= self._next_scene - 1e-12:
             msgs.append((self._channel("/scene", "foxglove.SceneUpdate", _fox_schema("foxglove.SceneUpdate")),
-                         foxglove.scene_update(t, agents, self.layout["leaders"], self.layout["edges"], x)))
+                         self._scene(t, x)))
             self._next_scene = t + self._scene_every
         self._messages.add(_ns(t), msgs)
         self.samples += 1

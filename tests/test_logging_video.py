@@ -261,3 +261,57 @@ def test_batched_message_writes_match_mcaps_own_writer_byte_for_byte(tmp_path):
     assert len(summary.chunk_indexes) == 5                      # flushed at 0.5, 1, 1.5, 2 s; then the rest
     xi = load_run(tmp_path / "True.mcap").xi
     assert np.isnan(xi[7, 1, 2]) and np.array_equal(xi, np.stack([s["xi"] for _, s in samples]), equal_nan=True)
+
+
+def test_frame_transforms_encoder_writes_the_dict_messages_bytes():
+    """The log's /tf messages come from a template (dacdr.foxglove.FrameTransformsEncoder): byte for
+    byte what orjson writes for the message built as dicts (frame_transforms), for 0, 1, 6 and 1001
+    agents, with and without attitudes, over floats from 1e-300 to 1e300, -0.0, whole numbers, NaN
+    (null) and inf, and they parse back to the numbers given."""
+    from dacdr.foxglove import FrameTransformsEncoder, frame_transforms
+    rng = np.random.default_rng(11)
+    for n in (0, 1, 6, 1001):
+        agents = [int(a) for a in rng.permutation(n) * 3]
+        enc = FrameTransformsEncoder(agents)
+        for _ in range(3):
+            x = rng.normal(size=(n, 6)) * 10.0 ** rng.integers(-300, 300, size=(n, 6))
+            q = rng.normal(size=(n, 4))
+            if n:
+                x[0, :3] = (np.nan, -0.0, 3.0)
+                q[0, :2] = (np.inf, 1e16)
+            for quat in (q, None):
+                t = float(rng.uniform(0, 100))
+                data = enc(t, x, quat)
+                assert data == frame_transforms(t, agents, x, quat)
+        if n > 1:
+            tf = json.loads(enc(1.5, x, q))["transforms"]
+            assert [d["child_frame_id"] for d in tf] == [f"agent_{a}" for a in agents]
+            assert tf[0]["timestamp"] == {"sec": 1, "nsec": 500_000_000}
+            assert [tf[1]["translation"][k] for k in "xyz"] == x[1, :3].tolist()
+            assert [tf[1]["rotation"][k] for k in "xyzw"] == [*q[1, 1:], q[1, 0]]
+
+
+def test_scene_update_encoder_writes_the_dict_messages_bytes():
+    """The log's /scene messages come from a template (dacdr.foxglove.SceneUpdateEncoder): byte for
+    byte scene_update's dicts through orjson, for graphs of 1, 5 and 1000 followers and with no
+    edges, over odd floats; and the graph's line list holds each edge's sender then receiver."""
+    from dacdr.foxglove import SceneUpdateEncoder, scene_update
+    from dacdr.graphs import random_digraph
+    rng = np.random.default_rng(5)
+    for N in (1, 5, 1000):
+        g = random_digraph(N, extra_in_degree=2, seed=1, window=10)
+        agents, edges = list(g.agents), [list(e) for e in g.edges]
+        for E in (edges, []):
+            enc = SceneUpdateEncoder(agents, g.leaders, E)
+            for _ in range(2):
+                x = rng.normal(size=(len(agents), 6)) * 10.0 ** rng.integers(-300, 300, size=(len(agents), 6))
+                x[0, 0], x[-1, 1] = np.nan, -0.0
+                t = float(rng.uniform(0, 1e4))
+                assert enc(t, x) == scene_update(t, agents, g.leaders, E, x)
+        x = rng.normal(size=(len(agents), 6))
+        msg = json.loads(SceneUpdateEncoder(agents, g.leaders, edges)(0.25, x))
+        pts = [e for e in msg["entities"] if e["id"] == "graph"][0]["lines"][0]["points"]
+        row = {a: k for k, a in enumerate(agents)}
+        i, j = edges[-1]                                           # [receiver, sender]
+        assert [pts[-2][k] for k in "xyz"] == x[row[j], :3].tolist()
+        assert [pts[-1][k] for k in "xyz"] == x[row[i], :3].tolist()
