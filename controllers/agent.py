@@ -23,8 +23,10 @@ converge with it).
 iteration, about 1.6x cheaper), which is stable but, being only linearly implicit, lets
 alpha_i - b_i dip below Lemma 4's bound in the stiff first 0.1 s (measured: by 0.049 in
 case 2 at 1 kHz); Radau keeps it.  The linear algebra is agent by agent in one batched
-call.  When Newton does not contract the period is split in 2, 4, ... substeps (still
-implicit), so no step size is a stability limit.
+call.  When Newton does not contract the substep is halved (still implicit), so no step size
+is a stability limit: the period is crossed in dyadic substeps, the fleet's together, halved
+where a substep fails and doubled again where the position allows, starting each period at the
+level the last one ended on (as the compiled step does agent by agent).
 
 For the built-in protocols (static, adaptive, [30]) the Radau step runs compiled
 (:mod:`controllers.kernels`, numba): the same method agent by agent, each agent keeping
@@ -108,6 +110,7 @@ class AgentController:
         self._deg2 = np.concatenate([self.deg, self.deg])
         self._Z_prev = None          # last converged stage increments and their step: Newton's first guess
         self._newton = None          # (h, inverse Newton matrix) reused across periods
+        self._level = 0              # numpy path: the substep level the last period ended on
         self._kernel = None
         prm = kernels.kernel_params(protocol) if method == "radau" and kernels.available() else None
         if backend == "compiled" and prm is None:
@@ -225,26 +228,32 @@ class AgentController:
             return
         if self._kernel is not None:
             return self._advance_compiled(dt, xi, inbox_theta, inbox_unom, beside)
+        # dyadic substeps dt / 2**lev, the fleet's together, as the compiled step does agent by agent:
+        # a substep that fails is retried at lev + 1 from the same state, after one that succeeds lev
+        # falls by one where the position is aligned with the coarser grid, and a period starts at
+        # the level the last one ended on
         levels = self.levels(dt)
-        for split in range(levels + 1):
-            n_sub = 2 ** split
-            h = dt / n_sub
-            q = self.q
-            ok = True
-            step = self._ros2_step if self.method == "ros2" else self._radau_step
-            for _ in range(n_sub):
-                q_new = step(q, h, xi, inbox_theta, inbox_unom)
-                if q_new is None:
-                    ok = False
-                    break
-                q = q_new
-            if ok:
-                if split:
-                    self.splits += 1
-                self.q = q
-                return
-        raise StepFailed(f"the controllers' implicit step did not converge even with {2 ** levels} "
-                         f"substeps of a {dt:g} s period")
+        step = self._ros2_step if self.method == "ros2" else self._radau_step
+        full = 1 << levels                      # the period in units of its finest substep
+        lev, pos, split, q = min(self._level, levels), 0, False, self.q
+        while pos < full:
+            width = 1 << (levels - lev)
+            q_new = step(q, dt / (1 << lev), xi, inbox_theta, inbox_unom)
+            if q_new is not None:
+                q, pos = q_new, pos + width
+                if lev > 0:
+                    split = True
+                    if pos % (2 * width) == 0:
+                        lev -= 1
+            elif lev < levels:
+                lev += 1
+            else:
+                raise StepFailed(f"the controllers' implicit step did not converge even with {2 ** levels} "
+                                 f"substeps of a {dt:g} s period")
+        self._level = lev
+        if split:
+            self.splits += 1
+        self.q = q
 
     def levels(self, dt: float) -> int:
         """How many times a period ``dt`` may be halved: ``max_split`` where given, else at
