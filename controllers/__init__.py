@@ -12,7 +12,8 @@ AdaptiveObserver     Theorem 2 / Theorem 3, (17)-(21); ``sigma = 0`` is "no filt
 LvBaseline           ref. [30] (NOTES.md §9)
 NoControl            u = 0
 Each with the disturbance observer (7) read algebraically (NOTES.md §4), which can be
-switched off (``observer=False``).
+switched off (``observer=False``).  A subclass of one of them is a protocol of your own
+(:mod:`controllers.custom` loads one named in an experiment file and checks its Jacobians).
 """
 
 from controllers.protocols import (

@@ -426,16 +426,27 @@ class NoControl(Protocol):
         return {key: np.zeros((k,) + shp) for key, shp in z.items()}
 
 
+#: the built-in protocol class of each kind
+KINDS = {"static": "StaticCoupling", "adaptive": "AdaptiveObserver", "lv": "LvBaseline", "none": "NoControl"}
+
+
 def make_protocol(kind: str, *, A, B, K, Pinv, Gamma, L, F, c, S, observer=True, rho=None,
-                  k_gain=1.0, sigma=0.5, filter_rate=1.0, tau=1.0) -> Protocol:
-    """Build the protocol named ``kind`` ("static", "adaptive", "lv", "none")."""
+                  k_gain=1.0, sigma=0.5, filter_rate=1.0, tau=1.0, cls: type | None = None) -> Protocol:
+    """Build the protocol named ``kind`` ("static", "adaptive", "lv", "none"); ``cls``: a subclass
+    of that kind's class (a protocol of your own) to build instead, with the same arguments."""
+    if kind not in KINDS:
+        raise ValueError(f"protocol kind should be one of 'static', 'adaptive', 'lv', 'none': got {kind!r}")
+    base = globals()[KINDS[kind]]
+    if cls is None:
+        cls = base
+    elif not (isinstance(cls, type) and issubclass(cls, base)):
+        raise TypeError(f"{getattr(cls, '__name__', cls)!s} is not a subclass of {base.__name__} "
+                        f"(the class of protocol kind {kind!r})")
     common = dict(A=A, B=B, K=K, Pinv=Pinv, Gamma=Gamma, L=L, F=F, c=c, S=S, observer=observer)
     if kind == "static":
-        return StaticCoupling(rho=rho, **common)
+        return cls(rho=rho, **common)
     if kind == "adaptive":
-        return AdaptiveObserver(k_gain=k_gain, sigma=sigma, filter_rate=filter_rate, **common)
+        return cls(k_gain=k_gain, sigma=sigma, filter_rate=filter_rate, **common)
     if kind == "lv":
-        return LvBaseline(tau=tau, **common)
-    if kind == "none":
-        return NoControl(**common)
-    raise ValueError(f"protocol kind should be one of 'static', 'adaptive', 'lv', 'none': got {kind!r}")
+        return cls(tau=tau, **common)
+    return cls(**common)

@@ -32,7 +32,7 @@ _SCHEMA = {
     "graph": {"leaders", "followers", "edges", "weights"},
     "disturbance": {"omega", "S"},
     "protocol": {"kind", "c", "rho", "k", "sigma", "filter_rate", "tau", "observer", "mu", "P",
-                 "allow_below_bound", "lmi_margin"},
+                 "allow_below_bound", "lmi_margin", "class"},
     "initial": set(INITIAL_KEYS),
     "spacecraft": {"mass", "inertia", "max_thrust"},
 }
@@ -197,6 +197,8 @@ class ProtocolSection:
     P: np.ndarray | None
     allow_below_bound: bool
     lmi_margin: float
+    #: a protocol of your own: "/abs/path/FILE.py:ClassName" or "module:ClassName" (controllers.custom)
+    cls: str | None = None
 
 
 @dataclass(frozen=True)
@@ -285,6 +287,8 @@ class Experiment:
             prot["rho"] = p.rho
         if p.P is not None:
             prot["P"] = p.P.tolist()
+        if p.cls is not None:
+            prot["class"] = p.cls
         doc["protocol"] = prot
         sc = base.spacecraft
         doc["spacecraft"] = {"mass": sc.mass, "inertia": list(sc.inertia), "max_thrust": sc.max_thrust}
@@ -315,6 +319,26 @@ class Experiment:
 
 
 # ----------------------------------------------------------------------------- parsing
+def _protocol_class(t: dict, source: str) -> str | None:
+    """``protocol.class``: "FILE.py:ClassName" (relative to the experiment file, made absolute)
+    or "package.module:ClassName"; loaded and checked when the setup is built."""
+    if "class" not in t:
+        return None
+    v = t["class"]
+    where, _, name = v.rpartition(":") if isinstance(v, str) else ("", "", "")
+    if not where or not name.isidentifier():
+        raise ConfigError(f"protocol.class should be 'FILE.py:ClassName' or 'package.module:ClassName': got {v!r:.80}")
+    if where.endswith(".py"):
+        path = Path(where).expanduser()
+        if not path.is_absolute() and source not in ("<string>", ""):
+            path = Path(source).parent / path
+        if not path.is_file():
+            raise ConfigError(f"protocol.class: no file {path} (a relative path is taken from the experiment "
+                              f"file's folder)")
+        where = str(path.resolve())
+    return f"{where}:{name}"
+
+
 def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
     """Validate a TOML document (a dict) into an :class:`Experiment`."""
     unknown = sorted(set(doc) - set(_SCHEMA))
@@ -416,6 +440,7 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
         P=_array(t["P"], "protocol.P", ndim=2) if "P" in t else None,
         allow_below_bound=_boolean(t, "allow_below_bound", "protocol", False),
         lmi_margin=_number(t, "lmi_margin", "protocol", 1e-2, positive=True),
+        cls=_protocol_class(t, source),
     )
 
     t = _table(doc, "initial")

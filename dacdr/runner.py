@@ -242,6 +242,10 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
                   "followers": list(setup.graph.followers), "edges": [list(ed) for ed in setup.graph.edges]}
         attachments = {"experiment.toml": ("application/toml", _source_bytes(exp, config_toml)),
                        "config.resolved.toml": ("application/toml", config_toml.encode())}
+        cls = resolved.protocol.cls
+        if cls is not None and cls.rpartition(":")[0].endswith(".py"):       # a protocol of your own, its source
+            src = Path(cls.rpartition(":")[0])
+            attachments[f"protocol/{src.name}"] = ("text/x-python", src.read_bytes())
         if e.plant == "mujoco":
             from dacdr.assets import mjcf_dir
             for name in ("scene.xml", "spacecraft.xml"):
@@ -270,6 +274,7 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
             summary = {"converged": False, "convergence_time": None, "final_error": None, "peak_control": None,
                        "final_alpha": None, "final_b": None}
         summary.update({"name": e.name, "plant": e.plant, "protocol": resolved.protocol.kind,
+                        "protocol_class": resolved.protocol.cls,
                         "observer": resolved.protocol.observer, "duration": e.duration, "seed": e.seed,
                         "n_followers": setup.graph.n_followers, "n_leaders": setup.graph.n_leaders,
                         "samples": int(len(t)), "simulated_until": float(t[-1]) if len(t) else 0.0,

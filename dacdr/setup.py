@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers import Protocol, make_protocol
+from controllers.custom import JacobianMismatch, check_jacobians, load_class
 from dacdr.config import Experiment
 from dacdr.design import Design, design
 from dacdr.disturbance import HarmonicDisturbance
@@ -69,9 +70,25 @@ def build_setup(exp: Experiment) -> Setup:
         if bad:
             raise ConfigError(f"initial.alpha must be > 0 for the [30] baseline's gain; not so for followers "
                               f"{', '.join(map(str, bad))}")
-    protocol = make_protocol(p.kind, A=model.A, B=model.B, K=des.K, Pinv=des.Pinv, Gamma=des.Gamma, L=des.L,
-                             F=des.F, c=des.c, S=S, observer=p.observer, rho=p.rho, k_gain=p.k, sigma=p.sigma,
-                             filter_rate=p.filter_rate, tau=p.tau)
+    cls = None
+    if p.cls is not None:
+        try:
+            cls = load_class(p.cls)
+        except ValueError as exc:
+            raise ConfigError(f"protocol.class = {p.cls!r}: {exc}") from None
+    args = dict(A=model.A, B=model.B, K=des.K, Pinv=des.Pinv, Gamma=des.Gamma, L=des.L, F=des.F, c=des.c, S=S,
+                observer=p.observer, rho=p.rho, k_gain=p.k, sigma=p.sigma, filter_rate=p.filter_rate, tau=p.tau)
+    if cls is None:
+        protocol = make_protocol(p.kind, **args)
+    else:                           # a protocol of your own: built and its derivatives checked here
+        try:
+            protocol = make_protocol(p.kind, cls=cls, **args)
+            check_jacobians(protocol)
+        except (JacobianMismatch, TypeError) as exc:
+            raise ConfigError(f"protocol.class = {p.cls!r}: {exc}") from None
+        except Exception as exc:
+            raise ConfigError(f"protocol.class = {p.cls!r}: building and evaluating it failed: "
+                              f"{type(exc).__name__}: {exc}") from None
     disturbance = HarmonicDisturbance(S, np.asarray(exp.initial["d"], float))
     return Setup(experiment=exp, graph=graph, model=model, design=des, S=S, protocol=protocol,
                  disturbance=disturbance)
