@@ -41,8 +41,7 @@ except ImportError:                                        # pragma: no cover - 
     numba = None
 
 __all__ = ["available", "threads", "kernel_params", "advance_shared", "advance_rows", "run_c", "output", "lv_output",
-           "STATIC",
-           "ADAPTIVE", "LV"]
+           "STATIC", "ADAPTIVE", "LV"]
 
 STATIC, ADAPTIVE, LV = 0, 1, 2
 

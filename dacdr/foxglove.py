@@ -101,8 +101,7 @@ class FrameTransformsEncoder:
         frags[-1] += b']}'
         self._parts = [b""] * (14 * self.n + 1)
         self._parts[0::2] = frags            # 7 n + 1 pieces around the 7 n numbers
-        self._vals = np.empty((self.n, 7))
-        self._vals[:, 3:] = (0.0, 0.0, 0.0, 1.0)
+        self._vals = np.empty((self.n, 7))   # a sample's numbers, every column filled per call
 
     def __call__(self, t: float, x: np.ndarray, quat: np.ndarray | None) -> bytes:
         if self.n == 0:

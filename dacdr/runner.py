@@ -242,10 +242,9 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
                   "followers": list(setup.graph.followers), "edges": [list(ed) for ed in setup.graph.edges]}
         attachments = {"experiment.toml": ("application/toml", _source_bytes(exp, config_toml)),
                        "config.resolved.toml": ("application/toml", config_toml.encode())}
-        cls = resolved.protocol.cls
-        if cls is not None and cls.rpartition(":")[0].endswith(".py"):       # a protocol of your own, its source
-            src = Path(cls.rpartition(":")[0])
-            attachments[f"protocol/{src.name}"] = ("text/x-python", src.read_bytes())
+        where = (resolved.protocol.cls or "").rpartition(":")[0]
+        if where.endswith(".py"):                                  # a protocol of your own: its source
+            attachments[f"protocol/{Path(where).name}"] = ("text/x-python", Path(where).read_bytes())
         if e.plant == "mujoco":
             from dacdr.assets import mjcf_dir
             for name in ("scene.xml", "spacecraft.xml"):
