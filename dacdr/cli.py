@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from dacdr.errors import DacdrError
+from dacdr.errors import DacdrError, RunError
 
 __all__ = ["main"]
 
@@ -102,6 +103,8 @@ def _cmd_plot(args) -> int:
 
     run = load_run(args.run)
     outdir = Path(args.out) if args.out else (Path(args.run) / "figures" if Path(args.run).is_dir() else Path("figures"))
+    if outdir.exists() and not outdir.is_dir():
+        raise RunError(f"--out {outdir} is a file; plot writes its figures into a directory")
     paths = plot_run(run, outdir)
     if args.compare:
         paths += plot_compare(run, load_run(args.compare), outdir)
@@ -118,20 +121,31 @@ def _cmd_list(args) -> int:
     return 0
 
 
-def _positive_int(text):
+def _frame_size(text):
     try:
         v = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"should be a positive integer: got {text!r}") from None
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"should be a positive integer: got {v}")
+        raise argparse.ArgumentTypeError(f"should be an even positive integer: got {text!r}") from None
+    if v <= 0 or v % 2:
+        raise argparse.ArgumentTypeError(f"should be an even positive integer (H.264 4:2:0 needs even frame "
+                                         f"sizes): got {v}")
+    return v
+
+
+def _positive_float(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"should be a number > 0: got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"should be a finite number > 0: got {text}")
     return v
 
 
 def _video_args(p) -> None:
-    p.add_argument("--width", type=_positive_int, default=640)
-    p.add_argument("--height", type=_positive_int, default=480)
-    p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--width", type=_frame_size, default=640)
+    p.add_argument("--height", type=_frame_size, default=480)
+    p.add_argument("--fps", type=_positive_float, default=30.0)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -153,7 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("render", help="render a finished run to MP4 from its log")
     v.add_argument("run")
     v.add_argument("--out")
-    v.add_argument("--speed", type=float, default=4.0, help="sim seconds per video second")
+    v.add_argument("--speed", type=_positive_float, default=4.0, help="sim seconds per video second")
     _video_args(v)
     v.set_defaults(func=_cmd_render)
     rp = sub.add_parser("report", help="one HTML page: design, metrics side by side, plots, videos")
@@ -182,6 +196,10 @@ def main(argv=None) -> int:
         return args.func(args)
     except DacdrError as exc:
         print(f"dacdr: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:             # a file that cannot be read or written (disk full, permissions)
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"dacdr: error: {exc.strerror or exc}{where}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("dacdr: interrupted", file=sys.stderr)

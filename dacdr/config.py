@@ -468,6 +468,12 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
     inertia = _array(inertia, "spacecraft.inertia", shape=(3,))
     if np.any(inertia <= 0):
         raise ConfigError(f"spacecraft.inertia should be > 0 (kg m^2): got {inertia.tolist()}")
+    for c, (a, b) in enumerate(((1, 2), (0, 2), (0, 1))):
+        if inertia[a] + inertia[b] < inertia[c]:      # MuJoCo's test of a rigid body's principal moments
+            names = ("Ixx", "Iyy", "Izz")
+            raise ConfigError(f"spacecraft.inertia {inertia.tolist()} is no rigid body's: principal moments must "
+                              f"satisfy the triangle inequality, but {names[a]} + {names[b]} = "
+                              f"{inertia[a] + inertia[b]:g} < {names[c]} = {inertia[c]:g}")
     spacecraft = SpacecraftSection(
         mass=_number(t, "mass", "spacecraft", 1.0, positive=True),
         inertia=tuple(inertia.tolist()),

@@ -9,12 +9,29 @@ view.  They are encoded to H.264 MP4 by the ffmpeg that imageio-ffmpeg carries.
 
 from __future__ import annotations
 
+import math
+import os
+from pathlib import Path
+
 import numpy as np
 
-from dacdr.errors import RunError
+from dacdr.errors import ConfigError, RunError
 from dacdr.gl import select_gl
 
-__all__ = ["render_run"]
+__all__ = ["render_run", "check_video_options"]
+
+
+def check_video_options(*, width: int = 640, height: int = 480, fps: float = 30.0, speed: float = 4.0) -> None:
+    """Raise :class:`ConfigError` unless the frame size is even and positive (H.264 in 4:2:0, which
+    players expect, needs even sizes; the frames are not resized) and fps and speed are finite
+    and positive.  Cheap: run it before a run whose video is rendered at its end."""
+    for name, v in (("width", width), ("height", height)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0 or v % 2:
+            raise ConfigError(f"video {name} should be an even positive number of pixels (H.264 4:2:0 needs even "
+                              f"frame sizes): got {v!r}")
+    for name, v in (("fps", fps), ("speed", speed)):
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (math.isfinite(v) and v > 0):
+            raise ConfigError(f"video {name} should be a finite number > 0: got {v!r}")
 
 
 # a 5x7 bitmap font for the time stamp ("t = 12.34 s")
@@ -60,7 +77,7 @@ def render_run(run, path, *, width: int = 640, height: int = 480, fps: float = 3
     Parameters
     ----------
     width, height : int
-        Frame size in pixels (multiples of 16 encode without padding).
+        Frame size in pixels, even (the model's offscreen buffer is enlarged to fit).
     fps : float
         Frames per second of the video.
     speed : float
@@ -72,7 +89,14 @@ def render_run(run, path, *, width: int = 640, height: int = 480, fps: float = 3
     -------
     dict
         ``frames``, ``width``, ``height``, ``fps``, ``gl`` (the backend).
+
+    The video is written beside ``path`` under a hidden name and renamed when complete, so a
+    failure leaves no file and an existing video at ``path`` stays until the new one replaces it.
     """
+    check_video_options(width=width, height=height, fps=fps, speed=speed)
+    path = Path(path)
+    if path.is_dir():
+        raise RunError(f"the video path {path} is a directory; give a file name such as {path / 'video.mp4'}")
     gl = select_gl()
     import mujoco
     import imageio_ffmpeg
@@ -99,16 +123,26 @@ def render_run(run, path, *, width: int = 640, height: int = 480, fps: float = 3
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE
     cam.azimuth, cam.elevation = 120.0, -25.0
     look, dist = None, None
-    writer = imageio_ffmpeg.write_frames(str(path), (width, height), fps=fps, codec="libx264", quality=7,
-                                         macro_block_size=16, ffmpeg_log_level="error")
-    writer.send(None)
+    m.vis.global_.offwidth = max(int(m.vis.global_.offwidth), width)       # the framebuffer fits the frame
+    m.vis.global_.offheight = max(int(m.vis.global_.offheight), height)
     try:
         renderer = mujoco.Renderer(m, height, width)
     except Exception as exc:
-        raise RunError(f"cannot create an offscreen renderer with MUJOCO_GL={gl}: {exc}") from None
-    frames = 0
+        raise RunError(f"cannot create a {width}x{height} offscreen renderer with MUJOCO_GL={gl}: "
+                       + " ".join(str(exc).split())) from None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        renderer.close()
+        raise RunError(f"cannot create the folder of {path}: {exc.strerror}") from None
+    tmp = path.parent / f".{path.stem}.partial{path.suffix or '.mp4'}"
+    # macro_block_size 2: even sizes pass unchanged (16 would pad 1080 to 1088)
+    writer = imageio_ffmpeg.write_frames(str(tmp), (width, height), fps=fps, codec="libx264", quality=7,
+                                         macro_block_size=2, ffmpeg_log_level="error")
+    frames, done = 0, False
     try:
         with renderer:
+            writer.send(None)
             for k in idx:
                 pos = run.x[k, :, :3]
                 d.qpos.reshape(n_agents, 7)[:, :3] = pos
@@ -148,6 +182,15 @@ def render_run(run, path, *, width: int = 640, height: int = 480, fps: float = 3
                 _stamp_text(img, f"t = {run.t[k]:.2f} s", scale=max(2, height // 160))
                 writer.send(np.ascontiguousarray(img))
                 frames += 1
-    finally:
         writer.close()
+        if not (tmp.is_file() and tmp.stat().st_size > 0):
+            raise RunError(f"ffmpeg wrote no video to {path}")
+        os.replace(tmp, path)
+        done = True
+    except OSError as exc:
+        raise RunError(f"cannot write the video {path}: {' '.join(str(exc).split())[:300]}") from None
+    finally:
+        if not done:
+            writer.close()
+            tmp.unlink(missing_ok=True)
     return {"frames": frames, "width": width, "height": height, "fps": fps, "gl": gl}

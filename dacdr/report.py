@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dacdr.errors import RunError
 from dacdr.figures import figure_names, plot_run
 from dacdr.runlog import load_run
 
@@ -58,8 +59,11 @@ def run_figures(run, src, scratch) -> list[Path]:
 
 
 def write_report(runs, out) -> Path:
-    """Write ``out`` (an .html file) for the run directories ``runs``."""
+    """Write ``out`` (an .html file) for the run directories ``runs``; its folder is made where
+    missing, and the page is written under a hidden name and renamed when complete."""
     out = Path(out)
+    if out.is_dir():
+        raise RunError(f"--out {out} is a directory; give the report's file name, such as {out / 'report.html'}")
     loaded = [load_run(r) for r in runs]
     first = loaded[0]
     d = first.design
@@ -95,5 +99,11 @@ def write_report(runs, out) -> Path:
             rel = os.path.relpath(video, out.parent)
             parts.append(f"<p><video controls width='640' src='{html.escape(rel)}'></video></p>")
     parts.append("</body></html>")
-    out.write_text("\n".join(parts))
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.parent / f".{out.name}.partial"
+        tmp.write_text("\n".join(parts))
+        os.replace(tmp, out)
+    except OSError as exc:
+        raise RunError(f"cannot write the report {out}: {exc.strerror}") from None
     return out

@@ -226,15 +226,25 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
     resolved = exp.resolve(seed=seed, duration=duration, plant=plant)
     setup = build_setup(resolved)          # every check before anything is written
     check_plant(setup)
+    if video:                              # the video is made at the end: its options are checked now
+        from dacdr.gl import select_gl
+        from dacdr.render import check_video_options
+        check_video_options(**{k: v for k, v in (video_options or {}).items()
+                               if k in ("width", "height", "fps", "speed")})
+        select_gl()
     e = resolved.experiment
     out = Path(out) if out is not None else default_run_dir(e.name)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise RunError(f"--out {out} already exists and is not empty; choose another directory")
-    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.parent / f".{out.name}.partial"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir()
+    except OSError as exc:
+        raise RunError(f"cannot create the run directory {out}: {exc.strerror}") from None
+    video_failed = None
     try:
         config_toml = resolved.to_toml(header=f"resolved from {exp.source}: every draw made explicit (seed {e.seed})")
         (tmp / "config.resolved.toml").write_text(config_toml)
@@ -287,11 +297,17 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
             plot_run(logged, tmp / "figures")
         if video and logged is not None:
             from dacdr.render import render_run
-            render_run(logged, tmp / "video.mp4", **(video_options or {}))
+            try:
+                render_run(logged, tmp / "video.mp4", **(video_options or {}))
+            except RunError as exc:        # the run is kept without its video
+                video_failed = str(exc)
         if out.exists():
             out.rmdir()
         tmp.rename(out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    if video_failed is not None:
+        raise RunError(f"the run is complete in {out}, but its video could not be rendered: {video_failed}; "
+                       f"try again with dacdr render {out}")
     return out

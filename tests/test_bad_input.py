@@ -81,6 +81,8 @@ CASES = [
      r"experiment.physics_rate \(1000 Hz\) must be an integer multiple of experiment.control_rate \(300 Hz\)"),
     ("mujoco needs hill", lambda d: edit(edit_matrices(d), "experiment", "plant", "mujoco"),
      r"experiment.plant = 'mujoco' needs dynamics.model = 'hill'"),
+    ("inertia not a rigid body's", lambda d: edit(d, "spacecraft", "inertia", [1.0, 1.0, 5.0]),
+     r"spacecraft.inertia \[1.0, 1.0, 5.0\] is no rigid body's: .* Ixx \+ Iyy = 2 < Izz = 5"),
     ("alpha <= b", lambda d: edit(edit(edit(d, "protocol", "kind", "adaptive"), "initial", "alpha", [1.0, 5.0, 5.0, 5.0, 0.5]),
                                   "initial", "b", [1.0, 1.0, 1.0, 1.0, 1.0]),
      r"initial alpha_i <= b_i for followers 1, 5; Lemma 4"),

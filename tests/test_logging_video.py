@@ -315,3 +315,94 @@ def test_scene_update_encoder_writes_the_dict_messages_bytes():
         i, j = edges[-1]                                           # [receiver, sender]
         assert [pts[-2][k] for k in "xyz"] == x[row[j], :3].tolist()
         assert [pts[-1][k] for k in "xyz"] == x[row[i], :3].tolist()
+
+
+def test_video_at_1080p_keeps_its_size(tmp_path, mujoco_run):
+    """A frame size beyond the scene's 1280x720 offscreen buffer, and one that is no multiple of 16
+    (1080), is rendered at the size asked: the decoded video is 1920x1080, not padded to 1088."""
+    pytest.importorskip("mujoco")
+    import imageio_ffmpeg
+    out = tmp_path / "hd.mp4"
+    assert main(["render", str(mujoco_run), "--out", str(out), "--width", "1920", "--height", "1080",
+                 "--fps", "1", "--speed", "1"]) == 0
+    gen = imageio_ffmpeg.read_frames(str(out))
+    assert tuple(next(gen)["size"]) == (1920, 1080)
+    frames = [np.frombuffer(f, np.uint8).reshape(1080, 1920, 3) for f in gen]
+    assert len(frames) == 3 and all(f.std() > 5 for f in frames)      # 2 s at 1 fps: t = 0, 1, 2
+
+
+_BAD_VIDEO = [
+    (["--fps", "0"], r"argument --fps: should be a finite number > 0: got 0"),
+    (["--width", "15"], r"argument --width: should be an even positive integer .*got 15"),
+    (["--height", "-4"], r"argument --height: should be an even positive integer .*got -4"),
+]
+
+
+@pytest.mark.parametrize("command, args, match", [("render", a, m) for a, m in _BAD_VIDEO] + [
+    ("render", ["--speed", "nan"], r"argument --speed: should be a finite number > 0: got nan")] + [
+    ("run", a, m) for a, m in _BAD_VIDEO])
+def test_bad_video_arguments_exit_2_before_anything_is_written(tmp_path, capsys, mujoco_run, paper_dir, command,
+                                                               args, match):
+    import re
+    if command == "render":
+        argv = ["render", str(mujoco_run), "--out", str(tmp_path / "v.mp4")] + args
+    else:
+        argv = ["run", str(paper_dir / "case2.toml"), "--out", str(tmp_path / "run"), "--video"] + args
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(match, err[0]), err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_failed_render_leaves_no_file_and_keeps_the_old_video(tmp_path, capsys, mujoco_run):
+    """A render that fails (here a 100000x2 framebuffer, beyond any OpenGL's renderbuffer size)
+    says so in one line, leaves no partial file and keeps the video already at the path byte
+    for byte; a directory as the path is refused."""
+    pytest.importorskip("mujoco")
+    out = tmp_path / "v.mp4"
+    assert main(["render", str(mujoco_run), "--out", str(out), "--width", "64", "--height", "48", "--fps", "2"]) == 0
+    capsys.readouterr()
+    before = out.read_bytes()
+    assert main(["render", str(mujoco_run), "--out", str(out), "--width", "100000", "--height", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("dacdr: error: cannot create a 100000x2 offscreen renderer"), err
+    assert out.read_bytes() == before and [p.name for p in tmp_path.iterdir()] == ["v.mp4"]
+    assert main(["render", str(mujoco_run), "--out", str(tmp_path)]) == 2
+    assert "is a directory; give a file name" in capsys.readouterr().err
+    assert [p.name for p in tmp_path.iterdir()] == ["v.mp4"]
+
+
+def test_a_run_whose_video_fails_is_kept(tmp_path, capsys, paper_dir):
+    """dacdr run --video renders after the run: where that fails the finished run is kept (log,
+    summary, figures), and the one line says where it is and how to render it again."""
+    pytest.importorskip("mujoco")
+    from dacdr.runlog import load_run
+    out = tmp_path / "run"
+    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(out), "--plant", "linear", "--duration", "0.1",
+                 "--video", "--width", "100000", "--height", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"the run is complete in {out}, but its video could not be rendered" in err[0], err
+    assert f"dacdr render {out}" in err[0]
+    assert sorted(p.name for p in out.iterdir()) == ["config.resolved.toml", "figures", "run.mcap", "summary.json"]
+    assert [p.name for p in tmp_path.iterdir()] == ["run"]                  # no partial directory
+    assert load_run(out).t[-1] == pytest.approx(0.1)
+
+
+def test_output_paths_report_plot_run(tmp_path, capsys, mujoco_run, paper_dir):
+    """report writes into a folder it makes and refuses a directory as its file; plot refuses a
+    file as its directory; run says so in one line where its directory cannot be made."""
+    deep = tmp_path / "a" / "b" / "report.html"
+    assert main(["report", str(mujoco_run), "--out", str(deep)]) == 0
+    assert "<h2>Metrics</h2>" in deep.read_text() and [p.name for p in deep.parent.iterdir()] == ["report.html"]
+    capsys.readouterr()
+    assert main(["report", str(mujoco_run), "--out", str(tmp_path)]) == 2
+    assert "is a directory; give the report's file name" in capsys.readouterr().err
+    assert main(["plot", str(mujoco_run), "--out", str(deep)]) == 2
+    assert f"--out {deep} is a file" in capsys.readouterr().err
+    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(deep / "run"), "--plant", "linear",
+                 "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"dacdr: error: cannot create the run directory {deep / 'run'}"), err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["a", "b", "report.html"]
