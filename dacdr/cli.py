@@ -9,6 +9,7 @@ import argparse
 import json
 import math
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -184,7 +185,20 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    """Warnings at the command line as one line each (a torn log recovered, a numpy overflow)."""
+    return f"dacdr: warning: {message}\n"
+
+
 def main(argv=None) -> int:
+    fmt, warnings.formatwarning = warnings.formatwarning, _one_line_warning
+    try:
+        return _main(argv)
+    finally:
+        warnings.formatwarning = fmt
+
+
+def _main(argv) -> int:
     args = build_parser().parse_args(argv)
     if getattr(args, "duration", None) is not None and not args.duration > 0:
         print(f"dacdr: error: --duration should be > 0: got {args.duration}", file=sys.stderr)

@@ -103,6 +103,12 @@ def test_sigkill_leaves_a_readable_prefix(tmp_path, paper_dir):
     np.testing.assert_array_equal(torn.t, ref.t[:T])
     for f in FIELDS:
         assert np.array_equal(getattr(torn, f), getattr(ref, f)[:T], equal_nan=True), f
+    # at the command line the recovery is said in one line
+    proc = subprocess.run([sys.executable, "-m", "dacdr.cli", "plot", str(partial.parent), "--out",
+                           str(tmp_path / "figs")], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("dacdr: warning: ") and "recovered" in lines[0], proc.stderr
 
 
 def test_ctrl_c_finishes_log_and_marks_summary(tmp_path, paper_dir):
