@@ -185,3 +185,36 @@ def test_compiled_trajectory_keeps_newton_matrices_and_follows_the_numpy_path(pa
             assert np.sum(ctrl._kernel["store"][5] == 1e-3) >= 3   # most agents end on a kept matrix
     # each period's Newton stops within 1e-11: at most their sum over 250 periods (measured 4.9e-10)
     assert np.max(np.abs(qs["compiled"] - qs["numpy"]) / (1.0 + np.abs(qs["numpy"]))) < 250 * 1e-11
+
+
+@pytest.mark.parametrize("case", ["case1", "case2"])
+def test_own_integration_error_is_small_against_the_sampled_data_error(paper_dir, monkeypatch, case):
+    """The controllers integrate their own states over a period in one Radau step unless Newton
+    asks for substeps.  Against the same loop with every period crossed in 16 and in 128 held-input
+    substeps (at 1 kHz 4 and 16; converged: the two agree to within 1 % of the sampled-data error,
+    measured 0.0003-0.16 %), that changes the positions by less than 15 % of their sampled-data error
+    to the continuous reference (first 3 s on linear-sampled; measured 4.2 % and 8.7 % at 100 Hz,
+    9.0 % and 5.1 % at 1 kHz, for case 1 and 2): what a sampled run differs by is the sampling, not
+    the controllers' integration of their own states."""
+    from dacdr.runner import simulate
+    doc = tomllib.loads((paper_dir / f"{case}.toml").read_text())
+    doc["experiment"].update(duration=3.0, log_rate=100.0)
+    ref, _ = simulate(build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear")))
+    scale = np.max(np.abs(ref["x"][..., :3]))
+    whole = AgentController.advance
+    for rate, fine in ((100.0, (16, 128)), (1000.0, (4, 16))):
+        doc["experiment"].update(physics_rate=1000.0, control_rate=rate)
+        x = {}
+        for n in (1,) + fine:
+            def advance(self, dt, xi, inbox_theta, inbox_unom=None, *, beside=None, n=n):
+                assert beside is None                      # linear-sampled runs nothing beside the step
+                for _ in range(n):
+                    whole(self, dt / n, xi, inbox_theta, inbox_unom)
+            monkeypatch.setattr(AgentController, "advance", advance)
+            out, info = simulate(build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear-sampled")))
+            assert info["diverged"] is None
+            x[n] = out["x"][..., :3]
+        converged = x[fine[1]]
+        sampling = np.max(np.abs(converged - ref["x"][..., :3])) / scale
+        assert np.max(np.abs(x[fine[0]] - converged)) / scale < 0.01 * sampling, rate     # converged
+        assert np.max(np.abs(x[1] - converged)) / scale < 0.15 * sampling, rate
