@@ -11,6 +11,7 @@ into the runs it reads.
 from __future__ import annotations
 
 import base64
+import contextlib
 import html
 import os
 import tempfile
@@ -99,11 +100,13 @@ def write_report(runs, out) -> Path:
             rel = os.path.relpath(video, out.parent)
             parts.append(f"<p><video controls width='640' src='{html.escape(rel)}'></video></p>")
     parts.append("</body></html>")
+    tmp = out.parent / f".{out.name}.partial"
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.parent / f".{out.name}.partial"
         tmp.write_text("\n".join(parts))
         os.replace(tmp, out)
     except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
         raise RunError(f"cannot write the report {out}: {exc.strerror}") from None
     return out
