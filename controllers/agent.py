@@ -107,7 +107,6 @@ class AgentController:
         # both Radau stages of every agent evaluated in one call: the protocol for [agents, agents]
         k = protocol.k
         self._pr2 = protocol.subset(np.concatenate([np.arange(k), np.arange(k)]))
-        self._deg2 = np.concatenate([self.deg, self.deg])
         self._Z_prev = None          # last converged stage increments and their step: Newton's first guess
         self._newton = None          # (h, inverse Newton matrix) reused across periods
         self._level = 0              # numpy path: the substep level the last period ended on
@@ -158,11 +157,11 @@ class AgentController:
         """The observer states sent to out-neighbours, (k, n)."""
         return self.q[:, self.protocol.layout.theta]
 
-    def nominal(self, xi, inbox_theta) -> np.ndarray:
+    def nominal(self, xi, inbox_theta, deg=None) -> np.ndarray:
         """Nominal inputs at the current states (sent to out-neighbours by [30]), (k, m)."""
         if self._lv is not None:
             return self._lv_output(xi)[0]
-        return self.protocol.nominal(self.q, xi, self._e(self.q, inbox_theta))
+        return self.protocol.nominal(self.q, xi, self._e(self.q, inbox_theta, deg))
 
     def _lv_output(self, xi):
         k, m = self.protocol.k, self.protocol.m
@@ -170,50 +169,61 @@ class AgentController:
         kernels.lv_output(self.q, np.ascontiguousarray(xi, float), *self._lv, unom, u)
         return unom, u
 
-    def _e(self, q, inbox_theta):
-        # e_i = sum_j a_ij (theta_i - theta_j) + a_i0 theta_i
-        return self.deg[:, None] * q[:, self.protocol.layout.theta] - inbox_theta
+    def _degree(self, deg):
+        """The weight of each agent's e_i this period: ``deg`` as the communication layer gave it
+        (the links it heard, :mod:`dacdr.faults.network`), or its in-degree."""
+        return self.deg if deg is None else np.asarray(deg, float).reshape(-1)
 
-    def _w(self, q, xi, e, inbox_unom):
+    def _e(self, q, inbox_theta, deg=None):
+        # e_i = sum_j a_ij (theta_i - theta_j) + a_i0 theta_i
+        return self._degree(deg)[:, None] * q[:, self.protocol.layout.theta] - inbox_theta
+
+    def _w(self, q, xi, e, inbox_unom, deg=None):
         if not self.protocol.needs_w:
             return None
-        return self.deg[:, None] * self.protocol.nominal(q, xi, e) - inbox_unom
+        return self._degree(deg)[:, None] * self.protocol.nominal(q, xi, e) - inbox_unom
 
     # ------------------------------------------------------------------ output
-    def control(self, xi, inbox_theta) -> np.ndarray:
-        """(3)/(17): the input to hold over the coming period, (k, m)."""
+    def control(self, xi, inbox_theta, deg=None) -> np.ndarray:
+        """(3)/(17): the input to hold over the coming period, (k, m).  ``deg``: the weight of
+        each agent's e_i this period (default: its in-degree; see :meth:`advance`)."""
         if self._out is not None:
             u = np.empty((self.protocol.k, self.protocol.m))
             kernels.output(self.q, np.ascontiguousarray(xi, float), *self._out, u)
             return u
         if self._lv is not None:
             return self._lv_output(xi)[1]
-        return self.protocol.control(self.q, xi, self._e(self.q, inbox_theta))
+        return self.protocol.control(self.q, xi, self._e(self.q, inbox_theta, deg))
 
     def dhat(self, xi) -> np.ndarray:
         """(7): disturbance estimate, (k, s)."""
         return self.protocol.dhat(self.q, xi)
 
     # -------------------------------------------------------------------- step
-    def rates(self, q, xi, inbox_theta, inbox_unom=None):
-        e = self._e(q, inbox_theta)
-        return self.protocol.rates(q, xi, e, self._w(q, xi, e, inbox_unom))
+    def rates(self, q, xi, inbox_theta, inbox_unom=None, deg=None):
+        e = self._e(q, inbox_theta, deg)
+        return self.protocol.rates(q, xi, e, self._w(q, xi, e, inbox_unom, deg))
 
-    def own_jacobian(self, q, xi, inbox_theta) -> np.ndarray:
+    def own_jacobian(self, q, xi, inbox_theta, deg=None) -> np.ndarray:
         """d q' / d q_own with measurements and messages held, (k, p, p)."""
         pr, lay = self.protocol, self.protocol.layout
-        e = self._e(q, inbox_theta)
+        dg = self._degree(deg)
+        e = self._e(q, inbox_theta, dg)
         J = pr.jacobians(q, xi, e)
         Jq = J["Fq"].copy()
-        Jq[:, :, lay.theta] += self.deg[:, None, None] * J["Fe"]
+        Jq[:, :, lay.theta] += dg[:, None, None] * J["Fe"]
         if pr.needs_w:
             dN = J["Nq"].copy()
-            dN[:, :, lay.theta] += self.deg[:, None, None] * J["Ne"]
-            Jq += self.deg[:, None, None] * np.matmul(J["Fw"], dN)
+            dN[:, :, lay.theta] += dg[:, None, None] * J["Ne"]
+            Jq += dg[:, None, None] * np.matmul(J["Fw"], dN)
         return Jq
 
-    def advance(self, dt: float, xi, inbox_theta, inbox_unom=None, *, beside=None) -> None:
+    def advance(self, dt: float, xi, inbox_theta, inbox_unom=None, *, deg=None, beside=None) -> None:
         """Advance the own states over one control period ``dt`` (s), inputs held.
+
+        ``deg``: the weight of each agent's e_i (and w_i) this period, as the communication
+        layer gives it with the inboxes (the links whose message it uses); default its
+        in-degree, every link heard.
 
         ``beside = (fn, a, b, n)``: a C function ``void fn(void *a, void *b)`` (addresses as
         ints) to call n times in this period beside the step, without the interpreter lock,
@@ -227,7 +237,7 @@ class AgentController:
         if not self.protocol.has_dynamics:
             return
         if self._kernel is not None:
-            return self._advance_compiled(dt, xi, inbox_theta, inbox_unom, beside)
+            return self._advance_compiled(dt, xi, inbox_theta, inbox_unom, beside, deg)
         # dyadic substeps dt / 2**lev, the fleet's together, as the compiled step does agent by agent:
         # a substep that fails is retried at lev + 1 from the same state, after one that succeeds lev
         # falls by one where the position is aligned with the coarser grid, and a period starts at
@@ -238,7 +248,7 @@ class AgentController:
         lev, pos, split, q = min(self._level, levels), 0, False, self.q
         while pos < full:
             width = 1 << (levels - lev)
-            q_new = step(q, dt / (1 << lev), xi, inbox_theta, inbox_unom)
+            q_new = step(q, dt / (1 << lev), xi, inbox_theta, inbox_unom, self._degree(deg))
             if q_new is not None:
                 q, pos = q_new, pos + width
                 if lev > 0:
@@ -262,13 +272,14 @@ class AgentController:
             return int(self.max_split)
         return max(12, int(np.ceil(np.log2(dt / FINEST_SUBSTEP) - 1e-9)))
 
-    def _kernel_args(self, dt, xi, inbox_theta, inbox_unom) -> tuple:
+    def _kernel_args(self, dt, xi, inbox_theta, inbox_unom, deg=None) -> tuple:
         """The compiled step's arguments up to its rows; args[1] is the new state array."""
         kn = self._kernel
         unom = kn["no_unom"] if inbox_unom is None else np.ascontiguousarray(inbox_unom, float)
         q = self.q.copy()             # a new array each period: whoever holds the old one keeps it
         return (kn["prm"], q, float(dt), np.ascontiguousarray(xi, float), np.ascontiguousarray(inbox_theta, float),
-                unom, self.deg, kn["store"], self.newton_tol, self.max_newton, self.levels(dt),
+                unom, np.ascontiguousarray(self._degree(deg), float), kn["store"], self.newton_tol, self.max_newton,
+                self.levels(dt),
                 kn["splits"], kn["iters"])
 
     def _commit_compiled(self, args, failed: int, splits_before: int) -> None:
@@ -280,10 +291,10 @@ class AgentController:
         if int(self._kernel["splits"].sum()) > splits_before:
             self.splits += 1
 
-    def _advance_compiled(self, dt, xi, inbox_theta, inbox_unom, beside=None):
+    def _advance_compiled(self, dt, xi, inbox_theta, inbox_unom, beside=None, deg=None):
         kn = self._kernel
         before = int(kn["splits"].sum())
-        args = self._kernel_args(dt, xi, inbox_theta, inbox_unom)
+        args = self._kernel_args(dt, xi, inbox_theta, inbox_unom, deg)
         if beside is not None:
             failed = kernels.advance_shared(*beside, *args, kernels.threads(), _CHUNK)
         elif kn["threads"] > 1:
@@ -322,7 +333,7 @@ class AgentController:
         self.q = q
         self.splits += int(split_periods)
 
-    def _ros2_step(self, q0, h, xi, inbox_theta, inbox_unom):
+    def _ros2_step(self, q0, h, xi, inbox_theta, inbox_unom, deg):
         """ROS2 (Verwer et al. 1999): 2-stage Rosenbrock, order 2, L-stable, exact own Jacobian.
 
         (I - g h J) k1 = f(q0);  (I - g h J) k2 = f(q0 + h k1) - 2 k1;
@@ -331,40 +342,40 @@ class AgentController:
         """
         k, p = q0.shape
         g = 1.0 + 1.0 / np.sqrt(2.0)
-        J = self.own_jacobian(q0, xi, inbox_theta)
+        J = self.own_jacobian(q0, xi, inbox_theta, deg)
         Minv = np.linalg.inv(np.eye(p) - (g * h) * J)
-        k1 = np.matmul(Minv, self.rates(q0, xi, inbox_theta, inbox_unom)[:, :, None])[:, :, 0]
-        f1 = self.rates(q0 + h * k1, xi, inbox_theta, inbox_unom)
+        k1 = np.matmul(Minv, self.rates(q0, xi, inbox_theta, inbox_unom, deg)[:, :, None])[:, :, 0]
+        f1 = self.rates(q0 + h * k1, xi, inbox_theta, inbox_unom, deg)
         k2 = np.matmul(Minv, (f1 - 2.0 * k1)[:, :, None])[:, :, 0]
         q1 = q0 + h * (1.5 * k1 + 0.5 * k2)
         if not np.all(np.isfinite(q1)):
             return None
         return q1
 
-    def _stage_rates(self, Y, xi2, inbox2, unom2):
+    def _stage_rates(self, Y, xi2, inbox2, unom2, deg2):
         """Rates at both stages, Y (2k, p) = [stage 1 of every agent, stage 2 of every agent]."""
         pr = self._pr2
-        e = self._deg2[:, None] * Y[:, pr.layout.theta] - inbox2
-        w = self._deg2[:, None] * pr.nominal(Y, xi2, e) - unom2 if pr.needs_w else None
+        e = deg2[:, None] * Y[:, pr.layout.theta] - inbox2
+        w = deg2[:, None] * pr.nominal(Y, xi2, e) - unom2 if pr.needs_w else None
         return pr.rates(Y, xi2, e, w)
 
-    def _radau_step(self, q0, h, xi, inbox_theta, inbox_unom):
+    def _radau_step(self, q0, h, xi, inbox_theta, inbox_unom, deg):
         # simplified Newton: the iteration matrix is kept from the last period of the same length
         # and rebuilt (from J at q0) only when the iteration does not converge with it
         if self._newton is not None and self._newton[0] == h:
-            q1 = self._radau_newton(q0, h, xi, inbox_theta, inbox_unom, self._newton[1])
+            q1 = self._radau_newton(q0, h, xi, inbox_theta, inbox_unom, self._newton[1], deg)
             if q1 is not None:
                 return q1
-        Minv = self._newton_matrix(q0, h, xi, inbox_theta)
-        q1 = self._radau_newton(q0, h, xi, inbox_theta, inbox_unom, Minv)
+        Minv = self._newton_matrix(q0, h, xi, inbox_theta, deg)
+        q1 = self._radau_newton(q0, h, xi, inbox_theta, inbox_unom, Minv, deg)
         self._newton = (h, Minv) if q1 is not None else None
         return q1
 
-    def _newton_matrix(self, q0, h, xi, inbox_theta):
+    def _newton_matrix(self, q0, h, xi, inbox_theta, deg):
         """Inverse of I - h (A (x) J) with J the own Jacobian at q0, (k, 2p, 2p)."""
         k, p = q0.shape
         A = RADAU_A
-        J0 = self.own_jacobian(q0, xi, inbox_theta)
+        J0 = self.own_jacobian(q0, xi, inbox_theta, deg)
         eye = np.eye(p)
         M = np.empty((k, 2 * p, 2 * p))
         for a in range(2):
@@ -372,9 +383,10 @@ class AgentController:
                 M[:, a * p:(a + 1) * p, b * p:(b + 1) * p] = (a == b) * eye - h * A[a, b] * J0
         return np.linalg.inv(M)
 
-    def _radau_newton(self, q0, h, xi, inbox_theta, inbox_unom, Minv):
+    def _radau_newton(self, q0, h, xi, inbox_theta, inbox_unom, Minv, deg):
         k, p = q0.shape
         A = RADAU_A
+        deg2 = np.concatenate([deg, deg])
         xi2 = np.concatenate([xi, xi])
         inbox2 = np.concatenate([inbox_theta, inbox_theta])
         unom2 = np.concatenate([inbox_unom, inbox_unom]) if inbox_unom is not None else None
@@ -387,7 +399,7 @@ class AgentController:
         scale = 1.0 + np.abs(q0)
         prev = np.inf
         for _ in range(self.max_newton):
-            Fs = self._stage_rates((q0 + Z).reshape(2 * k, p), xi2, inbox2, unom2).reshape(2, k, p)
+            Fs = self._stage_rates((q0 + Z).reshape(2 * k, p), xi2, inbox2, unom2, deg2).reshape(2, k, p)
             G = Z - h * np.einsum("ab,bkp->akp", A, Fs)
             rhs = -G.transpose(1, 0, 2).reshape(k, 2 * p, 1)
             dZ = np.matmul(Minv, rhs).reshape(k, 2, p).transpose(1, 0, 2)

@@ -40,8 +40,8 @@ try:
 except ImportError:                                        # pragma: no cover - numba is a dependency
     numba = None
 
-__all__ = ["available", "threads", "kernel_params", "advance_shared", "advance_rows", "run_c", "output", "lv_output",
-           "STATIC", "ADAPTIVE", "LV"]
+__all__ = ["available", "threads", "kernel_params", "advance_shared", "advance_rows", "run_c", "call_c", "output",
+           "lv_output", "STATIC", "ADAPTIVE", "LV"]
 
 STATIC, ADAPTIVE, LV = 0, 1, 2
 
@@ -499,7 +499,7 @@ if numba is not None:
                         U[i, mm] -= F[mm, a] * dh
 
     @intrinsic
-    def _call_c(typingctx, fn, a, b):
+    def call_c(typingctx, fn, a, b):
         """Call the C function ``void fn(void *a, void *b)`` at address fn (int64 addresses)."""
         sig = types.void(types.int64, types.int64, types.int64)
 
@@ -528,7 +528,7 @@ if numba is not None:
     def run_c(job, job_a, job_b, job_n):
         """Call the C function ``job(job_a, job_b)`` job_n times, without the interpreter lock."""
         for _ in range(job_n):
-            _call_c(job, job_a, job_b)
+            call_c(job, job_a, job_b)
 
     @njit(cache=True, error_model="numpy", parallel=True, nogil=True)
     def advance_shared(job, job_a, job_b, job_n, prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton,
@@ -547,7 +547,7 @@ if numba is not None:
         for t in numba.prange(n_threads):
             if t == 0 and job != 0:
                 for _ in range(job_n):
-                    _call_c(job, job_a, job_b)
+                    call_c(job, job_a, job_b)
             while True:
                 lo = _fetch_add(counter, chunk)
                 if lo >= k:

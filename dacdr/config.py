@@ -17,6 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from dacdr.errors import ConfigError
+from dacdr.faults.spec import SECTIONS, Conditions, parse_conditions
+from dacdr.readers import array as _array, boolean as _boolean, integer as _integer
+from dacdr.readers import number as _number, string as _string, type_name as _type_name
 from dacdr.tomlio import dumps_toml, load_toml, loads_toml
 
 __all__ = ["Experiment", "load_experiment", "parse_experiment", "PLANTS", "PROTOCOLS"]
@@ -29,12 +32,13 @@ _SCHEMA = {
     "experiment": {"name", "duration", "seed", "plant", "log_rate", "tolerance", "rtol", "atol", "method",
                    "physics_rate", "control_rate"},
     "dynamics": {"model", "eta0", "A", "B", "E"},
-    "graph": {"leaders", "followers", "edges", "weights"},
+    "graph": {"leaders", "followers", "edges", "weights", "switch", "dwell"},
     "disturbance": {"omega", "S"},
     "protocol": {"kind", "c", "rho", "k", "sigma", "filter_rate", "tau", "observer", "mu", "P",
                  "allow_below_bound", "lmi_margin", "class"},
     "initial": set(INITIAL_KEYS),
     "spacecraft": {"mass", "inertia", "max_thrust"},
+    **SECTIONS,                     # the real conditions (dacdr.faults.spec)
 }
 _REQUIRED_SECTIONS = ("experiment", "dynamics", "graph", "protocol")
 
@@ -46,84 +50,6 @@ _DEFAULT_INITIAL = {
     "alpha": {"uniform": [3.0, 10.0]},
     "b": {"uniform": [0.0, 2.0]},
 }
-
-
-# ----------------------------------------------------------------------------- readers
-def _type_name(v) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list",
-            dict: "a table"}.get(type(v), type(v).__name__)
-
-
-def _number(tbl, key, where, default=None, *, positive=False, nonneg=False, required=False):
-    if key not in tbl:
-        if required:
-            raise ConfigError(f"{where}.{key} is missing")
-        return default
-    v = tbl[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ConfigError(f"{where}.{key} should be a number: got {_type_name(v)} ({v!r:.60})")
-    v = float(v)
-    if not math.isfinite(v):
-        raise ConfigError(f"{where}.{key} should be finite: got {v}")
-    if positive and not v > 0:
-        raise ConfigError(f"{where}.{key} should be > 0: got {v}")
-    if nonneg and v < 0:
-        raise ConfigError(f"{where}.{key} should be >= 0: got {v}")
-    return v
-
-
-def _integer(tbl, key, where, default=None, *, nonneg=False):
-    if key not in tbl:
-        return default
-    v = tbl[key]
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise ConfigError(f"{where}.{key} should be an integer: got {_type_name(v)} ({v!r:.60})")
-    if nonneg and v < 0:
-        raise ConfigError(f"{where}.{key} should be >= 0: got {v}")
-    return v
-
-
-def _string(tbl, key, where, default=None, *, choices=None):
-    if key not in tbl:
-        return default
-    v = tbl[key]
-    if not isinstance(v, str):
-        raise ConfigError(f"{where}.{key} should be a string: got {_type_name(v)} ({v!r:.60})")
-    if choices is not None and v not in choices:
-        raise ConfigError(f"{where}.{key} should be one of {', '.join(repr(c) for c in choices)}: got {v!r}")
-    return v
-
-
-def _boolean(tbl, key, where, default):
-    if key not in tbl:
-        return default
-    v = tbl[key]
-    if not isinstance(v, bool):
-        raise ConfigError(f"{where}.{key} should be true or false: got {_type_name(v)} ({v!r:.60})")
-    return v
-
-
-def _array(v, key, *, shape=None, ndim=None):
-    """Numeric array from nested lists, with the shape checked (None entries = any)."""
-    def bad_leaf(x):
-        if isinstance(x, list):
-            return any(bad_leaf(y) for y in x)
-        return isinstance(x, bool) or not isinstance(x, (int, float))
-    if not isinstance(v, list) or bad_leaf(v):
-        raise ConfigError(f"{key} should be a list of numbers (nested lists for matrices): got {v!r:.80}")
-    try:
-        a = np.array(v, dtype=float)
-    except ValueError:
-        raise ConfigError(f"{key} has rows of unequal length") from None
-    if ndim is not None and a.ndim != ndim:
-        raise ConfigError(f"{key} should be {ndim}-dimensional; got an array of shape {a.shape}")
-    if shape is not None:
-        if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
-            want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
-            raise ConfigError(f"{key} has the wrong shape; expected {want}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ConfigError(f"{key} has non-finite entries")
-    return a
 
 
 def _table(doc, name, where="the experiment file"):
@@ -221,12 +147,20 @@ class Experiment:
     spacecraft: SpacecraftSection
     doc: dict = field(repr=False)
     source: str = "<string>"
+    #: the real conditions: noise, delay, loss, switching, thruster faults, mismatch, failing agents
+    conditions: Conditions = field(default_factory=Conditions)
 
     # ------------------------------------------------------------------ derived
     def build_graph(self):
-        from dacdr.graphs import Digraph
-        g = self.graph
-        return Digraph.from_edges(g.leaders, g.edges, weights=g.weights, followers=g.followers)
+        """The graph of the run: ``[graph]``, or with a switching schedule the union of its graphs."""
+        return self.build_schedule(warn=False).union
+
+    def build_schedule(self, *, warn: bool = True):
+        """The switching schedule (:mod:`dacdr.faults.switching`): one mode without ``[[graph.switch]]``."""
+        from dacdr.faults.switching import build_schedule
+        g, c = self.graph, self.conditions
+        return build_schedule(g.leaders, g.followers, g.edges, g.weights, c.switches, c.dwell,
+                              self.experiment.duration, warn=warn)
 
     def build_model(self):
         from dacdr.models import LinearModel, hill
@@ -479,8 +413,16 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
         inertia=tuple(inertia.tolist()),
         max_thrust=_number(t, "max_thrust", "spacecraft", 1000.0, positive=True),
     )
+    conditions = parse_conditions(doc, leaders=graph.leaders, followers=graph.followers, edges=graph.edges,
+                                  duration=experiment.duration)
+    if experiment.plant == "linear" and not conditions.ideal:
+        raise ConfigError("experiment.plant = 'linear' is the ideal continuous-time reference and takes no real "
+                          f"conditions; got {', '.join(conditions.given)}: run them on 'linear-sampled' or 'mujoco'")
+    if conditions.mismatch is not None and conditions.mismatch.eta0 != 0.0 and dynamics.model != "hill":
+        raise ConfigError("mismatch.eta0 offsets the orbit rate of the hill model: it needs dynamics.model = 'hill'")
     exp = Experiment(experiment=experiment, dynamics=dynamics, graph=graph, disturbance=disturbance,
-                     protocol=protocol, initial=initial, spacecraft=spacecraft, doc=copy.deepcopy(doc), source=source)
+                     protocol=protocol, initial=initial, spacecraft=spacecraft, doc=copy.deepcopy(doc), source=source,
+                     conditions=conditions)
     _check_initial_shapes(exp)
     return exp
 

@@ -46,7 +46,8 @@ class Digraph:
     ------
     GraphError
         Self-loops, edges into leaders, unknown agents, bad weights, duplicated
-        edges, or followers that no leader reaches (Assumptions 1 and 4).
+        edges, or followers that no leader reaches (Assumptions 1 and 4; not checked by
+        ``from_edges(..., spanning_tree=False)``, for one mode of a switching schedule).
     """
 
     leaders: tuple[int, ...]
@@ -55,7 +56,7 @@ class Digraph:
     weights: tuple[float, ...]
 
     @classmethod
-    def from_edges(cls, leaders, edges, weights=None, followers=None) -> "Digraph":
+    def from_edges(cls, leaders, edges, weights=None, followers=None, *, spanning_tree: bool = True) -> "Digraph":
         leaders = tuple(int(i) for i in leaders)
         edges = tuple((int(i), int(j)) for i, j in edges)
         if not leaders:
@@ -103,7 +104,8 @@ class Digraph:
         if dup:
             raise GraphError(f"edges are repeated: {dup}; give each [receiver, sender] once (use weights)")
         g = cls(leaders=tuple(sorted(leaders)), followers=tuple(sorted(followers)), edges=edges, weights=weights)
-        g._check_reachable()
+        if spanning_tree:
+            g._check_reachable()
         return g
 
     # --- indexing -------------------------------------------------------------
@@ -163,8 +165,8 @@ class Digraph:
         """Weighted in-degree of each follower (diagonal of L1), shape (N,)."""
         return self.L1.diagonal().copy()
 
-    def _check_reachable(self) -> None:
-        # Assumption 1 / 4: every follower is reachable from some leader along j -> i.
+    def unreached(self) -> list[int]:
+        """Followers no leader reaches along the edges j -> i (empty: a spanning tree)."""
         n = self.n_leaders + self.n_followers
         out = [[] for _ in range(n)]
         for (i, j) in self.edges:
@@ -179,7 +181,11 @@ class Digraph:
                     seen[r] = True
                     stack.append(r)
         order = self.leaders + self.followers
-        lost = [order[k] for k in range(self.n_leaders, n) if not seen[k]]
+        return [order[k] for k in range(self.n_leaders, n) if not seen[k]]
+
+    def _check_reachable(self) -> None:
+        # Assumption 1 / 4: every follower is reachable from some leader along j -> i.
+        lost = self.unreached()
         if lost:
             which = "the leader" if self.n_leaders == 1 else "any leader"
             raise GraphError(

@@ -13,6 +13,7 @@ from __future__ import annotations
 import base64
 import contextlib
 import html
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -46,6 +47,31 @@ def _fmt(v) -> str:
 def _matrix(M) -> str:
     rows = "".join("<tr>" + "".join(f"<td>{x: .4f}</td>" for x in row) + "</tr>" for row in np.atleast_2d(M))
     return f"<table class='m'>{rows}</table>"
+
+
+_LINK_COLUMNS = (("edge", "link [receiver, sender]"), ("sent", "sent"), ("delivered", "delivered"), ("lost", "lost"),
+                 ("discarded", "discarded (late)"), ("longest_loss_burst", "longest loss burst"),
+                 ("mean_age_s", "mean age (s)"), ("max_age_s", "max age (s)"))
+
+
+def _conditions(summary: dict) -> list[str]:
+    """The run's real conditions: the faults that were active and each link's statistics."""
+    out = []
+    faults = summary.get("faults")
+    if faults:
+        out.append("<h3>Real conditions</h3><table><tr><th>what</th><th>as run</th></tr>")
+        for name, value in faults.items():
+            out.append(f"<tr><td>{html.escape(name)}</td><td><code>{html.escape(json.dumps(value))[:4000]}</code></td></tr>")
+        out.append("</table>")
+    for line in summary.get("conditions_not_applied", []):
+        out.append(f"<p>not applied: {html.escape(line)}</p>")
+    links = summary.get("links")
+    if links:
+        out.append("<h3>Links</h3><table><tr>" + "".join(f"<th>{h}</th>" for _, h in _LINK_COLUMNS) + "</tr>")
+        for ln in links:
+            out.append("<tr>" + "".join(f"<td>{_fmt(ln.get(key))}</td>" for key, _ in _LINK_COLUMNS) + "</tr>")
+        out.append("</table>")
+    return out
 
 
 def run_figures(run, src, scratch) -> list[Path]:
@@ -91,6 +117,7 @@ def write_report(runs, out) -> Path:
     parts.append("</table>")
     for k, (r, src) in enumerate(zip(loaded, runs)):
         parts.append(f"<h2>{html.escape(r.config['experiment']['name'])}</h2>")
+        parts += _conditions(r.summary or {})
         with tempfile.TemporaryDirectory(prefix="dacdr-report-") as scratch:
             for png in run_figures(r, src, scratch):
                 b64 = base64.b64encode(png.read_bytes()).decode()

@@ -43,7 +43,9 @@ TOPICS = {
     "/agents/quat": ("quat", "agents"),
     "/agents/omega": ("omega", "agents"),
     "/agents/thrust": ("thrust", "agents"),
+    "/agents/thrust_command": ("thrust_command", "agents"),
     "/followers/xi": ("xi", "followers"),
+    "/followers/xi_measured": ("xi_measured", "followers"),
     "/followers/error_norm": ("error_norm", "followers"),
     "/followers/theta": ("theta", "followers"),
     "/followers/d": ("d", "followers"),
@@ -53,7 +55,9 @@ TOPICS = {
 }
 CORE = ("x", "u", "xi", "theta", "d", "dhat", "alpha", "b")
 _UNITS = {"x": "m, m/s (Hill frame)", "u": "m/s^2 (commanded force per mass)", "quat": "w, x, y, z",
-          "omega": "rad/s (body)", "thrust": "N per thruster (applied, after saturation)", "xi": "m, m/s",
+          "omega": "rad/s (body)", "thrust": "N per thruster (applied, after saturation; period average)",
+          "thrust_command": "N per thruster (the allocation's command)", "xi": "m, m/s (exact, over the run's graph)",
+          "xi_measured": "m, m/s (what the controllers measured: [sensing] errors and delay, the graph of the period)",
           "error_norm": "||xi_i||", "theta": "m, m/s", "d": "m/s^2", "dhat": "m/s^2", "alpha": "-", "b": "-"}
 
 
@@ -227,11 +231,17 @@ class RunWriter:
         Flush a complete chunk at least this often in sim time and in wall time (s).
     scene_every_s : float
         Period of the ``/scene`` updates (s of sim time).
+    graphs : list of (float, list), optional
+        A switching schedule: (start time s, edges [receiver, sender]) of each graph in time
+        order; ``/scene`` draws the edges active at each time (default: ``layout["edges"]``).
+    events : list of (float, str, str), optional
+        (time s, level, message) of what happens at known times (switches, outages, faults),
+        written to ``/log`` as the samples pass them.
     """
 
     def __init__(self, path, *, config_toml: str, design: dict, layout: dict, metadata: dict | None = None,
                  attachments: dict | None = None, flush_sim_s: float = 1.0, flush_wall_s: float = 1.0,
-                 scene_every_s: float = 0.1):
+                 scene_every_s: float = 0.1, graphs=None, events=()):
         from mcap.writer import CompressionType, Writer
 
         self._fh = open(path, "wb")
@@ -248,7 +258,10 @@ class RunWriter:
         self.layout = layout
         # the Foxglove messages from templates: byte for byte foxglove.frame_transforms and scene_update
         self._tf = foxglove.FrameTransformsEncoder(layout["agents"])
-        self._scene = foxglove.SceneUpdateEncoder(layout["agents"], layout["leaders"], layout["edges"])
+        self._scenes = [(float(t0), foxglove.SceneUpdateEncoder(layout["agents"], layout["leaders"], edges))
+                        for t0, edges in (graphs or [(0.0, layout["edges"])])]
+        self._graph = 0                     # the graph of the last /scene
+        self._events = sorted(events, key=lambda ev: ev[0])
         self._channels: dict[str, int] = {}
         self.flush_sim_s, self.flush_wall_s = flush_sim_s, flush_wall_s
         self._last_flush_t, self._last_flush_wall = 0.0, time.monotonic()
@@ -285,10 +298,18 @@ class RunWriter:
         x = np.asarray(sample["x"])
         msgs.append((self._channel("/tf", "foxglove.FrameTransforms", _fox_schema("foxglove.FrameTransforms")),
                      self._tf(t, x, sample.get("quat"))))
-        if t >= self._next_scene - 1e-12:
+        graph = self._graph
+        while graph + 1 < len(self._scenes) and self._scenes[graph + 1][0] <= t + 1e-12:
+            graph += 1
+        if t >= self._next_scene - 1e-12 or graph != self._graph:     # a switch is drawn when it happens
             msgs.append((self._channel("/scene", "foxglove.SceneUpdate", _fox_schema("foxglove.SceneUpdate")),
-                         self._scene(t, x)))
+                         self._scenes[graph][1](t, x)))
             self._next_scene = t + self._scene_every
+            self._graph = graph
+        while self._events and self._events[0][0] <= t + 1e-12:
+            te, level, text = self._events.pop(0)
+            self._messages.add(_ns(te), [(self._channel("/log", "foxglove.Log", _fox_schema("foxglove.Log")),
+                                          foxglove.log_message(te, level, text))])
         self._messages.add(_ns(t), msgs)
         self.samples += 1
         now = time.monotonic()

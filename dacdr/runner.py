@@ -112,6 +112,9 @@ def simulate(setup: Setup, *, progress=None, sink=None):
     info["controller_split_periods"] = int(out.pop("_controller_splits"))
     info["interrupted"] = bool(out.pop("_interrupted"))
     info["diverged"] = out.pop("_diverged")
+    layers = out.pop("_layers")
+    if layers.network.general:
+        info["links"] = layers.network.link_stats()
     return out, info
 
 
@@ -140,6 +143,55 @@ def _source_bytes(exp: Experiment, fallback: str) -> bytes:
         return Path(exp.source).read_bytes()
     except OSError:
         return fallback.encode()
+
+
+def scheduled_events(setup: Setup) -> list[tuple]:
+    """(time s, level, message) of what the experiment makes happen at known times: graph
+    switches, link outages, thruster faults, agents that fail (``/log``, as the run passes them)."""
+    c = setup.experiment.conditions
+    ev = []
+    for mode in (setup.schedule.modes[1:] if setup.schedule is not None else ()):
+        ev.append((mode.start, "info", f"graph switched to mode {mode.index}: edges "
+                                       f"{[list(e) for e in mode.graph.edges]}"
+                                       + ("" if mode.spanning else " (no spanning tree by itself)")))
+    if c.network is not None:
+        for e, ls in sorted(c.network.links.items()):
+            for t0, t1 in ls.down:
+                ev.append((t0, "warning", f"link {list(e)} down (until t = {t1:g} s)"))
+                if t1 < setup.experiment.experiment.duration:
+                    ev.append((t1, "info", f"link {list(e)} up again"))
+    for f in (c.thrusters.faults if c.thrusters is not None else ()):
+        ev.append((f.at, "error", f"thruster {f.thruster} of agent {f.agent} {'fails off' if f.mode == 'off' else 'is stuck on'}"))
+    for f in c.agent_faults:
+        ev.append((f.at, "error", f"agent {f.agent} " + ("falls silent (stops sending)" if f.mode == "silent" else
+                                                        "dies (stops sending and thrusting)")))
+    return sorted(ev, key=lambda e: e[0])
+
+
+def conditions_summary(setup: Setup) -> dict:
+    """The real conditions that were active, with the draws made once for the run (for
+    ``summary.json``); empty in the ideal world."""
+    import dataclasses
+    c = setup.experiment.conditions
+    out: dict = {}
+    if c.sensing is not None:
+        out["sensing"] = dataclasses.asdict(c.sensing)
+    if c.network is not None:
+        out["network"] = {"default": dataclasses.asdict(c.network.default),
+                          "links": [{"edge": list(e), **dataclasses.asdict(ls)} for e, ls in sorted(c.network.links.items())]}
+    if setup.schedule is not None and setup.schedule.switching:
+        out["switching"] = {"dwell": c.dwell, "modes": [
+            {"from": m.start, "edges": [list(e) for e in m.graph.edges], "weights": list(m.graph.weights),
+             "spanning_tree": m.spanning} for m in setup.schedule.modes]}
+    if c.thrusters is not None:
+        out["thrusters"] = dataclasses.asdict(c.thrusters)
+    if c.mismatch is not None:
+        pt = setup.plant
+        out["mismatch"] = {**dataclasses.asdict(c.mismatch), "agents": list(setup.graph.agents),
+                           "mass_kg": pt.mass.tolist(), "inertia_kg_m2": pt.inertia.tolist(), "plant_eta0": pt.eta0}
+    if c.agent_faults:
+        out["agents"] = [dataclasses.asdict(f) for f in c.agent_faults]
+    return out
 
 
 def _log_events(writer: RunWriter, summary: dict, info: dict, t) -> None:
@@ -259,9 +311,11 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
             from dacdr.assets import mjcf_dir
             for name in ("scene.xml", "spacecraft.xml"):
                 attachments[f"mjcf/{name}"] = ("application/xml", (mjcf_dir() / name).read_bytes())
+        graphs = [(m.start, [list(ed) for ed in m.graph.edges]) for m in setup.schedule.modes]
         writer = RunWriter(tmp / "run.mcap", config_toml=config_toml, design=setup.design.to_dict(), layout=layout,
                            metadata=run_metadata(e.plant, exp.source), attachments=attachments,
-                           flush_sim_s=flush_sim_s, flush_wall_s=flush_wall_s)
+                           flush_sim_s=flush_sim_s, flush_wall_s=flush_wall_s, graphs=graphs,
+                           events=scheduled_events(setup))
         bar = _Progress(e.duration, e.name) if not quiet else None
         t0 = time.perf_counter()
         with _whole_samples(writer.write_sample) as sink:
@@ -288,6 +342,13 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
                         "n_followers": setup.graph.n_followers, "n_leaders": setup.graph.n_leaders,
                         "samples": int(len(t)), "simulated_until": float(t[-1]) if len(t) else 0.0,
                         "wall_time_s": wall, **info, "interrupted": interrupted})
+        faults = conditions_summary(setup)
+        if faults:
+            summary["faults"] = faults
+        if setup.not_applied:
+            summary["conditions_not_applied"] = list(setup.not_applied)
+        if "thruster_draws" in summary:
+            summary.setdefault("faults", {}).setdefault("thrusters", {}).update(summary.pop("thruster_draws"))
         _log_events(writer, summary, info, t)
         writer.close()
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -5,17 +5,18 @@ Timing has one owner (STYLE.md habit 4): :func:`check_rates` fixes the physics s
 the control period (an integer multiple of it) and the log period (an integer multiple
 of the control period), and says so when they do not divide.
 
-The loop gives each controller only what its agent can know: the **sensing layer**
-forms its measured relative states to its in-neighbours and leaders from the plant's
-measured states, ``xi_i = sum_j a_ij (x_i - x_j) + a_i0 (x_i - x_0)``; the
-**communication layer** delivers the messages its in-neighbours sent along the directed
-graph (``theta_j``, and for the [30] baseline with observer the nominal inputs), summed
-with the agent's own in-edge weights.  Both are sparse products over the fleet, compiled
-(numba) over the graph's CSR rows: scipy's sparse product costs some 10 us a call whatever
-the size, more than the rest of a period's sensing at 100 agents.
+The loop gives each controller only what its agent can know, through the layers of
+:mod:`dacdr.faults` (ideal unless the experiment says otherwise): the **sensing layer**
+forms its measured relative states to its in-neighbours and leaders from the plant's states,
+``xi_i = sum_j a_ij (x_i - x_j) + a_i0 (x_i - x_0)`` with the errors of ``[sensing]``; the
+**communication layer** delivers what its in-neighbours sent along the directed links
+(``theta_j``, or for the [30] baseline with observer the nominal inputs) with the delays and
+losses of ``[network]``; the **actuation layer** stops the input of a dead agent (and, on
+``mujoco``, makes the thrusters' faults).  Each layer is one compiled function that this loop
+and the compiled loop of whole periods (:mod:`dacdr.testbed.loop`) both call, once a period.
 
 This module is theory-side: it imports no MuJoCo.  The plants are duck-typed objects with
-``measure() -> (x_F, x_L)``, ``apply(u_F)`` (held input), ``advance(dt)``,
+``measure() -> (x_F, x_L)``, ``apply(u_F, period=k)`` (held input), ``advance(dt)``,
 ``extras() -> dict`` (what the plant logs beside the states), and optionally
 ``native_step(dt) -> (fn, a, b, n) | None`` and ``stepped()``: a C function that steps its
 period (``fn(a, b)``, n times) without Python, which the controllers' step then runs on
@@ -28,17 +29,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
-from numba import njit
 from scipy.linalg import expm
 
 from controllers import AgentController, StepFailed
 from dacdr.errors import ConfigError, DivergedError
-from dacdr.graphs import Digraph
+from dacdr.faults.actuation import NEVER, cut_dead
+from dacdr.faults.network import Network
+from dacdr.faults.sensing import Sensing
 from dacdr.setup import Setup, initial_q, log_sample, split_initial_x, stack_samples
 
-__all__ = ["Timing", "check_rates", "Sensing", "Network", "LinearSampledPlant", "run_sampled", "csr_product",
-           "WHOLE_PERIODS"]
+__all__ = ["Timing", "check_rates", "Layers", "build_layers", "LinearSampledPlant", "run_sampled", "WHOLE_PERIODS"]
 
 
 @dataclass(frozen=True)
@@ -77,63 +77,45 @@ def check_rates(*, physics_rate: float, control_rate: float, log_rate: float, du
                   physics_per_control=ppc, controls_per_log=cpl, n_controls=n)
 
 
-@njit(cache=True, error_model="numpy")
-def csr_product(indptr, indices, data, X, out, accumulate):
-    """out (+)= A @ X for A in CSR form and X (cols, d) dense."""
-    d = X.shape[1]
-    for i in range(indptr.shape[0] - 1):
-        for c in range(d):
-            acc = out[i, c] if accumulate else 0.0
-            for k in range(indptr[i], indptr[i + 1]):
-                acc += data[k] * X[indices[k], c]
-            out[i, c] = acc
+@dataclass
+class Layers:
+    """The sensing, communication and actuation layers of one run (:mod:`dacdr.faults`).
+
+    ``payload``: what followers send, "theta" (the theta protocols), "unom" (the [30] baseline
+    with the observer: its nominal inputs) or "none"; ``dead_from`` (N,): the first period each
+    follower is dead (``NEVER``)."""
+
+    sensing: Sensing
+    network: Network
+    payload: str
+    dead_from: np.ndarray
+
+    def exchange(self, k: int, ctrl: AgentController, xi) -> tuple:
+        """Period k's messages: (inbox_theta (N, n), inbox_unom (N, m) or None, deg (N,) or None)."""
+        if self.payload == "theta":
+            inbox, deg = self.network.exchange(k, ctrl.theta)
+            return inbox, None, deg
+        none = np.zeros((self.network.N, ctrl.protocol.n))
+        if self.payload == "unom":
+            inbox_unom, deg = self.network.exchange(k, ctrl.nominal(xi, none))
+            return none, inbox_unom, deg
+        return none, None, None
 
 
-def _csr(A) -> tuple:
-    A = sp.csr_matrix(A)
-    A.sum_duplicates()
-    return (np.ascontiguousarray(A.indptr, np.int64), np.ascontiguousarray(A.indices, np.int64),
-            np.ascontiguousarray(A.data, float))
-
-
-class Sensing:
-    """Measured relative states of each follower to its in-neighbours, summed with its weights."""
-
-    def __init__(self, graph: Digraph):
-        self.L1, self.L2 = graph.L1.tocsr(), graph.L2.tocsr()
-        # (indptr, indices, data) of L1 and L2 for the compiled products (also the compiled loop's)
-        self.L1_csr, self.L2_csr = _csr(self.L1), _csr(self.L2)
-
-    def xi(self, xF, xL) -> np.ndarray:
-        """(N, n): sum_j a_ij (x_i - x_j) + a_i0 (x_i - x_0)."""
-        xF, xL = np.ascontiguousarray(xF, float), np.ascontiguousarray(xL, float)
-        out = np.empty((self.L1.shape[0], xF.shape[1]))
-        csr_product(*self.L1_csr, xF, out, False)
-        csr_product(*self.L2_csr, xL, out, True)
-        return out
-
-
-class Network:
-    """Message delivery along the directed graph: agent i hears j when a_ij > 0.
-
-    Leaders send theta = 0 and u_nom = 0 (Theorem 3), so only follower-to-follower
-    edges carry messages.
-    """
-
-    def __init__(self, graph: Digraph):
-        L1 = graph.L1.tocsr()
-        self.in_degree = graph.in_degree
-        self.A_FF = (sp.diags(L1.diagonal()) - L1).tocsr()   # a_ij between followers
-        self.A_csr = _csr(self.A_FF)                          # (indptr, indices, data)
-
-    def inbox(self, sent: np.ndarray) -> np.ndarray:
-        """(N, d) weighted sums sum_j a_ij msg_j of what each follower's in-neighbours sent."""
-        sent = np.ascontiguousarray(sent, float)
-        if sent.ndim != 2:
-            return self.A_FF @ sent
-        out = np.empty((self.A_FF.shape[0], sent.shape[1]))
-        csr_product(*self.A_csr, sent, out, False)
-        return out
+def build_layers(setup: Setup, timing: Timing) -> Layers:
+    """The layers of a sampled run of ``setup``, their random streams keyed by its seed."""
+    exp, pr = setup.experiment, setup.protocol
+    c, seed = exp.conditions, exp.experiment.seed
+    payload = "theta" if pr.uses_theta else "unom" if pr.needs_w else "none"
+    sensing = Sensing(setup.schedule, timing.control_dt, c.sensing, seed=seed, n=pr.n)
+    network = Network(setup.schedule, timing.control_dt, c.network, c.agent_faults, seed=seed,
+                      payload=pr.m if payload == "unom" else pr.n)
+    row = {a: r for r, a in enumerate(setup.graph.followers)}
+    dead = np.full(setup.graph.n_followers, NEVER, np.int64)
+    for f in c.agent_faults:
+        if f.mode == "dead":
+            dead[row[f.agent]] = int(np.ceil(f.at / timing.control_dt - 1e-9))
+    return Layers(sensing, network, payload, dead)
 
 
 class LinearSampledPlant:
@@ -144,29 +126,39 @@ class LinearSampledPlant:
 
     .. math::
 
-        \\exp\\left(\\begin{bmatrix} A & E & B \\\\ 0 & S_i & 0 \\\\ 0 & 0 & 0\\end{bmatrix} h\\right)
-        = \\begin{bmatrix} \\Phi & \\Gamma_{d,i} & \\Gamma_u \\\\ \\cdot & \\cdot & \\cdot \\end{bmatrix},
-        \\qquad x_{k+1} = \\Phi x_k + \\Gamma_{d,i} d_i(t_k) + \\Gamma_u u_k
+        \\exp\\left(\\begin{bmatrix} A & E & B_i \\\\ 0 & S_i & 0 \\\\ 0 & 0 & 0\\end{bmatrix} h\\right)
+        = \\begin{bmatrix} \\Phi & \\Gamma_{d,i} & \\Gamma_{u,i} \\\\ \\cdot & \\cdot & \\cdot \\end{bmatrix},
+        \\qquad x_{k+1} = \\Phi x_k + \\Gamma_{d,i} d_i(t_k) + \\Gamma_{u,i} u_k
 
-    with ``d_i(t_k)`` from the exact exosystem solution.
+    with ``d_i(t_k)`` from the exact exosystem solution.  A, S_i and ``B_i = B m / m_i`` are the
+    plant's (:mod:`dacdr.faults.mismatch`): the design's unless ``[mismatch]`` says otherwise.
     """
 
     def __init__(self, setup: Setup, control_dt: float):
-        model, S = setup.model, setup.S
+        truth = setup.plant
+        model, S = truth.model, truth.disturbance.S
         n, m, s = model.n, model.m, model.s
         N = S.shape[0]
         self.h = control_dt
         self.dist = setup.disturbance
+        foll = ~np.isin(setup.graph.agents, setup.graph.leaders)
+        gain = setup.experiment.spacecraft.mass / truth.mass[foll]      # m_nominal / m_i: force m u on mass m_i
         Gd = np.empty((N, n, s))
+        Gu = np.empty((N, n, m))
         for i in range(N):
             Mx = np.zeros((n + s + m, n + s + m))
             Mx[:n, :n], Mx[:n, n:n + s], Mx[:n, n + s:] = model.A, model.E, model.B
             Mx[n:n + s, n:n + s] = S[i]
             Ex = expm(Mx * control_dt)
             Gd[i] = Ex[:n, n:n + s]
+            Gu[i] = Ex[:n, n + s:] * gain[i]
             if i == 0:
-                self.Phi, self.Gu = Ex[:n, :n].copy(), Ex[:n, n + s:].copy()
+                self.Phi = Ex[:n, :n].copy()
+                Gu0 = Ex[:n, n + s:].copy()
         self.Gd = Gd
+        # one input matrix for all where every mass is the nominal one (bit for bit the plant without [mismatch])
+        self.Gu = Gu0 if np.all(gain == 1.0) else None
+        self._Gu_each = Gu
         self.xF, self.xL = (a.copy() for a in split_initial_x(setup))
         self.followers = setup.graph.followers
         self.t = 0.0
@@ -177,14 +169,15 @@ class LinearSampledPlant:
     def measure(self):
         return self.xF.copy(), self.xL.copy()
 
-    def apply(self, uF: np.ndarray) -> None:
+    def apply(self, uF: np.ndarray, *, period: int | None = None) -> None:
         self.u = np.array(uF, dtype=float)
 
     def advance(self, dt: float) -> None:
         if abs(dt - self.h) > 1e-12 * self.h:
             raise ValueError(f"this plant was discretised for steps of {self.h} s: got {dt}")
         d = self.dist.at(self.t)
-        self.xF = self.xF @ self.Phi.T + np.matmul(self.Gd, d[:, :, None])[:, :, 0] + self.u @ self.Gu.T
+        Bu = self.u @ self.Gu.T if self.Gu is not None else np.matmul(self._Gu_each, self.u[:, :, None])[:, :, 0]
+        self.xF = self.xF @ self.Phi.T + np.matmul(self.Gd, d[:, :, None])[:, :, 0] + Bu
         self.xL = self.xL @ self.Phi.T
         self.k += 1
         self.t = self.k * self.h
@@ -200,31 +193,34 @@ class LinearSampledPlant:
 WHOLE_PERIODS = 50
 
 
-def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None, whole_periods: bool = True) -> dict:
+def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None, whole_periods: bool = True,
+                layers: Layers | None = None) -> dict:
     """Run controllers at the control rate on ``plant``; returns logged outputs with ``t``.
 
     The sequence at each update t_k: the plant is measured, the sensing layer forms
     xi_i, the communication layer delivers the neighbours' messages, each controller
-    outputs u_i, the plant takes it (held until t_{k+1}), the sample is logged, the plant
-    advances one control period, and each controller advances its own states over it.
-    Where the plant offers ``periods_runner(ctrl, sensing, network)`` (the ``mujoco`` plant
-    with its C callback, for the built-in protocols), a log sample's period is started from
-    Python and its step, with the whole periods up to the next sample, runs that same
-    sequence in one compiled call, bit for bit (``whole_periods=False``: every period from
-    Python).
+    outputs u_i, the actuation layer (dead agents) and the plant take it (held until
+    t_{k+1}), the sample is logged, the plant advances one control period, and each
+    controller advances its own states over it.  Where the plant offers
+    ``periods_runner(ctrl, layers)`` (the ``mujoco`` plant with its C callback, for the
+    built-in protocols), a log sample's period is started from Python and its step, with the
+    whole periods up to the next sample, runs that same sequence in one compiled call, bit for
+    bit (``whole_periods=False``: every period from Python).
 
     ``sink(t, sample)`` receives every log sample as it is made (the streaming log).  On
     Ctrl-C the loop stops and returns what it logged, with ``interrupted`` set; when the
     plant or the controllers become unstable (:class:`~dacdr.errors.DivergedError` from the
     plant, :class:`controllers.StepFailed` from the controllers) it stops too and says so in
-    ``_diverged``.
+    ``_diverged``.  ``_layers`` holds the run's layers (their link statistics).
     """
     graph, pr = setup.graph, setup.protocol
     ctrl = AgentController(pr, initial_q(setup), graph.in_degree)
-    sensing, net = Sensing(graph), Network(graph)
+    layers = layers or build_layers(setup, timing)
+    sensing = layers.sensing
+    measured = not sensing.ideal                       # log what the controllers measured beside the exact xi
     native = getattr(plant, "native_step", None)
     runner = getattr(plant, "periods_runner", None)
-    whole = runner(ctrl, sensing, net) if runner is not None and whole_periods else None
+    whole = runner(ctrl, layers) if runner is not None and whole_periods else None
     samples: list[dict] = []
     interrupted = False
     diverged = None
@@ -241,13 +237,14 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
         while True:
             t = k * timing.control_dt
             xF, xL = plant.measure()
-            xi = sensing.xi(xF, xL)
-            inbox_theta = net.inbox(ctrl.theta)
-            inbox_unom = net.inbox(ctrl.nominal(xi, inbox_theta)) if pr.needs_w else None
-            u = ctrl.control(xi, inbox_theta)
-            plant.apply(u)
+            xi = sensing.measure(k, xF, xL)
+            inbox_theta, inbox_unom, deg = layers.exchange(k, ctrl, xi)
+            u = ctrl.control(xi, inbox_theta, deg)
+            cut_dead(k, u, layers.dead_from)
+            plant.apply(u, period=k)
             if k % timing.controls_per_log == 0:
-                sample = log_sample(setup, t, xF, xL, u, xi, ctrl.q, ctrl.dhat(xi))
+                sample = log_sample(setup, t, xF, xL, u, sensing.xi(xF, xL), ctrl.q, ctrl.dhat(xi),
+                                    xi if measured else None)
                 sample.update(plant.extras())
                 samples.append(sample)
                 if sink is not None:
@@ -261,7 +258,7 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
                 # WHOLE_PERIODS at a time, so that Ctrl-C is heard) need no Python: one compiled
                 # call, given this period's start as made above
                 n = min((k // timing.controls_per_log + 1) * timing.controls_per_log, timing.n_controls) - k
-                res = whole(min(n, WHOLE_PERIODS), (xi, inbox_theta, inbox_unom))
+                res = whole(min(n, WHOLE_PERIODS), k, (xi, inbox_theta, inbox_unom, deg))
                 if res is not None:
                     done, failed, stalled = res
                     k += done
@@ -284,11 +281,11 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
                     # too): one of the controllers' threads runs it, then takes its share of
                     # their step.  The two are independent over a period (held input;
                     # measurements and messages of t_k).
-                    ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom, beside=job)
+                    ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom, deg=deg, beside=job)
                     plant.stepped()
                 else:
                     plant.advance(timing.control_dt)
-                    ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom)
+                    ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom, deg=deg)
             except (DivergedError, StepFailed) as exc:
                 diverged = unstable(t, exc)
                 break
@@ -299,4 +296,5 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
     out["_controller_splits"] = ctrl.splits
     out["_interrupted"] = interrupted
     out["_diverged"] = diverged
+    out["_layers"] = layers
     return out

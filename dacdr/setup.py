@@ -6,6 +6,7 @@ never leaves anything half-written.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,11 +17,18 @@ from dacdr.config import Experiment
 from dacdr.design import Design, design
 from dacdr.disturbance import HarmonicDisturbance
 from dacdr.errors import ConfigError, DesignError
-from dacdr.graphs import Digraph
+from dacdr.faults.mismatch import PlantTruth, plant_truth
+from dacdr.faults.switching import Schedule
+from dacdr.graphs import Digraph, lemma2
 from dacdr.metrics import error_norms
 from dacdr.models import LinearModel
 
-__all__ = ["Setup", "build_setup", "build_design", "log_sample", "stack_samples", "initial_from_log"]
+__all__ = ["Setup", "build_setup", "build_design", "log_sample", "stack_samples", "initial_from_log",
+           "ConditionsWarning"]
+
+
+class ConditionsWarning(UserWarning):
+    """A real condition that does not apply to the plant it runs on (said, not silently dropped)."""
 
 
 @dataclass(frozen=True)
@@ -33,7 +41,14 @@ class Setup:
     design: Design
     S: np.ndarray
     protocol: Protocol
+    #: the plant's disturbance (the design's S_i unless [mismatch] omega)
     disturbance: HarmonicDisturbance
+    #: the graphs over time (one mode without [[graph.switch]]); ``graph`` is their union
+    schedule: Schedule | None = None
+    #: the plant's own model, masses and inertias ([mismatch])
+    plant: PlantTruth | None = None
+    #: the real conditions the plant has nothing to apply to (each said in a warning line)
+    not_applied: tuple = ()
 
     @property
     def initial(self) -> dict:
@@ -60,10 +75,23 @@ def build_setup(exp: Experiment) -> Setup:
         raise ConfigError("the experiment has unresolved uniform initial values; call Experiment.resolve() first")
     graph, model, S, des = build_design(exp)
     p = exp.protocol
-    if p.kind == "static" and p.rho < des.rho_min and not p.allow_below_bound:
+    schedule = exp.build_schedule()
+    if p.kind == "static" and p.rho < des.rho_min and not p.allow_below_bound and not schedule.switching:
         raise DesignError(
             f"protocol.rho = {p.rho} is below Theorem 1's bound 4 c g_max / lambda_0 = {des.rho_min:.4f}; "
             "raise rho or set protocol.allow_below_bound = true")
+    if p.kind == "static" and not p.allow_below_bound:
+        for mode in schedule.modes if schedule.switching else ():
+            if not mode.spanning:                    # Theorem 1 needs a spanning tree: no bound to check
+                continue
+            g, lam0 = lemma2(mode.graph.L1)
+            bound = 4.0 * des.c * float(np.max(g)) / lam0
+            if p.rho < bound:
+                raise DesignError(
+                    f"protocol.rho = {p.rho} is below Theorem 1's bound 4 c g_max / lambda_0 = {bound:.4f} of mode "
+                    f"{mode.index} of the switching schedule (the graph from t = {mode.start:g} s); raise rho or set "
+                    "protocol.allow_below_bound = true")
+    not_applied = _say_what_does_not_apply(exp)
     if p.kind == "lv":
         a0 = np.asarray(exp.initial["alpha"], float)
         bad = [graph.followers[i] for i in np.flatnonzero(a0 <= 0)]
@@ -89,9 +117,24 @@ def build_setup(exp: Experiment) -> Setup:
         except Exception as exc:
             raise ConfigError(f"protocol.class = {p.cls!r}: building and evaluating it failed: "
                               f"{type(exc).__name__}: {exc}") from None
-    disturbance = HarmonicDisturbance(S, np.asarray(exp.initial["d"], float))
+    truth = plant_truth(exp, graph, model, S, np.asarray(exp.initial["d"], float))
     return Setup(experiment=exp, graph=graph, model=model, design=des, S=S, protocol=protocol,
-                 disturbance=disturbance)
+                 disturbance=truth.disturbance, schedule=schedule, plant=truth, not_applied=not_applied)
+
+
+def _say_what_does_not_apply(exp: Experiment) -> tuple:
+    """One warning line for each real condition the plant has nothing to apply to; returns them."""
+    c, plant = exp.conditions, exp.experiment.plant
+    said = []
+    if plant == "linear-sampled":
+        if c.thrusters is not None:
+            said.append("[thrusters] applies to the mujoco plant's thrusters; linear-sampled applies the input "
+                        "exactly and ignores it")
+        if c.mismatch is not None and c.mismatch.inertia > 0:
+            said.append("mismatch.inertia has no effect on linear-sampled (no attitude); it applies on mujoco")
+    for line in said:
+        warnings.warn(line, ConditionsWarning, stacklevel=3)
+    return tuple(said)
 
 
 def split_initial_x(setup: Setup):
@@ -108,20 +151,25 @@ def initial_q(setup: Setup) -> np.ndarray:
     return setup.protocol.layout.pack(ini["theta"], ini["z"], ini["alpha"], ini["b"])
 
 
-def log_sample(setup: Setup, t: float, xF, xL, uF, xi, q, dhat) -> dict:
-    """One log sample: x, u (n_agents, ...) in ascending id; the followers' xi, theta, d, dhat, alpha, b."""
+def log_sample(setup: Setup, t: float, xF, xL, uF, xi, q, dhat, xi_measured=None) -> dict:
+    """One log sample: x, u (n_agents, ...) in ascending id; the followers' xi, theta, d, dhat, alpha, b.
+
+    ``xi`` is the exact consensus error over the run's graph (what the metrics use), ``uF`` the
+    input the plant took; ``xi_measured`` (logged where given) what the controllers measured,
+    with the errors and delay of ``[sensing]`` and the graph of the period."""
     graph, pr = setup.graph, setup.protocol
     lay = pr.layout
     order = graph.agent_order
     N = graph.n_followers
-    return {
+    extra = {} if xi_measured is None else {"xi_measured": xi_measured}
+    return {**extra,
         "t": float(t),
         "x": np.concatenate([xL, xF])[order],
         "u": np.concatenate([np.zeros((graph.n_leaders, pr.m)), uF])[order],
         "xi": xi,
         "error_norm": error_norms(xi),
         "theta": q[:, lay.theta].copy() if pr.uses_theta else np.full((N, pr.n), np.nan),
-        "d": setup.disturbance.at(t),
+        "d": setup.disturbance.at(t),             # the plant's
         "dhat": dhat if pr.observer else np.full_like(dhat, np.nan),
         "alpha": q[:, lay.alpha].copy() if pr.uses_alpha else np.full(N, np.nan),
         "b": q[:, lay.b].copy() if pr.kind == "adaptive" else np.full(N, np.nan),

@@ -8,7 +8,9 @@ import pytest
 
 from controllers import AgentController, kernels
 from dacdr.config import parse_experiment
-from dacdr.sampled import LinearSampledPlant, Network, Sensing
+from dacdr.faults.network import Network
+from dacdr.faults.sensing import Sensing
+from dacdr.sampled import LinearSampledPlant
 from dacdr.setup import build_setup, initial_q
 
 pytestmark = pytest.mark.skipif(not kernels.available(), reason="numba not installed")
@@ -206,10 +208,10 @@ def test_own_integration_error_is_small_against_the_sampled_data_error(paper_dir
         doc["experiment"].update(physics_rate=1000.0, control_rate=rate)
         x = {}
         for n in (1,) + fine:
-            def advance(self, dt, xi, inbox_theta, inbox_unom=None, *, beside=None, n=n):
+            def advance(self, dt, xi, inbox_theta, inbox_unom=None, *, deg=None, beside=None, n=n):
                 assert beside is None                      # linear-sampled runs nothing beside the step
                 for _ in range(n):
-                    whole(self, dt / n, xi, inbox_theta, inbox_unom)
+                    whole(self, dt / n, xi, inbox_theta, inbox_unom, deg=deg)
             monkeypatch.setattr(AgentController, "advance", advance)
             out, info = simulate(build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear-sampled")))
             assert info["diverged"] is None

@@ -225,7 +225,7 @@ def test_a_fault_in_a_compiled_period_stops_the_run_there_as_the_python_loop_doe
 
     def inject(plant):
         if fault == "disturbance":
-            plant._native.arrays[9][1] *= 1e12                  # d_i(0) modes (V, lam, c), follower row 1: agent 2
+            plant._native.arrays[10][1] *= 1e12                 # d_i(0) modes (V, lam, c), follower row 1: agent 2
         else:
             held["ctrl"].q[2, 0] = np.nan                       # follower row 2: agent 3
 
@@ -241,13 +241,13 @@ def test_a_fault_in_a_compiled_period_stops_the_run_there_as_the_python_loop_doe
             if whole:
                 real_runner = plant.periods_runner
 
-                def periods_runner(ctrl, sensing, network):
-                    run = real_runner(ctrl, sensing, network)
+                def periods_runner(ctrl, layers):
+                    run = real_runner(ctrl, layers)
 
-                    def faulty(n, given):
+                    def faulty(n, k, given):
                         if round(plant.d.time * 1000) == 20:
                             inject(plant)
-                        return run(n, given)
+                        return run(n, k, given)
                     return faulty
                 plant.periods_runner = periods_runner
             else:

@@ -10,7 +10,8 @@ That is exactly what ``xfrc_applied`` at the centre of mass maps to, without MuJ
 per-body Jacobian products (measured at 1000 spacecraft: 4.6 ms a step through
 ``xfrc_applied``, 3.4 ms through ``qfrc_applied``, 2.9 ms with no force). The wrench:
 
-* ``m (A1 p + A2 v)``: the Hill-frame terms of A (gravity gradient and Coriolis),
+* ``m (A1 p + A2 v)``: the Hill-frame terms of A (gravity gradient and Coriolis), with each
+  spacecraft's own mass m (``[mismatch] mass``) and the plant's A (``[mismatch] eta0``),
 * ``m E_a d_i(t)`` for followers, with ``d_i(t) = Re(V_i (exp(lambda_i t) * c_i))`` the exact
   exosystem solution (:class:`dacdr.disturbance.HarmonicDisturbance`) at the stage time,
 * the held body-frame thrust rotated to the world frame by the stage attitude,
@@ -36,7 +37,7 @@ from numba import carray, cfunc, njit, types
 from numba.core.extending import intrinsic
 
 __all__ = ["stage_forces", "command_thrust", "max_tilt", "gather_states", "NativeSlot", "native_stage_callback",
-           "time_offset", "read_f64"]
+           "time_offset", "read_f64", "pwm_step_function", "pwm_row"]
 
 
 @njit(cache=True, error_model="numpy")
@@ -56,11 +57,13 @@ def _rotation(w, x, y, z):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def stage_forces(qpos, qvel, qfrc, t, mA1, mA2, mEa, drow, V, lam, c, f_thr, tau_thr, kp, kd):
+def stage_forces(qpos, qvel, qfrc, t, mass, A1, A2, Ea, drow, V, lam, c, f_thr, tau_thr, kp, kd):
     """Write the stage forces of every spacecraft into ``qfrc`` (6 k,).
 
-    qpos (7 k,), qvel (6 k,), qfrc (6 k,): free joints in agent order; ``drow[i]``: agent i's row in the disturbance (-1 for leaders); f_thr, tau_thr (k, 3):
-    held body-frame thrust force and torque; kp, kd (3,): attitude gains.
+    qpos (7 k,), qvel (6 k,), qfrc (6 k,): free joints in agent order; mass (k,): kg;
+    A1, A2 (3, 3), Ea (3, s): the acceleration blocks of A and E; ``drow[i]``: agent i's row in
+    the disturbance (-1 for leaders); f_thr, tau_thr (k, 3): held body-frame thrust force and
+    torque; kp, kd (3,): attitude gains.
     """
     k = f_thr.shape[0]
     s = lam.shape[1]
@@ -68,11 +71,12 @@ def stage_forces(qpos, qvel, qfrc, t, mA1, mA2, mEa, drow, V, lam, c, f_thr, tau
     F = np.empty(3)
     for i in range(k):
         p0, v0 = 7 * i, 6 * i
+        m = mass[i]
         # Hill-frame terms
         for a in range(3):
             acc = 0.0
             for b in range(3):
-                acc += mA1[a, b] * qpos[p0 + b] + mA2[a, b] * qvel[v0 + b]
+                acc += (m * A1[a, b]) * qpos[p0 + b] + (m * A2[a, b]) * qvel[v0 + b]
             F[a] = acc
         # exact harmonic disturbance at the stage time
         r = drow[i]
@@ -86,7 +90,7 @@ def stage_forces(qpos, qvel, qfrc, t, mA1, mA2, mEa, drow, V, lam, c, f_thr, tau
             for a in range(3):
                 acc = 0.0
                 for j in range(s):
-                    acc += mEa[a, j] * d[j]
+                    acc += (m * Ea[a, j]) * d[j]
                 F[a] += acc
         w, x, y, z = _unit_quat(qpos, p0)                   # stage attitude
         sg = -1.0 if w < 0.0 else 1.0
@@ -171,7 +175,7 @@ def gather_states(qpos, qvel, rows):
 
 # ----------------------------------------------------------------------------- native callback
 #: columns of a row of the native table: the mjData address, sizes, then array addresses
-_COLS = ("data", "k", "s", "nf", "qpos", "qvel", "qfrc", "mA1", "mA2", "mEa", "drow", "V", "lam", "c",
+_COLS = ("data", "k", "s", "nf", "qpos", "qvel", "qfrc", "mass", "A1", "A2", "Ea", "drow", "V", "lam", "c",
          "f_thr", "tau_thr", "kp", "kd")
 _MAX_SLOTS = 64
 _TABLE = np.zeros((_MAX_SLOTS, len(_COLS)), np.int64)       # row 0 of a free slot: data = 0
@@ -264,14 +268,14 @@ def _compile_native():
             k, s, nf = r[1], r[2], r[3]
             t = carray(_as_ptr(da + toff), (1,), np.float64)[0]
             stage_forces(carray(_as_ptr(r[4]), (7 * k,), np.float64), carray(_as_ptr(r[5]), (6 * k,), np.float64),
-                         carray(_as_ptr(r[6]), (6 * k,), np.float64), t,
-                         carray(_as_ptr(r[7]), (3, 3), np.float64), carray(_as_ptr(r[8]), (3, 3), np.float64),
-                         carray(_as_ptr(r[9]), (3, s), np.float64), carray(_as_ptr(r[10]), (k,), np.int64),
-                         carray(_as_ptr(r[11]), (nf, s, s), np.complex128),
-                         carray(_as_ptr(r[12]), (nf, s), np.complex128),
+                         carray(_as_ptr(r[6]), (6 * k,), np.float64), t, carray(_as_ptr(r[7]), (k,), np.float64),
+                         carray(_as_ptr(r[8]), (3, 3), np.float64), carray(_as_ptr(r[9]), (3, 3), np.float64),
+                         carray(_as_ptr(r[10]), (3, s), np.float64), carray(_as_ptr(r[11]), (k,), np.int64),
+                         carray(_as_ptr(r[12]), (nf, s, s), np.complex128),
                          carray(_as_ptr(r[13]), (nf, s), np.complex128),
-                         carray(_as_ptr(r[14]), (k, 3), np.float64), carray(_as_ptr(r[15]), (k, 3), np.float64),
-                         carray(_as_ptr(r[16]), (3,), np.float64), carray(_as_ptr(r[17]), (3,), np.float64))
+                         carray(_as_ptr(r[14]), (nf, s), np.complex128),
+                         carray(_as_ptr(r[15]), (k, 3), np.float64), carray(_as_ptr(r[16]), (k, 3), np.float64),
+                         carray(_as_ptr(r[17]), (3,), np.float64), carray(_as_ptr(r[18]), (3,), np.float64))
             return
 
     return ctypes.cast(callback.address, ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p))
@@ -285,15 +289,15 @@ class NativeSlot:
     the table is full.
     """
 
-    def __init__(self, data, qpos, qvel, qfrc, mA1, mA2, mEa, drow, V, lam, c, f_thr, tau_thr, kp, kd):
-        f64 = [np.ascontiguousarray(a, float) for a in (mA1, mA2, mEa)]
+    def __init__(self, data, qpos, qvel, qfrc, mass, A1, A2, Ea, drow, V, lam, c, f_thr, tau_thr, kp, kd):
+        f64 = [np.ascontiguousarray(a, float) for a in (mass, A1, A2, Ea)]
         cpx = [np.ascontiguousarray(a, complex) for a in (V, lam, c)]
         self.arrays = (qpos, qvel, qfrc, *f64, np.ascontiguousarray(drow, np.int64), *cpx, f_thr, tau_thr,
                        np.ascontiguousarray(kp, float), np.ascontiguousarray(kd, float))
         for a in (qpos, qvel, qfrc, f_thr, tau_thr):
             if not (a.flags.c_contiguous and a.dtype == np.float64):
                 raise ValueError("the native callback writes and reads float64 arrays in place")
-        k, s, nf = f_thr.shape[0], f64[2].shape[1], cpx[1].shape[0]
+        k, s, nf = f_thr.shape[0], f64[3].shape[1], cpx[1].shape[0]
         self.row = np.array([data._address, k, s, nf] + [a.ctypes.data for a in self.arrays], np.int64)
         self.slot = None
 
@@ -312,3 +316,48 @@ class NativeSlot:
             if self.slot is not None:
                 _TABLE[self.slot] = 0
                 self.slot = None
+
+
+# ----------------------------------------------------------------------------- PWM physics steps
+_pwm = {}
+
+
+def pwm_step_function():
+    """The address of a C function ``void step(int64 *row, void *unused)`` that runs one physics
+    step of a PWM period (:mod:`dacdr.faults.actuation`): it writes the step's average thrust
+    force and torque into the arrays the force callback reads, then calls C ``mj_step``.  ``row``
+    (:func:`pwm_row`) holds the addresses; the step counter in it is reset by the period's
+    :func:`dacdr.faults.actuation.thrust`.  Compiled once per process."""
+    with _lock:
+        if "fn" not in _pwm:
+            from controllers.kernels import call_c
+            from dacdr.faults.actuation import pwm_step_thrust
+
+            @cfunc(types.void(types.voidptr, types.voidptr), error_model="numpy")
+            def step(row_, unused):
+                r = carray(_as_ptr(_as_int(row_)), (13,), np.int64)
+                n, nt = r[3], r[4]
+                st = carray(_as_ptr(r[11]), (1,), np.int64)
+                i = st[0]
+                pwm_step_thrust(i, carray(_as_ptr(r[12]), (1,), np.float64)[0],
+                                carray(_as_ptr(r[5]), (n, nt), np.float64), carray(_as_ptr(r[6]), (n, nt), np.float64),
+                                carray(_as_ptr(r[7]), (n, nt, 3), np.float64),
+                                carray(_as_ptr(r[8]), (n, nt, 3), np.float64),
+                                carray(_as_ptr(r[9]), (n, 3), np.float64), carray(_as_ptr(r[10]), (n, 3), np.float64))
+                st[0] = i + 1
+                call_c(r[0], r[1], r[2])
+
+            _pwm["fn"] = step
+        return _pwm["fn"].address
+
+
+def pwm_row(mj_step, model_addr, data_addr, on_time, level, axis, rxa, f_thr, tau_thr, step_counter, dt) -> np.ndarray:
+    """The row (13,) int64 of addresses :func:`pwm_step_function` reads (the arrays must stay alive
+    and in place while it is used)."""
+    for a in (on_time, level, axis, rxa, f_thr, tau_thr, dt):
+        if not (a.flags.c_contiguous and a.dtype == np.float64):
+            raise ValueError("the PWM step reads and writes float64 arrays in place")
+    n, nt = on_time.shape
+    return np.array([mj_step, model_addr, data_addr, n, nt, on_time.ctypes.data, level.ctypes.data, axis.ctypes.data,
+                     rxa.ctypes.data, f_thr.ctypes.data, tau_thr.ctypes.data, step_counter.ctypes.data, dt.ctypes.data],
+                    np.int64)

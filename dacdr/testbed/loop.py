@@ -6,8 +6,8 @@ few followers those dozen calls (some 70 us) cost more than the physics and the
 controllers together.  Between log samples nothing needs Python, so the loop starts a log
 sample's period itself and hands its step, with the periods up to the next sample, to
 :func:`run_periods`, which does the same in one compiled call with the same
-compiled functions in the same order (the sensing and communication products of
-:mod:`dacdr.sampled`, the controllers' output and step of :mod:`controllers.kernels`, the
+compiled functions in the same order (the sensing, communication and actuation layers of
+:mod:`dacdr.faults`, the controllers' output and step of :mod:`controllers.kernels`, the
 thrust allocation, C ``mj_step`` with the C force callback): the results are bit for bit
 those of the Python loop (tested).  It stops early, and says why, where the Python loop
 would raise: a controller's step that fails, or a period after which MuJoCo's time did not
@@ -26,60 +26,72 @@ import numpy as np
 from numba import njit
 
 from controllers import kernels
-from dacdr.sampled import csr_product
+from dacdr.faults.actuation import cut_dead, thrust
+from dacdr.faults.network import exchange
+from dacdr.faults.sensing import sense
 from dacdr.testbed.forces import command_thrust, gather_states, max_tilt, read_f64
 
-__all__ = ["run_periods", "OK", "FAILED", "STALLED"]
+__all__ = ["run_periods", "OK", "FAILED", "STALLED", "THETA", "UNOM", "NO_MESSAGES"]
 
 #: status of :func:`run_periods`: all periods done; a controller's step failed (in period
 #: ``done``: its physics was stepped); MuJoCo's time did not advance in period ``done``
 #: (stepped whole, controllers included)
 OK, FAILED, STALLED = 0, 1, 2
+#: what followers send: theta_j, the [30] baseline's nominal inputs, nothing
+THETA, UNOM, NO_MESSAGES = 0, 1, 2
 
 
 @njit(cache=True, nogil=True)
-def _prologue(qpos, qvel, foll_rows, lead_rows, L1, L2, A_FF, Q, XI, TH, INB, out_kind, CqT, CxT, lv, UN, needs_w, INBU,
-              U, f_world, mass, axis, r_x_axis, max_thrust, thrust, f_thr, tau_thr, n_theta, report):
-    """A period's start, as the sampled loop makes it: measure, sense (xi), communicate (theta
-    and, for [30], nominal-input inboxes), output, allocate and hold the thrust."""
-    k, m = U.shape
+def _prologue(k, qpos, qvel, foll_rows, lead_rows, SENS, NET, payload, dead_from, Q, XI, TH, INB, DEG, out_kind, CqT,
+              CxT, lv, UN, INBU, U, f_world, mass, axis, r_x_axis, max_thrust, mag_cmd, f_thr, tau_thr, thr_on, h, THR,
+              applied, on_time, level, n_theta, report):
+    """Period k's start, as the sampled loop makes it: measure, sense (xi), communicate (theta
+    or, for [30], the nominal inputs), output, the dead agents' input, allocate and hold the
+    thrust (with the thrusters' faults)."""
+    k_, m = U.shape
     xF = gather_states(qpos, qvel, foll_rows)
     xL = gather_states(qpos, qvel, lead_rows)
-    csr_product(L1[0], L1[1], L1[2], xF, XI, False)
-    csr_product(L2[0], L2[1], L2[2], xL, XI, True)
-    for i in range(k):
-        for a in range(n_theta):
-            TH[i, a] = Q[i, a]
-    csr_product(A_FF[0], A_FF[1], A_FF[2], TH, INB, False)
+    sense(k, xF, xL, SENS, XI)
+    if payload == THETA:
+        for i in range(k_):
+            for a in range(n_theta):
+                TH[i, a] = Q[i, a]
+        exchange(k, TH, NET, INB, DEG)
     if out_kind == 0:
         kernels.output(Q, XI, CqT, CxT, U)
     else:
         kernels.lv_output(Q, XI, lv[0], lv[1], lv[2], lv[3], lv[4], lv[5], lv[6], UN, U)
-        if needs_w:
-            csr_product(A_FF[0], A_FF[1], A_FF[2], UN, INBU, False)
-    for r in range(k):
+        if payload == UNOM:
+            exchange(k, UN, NET, INBU, DEG)
+    cut_dead(k, U, dead_from)
+    for r in range(k_):
         for a in range(m):
             f_world[foll_rows[r], a] = mass * U[r, a]
-    if command_thrust(qpos, f_world, axis, r_x_axis, max_thrust, thrust, f_thr, tau_thr):
+    if command_thrust(qpos, f_world, axis, r_x_axis, max_thrust, mag_cmd, f_thr, tau_thr):
         report[3] += 1
+    if thr_on:
+        thrust(k, h, mag_cmd, THR, applied, on_time, level, f_thr, tau_thr)
 
 
 @njit(cache=True, nogil=True)
-def run_periods(n, step_fn, m_addr, d_addr, n_phys, time_addr, qpos, qvel, foll_rows, lead_rows, mass, f_world, axis,
-                r_x_axis, max_thrust, thrust, f_thr, tau_thr, L1, L2, A_FF, prm, Q, dt, DEG, NO_UNOM, out_kind, CqT,
-                CxT, lv, needs_w, n_theta, store, tol, max_newton, max_split, split_count, iters, n_threads, chunk,
-                XI0, INB0, INBU0, report):
-    """Run ``n`` whole periods; ``report`` (int64 array of 5) gets: periods done, status,
-    failed agent row (-1), periods that saturated a thruster, periods in which an agent split;
-    returns the largest attitude error (rad) after any of them.  Q is advanced in place.
-    ``out_kind`` 0: the theta protocols' output ``Q CqT + XI CxT``; 1: the [30] baseline's
-    (:func:`controllers.kernels.lv_output` with ``lv``), whose nominal inputs the neighbours
-    receive where ``needs_w``.  The first period's start (measure to thrust) was made by the
-    caller, with xi and the inboxes ``XI0, INB0, INBU0``: only its step runs here."""
+def run_periods(n, k0, step_fn, job_a, job_b, n_phys, time_addr, qpos, qvel, foll_rows, lead_rows, mass, f_world, axis,
+                r_x_axis, max_thrust, mag_cmd, f_thr, tau_thr, thr_on, h, THR, applied, on_time, level, SENS, NET,
+                payload, dead_from, prm, Q, dt, DEG, NO_UNOM, out_kind, CqT, CxT, lv, needs_w, n_theta, store, tol,
+                max_newton, max_split, split_count, iters, n_threads, chunk, XI0, INB0, INBU0, DEG0, report):
+    """Run ``n`` whole periods from period ``k0``; ``report`` (int64 array of 5) gets: periods
+    done, status, failed agent row (-1), periods that saturated a thruster, periods in which an
+    agent split; returns the largest attitude error (rad) after any of them.  Q is advanced in
+    place.  ``out_kind`` 0: the theta protocols' output ``Q CqT + XI CxT``; 1: the [30]
+    baseline's (:func:`controllers.kernels.lv_output` with ``lv``), whose nominal inputs the
+    neighbours receive where ``needs_w``.  ``step_fn(job_a, job_b)``, ``n_phys`` times, steps a
+    period's physics (C ``mj_step``, or the PWM step).  The first period's start (measure to
+    thrust) was made by the caller, with xi, the inboxes and the degree ``XI0, INB0, INBU0,
+    DEG0``: only its step runs here.  SENS, NET, THR: the sensing, communication and thruster
+    layers' arrays (:mod:`dacdr.faults`), advanced once a period as the Python loop does."""
     k = Q.shape[0]
     m = CqT.shape[1] if out_kind == 0 else lv[0].shape[0]
     XI = np.empty((k, 6))                   # xi: Hill-frame states [p, v]
-    INB = np.empty((k, n_theta))
+    INB = np.zeros((k, n_theta))
     TH = np.empty((k, n_theta))
     U = np.empty((k, m))
     UN = np.empty((k, m))                   # the [30] baseline's nominal inputs
@@ -96,16 +108,17 @@ def run_periods(n, step_fn, m_addr, d_addr, n_phys, time_addr, qpos, qvel, foll_
         if period == 0:
             XI[:, :] = XI0
             INB[:, :] = INB0
+            DEG[:] = DEG0
             if needs_w:
                 INBU[:, :] = INBU0
         else:
-            _prologue(qpos, qvel, foll_rows, lead_rows, L1, L2, A_FF, Q, XI, TH, INB, out_kind, CqT, CxT, lv, UN,
-                      needs_w, INBU, U, f_world, mass, axis, r_x_axis, max_thrust, thrust, f_thr, tau_thr, n_theta,
-                      report)
+            _prologue(k0 + period, qpos, qvel, foll_rows, lead_rows, SENS, NET, payload, dead_from, Q, XI, TH, INB,
+                      DEG, out_kind, CqT, CxT, lv, UN, INBU, U, f_world, mass, axis, r_x_axis, max_thrust, mag_cmd,
+                      f_thr, tau_thr, thr_on, h, THR, applied, on_time, level, n_theta, report)
         splits_before = 0
         for i in range(k):
             splits_before += split_count[i]
-        failed = kernels.advance_shared(step_fn, m_addr, d_addr, n_phys, prm, Q, dt, XI, INB, INBU, DEG, store, tol,
+        failed = kernels.advance_shared(step_fn, job_a, job_b, n_phys, prm, Q, dt, XI, INB, INBU, DEG, store, tol,
                                         max_newton, max_split, split_count, iters, n_threads, chunk)
         if failed >= 0:
             report[1] = FAILED

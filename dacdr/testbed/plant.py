@@ -4,12 +4,14 @@ At every RK4 stage (through MuJoCo's control callback, one compiled call of
 :func:`dacdr.testbed.forces.stage_forces`) each spacecraft receives a wrench at its centre
 of mass, written as the generalised force of its free joint (``qfrc_applied``), made of
 
-* the Hill-frame terms of A: ``m (A1 p + A2 v)`` (gravity gradient and Coriolis),
+* the Hill-frame terms of A: ``m (A1 p + A2 v)`` (gravity gradient and Coriolis; the plant's
+  own mass and orbit rate where ``[mismatch]`` makes them differ from the design's),
 * for followers, the harmonic disturbance wrench ``m E_a d_i(t)``, with
   ``d_i(t) = expm(S_i t) d_i(0)`` exact at the stage time (``E_a``: the acceleration rows
   of E; the disturbance torque is zero),
 * the thrust of its twelve thrusters, held over the control period in the body frame and
-  rotated by the stage attitude,
+  rotated by the stage attitude (with ``[thrusters]``, what the faulty thrusters make of the
+  command: :mod:`dacdr.faults.actuation`; with PWM the thrust changes between physics steps),
 * the torque of an attitude controller (PD on the attitude error to the Hill frame,
   critically damped at ``ATTITUDE_BANDWIDTH``) standing for reaction wheels.
 
@@ -35,11 +37,14 @@ import numpy as np
 import mujoco
 
 from dacdr.errors import ConfigError, DivergedError
+from dacdr.faults.actuation import Thrusters, pwm_step_thrust, thrust
+from dacdr.faults.spec import N_THRUSTERS
 from dacdr.sampled import Timing
 from dacdr.setup import Setup
 from dacdr.testbed.callbacks import c_mj_step, control_callback, native_active
-from dacdr.testbed.forces import NativeSlot, command_thrust, gather_states, max_tilt, stage_forces
-from dacdr.testbed.scene import build_scene
+from dacdr.testbed.forces import (NativeSlot, command_thrust, gather_states, max_tilt, pwm_row, pwm_step_function,
+                                  stage_forces)
+from dacdr.testbed.scene import THRUSTERS, build_scene
 
 __all__ = ["MujocoPlant", "check_model", "ATTITUDE_BANDWIDTH"]
 
@@ -55,6 +60,8 @@ def check_model(exp) -> None:
         raise ConfigError("experiment.plant = 'mujoco' needs dynamics.model = 'hill' (the spacecraft move in "
                           f"the Hill frame); got dynamics.model = {exp.dynamics.model!r}: use plant 'linear' or "
                           "'linear-sampled' for other models")
+    if len(THRUSTERS) != N_THRUSTERS:                   # the spacecraft model and the fault layer agree
+        raise RuntimeError(f"the spacecraft has {len(THRUSTERS)} thrusters; the fault layer expects {N_THRUSTERS}")
 
 
 class MujocoPlant:
@@ -69,13 +76,14 @@ class MujocoPlant:
     def __init__(self, setup: Setup, timing: Timing, *, native_callback: bool = True):
         exp = setup.experiment
         check_model(exp)
-        model = setup.model
+        truth = setup.plant
+        model = truth.model                                             # the plant's A (the design's unless [mismatch])
         graph = setup.graph
         sc = exp.spacecraft
         self.timing = timing
-        self.mass = sc.mass
+        self.mass = sc.mass                                             # nominal: what the thrust allocation assumes
         self.max_thrust = sc.max_thrust
-        self.inertia = np.asarray(sc.inertia, float)
+        self.inertia = np.asarray(sc.inertia, float)                    # nominal: the attitude gains'
         self.A1, self.A2 = model.A[3:, :3].copy(), model.A[3:, 3:].copy()
         self.Ea = model.E[3:].copy()                                    # (3, s) acceleration rows
         self.dist = setup.disturbance
@@ -84,7 +92,7 @@ class MujocoPlant:
         lead = np.isin(agents, graph.leaders)
         self.lead_rows, self.foll_rows = np.flatnonzero(lead), np.flatnonzero(~lead)
         x0 = setup.initial["x"]
-        self.scene = build_scene(agents, graph.leaders, mass=sc.mass, inertia=sc.inertia,
+        self.scene = build_scene(agents, graph.leaders, mass=truth.mass, inertia=truth.inertia,
                                  physics_dt=timing.physics_dt, positions=x0[:, :3])
         sc_ = self.scene
         self.m, self.d = sc_.model, sc_.data
@@ -104,7 +112,7 @@ class MujocoPlant:
             raise RuntimeError("the spacecraft's centre of mass must be at its free joint (inertial pos = 0)")
         drow = np.full(n_agents, -1, np.int64)
         drow[self.foll_rows] = np.arange(len(self.foll_rows))   # follower rows of the disturbance
-        self._force_args = (self.mass * self.A1, self.mass * self.A2, self.mass * self.Ea, drow,
+        self._force_args = (np.ascontiguousarray(truth.mass, float), self.A1, self.A2, self.Ea, drow,
                             *(np.ascontiguousarray(a, complex) for a in self.dist.modes()))
         d = self.d
         d.qpos[self._pos] = x0[:, :3]
@@ -122,11 +130,19 @@ class MujocoPlant:
         self._f_world = np.zeros((n_agents, 3))                      # leaders' rows stay zero
         self._axis = np.ascontiguousarray(sc_.thruster_axis, float)
         self._r_x_axis = np.cross(sc_.thruster_pos, sc_.thruster_axis)
+        # the thrusters' faults ([thrusters]): the allocation's command, then what they do with it
+        cond = exp.conditions
+        self.thrusters = Thrusters(cond.thrusters, agents, sc_.thruster_pos, sc_.thruster_axis, sc.max_thrust,
+                                   timing.control_dt, seed=exp.experiment.seed) if cond.thrusters is not None else None
+        self.thrust_command = np.zeros_like(self.thrust) if self.thrusters is not None else self.thrust
+        self.pwm = self.thrusters is not None and self.thrusters.pwm
+        self._dt_phys = np.array([timing.physics_dt])
         self.saturated_periods = 0
         self.max_attitude_error = 0.0
         self._ctx = None
         self._native = NativeSlot(d, d.qpos, d.qvel, d.qfrc_applied, *self._force_args, self._f_thr, self._tau_thr,
                                   self.kp, self.kd)
+        self._pwm_row = None
         self._use_native = bool(native_callback)
         self._native_in = False
         self._stepped_beside = False
@@ -158,19 +174,45 @@ class MujocoPlant:
         d = self.d
         return gather_states(d.qpos, d.qvel, self.foll_rows), gather_states(d.qpos, d.qvel, self.lead_rows)
 
-    def apply(self, uF: np.ndarray) -> None:
-        """Allocate the followers' desired accelerations u (N, 3) to thrusters, held for the period."""
+    def apply(self, uF: np.ndarray, *, period: int = 0) -> None:
+        """Allocate the followers' desired accelerations u (N, 3) to thrusters, held for the period
+        (control period ``period``: the thrusters' faults of then)."""
         f_world = self._f_world
         f_world[self.foll_rows] = self.mass * uF
-        if command_thrust(self.d.qpos, f_world, self._axis, self._r_x_axis, float(self.max_thrust), self.thrust,
-                          self._f_thr, self._tau_thr):
+        if command_thrust(self.d.qpos, f_world, self._axis, self._r_x_axis, float(self.max_thrust),
+                          self.thrust_command, self._f_thr, self._tau_thr):
             self.saturated_periods += 1
+        if self.thrusters is not None:
+            th = self.thrusters
+            thrust(int(period), self.timing.control_dt, self.thrust_command, th.compiled, self.thrust, th.on_time,
+                   th.level, self._f_thr, self._tau_thr)
 
     def advance(self, dt: float) -> None:
         """Step one control period (``dt``, the timing's control period), input held."""
         self._check_period(dt)
-        mujoco.mj_step(self.m, self.d, nstep=self.timing.physics_per_control)
+        n = self.timing.physics_per_control
+        if self.pwm:                              # the thrust changes between the period's physics steps
+            th, h = self.thrusters, self.timing.physics_dt
+            for i in range(n):
+                pwm_step_thrust(i, h, th.on_time, th.level, th.axes, th.compiled[4], self._f_thr, self._tau_thr)
+                mujoco.mj_step(self.m, self.d)
+        else:
+            mujoco.mj_step(self.m, self.d, nstep=n)
         self.stepped()
+
+    def _physics_job(self):
+        """(fn, a, b): the C function stepping one physics step of a period, and its arguments:
+        C ``mj_step(model, data)``, or with PWM the step that sets the step's thrust first."""
+        fn = c_mj_step()
+        if fn is None or not self._native_in:
+            return None
+        if not self.pwm:
+            return fn, self.m._address, self.d._address
+        if self._pwm_row is None:
+            th = self.thrusters
+            self._pwm_row = pwm_row(fn, self.m._address, self.d._address, th.on_time, th.level, th.axes,
+                                    th.compiled[4], self._f_thr, self._tau_thr, th.compiled[-1], self._dt_phys)
+        return pwm_step_function(), self._pwm_row.ctypes.data, 0
 
     def native_step(self, dt: float):
         """``(fn, model, data, n)``: C ``mj_step`` (address), this plant's mjModel and mjData
@@ -184,22 +226,23 @@ class MujocoPlant:
         (free bodies, no contacts, an arena sized by the compiler) give none.  Warnings are
         still recorded in ``data.warning``."""
         self._check_period(dt)
-        fn = c_mj_step()
-        if fn is None or not self._native_in:
+        job = self._physics_job()
+        if job is None:
             return None
         self._stepped_beside = True
-        return (fn, self.m._address, self.d._address, self.timing.physics_per_control)
+        return (*job, self.timing.physics_per_control)
 
-    def periods_runner(self, ctrl, sensing, network):
-        """A function ``run(n, given) -> (done, failed, stalled)`` that runs ``n`` whole
-        control periods of the sampled loop (measure, sense, communicate, output, thrust,
-        physics beside the controllers' step) in one compiled call, bit for bit what
-        :func:`dacdr.sampled.run_sampled` does period by period (:mod:`dacdr.testbed.loop`),
-        keeping this plant's and the controllers' bookkeeping; None where the C callback is not
-        installed or the controllers have no compiled output and step (a protocol of your own).
-        ``given = (xi, inbox_theta, inbox_unom)``: the first period's start (measure to thrust)
-        was made by the caller, with these (``inbox_unom`` None where no nominal inputs are
-        sent); only its step runs.
+    def periods_runner(self, ctrl, layers):
+        """A function ``run(n, k, given) -> (done, failed, stalled)`` that runs ``n`` whole
+        control periods from period ``k`` of the sampled loop (measure, sense, communicate,
+        output, thrust, physics beside the controllers' step) in one compiled call, bit for bit
+        what :func:`dacdr.sampled.run_sampled` does period by period (:mod:`dacdr.testbed.loop`),
+        with the run's ``layers`` (:class:`dacdr.sampled.Layers`), keeping this plant's and the
+        controllers' bookkeeping; None where the C callback is not installed or the controllers
+        have no compiled output and step (a protocol of your own).
+        ``given = (xi, inbox_theta, inbox_unom, deg)``: the first period's start (measure to
+        thrust) was made by the caller, with these (``inbox_unom`` None where no nominal inputs
+        are sent, ``deg`` None where no messages are); only its step runs.
         ``done``: the periods completed; ``failed``: the row of an agent whose step failed in
         the next period (its physics stepped), else -1; ``stalled``: MuJoCo's time did not
         advance in the next period (stepped whole): call :meth:`stepped`, which says why.
@@ -207,34 +250,42 @@ class MujocoPlant:
         one."""
         from controllers import kernels
         from dacdr.testbed.forces import time_offset
-        from dacdr.testbed.loop import STALLED, run_periods
+        from dacdr.testbed.loop import NO_MESSAGES, STALLED, THETA, UNOM, run_periods
 
         parts = ctrl.compiled_parts(self.timing.control_dt)
         toff = time_offset()
-        if parts is None or toff is None or self.native_step(self.timing.control_dt) is None:
+        job = self._physics_job()
+        if parts is None or toff is None or job is None or self.native_step(self.timing.control_dt) is None:
             return None
         d = self.d
         qpos, qvel = d.qpos, d.qvel
-        fixed = (c_mj_step(), self.m._address, d._address, self.timing.physics_per_control, d._address + toff,
+        th = self.thrusters or Thrusters(None, self.agents, self.scene.thruster_pos, self.scene.thruster_axis,
+                                        self.max_thrust, self.timing.control_dt)
+        payload = {"theta": THETA, "unom": UNOM, "none": NO_MESSAGES}[layers.payload]
+        deg = np.array(ctrl.deg, float)                      # the degree of each period, written by the loop
+        fixed = (*job, self.timing.physics_per_control, d._address + toff,
                  qpos, qvel, np.ascontiguousarray(self.foll_rows, np.int64),
                  np.ascontiguousarray(self.lead_rows, np.int64), float(self.mass), self._f_world, self._axis,
-                 np.ascontiguousarray(self._r_x_axis, float), float(self.max_thrust), self.thrust, self._f_thr,
-                 self._tau_thr, sensing.L1_csr, sensing.L2_csr, network.A_csr, parts["prm"])
+                 np.ascontiguousarray(self._r_x_axis, float), float(self.max_thrust), self.thrust_command, self._f_thr,
+                 self._tau_thr, self.thrusters is not None, float(self.timing.control_dt), th.compiled, self.thrust,
+                 th.on_time, th.level, layers.sensing.compiled, layers.network.compiled, payload, layers.dead_from,
+                 parts["prm"])
         dt = float(self.timing.control_dt)
-        rest = (parts["deg"], parts["no_unom"], parts["out_kind"], parts["CqT"], parts["CxT"], parts["lv"],
+        rest = (deg, parts["no_unom"], parts["out_kind"], parts["CqT"], parts["CxT"], parts["lv"],
                 parts["needs_w"], parts["n_theta"], parts["store"],
                 parts["tol"], parts["max_newton"], parts["max_split"], parts["splits"], parts["iters"],
                 kernels.threads(), parts["chunk"])
         report = np.zeros(5, np.int64)
 
-        def run(n: int, given):
-            if c_mj_step() != fixed[0]:                      # the C callback was replaced meanwhile
+        def run(n: int, k: int, given):
+            if c_mj_step() is None or self._physics_job() != job:    # the C callback was replaced meanwhile
                 return None
-            xi, inbox_theta, inbox_unom = given
+            xi, inbox_theta, inbox_unom, deg0 = given
             start = (np.ascontiguousarray(xi, float), np.ascontiguousarray(inbox_theta, float),
-                     parts["no_unom"] if inbox_unom is None else np.ascontiguousarray(inbox_unom, float))
+                     parts["no_unom"] if inbox_unom is None else np.ascontiguousarray(inbox_unom, float),
+                     np.ascontiguousarray(ctrl.deg if deg0 is None else deg0, float))
             Q = ctrl.q.copy()
-            worst = run_periods(int(n), *fixed, Q, dt, *rest, *start, report)
+            worst = run_periods(int(n), int(k), *fixed, Q, dt, *rest, *start, report)
             done, status, row = int(report[0]), int(report[1]), int(report[2])
             self.compiled_periods += done + (status == STALLED)
             self.saturated_periods += int(report[3])
@@ -280,7 +331,10 @@ class MujocoPlant:
 
     def extras(self) -> dict:
         d = self.d
-        return {"quat": d.qpos[self._quat].copy(), "omega": d.qvel[self._ang].copy(), "thrust": self.thrust.copy()}
+        out = {"quat": d.qpos[self._quat].copy(), "omega": d.qvel[self._ang].copy(), "thrust": self.thrust.copy()}
+        if self.thrusters is not None:
+            out["thrust_command"] = self.thrust_command.copy()
+        return out
 
     def info(self) -> dict:
         return {"physics_rate": 1.0 / self.timing.physics_dt, "control_rate": 1.0 / self.timing.control_dt,
@@ -290,4 +344,5 @@ class MujocoPlant:
                                    + (", stepped beside the controllers" if self._stepped_beside else "")),
                 "compiled_periods": self.compiled_periods,
                 "max_thrust": self.max_thrust, "saturated_control_periods": self.saturated_periods,
-                "max_attitude_error_rad": self.max_attitude_error, "mujoco_version": mujoco.__version__}
+                "max_attitude_error_rad": self.max_attitude_error, "mujoco_version": mujoco.__version__,
+                **({"thruster_draws": self.thrusters.fixed_draws()} if self.thrusters is not None else {})}

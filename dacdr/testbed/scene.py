@@ -52,9 +52,9 @@ def build_scene(agents, leaders, *, mass: float, inertia, physics_dt: float, pos
         All agent ids, ascending.
     leaders : sequence of int
         Leader ids (gold hulls, red markers).
-    mass : float
-        kg.
-    inertia : (3,) sequence
+    mass : float or (n_agents,) array
+        kg (one per agent: a plant with ``[mismatch] mass``).
+    inertia : (3,) or (n_agents, 3) array
         Principal inertia, kg m^2.
     physics_dt : float
         The physics step (s).
@@ -65,12 +65,14 @@ def build_scene(agents, leaders, *, mass: float, inertia, physics_dt: float, pos
     scene.option.timestep = physics_dt
     joints, buses, frames = [], [], []
     lead = set(leaders)
+    masses = np.broadcast_to(np.asarray(mass, float), (len(agents),))
+    inertias = np.broadcast_to(np.asarray(inertia, float), (len(agents), 3))
     for k, a in enumerate(agents):
         sc = mjcf.from_path(str(mjcf_dir() / "spacecraft.xml"))
         sc.model = f"agent_{a}"
         bus = sc.find("body", "bus")
-        bus.inertial.mass = mass
-        bus.inertial.diaginertia = list(inertia)
+        bus.inertial.mass = float(masses[k])
+        bus.inertial.diaginertia = [float(v) for v in inertias[k]]
         if a in lead:
             sc.find("material", "hull").rgba = LEADER_RGBA
             sc.find("material", "marker").rgba = LEADER_MARKER

@@ -1,0 +1,34 @@
+"""Sparse products over a graph's CSR rows, compiled (numba).
+
+scipy's sparse product costs some 10 us a call whatever the size, more than the rest of a
+period's sensing at 100 agents; these loops are what the sensing and communication layers and
+the compiled loop of whole periods share.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from numba import njit
+
+__all__ = ["csr_product", "csr_arrays"]
+
+
+@njit(cache=True, error_model="numpy")
+def csr_product(indptr, indices, data, X, out, accumulate):
+    """out (+)= A @ X for A in CSR form and X (cols, d) dense."""
+    d = X.shape[1]
+    for i in range(indptr.shape[0] - 1):
+        for c in range(d):
+            acc = out[i, c] if accumulate else 0.0
+            for k in range(indptr[i], indptr[i + 1]):
+                acc += data[k] * X[indices[k], c]
+            out[i, c] = acc
+
+
+def csr_arrays(A) -> tuple:
+    """(indptr, indices, data) of A as contiguous int64, int64, float64 arrays (duplicates summed)."""
+    A = sp.csr_matrix(A)
+    A.sum_duplicates()
+    return (np.ascontiguousarray(A.indptr, np.int64), np.ascontiguousarray(A.indices, np.int64),
+            np.ascontiguousarray(A.data, float))

@@ -1,0 +1,280 @@
+"""The communication layer: every message goes through its directed link, ideal or not.
+
+Agent i hears j along the link (i, j) while a_ij > 0 in the graph of the period.  Leaders
+send theta = 0 and u_nom = 0 (Theorem 3), which every follower knows, so only follower-to-
+follower links carry messages: theta_j, or for the [30] baseline with the observer the nominal
+input u_nom_j (its only message).  A follower uses what its links delivered,
+
+.. math::
+
+    e_i = \\Big(a_{i0} + \\sum_{j \\in U_i} a_{ij}\\Big)\\theta_i - \\sum_{j \\in U_i} a_{ij} \\hat\\theta_j
+
+(and the same for w_i with u_nom), where U_i are the links whose term is used in the period
+and hat theta_j the message in use on each: the controllers get the weighted sum and the
+weight it carries (their "degree" of the period).  With every link delivering at once this is
+the ideal ``sum_j a_ij (theta_i - theta_j) + a_i0 theta_i``, bit for bit.
+
+Each link's channel (``[network]``, overridden per link by ``[[network.link]]``):
+
+* a message sent at the start of period k, with delay ``delay`` plus the jitter drawn for it
+  (``{ uniform = [lo, hi] }`` s), is usable from the first period that starts at or after its
+  send time plus that delay: a delay that is not a whole number of periods is rounded up to
+  one (a delay of 0 reaches the receiver in the period it was sent, as the ideal network);
+* it is lost with probability ``loss`` (Bernoulli), or by a Gilbert-Elliott channel (``p`` =
+  P(good -> bad), ``r`` = P(bad -> good) per message, loss probability ``loss_bad`` and
+  ``loss_good`` in each state; the first message's state is drawn from the stationary
+  distribution), or by an outage ``down = [[t0, t1], ...]`` (messages sent in [t0, t1));
+* messages are used in order: one that arrives after a newer one (or with it) is discarded;
+* ``on_loss = "hold"`` (default): the receiver keeps using the last message it received, of
+  whatever age; ``"zero"``: a link's term is used only in a period in which a message arrived
+  on it, else it is dropped (as if that neighbour were not there).  Before a link's first
+  message arrives its term is dropped in either mode;
+* a follower that fails (``[[faults.agent]]``, silent or dead) sends nothing from then.
+
+Every draw comes from the link's own stream (:mod:`dacdr.faults.streams`: "network.loss" for
+the channel, "network.jitter" for the extra delay).  Each link counts what it sent, delivered,
+lost and discarded, its longest burst of consecutive lost messages and the age of the message
+in use (:meth:`Network.link_stats`).  Both sampled plants run this module's compiled
+:func:`exchange`, from Python and inside the compiled loop of whole periods alike.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from dacdr.csr import csr_arrays, csr_product
+from dacdr.faults import streams
+from dacdr.faults.sensing import _mode
+
+__all__ = ["Network", "exchange", "NONE", "BERNOULLI", "GILBERT_ELLIOTT"]
+
+NONE, BERNOULLI, GILBERT_ELLIOTT = 0, 1, 2
+#: link statistics columns (int64): sent, delivered, lost, discarded, current loss burst,
+#: longest loss burst, periods with a message in use, sum and max of its age (periods)
+_SENT, _DELIVERED, _LOST, _DISCARDED, _BURST, _BURST_MAX, _IN_USE, _AGE_SUM, _AGE_MAX = range(9)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _channel_lost(l, k, kind, prm, keys, ge_state, w):
+    """Whether link l's message of period k is lost by its channel (its state advanced)."""
+    if kind[l] == NONE:
+        return False
+    k0, k1 = keys[l, 0], keys[l, 1]
+    used = streams.start(w, k, k0, k1)
+    u, used = streams.uniform(w, used, k, k0, k1)
+    if kind[l] == BERNOULLI:
+        return u < prm[l, 0]
+    p, r, lb, lg = prm[l, 0], prm[l, 1], prm[l, 2], prm[l, 3]
+    if ge_state[l] < 0:                                   # the first message: the stationary law
+        bad = u < p / (p + r)
+    elif ge_state[l] == 0:
+        bad = u < p
+    else:
+        bad = not (u < r)
+    ge_state[l] = 1 if bad else 0
+    u2, used = streams.uniform(w, used, k, k0, k1)
+    return u2 < (lb if bad else lg)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def exchange(k, PAY, NET, INB, DEG):
+    """Period k's messages: every follower's payload PAY (N, P) (theta_j, or u_nom_j) is sent on
+    its out-links; what each follower uses is summed with its weights into INB (N, P) and the
+    weight of its e_i into DEG (N,).  NET: the layer's arrays (:attr:`Network.compiled`).
+    Called once per period, in order (the links' states)."""
+    (general, mode_start, ideal_csr_p, ideal_csr_i, ideal_csr_d, deg_mode, dlead, indptr, l_send, W, base_d, jit,
+     kind, prm, hold, keys_loss, keys_jit, out_ptr, out_k0, out_k1, quiet_from, h, ge_state, slot_arr, slot_send,
+     held_send, held_val, hist, stats, last) = NET
+    N, P = PAY.shape
+    last[0] = k
+    if not general[0]:
+        csr_product(ideal_csr_p, ideal_csr_i, ideal_csr_d, PAY, INB, False)
+        for i in range(N):
+            DEG[i] = deg_mode[0, i]
+        return
+    m = _mode(k, mode_start)
+    S = slot_arr.shape[1]
+    H = hist.shape[0]
+    for j in range(N):
+        for c in range(P):
+            hist[k % H, j, c] = PAY[j, c]
+    w = np.empty(8, np.uint64)
+    # send: each active link's message of period k enters its channel
+    for l in range(l_send.shape[0]):
+        j = l_send[l]
+        if W[m, l] == 0.0 or k >= quiet_from[j]:
+            continue
+        stats[l, _SENT] += 1
+        down = False
+        for q in range(out_ptr[l], out_ptr[l + 1]):
+            if out_k0[q] <= k < out_k1[q]:
+                down = True
+        if _channel_lost(l, k, kind, prm, keys_loss, ge_state, w) or down:
+            stats[l, _LOST] += 1
+            stats[l, _BURST] += 1
+            if stats[l, _BURST] > stats[l, _BURST_MAX]:
+                stats[l, _BURST_MAX] = stats[l, _BURST]
+            continue
+        stats[l, _BURST] = 0
+        d = base_d[l]
+        if jit[l, 2] > 0.0:
+            used = streams.start(w, k, keys_jit[l, 0], keys_jit[l, 1])
+            u, used = streams.uniform(w, used, k, keys_jit[l, 0], keys_jit[l, 1])
+            d = np.int64(math.ceil((jit[l, 0] + jit[l, 1] + (jit[l, 2] - jit[l, 1]) * u) / h - 1e-9))
+        a = k + d
+        s = a % S
+        if slot_arr[l, s] == a:                           # an older message arriving with it: never used
+            stats[l, _DISCARDED] += 1
+        slot_arr[l, s] = a
+        slot_send[l, s] = k
+    # receive, in order, and sum what each follower uses
+    for i in range(N):
+        acc_w = dlead[m, i]
+        whole = True
+        for c in range(P):
+            INB[i, c] = 0.0
+        for l in range(indptr[i], indptr[i + 1]):
+            s = k % S
+            fresh = False
+            if slot_arr[l, s] == k:
+                slot_arr[l, s] = -1
+                if slot_send[l, s] > held_send[l]:
+                    held_send[l] = slot_send[l, s]
+                    src = held_send[l] % H
+                    for c in range(P):
+                        held_val[l, c] = hist[src, l_send[l], c]
+                    stats[l, _DELIVERED] += 1
+                    fresh = True
+                else:
+                    stats[l, _DISCARDED] += 1
+            a_l = W[m, l]
+            if a_l == 0.0:
+                continue
+            if held_send[l] < 0 or not (hold[l] or fresh):
+                whole = False
+                continue
+            for c in range(P):
+                INB[i, c] += a_l * held_val[l, c]
+            acc_w += a_l
+            age = k - held_send[l]
+            stats[l, _IN_USE] += 1
+            stats[l, _AGE_SUM] += age
+            if age > stats[l, _AGE_MAX]:
+                stats[l, _AGE_MAX] = age
+        DEG[i] = deg_mode[m, i] if whole else acc_w
+
+
+class Network:
+    """The communication layer of a run: ``exchange(k, payload) -> (inbox, deg)`` the messages of
+    period k, ``inbox(sent)`` the ideal weighted sums over the run's graph.
+
+    Parameters
+    ----------
+    schedule : dacdr.faults.switching.Schedule or dacdr.graphs.Digraph
+    control_dt : float
+        The control period (s).
+    spec : dacdr.faults.spec.NetworkSpec, optional
+        ``[network]``; None: every message delivered at once.
+    agent_faults : sequence of dacdr.faults.spec.AgentFault
+        Followers that fall silent (or die) send nothing from their ``at``.
+    seed : int
+        The run seed (the links' streams).
+    payload : int
+        Entries of a message (n for theta, m for u_nom).
+    """
+
+    def __init__(self, schedule, control_dt: float = 1.0, spec=None, agent_faults=(), *, seed: int = 0,
+                 payload: int = 6):
+        from dacdr.faults.switching import Mode, Schedule
+        if not isinstance(schedule, Schedule):
+            schedule = Schedule((Mode(0, 0.0, schedule, ()),), schedule, None)
+        self.schedule = schedule
+        g = schedule.union
+        L1 = g.L1.tocsr()
+        self.in_degree = g.in_degree
+        import scipy.sparse as sp
+        self.A_FF = (sp.diags(L1.diagonal()) - L1).tocsr()   # a_ij between followers
+        self.A_csr = csr_arrays(self.A_FF)                    # (indptr, indices, data)
+        indptr, l_send, _ = self.A_csr
+        N, L = g.n_followers, len(l_send)
+        fol = g.followers
+        self.links = [(fol[i], fol[l_send[l]]) for i in range(N) for l in range(indptr[i], indptr[i + 1])]
+        col = {e: c for c, e in enumerate(schedule.link_weights()[0])}
+        Wu = schedule.link_weights()[1]
+        W = np.ascontiguousarray(Wu[:, [col[e] for e in self.links]]) if L else np.zeros((len(schedule.modes), 0))
+        deg_mode = np.stack([m.graph.in_degree for m in schedule.modes])
+        dlead = np.stack([0.0 - np.asarray(m.graph.L2.sum(axis=1)).ravel() for m in schedule.modes])   # a_i0
+        quiet = np.full(N, np.iinfo(np.int64).max, np.int64)
+        row = {a: r for r, a in enumerate(fol)}
+        for f in agent_faults:
+            quiet[row[f.agent]] = int(math.ceil(f.at / control_dt - 1e-9))
+        base_d = np.zeros(L, np.int64)
+        jit = np.zeros((L, 3))                                # delay, lo, hi (s)
+        kind = np.zeros(L, np.int64)
+        prm = np.zeros((L, 4))
+        hold = np.ones(L, np.bool_)
+        out_ptr, out_k0, out_k1 = [0], [], []
+        dmax = 0
+        for l, e in enumerate(self.links):
+            ls = spec.link(e) if spec is not None else None
+            if ls is None:
+                out_ptr.append(len(out_k0))
+                continue
+            base_d[l] = int(math.ceil(ls.delay / control_dt - 1e-9))
+            if ls.jitter is not None and ls.jitter[1] > 0.0:
+                jit[l] = (ls.delay, ls.jitter[0], ls.jitter[1])
+            dmax = max(dmax, int(math.ceil((ls.delay + (ls.jitter[1] if ls.jitter else 0.0)) / control_dt - 1e-9)))
+            if ls.loss is not None and not ls.loss.zero:
+                lo = ls.loss
+                kind[l] = BERNOULLI if lo.kind == "bernoulli" else GILBERT_ELLIOTT
+                prm[l] = (lo.p, lo.r, lo.loss_bad, lo.loss_good)
+            hold[l] = ls.on_loss == "hold"
+            for t0, t1 in ls.down:
+                out_k0.append(int(math.ceil(t0 / control_dt - 1e-9)))
+                out_k1.append(int(math.ceil(t1 / control_dt - 1e-9)))
+            out_ptr.append(len(out_k0))
+        self.general = spec is not None or schedule.switching or len(agent_faults) > 0
+        self.h = control_dt
+        self.delay_periods_max = dmax
+        S = dmax + 1
+        self.compiled = (
+            np.array([self.general], np.bool_), schedule.start_periods(control_dt), *self.A_csr, deg_mode, dlead,
+            np.ascontiguousarray(indptr), np.ascontiguousarray(l_send), W, base_d, jit, kind, prm, hold,
+            streams.keys(seed, "network.loss", self.links), streams.keys(seed, "network.jitter", self.links),
+            np.array(out_ptr, np.int64), np.array(out_k0, np.int64), np.array(out_k1, np.int64), quiet,
+            float(control_dt), np.full(L, -1, np.int64), np.full((L, S), -1, np.int64), np.zeros((L, S), np.int64),
+            np.full(L, -1, np.int64), np.zeros((L, payload)), np.zeros((S, N, payload)), np.zeros((L, 9), np.int64),
+            np.full(1, -1, np.int64))
+        self.N, self.P = N, payload
+
+    def exchange(self, k: int, payload) -> tuple[np.ndarray, np.ndarray]:
+        """Period k's inbox (N, P) and degree (N,) from every follower's payload (N, P)."""
+        inb, deg = np.empty((self.N, self.P)), np.empty(self.N)
+        exchange(int(k), np.ascontiguousarray(payload, float), self.compiled, inb, deg)
+        return inb, deg
+
+    def inbox(self, sent: np.ndarray) -> np.ndarray:
+        """(N, d) ideal weighted sums sum_j a_ij msg_j of what each follower's in-neighbours sent."""
+        sent = np.ascontiguousarray(sent, float)
+        if sent.ndim != 2:
+            return self.A_FF @ sent
+        out = np.empty((self.A_FF.shape[0], sent.shape[1]))
+        csr_product(*self.A_csr, sent, out, False)
+        return out
+
+    def link_stats(self) -> list[dict]:
+        """Per link: edge [receiver, sender], sent, delivered, lost, discarded, longest loss burst,
+        mean and max age (s) of the message in use (over the periods one was)."""
+        st = self.compiled[-2]
+        out = []
+        for l, (i, j) in enumerate(self.links):
+            n_use = int(st[l, _IN_USE])
+            out.append({"edge": [int(i), int(j)], "sent": int(st[l, _SENT]), "delivered": int(st[l, _DELIVERED]),
+                        "lost": int(st[l, _LOST]), "discarded": int(st[l, _DISCARDED]),
+                        "longest_loss_burst": int(st[l, _BURST_MAX]),
+                        "mean_age_s": float(st[l, _AGE_SUM]) / n_use * self.h if n_use else None,
+                        "max_age_s": float(st[l, _AGE_MAX]) * self.h if n_use else None})
+        return out

@@ -1,0 +1,89 @@
+"""Readers of TOML values for the experiment file: each checks a key's type and range and
+names the key, expected vs got, in its :class:`~dacdr.errors.ConfigError`."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from dacdr.errors import ConfigError
+
+__all__ = ["type_name", "number", "integer", "string", "boolean", "array"]
+
+
+def type_name(v) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list",
+            dict: "a table"}.get(type(v), type(v).__name__)
+
+
+def number(tbl, key, where, default=None, *, positive=False, nonneg=False, required=False):
+    if key not in tbl:
+        if required:
+            raise ConfigError(f"{where}.{key} is missing")
+        return default
+    v = tbl[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(f"{where}.{key} should be a number: got {type_name(v)} ({v!r:.60})")
+    v = float(v)
+    if not math.isfinite(v):
+        raise ConfigError(f"{where}.{key} should be finite: got {v}")
+    if positive and not v > 0:
+        raise ConfigError(f"{where}.{key} should be > 0: got {v}")
+    if nonneg and v < 0:
+        raise ConfigError(f"{where}.{key} should be >= 0: got {v}")
+    return v
+
+
+def integer(tbl, key, where, default=None, *, nonneg=False):
+    if key not in tbl:
+        return default
+    v = tbl[key]
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ConfigError(f"{where}.{key} should be an integer: got {type_name(v)} ({v!r:.60})")
+    if nonneg and v < 0:
+        raise ConfigError(f"{where}.{key} should be >= 0: got {v}")
+    return v
+
+
+def string(tbl, key, where, default=None, *, choices=None):
+    if key not in tbl:
+        return default
+    v = tbl[key]
+    if not isinstance(v, str):
+        raise ConfigError(f"{where}.{key} should be a string: got {type_name(v)} ({v!r:.60})")
+    if choices is not None and v not in choices:
+        raise ConfigError(f"{where}.{key} should be one of {', '.join(repr(c) for c in choices)}: got {v!r}")
+    return v
+
+
+def boolean(tbl, key, where, default):
+    if key not in tbl:
+        return default
+    v = tbl[key]
+    if not isinstance(v, bool):
+        raise ConfigError(f"{where}.{key} should be true or false: got {type_name(v)} ({v!r:.60})")
+    return v
+
+
+def array(v, key, *, shape=None, ndim=None):
+    """Numeric array from nested lists, with the shape checked (None entries = any)."""
+    def bad_leaf(x):
+        if isinstance(x, list):
+            return any(bad_leaf(y) for y in x)
+        return isinstance(x, bool) or not isinstance(x, (int, float))
+    if not isinstance(v, list) or bad_leaf(v):
+        raise ConfigError(f"{key} should be a list of numbers (nested lists for matrices): got {v!r:.80}")
+    try:
+        a = np.array(v, dtype=float)
+    except ValueError:
+        raise ConfigError(f"{key} has rows of unequal length") from None
+    if ndim is not None and a.ndim != ndim:
+        raise ConfigError(f"{key} should be {ndim}-dimensional; got an array of shape {a.shape}")
+    if shape is not None:
+        if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+            want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
+            raise ConfigError(f"{key} has the wrong shape; expected {want}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ConfigError(f"{key} has non-finite entries")
+    return a
