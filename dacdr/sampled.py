@@ -90,14 +90,20 @@ class Layers:
     payload: str
     dead_from: np.ndarray
 
+    def measure(self, k: int, xF, xL) -> np.ndarray:
+        """Period k's channels, then the controllers' xi without the edges whose link has no
+        usable message (:meth:`dacdr.faults.network.Network.route`)."""
+        return self.sensing.measure(k, xF, xL, self.network.route(k))
+
     def exchange(self, k: int, ctrl: AgentController, xi) -> tuple:
-        """Period k's messages: (inbox_theta (N, n), inbox_unom (N, m) or None, deg (N,) or None)."""
+        """Period k's messages, after :meth:`measure`: (inbox_theta (N, n), inbox_unom (N, m) or
+        None, deg (N,) or None)."""
         if self.payload == "theta":
-            inbox, deg = self.network.exchange(k, ctrl.theta)
+            inbox, deg = self.network.deliver(k, ctrl.theta)
             return inbox, None, deg
         none = np.zeros((self.network.N, ctrl.protocol.n))
         if self.payload == "unom":
-            inbox_unom, deg = self.network.exchange(k, ctrl.nominal(xi, none))
+            inbox_unom, deg = self.network.deliver(k, ctrl.nominal(xi, none))
             return none, inbox_unom, deg
         return none, None, None
 
@@ -107,9 +113,9 @@ def build_layers(setup: Setup, timing: Timing) -> Layers:
     exp, pr = setup.experiment, setup.protocol
     c, seed = exp.conditions, exp.experiment.seed
     payload = "theta" if pr.uses_theta else "unom" if pr.needs_w else "none"
-    sensing = Sensing(setup.schedule, timing.control_dt, c.sensing, seed=seed, n=pr.n)
     network = Network(setup.schedule, timing.control_dt, c.network, c.agent_faults, seed=seed,
                       payload=pr.m if payload == "unom" else pr.n)
+    sensing = Sensing(setup.schedule, timing.control_dt, c.sensing, seed=seed, n=pr.n, dropping=network.general)
     row = {a: r for r, a in enumerate(setup.graph.followers)}
     dead = np.full(setup.graph.n_followers, NEVER, np.int64)
     for f in c.agent_faults:
@@ -237,7 +243,7 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
         while True:
             t = k * timing.control_dt
             xF, xL = plant.measure()
-            xi = sensing.measure(k, xF, xL)
+            xi = layers.measure(k, xF, xL)
             inbox_theta, inbox_unom, deg = layers.exchange(k, ctrl, xi)
             u = ctrl.control(xi, inbox_theta, deg)
             cut_dead(k, u, layers.dead_from)

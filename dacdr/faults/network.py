@@ -27,8 +27,10 @@ Each link's channel (``[network]``, overridden per link by ``[[network.link]]``)
 * messages are used in order: one that arrives after a newer one (or with it) is discarded;
 * ``on_loss = "hold"`` (default): the receiver keeps using the last message it received, of
   whatever age; ``"zero"``: a link's term is used only in a period in which a message arrived
-  on it, else it is dropped (as if that neighbour were not there).  Before a link's first
-  message arrives its term is dropped in either mode;
+  on it, else it is dropped, as if that neighbour were not there: the edge is left out of the
+  follower's xi too (:mod:`dacdr.faults.sensing`), so that each edge term
+  ``a_ij ((theta_i - theta_j) - (x_i - x_j))`` is whole or absent.  Before a link's first
+  message arrives its term is dropped so in either mode;
 * a follower that fails (``[[faults.agent]]``, silent or dead) sends nothing from then.
 
 Every draw comes from the link's own stream (:mod:`dacdr.faults.streams`: "network.loss" for
@@ -49,7 +51,7 @@ from dacdr.csr import csr_arrays, csr_product
 from dacdr.faults import streams
 from dacdr.faults.sensing import _mode
 
-__all__ = ["Network", "exchange", "NONE", "BERNOULLI", "GILBERT_ELLIOTT"]
+__all__ = ["Network", "route", "deliver", "NONE", "BERNOULLI", "GILBERT_ELLIOTT"]
 
 NONE, BERNOULLI, GILBERT_ELLIOTT = 0, 1, 2
 #: link statistics columns (int64): sent, delivered, lost, discarded, current loss burst,
@@ -58,104 +60,121 @@ _SENT, _DELIVERED, _LOST, _DISCARDED, _BURST, _BURST_MAX, _IN_USE, _AGE_SUM, _AG
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _channel_lost(l, k, kind, prm, keys, ge_state, w):
-    """Whether link l's message of period k is lost by its channel (its state advanced)."""
-    if kind[l] == NONE:
-        return False
-    k0, k1 = keys[l, 0], keys[l, 1]
-    used = streams.start(w, k, k0, k1)
-    u, used = streams.uniform(w, used, k, k0, k1)
-    if kind[l] == BERNOULLI:
-        return u < prm[l, 0]
-    p, r, lb, lg = prm[l, 0], prm[l, 1], prm[l, 2], prm[l, 3]
-    if ge_state[l] < 0:                                   # the first message: the stationary law
-        bad = u < p / (p + r)
-    elif ge_state[l] == 0:
-        bad = u < p
-    else:
-        bad = not (u < r)
-    ge_state[l] = 1 if bad else 0
-    u2, used = streams.uniform(w, used, k, k0, k1)
-    return u2 < (lb if bad else lg)
+def route(k, NET, DROP):
+    """Period k's channels: every active link's message of period k enters its channel (lost,
+    or due in some period), the messages due in period k are taken in order, and each link's
+    term is decided: used (a usable message) or left out, in which case its edge is marked in
+    DROP (the sensing layer's edges) so that the follower's xi leaves it out too.  Called once
+    per period, in order, before :func:`deliver` (the messages' contents are not needed yet)."""
+    (general, mode_start, ideal_csr_p, ideal_csr_i, ideal_csr_d, deg_mode, dlead, indptr, l_send, l_edge, W, base_d,
+     jit, kind, prm, hold, keys_loss, keys_jit, out_ptr, out_k0, out_k1, quiet_from, h, ge_state, slot_arr, slot_send,
+     held_send, held_val, fresh, use, hist, stats, last) = NET
+    if not general[0]:
+        return
+    last[0] = k
+    m = _mode(k, mode_start)
+    S = slot_arr.shape[1]
+    w = np.empty(8, np.uint64)
+    s = k % S
+    for l in range(l_send.shape[0]):
+        active = W[m, l] != 0.0
+        st = stats[l]
+        if active and k < quiet_from[l_send[l]]:
+            st[_SENT] += 1
+            down = False
+            for q in range(out_ptr[l], out_ptr[l + 1]):
+                if out_k0[q] <= k < out_k1[q]:
+                    down = True
+            lost = down
+            kd = kind[l]
+            if kd != NONE:                                # the channel's draw (and Gilbert-Elliott state)
+                k0, k1 = keys_loss[l, 0], keys_loss[l, 1]
+                used = streams.start(w, k, k0, k1)
+                u, used = streams.uniform(w, used, k, k0, k1)
+                p = prm[l, 0]
+                if kd == BERNOULLI:
+                    lost = lost or u < p
+                else:
+                    r = prm[l, 1]
+                    state = ge_state[l]
+                    if state < 0:                         # the first message: the stationary law
+                        bad = u < p / (p + r)
+                    elif state == 0:
+                        bad = u < p
+                    else:
+                        bad = not (u < r)
+                    ge_state[l] = 1 if bad else 0
+                    u2, used = streams.uniform(w, used, k, k0, k1)
+                    lost = lost or u2 < (prm[l, 2] if bad else prm[l, 3])
+            if lost:
+                st[_LOST] += 1
+                st[_BURST] += 1
+                if st[_BURST] > st[_BURST_MAX]:
+                    st[_BURST_MAX] = st[_BURST]
+            else:
+                st[_BURST] = 0
+                d = base_d[l]
+                if jit[l, 2] > 0.0:
+                    k0, k1 = keys_jit[l, 0], keys_jit[l, 1]
+                    used = streams.start(w, k, k0, k1)
+                    u, used = streams.uniform(w, used, k, k0, k1)
+                    d = np.int64(math.ceil((jit[l, 0] + jit[l, 1] + (jit[l, 2] - jit[l, 1]) * u) / h - 1e-9))
+                a = k + d
+                if slot_arr[l, a % S] == a:               # an older message arriving with it: never used
+                    st[_DISCARDED] += 1
+                slot_arr[l, a % S] = a
+                slot_send[l, a % S] = k
+        # what arrives in period k, in order
+        got = False
+        if slot_arr[l, s] == k:
+            slot_arr[l, s] = -1
+            if slot_send[l, s] > held_send[l]:
+                held_send[l] = slot_send[l, s]
+                st[_DELIVERED] += 1
+                got = True
+            else:
+                st[_DISCARDED] += 1
+        fresh[l] = got
+        usable = active and held_send[l] >= 0 and (hold[l] or got)
+        use[l] = usable
+        DROP[l_edge[l]] = active and not usable
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def exchange(k, PAY, NET, INB, DEG):
-    """Period k's messages: every follower's payload PAY (N, P) (theta_j, or u_nom_j) is sent on
-    its out-links; what each follower uses is summed with its weights into INB (N, P) and the
-    weight of its e_i into DEG (N,).  NET: the layer's arrays (:attr:`Network.compiled`).
-    Called once per period, in order (the links' states)."""
-    (general, mode_start, ideal_csr_p, ideal_csr_i, ideal_csr_d, deg_mode, dlead, indptr, l_send, W, base_d, jit,
-     kind, prm, hold, keys_loss, keys_jit, out_ptr, out_k0, out_k1, quiet_from, h, ge_state, slot_arr, slot_send,
-     held_send, held_val, hist, stats, last) = NET
+def deliver(k, PAY, NET, INB, DEG):
+    """Period k's messages: every follower's payload PAY (N, P) (theta_j, or u_nom_j) goes out,
+    and what each follower uses (as :func:`route` decided) is summed with its weights into INB
+    (N, P), the weight of its e_i into DEG (N,).  NET: the layer's arrays (:attr:`Network.compiled`)."""
+    (general, mode_start, ideal_csr_p, ideal_csr_i, ideal_csr_d, deg_mode, dlead, indptr, l_send, l_edge, W, base_d,
+     jit, kind, prm, hold, keys_loss, keys_jit, out_ptr, out_k0, out_k1, quiet_from, h, ge_state, slot_arr, slot_send,
+     held_send, held_val, fresh, use, hist, stats, last) = NET
     N, P = PAY.shape
-    last[0] = k
     if not general[0]:
         csr_product(ideal_csr_p, ideal_csr_i, ideal_csr_d, PAY, INB, False)
         for i in range(N):
             DEG[i] = deg_mode[0, i]
         return
     m = _mode(k, mode_start)
-    S = slot_arr.shape[1]
     H = hist.shape[0]
     for j in range(N):
         for c in range(P):
             hist[k % H, j, c] = PAY[j, c]
-    w = np.empty(8, np.uint64)
-    # send: each active link's message of period k enters its channel
-    for l in range(l_send.shape[0]):
-        j = l_send[l]
-        if W[m, l] == 0.0 or k >= quiet_from[j]:
-            continue
-        stats[l, _SENT] += 1
-        down = False
-        for q in range(out_ptr[l], out_ptr[l + 1]):
-            if out_k0[q] <= k < out_k1[q]:
-                down = True
-        if _channel_lost(l, k, kind, prm, keys_loss, ge_state, w) or down:
-            stats[l, _LOST] += 1
-            stats[l, _BURST] += 1
-            if stats[l, _BURST] > stats[l, _BURST_MAX]:
-                stats[l, _BURST_MAX] = stats[l, _BURST]
-            continue
-        stats[l, _BURST] = 0
-        d = base_d[l]
-        if jit[l, 2] > 0.0:
-            used = streams.start(w, k, keys_jit[l, 0], keys_jit[l, 1])
-            u, used = streams.uniform(w, used, k, keys_jit[l, 0], keys_jit[l, 1])
-            d = np.int64(math.ceil((jit[l, 0] + jit[l, 1] + (jit[l, 2] - jit[l, 1]) * u) / h - 1e-9))
-        a = k + d
-        s = a % S
-        if slot_arr[l, s] == a:                           # an older message arriving with it: never used
-            stats[l, _DISCARDED] += 1
-        slot_arr[l, s] = a
-        slot_send[l, s] = k
-    # receive, in order, and sum what each follower uses
     for i in range(N):
         acc_w = dlead[m, i]
         whole = True
         for c in range(P):
             INB[i, c] = 0.0
         for l in range(indptr[i], indptr[i + 1]):
-            s = k % S
-            fresh = False
-            if slot_arr[l, s] == k:
-                slot_arr[l, s] = -1
-                if slot_send[l, s] > held_send[l]:
-                    held_send[l] = slot_send[l, s]
-                    src = held_send[l] % H
-                    for c in range(P):
-                        held_val[l, c] = hist[src, l_send[l], c]
-                    stats[l, _DELIVERED] += 1
-                    fresh = True
-                else:
-                    stats[l, _DISCARDED] += 1
-            a_l = W[m, l]
-            if a_l == 0.0:
+            if fresh[l]:
+                src = held_send[l] % H
+                for c in range(P):
+                    held_val[l, c] = hist[src, l_send[l], c]
+            if W[m, l] == 0.0:
                 continue
-            if held_send[l] < 0 or not (hold[l] or fresh):
+            if not use[l]:
                 whole = False
                 continue
+            a_l = W[m, l]
             for c in range(P):
                 INB[i, c] += a_l * held_val[l, c]
             acc_w += a_l
@@ -240,21 +259,37 @@ class Network:
         self.h = control_dt
         self.delay_periods_max = dmax
         S = dmax + 1
+        sens_col = {e: c for c, e in enumerate(schedule.link_weights()[0])}
+        l_edge = np.array([sens_col[e] for e in self.links], np.int64)
         self.compiled = (
             np.array([self.general], np.bool_), schedule.start_periods(control_dt), *self.A_csr, deg_mode, dlead,
-            np.ascontiguousarray(indptr), np.ascontiguousarray(l_send), W, base_d, jit, kind, prm, hold,
+            np.ascontiguousarray(indptr), np.ascontiguousarray(l_send), l_edge, W, base_d, jit, kind, prm, hold,
             streams.keys(seed, "network.loss", self.links), streams.keys(seed, "network.jitter", self.links),
             np.array(out_ptr, np.int64), np.array(out_k0, np.int64), np.array(out_k1, np.int64), quiet,
             float(control_dt), np.full(L, -1, np.int64), np.full((L, S), -1, np.int64), np.zeros((L, S), np.int64),
-            np.full(L, -1, np.int64), np.zeros((L, payload)), np.zeros((S, N, payload)), np.zeros((L, 9), np.int64),
-            np.full(1, -1, np.int64))
+            np.full(L, -1, np.int64), np.zeros((L, payload)), np.zeros(L, np.bool_), np.zeros(L, np.bool_),
+            np.zeros((S, N, payload)), np.zeros((L, 9), np.int64), np.full(1, -1, np.int64))
         self.N, self.P = N, payload
+        #: the sensing layer's edges left out this period (written by :meth:`route`)
+        self.drop = np.zeros(len(sens_col), np.bool_)
+
+    def route(self, k: int) -> np.ndarray:
+        """Period k's channels (:func:`route`); returns the edges left out this period (edges,) bool."""
+        route(int(k), self.compiled, self.drop)
+        return self.drop
+
+    def deliver(self, k: int, payload) -> tuple[np.ndarray, np.ndarray]:
+        """Period k's inbox (N, P) and degree (N,) from every follower's payload (N, P), after
+        :meth:`route` of the same period."""
+        inb, deg = np.empty((self.N, self.P)), np.empty(self.N)
+        deliver(int(k), np.ascontiguousarray(payload, float), self.compiled, inb, deg)
+        return inb, deg
 
     def exchange(self, k: int, payload) -> tuple[np.ndarray, np.ndarray]:
-        """Period k's inbox (N, P) and degree (N,) from every follower's payload (N, P)."""
-        inb, deg = np.empty((self.N, self.P)), np.empty(self.N)
-        exchange(int(k), np.ascontiguousarray(payload, float), self.compiled, inb, deg)
-        return inb, deg
+        """:meth:`route` and :meth:`deliver` of period k at once (where no measurement is formed
+        between them)."""
+        self.route(k)
+        return self.deliver(k, payload)
 
     def inbox(self, sent: np.ndarray) -> np.ndarray:
         """(N, d) ideal weighted sums sum_j a_ij msg_j of what each follower's in-neighbours sent."""

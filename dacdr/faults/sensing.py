@@ -18,8 +18,15 @@ in control period k is
   ``phi = exp(-h / tau)`` (exact sampling of the continuous process at the period h),
 * ``Q``: rounding to the nearest multiple of ``quantum`` (per component; 0: none),
 * ``delay`` (s, rounded up to a whole number d of periods): the controllers in period k get
-  the xi measured in period k - d (with the graph of then); before the first one arrives
-  (k < d) they get xi = 0, as a delay line that starts empty.
+  the relative states measured in period k - d (with that period's errors), summed over the
+  edges of their neighbourhood in period k; before the first measurement arrives (k < d) they
+  get xi = 0, as a delay line that starts empty.
+
+An edge whose link has no usable message in the period (``on_loss = "zero"``, or before the
+link's first message: :mod:`dacdr.faults.network`) is left out of the follower's xi as it is
+out of its e: the follower runs the protocol on the neighbourhood it has that period, as on a
+switching graph, so that each edge's term ``a_ij ((theta_i - theta_j) - (x_i - x_j))`` is
+whole or absent.
 
 With independent edge noise of covariance Sigma, the noise in xi_i has covariance
 ``(sum_j a_ij^2 + a_i0^2) Sigma``: an agent with more in-neighbours sees more noise.  Without
@@ -55,62 +62,70 @@ def _mode(k, mode_start):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def sense(k, xF, xL, S, XI):
+def sense(k, xF, xL, S, XI, DROP):
     """The controllers' xi (N, n) of control period ``k`` into XI, from the measured states xF
-    (N, n) and xL (M, n); S: the layer's arrays (:attr:`Sensing.compiled`).  Called once per
-    period, in order (the walk and the delay line are states)."""
+    (N, n) and xL (M, n); S: the layer's arrays (:attr:`Sensing.compiled`); DROP (edges,): the
+    edges the communication layer leaves out this period (no usable message on the link).
+    Called once per period, in order (the walk and the delay line are states)."""
     (flags, mode_start, p1, i1, d1, o1, p2, i2, d2, o2, e_recv, e_send, e_lead, e_w, keys_n, keys_w, std, bias,
-     walk, phi, drive, quantum, ring, last) = S
-    noisy, walking, quant, delayed, biased = flags[0], flags[1], flags[2], flags[3], flags[4]
+     walk, phi, drive, quantum, ringF, ringL, last) = S
+    noisy, walking, quant, delayed, biased, dropping = flags[0], flags[1], flags[2], flags[3], flags[4], flags[5]
     m = _mode(k, mode_start)
     N, n = XI.shape
-    out = ring[k % ring.shape[0]] if delayed else XI
+    last[0] = k
+    km = k                                        # the period the relative states were measured in
+    if delayed:
+        D = ringF.shape[0] - 1
+        ringF[k % (D + 1)] = xF
+        ringL[k % (D + 1)] = xL
+        if k < D:                                 # nothing measured has arrived yet
+            XI[:, :] = 0.0
+            return
+        km = k - D
+        xF = ringF[km % (D + 1)]
+        xL = ringL[km % (D + 1)]
     if not quant:
         a, b = o1[m], o1[m + 1]
-        csr_product(p1[m], i1[a:b], d1[a:b], xF, out, False)
+        csr_product(p1[m], i1[a:b], d1[a:b], xF, XI, False)
         a, b = o2[m], o2[m + 1]
-        csr_product(p2[m], i2[a:b], d2[a:b], xL, out, True)
+        csr_product(p2[m], i2[a:b], d2[a:b], xL, XI, True)
+        if dropping:
+            for e in range(e_recv.shape[0]):
+                if DROP[e] and e_w[m, e] != 0.0:
+                    i, j = e_recv[e], e_send[e]
+                    for c in range(n):
+                        XI[i, c] -= e_w[m, e] * (xF[i, c] - (xL[j, c] if e_lead[e] else xF[j, c]))
     else:
-        for i in range(N):
-            for c in range(n):
-                out[i, c] = 0.0
+        XI[:, :] = 0.0
     if noisy or walking or quant or biased:
         w = np.empty(8, np.uint64)
-        err = np.empty(n)
+        wk = np.empty(8, np.uint64)
         for e in range(e_recv.shape[0]):
-            if walking:                              # the walk moves on every edge, active or not
-                used = streams.start(w, k, keys_w[e, 0], keys_w[e, 1])
-                for c in range(n):
-                    nu, used = streams.normal(w, used, k, keys_w[e, 0], keys_w[e, 1])
-                    walk[e, c] = std[n + c] * nu if k == 0 else phi * walk[e, c] + drive[c] * nu
             a_e = e_w[m, e]
-            if a_e == 0.0:
+            skip = a_e == 0.0 or DROP[e]
+            if walking:                              # the walk moves on every edge, active or not
+                k0, k1 = keys_w[e, 0], keys_w[e, 1]
+                used = streams.start(wk, km, k0, k1)
+                for c in range(n):
+                    nu, used = streams.normal(wk, used, km, k0, k1)
+                    walk[e, c] = std[n + c] * nu if km == 0 else phi * walk[e, c] + drive[c] * nu
+            if skip:
                 continue
+            i, j, lead = e_recv[e], e_send[e], e_lead[e]
+            k0, k1 = keys_n[e, 0], keys_n[e, 1]
+            used = streams.start(w, km, k0, k1) if noisy else 0
             for c in range(n):
-                err[c] = bias[e, c] + (walk[e, c] if walking else 0.0)
-            if noisy:
-                used = streams.start(w, k, keys_n[e, 0], keys_n[e, 1])
-                for c in range(n):
-                    nu, used = streams.normal(w, used, k, keys_n[e, 0], keys_n[e, 1])
-                    err[c] += std[c] * nu
-            i = e_recv[e]
-            j = e_send[e]
-            if quant:
-                for c in range(n):
-                    v = xF[i, c] - (xL[j, c] if e_lead[e] else xF[j, c]) + err[c]
+                v = bias[e, c]
+                if walking:
+                    v += walk[e, c]
+                if noisy:
+                    nu, used = streams.normal(w, used, km, k0, k1)
+                    v += std[c] * nu
+                if quant:
+                    v += xF[i, c] - (xL[j, c] if lead else xF[j, c])
                     if quantum[c] > 0.0:
                         v = quantum[c] * np.round(v / quantum[c])
-                    out[i, c] += a_e * v
-            else:
-                for c in range(n):
-                    out[i, c] += a_e * err[c]
-    last[0] = k
-    if delayed:
-        d = ring.shape[0] - 1
-        if k >= d:
-            XI[:, :] = ring[(k - d) % ring.shape[0]]
-        else:
-            XI[:, :] = 0.0
+                XI[i, c] += a_e * v
 
 
 class Sensing:
@@ -131,7 +146,8 @@ class Sensing:
         State dimension (6 in the Hill frame: position, velocity).
     """
 
-    def __init__(self, schedule, control_dt: float = 1.0, spec=None, *, seed: int = 0, n: int = 6):
+    def __init__(self, schedule, control_dt: float = 1.0, spec=None, *, seed: int = 0, n: int = 6,
+                 dropping: bool = False):
         from dacdr.faults.switching import Schedule, Mode
         if not isinstance(schedule, Schedule):
             schedule = Schedule((Mode(0, 0.0, schedule, ()),), schedule, None)
@@ -186,17 +202,21 @@ class Sensing:
         d = int(math.ceil((sp.delay if sp is not None else 0.0) / control_dt - 1e-9))
         self.delay_periods = d
         self.edges = edges
-        self.ideal = not (noise or biased or walking or quant or d > 0 or schedule.switching)
-        self.compiled = (np.array([noise, walking, quant, d > 0, biased], np.bool_), mode_start, *stack(per1), *stack(per2),
+        self.ideal = not (noise or biased or walking or quant or d > 0 or schedule.switching or dropping)
+        self.compiled = (np.array([noise, walking, quant, d > 0, biased, dropping], np.bool_), mode_start,
+                         *stack(per1), *stack(per2),
                          e_recv, e_send, e_lead, np.ascontiguousarray(W), streams.keys(seed, "sensing.noise", edges),
                          streams.keys(seed, "sensing.walk", edges), std, bias, np.zeros((E, n)), float(phi), drive,
-                         quantum, np.zeros((d + 1, N, n)), np.full(1, -1, np.int64))
+                         quantum, np.zeros((d + 1, N, n)), np.zeros((d + 1, g.n_leaders, n)), np.full(1, -1, np.int64))
         self.N, self.n = N, n
+        self.no_drop = np.zeros(E, np.bool_)
 
-    def measure(self, k: int, xF, xL) -> np.ndarray:
-        """The controllers' xi (N, n) of control period ``k`` (once per period, in order)."""
+    def measure(self, k: int, xF, xL, drop=None) -> np.ndarray:
+        """The controllers' xi (N, n) of control period ``k`` (once per period, in order), without
+        the edges ``drop`` (edges,) bool (:meth:`dacdr.faults.network.Network.route`)."""
         out = np.empty((self.N, self.n))
-        sense(int(k), np.ascontiguousarray(xF, float), np.ascontiguousarray(xL, float), self.compiled, out)
+        sense(int(k), np.ascontiguousarray(xF, float), np.ascontiguousarray(xL, float), self.compiled, out,
+              self.no_drop if drop is None else drop)
         return out
 
     def xi(self, xF, xL) -> np.ndarray:

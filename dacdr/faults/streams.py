@@ -166,7 +166,7 @@ _KI, _WI, _FI, _R = ZIGGURAT
 _INV_R = 1.0 / _R
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def normal(w, used, period, k0, k1):
     """A standard normal (the ziggurat, numpy's bit layout) and the words used after it."""
     while True:

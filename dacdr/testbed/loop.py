@@ -27,7 +27,7 @@ from numba import njit
 
 from controllers import kernels
 from dacdr.faults.actuation import cut_dead, thrust
-from dacdr.faults.network import exchange
+from dacdr.faults.network import deliver, route
 from dacdr.faults.sensing import sense
 from dacdr.testbed.forces import command_thrust, gather_states, max_tilt, read_f64
 
@@ -42,27 +42,28 @@ THETA, UNOM, NO_MESSAGES = 0, 1, 2
 
 
 @njit(cache=True, nogil=True)
-def _prologue(k, qpos, qvel, foll_rows, lead_rows, SENS, NET, payload, dead_from, Q, XI, TH, INB, DEG, out_kind, CqT,
-              CxT, lv, UN, INBU, U, f_world, mass, axis, r_x_axis, max_thrust, mag_cmd, f_thr, tau_thr, thr_on, h, THR,
-              applied, on_time, level, n_theta, report):
+def _prologue(k, qpos, qvel, foll_rows, lead_rows, SENS, NET, DROP, payload, dead_from, Q, XI, TH, INB, DEG, out_kind,
+              CqT, CxT, lv, UN, INBU, U, f_world, mass, axis, r_x_axis, max_thrust, mag_cmd, f_thr, tau_thr, thr_on, h,
+              THR, applied, on_time, level, n_theta, report):
     """Period k's start, as the sampled loop makes it: measure, sense (xi), communicate (theta
     or, for [30], the nominal inputs), output, the dead agents' input, allocate and hold the
     thrust (with the thrusters' faults)."""
     k_, m = U.shape
     xF = gather_states(qpos, qvel, foll_rows)
     xL = gather_states(qpos, qvel, lead_rows)
-    sense(k, xF, xL, SENS, XI)
+    route(k, NET, DROP)
+    sense(k, xF, xL, SENS, XI, DROP)
     if payload == THETA:
         for i in range(k_):
             for a in range(n_theta):
                 TH[i, a] = Q[i, a]
-        exchange(k, TH, NET, INB, DEG)
+        deliver(k, TH, NET, INB, DEG)
     if out_kind == 0:
         kernels.output(Q, XI, CqT, CxT, U)
     else:
         kernels.lv_output(Q, XI, lv[0], lv[1], lv[2], lv[3], lv[4], lv[5], lv[6], UN, U)
         if payload == UNOM:
-            exchange(k, UN, NET, INBU, DEG)
+            deliver(k, UN, NET, INBU, DEG)
     cut_dead(k, U, dead_from)
     for r in range(k_):
         for a in range(m):
@@ -76,7 +77,7 @@ def _prologue(k, qpos, qvel, foll_rows, lead_rows, SENS, NET, payload, dead_from
 @njit(cache=True, nogil=True)
 def run_periods(n, k0, step_fn, job_a, job_b, n_phys, time_addr, qpos, qvel, foll_rows, lead_rows, mass, f_world, axis,
                 r_x_axis, max_thrust, mag_cmd, f_thr, tau_thr, thr_on, h, THR, applied, on_time, level, SENS, NET,
-                payload, dead_from, prm, Q, dt, DEG, NO_UNOM, out_kind, CqT, CxT, lv, needs_w, n_theta, store, tol,
+                DROP, payload, dead_from, prm, Q, dt, DEG, NO_UNOM, out_kind, CqT, CxT, lv, needs_w, n_theta, store, tol,
                 max_newton, max_split, split_count, iters, n_threads, chunk, XI0, INB0, INBU0, DEG0, report):
     """Run ``n`` whole periods from period ``k0``; ``report`` (int64 array of 5) gets: periods
     done, status, failed agent row (-1), periods that saturated a thruster, periods in which an
@@ -112,7 +113,7 @@ def run_periods(n, k0, step_fn, job_a, job_b, n_phys, time_addr, qpos, qvel, fol
             if needs_w:
                 INBU[:, :] = INBU0
         else:
-            _prologue(k0 + period, qpos, qvel, foll_rows, lead_rows, SENS, NET, payload, dead_from, Q, XI, TH, INB,
+            _prologue(k0 + period, qpos, qvel, foll_rows, lead_rows, SENS, NET, DROP, payload, dead_from, Q, XI, TH, INB,
                       DEG, out_kind, CqT, CxT, lv, UN, INBU, U, f_world, mass, axis, r_x_axis, max_thrust, mag_cmd,
                       f_thr, tau_thr, thr_on, h, THR, applied, on_time, level, n_theta, report)
         splits_before = 0

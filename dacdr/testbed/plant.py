@@ -268,7 +268,8 @@ class MujocoPlant:
                  np.ascontiguousarray(self.lead_rows, np.int64), float(self.mass), self._f_world, self._axis,
                  np.ascontiguousarray(self._r_x_axis, float), float(self.max_thrust), self.thrust_command, self._f_thr,
                  self._tau_thr, self.thrusters is not None, float(self.timing.control_dt), th.compiled, self.thrust,
-                 th.on_time, th.level, layers.sensing.compiled, layers.network.compiled, payload, layers.dead_from,
+                 th.on_time, th.level, layers.sensing.compiled, layers.network.compiled, layers.network.drop, payload,
+                 layers.dead_from,
                  parts["prm"])
         dt = float(self.timing.control_dt)
         rest = (deg, parts["no_unom"], parts["out_kind"], parts["CqT"], parts["CxT"], parts["lv"],
