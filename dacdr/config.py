@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -153,14 +154,15 @@ class Experiment:
     # ------------------------------------------------------------------ derived
     def build_graph(self):
         """The graph of the run: ``[graph]``, or with a switching schedule the union of its graphs."""
-        return self.build_schedule(warn=False).union
+        return self.schedule.union
 
-    def build_schedule(self, *, warn: bool = True):
-        """The switching schedule (:mod:`dacdr.faults.switching`): one mode without ``[[graph.switch]]``."""
+    @cached_property
+    def schedule(self):
+        """The switching schedule (:mod:`dacdr.faults.switching`), checked; one mode without
+        ``[[graph.switch]]``.  Built once per experiment."""
         from dacdr.faults.switching import build_schedule
         g, c = self.graph, self.conditions
-        return build_schedule(g.leaders, g.followers, g.edges, g.weights, c.switches, c.dwell,
-                              self.experiment.duration, warn=warn)
+        return build_schedule(g.leaders, g.followers, g.edges, g.weights, c.switches, c.dwell, self.experiment.duration)
 
     def build_model(self):
         from dacdr.models import LinearModel, hill

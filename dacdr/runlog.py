@@ -258,8 +258,13 @@ class RunWriter:
         self.layout = layout
         # the Foxglove messages from templates: byte for byte foxglove.frame_transforms and scene_update
         self._tf = foxglove.FrameTransformsEncoder(layout["agents"])
-        self._scenes = [(float(t0), foxglove.SceneUpdateEncoder(layout["agents"], layout["leaders"], edges))
-                        for t0, edges in (graphs or [(0.0, layout["edges"])])]
+        encoders: dict = {}                 # one per distinct graph (a schedule may alternate a few)
+        self._scenes = []
+        for t0, edges in graphs or [(0.0, layout["edges"])]:
+            key = tuple(map(tuple, edges))
+            if key not in encoders:
+                encoders[key] = foxglove.SceneUpdateEncoder(layout["agents"], layout["leaders"], edges)
+            self._scenes.append((float(t0), encoders[key]))
         self._graph = 0                     # the graph of the last /scene
         self._events = sorted(events, key=lambda ev: ev[0])
         self._channels: dict[str, int] = {}

@@ -180,9 +180,11 @@ def conditions_summary(setup: Setup) -> dict:
         out["network"] = {"default": dataclasses.asdict(c.network.default),
                           "links": [{"edge": list(e), **dataclasses.asdict(ls)} for e, ls in sorted(c.network.links.items())]}
     if setup.schedule is not None and setup.schedule.switching:
-        out["switching"] = {"dwell": c.dwell, "modes": [
+        modes = setup.schedule.modes
+        out["switching"] = {"dwell": c.dwell, "modes": len(modes),
+                            "modes_without_spanning_tree": sum(not m.spanning for m in modes), "first_modes": [
             {"from": m.start, "edges": [list(e) for e in m.graph.edges], "weights": list(m.graph.weights),
-             "spanning_tree": m.spanning} for m in setup.schedule.modes]}
+             "spanning_tree": m.spanning} for m in modes[:20]]}
     if c.thrusters is not None:
         out["thrusters"] = dataclasses.asdict(c.thrusters)
     if c.mismatch is not None:

@@ -18,7 +18,7 @@ from dacdr.design import Design, design
 from dacdr.disturbance import HarmonicDisturbance
 from dacdr.errors import ConfigError, DesignError
 from dacdr.faults.mismatch import PlantTruth, plant_truth
-from dacdr.faults.switching import Schedule
+from dacdr.faults.switching import Schedule, SwitchingWarning, schedule_warnings
 from dacdr.graphs import Digraph, lemma2
 from dacdr.metrics import error_norms
 from dacdr.models import LinearModel
@@ -75,7 +75,7 @@ def build_setup(exp: Experiment) -> Setup:
         raise ConfigError("the experiment has unresolved uniform initial values; call Experiment.resolve() first")
     graph, model, S, des = build_design(exp)
     p = exp.protocol
-    schedule = exp.build_schedule()
+    schedule = exp.schedule
     if p.kind == "static" and p.rho < des.rho_min and not p.allow_below_bound and not schedule.switching:
         raise DesignError(
             f"protocol.rho = {p.rho} is below Theorem 1's bound 4 c g_max / lambda_0 = {des.rho_min:.4f}; "
@@ -123,8 +123,11 @@ def build_setup(exp: Experiment) -> Setup:
 
 
 def _say_what_does_not_apply(exp: Experiment) -> tuple:
-    """One warning line for each real condition the plant has nothing to apply to; returns them."""
+    """One warning line for each real condition the plant has nothing to apply to (and for the
+    modes of a switching schedule without a spanning tree of their own); returns them."""
     c, plant = exp.conditions, exp.experiment.plant
+    for line in schedule_warnings(exp.schedule):
+        warnings.warn(line, SwitchingWarning, stacklevel=3)
     said = []
     if plant == "linear-sampled":
         if c.thrusters is not None:

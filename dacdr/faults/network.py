@@ -221,11 +221,10 @@ class Network:
         N, L = g.n_followers, len(l_send)
         fol = g.followers
         self.links = [(fol[i], fol[l_send[l]]) for i in range(N) for l in range(indptr[i], indptr[i + 1])]
-        col = {e: c for c, e in enumerate(schedule.link_weights()[0])}
-        Wu = schedule.link_weights()[1]
+        union_edges, Wu = schedule.link_weights()
+        col = {e: c for c, e in enumerate(union_edges)}
         W = np.ascontiguousarray(Wu[:, [col[e] for e in self.links]]) if L else np.zeros((len(schedule.modes), 0))
-        deg_mode = np.stack([m.graph.in_degree for m in schedule.modes])
-        dlead = np.stack([0.0 - np.asarray(m.graph.L2.sum(axis=1)).ravel() for m in schedule.modes])   # a_i0
+        deg_mode, dlead = schedule.in_degrees             # sum_j a_ij + a_i0 and a_i0, (modes, N)
         quiet = np.full(N, np.iinfo(np.int64).max, np.int64)
         row = {a: r for r, a in enumerate(fol)}
         for f in agent_faults:
@@ -259,8 +258,7 @@ class Network:
         self.h = control_dt
         self.delay_periods_max = dmax
         S = dmax + 1
-        sens_col = {e: c for c, e in enumerate(schedule.link_weights()[0])}
-        l_edge = np.array([sens_col[e] for e in self.links], np.int64)
+        l_edge = np.array([col[e] for e in self.links], np.int64)
         self.compiled = (
             np.array([self.general], np.bool_), schedule.start_periods(control_dt), *self.A_csr, deg_mode, dlead,
             np.ascontiguousarray(indptr), np.ascontiguousarray(l_send), l_edge, W, base_d, jit, kind, prm, hold,
@@ -271,7 +269,7 @@ class Network:
             np.zeros((S, N, payload)), np.zeros((L, 9), np.int64), np.full(1, -1, np.int64))
         self.N, self.P = N, payload
         #: the sensing layer's edges left out this period (written by :meth:`route`)
-        self.drop = np.zeros(len(sens_col), np.bool_)
+        self.drop = np.zeros(len(union_edges), np.bool_)
 
     def route(self, k: int) -> np.ndarray:
         """Period k's channels (:func:`route`); returns the edges left out this period (edges,) bool."""

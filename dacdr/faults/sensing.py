@@ -54,11 +54,11 @@ __all__ = ["Sensing", "sense"]
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def _mode(k, mode_start):
-    m = 0
-    for j in range(1, mode_start.shape[0]):
-        if mode_start[j] <= k:
-            m = j
-    return m
+    """The mode of control period k: the last whose first period is <= k (mode_start ascending;
+    two modes starting in the same period: the later one)."""
+    if mode_start.shape[0] == 1:
+        return 0
+    return max(np.searchsorted(mode_start, k, side="right") - 1, 0)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -67,9 +67,10 @@ def sense(k, xF, xL, S, XI, DROP):
     (N, n) and xL (M, n); S: the layer's arrays (:attr:`Sensing.compiled`); DROP (edges,): the
     edges the communication layer leaves out this period (no usable message on the link).
     Called once per period, in order (the walk and the delay line are states)."""
-    (flags, mode_start, p1, i1, d1, o1, p2, i2, d2, o2, e_recv, e_send, e_lead, e_w, keys_n, keys_w, std, bias,
+    (flags, mode_start, p1, i1, d1, p2, i2, d2, e_recv, e_send, e_lead, e_w, keys_n, keys_w, std, bias,
      walk, phi, drive, quantum, ringF, ringL, last) = S
     noisy, walking, quant, delayed, biased, dropping = flags[0], flags[1], flags[2], flags[3], flags[4], flags[5]
+    switching = flags[6]
     m = _mode(k, mode_start)
     N, n = XI.shape
     last[0] = k
@@ -84,19 +85,25 @@ def sense(k, xF, xL, S, XI, DROP):
         km = k - D
         xF = ringF[km % (D + 1)]
         xL = ringL[km % (D + 1)]
-    if not quant:
-        a, b = o1[m], o1[m + 1]
-        csr_product(p1[m], i1[a:b], d1[a:b], xF, XI, False)
-        a, b = o2[m], o2[m + 1]
-        csr_product(p2[m], i2[a:b], d2[a:b], xL, XI, True)
+    if not quant and not switching:                # one graph: L1 x_F + L2 x_L over its CSR rows
+        csr_product(p1, i1, d1, xF, XI, False)
+        csr_product(p2, i2, d2, xL, XI, True)
         if dropping:
             for e in range(e_recv.shape[0]):
-                if DROP[e] and e_w[m, e] != 0.0:
+                if DROP[e]:
                     i, j = e_recv[e], e_send[e]
                     for c in range(n):
                         XI[i, c] -= e_w[m, e] * (xF[i, c] - (xL[j, c] if e_lead[e] else xF[j, c]))
     else:
         XI[:, :] = 0.0
+        if not quant:                              # the graph of the period, edge by edge
+            for e in range(e_recv.shape[0]):
+                a_e = e_w[m, e]
+                if a_e == 0.0 or DROP[e]:
+                    continue
+                i, j = e_recv[e], e_send[e]
+                for c in range(n):
+                    XI[i, c] += a_e * (xF[i, c] - (xL[j, c] if e_lead[e] else xF[j, c]))
     if noisy or walking or quant or biased:
         w = np.empty(8, np.uint64)
         wk = np.empty(8, np.uint64)
@@ -157,16 +164,7 @@ class Sensing:
         # (indptr, indices, data) of the run's graph (also the compiled loop's)
         self.L1_csr, self.L2_csr = csr_arrays(self.L1), csr_arrays(self.L2)
         N = g.n_followers
-        modes = schedule.modes
         mode_start = schedule.start_periods(control_dt)
-        per1 = [csr_arrays(m.graph.L1) for m in modes]
-        per2 = [csr_arrays(m.graph.L2) for m in modes]
-
-        def stack(per):
-            ptr = np.stack([p[0] for p in per]).astype(np.int64)
-            off = np.cumsum([0] + [len(p[1]) for p in per]).astype(np.int64)
-            return (ptr, np.concatenate([p[1] for p in per]).astype(np.int64),
-                    np.concatenate([p[2] for p in per]).astype(float), off)
 
         # the edges of the union, each with its weight in each mode
         edges, W = schedule.link_weights()
@@ -203,8 +201,8 @@ class Sensing:
         self.delay_periods = d
         self.edges = edges
         self.ideal = not (noise or biased or walking or quant or d > 0 or schedule.switching or dropping)
-        self.compiled = (np.array([noise, walking, quant, d > 0, biased, dropping], np.bool_), mode_start,
-                         *stack(per1), *stack(per2),
+        self.compiled = (np.array([noise, walking, quant, d > 0, biased, dropping, schedule.switching], np.bool_),
+                         mode_start, *self.L1_csr, *self.L2_csr,
                          e_recv, e_send, e_lead, np.ascontiguousarray(W), streams.keys(seed, "sensing.noise", edges),
                          streams.keys(seed, "sensing.walk", edges), std, bias, np.zeros((E, n)), float(phi), drive,
                          quantum, np.zeros((d + 1, N, n)), np.zeros((d + 1, g.n_leaders, n)), np.full(1, -1, np.int64))

@@ -363,7 +363,8 @@ def _switches(g, agents, duration):
         unknown = sorted({k for e in edges for k in e} - agents)
         if unknown:
             raise ConfigError(f"{w}.edges name agents {', '.join(map(str, unknown))}, which are no agents of [graph] "
-                              f"(agents: {', '.join(map(str, sorted(agents)))})")
+                              f"(agents: {', '.join(map(str, sorted(agents)))}); where the graph from t = 0 leaves a "
+                              "follower out, list every follower in graph.followers")
         weights = None
         if "weights" in st:
             wt = st["weights"]

@@ -21,15 +21,18 @@ and the agents of the layers.  This module is theory-side: no MuJoCo.
 
 from __future__ import annotations
 
-import warnings
+import bisect
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
 
 from dacdr.errors import GraphError
 from dacdr.graphs import Digraph
 
-__all__ = ["Mode", "Schedule", "build_schedule", "SwitchingWarning"]
+__all__ = ["Mode", "Schedule", "build_schedule", "schedule_warnings", "SwitchingWarning"]
 
 
 class SwitchingWarning(UserWarning):
@@ -68,50 +71,96 @@ class Schedule:
         return len(self.modes) > 1
 
     def mode_at(self, t: float) -> Mode:
-        m = self.modes[0]
-        for mode in self.modes[1:]:
-            if mode.start <= t + 1e-12:
-                m = mode
-        return m
+        starts = [m.start for m in self.modes]
+        return self.modes[max(0, bisect.bisect_right(starts, t + 1e-12) - 1)]
 
     def start_periods(self, control_dt: float) -> np.ndarray:
         """(modes,) int64: the first control period of each mode."""
         return np.array([m.start_period(control_dt) for m in self.modes], np.int64)
 
-    def link_weights(self) -> tuple[list, np.ndarray]:
-        """The union's edges and the weight of each in each mode (0 where inactive), (modes, edges)."""
+    @cached_property
+    def _weights(self):
         edges = list(self.union.edges)
         col = {e: c for c, e in enumerate(edges)}
         W = np.zeros((len(self.modes), len(edges)))
         for mode in self.modes:
             for e, w in zip(mode.graph.edges, mode.graph.weights):
                 W[mode.index, col[e]] = w
+        W.setflags(write=False)
         return edges, W
+
+    def link_weights(self) -> tuple[list, np.ndarray]:
+        """The union's edges and the weight of each in each mode (0 where inactive), (modes, edges)."""
+        return self._weights
+
+    @cached_property
+    def in_degrees(self) -> tuple[np.ndarray, np.ndarray]:
+        """(modes, N) each: every follower's in-degree sum_j a_ij + a_i0 and its leaders' part
+        a_i0 in each mode (the graph's own in-degree where there is one mode)."""
+        g = self.union
+        if not self.switching:
+            return g.in_degree[None].copy(), (0.0 - np.asarray(g.L2.sum(axis=1)).ravel())[None]
+        edges, W = self._weights
+        row = {a: r for r, a in enumerate(g.followers)}
+        recv = np.array([row[i] for i, _ in edges], np.int64)
+        lead = np.array([j in set(g.leaders) for _, j in edges])
+        deg = np.zeros((len(self.modes), g.n_followers))
+        dlead = np.zeros_like(deg)
+        for c in range(len(edges)):                   # in edge order, every mode at once
+            deg[:, recv[c]] += W[:, c]
+            if lead[c]:
+                dlead[:, recv[c]] += W[:, c]
+        return deg, dlead
 
 
 def _fmt(ids) -> str:
     return ", ".join(str(int(i)) for i in ids)
 
 
-def build_schedule(leaders, followers, edges, weights, switches, dwell, duration: float, *,
-                   warn: bool = True) -> Schedule:
+def _unreached(leaders, followers, edges) -> list:
+    """Followers no leader reaches along the edges (receiver, sender), in follower order."""
+    out: dict = {}
+    for i, j in edges:
+        out.setdefault(j, []).append(i)
+    seen = set(leaders)
+    stack = list(leaders)
+    while stack:
+        for r in out.get(stack.pop(), ()):
+            if r not in seen:
+                seen.add(r)
+                stack.append(r)
+    return [f for f in followers if f not in seen]
+
+
+def build_schedule(leaders, followers, edges, weights, switches, dwell, duration: float) -> Schedule:
     """The schedule of an experiment's ``[graph]`` (mode 0) and ``[[graph.switch]]`` entries
     (:class:`dacdr.faults.spec.Switch`), checked: without switches the graph must have a
     spanning tree (Assumption 1/4) and is returned as the only mode; with switches each window
-    of ``dwell`` s must (or, without a dwell, each mode must).  A mode without a spanning tree
-    of its own is a :class:`SwitchingWarning` (where ``warn``)."""
+    of ``dwell`` s must (or, without a dwell, each mode must).  :func:`schedule_warnings` says
+    which modes have no spanning tree of their own."""
     if not switches:
         g = Digraph.from_edges(leaders, edges, weights=weights, followers=followers)
         return Schedule((Mode(0, 0.0, g, ()),), g, None)
     base = Digraph.from_edges(leaders, edges, weights=weights, followers=followers, spanning_tree=False)
     follow = base.followers
-    modes = [Mode(0, 0.0, base, tuple(base.unreached()))]
+    graphs = {}                                   # a schedule often alternates a few graphs: each is made once
+
+    def graph(edges, weights):
+        key = (tuple(edges), None if weights is None else tuple(weights))
+        if key not in graphs:
+            g = Digraph.from_edges(leaders, edges, weights=weights, followers=follow, spanning_tree=False)
+            graphs[key] = (g, tuple(_unreached(g.leaders, g.followers, g.edges)))
+        return graphs[key]
+
+    graphs[(tuple(base.edges), None if weights is None else tuple(weights))] = (
+        base, tuple(_unreached(base.leaders, base.followers, base.edges)))
+    modes = [Mode(0, 0.0, base, graphs[(tuple(base.edges), None if weights is None else tuple(weights))][1])]
     for k, sw in enumerate(switches, start=1):
         try:
-            g = Digraph.from_edges(leaders, sw.edges, weights=sw.weights, followers=follow, spanning_tree=False)
+            g, lost = graph(sw.edges, sw.weights)
         except GraphError as exc:
             raise GraphError(f"graph.switch[{k - 1}] (mode {k}, from t = {sw.at:g} s): {exc}") from None
-        modes.append(Mode(k, float(sw.at), g, tuple(g.unreached())))
+        modes.append(Mode(k, float(sw.at), g, lost))
     best = {}
     for mode in modes:
         for e, w in zip(mode.graph.edges, mode.graph.weights):
@@ -129,14 +178,24 @@ def build_schedule(leaders, followers, edges, weights, switches, dwell, duration
                              "so that the union of the graphs over every window of T s has one (Ren & Beard 2005)")
     else:
         _check_windows(sched, duration)
-    for m in alone if warn else ():
-        warnings.warn(f"mode {m.index} of the switching schedule (from t = {m.start:g} s) has no spanning tree by itself "
-                      f"(followers {_fmt(m.unreached)} are not reachable from a leader in it); the union over every "
-                      f"{dwell:g} s window has one", SwitchingWarning, stacklevel=2)
     if union.unreached():                                  # a dwell longer than the run
         raise GraphError(f"followers {_fmt(union.unreached())} are not reachable from a leader in any graph of the "
                          "switching schedule (not even in the union of all of them)")
     return sched
+
+
+def schedule_warnings(sched: Schedule) -> list[str]:
+    """One line for the modes that have no spanning tree by themselves (they may still converge:
+    the union over each dwell window has one); empty where every mode has one."""
+    alone = [m for m in sched.modes if not m.spanning]
+    if not alone:
+        return []
+    m = alone[0]
+    which = (f"mode {m.index} of the switching schedule (from t = {m.start:g} s) has" if len(alone) == 1 else
+             f"{len(alone)} of the {len(sched.modes)} modes of the switching schedule (modes "
+             f"{_fmt(a.index for a in alone[:8])}{', ...' if len(alone) > 8 else ''}) have")
+    return [f"{which} no spanning tree by itself (in mode {m.index} followers {_fmt(m.unreached)} are not reachable "
+            f"from a leader); the union over every {sched.dwell:g} s window has one"]
 
 
 def _check_windows(sched: Schedule, duration: float) -> None:
@@ -146,16 +205,22 @@ def _check_windows(sched: Schedule, duration: float) -> None:
     T = sched.dwell
     modes = sched.modes
     starts = [m.start for m in modes]
+    edges, W = sched.link_weights()
+    g = sched.union
     last_start = max(duration - T, 0.0)
+    seen: dict = {}                               # the windows' unions repeat where the graphs do
     for k, m in enumerate(modes):
         if m.start > last_start + 1e-12:
             break
         t0 = m.start if duration > T else 0.0
         t1 = min(t0 + T, duration)
-        active = [j for j in range(len(modes)) if starts[j] < t1 - 1e-12 and (j + 1 == len(modes) or starts[j + 1] > t0 + 1e-12)]
-        edges = sorted({e for j in active for e in modes[j].graph.edges})
-        g = Digraph.from_edges(sched.union.leaders, edges, followers=sched.union.followers, spanning_tree=False)
-        lost = g.unreached()
+        j = bisect.bisect_left(starts, t1 - 1e-12)            # modes k .. j - 1 are active in [t0, t1)
+        active = range(k, max(j, k + 1))
+        on = np.any(W[k:max(j, k + 1)] > 0.0, axis=0)
+        key = on.tobytes()
+        if key not in seen:
+            seen[key] = _unreached(g.leaders, g.followers, [e for e, a in zip(edges, on) if a])
+        lost = seen[key]
         if lost:
             raise GraphError(
                 f"graph.dwell = {T:g}: in the window [{t0:g}, {t1:g}) s the union of the graphs active in it "
