@@ -7,12 +7,18 @@
   commands each of the twelve thrusters a magnitude c_j (N, held for the period h) along its
   nominal axis a_j; what the thruster does in the period is
 
-  - not fire at all where its impulse ``c_j h`` is below ``min_impulse`` (N s),
+  - not fire at all where its impulse ``c_j h`` is below ``min_impulse`` (N s, the impulse bit):
+    that impulse is carried to the next period and added to its command (as a pulse-width
+    pulse-frequency modulator does), so no command is lost, only delayed, and each period's
+    impulse is within ``min_impulse`` of its command,
   - ``modulation = "continuous"`` (throttled): thrust c_j for the whole period;
     ``"pwm"`` (on-off, as real cold-gas thrusters): full thrust (``[spacecraft] max_thrust``)
-    for the on-time ``c_j h / max_thrust`` from the period's start, so that the impulse is the
-    command; in the plant a pulse covers whole physics steps at full thrust and its last one in
-    part, at that step's average thrust, so the impulse per step is exact,
+    for the on-time ``c_j h / max_thrust``, centred in the period (centre-aligned PWM: the pulse's
+    impulse and its first moment are those of the held command, so the position moves as under
+    the held thrust to second order in h; a pulse at the period's start would move it by an extra
+    ``c h^2 / 2 m``, a steady error under a persistent disturbance); in the plant a pulse covers
+    whole physics steps at full thrust and its edges in part, at those steps' average thrust, so
+    the impulse per step is exact,
   - its thrust level times ``(1 + e_j)`` (``magnitude_error``: e_j ~ N(0, std^2), drawn once)
     and ``(1 + nu_jk)`` (``noise``: per period), never below 0,
   - along its actual axis a'_j: a_j tilted by ``misalignment_deg`` in a direction drawn once
@@ -68,7 +74,8 @@ def thrust(k, h, mag, TH, applied, on_time, level, f_body, tau_body):
     the body-frame force and torque (agents, 3) of the period (for continuous modulation; for
     PWM the physics steps take them from :func:`pwm_step_thrust`).  TH: the layer's arrays
     (:attr:`Thrusters.compiled`)."""
-    (pwm, max_thrust, min_impulse, axis, rxa, scale, noise_std, keys, fault_mode, fault_from, dead_from, pwm_step) = TH
+    (pwm, max_thrust, min_impulse, axis, rxa, scale, noise_std, keys, fault_mode, fault_from, dead_from, pwm_step,
+     carry) = TH
     n_agents, nt = mag.shape
     pwm_step[0] = 0                                       # the physics steps of the period start
     w = np.empty(8, np.uint64)
@@ -79,13 +86,20 @@ def thrust(k, h, mag, TH, applied, on_time, level, f_body, tau_body):
             c = mag[a, j]
             if k >= dead_from[a]:
                 c = 0.0
-            if c * h < min_impulse[0]:
-                c = 0.0                                   # a pulse shorter than the impulse bit is not fired
+            if min_impulse[0] > 0.0:
+                imp = c * h + carry[a, j]
+                if imp < min_impulse[0]:                  # below the impulse bit: not fired, carried over
+                    carry[a, j] = imp
+                    c = 0.0
+                else:
+                    carry[a, j] = 0.0
+                    c = imp / h
             if pwm[0]:
                 on, lev = min(c * h / max_thrust[0], h), max_thrust[0]
             else:
                 on, lev = h, c
             if k >= fault_from[a, j]:
+                carry[a, j] = 0.0
                 if fault_mode[a, j] == OFF:
                     on, lev = 0.0, 0.0
                 else:
@@ -98,7 +112,7 @@ def thrust(k, h, mag, TH, applied, on_time, level, f_body, tau_body):
                 lev *= max(0.0, 1.0 + noise_std[0] * nu)
             on_time[a, j] = on
             level[a, j] = lev
-            T = lev * on / h
+            T = lev if on >= h else lev * on / h          # the period-average thrust
             applied[a, j] = T
             _push(T, axis[a, j], rxa[a, j], acc)
         f_body[a, :] = acc[:3]
@@ -106,17 +120,20 @@ def thrust(k, h, mag, TH, applied, on_time, level, f_body, tau_body):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def pwm_step_thrust(i, dt, on_time, level, axis, rxa, f_body, tau_body):
-    """Physics step i (of length dt) of a PWM period: each thruster's average thrust over the
-    step, ``level * overlap([i dt, (i + 1) dt), [0, on_time)) / dt``, into the body-frame force
-    and torque (agents, 3)."""
+def pwm_step_thrust(i, dt, h, on_time, level, axis, rxa, f_body, tau_body):
+    """Physics step i (of length dt) of a PWM period of length h: each thruster's average thrust
+    over the step, ``level * overlap([i dt, (i + 1) dt), [(h - on) / 2, (h + on) / 2)) / dt``, into
+    the body-frame force and torque (agents, 3)."""
     n_agents, nt = on_time.shape
-    lo = i * dt
+    lo, hi = i * dt, (i + 1) * dt
     acc = np.empty(6)
     for a in range(n_agents):
         acc[:] = 0.0
         for j in range(nt):
-            ov = min(on_time[a, j] - lo, dt)
+            on = on_time[a, j]
+            if on <= 0.0:
+                continue
+            ov = min(hi, 0.5 * (h + on)) - max(lo, 0.5 * (h - on))
             if ov > 0.0:
                 _push(level[a, j] * ov / dt, axis[a, j], rxa[a, j], acc)
         f_body[a, :] = acc[:3]
@@ -185,11 +202,13 @@ class Thrusters:
         things = [(a, j) for a in agents for j in range(nt)]
         self.pwm = spec is not None and spec.modulation == "pwm"
         self.active = spec is not None or bool(dead)
+        #: r_j x a'_j (agents, 12, 3); the PWM period's physics-step counter; the impulses carried over
+        self.rxa, self.step_counter, self.carry = rxa, np.zeros(1, np.int64), np.zeros((n, nt))
         self.compiled = (np.array([self.pwm], np.bool_), np.array([float(max_thrust)]),
                          np.array([spec.min_impulse if spec is not None else 0.0]), ax, rxa, scale,
                          np.array([spec.noise if spec is not None else 0.0]),
                          streams.keys(seed, "thrusters.noise", things) if spec is not None and spec.noise > 0 else
-                         np.zeros((0, 2), np.uint64), mode, start, dead_from, np.zeros(1, np.int64))
+                         np.zeros((0, 2), np.uint64), mode, start, dead_from, self.step_counter, self.carry)
         self.on_time = np.zeros((n, nt))
         self.level = np.zeros((n, nt))
         self.applied = np.zeros((n, nt))

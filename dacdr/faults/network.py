@@ -259,6 +259,9 @@ class Network:
         self.delay_periods_max = dmax
         S = dmax + 1
         l_edge = np.array([col[e] for e in self.links], np.int64)
+        #: per link (int64): sent, delivered, lost, discarded, current and longest loss burst, periods
+        #: with a message in use, sum and max of its age (periods)
+        self.stats = np.zeros((L, 9), np.int64)
         self.compiled = (
             np.array([self.general], np.bool_), schedule.start_periods(control_dt), *self.A_csr, deg_mode, dlead,
             np.ascontiguousarray(indptr), np.ascontiguousarray(l_send), l_edge, W, base_d, jit, kind, prm, hold,
@@ -266,7 +269,7 @@ class Network:
             np.array(out_ptr, np.int64), np.array(out_k0, np.int64), np.array(out_k1, np.int64), quiet,
             float(control_dt), np.full(L, -1, np.int64), np.full((L, S), -1, np.int64), np.zeros((L, S), np.int64),
             np.full(L, -1, np.int64), np.zeros((L, payload)), np.zeros(L, np.bool_), np.zeros(L, np.bool_),
-            np.zeros((S, N, payload)), np.zeros((L, 9), np.int64), np.full(1, -1, np.int64))
+            np.zeros((S, N, payload)), self.stats, np.full(1, -1, np.int64))
         self.N, self.P = N, payload
         #: the sensing layer's edges left out this period (written by :meth:`route`)
         self.drop = np.zeros(len(union_edges), np.bool_)
@@ -301,7 +304,7 @@ class Network:
     def link_stats(self) -> list[dict]:
         """Per link: edge [receiver, sender], sent, delivered, lost, discarded, longest loss burst,
         mean and max age (s) of the message in use (over the periods one was)."""
-        st = self.compiled[-2]
+        st = self.stats
         out = []
         for l, (i, j) in enumerate(self.links):
             n_use = int(st[l, _IN_USE])

@@ -338,8 +338,9 @@ def pwm_step_function():
                 r = carray(_as_ptr(_as_int(row_)), (13,), np.int64)
                 n, nt = r[3], r[4]
                 st = carray(_as_ptr(r[11]), (1,), np.int64)
+                dt = carray(_as_ptr(r[12]), (2,), np.float64)          # physics step, control period
                 i = st[0]
-                pwm_step_thrust(i, carray(_as_ptr(r[12]), (1,), np.float64)[0],
+                pwm_step_thrust(i, dt[0], dt[1],
                                 carray(_as_ptr(r[5]), (n, nt), np.float64), carray(_as_ptr(r[6]), (n, nt), np.float64),
                                 carray(_as_ptr(r[7]), (n, nt, 3), np.float64),
                                 carray(_as_ptr(r[8]), (n, nt, 3), np.float64),
@@ -353,7 +354,7 @@ def pwm_step_function():
 
 def pwm_row(mj_step, model_addr, data_addr, on_time, level, axis, rxa, f_thr, tau_thr, step_counter, dt) -> np.ndarray:
     """The row (13,) int64 of addresses :func:`pwm_step_function` reads (the arrays must stay alive
-    and in place while it is used)."""
+    and in place while it is used); ``dt`` (2,): the physics step and the control period (s)."""
     for a in (on_time, level, axis, rxa, f_thr, tau_thr, dt):
         if not (a.flags.c_contiguous and a.dtype == np.float64):
             raise ValueError("the PWM step reads and writes float64 arrays in place")

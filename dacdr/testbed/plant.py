@@ -136,7 +136,7 @@ class MujocoPlant:
                                    timing.control_dt, seed=exp.experiment.seed) if cond.thrusters is not None else None
         self.thrust_command = np.zeros_like(self.thrust) if self.thrusters is not None else self.thrust
         self.pwm = self.thrusters is not None and self.thrusters.pwm
-        self._dt_phys = np.array([timing.physics_dt])
+        self._dt_phys = np.array([timing.physics_dt, timing.control_dt])      # what the PWM step reads
         self.saturated_periods = 0
         self.max_attitude_error = 0.0
         self._ctx = None
@@ -194,7 +194,8 @@ class MujocoPlant:
         if self.pwm:                              # the thrust changes between the period's physics steps
             th, h = self.thrusters, self.timing.physics_dt
             for i in range(n):
-                pwm_step_thrust(i, h, th.on_time, th.level, th.axes, th.compiled[4], self._f_thr, self._tau_thr)
+                pwm_step_thrust(i, h, self.timing.control_dt, th.on_time, th.level, th.axes, th.rxa,
+                                self._f_thr, self._tau_thr)
                 mujoco.mj_step(self.m, self.d)
         else:
             mujoco.mj_step(self.m, self.d, nstep=n)
@@ -211,7 +212,7 @@ class MujocoPlant:
         if self._pwm_row is None:
             th = self.thrusters
             self._pwm_row = pwm_row(fn, self.m._address, self.d._address, th.on_time, th.level, th.axes,
-                                    th.compiled[4], self._f_thr, self._tau_thr, th.compiled[-1], self._dt_phys)
+                                    th.rxa, self._f_thr, self._tau_thr, th.step_counter, self._dt_phys)
         return pwm_step_function(), self._pwm_row.ctypes.data, 0
 
     def native_step(self, dt: float):
