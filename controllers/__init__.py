@@ -16,7 +16,11 @@ switched off (``observer=False``).  A subclass of one of them is a protocol of y
 (:mod:`controllers.custom` loads one named in an experiment file and checks its Jacobians).
 """
 
-from controllers.protocols import (
+from controllers import numba_cache
+
+numba_cache.configure()                 # before any compiled function is defined (see numba_cache)
+
+from controllers.protocols import (  # noqa: E402
     AdaptiveObserver,
     LvBaseline,
     NoControl,
@@ -25,7 +29,7 @@ from controllers.protocols import (
     StateLayout,
     make_protocol,
 )
-from controllers.agent import AgentController, StepFailed
+from controllers.agent import AgentController, StepFailed  # noqa: E402
 
 __all__ = [
     "Protocol",

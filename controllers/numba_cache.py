@@ -1,0 +1,48 @@
+"""numba's on-disk cache, in a folder named after the sources it was compiled from.
+
+numba invalidates a cached function when its own file changes, but not when a function it
+calls from another file does (a documented limitation of its cache).  The compiled loop of
+whole periods (``dacdr/testbed/loop.py``) calls functions of the fault layer, the controllers
+and the thrust allocation from half a dozen files, so an edit of one of them would leave the
+loop running a stale copy of it, silently.  :func:`configure` therefore points numba's cache
+at ``<base>/<hash of every source file of dacdr and controllers>``: any edit makes a new
+folder and a fresh compile.  ``<base>`` is ``$NUMBA_CACHE_DIR`` where set, else
+``$XDG_CACHE_HOME/dacdr/numba`` (``~/.cache/dacdr/numba``).  It must run before the first
+compiled function is defined: both packages call it first thing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+__all__ = ["configure", "source_hash"]
+
+_ROOT = Path(__file__).resolve().parents[1]
+
+
+def source_hash() -> str:
+    """A hash of every ``.py`` file of the packages ``controllers`` and ``dacdr`` (16 hex digits)."""
+    h = hashlib.sha1()
+    for pkg in ("controllers", "dacdr"):
+        for path in sorted((_ROOT / pkg).rglob("*.py")):
+            h.update(str(path.relative_to(_ROOT)).encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def configure() -> str | None:
+    """Point numba's cache at the folder of these sources; returns it (None without numba)."""
+    try:
+        import numba
+    except ImportError:                                   # pragma: no cover - numba is a dependency
+        return None
+    if getattr(configure, "done", None):
+        return configure.done
+    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "dacdr", "numba")
+    folder = os.path.join(base, source_hash())
+    numba.config.CACHE_DIR = folder
+    configure.done = folder
+    return folder
