@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from dacdr.errors import ConfigError
-from dacdr.faults.spec import SECTIONS, Conditions, parse_conditions
+from dacdr.faults.spec import SCHEDULE_KEYS, SECTIONS, Conditions, parse_conditions
 from dacdr.readers import array as _array, boolean as _boolean, integer as _integer
 from dacdr.readers import number as _number, string as _string, type_name as _type_name
 from dacdr.tomlio import dumps_toml, load_toml, loads_toml
@@ -33,7 +33,7 @@ _SCHEMA = {
     "experiment": {"name", "duration", "seed", "plant", "log_rate", "tolerance", "rtol", "atol", "method",
                    "physics_rate", "control_rate"},
     "dynamics": {"model", "eta0", "A", "B", "E"},
-    "graph": {"leaders", "followers", "edges", "weights", "switch", "dwell"},
+    "graph": {"leaders", "followers", "edges", "weights"} | SCHEDULE_KEYS,
     "disturbance": {"omega", "S"},
     "protocol": {"kind", "c", "rho", "k", "sigma", "filter_rate", "tau", "observer", "mu", "P",
                  "allow_below_bound", "lmi_margin", "class"},

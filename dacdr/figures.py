@@ -46,8 +46,8 @@ def plot_errors(run, path, *, title=None) -> Path:
     return Path(path)
 
 
-def plot_adaptive(run, path, *, compare=None, title=None) -> Path:
-    """Fig. 2c: alpha_i thick, b_i thin; with ``compare`` its alpha_i dashed."""
+def plot_adaptive(run, path, *, compare=None, title=None, compare_label="no filter") -> Path:
+    """Fig. 2c: alpha_i thick, b_i thin; with ``compare`` its alpha_i dashed (``compare_label``)."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 4.0), constrained_layout=True)
     cols = _colors(len(run.followers))
@@ -58,7 +58,7 @@ def plot_adaptive(run, path, *, compare=None, title=None) -> Path:
         if compare is not None:
             ax.plot(compare.t, compare.alpha[:, i], color=c, lw=1.4, ls="--")
     ax.set_xlabel("t (s)")
-    ax.set_ylabel(r"$\alpha_i$ (thick), $b_i$ (thin)" + (", no filter (dashed)" if compare is not None else ""))
+    ax.set_ylabel(r"$\alpha_i$ (thick), $b_i$ (thin)" + (f", {compare_label} (dashed)" if compare is not None else ""))
     ax.set_title(title or f"{run.config['experiment']['name']}: adaptive couplings")
     ax.grid(True, alpha=0.3)
     if len(run.followers) <= 20:
@@ -86,5 +86,5 @@ def plot_compare(run, other, outdir) -> list[Path]:
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     name = other.config["experiment"]["name"]
-    return [plot_adaptive(run, outdir / f"alpha_b_vs_{name}.png", compare=other,
+    return [plot_adaptive(run, outdir / f"alpha_b_vs_{name}.png", compare=other, compare_label=name,
                           title=f"{run.config['experiment']['name']} (solid) vs {name} (dashed)")]

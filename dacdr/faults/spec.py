@@ -10,7 +10,9 @@ Sections (every key optional; a section absent, or every value in it zero, is th
   ``loss = p`` (Bernoulli) or ``loss = { gilbert_elliott = { p, r, loss_bad = 1, loss_good = 0 } }``,
   ``on_loss = "hold" | "zero"``; ``[[network.link]] edge = [receiver, sender]`` overrides any of
   them for one link and adds ``down = [[t0, t1], ...]`` outages,
-* ``[graph] dwell`` and ``[[graph.switch]] at, edges, weights``: a piecewise-constant schedule,
+* ``[graph] dwell`` and ``[[graph.switch]] at, edges, weights``: a piecewise-constant schedule;
+  ``[graph] repeat = T`` repeats the graph from t = 0 and the switches before T every T s (a
+  periodic schedule, such as TDMA slots, in a few lines),
 * ``[thrusters]`` (mujoco): ``misalignment_deg``, ``magnitude_error`` (relative std, fixed per
   thruster), ``noise`` (relative std, per period), ``min_impulse`` (N s), ``modulation =
   "continuous" | "pwm"``, ``[[thrusters.fault]] agent, thruster, mode = "off" | "stuck-on", at``,
@@ -32,7 +34,7 @@ from dacdr.errors import ConfigError
 from dacdr.readers import number, string, type_name
 
 __all__ = ["Loss", "LinkSpec", "NetworkSpec", "SensingSpec", "Switch", "ThrusterFault", "ThrustersSpec",
-           "MismatchSpec", "AgentFault", "Conditions", "parse_conditions", "SECTIONS", "N_THRUSTERS"]
+           "MismatchSpec", "AgentFault", "Conditions", "parse_conditions", "SECTIONS", "SCHEDULE_KEYS", "N_THRUSTERS"]
 
 #: the sections of the real conditions and their keys
 SECTIONS = {
@@ -44,6 +46,8 @@ SECTIONS = {
 }
 _LINK_KEYS = {"edge", "delay", "jitter", "loss", "on_loss", "down"}
 _SWITCH_KEYS = {"at", "edges", "weights"}
+#: [graph] keys of a schedule (the rest are the graph's own)
+SCHEDULE_KEYS = {"switch", "dwell", "repeat"}
 #: thrusters on each spacecraft (mjcf/spacecraft.xml; the plant checks the model has as many)
 N_THRUSTERS = 12
 
@@ -377,7 +381,28 @@ def _switches(g, agents, duration):
             raise ConfigError(f"{w}.at = {at} should come after graph.switch[{i - 1}].at = {out[-1].at} "
                               "(switches in time order)")
         out.append(Switch(at, edges, weights))
-    return tuple(out)
+    repeat = number(g, "repeat", "graph", None, positive=True)
+    if repeat is None:
+        return tuple(out)
+    if not out:
+        raise ConfigError("graph.repeat repeats a schedule: it needs [[graph.switch]] entries")
+    late = [i for i, sw in enumerate(out) if sw.at >= repeat]
+    if late:
+        raise ConfigError(f"graph.switch[{late[0]}].at = {out[late[0]].at} should be below graph.repeat = {repeat:g} "
+                          "(the graph from t = 0 and the switches before repeat make the schedule that repeats)")
+    base = Switch(0.0, tuple(tuple(e) for e in g["edges"]),
+                  None if "weights" not in g else tuple(float(x) for x in g["weights"]))
+    one = [base] + out
+    every = []
+    r = 0
+    while True:
+        for sw in one:
+            at = round(r * repeat + sw.at, 12)
+            if at >= duration:
+                return tuple(every)
+            if at > 0.0:
+                every.append(Switch(at, sw.edges, sw.weights))
+        r += 1
 
 
 def _thrusters(t, agents, duration) -> ThrustersSpec:
