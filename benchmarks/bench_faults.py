@@ -24,8 +24,8 @@ import time
 
 import numpy as np
 
+from bench_testbed import document
 from dacdr.config import parse_experiment
-from dacdr.graphs import random_digraph
 from dacdr.sampled import check_rates, run_sampled
 from dacdr.setup import build_setup
 from dacdr.testbed.plant import MujocoPlant
@@ -37,17 +37,8 @@ FAULTS = {
 
 
 def documents(N: int, steps: int, seed: int = 0) -> tuple[dict, dict]:
-    """The fault-free experiment of N followers and the same with FAULTS."""
-    g = random_digraph(N, extra_in_degree=2, seed=seed, window=10)
-    rng = np.random.default_rng(seed)
-    doc = {
-        "experiment": {"name": f"bench-{N}", "duration": steps / 1000.0, "seed": seed, "plant": "mujoco",
-                       "physics_rate": 1000.0, "control_rate": 1000.0, "log_rate": 100.0},
-        "dynamics": {"model": "hill", "eta0": 0.001},
-        "graph": {"leaders": [0], "edges": [list(e) for e in g.edges]},
-        "disturbance": {"omega": rng.uniform(0.5, 2.5, N).tolist()},
-        "protocol": {"kind": "adaptive", "c": 14 / 17},
-    }
+    """The fault-free experiment of N followers (bench_testbed's) and the same with FAULTS."""
+    doc = document(N, steps, seed)
     return doc, {**copy.deepcopy(doc), **copy.deepcopy(FAULTS)}
 
 

@@ -39,10 +39,11 @@ from dacdr.setup import build_setup
 from dacdr.testbed.plant import MujocoPlant
 
 
-def experiment(N: int, steps: int, seed: int = 0):
+def document(N: int, steps: int, seed: int = 0) -> dict:
+    """The benchmark's experiment of N followers over ``steps`` periods of 1 ms (a TOML document)."""
     g = random_digraph(N, extra_in_degree=2, seed=seed, window=10)
     rng = np.random.default_rng(seed)
-    doc = {
+    return {
         "experiment": {"name": f"bench-{N}", "duration": steps / 1000.0, "seed": seed, "plant": "mujoco",
                        "physics_rate": 1000.0, "control_rate": 1000.0, "log_rate": 100.0},
         "dynamics": {"model": "hill", "eta0": 0.001},
@@ -50,7 +51,10 @@ def experiment(N: int, steps: int, seed: int = 0):
         "disturbance": {"omega": rng.uniform(0.5, 2.5, N).tolist()},
         "protocol": {"kind": "adaptive", "c": 14 / 17},
     }
-    return build_setup(parse_experiment(doc).resolve())
+
+
+def experiment(N: int, steps: int, seed: int = 0):
+    return build_setup(parse_experiment(document(N, steps, seed)).resolve())
 
 
 def bench(N: int, steps: int, quiet: bool = False) -> None:

@@ -90,6 +90,16 @@ class Layers:
     payload: str
     dead_from: np.ndarray
 
+    @property
+    def ideal(self) -> bool:
+        """Exact measurements, every message at once on one graph, nobody failing."""
+        return self.sensing.ideal and not self.network.general and bool(np.all(self.dead_from == NEVER))
+
+    def cut_dead(self, k: int, u) -> None:
+        """Period k's input of the dead followers set to 0 (u (N, m) in place)."""
+        if not np.all(self.dead_from == NEVER):
+            cut_dead(k, u, self.dead_from)
+
     def measure(self, k: int, xF, xL) -> np.ndarray:
         """Period k's channels, then the controllers' xi without the edges whose link has no
         usable message (:meth:`dacdr.faults.network.Network.route`)."""
@@ -246,7 +256,7 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
             xi = layers.measure(k, xF, xL)
             inbox_theta, inbox_unom, deg = layers.exchange(k, ctrl, xi)
             u = ctrl.control(xi, inbox_theta, deg)
-            cut_dead(k, u, layers.dead_from)
+            layers.cut_dead(k, u)
             plant.apply(u, period=k)
             if k % timing.controls_per_log == 0:
                 sample = log_sample(setup, t, xF, xL, u, sensing.xi(xF, xL), ctrl.q, ctrl.dhat(xi),

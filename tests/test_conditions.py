@@ -180,3 +180,55 @@ def test_failing_agents(tmp_path):
     late = out["t"] >= 3.0
     assert np.all(out["u"][late, a2] == 0.0) and np.all(out["thrust"][late, a2] == 0.0)
     assert np.any(out["u"][~late, a2] != 0.0)
+
+
+def test_report_shows_the_links_and_the_faults(tmp_path):
+    """dacdr report of a run with real conditions has its faults and a row per link."""
+    from dacdr.config import load_experiment
+    from dacdr.report import write_report
+    from dacdr.runner import run_experiment
+    out = run_experiment(load_experiment(ROOT / "experiments" / "robustness" / "loss.toml"), tmp_path / "run",
+                         plant="linear-sampled", duration=12.0, figures=False)
+    page = write_report([out], tmp_path / "report.html").read_text()
+    summary = json.loads((out / "summary.json").read_text())
+    assert "<h3>Links</h3>" in page and "<h3>Real conditions</h3>" in page and "gilbert_elliott" in page
+    first = summary["links"][0]
+    assert f"<td>{first['edge'][0]}, {first['edge'][1]}</td><td>{first['sent']}</td>" in page
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "experiments" / "robustness").glob("*.toml")))
+def test_shipped_robustness_experiments_run(name):
+    """Every shipped experiments/robustness file says what it shows in its comment, and runs: its
+    first 0.2 s on mujoco (the file as it is, so that what happens later stays in the run), every
+    layer inside the compiled loop of whole periods (for the built-in protocols: a protocol of your
+    own runs every period from Python)."""
+    from dacdr.assets import find_experiment
+    from dacdr.config import load_experiment
+    from dacdr.sampled import check_rates, run_sampled
+    from dacdr.testbed.plant import MujocoPlant
+    path = find_experiment(f"robustness/{name}")
+    text = path.read_text()
+    assert text.startswith("# ") and "# Shows:" in text
+    exp = load_experiment(path)
+    assert not exp.conditions.ideal
+    setup = build_setup(exp.resolve(plant="mujoco"))
+    e = setup.experiment.experiment
+    timing = check_rates(physics_rate=e.physics_rate, control_rate=e.control_rate, log_rate=e.log_rate, duration=0.2)
+    with MujocoPlant(setup, timing) as plant:
+        out = run_sampled(setup, plant, timing)
+        assert out["_diverged"] is None and out["t"][-1] == pytest.approx(0.2)
+        assert (plant.compiled_periods > 0) == (exp.protocol.cls is None)
+
+
+def test_readme_names_every_key_of_the_real_conditions():
+    from dacdr.faults.spec import SCHEDULE_KEYS, SECTIONS
+    readme = (ROOT / "README.md").read_text()
+    for section, keys in SECTIONS.items():
+        for key in keys:
+            name = f"{section}.{key}" if key not in ("link", "fault", "agent") else f"[[{section}.{key}]]"
+            assert f"[{section}] {key}" in readme or name in readme or f"`{key}" in readme, name
+    for key in SCHEDULE_KEYS:
+        assert key in readme
+    for key in ("gilbert_elliott", "loss_bad", "loss_good", "on_loss", "down", "uniform", "tau", "std", "stuck-on",
+                "silent", "dead", "pwm", "continuous", "weights", "edge = [receiver, sender]"):
+        assert key in readme, key

@@ -276,12 +276,15 @@ class Network:
 
     def route(self, k: int) -> np.ndarray:
         """Period k's channels (:func:`route`); returns the edges left out this period (edges,) bool."""
-        route(int(k), self.compiled, self.drop)
+        if self.general:
+            route(int(k), self.compiled, self.drop)
         return self.drop
 
     def deliver(self, k: int, payload) -> tuple[np.ndarray, np.ndarray]:
         """Period k's inbox (N, P) and degree (N,) from every follower's payload (N, P), after
         :meth:`route` of the same period."""
+        if not self.general:                  # every message at once: what deliver() does then, not compiled with it
+            return self.inbox(payload), self.in_degree.copy()
         inb, deg = np.empty((self.N, self.P)), np.empty(self.N)
         deliver(int(k), np.ascontiguousarray(payload, float), self.compiled, inb, deg)
         return inb, deg

@@ -106,28 +106,31 @@ def sense(k, xF, xL, S, XI, DROP):
                     XI[i, c] += a_e * (xF[i, c] - (xL[j, c] if e_lead[e] else xF[j, c]))
     if noisy or walking or quant or biased:
         w = np.empty(8, np.uint64)
-        wk = np.empty(8, np.uint64)
+        nu = np.zeros((2, n))                          # the edge's walk and white-noise normals
         for e in range(e_recv.shape[0]):
             a_e = e_w[m, e]
             skip = a_e == 0.0 or DROP[e]
-            if walking:                              # the walk moves on every edge, active or not
-                k0, k1 = keys_w[e, 0], keys_w[e, 1]
-                used = streams.start(wk, km, k0, k1)
+            # one place draws both streams: the walk's (every edge, active or not) and the noise's
+            for src in range(2):
+                if (src == 0 and not walking) or (src == 1 and (skip or not noisy)):
+                    continue
+                k0 = keys_w[e, 0] if src == 0 else keys_n[e, 0]
+                k1 = keys_w[e, 1] if src == 0 else keys_n[e, 1]
+                used = streams.start(w, km, k0, k1)
                 for c in range(n):
-                    nu, used = streams.normal(wk, used, km, k0, k1)
-                    walk[e, c] = std[n + c] * nu if km == 0 else phi * walk[e, c] + drive[c] * nu
+                    nu[src, c], used = streams.normal(w, used, km, k0, k1)
+            if walking:
+                for c in range(n):
+                    walk[e, c] = std[n + c] * nu[0, c] if km == 0 else phi * walk[e, c] + drive[c] * nu[0, c]
             if skip:
                 continue
             i, j, lead = e_recv[e], e_send[e], e_lead[e]
-            k0, k1 = keys_n[e, 0], keys_n[e, 1]
-            used = streams.start(w, km, k0, k1) if noisy else 0
             for c in range(n):
                 v = bias[e, c]
                 if walking:
                     v += walk[e, c]
                 if noisy:
-                    nu, used = streams.normal(w, used, km, k0, k1)
-                    v += std[c] * nu
+                    v += std[c] * nu[1, c]
                 if quant:
                     v += xF[i, c] - (xL[j, c] if lead else xF[j, c])
                     if quantum[c] > 0.0:
@@ -212,6 +215,8 @@ class Sensing:
     def measure(self, k: int, xF, xL, drop=None) -> np.ndarray:
         """The controllers' xi (N, n) of control period ``k`` (once per period, in order), without
         the edges ``drop`` (edges,) bool (:meth:`dacdr.faults.network.Network.route`)."""
+        if self.ideal and (drop is None or not drop.any()):
+            return self.xi(xF, xL)           # the graph's CSR products: what sense() does then, not compiled with it
         out = np.empty((self.N, self.n))
         sense(int(k), np.ascontiguousarray(xF, float), np.ascontiguousarray(xL, float), self.compiled, out,
               self.no_drop if drop is None else drop)

@@ -251,7 +251,7 @@ class MujocoPlant:
         one."""
         from controllers import kernels
         from dacdr.testbed.forces import time_offset
-        from dacdr.testbed.loop import NO_MESSAGES, STALLED, THETA, UNOM, run_periods
+        from dacdr.testbed.loop import NO_MESSAGES, STALLED, THETA, UNOM, run_periods, run_periods_with_faults
 
         parts = ctrl.compiled_parts(self.timing.control_dt)
         toff = time_offset()
@@ -260,18 +260,21 @@ class MujocoPlant:
             return None
         d = self.d
         qpos, qvel = d.qpos, d.qvel
-        th = self.thrusters or Thrusters(None, self.agents, self.scene.thruster_pos, self.scene.thruster_axis,
-                                        self.max_thrust, self.timing.control_dt)
-        payload = {"theta": THETA, "unom": UNOM, "none": NO_MESSAGES}[layers.payload]
+        faulty = not layers.ideal or self.thrusters is not None
+        rows = (np.ascontiguousarray(self.foll_rows, np.int64), np.ascontiguousarray(self.lead_rows, np.int64))
+        head = (*job, self.timing.physics_per_control, d._address + toff, qpos, qvel, *rows, float(self.mass),
+                self._f_world, self._axis, np.ascontiguousarray(self._r_x_axis, float), float(self.max_thrust),
+                self.thrust_command, self._f_thr, self._tau_thr)
+        if faulty:
+            th = self.thrusters or Thrusters(None, self.agents, self.scene.thruster_pos, self.scene.thruster_axis,
+                                            self.max_thrust, self.timing.control_dt)
+            payload = {"theta": THETA, "unom": UNOM, "none": NO_MESSAGES}[layers.payload]
+            fixed = (*head, self.thrusters is not None, float(self.timing.control_dt), th.compiled, self.thrust,
+                     th.on_time, th.level, layers.sensing.compiled, layers.network.compiled, layers.network.drop,
+                     payload, layers.dead_from, parts["prm"])
+        else:
+            fixed = (*head, layers.sensing.L1_csr, layers.sensing.L2_csr, layers.network.A_csr, parts["prm"])
         deg = np.array(ctrl.deg, float)                      # the degree of each period, written by the loop
-        fixed = (*job, self.timing.physics_per_control, d._address + toff,
-                 qpos, qvel, np.ascontiguousarray(self.foll_rows, np.int64),
-                 np.ascontiguousarray(self.lead_rows, np.int64), float(self.mass), self._f_world, self._axis,
-                 np.ascontiguousarray(self._r_x_axis, float), float(self.max_thrust), self.thrust_command, self._f_thr,
-                 self._tau_thr, self.thrusters is not None, float(self.timing.control_dt), th.compiled, self.thrust,
-                 th.on_time, th.level, layers.sensing.compiled, layers.network.compiled, layers.network.drop, payload,
-                 layers.dead_from,
-                 parts["prm"])
         dt = float(self.timing.control_dt)
         rest = (deg, parts["no_unom"], parts["out_kind"], parts["CqT"], parts["CxT"], parts["lv"],
                 parts["needs_w"], parts["n_theta"], parts["store"],
@@ -287,7 +290,10 @@ class MujocoPlant:
                      parts["no_unom"] if inbox_unom is None else np.ascontiguousarray(inbox_unom, float),
                      np.ascontiguousarray(ctrl.deg if deg0 is None else deg0, float))
             Q = ctrl.q.copy()
-            worst = run_periods(int(n), int(k), *fixed, Q, dt, *rest, *start, report)
+            if faulty:
+                worst = run_periods_with_faults(int(n), int(k), *fixed, Q, dt, *rest, *start, report)
+            else:
+                worst = run_periods(int(n), *fixed, Q, dt, *rest, *start[:3], report)
             done, status, row = int(report[0]), int(report[1]), int(report[2])
             self.compiled_periods += done + (status == STALLED)
             self.saturated_periods += int(report[3])
