@@ -14,8 +14,9 @@ from dacdr.errors import ConfigError, DacdrError, DesignError, GraphError, RunEr
 from dacdr.graphs import Digraph, lemma2  # noqa: E402
 from dacdr.models import LinearModel, hill  # noqa: E402
 from dacdr.runlog import Run, load_run  # noqa: E402
+from dacdr.campaigns.results import load_campaign  # noqa: E402
 
 __version__ = "0.1.0"
 
 __all__ = ["Experiment", "load_experiment", "Design", "design", "Digraph", "lemma2", "LinearModel", "hill",
-           "Run", "load_run", "DacdrError", "ConfigError", "DesignError", "GraphError", "RunError"]
+           "Run", "load_run", "load_campaign", "DacdrError", "ConfigError", "DesignError", "GraphError", "RunError"]

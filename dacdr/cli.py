@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dacdr.errors import DacdrError, RunError
+from dacdr.errors import ConfigError, DacdrError, RunError
 
 __all__ = ["main"]
 
@@ -24,17 +24,18 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"dacdr: error: {message} (see dacdr --help)\n")
 
 
-def _load(file):
+def _load(file, sets=()):
     from dacdr.assets import find_experiment
     from dacdr.config import load_experiment
+    from dacdr.overrides import parse_set
 
-    return load_experiment(find_experiment(file))
+    return load_experiment(find_experiment(file), [parse_set(s) for s in sets or ()])
 
 
 def _cmd_design(args) -> int:
     from dacdr.setup import build_design
 
-    exp = _load(args.file)
+    exp = _load(args.file, args.set)
     graph, model, S, des = build_design(exp)
     d = des.to_dict()
     p = exp.protocol
@@ -62,7 +63,7 @@ def _cmd_design(args) -> int:
 def _cmd_run(args) -> int:
     from dacdr.runner import run_experiment
 
-    exp = _load(args.file)
+    exp = _load(args.file, args.set)
     video = {"width": args.width, "height": args.height, "fps": args.fps} if args.video else None
     out = run_experiment(exp, Path(args.out) if args.out else None, seed=args.seed, duration=args.duration,
                          plant=args.plant, quiet=False, video=args.video, video_options=video)
@@ -94,7 +95,28 @@ def _cmd_report(args) -> int:
     from dacdr.report import write_report
 
     out = Path(args.out) if args.out else Path(args.runs[0]) / "report.html"
+    if len(args.runs) == 1 and (Path(args.runs[0]) / "campaign.toml").is_file():
+        from dacdr.campaigns.report import write_campaign_report
+        print(write_campaign_report(args.runs[0], out))
+        return 0
     print(write_report(args.runs, out))
+    return 0
+
+
+def _cmd_sweep(args) -> int:
+    from dacdr.campaigns.execute import run_campaign
+
+    if args.resume and args.out and Path(args.out) != Path(args.resume):
+        raise ConfigError("give --out or --resume, not both: --resume DIR goes on in DIR")
+    out = args.resume or args.out
+    root, counts = run_campaign(args.file, out, workers=args.workers, scheduler=args.scheduler, keep=args.keep,
+                                resume=args.resume is not None)
+    total = sum(counts.values())
+    print(f"{root}  runs={total}  " + "  ".join(f"{k}={v}" for k, v in sorted(counts.items())))
+    bad = counts.get("failed", 0) + counts.get("timeout", 0)
+    if bad:
+        print(f"dacdr: {bad} run(s) failed or timed out; their rows say why (dacdr report {root})", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -122,6 +144,16 @@ def _cmd_list(args) -> int:
     return 0
 
 
+def _count(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"should be an integer >= 0: got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"should be an integer >= 0: got {v}")
+    return v
+
+
 def _frame_size(text):
     try:
         v = int(text)
@@ -143,6 +175,12 @@ def _positive_float(text):
     return v
 
 
+def _set_arg(p) -> None:
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a key of the file (dotted, the value in TOML syntax), e.g. protocol.sigma=0.5; "
+                        "repeatable")
+
+
 def _video_args(p) -> None:
     p.add_argument("--width", type=_frame_size, default=640)
     p.add_argument("--height", type=_frame_size, default=480)
@@ -155,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("design", help="print the gain design and the checks of an experiment file")
     d.add_argument("file")
     d.add_argument("--json", action="store_true", help="print a JSON object")
+    _set_arg(d)
     d.set_defaults(func=_cmd_design)
     r = sub.add_parser("run", help="run an experiment file and write a run directory")
     r.add_argument("file")
@@ -163,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int)
     r.add_argument("--duration", type=float)
     r.add_argument("--video", action="store_true", help="also render video.mp4 (offscreen, EGL)")
+    _set_arg(r)
     _video_args(r)
     r.set_defaults(func=_cmd_run)
     v = sub.add_parser("render", help="render a finished run to MP4 from its log")
@@ -180,6 +220,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compare")
     p.add_argument("--out")
     p.set_defaults(func=_cmd_plot)
+    sw = sub.add_parser("sweep", help="run a campaign: a parameter sweep or Monte Carlo, on Dask")
+    sw.add_argument("file", help="the campaign file (with --resume: the one the directory was started from)")
+    sw.add_argument("--out", help="campaign directory (default campaigns/<file name>/)")
+    sw.add_argument("--workers", type=_count, help="worker processes of a local cluster (default: as many as cores); "
+                                                   "0: serially in this process")
+    sw.add_argument("--scheduler", help="address of an existing Dask cluster, e.g. tcp://host:8786")
+    sw.add_argument("--keep", choices=("logs", "summaries"), default="logs",
+                    help="what each run keeps: its whole directory, or only summary.json and config.resolved.toml")
+    sw.add_argument("--resume", metavar="DIR", help="run what a campaign directory is missing")
+    sw.set_defaults(func=_cmd_sweep)
     ls = sub.add_parser("experiments", help="list the experiment files shipped with dacdr")
     ls.set_defaults(func=_cmd_list)
     return ap

@@ -470,9 +470,14 @@ def _check_initial_shapes(exp: Experiment) -> None:
                                   "Lemma 4 needs alpha_i(0) > b_i(0)")
 
 
-def load_experiment(path) -> Experiment:
-    """Read and validate an experiment file."""
-    return parse_experiment(load_toml(path), source=str(path))
+def load_experiment(path, overrides=()) -> Experiment:
+    """Read and validate an experiment file, with ``overrides`` ((dotted key, value) pairs, as
+    ``--set`` gives them: :mod:`dacdr.overrides`) put in first."""
+    doc = load_toml(path)
+    if overrides:
+        from dacdr.overrides import apply_overrides
+        doc = apply_overrides(doc, overrides)
+    return parse_experiment(doc, source=str(path))
 
 
 def loads_experiment(text: str, *, source: str = "<string>") -> Experiment:

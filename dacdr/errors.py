@@ -5,7 +5,7 @@ They subclass Python's built-ins (as python-control does) so callers can catch
 line on stderr and exit code 2.
 """
 
-__all__ = ["DacdrError", "ConfigError", "GraphError", "DesignError", "RunError", "DivergedError"]
+__all__ = ["DacdrError", "ConfigError", "GraphError", "DesignError", "RunError", "DivergedError", "RunTimeout"]
 
 
 class DacdrError(Exception):
@@ -32,3 +32,7 @@ class DivergedError(RunError):
     """A simulation became unstable: a plant state that is not finite (or that MuJoCo reset),
     or a controller step that does not converge.  Sampled runs stop at the last sample before
     it and keep their log."""
+
+
+class RunTimeout(RunError):
+    """A run took longer than the wall time it was given (a campaign's ``[sweep] timeout``)."""

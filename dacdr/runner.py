@@ -21,12 +21,12 @@ from pathlib import Path
 import numpy as np
 
 from dacdr.config import Experiment
-from dacdr.errors import ConfigError, RunError
+from dacdr.errors import ConfigError, RunError, RunTimeout
 from dacdr.metrics import summarize
 from dacdr.runlog import RunWriter, load_run
 from dacdr.setup import Setup, build_setup
 
-__all__ = ["run_experiment", "log_times", "simulate"]
+__all__ = ["run_experiment", "log_times", "simulate", "warm_up"]
 
 
 def log_times(duration: float, log_rate: float) -> np.ndarray:
@@ -250,6 +250,41 @@ def _whole_samples(write):
         signal.signal(signal.SIGINT, previous)
 
 
+def _deadline(progress, t0: float, timeout: float | None):
+    """``progress`` that also raises RunTimeout once ``timeout`` s have passed since t0."""
+    if timeout is None:
+        return progress
+
+    def check(t):
+        if time.perf_counter() - t0 > timeout:
+            raise RunTimeout(f"timeout: the run took more than {timeout:g} s of wall time (stopped at t = {t:.6g} s "
+                             "of sim time)")
+        if progress is not None:
+            progress(t)
+    return check
+
+
+def warm_up(exp: Experiment) -> None:
+    """Compile (and cache) every compiled function a run of ``exp`` uses, by running its first
+    few control periods (sampled plants) in this process; writes nothing."""
+    setup = build_setup(exp.resolve())
+    e = setup.experiment.experiment
+    if e.plant == "linear":
+        return
+    from dacdr.sampled import check_rates, run_sampled
+    timing = check_rates(physics_rate=e.physics_rate, control_rate=e.control_rate, log_rate=e.control_rate,
+                         duration=3.0 / e.control_rate)
+    import dataclasses
+    timing = dataclasses.replace(timing, controls_per_log=2)     # a log sample's period and a compiled one
+    if e.plant == "linear-sampled":
+        from dacdr.sampled import LinearSampledPlant
+        run_sampled(setup, LinearSampledPlant(setup, timing.control_dt), timing)
+    else:
+        from dacdr.testbed.plant import MujocoPlant
+        with MujocoPlant(setup, timing) as plant:
+            run_sampled(setup, plant, timing)
+
+
 def default_run_dir(name: str) -> Path:
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
     return Path("runs") / f"{name}-{stamp}"
@@ -257,7 +292,7 @@ def default_run_dir(name: str) -> Path:
 
 def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, duration=None, plant=None,
                    figures: bool = True, quiet: bool = True, video: bool = False, video_options=None,
-                   flush_sim_s: float = 1.0, flush_wall_s: float = 1.0) -> Path:
+                   flush_sim_s: float = 1.0, flush_wall_s: float = 1.0, timeout: float | None = None) -> Path:
     """Run an experiment and write its run directory; returns its path.
 
     Parameters
@@ -272,6 +307,9 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
         Also render ``video.mp4`` from the log (after the run).
     flush_sim_s, flush_wall_s : float
         The log flushes a complete chunk at least this often (sim s, wall s).
+    timeout : float, optional
+        Wall time (s) the simulation may take: past it the run stops at its next log sample (or
+        solver step) with :class:`~dacdr.errors.RunTimeout`, and nothing is left of it.
 
     The log streams while the run goes, so a killed run leaves ``.NAME.partial/run.mcap``
     readable to its last flush.  Ctrl-C ends the run cleanly: the log is finished and the
@@ -321,7 +359,7 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
         bar = _Progress(e.duration, e.name) if not quiet else None
         t0 = time.perf_counter()
         with _whole_samples(writer.write_sample) as sink:
-            outputs, info = simulate(setup, progress=bar, sink=sink)
+            outputs, info = simulate(setup, progress=_deadline(bar, t0, timeout), sink=sink)
         wall = time.perf_counter() - t0
         if bar is not None:
             bar.close()

@@ -1,0 +1,95 @@
+"""A campaign's tables: ``points.parquet`` (what will run) and ``results.parquet`` (what ran).
+
+One row per run (point, replicate), in that order: ``run_id``, ``point``, ``replicate``,
+``seed``, one column per swept key (named by the key), ``status`` (``ok`` | ``diverged`` |
+``failed`` | ``timeout``; empty until the run is done), ``error`` (the one-line error of a
+failed or timed-out run, the reason of a diverged one), every scalar of the run's
+``summary.json`` (lists such as ``final_alpha`` as their mean and max: ``final_alpha_mean``,
+``final_alpha_max``), ``task_wall_s`` and ``worker``.  Both are written under a temporary name
+and renamed, so a reader never sees half a table.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["write_points", "write_results", "table", "load_campaign", "VARYING"]
+
+#: columns that differ between two runs of the same campaign (timing and placement)
+VARYING = ("task_wall_s", "worker", "wall_time_s", "integration_wall_time_s")
+
+
+def _cell(v):
+    """A swept value as a table cell: numbers and strings as they are, anything else as JSON."""
+    if isinstance(v, bool) or isinstance(v, (int, float, str)):
+        return v
+    return json.dumps(v, sort_keys=True)
+
+
+def _write(frame, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
+    frame.to_parquet(tmp, index=False)
+    os.replace(tmp, path)
+
+
+def write_points(path, campaign, runs) -> None:
+    import pandas as pd
+    rows = [{"run_id": r.run_id, "point": r.point, "replicate": r.replicate, "seed": r.seed,
+             **{k: _cell(r.values[k]) for k in campaign.keys}} for r in runs]
+    _write(pd.DataFrame(rows), Path(path))
+
+
+def _scalars(summary: dict) -> dict:
+    out = {}
+    for k, v in summary.items():
+        if isinstance(v, (bool, int, float, str)) or v is None:
+            out[k] = v
+        elif k in ("final_alpha", "final_b") and isinstance(v, list) and v:
+            out[f"{k}_mean"] = float(np.mean(v))
+            out[f"{k}_max"] = float(np.max(v))
+    return out
+
+
+def table(campaign, runs, records: dict):
+    """The results DataFrame of ``runs`` with the ``records`` of those finished."""
+    import pandas as pd
+    rows = []
+    for r in runs:
+        rec = records.get(r.run_id)
+        row = {"run_id": r.run_id, "point": r.point, "replicate": r.replicate, "seed": r.seed,
+               **{k: _cell(r.values[k]) for k in campaign.keys}}
+        if rec is None:
+            row.update(status=None, error=None)
+        else:
+            row.update(status=rec["status"], error=rec.get("error"))
+            row.update(_scalars(rec.get("summary") or {}))
+            row.update(task_wall_s=rec.get("task_wall_s"), worker=rec.get("worker"))
+        rows.append(row)
+    frame = pd.DataFrame(rows)
+    for col in frame.columns:                               # one type per column: missing numbers as NaN
+        if frame[col].dtype == object and frame[col].map(lambda v: isinstance(v, str) or v is None).all():
+            continue
+        if frame[col].dtype == object:
+            frame[col] = frame[col].map(lambda v: json.dumps(v) if isinstance(v, (list, dict)) else v)
+    return frame
+
+
+def write_results(path, campaign, runs, records: dict) -> None:
+    _write(table(campaign, runs, records), Path(path))
+
+
+def load_campaign(path):
+    """A campaign directory's ``results.parquet`` as a pandas DataFrame (one row per run)."""
+    import pandas as pd
+
+    from dacdr.errors import RunError
+    p = Path(path)
+    f = p / "results.parquet" if p.is_dir() else p
+    if not f.is_file():
+        raise RunError(f"no campaign results at {f}")
+    return pd.read_parquet(f)

@@ -1,0 +1,311 @@
+"""Campaigns on Dask distributed: deterministic, at least once, losing nothing (dacdr.campaigns)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dacdr.campaigns.execute import run_campaign
+from dacdr.campaigns.results import VARYING, load_campaign
+from dacdr.campaigns.spec import SamplerWarning, load_campaign_file
+from dacdr.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _campaign(tmp_path, name="c.toml", *, grid=None, ranges=None, sampler="grid", n=None, seeds=3, seed=0,
+              sets=None, timeout=None, experiment="paper/case2") -> Path:
+    lines = ["[sweep]", f'experiment = "{experiment}"', f"seed = {seed}", f"seeds = {seeds}", f'sampler = "{sampler}"']
+    if n is not None:
+        lines.append(f"n = {n}")
+    if timeout is not None:
+        lines.append(f"timeout = {timeout}")
+    sets = {"experiment.duration": 1.0, "experiment.plant": '"linear-sampled"', **(sets or {})}
+    lines += ["[sweep.set]"] + [f'"{k}" = {v}' for k, v in sets.items()]
+    if grid is not None:
+        lines += ["[sweep.grid]"] + [f'"{k}" = {v}' for k, v in grid.items()]
+    if ranges is not None:
+        lines += ["[sweep.ranges]"] + [f'"{k}" = {v}' for k, v in ranges.items()]
+    path = tmp_path / name
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _same(a: pd.DataFrame, b: pd.DataFrame) -> None:
+    cols = [c for c in a.columns if c not in VARYING]
+    assert sorted(cols) == sorted(c for c in b.columns if c not in VARYING)
+    pd.testing.assert_frame_equal(a[cols].reset_index(drop=True), b[cols].reset_index(drop=True))
+
+
+@pytest.fixture(scope="module")
+def two_by_three(tmp_path_factory):
+    """A 2 x 3 campaign (a message delay of 0 and 40 ms, three seeds, 1 s of case 2 on
+    linear-sampled) on 2 workers."""
+    tmp = tmp_path_factory.mktemp("c23")
+    path = _campaign(tmp, grid={"network.delay": "[0.0, 0.04]"})
+    root, counts = run_campaign(path, tmp / "camp", workers=2, progress=False)
+    return path, root, counts
+
+
+def test_a_2x3_campaign_gives_the_runs_of_dacdr_run(two_by_three, tmp_path, capsys):
+    """Six ok rows; each row's metrics are those of `dacdr run` with the same --set and --seed, and
+    the value swept is in each run's resolved file and in its log's configuration (a dispersion that
+    silently did not apply would fail here), and it acted: the delayed runs' links carry 40 ms old
+    messages."""
+    import dacdr
+    path, root, counts = two_by_three
+    assert counts == {"ok": 6}
+    frame = load_campaign(root)
+    assert len(frame) == 6 and list(frame["status"]) == ["ok"] * 6 and frame["run_id"].is_unique
+    assert sorted(set(frame["network.delay"])) == [0.0, 0.04]
+    for _, row in frame.iterrows():
+        run_dir = root / "runs" / row["run_id"]
+        resolved = tomllib.loads((run_dir / "config.resolved.toml").read_text())
+        logged = dacdr.load_run(run_dir)
+        for cfg in (resolved, logged.config):
+            assert cfg.get("network", {}).get("delay", 0.0) == row["network.delay"]
+            assert cfg["experiment"]["seed"] == row["seed"] and cfg["experiment"]["plant"] == "linear-sampled"
+        if row["network.delay"] > 0:
+            assert all(ln["max_age_s"] == pytest.approx(0.04) for ln in logged.summary["links"])
+        out = tmp_path / f"run-{row['run_id']}"
+        assert main(["run", "paper/case2", "--set", "experiment.duration=1.0", "--set", 'experiment.plant="linear-sampled"',
+                     "--set", f"network.delay={row['network.delay']!r}", "--seed", str(row["seed"]), "--out", str(out)]) == 0
+        own = json.loads((out / "summary.json").read_text())
+        for key in ("converged", "convergence_time", "final_error", "max_error", "peak_control", "peak_control_time"):
+            ref = own[key]
+            assert (row[key] == ref) or (ref is None and pd.isna(row[key])), key
+        assert row["final_alpha_max"] == max(own["final_alpha"])
+    capsys.readouterr()
+
+
+def test_serial_one_and_two_workers_give_the_same_table(two_by_three, tmp_path):
+    path, root, _ = two_by_three
+    for workers in (0, 1):
+        other, _ = run_campaign(path, tmp_path / f"w{workers}", workers=workers, progress=False)
+        _same(load_campaign(root), load_campaign(other))
+        assert set(load_campaign(other)["worker"]) == ({"serial"} if workers == 0 else
+                                                      set(load_campaign(other)["worker"]))
+
+
+def test_samplers_seeds_and_run_ids(tmp_path):
+    """grid is the full product; LHS puts one point in each stratum of every key; scrambled Sobol
+    with a power of 2 puts one in each 1/n interval of every key, and another count is warned about;
+    master seeds 1 and 2 share no run seed; reordering the keys of the experiment file and of the
+    grid changes no run id."""
+    g = load_campaign_file(_campaign(tmp_path, "g.toml", grid={"protocol.sigma": "[0.0, 0.5, 1.0]",
+                                                              "protocol.k": "[1.0, 2.0]"}, seeds=1))
+    pts = g.points()
+    assert len(pts) == 6 and {(p["protocol.sigma"], p["protocol.k"]) for p in pts} == {
+        (s, k) for s in (0.0, 0.5, 1.0) for k in (1.0, 2.0)}
+    ranges = {"network.delay": "[0.0, 0.05]", "protocol.sigma": "[0.1, 2.0]"}
+    lhs = load_campaign_file(_campaign(tmp_path, "l.toml", sampler="lhs", n=20, ranges=ranges, seeds=1))
+    for key, (lo, hi) in lhs.ranges.items():
+        u = np.array([(p[key] - lo) / (hi - lo) for p in lhs.points()])
+        assert sorted(np.floor(u * 20).astype(int)) == list(range(20)), key
+    sob = load_campaign_file(_campaign(tmp_path, "s.toml", sampler="sobol", n=16, ranges=ranges, seeds=1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sp = sob.points()
+    for key, (lo, hi) in sob.ranges.items():
+        u = np.array([(p[key] - lo) / (hi - lo) for p in sp])
+        assert sorted(np.floor(u * 16).astype(int)) == list(range(16)), key
+    bad = load_campaign_file(_campaign(tmp_path, "s10.toml", sampler="sobol", n=10, ranges=ranges, seeds=1))
+    with pytest.warns(SamplerWarning, match=r"sobol' with n = 10: Sobol points are balanced only for a power of 2"):
+        bad.points()
+    one = load_campaign_file(_campaign(tmp_path, "m1.toml", grid={"protocol.sigma": "[0.0, 1.0]"}, seeds=50, seed=1))
+    two = load_campaign_file(_campaign(tmp_path, "m2.toml", grid={"protocol.sigma": "[0.0, 1.0]"}, seeds=50, seed=2))
+    s1 = {s for p in range(2) for s in one.run_seeds(p)}
+    s2 = {s for p in range(2) for s in two.run_seeds(p)}
+    assert len(s1) == len(s2) == 100 and not s1 & s2
+    # the same experiment and campaign with every table's keys in another order
+    exp = tomllib.loads((ROOT / "experiments" / "paper" / "case2.toml").read_text())
+    from dacdr.tomlio import dumps_toml
+    shuffled = {sec: dict(reversed(list(exp[sec].items()))) for sec in reversed(list(exp))}
+    (tmp_path / "case2_shuffled.toml").write_text(dumps_toml(shuffled))
+    a = load_campaign_file(_campaign(tmp_path, "o1.toml", grid={"protocol.sigma": "[0.0, 1.0]", "protocol.k": "[1.0, 2.0]"},
+                                     experiment=str(ROOT / "experiments" / "paper" / "case2.toml")))
+    b = load_campaign_file(_campaign(tmp_path, "o2.toml", grid={"protocol.k": "[1.0, 2.0]", "protocol.sigma": "[0.0, 1.0]"},
+                                     experiment="case2_shuffled.toml"))
+    assert [r.run_id for r in a.runs()] == [r.run_id for r in b.runs()]
+    assert a.hash == b.hash
+
+
+def _wait(cond, timeout=120.0):
+    t0 = time.monotonic()
+    while not cond():
+        if time.monotonic() - t0 > timeout:
+            raise AssertionError("timed out waiting")
+        time.sleep(0.05)
+
+
+def test_a_worker_killed_mid_campaign_loses_nothing(tmp_path):
+    """SIGKILL to a worker process (its pid from the cluster) while it runs: its nanny restarts it,
+    the run runs again elsewhere, every row is there once, no temporary directory is left, and the
+    record (attempts/) shows more attempts than runs."""
+    import distributed
+    path = _campaign(tmp_path, grid={"protocol.sigma": "[0.0, 0.5, 1.0, 1.5]"}, seeds=2,
+                     sets={"experiment.duration": 4.0})
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                       silence_logs=50)
+    client = distributed.Client(cluster)
+    try:
+        pids = client.run(os.getpid)
+        root = tmp_path / "camp"
+        result = {}
+        th = threading.Thread(target=lambda: result.update(out=run_campaign(path, root, scheduler=cluster.scheduler_address,
+                                                                              progress=False)))
+        th.start()
+
+        def busy():                                          # a worker in the middle of a run
+            att = root / "attempts"
+            if not att.is_dir():
+                return None
+            for d in att.iterdir():
+                if not (root / "runs" / d.name).is_dir():
+                    for f in d.iterdir():
+                        if f.read_text().strip() in pids:
+                            return f.read_text().strip()
+            return None
+        _wait(lambda: busy() is not None)
+        os.kill(pids[busy()], signal.SIGKILL)               # a run takes ~1 s: it is still running
+        th.join(timeout=300)
+        assert not th.is_alive()
+    finally:
+        client.close()
+        cluster.close()
+    root, counts = result["out"]
+    frame = load_campaign(root)
+    assert counts == {"ok": 8} and len(frame) == 8 and frame["run_id"].is_unique and set(frame["status"]) == {"ok"}
+    assert not (root / "runs" / ".tmp").exists() and not list(root.rglob("*.partial")) and not list(root.glob(".*"))
+    attempts = sum(len(list(d.iterdir())) for d in (root / "attempts").iterdir())
+    assert attempts > 8
+    assert json.loads((root / "campaign.json").read_text())["attempts"] == attempts
+
+
+def test_the_driver_killed_then_resumed(tmp_path):
+    """The driver (with its cluster) killed by SIGKILL after a few runs: `dacdr sweep --resume DIR`
+    runs only what is missing (the finished runs' directories untouched), and the table is that of
+    an uninterrupted campaign (all but wall times and workers)."""
+    path = _campaign(tmp_path, grid={"protocol.sigma": "[0.0, 0.5, 1.0, 1.5]"}, seeds=2,
+                     sets={"experiment.duration": 3.0})
+    root = tmp_path / "camp"
+    proc = subprocess.Popen([sys.executable, "-m", "dacdr.cli", "sweep", str(path), "--out", str(root), "--workers", "2"],
+                            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait(lambda: (root / "runs").is_dir() and len([p for p in (root / "runs").iterdir() if p.name != ".tmp"]) >= 2)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    time.sleep(0.5)
+    done = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (root / "runs").iterdir() if p.name != ".tmp"}
+    assert 2 <= len(done) < 8
+    assert main(["sweep", str(path), "--resume", str(root), "--workers", "2"]) == 0
+    after = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (root / "runs").iterdir()}
+    assert len(after) == 8 and all(after[k] == v for k, v in done.items())
+    for rid in done:                                         # not run again: one attempt each
+        assert len(list((root / "attempts" / rid).iterdir())) == 1
+    ref, _ = run_campaign(path, tmp_path / "uninterrupted", workers=0, progress=False)
+    _same(load_campaign(root), load_campaign(ref))
+    assert not (root / "runs" / ".tmp").exists() and not list(root.glob(".*"))
+    # a changed campaign is refused
+    path.write_text(path.read_text().replace("seeds = 2", "seeds = 3"))
+    assert main(["sweep", str(path), "--resume", str(root)]) == 2
+
+
+def test_runs_that_raise_or_kill_their_worker_are_failed_rows(tmp_path, capsys):
+    """Three protocols of one's own: one runs, one raises a while into its run, one kills its process
+    (os._exit) there.  The campaign finishes with a failed row for each of the last two (its one-line
+    error; the second after 3 attempts, its worker killed each time) and a non-zero exit code."""
+    protos = ROOT / "tests" / "failing_protocols.py"
+    classes = ", ".join(f'"{protos}:{c}"' for c in ("Fine", "Raises", "Exits"))
+    path = _campaign(tmp_path, grid={"protocol.class": f"[{classes}]"}, seeds=1, sets={"experiment.duration": 0.05})
+    root = tmp_path / "camp"
+    assert main(["sweep", str(path), "--out", str(root), "--workers", "2"]) == 1
+    err = capsys.readouterr().err
+    assert "2 run(s) failed or timed out" in err
+    frame = load_campaign(root).set_index("protocol.class")
+    assert frame.loc[f"{protos}:Fine", "status"] == "ok"
+    assert frame.loc[f"{protos}:Raises", "status"] == "failed"
+    assert frame.loc[f"{protos}:Raises", "error"] == "RuntimeError: this protocol gives up at large errors"
+    assert frame.loc[f"{protos}:Exits", "status"] == "failed"
+    assert frame.loc[f"{protos}:Exits", "error"].startswith("the run killed its worker 3 times")
+    exits = frame.loc[f"{protos}:Exits", "run_id"]
+    assert len(list((root / "attempts" / exits).iterdir())) == 3
+    # the report lists them with the command that reruns each
+    from dacdr.campaigns.report import write_campaign_report
+    page = write_campaign_report(root, tmp_path / "report.html").read_text()
+    assert "Failed runs (2)" in page and "dacdr run " in page and "--seed" in page
+
+
+def test_a_run_past_its_timeout_is_a_timeout_row(tmp_path):
+    path = _campaign(tmp_path, grid={"protocol.sigma": "[0.5]"}, seeds=1, timeout=0.2,
+                     sets={"experiment.duration": 30.0, "experiment.plant": '"mujoco"'})
+    root, counts = run_campaign(path, tmp_path / "camp", workers=0, progress=False)
+    row = load_campaign(root).iloc[0]
+    assert counts == {"timeout": 1} and row["status"] == "timeout"
+    assert row["error"].startswith("timeout: the run took more than 0.2 s of wall time")
+    assert not list((root / "runs").iterdir())
+
+
+def test_keep_summaries_and_the_report(tmp_path):
+    path = _campaign(tmp_path, grid={"protocol.sigma": "[0.0, 1.0]", "protocol.k": "[1.0, 2.0]"}, seeds=2)
+    root, _ = run_campaign(path, tmp_path / "camp", workers=0, keep="summaries", progress=False)
+    for d in (root / "runs").iterdir():
+        assert sorted(p.name for p in d.iterdir()) == ["campaign.json", "config.resolved.toml", "summary.json"]
+    assert main(["report", str(root)]) == 0
+    page = (root / "report.html").read_text()
+    assert "<h2>protocol.k</h2>" in page and "<h2>protocol.k x protocol.sigma</h2>" in page and "Wilson 95 %" in page
+
+
+def test_wilson_interval():
+    from dacdr.campaigns.report import wilson
+    np.testing.assert_allclose(wilson(0, 10), (0.0, 0.27753279), atol=1e-8)
+    np.testing.assert_allclose(wilson(5, 10), (0.23659309, 0.76340691), atol=1e-8)
+    np.testing.assert_allclose(wilson(10, 10), (0.72246721, 1.0), atol=1e-8)
+
+
+BAD = [
+    ("unknown dotted key", {"grid": {"protocol.sigmaa": "[0.0, 1.0]"}}, r"unknown key protocol.sigmaa"),
+    ("empty grid", {"grid": {}}, r"sweep.grid is empty"),
+    ("empty grid list", {"grid": {"protocol.sigma": "[]"}}, r'sweep.grid."protocol.sigma" should be a non-empty list'),
+    ("range lo >= hi", {"sampler": "random", "n": 4, "ranges": {"network.delay": "[0.05, 0.05]"}},
+     r'sweep.ranges."network.delay" should have lo < hi: got \[0.05, 0.05\]'),
+    ("unknown sampler", {"sampler": "halton", "grid": {"protocol.sigma": "[0.0]"}},
+     r"sweep.sampler should be one of 'grid', 'random', 'lhs', 'sobol': got 'halton'"),
+    ("n missing", {"sampler": "lhs", "ranges": {"network.delay": "[0.0, 0.05]"}},
+     r"sweep.n is missing: sampler = 'lhs' needs the number of points"),
+    ("grid keys under random", {"sampler": "random", "n": 4, "grid": {"protocol.sigma": "[0.0, 1.0]"}},
+     r"sweep.grid \(protocol.sigma\) is for sampler = 'grid'"),
+    ("bad value", {"grid": {"protocol.sigma": "[0.0, -1.0]"}}, r"point 1 \(protocol.sigma = -1.0\) .*protocol.sigma should be >= 0"),
+]
+
+
+@pytest.mark.parametrize("label, spec, match", BAD, ids=[b[0] for b in BAD])
+def test_bad_campaign_files_exit_2_one_line_nothing_written(tmp_path, capsys, label, spec, match):
+    import re
+    path = _campaign(tmp_path, **{k: v for k, v in spec.items() if k != "grid"}, grid=spec.get("grid"))
+    out = tmp_path / "camp"
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "0"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and re.search(match, lines[0]), lines
+    assert not out.exists()
+
+
+def test_an_unreachable_scheduler_is_one_line_within_seconds(tmp_path, capsys):
+    path = _campaign(tmp_path, grid={"protocol.sigma": "[0.5]"}, seeds=1)
+    t0 = time.monotonic()
+    assert main(["sweep", str(path), "--out", str(tmp_path / "camp"), "--scheduler", "tcp://127.0.0.1:9"]) == 2
+    assert time.monotonic() - t0 < 15.0
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "--scheduler tcp://127.0.0.1:9: cannot reach the scheduler" in lines[0]
+    assert not (tmp_path / "camp").exists()
