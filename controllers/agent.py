@@ -295,7 +295,9 @@ class AgentController:
         kn = self._kernel
         before = int(kn["splits"].sum())
         args = self._kernel_args(dt, xi, inbox_theta, inbox_unom, deg)
-        if beside is not None:
+        if beside is not None and kernels.threads() == 1:
+            failed = kernels.advance_serial(*beside, *args)
+        elif beside is not None:
             failed = kernels.advance_shared(*beside, *args, kernels.threads(), _CHUNK)
         elif kn["threads"] > 1:
             failed = kernels.advance_shared(0, 0, 0, 0, *args, kn["threads"], _CHUNK)

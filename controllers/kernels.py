@@ -40,7 +40,8 @@ try:
 except ImportError:                                        # pragma: no cover - numba is a dependency
     numba = None
 
-__all__ = ["available", "threads", "kernel_params", "advance_shared", "advance_rows", "run_c", "call_c", "output",
+__all__ = ["available", "threads", "kernel_params", "advance_shared", "advance_serial", "advance_rows", "run_c",
+           "call_c", "output",
            "lv_output", "STATIC", "ADAPTIVE", "LV"]
 
 STATIC, ADAPTIVE, LV = 0, 1, 2
@@ -529,6 +530,19 @@ if numba is not None:
         """Call the C function ``job(job_a, job_b)`` job_n times, without the interpreter lock."""
         for _ in range(job_n):
             call_c(job, job_a, job_b)
+
+    @njit(cache=True, error_model="numpy", nogil=True)
+    def advance_serial(job, job_a, job_b, job_n, prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton, max_split,
+                       split_count, iters):
+        """:func:`advance_shared` on the calling thread alone: the job, then every agent.  No
+        parallel region: with one thread a region's start and barrier cost more than they give,
+        and an OpenMP team's spinning thread takes a core from whatever else runs (a campaign's
+        other workers)."""
+        if job != 0:
+            for _ in range(job_n):
+                call_c(job, job_a, job_b)
+        return advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton, max_split, split_count, iters, 0,
+                            Q.shape[0])
 
     @njit(cache=True, error_model="numpy", parallel=True, nogil=True)
     def advance_shared(job, job_a, job_b, job_n, prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton,

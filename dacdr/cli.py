@@ -9,6 +9,7 @@ import argparse
 import json
 import math
 import sys
+import tomllib
 import warnings
 from pathlib import Path
 
@@ -104,7 +105,10 @@ def _cmd_report(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
+    from dacdr.assets import find_experiment
     from dacdr.campaigns.execute import run_campaign
+
+    args.file = str(find_experiment(args.file))       # a path, or a shipped campaign (studies/sigma_filter)
 
     if args.resume and args.out and Path(args.out) != Path(args.resume):
         raise ConfigError("give --out or --resume, not both: --resume DIR goes on in DIR")
@@ -140,7 +144,9 @@ def _cmd_list(args) -> int:
     from dacdr.assets import experiments_dir, list_experiments
 
     for name in list_experiments():
-        print(f"{name:28s} {experiments_dir() / (name + '.toml')}")
+        path = experiments_dir() / (name + ".toml")
+        kind = "campaign" if "sweep" in tomllib.loads(path.read_text()) else "experiment"   # dacdr sweep / run
+        print(f"{name:28s} {kind:10s} {path}")
     return 0
 
 

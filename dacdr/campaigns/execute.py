@@ -207,8 +207,10 @@ def _client(workers: int, scheduler: str | None):
     scratch = tempfile.mkdtemp(prefix="dacdr-dask-")
     cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                        dashboard_address=":0", silence_logs=50, local_directory=scratch,
-                                       env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
-                                            "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"})
+                                       env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "passive",
+                                            "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+                                            # no statistical profiler taking the GIL 100 times a second
+                                            "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False"})
     client = distributed.Client(cluster)
     return client, (cluster, scratch)
 

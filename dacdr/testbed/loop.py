@@ -116,8 +116,12 @@ def _step(step_fn, job_a, job_b, n_phys, prm, Q, dt, XI, INB, INBU, DEG, store, 
     splits_before = 0
     for i in range(k):
         splits_before += split_count[i]
-    failed = kernels.advance_shared(step_fn, job_a, job_b, n_phys, prm, Q, dt, XI, INB, INBU, DEG, store, tol,
-                                    max_newton, max_split, split_count, iters, n_threads, chunk)
+    if n_threads == 1:
+        failed = kernels.advance_serial(step_fn, job_a, job_b, n_phys, prm, Q, dt, XI, INB, INBU, DEG, store, tol,
+                                        max_newton, max_split, split_count, iters)
+    else:
+        failed = kernels.advance_shared(step_fn, job_a, job_b, n_phys, prm, Q, dt, XI, INB, INBU, DEG, store, tol,
+                                        max_newton, max_split, split_count, iters, n_threads, chunk)
     if failed >= 0:
         report[1] = FAILED
         report[2] = failed
