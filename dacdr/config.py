@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from dacdr.errors import ConfigError
+from dacdr.orbit import KEYS as ORBIT_KEYS, OrbitSection, parse_orbit
 from dacdr.faults.spec import SCHEDULE_KEYS, SECTIONS, Conditions, parse_conditions
 from dacdr.readers import array as _array, boolean as _boolean, integer as _integer
 from dacdr.readers import number as _number, string as _string, type_name as _type_name
@@ -38,7 +39,8 @@ _SCHEMA = {
     "protocol": {"kind", "c", "rho", "k", "sigma", "filter_rate", "tau", "observer", "mu", "P",
                  "allow_below_bound", "lmi_margin", "class"},
     "initial": set(INITIAL_KEYS),
-    "spacecraft": {"mass", "inertia", "max_thrust"},
+    "spacecraft": {"mass", "inertia", "max_thrust", "drag_area", "drag_coefficient", "attitude_hold"},
+    "orbit": ORBIT_KEYS,
     **SECTIONS,                     # the real conditions (dacdr.faults.spec)
 }
 _REQUIRED_SECTIONS = ("experiment", "dynamics", "graph", "protocol")
@@ -133,6 +135,15 @@ class SpacecraftSection:
     mass: float
     inertia: tuple
     max_thrust: float
+    drag_area: float | tuple = 1.0          # m^2, one for all or one per agent (ascending id): [orbit] drag
+    drag_coefficient: float | tuple = 2.2
+    attitude_hold: bool = True              # the attitude controller (reaction wheels) on the mujoco plant
+
+    def ballistic(self, n_agents: int, mass) -> np.ndarray:
+        """Each agent's ballistic coefficient Cd A / m (m^2/kg) with masses ``mass`` (n_agents,)."""
+        area = np.broadcast_to(np.asarray(self.drag_area, float), (n_agents,))
+        cd = np.broadcast_to(np.asarray(self.drag_coefficient, float), (n_agents,))
+        return area * cd / np.broadcast_to(np.asarray(mass, float), (n_agents,))
 
 
 @dataclass(frozen=True)
@@ -150,6 +161,8 @@ class Experiment:
     source: str = "<string>"
     #: the real conditions: noise, delay, loss, switching, thruster faults, mismatch, failing agents
     conditions: Conditions = field(default_factory=Conditions)
+    #: ``[orbit]``: the exact relative motion on the mujoco plant (None: the linear Hill terms)
+    orbit: OrbitSection | None = None
 
     # ------------------------------------------------------------------ derived
     def build_graph(self):
@@ -227,7 +240,9 @@ class Experiment:
             prot["class"] = p.cls
         doc["protocol"] = prot
         sc = base.spacecraft
-        doc["spacecraft"] = {"mass": sc.mass, "inertia": list(sc.inertia), "max_thrust": sc.max_thrust}
+        doc["spacecraft"] = {"mass": sc.mass, "inertia": list(sc.inertia), "max_thrust": sc.max_thrust,
+                             "drag_area": _plain(sc.drag_area), "drag_coefficient": _plain(sc.drag_coefficient),
+                             "attitude_hold": sc.attitude_hold}
         graph, model = base.build_graph(), base.build_model()
         shapes = base.initial_shapes(graph, model)
         init = {}
@@ -238,6 +253,8 @@ class Experiment:
                 v = rng.uniform(v.lo, v.hi, size=shapes[key])
             init[key] = np.asarray(v, float).tolist()
         doc["initial"] = init
+        if base.orbit is not None:
+            doc["orbit"] = base.orbit.to_doc()
         doc = {k: doc[k] for k in _SCHEMA if k in doc}
         return parse_experiment(doc, source=self.source)
 
@@ -414,7 +431,11 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
         mass=_number(t, "mass", "spacecraft", 1.0, positive=True),
         inertia=tuple(inertia.tolist()),
         max_thrust=_number(t, "max_thrust", "spacecraft", 1000.0, positive=True),
+        drag_area=_per_agent(t, "drag_area", 1.0),
+        drag_coefficient=_per_agent(t, "drag_coefficient", 2.2),
+        attitude_hold=_boolean(t, "attitude_hold", "spacecraft", True),
     )
+    orbit = parse_orbit(doc.get("orbit"), dynamics.eta0 if dynamics.model == "hill" else None)
     conditions = parse_conditions(doc, leaders=graph.leaders, followers=graph.followers, edges=graph.edges,
                                   duration=experiment.duration)
     if experiment.plant == "linear" and not conditions.ideal:
@@ -424,9 +445,42 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
         raise ConfigError("mismatch.eta0 offsets the orbit rate of the hill model: it needs dynamics.model = 'hill'")
     exp = Experiment(experiment=experiment, dynamics=dynamics, graph=graph, disturbance=disturbance,
                      protocol=protocol, initial=initial, spacecraft=spacecraft, doc=copy.deepcopy(doc), source=source,
-                     conditions=conditions)
+                     conditions=conditions, orbit=orbit)
     _check_initial_shapes(exp)
+    _check_per_agent(exp)
     return exp
+
+
+def _plain(v):
+    return list(v) if isinstance(v, tuple) else v
+
+
+def _per_agent(t, key, default):
+    """A number >= 0, or a list of them (one per agent, ascending id; its length is checked later)."""
+    if key not in t:
+        return default
+    v = t[key]
+    if isinstance(v, list):
+        if not v or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
+            raise ConfigError(f"spacecraft.{key} should be a number or a list of numbers (one per agent): got {v!r:.80}")
+        bad = [i for i, x in enumerate(v) if not (math.isfinite(x) and x >= 0)]
+        if bad:
+            raise ConfigError(f"spacecraft.{key} should be >= 0: got {v[bad[0]]} (entry {bad[0]})")
+        return tuple(float(x) for x in v)
+    return _number(t, key, "spacecraft", default, nonneg=True)
+
+
+def _check_per_agent(exp: Experiment) -> None:
+    sc = exp.spacecraft
+    lists = [k for k in ("drag_area", "drag_coefficient") if isinstance(getattr(sc, k), tuple)]
+    if not lists:
+        return
+    agents = exp.build_graph().agents
+    for key in lists:
+        n = len(getattr(sc, key))
+        if n != len(agents):
+            raise ConfigError(f"spacecraft.{key} has the wrong length; expected {len(agents)} (one per agent "
+                              f"{list(agents)}, ascending id), got {n}")
 
 
 def _int_list(v, key):

@@ -382,6 +382,8 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
                         "n_followers": setup.graph.n_followers, "n_leaders": setup.graph.n_leaders,
                         "samples": int(len(t)), "simulated_until": float(t[-1]) if len(t) else 0.0,
                         "wall_time_s": wall, **info, "interrupted": interrupted})
+        if resolved.orbit is not None:
+            summary["orbit"] = {**resolved.orbit.describe(), "applied": e.plant == "mujoco" or not resolved.orbit.exact}
         faults = conditions_summary(setup)
         if faults:
             summary["faults"] = faults

@@ -135,6 +135,10 @@ def _say_what_does_not_apply(exp: Experiment) -> tuple:
                         "exactly and ignores it")
         if c.mismatch is not None and c.mismatch.inertia > 0:
             said.append("mismatch.inertia has no effect on linear-sampled (no attitude); it applies on mujoco")
+    o = exp.orbit
+    if o is not None and o.exact and plant != "mujoco":
+        said.append(f"[orbit] gravity = {o.gravity!r} applies to the mujoco plant; {plant} runs the linear Hill model "
+                    f"of dynamics.eta0 = {exp.dynamics.eta0:g} rad/s")
     for line in said:
         warnings.warn(line, ConditionsWarning, stacklevel=3)
     return tuple(said)

@@ -14,6 +14,25 @@ from dacdr.gl import select_gl  # noqa: E402
 select_gl(required=False)
 
 
+def assert_run_refused(tmp_path, capsys, doc, match):
+    """``dacdr run`` of the experiment ``doc`` (written to tmp_path/bad.toml): exit code 2, one
+    line ``dacdr: error: ...`` matching the regex ``match``, no traceback, nothing written."""
+    import re
+
+    from dacdr.cli import main
+    from dacdr.tomlio import dumps_toml
+
+    f = tmp_path / "bad.toml"
+    f.write_text(dumps_toml(doc))
+    code = main(["run", str(f), "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("dacdr: error: ") and "Traceback" not in err, err
+    assert re.search(match, lines[0]), lines[0]
+    assert list(tmp_path.iterdir()) == [f]
+
+
 @pytest.fixture(scope="session")
 def paper_dir():
     return PAPER

@@ -1,11 +1,11 @@
 """Bad real conditions: exit code 2, one line naming the key, nothing written."""
 
 import copy
-import re
 import tomllib
 
 import pytest
 
+from conftest import assert_run_refused
 from dacdr.cli import main
 from dacdr.tomlio import dumps_toml
 
@@ -97,16 +97,7 @@ CASES = [
 
 @pytest.mark.parametrize("label, change, match", CASES, ids=[c[0] for c in CASES])
 def test_bad_conditions_exit_2_one_line_nothing_written(tmp_path, capsys, case2, label, change, match):
-    f = tmp_path / "bad.toml"
-    f.write_text(dumps_toml(change(case2)))
-    out = tmp_path / "run"
-    code = main(["run", str(f), "--out", str(out)])
-    err = capsys.readouterr().err
-    assert code == 2
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("dacdr: error: ") and "Traceback" not in err, err
-    assert re.search(match, lines[0]), lines[0]
-    assert list(tmp_path.iterdir()) == [f]
+    assert_run_refused(tmp_path, capsys, change(case2), match)
 
 
 def test_faults_on_the_linear_plant_from_the_command_line(tmp_path, capsys, case2):

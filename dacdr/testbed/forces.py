@@ -36,7 +36,9 @@ import numpy as np
 from numba import carray, cfunc, njit, types
 from numba.core.extending import intrinsic
 
-__all__ = ["stage_forces", "command_thrust", "max_tilt", "gather_states", "NativeSlot", "native_stage_callback",
+from dacdr.orbit import chief_derivatives, chief_perturbation, hill_frame, relative_acceleration, rotation_torque
+
+__all__ = ["stage_forces", "orbit_stage_forces", "command_thrust", "max_tilt", "gather_states", "NativeSlot", "native_stage_callback",
            "time_offset", "read_f64", "pwm_step_function", "pwm_row"]
 
 
@@ -54,6 +56,18 @@ def _rotation(w, x, y, z):
     return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
             2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
             2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _harmonic(d, r, t, V, lam, c):
+    """The exact harmonic disturbance state of disturbance row r at time t, into d (s,)."""
+    s = d.shape[0]
+    for a in range(s):
+        d[a] = 0.0
+    for j in range(s):
+        ph = np.exp(lam[r, j] * t) * c[r, j]
+        for a in range(s):
+            d[a] += (V[r, a, j] * ph).real
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -81,12 +95,7 @@ def stage_forces(qpos, qvel, qfrc, t, mass, A1, A2, Ea, drow, V, lam, c, f_thr, 
         # exact harmonic disturbance at the stage time
         r = drow[i]
         if r >= 0:
-            for a in range(s):
-                d[a] = 0.0
-            for j in range(s):
-                ph = np.exp(lam[r, j] * t) * c[r, j]
-                for a in range(s):
-                    d[a] += (V[r, a, j] * ph).real
+            _harmonic(d, r, t, V, lam, c)
             for a in range(3):
                 acc = 0.0
                 for j in range(s):
@@ -104,6 +113,64 @@ def stage_forces(qpos, qvel, qfrc, t, mass, A1, A2, Ea, drow, V, lam, c, f_thr, 
         qfrc[v0 + 0] = F[0] + R00 * f0 + R01 * f1 + R02 * f2
         qfrc[v0 + 1] = F[1] + R10 * f0 + R11 * f1 + R12 * f2
         qfrc[v0 + 2] = F[2] + R20 * f0 + R21 * f1 + R22 * f2
+        qfrc[v0 + 3] = tb0
+        qfrc[v0 + 4] = tb1
+        qfrc[v0 + 5] = tb2
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def orbit_stage_forces(qpos, qvel, qfrc, t, mass, Ea, drow, V, lam, c, f_thr, tau_thr, kp, kd, P, ball, inert):
+    """:func:`stage_forces` with the exact relative motion of ``[orbit]`` (:mod:`dacdr.orbit`)
+    in place of the linear Hill terms: the chief's three slide joints follow the free joints
+    (position and velocity scaled by ``P[P_SCALE]``, mass 1); each body gets its exact
+    relative acceleration, its fictitious torques and (``P[P_GG]``) the gravity-gradient
+    torque.  ``ball`` (k,): each body's Cd A / m; ``inert`` (k, 3): its principal inertia."""
+    k = f_thr.shape[0]
+    s = lam.shape[1]
+    L = P[9]
+    rc = np.empty(3)
+    vc = np.empty(3)
+    for a in range(3):
+        rc[a] = qpos[7 * k + a] * L
+        vc[a] = qvel[6 * k + a] * L
+    ac, jc = chief_derivatives(rc, vc, P)
+    C, w, wd = hill_frame(rc, vc, ac, jc)
+    pc = chief_perturbation(rc, vc, P)
+    for a in range(3):
+        qfrc[6 * k + a] = ac[a] / L
+    r = np.sqrt(rc[0] * rc[0] + rc[1] * rc[1] + rc[2] * rc[2])
+    gg = P[8] != 0.0
+    d = np.empty(s)
+    R = np.empty((3, 3))
+    wb = np.empty(3)
+    for i in range(k):
+        p0, v0 = 7 * i, 6 * i
+        m = mass[i]
+        a0, a1, a2, rd = relative_acceleration(qpos[p0], qpos[p0 + 1], qpos[p0 + 2], qvel[v0], qvel[v0 + 1],
+                                               qvel[v0 + 2], rc, vc, C, w, wd, P, ball[i], pc)
+        F0, F1, F2 = m * a0, m * a1, m * a2
+        rr = drow[i]
+        if rr >= 0:
+            _harmonic(d, rr, t, V, lam, c)
+            for j in range(s):
+                F0 += (m * Ea[0, j]) * d[j]
+                F1 += (m * Ea[1, j]) * d[j]
+                F2 += (m * Ea[2, j]) * d[j]
+        w_, x, y, z = _unit_quat(qpos, p0)
+        sg = -1.0 if w_ < 0.0 else 1.0
+        R00, R01, R02, R10, R11, R12, R20, R21, R22 = _rotation(w_, x, y, z)
+        R[0, 0], R[0, 1], R[0, 2] = R00, R01, R02
+        R[1, 0], R[1, 1], R[1, 2] = R10, R11, R12
+        R[2, 0], R[2, 1], R[2, 2] = R20, R21, R22
+        wb[0], wb[1], wb[2] = qvel[v0 + 3], qvel[v0 + 4], qvel[v0 + 5]
+        e0, e1, e2 = rotation_torque(R, wb, w, wd, inert[i], qpos[p0], qpos[p0 + 1], qpos[p0 + 2], r, rd, P[1], gg)
+        tb0 = -kp[0] * 2.0 * sg * x - kd[0] * wb[0] + tau_thr[i, 0] + e0
+        tb1 = -kp[1] * 2.0 * sg * y - kd[1] * wb[1] + tau_thr[i, 1] + e1
+        tb2 = -kp[2] * 2.0 * sg * z - kd[2] * wb[2] + tau_thr[i, 2] + e2
+        f0, f1, f2 = f_thr[i, 0], f_thr[i, 1], f_thr[i, 2]
+        qfrc[v0 + 0] = F0 + R00 * f0 + R01 * f1 + R02 * f2
+        qfrc[v0 + 1] = F1 + R10 * f0 + R11 * f1 + R12 * f2
+        qfrc[v0 + 2] = F2 + R20 * f0 + R21 * f1 + R22 * f2
         qfrc[v0 + 3] = tb0
         qfrc[v0 + 4] = tb1
         qfrc[v0 + 5] = tb2
@@ -176,7 +243,7 @@ def gather_states(qpos, qvel, rows):
 # ----------------------------------------------------------------------------- native callback
 #: columns of a row of the native table: the mjData address, sizes, then array addresses
 _COLS = ("data", "k", "s", "nf", "qpos", "qvel", "qfrc", "mass", "A1", "A2", "Ea", "drow", "V", "lam", "c",
-         "f_thr", "tau_thr", "kp", "kd")
+         "f_thr", "tau_thr", "kp", "kd", "orb", "ball", "inert")
 _MAX_SLOTS = 64
 _TABLE = np.zeros((_MAX_SLOTS, len(_COLS)), np.int64)       # row 0 of a free slot: data = 0
 _lock = threading.Lock()
@@ -267,6 +334,21 @@ def _compile_native():
                 continue
             k, s, nf = r[1], r[2], r[3]
             t = carray(_as_ptr(da + toff), (1,), np.float64)[0]
+            if r[19] != 0:
+                orbit_stage_forces(carray(_as_ptr(r[4]), (7 * k + 3,), np.float64),
+                                   carray(_as_ptr(r[5]), (6 * k + 3,), np.float64),
+                                   carray(_as_ptr(r[6]), (6 * k + 3,), np.float64), t,
+                                   carray(_as_ptr(r[7]), (k,), np.float64), carray(_as_ptr(r[10]), (3, s), np.float64),
+                                   carray(_as_ptr(r[11]), (k,), np.int64),
+                                   carray(_as_ptr(r[12]), (nf, s, s), np.complex128),
+                                   carray(_as_ptr(r[13]), (nf, s), np.complex128),
+                                   carray(_as_ptr(r[14]), (nf, s), np.complex128),
+                                   carray(_as_ptr(r[15]), (k, 3), np.float64),
+                                   carray(_as_ptr(r[16]), (k, 3), np.float64),
+                                   carray(_as_ptr(r[17]), (3,), np.float64), carray(_as_ptr(r[18]), (3,), np.float64),
+                                   carray(_as_ptr(r[19]), (10,), np.float64), carray(_as_ptr(r[20]), (k,), np.float64),
+                                   carray(_as_ptr(r[21]), (k, 3), np.float64))
+                return
             stage_forces(carray(_as_ptr(r[4]), (7 * k,), np.float64), carray(_as_ptr(r[5]), (6 * k,), np.float64),
                          carray(_as_ptr(r[6]), (6 * k,), np.float64), t, carray(_as_ptr(r[7]), (k,), np.float64),
                          carray(_as_ptr(r[8]), (3, 3), np.float64), carray(_as_ptr(r[9]), (3, 3), np.float64),
@@ -289,7 +371,8 @@ class NativeSlot:
     the table is full.
     """
 
-    def __init__(self, data, qpos, qvel, qfrc, mass, A1, A2, Ea, drow, V, lam, c, f_thr, tau_thr, kp, kd):
+    def __init__(self, data, qpos, qvel, qfrc, mass, A1, A2, Ea, drow, V, lam, c, f_thr, tau_thr, kp, kd,
+                 orbit=None):
         f64 = [np.ascontiguousarray(a, float) for a in (mass, A1, A2, Ea)]
         cpx = [np.ascontiguousarray(a, complex) for a in (V, lam, c)]
         self.arrays = (qpos, qvel, qfrc, *f64, np.ascontiguousarray(drow, np.int64), *cpx, f_thr, tau_thr,
@@ -298,7 +381,10 @@ class NativeSlot:
             if not (a.flags.c_contiguous and a.dtype == np.float64):
                 raise ValueError("the native callback writes and reads float64 arrays in place")
         k, s, nf = f_thr.shape[0], f64[3].shape[1], cpx[1].shape[0]
-        self.row = np.array([data._address, k, s, nf] + [a.ctypes.data for a in self.arrays], np.int64)
+        # ``orbit``: (P, ballistic, inertia) of orbit_stage_forces, or None (the linear Hill terms)
+        self.orbit = None if orbit is None else tuple(np.ascontiguousarray(a, float) for a in orbit)
+        tail = [0, 0, 0] if self.orbit is None else [a.ctypes.data for a in self.orbit]
+        self.row = np.array([data._address, k, s, nf] + [a.ctypes.data for a in self.arrays] + tail, np.int64)
         self.slot = None
 
     def register(self) -> bool:

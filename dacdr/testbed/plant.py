@@ -42,8 +42,8 @@ from dacdr.faults.spec import N_THRUSTERS
 from dacdr.sampled import Timing
 from dacdr.setup import Setup
 from dacdr.testbed.callbacks import c_mj_step, control_callback, native_active
-from dacdr.testbed.forces import (NativeSlot, command_thrust, gather_states, max_tilt, pwm_row, pwm_step_function,
-                                  stage_forces)
+from dacdr.testbed.forces import (NativeSlot, command_thrust, gather_states, max_tilt, orbit_stage_forces, pwm_row,
+                                  pwm_step_function, stage_forces)
 from dacdr.testbed.scene import THRUSTERS, build_scene
 
 __all__ = ["MujocoPlant", "check_model", "ATTITUDE_BANDWIDTH"]
@@ -92,8 +92,10 @@ class MujocoPlant:
         lead = np.isin(agents, graph.leaders)
         self.lead_rows, self.foll_rows = np.flatnonzero(lead), np.flatnonzero(~lead)
         x0 = setup.initial["x"]
+        orbit = exp.orbit if exp.orbit is not None and exp.orbit.exact else None
+        self.orbit = orbit
         self.scene = build_scene(agents, graph.leaders, mass=truth.mass, inertia=truth.inertia,
-                                 physics_dt=timing.physics_dt, positions=x0[:, :3])
+                                 physics_dt=timing.physics_dt, positions=x0[:, :3], chief=orbit is not None)
         sc_ = self.scene
         self.m, self.d = sc_.model, sc_.data
         qa, da = sc_.qpos_adr, sc_.dof_adr
@@ -104,8 +106,9 @@ class MujocoPlant:
         self._body = sc_.body_id
         n_agents = len(agents)
         # the scene is ours: free joints in agent order, which the compiled stage forces assume
+        extra = 3 if orbit is not None else 0          # the chief's slide joints, after the spacecraft
         if not (np.array_equal(qa, 7 * np.arange(n_agents)) and np.array_equal(da, 6 * np.arange(n_agents))
-                and self.m.nq == 7 * n_agents and self.m.nv == 6 * n_agents):
+                and self.m.nq == 7 * n_agents + extra and self.m.nv == 6 * n_agents + extra):
             raise RuntimeError("unexpected joint layout in the composed scene (free joints in agent order expected)")
         # the wrench goes on the free joint's dofs: the centre of mass must be at the joint
         if np.any(self.m.body_ipos[self._body] != 0.0) or np.any(self.m.jnt_pos[self.m.body_jntadr[self._body]] != 0.0):
@@ -119,10 +122,25 @@ class MujocoPlant:
         d.qpos[self._quat] = [1.0, 0.0, 0.0, 0.0]
         d.qvel[self._lin] = x0[:, 3:]
         d.qvel[self._ang] = 0.0
+        self._orbit_args = None
+        if orbit is not None:
+            eta0 = truth.eta0 if truth.eta0 is not None else exp.dynamics.eta0    # the plant's orbit rate
+            ball = sc.ballistic(n_agents, truth.mass)
+            first = agents.index(min(graph.leaders)) if graph.leaders else 0
+            chief_ball = float(sc.ballistic(n_agents, sc.mass)[first])        # the first leader's, nominal mass
+            P = orbit.params(eta0, chief_ball)
+            self._orbit_args = (P, np.ascontiguousarray(ball, float),
+                                np.ascontiguousarray(np.broadcast_to(truth.inertia, (n_agents, 3)), float))
+            rc, vc = orbit.chief_state(eta0)
+            L = P[-1]
+            d.qpos[7 * n_agents:7 * n_agents + 3] = rc / L
+            d.qvel[6 * n_agents:6 * n_agents + 3] = vc / L
+            self._chief = (7 * n_agents, 6 * n_agents, L)
         d.time = 0.0
         mujoco.mj_forward(self.m, d)
-        self.kp = self.inertia * ATTITUDE_BANDWIDTH**2
-        self.kd = 2.0 * self.inertia * ATTITUDE_BANDWIDTH
+        hold = 1.0 if sc.attitude_hold else 0.0                      # [spacecraft] attitude_hold
+        self.kp = hold * self.inertia * ATTITUDE_BANDWIDTH**2
+        self.kd = hold * 2.0 * self.inertia * ATTITUDE_BANDWIDTH
         # written in place each period (the native callback holds their addresses)
         self.thrust = np.zeros((n_agents, len(sc_.thruster_axis)))
         self._f_thr = np.zeros((n_agents, 3))
@@ -141,7 +159,7 @@ class MujocoPlant:
         self.max_attitude_error = 0.0
         self._ctx = None
         self._native = NativeSlot(d, d.qpos, d.qvel, d.qfrc_applied, *self._force_args, self._f_thr, self._tau_thr,
-                                  self.kp, self.kd)
+                                  self.kp, self.kd, orbit=self._orbit_args)
         self._pwm_row = None
         self._use_native = bool(native_callback)
         self._native_in = False
@@ -165,8 +183,20 @@ class MujocoPlant:
     # ------------------------------------------------------------ forces
     def _forces(self, m, d):
         """Every RK4 stage: Hill terms, disturbance, held thrust, attitude torque."""
+        if self._orbit_args is not None:
+            mass, _, _, Ea, drow, V, lam, c = self._force_args
+            orbit_stage_forces(d.qpos, d.qvel, d.qfrc_applied, d.time, mass, Ea, drow, V, lam, c,
+                               self._f_thr, self._tau_thr, self.kp, self.kd, *self._orbit_args)
+            return
         stage_forces(d.qpos, d.qvel, d.qfrc_applied, d.time, *self._force_args,
                      self._f_thr, self._tau_thr, self.kp, self.kd)
+
+    def chief_state(self):
+        """The chief's inertial position and velocity (m, m/s) now; None on the linear Hill terms."""
+        if self._orbit_args is None:
+            return None
+        p, v, L = self._chief
+        return self.d.qpos[p:p + 3] * L, self.d.qvel[v:v + 3] * L
 
     # ------------------------------------------------------------ plant interface
     def measure(self):
@@ -353,4 +383,5 @@ class MujocoPlant:
                 "compiled_periods": self.compiled_periods,
                 "max_thrust": self.max_thrust, "saturated_control_periods": self.saturated_periods,
                 "max_attitude_error_rad": self.max_attitude_error, "mujoco_version": mujoco.__version__,
+                "gravity": "linear Hill terms" if self.orbit is None else self.orbit.gravity,
                 **({"thruster_draws": self.thrusters.fixed_draws()} if self.thrusters is not None else {})}

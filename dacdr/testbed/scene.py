@@ -43,7 +43,8 @@ class Scene:
     mjcf_xml: str
 
 
-def build_scene(agents, leaders, *, mass: float, inertia, physics_dt: float, positions=None) -> Scene:
+def build_scene(agents, leaders, *, mass: float, inertia, physics_dt: float, positions=None,
+                chief: bool = False) -> Scene:
     """Build and compile the formation scene.
 
     Parameters
@@ -60,6 +61,10 @@ def build_scene(agents, leaders, *, mass: float, inertia, physics_dt: float, pos
         The physics step (s).
     positions : (n_agents, 3) array, optional
         Initial positions (m), Hill frame.
+    chief : bool
+        Add the chief of ``[orbit]`` after the spacecraft: a body of mass 1 without geoms on three
+        slide joints (x, y, z), whose position and velocity are the chief's inertial state, scaled
+        (:mod:`dacdr.orbit`), so that MuJoCo's RK4 integrates it with the spacecraft.
     """
     scene = mjcf.from_path(str(mjcf_dir() / "scene.xml"))
     scene.option.timestep = physics_dt
@@ -82,6 +87,11 @@ def build_scene(agents, leaders, *, mass: float, inertia, physics_dt: float, pos
         joints.append(frame.add("freejoint"))
         buses.append(bus)
         frames.append(sc)
+    if chief:
+        body = scene.worldbody.add("body", name="chief")
+        body.add("inertial", pos=[0, 0, 0], mass=1.0, diaginertia=[1.0, 1.0, 1.0])
+        for name, axis in (("chief_x", [1, 0, 0]), ("chief_y", [0, 1, 0]), ("chief_z", [0, 0, 1])):
+            body.add("joint", name=name, type="slide", axis=axis, limited=False, damping=0, armature=0)
     # what Physics.from_mjcf_model does, keeping the XML (writing it costs as much as compiling)
     xml = scene.to_xml_string()
     with suspended():
