@@ -38,7 +38,7 @@ _SCHEMA = {
     "disturbance": {"omega", "S"},
     "protocol": {"kind", "c", "rho", "k", "sigma", "filter_rate", "tau", "observer", "mu", "P",
                  "allow_below_bound", "lmi_margin", "class"},
-    "initial": set(INITIAL_KEYS),
+    "initial": set(INITIAL_KEYS) | {"offset"},
     "spacecraft": {"mass", "inertia", "max_thrust", "drag_area", "drag_coefficient", "attitude_hold"},
     "orbit": ORBIT_KEYS,
     **SECTIONS,                     # the real conditions (dacdr.faults.spec)
@@ -163,6 +163,9 @@ class Experiment:
     conditions: Conditions = field(default_factory=Conditions)
     #: ``[orbit]``: the exact relative motion on the mujoco plant (None: the linear Hill terms)
     orbit: OrbitSection | None = None
+    #: ``initial.offset`` (6,): added to every agent's initial x when resolved (the formation's
+    #: place in the Hill frame of the chief); None: none
+    offset: np.ndarray | None = None
 
     # ------------------------------------------------------------------ derived
     def build_graph(self):
@@ -251,6 +254,8 @@ class Experiment:
             if isinstance(v, Uniform):
                 rng = np.random.default_rng([e.seed, i])  # one stream per key: independent draws
                 v = rng.uniform(v.lo, v.hi, size=shapes[key])
+            if key == "x" and base.offset is not None:
+                v = np.asarray(v, float) + base.offset        # resolved: the offset is in x, not written again
             init[key] = np.asarray(v, float).tolist()
         doc["initial"] = init
         if base.orbit is not None:
@@ -415,6 +420,7 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
             initial[key] = Uniform(lo, hi)
         else:
             initial[key] = _array(v, f"initial.{key}", ndim=1 if key in ("alpha", "b") else 2)
+    offset = _array(t["offset"], "initial.offset", shape=(6,)) if "offset" in t else None
 
     t = _table(doc, "spacecraft")
     inertia = t.get("inertia", [0.1, 0.1, 0.1])
@@ -444,7 +450,7 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
     if conditions.mismatch is not None and conditions.mismatch.eta0 != 0.0 and dynamics.model != "hill":
         raise ConfigError("mismatch.eta0 offsets the orbit rate of the hill model: it needs dynamics.model = 'hill'")
     exp = Experiment(experiment=experiment, dynamics=dynamics, graph=graph, disturbance=disturbance,
-                     protocol=protocol, initial=initial, spacecraft=spacecraft, doc=copy.deepcopy(doc), source=source,
+                     protocol=protocol, initial=initial, spacecraft=spacecraft, doc=copy.deepcopy(doc), source=source, offset=offset,
                      conditions=conditions, orbit=orbit)
     _check_initial_shapes(exp)
     _check_per_agent(exp)

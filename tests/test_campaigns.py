@@ -309,3 +309,25 @@ def test_an_unreachable_scheduler_is_one_line_within_seconds(tmp_path, capsys):
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and "--scheduler tcp://127.0.0.1:9: cannot reach the scheduler" in lines[0]
     assert not (tmp_path / "camp").exists()
+
+
+SHIPPED = sorted(p for d in ("studies", "orbit") for p in (ROOT / "experiments" / d).glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[f"{p.parent.name}/{p.stem}" for p in SHIPPED])
+def test_every_shipped_campaign_resolves(path):
+    """Each shipped study's every run is checked and resolved as its experiment file would be,
+    with the swept values in the resolved configuration."""
+    c = load_campaign_file(path)
+    runs = c.runs()
+    doc = tomllib.loads(path.read_text())
+    grid = doc["sweep"]["grid"]
+    assert len(runs) == int(np.prod([len(v) for v in grid.values()])) * doc["sweep"]["seeds"]
+    assert len({r.run_id for r in runs}) == len(runs)
+    for r in runs[:: max(1, len(runs) // 7)]:
+        resolved = tomllib.loads(r.toml)
+        for key, value in r.values.items():
+            if key == "initial.offset":              # resolved into initial.x (tests/test_orbit.py)
+                continue
+            section, name = key.split(".", 1)
+            assert resolved[section][name] == value, key

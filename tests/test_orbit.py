@@ -521,3 +521,34 @@ def test_bad_orbit_exit_2_one_line_nothing_written(tmp_path, capsys, paper_dir, 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert_run_refused(tmp_path, capsys, change(doc), match)
+
+
+# ----------------------------------------------------------------------------- initial.offset
+def test_initial_offset_places_the_formation_and_changes_no_linear_error(tmp_path, paper_dir):
+    """``initial.offset`` adds one 6-vector to every agent's drawn x (the resolved file has it in x,
+    so resolving again adds nothing); on the linear model a common offset moves every agent
+    alike, so the consensus errors are those without it, to round-off of the offset."""
+    from dacdr.runner import run_experiment
+    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
+    doc["experiment"].update(plant="linear-sampled", duration=5.0)
+    base = parse_experiment(copy.deepcopy(doc)).resolve()
+    offset = [1e4, -2e3, 5e2, 0.5, -1.0, 0.2]
+    doc["initial"]["offset"] = offset
+    moved = parse_experiment(copy.deepcopy(doc)).resolve()
+    x0, x1 = np.asarray(base.initial["x"]), np.asarray(moved.initial["x"])
+    assert np.array_equal(x1, x0 + np.asarray(offset))
+    again = parse_experiment(tomllib.loads(moved.to_toml())).resolve()
+    assert np.array_equal(np.asarray(again.initial["x"]), x1) and "offset" not in tomllib.loads(moved.to_toml())["initial"]
+    s = {}
+    for name, exp in (("base", base), ("moved", moved)):
+        run_experiment(exp, tmp_path / name, figures=False)
+        s[name] = json.loads((tmp_path / name / "summary.json").read_text())
+    for key in ("final_error", "max_error", "peak_control"):
+        assert abs(s["moved"][key] - s["base"][key]) <= 1e-9 * 1e4, key
+    assert s["moved"]["convergence_time"] == s["base"]["convergence_time"]
+
+
+def test_bad_offset_exit_2(tmp_path, capsys, paper_dir):
+    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
+    doc["initial"]["offset"] = [1.0, 2.0, 3.0]
+    assert_run_refused(tmp_path, capsys, doc, r"initial.offset has the wrong shape; expected \(6\), got \(3,\)")
