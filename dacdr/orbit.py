@@ -198,20 +198,31 @@ def elements_to_state(a, e, inc, raan, argp, f, mu):
 @njit(cache=True, error_model="numpy", inline="always")
 def _gravity_j2(x, y, z, P):
     """J2's inertial acceleration at (x, y, z) (zero when P[P_J2] = 0)."""
+    return _gravity_j2_at(x, y, z, math.sqrt(x * x + y * y + z * z), P)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _gravity_j2_at(x, y, z, r, P):
+    """:func:`_gravity_j2` with the distance r = |(x, y, z)| known."""
     if P[2] == 0.0:
         return 0.0, 0.0, 0.0
-    r2 = x * x + y * y + z * z
-    k = -1.5 * P[2] * P[1] * P[3] * P[3] / (r2 * r2 * math.sqrt(r2))
-    s = z * z / r2
-    return k * x * (1.0 - 5.0 * s), k * y * (1.0 - 5.0 * s), k * z * (3.0 - 5.0 * s)
+    r2 = r * r
+    k = -1.5 * P[2] * P[1] * P[3] * P[3] / (r2 * r2 * r)
+    s = 5.0 * z * z / r2
+    return k * x * (1.0 - s), k * y * (1.0 - s), k * z * (3.0 - s)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _drag(x, y, z, vx, vy, vz, P, B):
     """Drag acceleration of ballistic coefficient B = Cd A / m (m^2/kg) in a still exponential atmosphere."""
+    return _drag_at(math.sqrt(x * x + y * y + z * z), vx, vy, vz, P, B)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _drag_at(r, vx, vy, vz, P, B):
+    """:func:`_drag` at distance r from the Earth's centre."""
     if P[4] == 0.0 or B == 0.0:
         return 0.0, 0.0, 0.0
-    r = math.sqrt(x * x + y * y + z * z)
     c = -0.5 * P[4] * math.exp(-(r - P[6]) / P[5]) * B * math.sqrt(vx * vx + vy * vy + vz * vz)
     return c * vx, c * vy, c * vz
 
@@ -293,7 +304,7 @@ def chief_perturbation(rc, vc, P):
     return np.array([jx + dx, jy + dy, jz + dz])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def relative_acceleration(p0, p1, p2, v0, v1, v2, rc, vc, C, w, wd, P, B, pc):
     """The Hill-frame acceleration (3 floats, project axes) of a body at Hill position p and
     velocity v (rotating axes) with ballistic coefficient B; also its distance from the Earth's
@@ -315,7 +326,7 @@ def relative_acceleration(p0, p1, p2, v0, v1, v2, rc, vc, C, w, wd, P, B, pc):
         x, y, z = rc[0] + dx, rc[1] + dy, rc[2] + dz
         ex, ey, ez = -pc[0], -pc[1], -pc[2]
         if P[2] != 0.0:
-            jx, jy, jz = _gravity_j2(x, y, z, P)
+            jx, jy, jz = _gravity_j2_at(x, y, z, rd, P)
             ex, ey, ez = ex + jx, ey + jy, ez + jz
         if P[4] != 0.0:
             c0, c1, c2 = _cross(w[0], w[1], w[2], p0, p1, p2)
@@ -323,7 +334,7 @@ def relative_acceleration(p0, p1, p2, v0, v1, v2, rc, vc, C, w, wd, P, B, pc):
             vx = vc[0] + C[0, 0] * u0 + C[1, 0] * u1 + C[2, 0] * u2
             vy = vc[1] + C[0, 1] * u0 + C[1, 1] * u1 + C[2, 1] * u2
             vz = vc[2] + C[0, 2] * u0 + C[1, 2] * u1 + C[2, 2] * u2
-            fx, fy, fz = _drag(x, y, z, vx, vy, vz, P, B)
+            fx, fy, fz = _drag_at(rd, vx, vy, vz, P, B)
             ex, ey, ez = ex + fx, ey + fy, ez + fz
         a0 += C[0, 0] * ex + C[0, 1] * ey + C[0, 2] * ez
         a1 += C[1, 0] * ex + C[1, 1] * ey + C[1, 2] * ez
@@ -336,7 +347,7 @@ def relative_acceleration(p0, p1, p2, v0, v1, v2, rc, vc, C, w, wd, P, B, pc):
     return a0 - 2.0 * c0 - e0 - n0, a1 - 2.0 * c1 - e1 - n1, a2 - 2.0 * c2 - e2 - n2, rd
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def rotation_torque(R, wb, w, wd, I, p0, p1, p2, r, rd, mu, gg):
     """The fictitious torque of the rotating frame plus, when ``gg``, the gravity-gradient torque
     (body axes, 3 floats) on a body of principal inertia I (3,) with attitude R (body -> Hill,

@@ -225,7 +225,7 @@ def test_eccentric_linearisation_is_the_eccentric_linear_model(e):
         rc, vc = chief0(eta0, e, true_anomaly=f)
         A1, A2, _ = _jacobian(rc, vc, P)
         B1, B2 = eccentric_linear(f, e, eta0, MU)
-        assert np.abs(A1 - B1).max() <= 1e-11 * np.abs(B1).max()
+        assert np.abs(A1 - B1).max() <= 1e-12 * np.abs(B1).max()
         assert np.abs(A2 - B2).max() <= 1e-12 * np.abs(B2).max()
 
 
@@ -552,3 +552,15 @@ def test_bad_offset_exit_2(tmp_path, capsys, paper_dir):
     doc = tomllib.loads((paper_dir / "case2.toml").read_text())
     doc["initial"]["offset"] = [1.0, 2.0, 3.0]
     assert_run_refused(tmp_path, capsys, doc, r"initial.offset has the wrong shape; expected \(6\), got \(3,\)")
+
+
+def test_readme_names_every_key_of_the_orbit():
+    from pathlib import Path
+
+    from dacdr.orbit import KEYS
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = readme[readme.index("## The exact orbit"):readme.index("## Real conditions")]
+    for key in sorted(KEYS) + ["density", "scale_height"]:
+        assert f"\n{key} = " in block or f"{{ {key} = " in block or f", {key} = " in block, key
+    for key in ("drag_area", "drag_coefficient", "attitude_hold", "initial.offset"):
+        assert key in block, key
