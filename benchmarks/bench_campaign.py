@@ -2,16 +2,19 @@
 
 Prints
 
-* the overhead per run: ``--runs`` runs of the paper's case 2 (``--duration`` s on
-  linear-sampled, one seed each) made one after the other by ``run_experiment`` in this process
-  (what ``dacdr run`` does, without starting a process each time), against the same runs as a
-  campaign, serially (``--workers 0``) and on a cluster of 1 worker (aim: at most 3 %),
-* the parallel efficiency at 2 workers: the 1-worker campaign's time over twice the 2-worker
-  campaign's (aim: at least 90 % on 2 cores), and the runs per hour at 2 workers,
+* the overhead per run: campaigns of ``--runs`` and of three times as many runs of the paper's
+  case 2 (``--duration`` s on linear-sampled, one seed each), made one after the other by
+  ``run_experiment`` in this process (what ``dacdr run`` does, without starting a process each
+  time), and as campaigns, serially (``--workers 0``) and on clusters of 1 and 2 workers.  The
+  cost of a run is the slope between the two sizes (what one more run adds), so that what a
+  campaign pays once (starting the cluster, the warm-up run of each kind, the first table) is
+  printed apart, as the intercept (aim: at most 3 % a run),
+* the parallel efficiency at 2 workers: the 1-worker campaign's cost a run over twice the
+  2-worker campaign's (aim: at least 90 % on 2 cores), and the runs per hour at 2 workers,
 * the workers' memory over a campaign of ``--memory-runs`` short runs on 2 workers: their
-  resident sizes sampled as it goes (it should stay flat).
+  resident sizes sampled as it goes, printed at each tenth of the campaign (it should stay flat).
 
-    python benchmarks/bench_campaign.py [--runs 12] [--duration 10] [--memory-runs 500]
+    python benchmarks/bench_campaign.py [--runs 8] [--duration 10] [--memory-runs 500]
 """
 
 from __future__ import annotations
@@ -94,34 +97,40 @@ def memory_run(path: Path, out: Path) -> list[tuple[float, list[float]]]:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=12)
+    ap.add_argument("--runs", type=int, default=8)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--memory-runs", type=int, default=500)
     args = ap.parse_args()
     folder = Path(tempfile.mkdtemp(prefix="dacdr-bench-campaign-"))
     try:
-        path = campaign_file(folder, args.runs, args.duration)
-        c = load_campaign_file(path)
+        sizes = (args.runs, 3 * args.runs)
+        paths = [campaign_file(folder, n, args.duration) for n in sizes]
+        c = load_campaign_file(paths[0])
         warm_up(loads_experiment(c.runs()[0].toml, source=str(c.experiment_path)))   # compile before timing
-        t_plain = plain(path, folder / "plain")
-        t_serial = timed_campaign(path, folder / "serial", 0)
-        t_one = timed_campaign(path, folder / "one", 1)
-        t_two = timed_campaign(path, folder / "two", 2)
-        n = args.runs
-        print(f"{n} runs of case 2, {args.duration:g} s on linear-sampled:")
-        print(f"  run_experiment one after the other: {t_plain:7.2f} s ({t_plain / n:.3f} s a run)")
-        print(f"  campaign, serial:                   {t_serial:7.2f} s: overhead {100 * (t_serial / t_plain - 1):+.1f} %")
-        print(f"  campaign, 1 worker:                 {t_one:7.2f} s: overhead {100 * (t_one / t_plain - 1):+.1f} % "
-              "(cluster start included)")
-        print(f"  campaign, 2 workers:                {t_two:7.2f} s: parallel efficiency {100 * t_one / (2 * t_two):.1f} %"
-              f", {3600 * n / t_two:.0f} runs an hour")
+        rows = {}
+        for label, timer in (("run_experiment one after the other", lambda p, o: plain(p, o)),
+                             ("campaign, serial (--workers 0)", lambda p, o: timed_campaign(p, o, 0)),
+                             ("campaign, 1 worker", lambda p, o: timed_campaign(p, o, 1)),
+                             ("campaign, 2 workers", lambda p, o: timed_campaign(p, o, 2))):
+            t = [timer(p, folder / f"{label[:12].replace(' ', '_')}-{n}") for p, n in zip(paths, sizes)]
+            per_run = (t[1] - t[0]) / (sizes[1] - sizes[0])
+            rows[label] = (t, per_run, t[0] - sizes[0] * per_run)
+        print(f"case 2, {args.duration:g} s on linear-sampled; campaigns of {sizes[0]} and {sizes[1]} runs:")
+        base = rows["run_experiment one after the other"][1]
+        for label, (t, per_run, fixed) in rows.items():
+            extra = "" if per_run == base else f", overhead a run {100 * (per_run / base - 1):+.1f} %"
+            print(f"  {label:38s} {t[0]:7.2f} s, {t[1]:7.2f} s: {per_run:.3f} s a run, {fixed:+6.2f} s once{extra}")
+        one, two = rows["campaign, 1 worker"][1], rows["campaign, 2 workers"][1]
+        print(f"  parallel efficiency at 2 workers: {100 * one / (2 * two):.1f} % ({3600 / two:.0f} runs an hour; "
+              f"with what is paid once, {sizes[1]} runs: {100 * rows['campaign, 1 worker'][0][1] / (2 * rows['campaign, 2 workers'][0][1]):.1f} %)")
         mem = campaign_file(folder, args.memory_runs, 0.2)
         samples = memory_run(mem, folder / "memory")
         if samples:
-            first, last = [round(v) for v in samples[0][1]], [round(v) for v in samples[-1][1]]
             peak = max(max(s[1]) for s in samples)
-            print(f"{args.memory_runs} runs of 0.2 s on 2 workers: worker memory {first} MB at {samples[0][0]:.0f} s, "
-                  f"{last} MB at {samples[-1][0]:.0f} s (peak {peak:.0f} MB, {len(samples)} samples)")
+            picks = [samples[round(k * (len(samples) - 1) / 10)] for k in range(11)]
+            trail = ", ".join(f"{t:.0f} s: {[round(v) for v in rss]}" for t, rss in picks)
+            print(f"{args.memory_runs} runs of 0.2 s on 2 workers, the workers' resident MB: {trail} "
+                  f"(peak {peak:.0f} MB, {len(samples)} samples)")
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 

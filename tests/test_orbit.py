@@ -564,3 +564,28 @@ def test_readme_names_every_key_of_the_orbit():
         assert f"\n{key} = " in block or f"{{ {key} = " in block or f", {key} = " in block, key
     for key in ("drag_area", "drag_coefficient", "attitude_hold", "initial.offset"):
         assert key in block, key
+
+
+@pytest.mark.parametrize("name", ["scale_eccentricity", "observer_absorbs", "long_horizon"])
+def test_orbit_study_runs(tmp_path, name):
+    """The study's hardest point (10 km from the chief, e = 0.3, on two-body) runs, 1 s of it,
+    through the campaign machinery's resolved configuration."""
+    from pathlib import Path
+
+    from dacdr.campaigns.spec import load_campaign_file
+    from dacdr.runner import run_experiment
+    path = Path(__file__).resolve().parents[1] / "experiments" / "orbit" / f"{name}.toml"
+    runs = load_campaign_file(path).runs()
+    spec = max(runs, key=lambda r: (distance_of(r.values["initial.offset"]), r.values["orbit.eccentricity"],
+                                    r.values.get("orbit.gravity", "two-body") == "two-body"))
+    doc = tomllib.loads(spec.toml)
+    assert doc["orbit"]["gravity"] == "two-body" and doc["orbit"]["eccentricity"] == 0.3
+    doc["experiment"]["duration"] = 1.0
+    run_experiment(parse_experiment(doc), tmp_path / "run", figures=False)
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["gravity"] == "two-body" and summary.get("diverged") is None
+    assert summary["simulated_until"] == pytest.approx(1.0)
+
+
+def distance_of(offset):
+    return float(np.linalg.norm(np.asarray(offset, float)[:3]))
