@@ -5,6 +5,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 import warnings
 
@@ -188,8 +189,13 @@ def test_ctrl_c_inside_a_log_write_lands_after_it():
     from dacdr.runner import _whole_samples
     done = []
 
+    main = threading.main_thread().ident
+
     def write(t, sample):
-        os.kill(os.getpid(), signal.SIGINT)                  # arrives in the middle of the write
+        # arrives in the middle of the write; sent to the main thread (os.kill lets the kernel pick
+        # any thread, and with threads left by earlier tests, Dask's, the handler could then run
+        # only once the write is over: still after it, but not raised by this call)
+        signal.pthread_kill(main, signal.SIGINT)
         time.sleep(0.01)
         done.append(t)
 
@@ -199,7 +205,7 @@ def test_ctrl_c_inside_a_log_write_lands_after_it():
             sink(0.0, {})
         assert done == [0.0]
         with pytest.raises(KeyboardInterrupt):
-            os.kill(os.getpid(), signal.SIGINT)
+            signal.pthread_kill(main, signal.SIGINT)
             time.sleep(0.01)
     assert signal.getsignal(signal.SIGINT) is before
 
