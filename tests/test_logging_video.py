@@ -5,7 +5,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 import warnings
 
@@ -186,26 +185,32 @@ def test_report_reuses_the_runs_figures_and_writes_nothing_into_runs(tmp_path, m
 def test_ctrl_c_inside_a_log_write_lands_after_it():
     """Ctrl-C that arrives while a sample (and the chunk it may flush) is being written is held
     until the write is done, so the log never loses what it counted; outside a write it acts at once."""
-    from dacdr.runner import _whole_samples
     done = []
 
-    main = threading.main_thread().ident
-
     def write(t, sample):
-        # arrives in the middle of the write; sent to the main thread (os.kill lets the kernel pick
-        # any thread, and with threads left by earlier tests, Dask's, the handler could then run
-        # only once the write is over: still after it, but not raised by this call)
-        signal.pthread_kill(main, signal.SIGINT)
+        os.kill(os.getpid(), signal.SIGINT)                  # arrives in the middle of the write
         time.sleep(0.01)
         done.append(t)
 
+    # a process started in the background by a non-interactive shell inherits SIGINT ignored, where
+    # _whole_samples (rightly) changes nothing: give the test the interactive default
+    outer = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        _interrupt_inside_a_write(write, done)
+    finally:
+        signal.signal(signal.SIGINT, outer)
+    assert signal.getsignal(signal.SIGINT) is outer
+
+
+def _interrupt_inside_a_write(write, done):
+    from dacdr.runner import _whole_samples
     before = signal.getsignal(signal.SIGINT)
     with _whole_samples(write) as sink:
         with pytest.raises(KeyboardInterrupt):
             sink(0.0, {})
         assert done == [0.0]
         with pytest.raises(KeyboardInterrupt):
-            signal.pthread_kill(main, signal.SIGINT)
+            os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.01)
     assert signal.getsignal(signal.SIGINT) is before
 
