@@ -49,7 +49,7 @@ from dacdr.errors import ConfigError
 from dacdr.readers import boolean, number, string, type_name
 
 __all__ = ["GRAVITY", "OrbitSection", "parse_orbit", "relative_acceleration", "chief_derivatives", "hill_frame",
-           "chief_perturbation", "rotation_torque",
+           "rotation_torque",
            "elements_to_state", "MU_EARTH", "J2_EARTH", "R_EARTH"]
 
 GRAVITY = ("hill", "two-body", "two-body-j2")
@@ -204,10 +204,10 @@ def _gravity_j2(x, y, z, P):
 @njit(cache=True, error_model="numpy", inline="always")
 def _gravity_j2_at(x, y, z, r, P):
     """:func:`_gravity_j2` with the distance r = |(x, y, z)| known."""
-    if P[2] == 0.0:
+    if P[P_J2] == 0.0:
         return 0.0, 0.0, 0.0
     r2 = r * r
-    k = -1.5 * P[2] * P[1] * P[3] * P[3] / (r2 * r2 * r)
+    k = -1.5 * P[P_J2] * P[P_MU] * P[P_RADIUS] * P[P_RADIUS] / (r2 * r2 * r)
     s = 5.0 * z * z / r2
     return k * x * (1.0 - s), k * y * (1.0 - s), k * z * (3.0 - s)
 
@@ -221,30 +221,33 @@ def _drag(x, y, z, vx, vy, vz, P, B):
 @njit(cache=True, error_model="numpy", inline="always")
 def _drag_at(r, vx, vy, vz, P, B):
     """:func:`_drag` at distance r from the Earth's centre."""
-    if P[4] == 0.0 or B == 0.0:
+    if P[P_RHO0] == 0.0 or B == 0.0:
         return 0.0, 0.0, 0.0
-    c = -0.5 * P[4] * math.exp(-(r - P[6]) / P[5]) * B * math.sqrt(vx * vx + vy * vy + vz * vz)
+    c = -0.5 * P[P_RHO0] * math.exp(-(r - P[P_RREF]) / P[P_H]) * B * math.sqrt(vx * vx + vy * vy + vz * vz)
     return c * vx, c * vy, c * vz
 
 
 @njit(cache=True, error_model="numpy")
 def chief_derivatives(rc, vc, P):
-    """The chief's inertial acceleration and jerk (two-body, J2, drag), each (3,)."""
+    """The chief's inertial acceleration and jerk (two-body, J2, drag), and the part of the
+    acceleration beyond two-body (J2 and drag: what each body's differential J2 and drag
+    subtract), each (3,)."""
     x, y, z = rc[0], rc[1], rc[2]
     vx, vy, vz = vc[0], vc[1], vc[2]
     r2 = x * x + y * y + z * z
     r = math.sqrt(r2)
     u = x * vx + y * vy + z * vz
-    g = -P[1] / (r2 * r)
+    g = -P[P_MU] / (r2 * r)
     jx, jy, jz = _gravity_j2(x, y, z, P)
-    dx, dy, dz = _drag(x, y, z, vx, vy, vz, P, P[7])
-    a = np.array([g * x + jx + dx, g * y + jy + dy, g * z + jz + dz])
+    dx, dy, dz = _drag(x, y, z, vx, vy, vz, P, P[P_BCHIEF])
+    pc = np.array([jx + dx, jy + dy, jz + dz])
+    a = np.array([g * x + pc[0], g * y + pc[1], g * z + pc[2]])
     j = np.empty(3)
     j[0] = g * (vx - 3.0 * u * x / r2)
     j[1] = g * (vy - 3.0 * u * y / r2)
     j[2] = g * (vz - 3.0 * u * z / r2)
-    if P[2] != 0.0:
-        k = -1.5 * P[2] * P[1] * P[3] * P[3]
+    if P[P_J2] != 0.0:
+        k = -1.5 * P[P_J2] * P[P_MU] * P[P_RADIUS] * P[P_RADIUS]
         r5 = r2 * r2 * r
         s = z * z / r2
         sd = 2.0 * z * vz / r2 - 2.0 * z * z * u / (r2 * r2)
@@ -252,16 +255,16 @@ def chief_derivatives(rc, vc, P):
         j[0] += k * (c * x * (1.0 - 5.0 * s) + (vx * (1.0 - 5.0 * s) - 5.0 * x * sd) / r5)
         j[1] += k * (c * y * (1.0 - 5.0 * s) + (vy * (1.0 - 5.0 * s) - 5.0 * y * sd) / r5)
         j[2] += k * (c * z * (3.0 - 5.0 * s) + (vz * (3.0 - 5.0 * s) - 5.0 * z * sd) / r5)
-    if P[4] != 0.0 and P[7] != 0.0:
+    if P[P_RHO0] != 0.0 and P[P_BCHIEF] != 0.0:
         sp = math.sqrt(vx * vx + vy * vy + vz * vz)
-        rho = P[4] * math.exp(-(r - P[6]) / P[5])
-        rhod = -rho * (u / r) / P[5]
+        rho = P[P_RHO0] * math.exp(-(r - P[P_RREF]) / P[P_H])
+        rhod = -rho * (u / r) / P[P_H]
         va = (vx * a[0] + vy * a[1] + vz * a[2]) / sp
-        c = -0.5 * P[7]
+        c = -0.5 * P[P_BCHIEF]
         j[0] += c * (rhod * sp * vx + rho * va * vx + rho * sp * a[0])
         j[1] += c * (rhod * sp * vy + rho * va * vy + rho * sp * a[1])
         j[2] += c * (rhod * sp * vz + rho * va * vz + rho * sp * a[2])
-    return a, j
+    return a, j, pc
 
 
 @njit(cache=True, error_model="numpy")
@@ -295,21 +298,12 @@ def _cross(a0, a1, a2, b0, b1, b2):
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
-@njit(cache=True, error_model="numpy")
-def chief_perturbation(rc, vc, P):
-    """The chief's inertial acceleration beyond two-body (J2 and drag), (3,): what each body's
-    differential J2 and drag subtract (computed once a stage, not once a body)."""
-    jx, jy, jz = _gravity_j2(rc[0], rc[1], rc[2], P)
-    dx, dy, dz = _drag(rc[0], rc[1], rc[2], vc[0], vc[1], vc[2], P, P[7])
-    return np.array([jx + dx, jy + dy, jz + dz])
-
-
 @njit(cache=True, error_model="numpy", inline="always")
 def relative_acceleration(p0, p1, p2, v0, v1, v2, rc, vc, C, w, wd, P, B, pc):
     """The Hill-frame acceleration (3 floats, project axes) of a body at Hill position p and
     velocity v (rotating axes) with ballistic coefficient B; also its distance from the Earth's
     centre.  ``rc, vc``: the chief's inertial state; ``C, w, wd``: :func:`hill_frame`; ``pc``:
-    :func:`chief_perturbation`."""
+    the third result of :func:`chief_derivatives`."""
     r2 = rc[0] * rc[0] + rc[1] * rc[1] + rc[2] * rc[2]
     r = math.sqrt(r2)
     # the inertial offset d = C^T p and q = d . (d + 2 rc) / r^2 = (|p|^2 + 2 r p2) / r^2 (C rc = (0, r, 0))
@@ -317,18 +311,18 @@ def relative_acceleration(p0, p1, p2, v0, v1, v2, rc, vc, C, w, wd, P, B, pc):
     s = math.sqrt(1.0 + q)
     F = -q * (3.0 + 3.0 * q + q * q) / (1.0 + (1.0 + q) * s)     # 1 - (1 + q)^(3/2), without cancellation
     rd = r * s
-    g = -P[1] / (rd * rd * rd)
+    g = -P[P_MU] / (rd * rd * rd)
     a0, a1, a2 = g * p0, g * (p1 + F * r), g * p2                 # C (g(rc + d) - g(rc))
-    if P[2] != 0.0 or (P[4] != 0.0 and (B != 0.0 or P[7] != 0.0)):
+    if P[P_J2] != 0.0 or (P[P_RHO0] != 0.0 and (B != 0.0 or P[P_BCHIEF] != 0.0)):
         dx = C[0, 0] * p0 + C[1, 0] * p1 + C[2, 0] * p2
         dy = C[0, 1] * p0 + C[1, 1] * p1 + C[2, 1] * p2
         dz = C[0, 2] * p0 + C[1, 2] * p1 + C[2, 2] * p2
         x, y, z = rc[0] + dx, rc[1] + dy, rc[2] + dz
         ex, ey, ez = -pc[0], -pc[1], -pc[2]
-        if P[2] != 0.0:
+        if P[P_J2] != 0.0:
             jx, jy, jz = _gravity_j2_at(x, y, z, rd, P)
             ex, ey, ez = ex + jx, ey + jy, ez + jz
-        if P[4] != 0.0:
+        if P[P_RHO0] != 0.0:
             c0, c1, c2 = _cross(w[0], w[1], w[2], p0, p1, p2)
             u0, u1, u2 = v0 + c0, v1 + c1, v2 + c2                 # inertial relative velocity, Hill axes
             vx = vc[0] + C[0, 0] * u0 + C[1, 0] * u1 + C[2, 0] * u2

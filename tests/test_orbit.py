@@ -28,7 +28,7 @@ from orbit_oracles import (J2_EARTH, MU_EARTH, R_EARTH, accel, eccentric_linear,
 from dacdr.cli import main  # noqa: E402
 from dacdr.config import parse_experiment  # noqa: E402
 from dacdr.models import hill  # noqa: E402
-from dacdr.orbit import chief_derivatives, chief_perturbation, elements_to_state, hill_frame as plant_frame, relative_acceleration  # noqa: E402
+from dacdr.orbit import chief_derivatives, elements_to_state, hill_frame as plant_frame, relative_acceleration  # noqa: E402
 from dacdr.sampled import check_rates  # noqa: E402
 from dacdr.setup import ConditionsWarning, build_setup  # noqa: E402
 from dacdr.tomlio import dumps_toml  # noqa: E402
@@ -183,11 +183,11 @@ def test_python_and_c_force_callbacks_agree_bit_for_bit():
 
 # ----------------------------------------------------------------------------- linearisation
 def _jacobian(rc, vc, P, h=1.0, hv=1e-3):
-    ac, jc = chief_derivatives(rc, vc, P)
+    ac, jc, pc = chief_derivatives(rc, vc, P)
     C, w, wd = plant_frame(rc, vc, ac, jc)
 
     def acc(p, v):
-        return np.array(relative_acceleration(*p, *v, rc, vc, C, w, wd, P, 0.0, chief_perturbation(rc, vc, P))[:3])
+        return np.array(relative_acceleration(*p, *v, rc, vc, C, w, wd, P, 0.0, pc)[:3])
 
     A1, A2 = np.empty((3, 3)), np.empty((3, 3))
     z = np.zeros(3)

@@ -36,7 +36,8 @@ import numpy as np
 from numba import carray, cfunc, njit, types
 from numba.core.extending import intrinsic
 
-from dacdr.orbit import chief_derivatives, chief_perturbation, hill_frame, relative_acceleration, rotation_torque
+from dacdr.orbit import (N_PARAMS, P_GG, P_MU, P_SCALE, chief_derivatives, hill_frame, relative_acceleration,
+                         rotation_torque)
 
 __all__ = ["stage_forces", "orbit_stage_forces", "command_thrust", "max_tilt", "gather_states", "NativeSlot", "native_stage_callback",
            "time_offset", "read_f64", "pwm_step_function", "pwm_row"]
@@ -127,19 +128,18 @@ def orbit_stage_forces(qpos, qvel, qfrc, t, mass, Ea, drow, V, lam, c, f_thr, ta
     torque.  ``ball`` (k,): each body's Cd A / m; ``inert`` (k, 3): its principal inertia."""
     k = f_thr.shape[0]
     s = lam.shape[1]
-    L = P[9]
+    L = P[P_SCALE]
     rc = np.empty(3)
     vc = np.empty(3)
     for a in range(3):
         rc[a] = qpos[7 * k + a] * L
         vc[a] = qvel[6 * k + a] * L
-    ac, jc = chief_derivatives(rc, vc, P)
+    ac, jc, pc = chief_derivatives(rc, vc, P)
     C, w, wd = hill_frame(rc, vc, ac, jc)
-    pc = chief_perturbation(rc, vc, P)
     for a in range(3):
         qfrc[6 * k + a] = ac[a] / L
     r = np.sqrt(rc[0] * rc[0] + rc[1] * rc[1] + rc[2] * rc[2])
-    gg = P[8] != 0.0
+    gg = P[P_GG] != 0.0
     d = np.empty(s)
     R = np.empty((3, 3))
     wb = np.empty(3)
@@ -163,7 +163,7 @@ def orbit_stage_forces(qpos, qvel, qfrc, t, mass, Ea, drow, V, lam, c, f_thr, ta
         R[1, 0], R[1, 1], R[1, 2] = R10, R11, R12
         R[2, 0], R[2, 1], R[2, 2] = R20, R21, R22
         wb[0], wb[1], wb[2] = qvel[v0 + 3], qvel[v0 + 4], qvel[v0 + 5]
-        e0, e1, e2 = rotation_torque(R, wb, w, wd, inert[i], qpos[p0], qpos[p0 + 1], qpos[p0 + 2], r, rd, P[1], gg)
+        e0, e1, e2 = rotation_torque(R, wb, w, wd, inert[i], qpos[p0], qpos[p0 + 1], qpos[p0 + 2], r, rd, P[P_MU], gg)
         tb0 = -kp[0] * 2.0 * sg * x - kd[0] * wb[0] + tau_thr[i, 0] + e0
         tb1 = -kp[1] * 2.0 * sg * y - kd[1] * wb[1] + tau_thr[i, 1] + e1
         tb2 = -kp[2] * 2.0 * sg * z - kd[2] * wb[2] + tau_thr[i, 2] + e2
@@ -346,7 +346,7 @@ def _compile_native():
                                    carray(_as_ptr(r[15]), (k, 3), np.float64),
                                    carray(_as_ptr(r[16]), (k, 3), np.float64),
                                    carray(_as_ptr(r[17]), (3,), np.float64), carray(_as_ptr(r[18]), (3,), np.float64),
-                                   carray(_as_ptr(r[19]), (10,), np.float64), carray(_as_ptr(r[20]), (k,), np.float64),
+                                   carray(_as_ptr(r[19]), (N_PARAMS,), np.float64), carray(_as_ptr(r[20]), (k,), np.float64),
                                    carray(_as_ptr(r[21]), (k, 3), np.float64))
                 return
             stage_forces(carray(_as_ptr(r[4]), (7 * k,), np.float64), carray(_as_ptr(r[5]), (6 * k,), np.float64),

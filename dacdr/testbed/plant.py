@@ -39,6 +39,7 @@ import mujoco
 from dacdr.errors import ConfigError, DivergedError
 from dacdr.faults.actuation import Thrusters, pwm_step_thrust, thrust
 from dacdr.faults.spec import N_THRUSTERS
+from dacdr.orbit import P_SCALE
 from dacdr.sampled import Timing
 from dacdr.setup import Setup
 from dacdr.testbed.callbacks import c_mj_step, control_callback, native_active
@@ -132,7 +133,7 @@ class MujocoPlant:
             self._orbit_args = (P, np.ascontiguousarray(ball, float),
                                 np.ascontiguousarray(np.broadcast_to(truth.inertia, (n_agents, 3)), float))
             rc, vc = orbit.chief_state(eta0)
-            L = P[-1]
+            L = P[P_SCALE]
             d.qpos[7 * n_agents:7 * n_agents + 3] = rc / L
             d.qvel[6 * n_agents:6 * n_agents + 3] = vc / L
             self._chief = (7 * n_agents, 6 * n_agents, L)
