@@ -23,7 +23,7 @@ from controllers import AgentController
 from dacdr.assets import find_experiment
 from dacdr.config import load_experiment, parse_experiment
 from dacdr.runner import simulate
-from dacdr.setup import build_setup
+from dacdr.assembly import build_setup
 
 SOURCE = '''from controllers import AdaptiveObserver, StaticCoupling
 

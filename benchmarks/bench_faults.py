@@ -27,8 +27,8 @@ import numpy as np
 from bench_testbed import document
 from dacdr.config import parse_experiment
 from dacdr.sampled import check_rates, run_sampled
-from dacdr.setup import build_setup
-from dacdr.testbed.plant import MujocoPlant
+from dacdr.assembly import build_setup
+from dacdr.plants.mujoco import MujocoPlant
 
 FAULTS = {
     "sensing": {"noise": [0.01, 0.001]},

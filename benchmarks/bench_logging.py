@@ -1,73 +1,108 @@
-"""Benchmark: logging overhead, JSON vs protobuf encoding, and rendering throughput.
+"""Benchmark: logging overhead, the live view's cost, Foxglove message cost, rendering throughput.
 
 Prints, from one run:
 
-* the time the paper's case 2 on mujoco spends writing its streaming log at 100 Hz, timed
-  inside the run, as a share of the rest of the run and of its stepping alone (from the
-  first sample on, without building the scene), at 5 followers (40 s) and at 1000
-  followers (a short horizon), beside the same run with logging off;
-* the cost and size of one /tf sample (foxglove.FrameTransforms) encoded as JSON (as dicts,
-  and from the template dacdr writes with: the same bytes) and as protobuf
-  (foxglove-schemas-protobuf), when that package is installed;
-* offscreen rendering throughput at 640x480 in frames/s (render only, and render + H.264).
+* the logging overhead of case 2 on mujoco at 100 Hz, at 5 followers (40 s) and at 1000
+  followers (a short horizon): the log written as ``dacdr run`` writes it (through Foxglove's
+  SDK, on the log's own thread beside the simulation: ``dacdr.runlog.LogThread``) against the
+  same run with logging off, alternated, medians of the stepping time from the first sample to
+  the end (the log's close included; without the scene build); beside it, the time the writes
+  take when made on the simulation's thread, timed inside the run;
+* the cost of serving ``--live`` with no client connected: the same logged run with and without
+  the SDK's WebSocket server on the log's context, alternated;
+* the cost of one ``/tf`` and one ``/scene`` message (the SDK's typed messages, built and
+  encoded) at 6 and 1001 agents;
+* offscreen rendering throughput at 640x480 in frames/s (render + H.264).
 
-    python benchmarks/bench_logging.py [--horizon-1000 0.3]
+    python benchmarks/bench_logging.py [--horizon-1000 0.3] [--repeats 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from dacdr.assembly import build_setup
 from dacdr.assets import find_experiment
 from dacdr.config import load_experiment, parse_experiment
-from dacdr.foxglove import FrameTransformsEncoder, frame_transforms
+from dacdr.foxglove import FrameTransformsBuilder, SceneBuilder
 from dacdr.graphs import random_digraph
-from dacdr.runlog import RunWriter, load_run
+from dacdr.runlog import LogThread, RunWriter, load_run
 from dacdr.runner import simulate
-from dacdr.setup import build_setup
 
 
-def _writer(path, setup):
+def _writer(path, setup, context=None):
     g = setup.graph
     layout = {"agents": list(g.agents), "leaders": list(g.leaders), "followers": list(g.followers),
               "edges": [list(e) for e in g.edges]}
-    return RunWriter(path, config_toml=setup.experiment.to_toml(), design=setup.design.to_dict(), layout=layout)
+    return RunWriter(path, config_toml=setup.experiment.to_toml(), design=setup.design.to_dict(), layout=layout,
+                     context=context)
 
 
-def overhead(label, setup):
-    """The time the run spends writing its log, timed inside the run (one run, no run-to-run
-    noise), beside a run with logging off (whose wall time differs by noise and warm-up too)."""
-    t0 = time.perf_counter()
-    simulate(setup)
-    off = time.perf_counter() - t0
+def stepping(setup, *, log=None, live=None):
+    """One run; ``log``: None (off), "thread" (as dacdr run) or "inline" (writes on the run's
+    thread).  Returns (stepping s from the first sample to the end, the log's close included;
+    write s timed inside the run; samples; bytes)."""
     with tempfile.TemporaryDirectory() as tmp:
-        w = _writer(Path(tmp) / "run.mcap", setup)
-        spent, first = [0.0], []
+        w = None
+        if log is not None:
+            w = _writer(Path(tmp) / "run.mcap", setup, context=live.context if live is not None else None)
+            if log == "thread":
+                w = LogThread(w)
+        spent, first, n = [0.0], [], [0]
 
         def sink(t, sample):
             t1 = time.perf_counter()
             if not first:
                 first.append(t1)            # the first sample: the scene is built, stepping starts
-            w.write_sample(t, sample)
+            n[0] += 1
+            if w is not None:
+                w.write_sample(t, sample)
+            if live is not None:
+                live.pace(t)
             spent[0] += time.perf_counter() - t1
 
-        t0 = time.perf_counter()
         simulate(setup, sink=sink)
         t1 = time.perf_counter()
-        w.close()
-        spent[0] += time.perf_counter() - t1
-        on = time.perf_counter() - t0
-        stepping = t1 - first[0]
-        size = (Path(tmp) / "run.mcap").stat().st_size
-    print(f"{label:44s} log writes {spent[0]:6.2f} s of the run's {on:6.2f} s: {100 * spent[0] / (on - spent[0]):5.1f} % "
-          f"on top ({100 * spent[0] / (stepping - spent[0]):5.1f} % on top of its stepping alone, {stepping:5.2f} s from "
-          f"the first sample) | {w.samples} samples, {spent[0] / w.samples * 1e3:.3f} ms each | {size / 1e6:.1f} MB "
-          f"| logging off {off:6.2f} s", flush=True)
+        if w is not None:
+            w.close()
+        end = time.perf_counter()
+        spent[0] += end - t1 if log == "inline" else 0.0
+        size = (Path(tmp) / "run.mcap").stat().st_size if w is not None else 0
+        return end - first[0], spent[0], n[0], size
+
+
+def overhead(label, setup, repeats):
+    """Logging on (its own thread) against off, alternated; and the writes made inline."""
+    off, on = [], []
+    for _ in range(repeats):
+        off.append(stepping(setup)[0])
+        on.append(stepping(setup, log="thread")[0])
+    step, spent, n, size = stepping(setup, log="inline")
+    mo, mn = statistics.median(off), statistics.median(on)
+    print(f"{label:40s} logging on {mn:6.2f} s vs off {mo:6.2f} s of stepping: {100 * (mn / mo - 1):+5.1f} % "
+          f"(runs off {', '.join(f'{v:.2f}' for v in off)} | on {', '.join(f'{v:.2f}' for v in on)}) | written "
+          f"on the run's thread instead: {spent:5.2f} s of {step:5.2f} s, {100 * spent / (step - spent):5.1f} % on "
+          f"top, {spent / n * 1e3:.3f} ms a sample | {n} samples, {size / 1e6:.1f} MB", flush=True)
+
+
+def live_cost(setup, repeats):
+    """--live with no client: the same logged run with and without the SDK's server, alternated."""
+    from dacdr.live import LiveView
+    plain, served = [], []
+    for _ in range(repeats):
+        plain.append(stepping(setup, log="thread")[0])
+        with LiveView(port=0) as live:
+            served.append(stepping(setup, log="thread", live=live)[0])
+    mp, ms = statistics.median(plain), statistics.median(served)
+    print(f"--live, no client, case 2 (5 followers, 40 s): stepping {mp:6.2f} s plain, {ms:6.2f} s served "
+          f"({100 * (ms / mp - 1):+5.1f} %; runs {', '.join(f'{v:.2f}' for v in plain)} | "
+          f"{', '.join(f'{v:.2f}' for v in served)}; the time broadcast at every sample included)", flush=True)
 
 
 def big_setup(N, horizon):
@@ -80,45 +115,31 @@ def big_setup(N, horizon):
     return build_setup(parse_experiment(doc).resolve())
 
 
-def encodings():
-    try:
-        from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
-    except ImportError:
-        print("protobuf: foxglove-schemas-protobuf not installed; JSON only")
-        FrameTransforms = None
+def messages():
+    """/tf and /scene: the SDK's typed messages built from a sample, and encoded."""
     for N in (5, 1000):
-        agents = list(range(N + 1))
-        x = np.random.default_rng(0).normal(size=(N + 1, 6))
-        q = np.tile([1.0, 0, 0, 0], (N + 1, 1))
-        reps = 200 if N < 100 else 20
-        t0 = time.perf_counter()
-        for _ in range(reps):
-            js = frame_transforms(0.5, agents, x, q)
-        tj = (time.perf_counter() - t0) / reps
-        enc = FrameTransformsEncoder(agents)
-        t0 = time.perf_counter()
-        for _ in range(reps):
-            jt = enc(0.5, x, q)
-        tt = (time.perf_counter() - t0) / reps
-        assert jt == js
-        line = (f"/tf sample, {N + 1:5d} agents: JSON as dicts {tj * 1e3:7.3f} ms, from the template (what the log "
-                f"writes, the same bytes) {tt * 1e3:7.3f} ms ({tj / tt:4.1f}x), {len(js):8d} B")
-        tj = tt
-        if FrameTransforms is not None:
+        g = random_digraph(N, extra_in_degree=2, seed=0, window=10)
+        agents = list(g.agents)
+        rng = np.random.default_rng(0)
+        x = rng.normal(size=(N + 1, 6))
+        q = rng.normal(size=(N + 1, 4))
+        q /= np.linalg.norm(q, axis=1)[:, None]
+        a = rng.normal(size=(N + 1, 3))
+        tf, sc = FrameTransformsBuilder(agents), SceneBuilder(agents, g.leaders, [list(e) for e in g.edges])
+        reps = 200 if N < 100 else 10
+        out = []
+        for build in (lambda: tf(0.5, x, q), lambda: sc(0.5, x, q, a)):
             t0 = time.perf_counter()
             for _ in range(reps):
-                msg = FrameTransforms()
-                for k, a in enumerate(agents):
-                    tf = msg.transforms.add()
-                    tf.timestamp.FromNanoseconds(500_000_000)
-                    tf.parent_frame_id, tf.child_frame_id = "world", f"agent_{a}"
-                    tf.translation.x, tf.translation.y, tf.translation.z = x[k, :3]
-                    tf.rotation.w, tf.rotation.x, tf.rotation.y, tf.rotation.z = q[k]
-                pb = msg.SerializeToString()
-            tp = (time.perf_counter() - t0) / reps
-            line += f" | protobuf {tp * 1e3:7.3f} ms, {len(pb):8d} B  (JSON/protobuf time {tj / tp:4.2f}x, " \
-                    f"size {len(js) / len(pb):4.2f}x before zstd)"
-        print(line, flush=True)
+                msg = build()
+            tb = (time.perf_counter() - t0) / reps
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                data = msg.encode()
+            out.append((tb, (time.perf_counter() - t0) / reps, len(data)))
+        (tb, te, n), (sb, se, m) = out
+        print(f"{N + 1:5d} agents ({len(g.edges)} edges): /tf built {tb * 1e3:7.3f} ms, encoded {te * 1e3:6.3f} ms, "
+              f"{n:8d} B | /scene built {sb * 1e3:7.3f} ms, encoded {se * 1e3:6.3f} ms, {m:8d} B", flush=True)
 
 
 def rendering(run_dir):
@@ -135,11 +156,13 @@ def rendering(run_dir):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--horizon-1000", type=float, default=0.3)
+    ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     case2 = load_experiment(find_experiment("paper/case2")).resolve(plant="mujoco")
-    overhead("paper case 2 on mujoco, 5 followers, 40 s", build_setup(case2))
-    overhead(f"random digraph, 1000 followers, {args.horizon_1000:g} s", big_setup(1000, args.horizon_1000))
-    encodings()
+    overhead("paper case 2 on mujoco, 5 followers, 40 s", build_setup(case2), args.repeats)
+    overhead(f"random digraph, 1000 followers, {args.horizon_1000:g} s", big_setup(1000, args.horizon_1000), 2)
+    live_cost(build_setup(case2), args.repeats)
+    messages()
     with tempfile.TemporaryDirectory() as tmp:
         from dacdr.runner import run_experiment
         out = run_experiment(case2, Path(tmp) / "r", duration=8.0, figures=False)

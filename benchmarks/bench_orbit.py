@@ -30,9 +30,9 @@ import numpy as np
 from bench_testbed import document
 from dacdr.config import parse_experiment
 from dacdr.sampled import check_rates, run_sampled
-from dacdr.setup import build_setup
+from dacdr.assembly import build_setup
 from dacdr.testbed.callbacks import native_active
-from dacdr.testbed.plant import MujocoPlant
+from dacdr.plants.mujoco import MujocoPlant
 
 EXACT = {"gravity": "two-body-j2", "eccentricity": 0.05, "inclination": 0.9, "raan": 0.3, "arg_perigee": 0.2,
          "drag": {"density": 1e-12, "scale_height": 6.0e4}, "gravity_gradient_torque": True}

@@ -30,7 +30,7 @@ from dacdr.graphs import random_digraph
 from dacdr.models import harmonic_S, hill
 from dacdr.plants.linear import closed_loop
 from dacdr.reference import ClosedLoop, simulate_reference
-from dacdr.setup import build_setup, initial_q, split_initial_x
+from dacdr.assembly import build_setup, initial_q, split_initial_x
 from controllers import make_protocol
 
 

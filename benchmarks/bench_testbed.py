@@ -35,8 +35,8 @@ from dacdr.config import load_experiment, parse_experiment
 from dacdr.graphs import random_digraph
 from dacdr.runner import simulate
 from dacdr.sampled import check_rates, run_sampled
-from dacdr.setup import build_setup
-from dacdr.testbed.plant import MujocoPlant
+from dacdr.assembly import build_setup
+from dacdr.plants.mujoco import MujocoPlant
 
 
 def document(N: int, steps: int, seed: int = 0) -> dict:

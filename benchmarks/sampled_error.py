@@ -24,7 +24,7 @@ import numpy as np
 from dacdr.assets import find_experiment
 from dacdr.config import load_experiment, parse_experiment
 from dacdr.runner import simulate
-from dacdr.setup import build_setup, initial_from_log
+from dacdr.assembly import build_setup, initial_from_log
 
 
 def _run(doc: dict, plant: str, rate: float | None = None) -> dict:

@@ -34,7 +34,7 @@ def _load(file, sets=()):
 
 
 def _cmd_design(args) -> int:
-    from dacdr.setup import build_design
+    from dacdr.assembly import build_design
 
     exp = _load(args.file, args.set)
     graph, model, S, des = build_design(exp)
@@ -64,10 +64,24 @@ def _cmd_design(args) -> int:
 def _cmd_run(args) -> int:
     from dacdr.runner import run_experiment
 
+    if not args.live and (args.port is not None or args.host is not None or args.realtime is not None):
+        given = [f"--{k}" for k in ("port", "host", "realtime") if getattr(args, k) is not None]
+        raise ConfigError(f"{', '.join(given)} set the live view: add --live")
     exp = _load(args.file, args.set)
     video = {"width": args.width, "height": args.height, "fps": args.fps} if args.video else None
-    out = run_experiment(exp, Path(args.out) if args.out else None, seed=args.seed, duration=args.duration,
-                         plant=args.plant, quiet=False, video=args.video, video_options=video)
+    live = None
+    if args.live:                   # listening first: a port in use stops the run before it starts
+        from dacdr.live import DEFAULT_PORT, LiveView
+        live = LiveView(host=args.host or "127.0.0.1", port=DEFAULT_PORT if args.port is None else args.port,
+                        realtime=args.realtime, name=f"dacdr {Path(args.file).stem}")
+        print(f"dacdr: live view at {live.url} (Foxglove: Open connection -> Foxglove WebSocket)", file=sys.stderr,
+              flush=True)
+    try:
+        out = run_experiment(exp, Path(args.out) if args.out else None, seed=args.seed, duration=args.duration,
+                             plant=args.plant, quiet=False, video=args.video, video_options=video, live=live)
+    finally:
+        if live is not None:
+            live.close()
     summary = json.loads((out / "summary.json").read_text())
     ct, fe, pk = summary["convergence_time"], summary["final_error"], summary["peak_control"]
     print(f"{out}  converged={summary['converged']}  "
@@ -140,6 +154,37 @@ def _cmd_plot(args) -> int:
     return 0
 
 
+def _cmd_layout(args) -> int:
+    from dacdr.foxglove import layout
+
+    src = Path(args.source)
+    if src.is_dir() or src.suffix == ".mcap":
+        from dacdr.runlog import read_layout
+        lay, name = read_layout(src)
+        followers = lay["followers"]
+    else:
+        from dacdr.assembly import build_graph
+        exp = _load(args.source, args.set)
+        followers, name = list(build_graph(exp).followers), exp.experiment.name
+    text = layout(followers, title=name)
+    if args.out is None:
+        print(text)
+        return 0
+    out = Path(args.out)
+    if out.is_dir():
+        raise RunError(f"--out {out} is a directory; give the layout's file name")
+    tmp = out.with_name(f".{out.name}.partial")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(text + "\n")
+        tmp.replace(out)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise RunError(f"cannot write {out}: {exc.strerror}") from None
+    print(out)
+    return 0
+
+
 def _cmd_list(args) -> int:
     from dacdr.assets import experiments_dir, list_experiments
 
@@ -181,6 +226,16 @@ def _positive_float(text):
     return v
 
 
+def _port(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"should be a TCP port, 0 to 65535: got {text!r}") from None
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"should be a TCP port, 0 to 65535: got {v}")
+    return v
+
+
 def _set_arg(p) -> None:
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a key of the file (dotted, the value in TOML syntax), e.g. protocol.sigma=0.5; "
@@ -208,6 +263,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int)
     r.add_argument("--duration", type=float)
     r.add_argument("--video", action="store_true", help="also render video.mp4 (offscreen, EGL)")
+    r.add_argument("--live", action="store_true",
+                   help="serve the run's channels over Foxglove's WebSocket protocol while it runs")
+    r.add_argument("--host", help="interface the live view listens on (default 127.0.0.1; 0.0.0.0 for all)")
+    r.add_argument("--port", type=_port, help="TCP port of the live view (default 8765)")
+    r.add_argument("--realtime", type=_positive_float, metavar="X",
+                   help="pace the live run at X times the wall clock (default: as fast as it runs)")
     _set_arg(r)
     _video_args(r)
     r.set_defaults(func=_cmd_run)
@@ -236,6 +297,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="what each run keeps: its whole directory, or only summary.json and config.resolved.toml")
     sw.add_argument("--resume", metavar="DIR", help="run what a campaign directory is missing")
     sw.set_defaults(func=_cmd_sweep)
+    lo = sub.add_parser("layout", help="a Foxglove layout for a run or an experiment file: the 3D panel, "
+                                       "plots of ||xi_i|| and alpha_i of every follower, the log")
+    lo.add_argument("source", help="a run directory, a run.mcap, or an experiment file")
+    lo.add_argument("--out", help="write the layout here (default: print it)")
+    _set_arg(lo)
+    lo.set_defaults(func=_cmd_layout)
     ls = sub.add_parser("experiments", help="list the experiment files shipped with dacdr")
     ls.set_defaults(func=_cmd_list)
     return ap

@@ -12,7 +12,6 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass, field
-from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -167,52 +166,26 @@ class Experiment:
     #: place in the Hill frame of the chief); None: none
     offset: np.ndarray | None = None
 
-    # ------------------------------------------------------------------ derived
-    def build_graph(self):
-        """The graph of the run: ``[graph]``, or with a switching schedule the union of its graphs."""
-        return self.schedule.union
+    # ------------------------------------------------------------------ sizes
+    def agent_ids(self) -> tuple[tuple, tuple]:
+        """(leaders, followers), ascending id, as ``[graph]`` gives them (followers: those the
+        edges name besides the leaders, where the list is not given), before any graph is built."""
+        g = self.graph
+        followers = g.followers if g.followers is not None else {k for e in g.edges for k in e} - set(g.leaders)
+        return tuple(sorted(g.leaders)), tuple(sorted(followers))
 
-    @cached_property
-    def schedule(self):
-        """The switching schedule (:mod:`dacdr.faults.switching`), checked; one mode without
-        ``[[graph.switch]]``.  Built once per experiment."""
-        from dacdr.faults.switching import build_schedule
-        g, c = self.graph, self.conditions
-        return build_schedule(g.leaders, g.followers, g.edges, g.weights, c.switches, c.dwell, self.experiment.duration)
-
-    def build_model(self):
-        from dacdr.models import LinearModel, hill
+    def sizes(self) -> tuple[int, int]:
+        """(n, s): the state's and the disturbance's dimensions of ``[dynamics]``."""
         d = self.dynamics
         if d.model == "hill":
-            return hill(d.eta0)
-        return LinearModel.from_matrices(d.A, d.B, d.E, where="dynamics")
+            return 6, 2
+        return int(np.shape(d.A)[0]), int(np.shape(d.E)[1])
 
-    def exosystems(self, graph, model) -> np.ndarray:
-        """S_i of every follower in ascending id, shape (N, s, s), with Assumption 2 checked."""
-        from dacdr.models import check_exosystems, harmonic_S
-        N, s = graph.n_followers, model.s
-        d = self.disturbance
-        if d.omega is not None:
-            if len(d.omega) != N:
-                raise ConfigError(f"disturbance.omega has the wrong length; expected {N} (one per follower "
-                                  f"{list(graph.followers)}), got {len(d.omega)}")
-            if s != 2:
-                raise ConfigError(f"disturbance.omega builds 2x2 S_i, but E has {s} columns; give disturbance.S")
-            S = np.array([harmonic_S(w) for w in d.omega])
-        else:
-            S = d.S
-            if S.shape[0] != N:
-                raise ConfigError(f"disturbance.S has the wrong number of matrices; expected {N} (one per follower "
-                                  f"{list(graph.followers)}), got {S.shape[0]}")
-            if S.shape[1:] != (s, s):
-                raise ConfigError(f"disturbance.S has the wrong shape; expected ({N}, {s}, {s}) (s = columns of E), "
-                                  f"got {S.shape}")
-        check_exosystems(S, graph.followers)
-        return S
-
-    def initial_shapes(self, graph, model) -> dict:
-        N, n, s = graph.n_followers, model.n, model.s
-        return {"x": (graph.n_leaders + N, n), "theta": (N, n), "z": (N, s), "d": (N, s), "alpha": (N,), "b": (N,)}
+    def initial_shapes(self) -> dict:
+        """The shape of each ``[initial]`` value."""
+        leaders, followers = self.agent_ids()
+        (n, s), N = self.sizes(), len(followers)
+        return {"x": (len(leaders) + N, n), "theta": (N, n), "z": (N, s), "d": (N, s), "alpha": (N,), "b": (N,)}
 
     # --------------------------------------------------------------- resolution
     def resolve(self, *, seed=None, duration=None, plant=None) -> "Experiment":
@@ -246,8 +219,7 @@ class Experiment:
         doc["spacecraft"] = {"mass": sc.mass, "inertia": list(sc.inertia), "max_thrust": sc.max_thrust,
                              "drag_area": _plain(sc.drag_area), "drag_coefficient": _plain(sc.drag_coefficient),
                              "attitude_hold": sc.attitude_hold}
-        graph, model = base.build_graph(), base.build_model()
-        shapes = base.initial_shapes(graph, model)
+        shapes = base.initial_shapes()
         init = {}
         for i, key in enumerate(INITIAL_KEYS):
             v = base.initial[key]
@@ -481,7 +453,7 @@ def _check_per_agent(exp: Experiment) -> None:
     lists = [k for k in ("drag_area", "drag_coefficient") if isinstance(getattr(sc, k), tuple)]
     if not lists:
         return
-    agents = exp.build_graph().agents
+    agents = tuple(sorted(sum(exp.agent_ids(), ())))
     for key in lists:
         n = len(getattr(sc, key))
         if n != len(agents):
@@ -502,8 +474,8 @@ def _check_initial_shapes(exp: Experiment) -> None:
     explicit = {k: v for k, v in exp.initial.items() if not isinstance(v, Uniform)}
     if not explicit and exp.protocol.kind != "adaptive":
         return
-    graph, model = exp.build_graph(), exp.build_model()
-    shapes = exp.initial_shapes(graph, model)
+    shapes = exp.initial_shapes()
+    followers = exp.agent_ids()[1]
     what = {"x": "one row of n per agent, ascending id, leaders included", "theta": "one row of n per follower",
             "z": "one row of s per follower", "d": "one row of s per follower", "alpha": "one number per follower",
             "b": "one number per follower"}
@@ -517,14 +489,14 @@ def _check_initial_shapes(exp: Experiment) -> None:
                 raise ConfigError(f"initial.alpha {{uniform = [{a.lo}, {a.hi}]}} may draw values <= initial.b "
                                   f"{{uniform = [{b.lo}, {b.hi}]}}; Lemma 4 needs alpha_i(0) > b_i(0): make alpha's lo > b's hi")
         elif not isinstance(a, Uniform) and not isinstance(b, Uniform):
-            bad = [graph.followers[i] for i in np.flatnonzero(a <= b)]
+            bad = [followers[i] for i in np.flatnonzero(a <= b)]
             if bad:
                 raise ConfigError(f"initial alpha_i <= b_i for followers {', '.join(map(str, bad))}; "
                                   "Lemma 4 needs alpha_i(0) > b_i(0)")
         else:
             lo_a = a.lo if isinstance(a, Uniform) else a
             hi_b = b.hi if isinstance(b, Uniform) else b
-            bad = [graph.followers[i] for i in np.flatnonzero(np.broadcast_to(lo_a <= hi_b, (graph.n_followers,)))]
+            bad = [followers[i] for i in np.flatnonzero(np.broadcast_to(lo_a <= hi_b, (len(followers),)))]
             if bad:
                 raise ConfigError(f"initial alpha_i may be <= b_i for followers {', '.join(map(str, bad))}; "
                                   "Lemma 4 needs alpha_i(0) > b_i(0)")

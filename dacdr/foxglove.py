@@ -1,189 +1,190 @@
-"""Foxglove channels of ``run.mcap``: the formation in the 3D panel, events in the log panel.
+"""The Foxglove channels of a run: the formation in the 3D panel, events in the log panel.
 
-Messages are JSON with the schema names Foxglove knows (``foxglove.FrameTransforms``,
-``foxglove.SceneUpdate``, ``foxglove.Log``), so Foxglove draws them without plugins:
+Messages are the typed messages of Foxglove's own SDK (``foxglove-sdk``:
+:mod:`foxglove.messages`), so they conform to Foxglove's published schemas by construction
+and Foxglove draws them without plugins (the SDK writes them as protobuf, its schema in the
+log):
 
-* ``/tf`` (FrameTransforms): world (the Hill frame) to ``agent_<id>`` for every spacecraft,
-* ``/scene`` (SceneUpdate): a cube per spacecraft in its own frame (leaders gold, followers
-  grey) and the communication graph as lines from sender to receiver in the world frame,
-* ``/log`` (Log): events such as convergence, saturation and warnings.
+* ``/tf`` (``foxglove.FrameTransforms``): world (the Hill frame) to ``agent_<id>`` for every
+  spacecraft, at every log sample,
+* ``/scene`` (``foxglove.SceneUpdate``): per spacecraft, in its own frame, a cube (leaders gold,
+  followers grey), its id as a text label and its net thrust as an arrow; in the world frame,
+  the communication edges active at that time as a line list from sender to receiver,
+* ``/log`` (``foxglove.Log``): events such as switches, faults and the convergence verdict.
+
+This module only builds messages; :mod:`dacdr.runlog` owns the channels and the writer.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import orjson
+from foxglove.messages import (ArrowPrimitive, Color, CubePrimitive, FrameTransform, FrameTransforms,
+                               KeyValuePair, LinePrimitive, LinePrimitiveLineType, Log, LogLevel, Point3, Pose,
+                               Quaternion, SceneEntity, SceneUpdate, TextPrimitive, Timestamp, Vector3)
 
-__all__ = ["SCHEMAS", "frame_transforms", "FrameTransformsEncoder", "SceneUpdateEncoder", "scene_update", "log_message", "LOG_LEVELS"]
+__all__ = ["LOG_LEVELS", "stamp", "FrameTransformsBuilder", "SceneBuilder", "log_message", "thrust_arrows", "layout"]
 
-LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
+LOG_LEVELS = {"debug": LogLevel.Debug, "info": LogLevel.Info, "warning": LogLevel.Warning, "error": LogLevel.Error,
+              "fatal": LogLevel.Fatal}
 
-_TIME = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
-_VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
-_QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}
-_COLOR = {"type": "object", "properties": {k: {"type": "number"} for k in ("r", "g", "b", "a")}}
-_POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}
-
-SCHEMAS = {
-    "foxglove.FrameTransforms": {
-        "title": "foxglove.FrameTransforms", "type": "object",
-        "properties": {"transforms": {"type": "array", "items": {
-            "type": "object", "properties": {
-                "timestamp": _TIME, "parent_frame_id": {"type": "string"}, "child_frame_id": {"type": "string"},
-                "translation": _VEC3, "rotation": _QUAT}}}},
-    },
-    "foxglove.SceneUpdate": {
-        "title": "foxglove.SceneUpdate", "type": "object",
-        "properties": {
-            "deletions": {"type": "array", "items": {"type": "object"}},
-            "entities": {"type": "array", "items": {"type": "object", "properties": {
-                "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"},
-                "lifetime": _TIME, "frame_locked": {"type": "boolean"},
-                "cubes": {"type": "array", "items": {"type": "object", "properties": {
-                    "pose": _POSE, "size": _VEC3, "color": _COLOR}}},
-                "lines": {"type": "array", "items": {"type": "object", "properties": {
-                    "type": {"type": "integer"}, "pose": _POSE, "thickness": {"type": "number"},
-                    "scale_invariant": {"type": "boolean"}, "points": {"type": "array", "items": _VEC3},
-                    "color": _COLOR}}},
-                "texts": {"type": "array", "items": {"type": "object"}},
-            }}},
-        },
-    },
-    "foxglove.Log": {
-        "title": "foxglove.Log", "type": "object",
-        "properties": {"timestamp": _TIME, "level": {"type": "integer"}, "message": {"type": "string"},
-                       "name": {"type": "string"}, "file": {"type": "string"}, "line": {"type": "integer"}},
-    },
-}
+LEADER = Color(r=0.95, g=0.75, b=0.15, a=1.0)
+FOLLOWER = Color(r=0.78, g=0.8, b=0.84, a=1.0)
+EDGE = Color(r=0.3, g=0.7, b=1.0, a=0.8)
+THRUST = Color(r=1.0, g=0.35, b=0.2, a=1.0)
+LABEL = Color(r=1.0, g=1.0, b=1.0, a=1.0)
 
 
-def _stamp(t: float) -> dict:
+def stamp(t: float) -> Timestamp:
+    """Sim time (s) as a Foxglove timestamp (the log's time base: sim time in ns)."""
     ns = int(round(float(t) * 1e9))
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+    return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
 
-def _v(p) -> dict:
-    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+def _identity() -> Pose:
+    return Pose(position=Vector3(x=0.0, y=0.0, z=0.0), orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
 
 
-def frame_transforms(t: float, agents, x: np.ndarray, quat: np.ndarray | None) -> bytes:
-    """World -> agent_<id> for every agent; ``x`` (n_agents, 6), ``quat`` (n_agents, 4) w, x, y, z.
+class FrameTransformsBuilder:
+    """``/tf`` for a fixed list of agents: world -> ``agent_<id>``.
 
-    The message built as a dict and encoded by orjson: what :class:`FrameTransformsEncoder`
-    writes byte for byte, faster."""
-    st = _stamp(t)
-    tfs = []
-    for k, a in enumerate(agents):
-        q = quat[k] if quat is not None else (1.0, 0.0, 0.0, 0.0)
-        tfs.append({"timestamp": st, "parent_frame_id": "world", "child_frame_id": f"agent_{a}",
-                    "translation": _v(x[k, :3]),
-                    "rotation": {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]), "w": float(q[0])}})
-    return orjson.dumps({"transforms": tfs})
-
-
-
-class FrameTransformsEncoder:
-    """:func:`frame_transforms` for a fixed list of agents, byte for byte, without building a
-    dict per agent: the message's fixed text is made once, and a sample's 7 numbers per agent
-    are encoded by one orjson call over a numpy array and slotted in (orjson writes a float64
-    array's elements as it writes Python floats; a test checks the bytes against
-    :func:`frame_transforms`), the time stamp put in where the fixed text holds a NUL byte
-    (JSON text has none).  1001 agents: about 4x cheaper."""
+    ``__call__(t, x, quat)``: ``x`` (n_agents, >= 3) positions in m (Hill frame), ``quat``
+    (n_agents, 4) attitudes w, x, y, z, or None for identity (the linear plants)."""
 
     def __init__(self, agents):
+        self.frames = [f"agent_{a}" for a in agents]
+
+    def __call__(self, t: float, x: np.ndarray, quat: np.ndarray | None) -> FrameTransforms:
+        ts = stamp(t)
+        pos = np.asarray(x, float)[:, :3].tolist()
+        if quat is None:
+            rot = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+            return FrameTransforms(transforms=[
+                FrameTransform(timestamp=ts, parent_frame_id="world", child_frame_id=c,
+                               translation=Vector3(x=p[0], y=p[1], z=p[2]), rotation=rot)
+                for c, p in zip(self.frames, pos)])
+        q = np.asarray(quat, float).tolist()
+        return FrameTransforms(transforms=[
+            FrameTransform(timestamp=ts, parent_frame_id="world", child_frame_id=c,
+                           translation=Vector3(x=p[0], y=p[1], z=p[2]),
+                           rotation=Quaternion(x=r[1], y=r[2], z=r[3], w=r[0]))
+            for c, p, r in zip(self.frames, pos, q)])
+
+
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products of quaternions (k, 4), w first."""
+    aw, ax, ay, az = a.T
+    bw, bx, by, bz = b.T
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=1)
+
+
+def thrust_arrows(accel: np.ndarray, quat: np.ndarray | None, scale: float):
+    """Length (m) and body-frame orientation (w, x, y, z) of each agent's thrust arrow.
+
+    An arrow of Foxglove points along its pose's x axis; drawn in the agent's frame it must be
+    turned by ``conj(q_body) q_dir``, where ``q_dir`` turns x onto the world-frame direction of
+    ``accel`` (k, 3), m/s^2.  Length: ``scale * |accel|``.  Returns (k,), (k, 4)."""
+    a = np.asarray(accel, float)
+    norm = np.linalg.norm(a, axis=1)
+    d = a / np.where(norm > 0, norm, 1.0)[:, None]
+    # the shortest turn from e_x onto d: (1 + d_x, e_x x d) normalised; opposite d: a half turn about z
+    q = np.column_stack([1.0 + d[:, 0], np.zeros(len(d)), -d[:, 2], d[:, 1]])
+    qn = np.linalg.norm(q, axis=1)
+    back = qn < 1e-9
+    q[back] = (0.0, 0.0, 0.0, 1.0)
+    qn[back] = 1.0
+    q /= qn[:, None]
+    if quat is not None:
+        qb = np.asarray(quat, float)
+        q = _qmul(qb * np.array([1.0, -1.0, -1.0, -1.0]), q)
+    return scale * norm, q
+
+
+class SceneBuilder:
+    """``/scene`` for fixed agents, leaders and edges (one builder per graph of a schedule).
+
+    Parameters
+    ----------
+    agents, leaders : lists of ids
+    edges : list of [receiver, sender]
+    size : float
+        Edge of the spacecraft cubes, m.
+    arrow_scale : float
+        Thrust arrows are ``arrow_scale * |a|`` long (m per m/s^2), ``a`` the net thrust per mass
+        in the Hill frame.
+
+    ``__call__(t, x, quat, accel)``: positions ``x`` (n_agents, >= 3), attitudes (or None),
+    net thrust per mass (n_agents, 3) or None (no arrows).  Everything that does not change
+    (cubes, labels, colours, the edges' indices) is made once."""
+
+    def __init__(self, agents, leaders, edges, *, size: float = 0.3, arrow_scale: float = 0.1):
         agents = list(agents)
-        self.n = len(agents)
-        frags = [b'{"transforms":[']
-        for k, a in enumerate(agents):
-            frags[-1] += (b',' if k else b'') + b'{"timestamp":\x00,"parent_frame_id":"world","child_frame_id":' \
-                + orjson.dumps(f"agent_{a}") + b',"translation":{"x":'
-            frags += [b',"y":', b',"z":', b'},"rotation":{"x":', b',"y":', b',"z":', b',"w":', b'}}']
-        frags[-1] += b']}'
-        self._parts = [b""] * (14 * self.n + 1)
-        self._parts[0::2] = frags            # 7 n + 1 pieces around the 7 n numbers
-        self._vals = np.empty((self.n, 7))   # a sample's numbers, every column filled per call
-
-    def __call__(self, t: float, x: np.ndarray, quat: np.ndarray | None) -> bytes:
-        if self.n == 0:
-            return b'{"transforms":[]}'
-        v = self._vals
-        v[:, :3] = np.asarray(x)[:, :3]
-        if quat is not None:
-            quat = np.asarray(quat)
-            v[:, 3:6] = quat[:, 1:4]
-            v[:, 6] = quat[:, 0]
-        else:
-            v[:, 3:] = (0.0, 0.0, 0.0, 1.0)
-        self._parts[1::2] = orjson.dumps(v.reshape(-1), option=orjson.OPT_SERIALIZE_NUMPY)[1:-1].split(b",")
-        return b"".join(self._parts).replace(b"\x00", orjson.dumps(_stamp(t)))
-
-
-LEADER = {"r": 0.95, "g": 0.75, "b": 0.15, "a": 1.0}
-FOLLOWER = {"r": 0.78, "g": 0.8, "b": 0.84, "a": 1.0}
-EDGE = {"r": 0.3, "g": 0.7, "b": 1.0, "a": 0.8}
-_IDENTITY = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
-
-
-def scene_update(t: float, agents, leaders, edges, x: np.ndarray, *, size: float = 0.3) -> bytes:
-    """Spacecraft cubes (in their own frames) and graph edges sender -> receiver (world frame).
-
-    The message built as dicts and encoded by orjson: what :class:`SceneUpdateEncoder` writes
-    byte for byte, faster."""
-    st = _stamp(t)
-    lead = set(leaders)
-    ents = []
-    for a in agents:
-        ents.append({"timestamp": st, "frame_id": f"agent_{a}", "id": f"spacecraft_{a}", "frame_locked": True,
-                     "lifetime": {"sec": 0, "nsec": 0},
-                     "cubes": [{"pose": _IDENTITY, "size": {"x": size, "y": size, "z": size},
-                                "color": LEADER if a in lead else FOLLOWER}]})
-    row = {a: k for k, a in enumerate(agents)}
-    pts = []
-    for i, j in edges:                            # [receiver, sender]
-        pts += [_v(x[row[j], :3]), _v(x[row[i], :3])]
-    ents.append({"timestamp": st, "frame_id": "world", "id": "graph", "frame_locked": False,
-                 "lifetime": {"sec": 0, "nsec": 0},
-                 "lines": [{"type": 2, "pose": _IDENTITY, "thickness": 2.0, "scale_invariant": True,
-                            "points": pts, "color": EDGE}]})      # type 2: LINE_LIST
-    return orjson.dumps({"deletions": [], "entities": ents})
-
-
-
-class SceneUpdateEncoder:
-    """:func:`scene_update` for fixed agents, leaders and edges, byte for byte: everything but the
-    time stamp and the edges' end points is made once (the cubes sit in the agents' own frames);
-    a sample's end points are gathered by numpy, encoded by one orjson call and slotted in, the
-    stamp put in where the fixed text holds a NUL byte.  1000 agents and 2757 edges: ~9 ms a
-    message as dicts."""
-
-    def __init__(self, agents, leaders, edges, *, size: float = 0.3):
-        agents = list(agents)
+        lead = set(leaders)
+        self.size, self.arrow_scale = float(size), float(arrow_scale)
         row = {a: k for k, a in enumerate(agents)}
-        self._rows = np.array([[row[j], row[i]] for i, j in edges], dtype=np.int64).reshape(-1)  # sender, receiver
-        # the message with no edge points, its stamps marked, cut where the points go
-        marked = scene_update(0.0, agents, leaders, [], np.zeros((len(agents), 3)), size=size)
-        marked = marked.replace(b'"timestamp":{"sec":0,"nsec":0}', b'"timestamp":\x00')
-        head, tail = marked.split(b'"points":[]')
-        n = 3 * len(self._rows)
-        if n == 0:
-            self._parts = None
-            self._whole = marked
-            return
-        frags = [head + b'"points":[{"x":']
-        for k in range(len(self._rows)):
-            frags += [b',"y":', b',"z":', b'},{"x":' if k + 1 < len(self._rows) else b'}]' + tail]
-        self._parts = [b""] * (2 * n + 1)
-        self._parts[0::2] = frags
+        self._frames = [f"agent_{a}" for a in agents]
+        self._ids = [f"spacecraft_{a}" for a in agents]
+        cube = {c: [CubePrimitive(pose=_identity(), size=Vector3(x=size, y=size, z=size), color=c)]
+                for c in (LEADER, FOLLOWER)}
+        self._cubes = [cube[LEADER if a in lead else FOLLOWER] for a in agents]
+        above = Pose(position=Vector3(x=0.0, y=0.0, z=0.8 * size), orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
+        self._texts = [[TextPrimitive(pose=above, billboard=True, font_size=14.0, scale_invariant=True, color=LABEL,
+                                      text=str(a))] for a in agents]
+        self._meta = [[KeyValuePair(key="agent", value=str(a)),
+                       KeyValuePair(key="role", value="leader" if a in lead else "follower")] for a in agents]
+        self._indices = [row[j] if k == 0 else row[i] for i, j in edges for k in (0, 1)]   # sender, receiver
+        self._origin = Vector3(x=0.0, y=0.0, z=0.0)
 
-    def __call__(self, t: float, x: np.ndarray) -> bytes:
-        stamp = orjson.dumps(_stamp(t))
-        if self._parts is None:
-            return self._whole.replace(b"\x00", stamp)
-        pts = np.ascontiguousarray(np.asarray(x)[self._rows, :3], float).reshape(-1)
-        self._parts[1::2] = orjson.dumps(pts, option=orjson.OPT_SERIALIZE_NUMPY)[1:-1].split(b",")
-        return b"".join(self._parts).replace(b"\x00", stamp)
+    def __call__(self, t: float, x: np.ndarray, quat: np.ndarray | None = None,
+                 accel: np.ndarray | None = None) -> SceneUpdate:
+        ts = stamp(t)
+        n = len(self._frames)
+        arrows = [[] for _ in range(n)]
+        if accel is not None:
+            length, q = thrust_arrows(accel, quat, self.arrow_scale)
+            s, origin = self.size, self._origin
+            for k, L, (w, qx, qy, qz) in zip(range(n), length.tolist(), q.tolist()):
+                if L > 1e-3 * s:            # (a null arrow is none)
+                    arrows[k] = [ArrowPrimitive(pose=Pose(position=origin, orientation=Quaternion(x=qx, y=qy, z=qz, w=w)),
+                                                shaft_length=0.75 * L, shaft_diameter=0.12 * s, head_length=0.25 * L,
+                                                head_diameter=0.3 * s, color=THRUST)]
+        ents = [SceneEntity(timestamp=ts, frame_id=f, id=i, frame_locked=True, metadata=m, cubes=c, texts=tx, arrows=ar)
+                for f, i, m, c, tx, ar in zip(self._frames, self._ids, self._meta, self._cubes, self._texts, arrows)]
+        lines = []
+        if self._indices:             # (empty indices would mean "every point, in pairs")
+            pts = [Point3(x=p[0], y=p[1], z=p[2]) for p in np.asarray(x, float)[:, :3].tolist()]
+            lines = [LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_identity(), thickness=2.0,
+                                   scale_invariant=True, points=pts, color=EDGE, indices=self._indices)]
+        ents.append(SceneEntity(timestamp=ts, frame_id="world", id="graph", frame_locked=False, lines=lines))
+        return SceneUpdate(entities=ents)
 
 
-def log_message(t: float, level: str, message: str, *, name: str = "dacdr") -> bytes:
-    return orjson.dumps({"timestamp": _stamp(t), "level": LOG_LEVELS[level], "message": message, "name": name,
-                         "file": "", "line": 0})
+def log_message(t: float, level: str, message: str, *, name: str = "dacdr") -> Log:
+    """An event for Foxglove's log panel; ``level`` one of :data:`LOG_LEVELS`."""
+    return Log(timestamp=stamp(t), level=LOG_LEVELS[level], message=message, name=name)
+
+
+def layout(followers, *, title: str = "dacdr") -> str:
+    """A Foxglove layout (JSON) for a run's channels, made with the SDK's :mod:`foxglove.layouts`:
+    the 3D panel on the formation (``/tf`` frames, ``/scene``), plots of ``||xi_i||`` and
+    ``alpha_i`` for every follower in ``followers`` (ids, ascending: the order of the log's
+    arrays), and the ``/log`` panel.  Import it in Foxglove with *Layouts -> Import from file*."""
+    import foxglove.layouts as fl
+
+    followers = list(followers)
+
+    def series(field: str, symbol: str):
+        return [fl.PlotSeries(value=f"/followers/{field}.{field}[{k}]", label=f"{symbol} {a}")
+                for k, a in enumerate(followers)]
+
+    three_d = fl.ThreeDeePanel(title=f"{title}: the formation (Hill frame)", config=fl.ThreeDeeConfig(
+        follow_tf="world", follow_mode="follow-none",
+        topics={"/scene": fl.BaseRendererSceneUpdateTopicSettings(visible=True)}))
+    xi = fl.PlotPanel(title="||xi_i|| (m, m/s)", config=fl.PlotConfig(paths=series("error_norm", "||xi||"),
+                                                                       show_legend=True))
+    alpha = fl.PlotPanel(title="alpha_i", config=fl.PlotConfig(paths=series("alpha", "alpha"), show_legend=True))
+    right = fl.SplitContainer(direction="column", items=[
+        fl.SplitItem(proportion=1, content=xi), fl.SplitItem(proportion=1, content=alpha),
+        fl.SplitItem(proportion=0.6, content=fl.LogPanel(title="events (/log)"))])
+    return fl.Layout(content=fl.SplitContainer(direction="row", items=[
+        fl.SplitItem(proportion=1.4, content=three_d), fl.SplitItem(proportion=1, content=right)])).to_json()

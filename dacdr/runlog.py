@@ -1,26 +1,32 @@
-"""The run log: ``run.mcap`` written with the mcap writer, read back by :func:`load_run`.
+"""The run log: ``run.mcap`` written through Foxglove's SDK, read back by :func:`load_run`.
 
-Each logged quantity has its own channel with a JSON schema, one message per log
-sample, ``log_time`` = sim time in ns.  Arrays are nested lists, agent-major in
-ascending id, so that Foxglove's plot panel can chart ``/followers/error_norm.error_norm[2]``.
-Beside them, the Foxglove channels of :mod:`dacdr.foxglove` (``/tf``, ``/scene``, ``/log``).
-The resolved configuration (TOML), the design (JSON), the agent layout and the package
-versions are MCAP metadata records; the experiment file and the MJCF are attachments.
-Messages are encoded with orjson (arrays straight from numpy): floats in their shortest
-round-trip form, so they read back bit for bit; NaN (and +-inf) become JSON null.  Chunks
-are zstd-compressed at level 1 (:class:`_ZstdLevel1`).
+One writer, the SDK's (``foxglove.open_mcap``), for every channel, each bound to the run's
+own ``foxglove.Context`` (so that runs side by side in one process never mix):
+
+* the Foxglove channels of :mod:`dacdr.foxglove` (``/tf``, ``/scene``, ``/log``), the SDK's typed
+  channels and messages: conforming to Foxglove's schemas by construction (protobuf);
+* each logged quantity of :data:`TOPICS` on a JSON channel, one message per log sample:
+  ``{"t": sim time s, "<name>": nested lists, agent-major in ascending id}``, so that Foxglove's
+  plot panel can chart ``/followers/error_norm.error_norm[2]`` and any MCAP tool reads it.
+  Encoded by orjson: floats in their shortest round-trip form, so they read back bit for bit;
+  NaN (and +-inf) become JSON null.
+
+``log_time`` = sim time in ns.  The resolved configuration (TOML), the design (JSON), the agent
+layout and the package versions are MCAP metadata records; the experiment file and the MJCF
+are attachments.  Chunks are zstd-compressed at :data:`ZSTD_LEVEL` (the SDK's
+``compression_level``).  The same context can feed a live view: :mod:`dacdr.live` serves it over
+Foxglove's WebSocket protocol while the run writes.
 
 Crash safety: the writer streams samples as the run makes them and flushes a complete
 chunk at least every ``flush_sim_s`` of sim time and every ``flush_wall_s`` of wall time,
 so a killed run leaves a file readable up to its last flush; :func:`load_run` streams
-such a torn file to its last valid chunk and warns how much it recovered.
+such a torn file to its last valid chunk and warns how much it recovered.  It reads the logs
+of the writer before this one (mcap's, all JSON) as well.
 """
 
 from __future__ import annotations
 
 import json
-import struct
-import threading
 import time
 import tomllib
 import warnings
@@ -32,9 +38,8 @@ import numpy as np
 import orjson
 
 from dacdr.errors import RunError
-from dacdr import foxglove
 
-__all__ = ["TOPICS", "RunWriter", "Run", "load_run", "TornLogWarning"]
+__all__ = ["TOPICS", "RunWriter", "LogThread", "Run", "load_run", "read_layout", "TornLogWarning", "ZSTD_LEVEL"]
 
 #: topic -> (field name, who: "agents" or "followers")
 TOPICS = {
@@ -72,7 +77,7 @@ def _schema(fieldname: str, ndim: int) -> bytes:
         item = {"type": "array", "items": item}
     return json.dumps({
         "type": "object",
-        "title": fieldname,
+        "title": f"dacdr.{fieldname}",
         "properties": {"t": {"type": "number", "description": "sim time, s"},
                        fieldname: dict(item, description=_UNITS.get(fieldname, ""))},
     }).encode()
@@ -83,132 +88,11 @@ def _ns(t: float) -> int:
     return int(round(float(t) * 1e9))
 
 
-#: zstd level of the log's chunks (mcap's writer would use zstandard's default, 3)
+#: zstd level of the log's chunks, compressed on the writing thread (``compression_threads=0``).
+#: Measured with the SDK's writer on these logs (writes alone, 1000 followers): level 1 takes
+#: 10.2 ms a sample against 17.6 ms at level 3, for 8.6 against 8.8 MB; zstd's worker threads
+#: (the SDK's default) 11.2 ms; lz4 9.3 ms but 15.6 MB (``benchmarks/bench_logging.py``).
 ZSTD_LEVEL = 1
-_zstd_lock = threading.RLock()
-
-
-class _ZstdAtLevel:
-    """Stands for the ``zstandard`` module in ``mcap.writer`` (which calls
-    ``zstandard.compress(chunk_data)``), compressing at :data:`ZSTD_LEVEL`; the rest is the module's."""
-
-    def __init__(self, module):
-        self._module = module
-
-    def compress(self, data):
-        return self._module.compress(data, ZSTD_LEVEL)
-
-    def __getattr__(self, name):
-        return getattr(self._module, name)
-
-
-class _ZstdLevel1:
-    """While a :class:`RunWriter` writes (``with _zstd_level_1:``), mcap's writer compresses
-    chunks at level 1.
-
-    Measured on these logs (case 2 at 5 followers; 1000 followers): level 1 is faster than
-    level 3 and its files are smaller too (0.133 -> 0.117 ms a sample and 9.8 -> 9.2 MB;
-    15.1 -> 9.8 ms a sample and 18.2 -> 17.5 MB).  mcap's Writer has no level setting, so
-    ``mcap.writer.zstandard`` is swapped for :class:`_ZstdAtLevel` for the duration and put
-    back (re-entrant; a lock keeps concurrent writers from restoring each other's swap; what
-    anyone else writes with mcap meanwhile is valid zstd either way).  Where mcap no longer
-    calls it so, nothing changes: its own level is used."""
-
-    def __init__(self):
-        self._mw = None
-        self._saved = []
-
-    def __enter__(self):
-        _zstd_lock.acquire()
-        mw = self._mw
-        if mw is None:
-            import mcap.writer as mw
-            self._mw = mw
-        real = getattr(mw, "zstandard", None)
-        if real is None or isinstance(real, _ZstdAtLevel):
-            self._saved.append(None)
-        else:
-            self._saved.append(real)
-            mw.zstandard = _ZstdAtLevel(real)
-        return self
-
-    def __exit__(self, *exc):
-        real = self._saved.pop()
-        if real is not None:
-            self._mw.zstandard = real
-        _zstd_lock.release()
-        return False
-
-
-_zstd_level_1 = _ZstdLevel1()
-
-
-_MESSAGE = struct.Struct("<BQHIQQ")     # MCAP message record: opcode, length, channel, sequence, log, publish
-
-
-class _Messages:
-    """Appends messages of one log time to an ``mcap.writer.Writer``'s open chunk, in one write.
-
-    What ``Writer.add_message`` does per message (a record, the chunk's message index, the
-    file's statistics), done for a whole sample at once: ``add_message`` costs ~10 us of Python
-    a message, and a sample is 14 of them. Uses the writer's private chunk builder and
-    statistics; where this mcap version lays them out otherwise, ``ok`` is False and the
-    writer goes through ``add_message``. The records are the same byte for byte (a test
-    checks), except that a chunk outgrowing the writer's ``chunk_size`` (1 MiB: a sample of
-    1000 agents is ~1.2 MB) is closed after the sample rather than after the message
-    that crossed the size.
-    """
-
-    def __init__(self, w):
-        from mcap.records import MessageIndex
-
-        class _MessageIndex(MessageIndex):
-            def write(self, stream):                        # MessageIndex.write, the pairs at once
-                stream.start_record(0x07)
-                stream.write2(self.channel_id)
-                stream.write4(len(self.records) * 16)
-                stream.write(np.asarray(self.records, dtype="<u8").tobytes())
-                stream.finish_record()
-
-        self._w, self._MessageIndex = w, _MessageIndex
-        self._cb = getattr(w, "_Writer__chunk_builder", None)
-        self._stats = getattr(w, "_Writer__statistics", None)
-        self._finalize = getattr(w, "_Writer__maybe_finalize_chunk", None)
-        rw = getattr(self._cb, "record_writer", None)
-        self.ok = (self._stats is not None and self._finalize is not None and rw is not None
-                   and hasattr(rw, "_buffer") and all(hasattr(self._cb, a) for a in (
-                       "message_indices", "num_messages", "message_start_time", "message_end_time"))
-                   and all(hasattr(self._stats, a) for a in (
-                       "message_count", "message_start_time", "message_end_time", "channel_message_counts")))
-
-    def add(self, ns: int, msgs) -> None:
-        """``msgs``: [(channel id, data bytes)], all at log time ``ns`` (publish time the same)."""
-        if not self.ok:
-            for cid, data in msgs:
-                self._w.add_message(channel_id=cid, log_time=ns, publish_time=ns, data=data)
-            return
-        cb, st = self._cb, self._stats
-        buf = cb.record_writer._buffer
-        offset = buf.tell()
-        parts, indices, counts = [], cb.message_indices, st.channel_message_counts
-        for cid, data in msgs:
-            head = _MESSAGE.pack(5, 22 + len(data), cid, 0, ns, ns)
-            index = indices.get(cid)
-            if not index:
-                index = indices[cid] = self._MessageIndex(channel_id=cid, records=[])
-            index.records.append((ns, offset))
-            offset += len(head) + len(data)
-            parts += (head, data)
-            counts[cid] += 1
-        buf.write(b"".join(parts))
-        n = len(msgs)
-        cb.message_start_time = ns if cb.num_messages == 0 else min(cb.message_start_time, ns)
-        cb.message_end_time = max(cb.message_end_time, ns)
-        cb.num_messages += n
-        st.message_start_time = ns if st.message_count == 0 else min(st.message_start_time, ns)
-        st.message_end_time = max(st.message_end_time, ns)
-        st.message_count += n
-        self._finalize()
 
 
 class RunWriter:
@@ -237,85 +121,98 @@ class RunWriter:
     events : list of (float, str, str), optional
         (time s, level, message) of what happens at known times (switches, outages, faults),
         written to ``/log`` as the samples pass them.
+    context : foxglove.Context, optional
+        The SDK context the channels are made in (a live view's server may be serving it);
+        a new one by default.
+    arrow_scale : float
+        Length of the thrust arrows on ``/scene``, m per m/s^2.
     """
 
     def __init__(self, path, *, config_toml: str, design: dict, layout: dict, metadata: dict | None = None,
                  attachments: dict | None = None, flush_sim_s: float = 1.0, flush_wall_s: float = 1.0,
-                 scene_every_s: float = 0.1, graphs=None, events=()):
-        from mcap.writer import CompressionType, Writer
+                 scene_every_s: float = 0.1, graphs=None, events=(), context=None, arrow_scale: float = 0.1):
+        import foxglove
+        from foxglove.channels import FrameTransformsChannel, LogChannel, SceneUpdateChannel
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-        self._fh = open(path, "wb")
-        self._w = Writer(self._fh, compression=CompressionType.ZSTD)         # at ZSTD_LEVEL: _ZstdLevel1
-        self._w.start(profile="", library="dacdr")
-        self._w.add_metadata("dacdr.config", {"toml": config_toml})
-        self._w.add_metadata("dacdr.design", {"json": json.dumps(design)})
-        self._w.add_metadata("dacdr.layout", {k: json.dumps(v) for k, v in layout.items()})
-        self._w.add_metadata("dacdr.run", {k: str(v) for k, v in (metadata or {}).items()})
+        from dacdr import foxglove as fox
+
+        self._foxglove = foxglove
+        self._ctx = context if context is not None else foxglove.Context()
+        self._mcap = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx, writer_options=MCAPWriteOptions(
+            compression=MCAPCompression.Zstd, compression_level=ZSTD_LEVEL, compression_threads=0, profile=""))
+        self._closed = False
+        self._mcap.write_metadata("dacdr.config", {"toml": config_toml})
+        self._mcap.write_metadata("dacdr.design", {"json": json.dumps(design)})
+        self._mcap.write_metadata("dacdr.layout", {k: json.dumps(v) for k, v in layout.items()})
+        self._mcap.write_metadata("dacdr.run", {k: str(v) for k, v in (metadata or {}).items()})
         for name, (media, data) in (attachments or {}).items():
-            self._w.add_attachment(create_time=time.time_ns(), log_time=0, name=name, media_type=media, data=data)
-        self._w.flush()
-        self._messages = _Messages(self._w)
+            self._mcap.attach(log_time=0, create_time=time.time_ns(), name=name, media_type=media, data=data)
+        self._tf_channel = FrameTransformsChannel("/tf", context=self._ctx)
+        self._scene_channel = SceneUpdateChannel("/scene", context=self._ctx)
+        self._log_channel = LogChannel("/log", context=self._ctx)
+        self._mcap.flush()
         self.layout = layout
-        # the Foxglove messages from templates: byte for byte foxglove.frame_transforms and scene_update
-        self._tf = foxglove.FrameTransformsEncoder(layout["agents"])
-        encoders: dict = {}                 # one per distinct graph (a schedule may alternate a few)
+        self._tf = fox.FrameTransformsBuilder(layout["agents"])
+        builders: dict = {}                 # one per distinct graph (a schedule may alternate a few)
         self._scenes = []
         for t0, edges in graphs or [(0.0, layout["edges"])]:
             key = tuple(map(tuple, edges))
-            if key not in encoders:
-                encoders[key] = foxglove.SceneUpdateEncoder(layout["agents"], layout["leaders"], edges)
-            self._scenes.append((float(t0), encoders[key]))
+            if key not in builders:
+                builders[key] = fox.SceneBuilder(layout["agents"], layout["leaders"], edges, arrow_scale=arrow_scale)
+            self._scenes.append((float(t0), builders[key]))
+        self._log_message = fox.log_message
         self._graph = 0                     # the graph of the last /scene
         self._events = sorted(events, key=lambda ev: ev[0])
-        self._channels: dict[str, int] = {}
+        self._channels: dict = {}           # topic -> the SDK's JSON channel
         self.flush_sim_s, self.flush_wall_s = flush_sim_s, flush_wall_s
         self._last_flush_t, self._last_flush_wall = 0.0, time.monotonic()
         self._scene_every, self._next_scene = scene_every_s, 0.0
         self.samples = 0
         self.flushed_until = None       # sim time of the last sample made durable
 
-    def _channel(self, topic: str, schema_name: str, schema: bytes) -> int:
-        if topic not in self._channels:
-            sid = self._w.register_schema(name=schema_name, encoding="jsonschema", data=schema)
-            self._channels[topic] = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
-        return self._channels[topic]
+    @property
+    def context(self):
+        """The SDK context of the run's channels."""
+        return self._ctx
 
-    def _add(self, topic, schema_name, schema, t, data: bytes):
-        with _zstd_level_1:
-            self._messages.add(_ns(t), [(self._channel(topic, schema_name, schema), data)])
+    def _json_channel(self, topic: str, name: str, ndim: int):
+        ch = self._channels.get(topic)
+        if ch is None:
+            fg = self._foxglove
+            ch = self._channels[topic] = fg.Channel(
+                topic, message_encoding="json", context=self._ctx,
+                schema=fg.Schema(name=f"dacdr.{name}", encoding="jsonschema", data=_schema(name, ndim)))
+        return ch
 
     def write_sample(self, t: float, sample: dict) -> None:
-        """One log sample: arrays of one time keyed by field name (x, u, xi, ...)."""
-        with _zstd_level_1:
-            self._write_sample(t, sample)
-
-    def _write_sample(self, t: float, sample: dict) -> None:
-        msgs = []
-        channels, tt = self._channels, float(t)
+        """One log sample: arrays of one time keyed by field name (x, u, xi, ...); ``quat`` and
+        ``thrust_accel`` (net thrust per mass, Hill frame) when the plant has them."""
+        ns, tt = _ns(t), float(t)
+        channels = self._channels
         for topic, (name, _) in TOPICS.items():
-            if name not in sample:
+            a = sample.get(name)
+            if a is None:
                 continue
-            a = np.ascontiguousarray(sample[name], float)
-            cid = channels.get(topic)
-            if cid is None:
-                cid = self._channel(topic, f"dacdr.{name}", _schema(name, a.ndim))
-            msgs.append((cid, orjson.dumps({"t": tt, name: a}, option=orjson.OPT_SERIALIZE_NUMPY)))
-        x = np.asarray(sample["x"])
-        msgs.append((self._channel("/tf", "foxglove.FrameTransforms", _fox_schema("foxglove.FrameTransforms")),
-                     self._tf(t, x, sample.get("quat"))))
+            a = np.ascontiguousarray(a, float)
+            ch = channels.get(topic) or self._json_channel(topic, name, a.ndim)
+            ch.log(orjson.dumps({"t": tt, name: a}, option=orjson.OPT_SERIALIZE_NUMPY), log_time=ns)
+        x, quat = sample["x"], sample.get("quat")
+        self._tf_channel.log(self._tf(t, x, quat), log_time=ns)
         graph = self._graph
         while graph + 1 < len(self._scenes) and self._scenes[graph + 1][0] <= t + 1e-12:
             graph += 1
         if t >= self._next_scene - 1e-12 or graph != self._graph:     # a switch is drawn when it happens
-            msgs.append((self._channel("/scene", "foxglove.SceneUpdate", _fox_schema("foxglove.SceneUpdate")),
-                         self._scenes[graph][1](t, x)))
+            accel = sample.get("thrust_accel")
+            if accel is None:
+                u = np.asarray(sample["u"]) if "u" in sample else None
+                accel = u if u is not None and u.ndim == 2 and u.shape[1] == 3 else None
+            self._scene_channel.log(self._scenes[graph][1](t, x, quat, accel), log_time=ns)
             self._next_scene = t + self._scene_every
             self._graph = graph
         while self._events and self._events[0][0] <= t + 1e-12:
             te, level, text = self._events.pop(0)
-            self._messages.add(_ns(te), [(self._channel("/log", "foxglove.Log", _fox_schema("foxglove.Log")),
-                                          foxglove.log_message(te, level, text))])
-        self._messages.add(_ns(t), msgs)
+            self._log_channel.log(self._log_message(te, level, text), log_time=_ns(te))
         self.samples += 1
         now = time.monotonic()
         if t - self._last_flush_t >= self.flush_sim_s - 1e-12 or now - self._last_flush_wall >= self.flush_wall_s:
@@ -328,26 +225,95 @@ class RunWriter:
 
     def event(self, t: float, level: str, message: str) -> None:
         """An event on ``/log`` (foxglove.Log): convergence, saturation, warnings."""
-        self._add("/log", "foxglove.Log", _fox_schema("foxglove.Log"), t, foxglove.log_message(t, level, message))
+        self._log_channel.log(self._log_message(t, level, message), log_time=_ns(t))
 
     def flush(self, t: float | None = None) -> None:
         """Close the current chunk and push it to the file."""
-        with _zstd_level_1:
-            self._w.flush()
+        self._mcap.flush()
         self._last_flush_wall = time.monotonic()
         if t is not None:
             self._last_flush_t = t
             self.flushed_until = t
 
     def close(self) -> None:
-        with _zstd_level_1:
-            self._w.finish()
-        self._fh.close()
+        """Finish the file (summary, footer) and close the run's channels (a live view's
+        clients see them go)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._mcap.close()
+        for ch in (*self._channels.values(), self._tf_channel, self._scene_channel, self._log_channel):
+            ch.close()
 
+class LogThread:
+    """A :class:`RunWriter` driven from a thread of its own.
 
-@lru_cache(maxsize=None)
-def _fox_schema(name: str) -> bytes:
-    return json.dumps(foxglove.SCHEMAS[name]).encode()
+    ``write_sample`` and ``event`` hand their arguments over (a bounded queue, ``depth``
+    samples) and return; the writing (encoding, the SDK's compression, the flushes) runs on the
+    log's thread, beside the simulation, whose compiled stepping releases the interpreter lock.
+    Order is kept (one thread writes).  The queue bounds what a killed process can lose beyond
+    the writer's own flushes to ``depth`` samples made in the last moments.  An error of the
+    writer (a full disk) is raised in the caller at its next call or at :meth:`close`, which
+    writes everything handed over, then finishes the file.
+
+    The samples must not change after they are handed over (the sampled loop makes each one
+    new).
+    """
+
+    def __init__(self, writer: RunWriter, *, depth: int = 64):
+        import queue
+        import threading
+
+        self.writer = writer
+        self._queue = queue.Queue(maxsize=depth)
+        self._error = None
+        self._closed = False
+        self.samples = 0                     # handed over: each is written before close returns
+        self._thread = threading.Thread(target=self._work, name="dacdr-log", daemon=True)
+        self._thread.start()
+
+    def _work(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self._error is None:
+                name, args = item
+                try:
+                    getattr(self.writer, name)(*args)
+                except BaseException as exc:      # said in the caller's thread
+                    self._error = exc
+
+    def _put(self, item) -> None:
+        if self._error is not None:
+            raise self._error
+        self._queue.put(item)
+
+    @property
+    def context(self):
+        return self.writer.context
+
+    @property
+    def flushed_until(self):
+        return self.writer.flushed_until
+
+    def write_sample(self, t: float, sample: dict) -> None:
+        self._put(("write_sample", (t, sample)))
+        self.samples += 1
+
+    def event(self, t: float, level: str, message: str) -> None:
+        self._put(("event", (t, level, message)))
+
+    def close(self) -> None:
+        """Write what was handed over, finish the file; harmless twice."""
+        if self._closed:
+            return
+        self._closed = True
+        self._queue.put(None)
+        self._thread.join()
+        self.writer.close()
+        if self._error is not None:
+            raise self._error
 
 
 @dataclass
@@ -429,6 +395,32 @@ def _read_records(fh):
     except Exception:  # a truncated record: keep everything before it
         torn = True
     return meta, series, times, torn
+
+
+def read_layout(path) -> tuple[dict, str]:
+    """The agent layout (``agents``, ``leaders``, ``followers``, ``edges``) and the experiment's
+    name of a run directory or ``run.mcap``, from its first records (a torn log too)."""
+    from mcap.records import Metadata
+    from mcap.stream_reader import StreamReader
+
+    p = Path(path)
+    mcap_path = p / "run.mcap" if p.is_dir() else p
+    if not mcap_path.is_file():
+        raise RunError(f"no run log at {mcap_path}")
+    meta = {}
+    with open(mcap_path, "rb") as fh:
+        try:
+            for rec in StreamReader(fh).records:
+                if isinstance(rec, Metadata):
+                    meta[rec.name] = dict(rec.metadata)
+                    if "dacdr.layout" in meta and "dacdr.config" in meta:
+                        break
+        except Exception:  # a truncated record: what came before it is all there is
+            pass
+    if "dacdr.layout" not in meta or "dacdr.config" not in meta:
+        raise RunError(f"{mcap_path} is not a readable dacdr run (no dacdr.layout metadata)")
+    name = tomllib.loads(meta["dacdr.config"]["toml"]).get("experiment", {}).get("name", "dacdr")
+    return {k: json.loads(v) for k, v in meta["dacdr.layout"].items()}, name
 
 
 def load_run(path) -> Run:

@@ -23,8 +23,8 @@ import numpy as np
 from dacdr.config import Experiment
 from dacdr.errors import ConfigError, RunError, RunTimeout
 from dacdr.metrics import summarize
-from dacdr.runlog import RunWriter, load_run
-from dacdr.setup import Setup, build_setup
+from dacdr.runlog import LogThread, RunWriter, load_run
+from dacdr.assembly import Setup, build_setup
 
 __all__ = ["run_experiment", "log_times", "simulate", "warm_up"]
 
@@ -39,29 +39,20 @@ def log_times(duration: float, log_rate: float) -> np.ndarray:
 
 
 class _Progress:
-    """A one-line progress bar on stderr, only on a terminal."""
+    """The run's progress in sim time, a tqdm bar on stderr, only on a terminal."""
 
     def __init__(self, total: float, label: str):
-        self.total, self.label = total, label
-        self.enabled = sys.stderr.isatty()
-        self._last = 0.0
-        self._t0 = time.perf_counter()
+        from tqdm import tqdm
+        self._bar = tqdm(total=float(total), desc=label, unit="sim s", disable=None, leave=True, mininterval=0.2,
+                         bar_format="{desc} {bar} {percentage:5.1f}%  t = {n:7.2f} s  {elapsed} wall", file=sys.stderr)
 
     def __call__(self, t: float) -> None:
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if now - self._last < 0.2:
-            return
-        self._last = now
-        frac = min(max(t / self.total, 0.0), 1.0)
-        bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}%  t = {t:7.2f} s  {now - self._t0:6.1f} s wall")
-        sys.stderr.flush()
+        bar = self._bar
+        if not bar.disable and t > bar.n:
+            bar.update(min(float(t), bar.total) - bar.n)
 
     def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
+        self._bar.close()
 
 
 def check_plant(setup: Setup):
@@ -73,7 +64,7 @@ def check_plant(setup: Setup):
     timing = check_rates(physics_rate=e.physics_rate, control_rate=e.control_rate, log_rate=e.log_rate,
                          duration=e.duration)
     if e.plant == "mujoco":
-        from dacdr.testbed.plant import check_model
+        from dacdr.plants.mujoco import check_model
         check_model(setup.experiment)
     return timing
 
@@ -97,13 +88,14 @@ def simulate(setup: Setup, *, progress=None, sink=None):
                 sink(float(t), {key: a[k] for key, a in out.items() if key != "t"})
         info["interrupted"] = False
         return out, info
-    from dacdr.sampled import LinearSampledPlant, run_sampled
+    from dacdr.plants.linear_sampled import LinearSampledPlant
+    from dacdr.sampled import run_sampled
     if e.plant == "linear-sampled":
         plant = LinearSampledPlant(setup, timing.control_dt)
         out = run_sampled(setup, plant, timing, progress=progress, sink=sink)
-        info = {"control_rate": e.control_rate}
+        info = plant.info()
     elif e.plant == "mujoco":
-        from dacdr.testbed.plant import MujocoPlant
+        from dacdr.plants.mujoco import MujocoPlant
         with MujocoPlant(setup, timing) as plant:
             out = run_sampled(setup, plant, timing, progress=progress, sink=sink)
             info = plant.info()
@@ -196,7 +188,7 @@ def conditions_summary(setup: Setup) -> dict:
     return out
 
 
-def _log_events(writer: RunWriter, summary: dict, info: dict, t) -> None:
+def _log_events(writer: RunWriter | LogThread, summary: dict, info: dict, t) -> None:
     """Events for Foxglove's log panel (foxglove.Log on /log)."""
     end = float(t[-1]) if len(t) else 0.0
     if summary.get("converged"):
@@ -277,10 +269,10 @@ def warm_up(exp: Experiment) -> None:
     import dataclasses
     timing = dataclasses.replace(timing, controls_per_log=2)     # a log sample's period and a compiled one
     if e.plant == "linear-sampled":
-        from dacdr.sampled import LinearSampledPlant
+        from dacdr.plants.linear_sampled import LinearSampledPlant
         run_sampled(setup, LinearSampledPlant(setup, timing.control_dt), timing)
     else:
-        from dacdr.testbed.plant import MujocoPlant
+        from dacdr.plants.mujoco import MujocoPlant
         with MujocoPlant(setup, timing) as plant:
             run_sampled(setup, plant, timing)
 
@@ -292,7 +284,8 @@ def default_run_dir(name: str) -> Path:
 
 def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, duration=None, plant=None,
                    figures: bool = True, quiet: bool = True, video: bool = False, video_options=None,
-                   flush_sim_s: float = 1.0, flush_wall_s: float = 1.0, timeout: float | None = None) -> Path:
+                   flush_sim_s: float = 1.0, flush_wall_s: float = 1.0, timeout: float | None = None,
+                   live=None) -> Path:
     """Run an experiment and write its run directory; returns its path.
 
     Parameters
@@ -310,6 +303,10 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
     timeout : float, optional
         Wall time (s) the simulation may take: past it the run stops at its next log sample (or
         solver step) with :class:`~dacdr.errors.RunTimeout`, and nothing is left of it.
+    live : dacdr.live.LiveView, optional
+        A live view (already listening): the log's channels are made in its context, so its
+        clients get every message the log does, and it paces the run (``realtime``).  The
+        caller closes it.
 
     The log streams while the run goes, so a killed run leaves ``.NAME.partial/run.mcap``
     readable to its last flush.  Ctrl-C ends the run cleanly: the log is finished and the
@@ -337,6 +334,7 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
     except OSError as exc:
         raise RunError(f"cannot create the run directory {out}: {exc.strerror}") from None
     video_failed = None
+    writer = None
     try:
         config_toml = resolved.to_toml(header=f"resolved from {exp.source}: every draw made explicit (seed {e.seed})")
         (tmp / "config.resolved.toml").write_text(config_toml)
@@ -352,13 +350,19 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
             for name in ("scene.xml", "spacecraft.xml"):
                 attachments[f"mjcf/{name}"] = ("application/xml", (mjcf_dir() / name).read_bytes())
         graphs = [(m.start, [list(ed) for ed in m.graph.edges]) for m in setup.schedule.modes]
-        writer = RunWriter(tmp / "run.mcap", config_toml=config_toml, design=setup.design.to_dict(), layout=layout,
-                           metadata=run_metadata(e.plant, exp.source), attachments=attachments,
-                           flush_sim_s=flush_sim_s, flush_wall_s=flush_wall_s, graphs=graphs,
-                           events=scheduled_events(setup))
+        # the log is written on a thread of its own, beside the simulation (LogThread)
+        writer = LogThread(RunWriter(tmp / "run.mcap", config_toml=config_toml, design=setup.design.to_dict(),
+                                     layout=layout, metadata=run_metadata(e.plant, exp.source),
+                                     attachments=attachments, flush_sim_s=flush_sim_s, flush_wall_s=flush_wall_s,
+                                     graphs=graphs, events=scheduled_events(setup),
+                                     context=live.context if live is not None else None))
         bar = _Progress(e.duration, e.name) if not quiet else None
         t0 = time.perf_counter()
         with _whole_samples(writer.write_sample) as sink:
+            if live is not None:             # the pace is kept outside the write: Ctrl-C acts at once there
+                def sink(t, sample, _write=sink, _pace=live.pace):
+                    _write(t, sample)
+                    _pace(t)
             outputs, info = simulate(setup, progress=_deadline(bar, t0, timeout), sink=sink)
         wall = time.perf_counter() - t0
         if bar is not None:
@@ -408,6 +412,11 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
             out.rmdir()
         tmp.rename(out)
     except BaseException:
+        if writer is not None:
+            try:
+                writer.close()           # its channels leave a live view too
+            except Exception:            # pragma: no cover - the first error is the one to tell
+                pass
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     if video_failed is not None:

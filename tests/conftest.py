@@ -60,3 +60,13 @@ def paper_run(tmp_path_factory):
     def get(name, plant="linear", **kw):
         return _run_cached(tmp_path_factory, name, plant, **kw)
     return get
+
+
+@pytest.fixture(scope="session")
+def mujoco_run(tmp_path_factory, paper_dir):
+    """``dacdr run`` of case 2 on mujoco for 2 s (100 Hz log): its run directory, shared."""
+    pytest.importorskip("mujoco")
+    from dacdr.cli import main
+    out = tmp_path_factory.mktemp("fox") / "run"
+    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(out), "--duration", "2"]) == 0
+    return out

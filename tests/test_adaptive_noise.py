@@ -23,7 +23,7 @@ from scipy import stats
 
 from dacdr.config import parse_experiment
 from dacdr.runner import simulate
-from dacdr.setup import build_setup
+from dacdr.assembly import build_setup
 
 ROOT = Path(__file__).resolve().parents[1]
 NOISE = (0.05, 0.005)

@@ -195,10 +195,9 @@ def test_a_diverging_run_stops_says_where_and_keeps_its_log(tmp_path, paper_dir,
     t_end = float(re.search(r"from t = ([0-9.]+) s", err).group(1))
     assert run.t[-1] == pytest.approx(t_end) and len(run.t) == round(t_end * 1000) + 1   # every sample before it
     assert np.all(np.isfinite(run.x))
-    from mcap.reader import make_reader
-    with open(out / "run.mcap", "rb") as fh:
-        logs = [json.loads(m[2].data) for m in make_reader(fh).iter_messages(topics=["/log"])]
-    assert any(m["level"] == 4 and m["message"].startswith("diverged: unstable in the control period") for m in logs)
+    from foxglove_official import log_entries
+    logs = log_entries(out / "run.mcap")
+    assert any(level == 4 and m.startswith("diverged: unstable in the control period") for _, level, m in logs)
 
 
 class _nothing:

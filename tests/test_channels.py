@@ -18,7 +18,7 @@ from dacdr.faults.network import Network
 from dacdr.faults.spec import LinkSpec, Loss, NetworkSpec
 from dacdr.graphs import Digraph
 from dacdr.runner import simulate
-from dacdr.setup import build_setup
+from dacdr.assembly import build_setup
 
 ROOT = Path(__file__).resolve().parents[1]
 Z99 = stats.norm.ppf(0.995)

@@ -15,7 +15,7 @@ from dacdr.faults.network import Network
 from dacdr.faults.sensing import Sensing
 from dacdr.faults.spec import LinkSpec, Loss, NetworkSpec, SensingSpec
 from dacdr.runner import simulate
-from dacdr.setup import build_setup
+from dacdr.assembly import build_setup
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -205,7 +205,7 @@ def test_shipped_robustness_experiments_run(name):
     from dacdr.assets import find_experiment
     from dacdr.config import load_experiment
     from dacdr.sampled import check_rates, run_sampled
-    from dacdr.testbed.plant import MujocoPlant
+    from dacdr.plants.mujoco import MujocoPlant
     path = find_experiment(f"robustness/{name}")
     text = path.read_text()
     assert text.startswith("# ") and "# Shows:" in text
@@ -220,15 +220,3 @@ def test_shipped_robustness_experiments_run(name):
         assert (plant.compiled_periods > 0) == (exp.protocol.cls is None)
 
 
-def test_readme_names_every_key_of_the_real_conditions():
-    from dacdr.faults.spec import SCHEDULE_KEYS, SECTIONS
-    readme = (ROOT / "README.md").read_text()
-    for section, keys in SECTIONS.items():
-        for key in keys:
-            name = f"{section}.{key}" if key not in ("link", "fault", "agent") else f"[[{section}.{key}]]"
-            assert f"[{section}] {key}" in readme or name in readme or f"`{key}" in readme, name
-    for key in SCHEDULE_KEYS:
-        assert key in readme
-    for key in ("gilbert_elliott", "loss_bad", "loss_good", "on_loss", "down", "uniform", "tau", "std", "stuck-on",
-                "silent", "dead", "pwm", "continuous", "weights", "edge = [receiver, sender]"):
-        assert key in readme, key

@@ -10,8 +10,8 @@ from controllers import AgentController, kernels
 from dacdr.config import parse_experiment
 from dacdr.faults.network import Network
 from dacdr.faults.sensing import Sensing
-from dacdr.sampled import LinearSampledPlant
-from dacdr.setup import build_setup, initial_q
+from dacdr.plants.linear_sampled import LinearSampledPlant
+from dacdr.assembly import build_setup, initial_q
 
 pytestmark = pytest.mark.skipif(not kernels.available(), reason="numba not installed")
 

@@ -54,7 +54,7 @@ def _case1(paper_dir, **protocol):
 def _run(doc, folder, plant):
     from dacdr.config import load_experiment
     from dacdr.runner import simulate
-    from dacdr.setup import build_setup
+    from dacdr.assembly import build_setup
     f = folder / "exp.toml"
     f.write_text(dumps_toml(doc))
     setup = build_setup(load_experiment(f).resolve(plant=plant))
@@ -156,6 +156,6 @@ def test_check_jacobians_passes_every_built_in_protocol(paper_dir):
     analytic Jacobians: static, adaptive with and without the filter, [30], the observer off)."""
     from controllers.custom import check_jacobians
     from dacdr.config import load_experiment
-    from dacdr.setup import build_setup
+    from dacdr.assembly import build_setup
     for case in ("case1", "case2", "case2_nofilter", "baseline_lv", "case1_noobserver", "containment"):
         check_jacobians(build_setup(load_experiment(paper_dir / f"{case}.toml").resolve()).protocol, points=5)

@@ -6,7 +6,7 @@ from dacdr.design import check_lmi, design, solve_lmi
 from dacdr.errors import DesignError
 from dacdr.graphs import Digraph
 from dacdr.models import LinearModel, check_exosystems, harmonic_S, hill, matching_F
-from dacdr.setup import build_design
+from dacdr.assembly import build_design
 
 # Section V, printed
 K_PAPER = np.array([[-0.6596, 0.0013, 0, -1.9789, 0, 0],

@@ -31,7 +31,7 @@ from scipy.linalg import expm
 
 from dacdr.config import parse_experiment
 from dacdr.runner import simulate
-from dacdr.setup import build_setup
+from dacdr.assembly import build_setup
 
 ROOT = Path(__file__).resolve().parents[1]
 RATE = 25.0                      # Hz: the critical delays are a few periods, with clear margins either side

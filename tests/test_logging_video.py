@@ -17,49 +17,6 @@ from dacdr.runlog import TornLogWarning, load_run
 FIELDS = ("x", "u", "xi", "theta", "d", "dhat", "alpha", "b")
 
 
-@pytest.fixture(scope="module")
-def mujoco_run(tmp_path_factory, paper_dir):
-    pytest.importorskip("mujoco")
-    out = tmp_path_factory.mktemp("fox") / "run"
-    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(out), "--duration", "2"]) == 0
-    return out
-
-
-def test_mcap_opens_with_foxglove_schemas_topics_metadata_attachments(mujoco_run):
-    from mcap.reader import make_reader
-    with open(mujoco_run / "run.mcap", "rb") as fh:
-        reader = make_reader(fh)
-        summary = reader.get_summary()
-        schemas = {s.name for s in summary.schemas.values()}
-        topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
-        assert {"foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.Log"} <= schemas
-        assert topics["/tf"] == "foxglove.FrameTransforms"
-        assert topics["/scene"] == "foxglove.SceneUpdate"
-        assert topics["/log"] == "foxglove.Log"
-        for t in ("/agents/x", "/agents/u", "/agents/quat", "/agents/thrust", "/followers/xi",
-                  "/followers/error_norm", "/followers/alpha", "/followers/b", "/followers/dhat"):
-            assert t in topics
-        assert all(c.message_encoding == "json" for c in summary.channels.values())
-        meta = {m.name: m.metadata for m in reader.iter_metadata()}
-        assert "toml" in meta["dacdr.config"] and "json" in meta["dacdr.design"]
-        run_meta = meta["dacdr.run"]
-        assert run_meta["plant"] == "mujoco" and run_meta["version.mujoco"] not in ("", "not installed")
-        assert "git_revision" in run_meta and "version.numpy" in run_meta
-        att = {a.name: a for a in reader.iter_attachments()}
-        assert {"experiment.toml", "config.resolved.toml", "mjcf/scene.xml", "mjcf/spacecraft.xml"} <= set(att)
-        assert b"<mujoco" in att["mjcf/spacecraft.xml"].data
-        # log_time is sim time in ns; the transforms name every spacecraft
-        msgs = list(reader.iter_messages(topics=["/tf"]))
-        assert msgs[1][2].log_time == 10_000_000                  # second sample at t = 0.01 s
-        tf = json.loads(msgs[0][2].data)
-        assert [x["child_frame_id"] for x in tf["transforms"]] == [f"agent_{a}" for a in range(6)]
-        scene = json.loads(next(reader.iter_messages(topics=["/scene"]))[2].data)
-        graph = [e for e in scene["entities"] if e["id"] == "graph"][0]
-        assert len(graph["lines"][0]["points"]) == 2 * 7           # one segment per edge
-        logs = [json.loads(m[2].data)["message"] for m in reader.iter_messages(topics=["/log"])]
-        assert logs                                               # at least the convergence verdict
-
-
 def test_sigkill_leaves_a_readable_prefix(tmp_path, paper_dir):
     """Kill a running `dacdr run` with SIGKILL; the torn log equals an uninterrupted run on its prefix."""
     pytest.importorskip("mujoco")
@@ -103,6 +60,29 @@ def test_sigkill_leaves_a_readable_prefix(tmp_path, paper_dir):
     np.testing.assert_array_equal(torn.t, ref.t[:T])
     for f in FIELDS:
         assert np.array_equal(getattr(torn, f), getattr(ref, f)[:T], equal_nan=True), f
+    # the torn file's Foxglove channels, read with Foxglove's own schemas: one /tf per recovered
+    # sample (a chunk holds whole samples), each placing the agents where the log's x does
+    from mcap.stream_reader import StreamReader
+    from mcap.records import Channel, Message, Schema
+    from foxglove_official import decode
+    schemas, topics, tfs = {}, {}, []
+    with open(partial, "rb") as fh:
+        try:
+            for rec in StreamReader(fh).records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec.name
+                elif isinstance(rec, Channel):
+                    topics[rec.id] = (rec.topic, rec.schema_id)
+                elif isinstance(rec, Message) and topics[rec.channel_id][0] == "/tf":
+                    tfs.append((rec.log_time, decode(schemas[topics[rec.channel_id][1]], rec.data)))
+        except Exception:
+            pass                                                # the torn end
+    assert len(tfs) >= T
+    for k in (0, T // 2, T - 1):
+        ns, tf = tfs[k]
+        assert ns == round(torn.t[k] * 1e9)
+        got = np.array([[f.translation.x, f.translation.y, f.translation.z] for f in tf.transforms])
+        np.testing.assert_array_equal(got, torn.x[k, :, :3])
     # at the command line the recovery is said in one line
     proc = subprocess.run([sys.executable, "-m", "dacdr.cli", "plot", str(partial.parent), "--out",
                            str(tmp_path / "figs")], capture_output=True, text=True)
@@ -132,6 +112,14 @@ def test_ctrl_c_finishes_log_and_marks_summary(tmp_path, paper_dir):
         warnings.simplefilter("error")                          # a finished log: no torn warning
         run = load_run(out)
     assert not run.torn and len(run.t) == summary["samples"]
+    # finished by the writer: its summary counts every sample's /tf, and /log says why it ended
+    from mcap.reader import make_reader
+    from foxglove_official import log_entries
+    with open(out / "run.mcap", "rb") as fh:
+        summ = make_reader(fh).get_summary()
+    tf_id = next(c.id for c in summ.channels.values() if c.topic == "/tf")
+    assert summ.statistics.channel_message_counts[tf_id] == len(run.t)
+    assert any(m == f"interrupted at t = {run.t[-1]:.3f} s" for _, _, m in log_entries(out / "run.mcap"))
 
 
 def test_video_renders_with_egl(tmp_path, mujoco_run):
@@ -213,125 +201,6 @@ def _interrupt_inside_a_write(write, done):
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.01)
     assert signal.getsignal(signal.SIGINT) is before
-
-
-def test_log_chunks_are_zstd_level_1_and_mcap_is_left_as_it_was(tmp_path):
-    """Every chunk of a run log is zstd at level 1 (its data is exactly zstandard's level-1
-    frame of its records) and, once written, mcap's writer compresses with zstandard again."""
-    import mcap.writer
-    import zstandard
-    from mcap.records import Chunk
-    from mcap.stream_reader import StreamReader
-    from dacdr.runlog import RunWriter
-    rng = np.random.default_rng(5)
-    layout = {"agents": [0, 1, 2], "leaders": [0], "followers": [1, 2], "edges": [[1, 0], [2, 1]]}
-    w = RunWriter(tmp_path / "run.mcap", config_toml="", design={}, layout=layout, flush_sim_s=0.5, flush_wall_s=1e9)
-    for k in range(120):
-        w.write_sample(k * 0.01, {"x": rng.normal(size=(3, 6)), "xi": rng.normal(size=(2, 6))})
-    w.event(1.2, "info", "done")
-    w.close()
-    assert mcap.writer.zstandard is zstandard
-    with open(tmp_path / "run.mcap", "rb") as fh:
-        chunks = [r for r in StreamReader(fh, emit_chunks=True).records if isinstance(r, Chunk)]
-    assert len(chunks) == 3 and all(c.compression == "zstd" for c in chunks)
-    for c in chunks:
-        raw = zstandard.decompress(c.data, c.uncompressed_size)
-        assert c.data == zstandard.compress(raw, 1) != zstandard.compress(raw, 3)
-
-
-def test_batched_message_writes_match_mcaps_own_writer_byte_for_byte(tmp_path):
-    """The writer appends a sample's messages to the open chunk in one go (dacdr.runlog._Messages);
-    the file is the same, byte for byte, as the one mcap's Writer.add_message makes, and reads back
-    (statistics, chunk and message indexes, NaN as NaN) with the mcap reader."""
-    from mcap.reader import make_reader
-    from dacdr.runlog import RunWriter
-    rng = np.random.default_rng(3)
-    layout = {"agents": [0, 1, 2, 3], "leaders": [0], "followers": [1, 2, 3], "edges": [[0, 1], [1, 2], [2, 3]]}
-    samples = []
-    for k in range(250):
-        s = {"x": rng.normal(size=(4, 6)), "u": rng.normal(size=(4, 3)), "xi": rng.normal(size=(3, 6)),
-             "error_norm": rng.random(3), "theta": rng.normal(size=(3, 6)), "d": rng.normal(size=(3, 2)),
-             "dhat": rng.normal(size=(3, 2)), "alpha": rng.random(3), "b": rng.random(3),
-             "quat": np.tile([1.0, 0, 0, 0], (4, 1))}
-        if k == 7:
-            s["xi"][1, 2] = np.nan
-        samples.append((k * 0.01, s))
-    files = {}
-    for fast in (True, False):
-        path = tmp_path / f"{fast}.mcap"
-        w = RunWriter(path, config_toml="", design={}, layout=layout, flush_sim_s=0.5, flush_wall_s=1e9)
-        assert w._messages.ok                                   # this mcap's layout is the one it knows
-        w._messages.ok = fast                                   # False: through Writer.add_message
-        for t, s in samples:
-            w.write_sample(t, s)
-        w.event(2.0, "info", "done")
-        w.close()
-        files[fast] = path.read_bytes()
-    assert files[True] == files[False]
-    with open(tmp_path / "True.mcap", "rb") as fh:
-        reader = make_reader(fh)
-        summary = reader.get_summary()
-        msgs = list(reader.iter_messages())
-    n_per = 10 + 1                                              # ten fields and /tf; /scene every 0.1 s
-    assert summary.statistics.message_count == len(msgs) == 250 * n_per + 25 + 1
-    assert summary.statistics.message_start_time == 0 and summary.statistics.message_end_time == 2_490_000_000
-    assert len(summary.chunk_indexes) == 5                      # flushed at 0.5, 1, 1.5, 2 s; then the rest
-    xi = load_run(tmp_path / "True.mcap").xi
-    assert np.isnan(xi[7, 1, 2]) and np.array_equal(xi, np.stack([s["xi"] for _, s in samples]), equal_nan=True)
-
-
-def test_frame_transforms_encoder_writes_the_dict_messages_bytes():
-    """The log's /tf messages come from a template (dacdr.foxglove.FrameTransformsEncoder): byte for
-    byte what orjson writes for the message built as dicts (frame_transforms), for 0, 1, 6 and 1001
-    agents, with and without attitudes, over floats from 1e-300 to 1e300, -0.0, whole numbers, NaN
-    (null) and inf, and they parse back to the numbers given."""
-    from dacdr.foxglove import FrameTransformsEncoder, frame_transforms
-    rng = np.random.default_rng(11)
-    for n in (0, 1, 6, 1001):
-        agents = [int(a) for a in rng.permutation(n) * 3]
-        enc = FrameTransformsEncoder(agents)
-        for _ in range(3):
-            x = rng.normal(size=(n, 6)) * 10.0 ** rng.integers(-300, 300, size=(n, 6))
-            q = rng.normal(size=(n, 4))
-            if n:
-                x[0, :3] = (np.nan, -0.0, 3.0)
-                q[0, :2] = (np.inf, 1e16)
-            for quat in (q, None):
-                t = float(rng.uniform(0, 100))
-                data = enc(t, x, quat)
-                assert data == frame_transforms(t, agents, x, quat)
-        if n > 1:
-            tf = json.loads(enc(1.5, x, q))["transforms"]
-            assert [d["child_frame_id"] for d in tf] == [f"agent_{a}" for a in agents]
-            assert tf[0]["timestamp"] == {"sec": 1, "nsec": 500_000_000}
-            assert [tf[1]["translation"][k] for k in "xyz"] == x[1, :3].tolist()
-            assert [tf[1]["rotation"][k] for k in "xyzw"] == [*q[1, 1:], q[1, 0]]
-
-
-def test_scene_update_encoder_writes_the_dict_messages_bytes():
-    """The log's /scene messages come from a template (dacdr.foxglove.SceneUpdateEncoder): byte for
-    byte scene_update's dicts through orjson, for graphs of 1, 5 and 1000 followers and with no
-    edges, over odd floats; and the graph's line list holds each edge's sender then receiver."""
-    from dacdr.foxglove import SceneUpdateEncoder, scene_update
-    from dacdr.graphs import random_digraph
-    rng = np.random.default_rng(5)
-    for N in (1, 5, 1000):
-        g = random_digraph(N, extra_in_degree=2, seed=1, window=10)
-        agents, edges = list(g.agents), [list(e) for e in g.edges]
-        for E in (edges, []):
-            enc = SceneUpdateEncoder(agents, g.leaders, E)
-            for _ in range(2):
-                x = rng.normal(size=(len(agents), 6)) * 10.0 ** rng.integers(-300, 300, size=(len(agents), 6))
-                x[0, 0], x[-1, 1] = np.nan, -0.0
-                t = float(rng.uniform(0, 1e4))
-                assert enc(t, x) == scene_update(t, agents, g.leaders, E, x)
-        x = rng.normal(size=(len(agents), 6))
-        msg = json.loads(SceneUpdateEncoder(agents, g.leaders, edges)(0.25, x))
-        pts = [e for e in msg["entities"] if e["id"] == "graph"][0]["lines"][0]["points"]
-        row = {a: k for k, a in enumerate(agents)}
-        i, j = edges[-1]                                           # [receiver, sender]
-        assert [pts[-2][k] for k in "xyz"] == x[row[j], :3].tolist()
-        assert [pts[-1][k] for k in "xyz"] == x[row[i], :3].tolist()
 
 
 def test_video_at_1080p_keeps_its_size(tmp_path, mujoco_run):

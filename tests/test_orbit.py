@@ -30,7 +30,7 @@ from dacdr.config import parse_experiment  # noqa: E402
 from dacdr.models import hill  # noqa: E402
 from dacdr.orbit import chief_derivatives, elements_to_state, hill_frame as plant_frame, relative_acceleration  # noqa: E402
 from dacdr.sampled import check_rates  # noqa: E402
-from dacdr.setup import ConditionsWarning, build_setup  # noqa: E402
+from dacdr.assembly import ConditionsWarning, build_setup  # noqa: E402
 from dacdr.tomlio import dumps_toml  # noqa: E402
 
 N6000 = 2 * np.pi / 6000.0          # a mean motion whose orbit is 6000 s: whole orbits in whole steps
@@ -58,7 +58,7 @@ class Flight:
     """A plant of ``doc`` flown by mj_step; ``at(t)`` steps to time t (a whole number of steps)."""
 
     def __init__(self, doc, native=True):
-        from dacdr.testbed.plant import MujocoPlant
+        from dacdr.plants.mujoco import MujocoPlant
         e = doc["experiment"]
         self.setup = build_setup(parse_experiment(copy.deepcopy(doc)).resolve())
         self.rate = e["physics_rate"]
@@ -552,18 +552,6 @@ def test_bad_offset_exit_2(tmp_path, capsys, paper_dir):
     doc = tomllib.loads((paper_dir / "case2.toml").read_text())
     doc["initial"]["offset"] = [1.0, 2.0, 3.0]
     assert_run_refused(tmp_path, capsys, doc, r"initial.offset has the wrong shape; expected \(6\), got \(3,\)")
-
-
-def test_readme_names_every_key_of_the_orbit():
-    from pathlib import Path
-
-    from dacdr.orbit import KEYS
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    block = readme[readme.index("## The exact orbit"):readme.index("## Real conditions")]
-    for key in sorted(KEYS) + ["density", "scale_height"]:
-        assert f"\n{key} = " in block or f"{{ {key} = " in block or f", {key} = " in block, key
-    for key in ("drag_area", "drag_coefficient", "attitude_hold", "initial.offset"):
-        assert key in block, key
 
 
 @pytest.mark.parametrize("name", ["scale_eccentricity", "observer_absorbs", "long_horizon"])

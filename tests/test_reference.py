@@ -8,7 +8,7 @@ from dacdr.config import load_experiment
 from dacdr.disturbance import HarmonicDisturbance
 from dacdr.models import harmonic_S
 from dacdr.plants.linear import closed_loop
-from dacdr.setup import build_setup
+from dacdr.assembly import build_setup
 
 
 def test_disturbance_is_the_matrix_exponential():

@@ -14,7 +14,7 @@ from scipy import stats
 
 from dacdr.config import parse_experiment
 from dacdr.runner import simulate
-from dacdr.setup import build_setup
+from dacdr.assembly import build_setup
 
 ROOT = Path(__file__).resolve().parents[1]
 WEIGHTS = [1.0, 0.5, 2.0, 1.5, 0.7, 1.2, 0.9]           # on case 2's edges, so that a_ij^2 matters

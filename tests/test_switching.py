@@ -20,7 +20,7 @@ from dacdr.config import parse_experiment
 from dacdr.errors import DesignError, GraphError
 from dacdr.faults.switching import SwitchingWarning
 from dacdr.runner import run_experiment, simulate
-from dacdr.setup import build_setup
+from dacdr.assembly import build_setup
 
 ROOT = Path(__file__).resolve().parents[1]
 A = [[1, 0], [3, 1], [5, 4]]
@@ -80,7 +80,7 @@ def test_without_a_dwell_every_mode_needs_a_spanning_tree():
     doc = _alternating("case2", 0.5, 2.0, None)
     with pytest.raises(GraphError, match=r"mode 0 of the switching schedule \(from t = 0 s\) has no directed spanning "
                                          r"tree: followers 2, 4, 5 .*give \[graph\] dwell"):
-        parse_experiment(copy.deepcopy(doc)).resolve()
+        build_setup(parse_experiment(copy.deepcopy(doc)).resolve())      # the assembly builds the schedule
 
 
 def test_theorem_1_bound_is_checked_for_every_mode():
@@ -103,7 +103,6 @@ def test_scene_draws_the_edges_active_at_each_time(tmp_path):
     """/scene (foxglove.SceneUpdate) draws the graph of the time of each message: at a switch a
     scene is written at once, and its line list holds the active mode's edges (sender, receiver
     end points at the agents' logged positions); /log says each switch."""
-    from mcap.reader import make_reader
     doc = _alternating("case2", 0.25, 1.0, 0.5)
     doc["experiment"]["log_rate"] = 100.0
     out = run_experiment(parse_experiment(copy.deepcopy(doc), source=str(tmp_path / "s.toml")), tmp_path / "run",
@@ -111,19 +110,20 @@ def test_scene_draws_the_edges_active_at_each_time(tmp_path):
     import dacdr
     run = dacdr.load_run(out)
     rows = {a: k for k, a in enumerate(run.agents)}
-    scenes, logs = [], []
-    with open(out / "run.mcap", "rb") as fh:
-        for _, ch, msg in make_reader(fh).iter_messages(topics=["/scene", "/log"]):
-            (scenes if ch.topic == "/scene" else logs).append((msg.log_time / 1e9, json.loads(msg.data)))
+    from foxglove_official import read
+    msgs = read(out / "run.mcap", ["/scene", "/log"])            # decoded by Foxglove's own schemas
+    scenes = [(t, m) for t, tp, m in msgs if tp == "/scene"]
+    logs = [(t, m) for t, tp, m in msgs if tp == "/log"]
     times = [t for t, _ in scenes]
     for t_sw in (0.25, 0.5, 0.75):
         assert any(abs(t - t_sw) < 1e-9 for t in times)                    # written at the switch
     for t, sc in scenes:
         edges = A if int(t / 0.25 + 1e-9) % 2 == 0 else B
-        graph = next(e for e in sc["entities"] if e["id"] == "graph")
-        pts = np.array([[p["x"], p["y"], p["z"]] for p in graph["lines"][0]["points"]])
+        graph = next(e for e in sc.entities if e.id == "graph")
+        line = graph.lines[0]
+        pts = np.array([[p.x, p.y, p.z] for p in line.points])[list(line.indices)]   # the segments' ends
         k = int(round(t * 100))
         want = np.array([run.x[k, rows[a], :3] for i, j in edges for a in (j, i)])
         np.testing.assert_array_equal(pts, want)
-    switched = [t for t, m in logs if m["message"].startswith("graph switched to mode")]
+    switched = [t for t, m in logs if m.message.startswith("graph switched to mode")]
     assert switched == [0.25, 0.5, 0.75]

@@ -16,7 +16,7 @@ from dacdr.config import parse_experiment  # noqa: E402
 from dacdr.errors import ConfigError  # noqa: E402
 from dacdr.models import hill  # noqa: E402
 from dacdr.runner import simulate  # noqa: E402
-from dacdr.setup import build_setup, initial_from_log  # noqa: E402
+from dacdr.assembly import build_setup, initial_from_log  # noqa: E402
 
 
 def _doc(paper_dir, name):
@@ -149,7 +149,7 @@ def test_rates_must_divide(paper_dir):
 def test_callbacks_are_scoped(paper_dir):
     from dacdr.sampled import check_rates
     from dacdr.testbed.callbacks import native_active
-    from dacdr.testbed.plant import MujocoPlant
+    from dacdr.plants.mujoco import MujocoPlant
     doc = _doc(paper_dir, "case1")
     setup = _setup(doc, plant="mujoco", duration=0.01)
     timing = check_rates(physics_rate=1000.0, control_rate=1000.0, log_rate=100.0, duration=0.01)
@@ -177,7 +177,7 @@ def test_c_callback_and_stepping_beside_the_controllers_match_the_python_callbac
     saturate (case 2 asks up to 59 N), states, inputs, thrust, attitude, observer states."""
     from dacdr.sampled import check_rates, run_sampled
     from dacdr.testbed.callbacks import c_mj_step, native_active
-    from dacdr.testbed.plant import MujocoPlant
+    from dacdr.plants.mujoco import MujocoPlant
     doc = _doc(paper_dir, case)
     doc["spacecraft"] = {"max_thrust": 5.0}
     setup = _setup(doc, plant="mujoco", duration=0.3)
@@ -219,7 +219,7 @@ def test_a_fault_in_a_compiled_period_stops_the_run_there_as_the_python_loop_doe
     line, naming it and the spacecraft or follower, and keep the samples up to its start."""
     from controllers import AgentController
     from dacdr.sampled import check_rates, run_sampled
-    from dacdr.testbed.plant import MujocoPlant
+    from dacdr.plants.mujoco import MujocoPlant
     timing = check_rates(physics_rate=1000.0, control_rate=1000.0, log_rate=100.0, duration=0.05)
     held = {}
 
@@ -279,7 +279,7 @@ def test_someone_elses_callback_keeps_the_python_path(paper_dir):
     also serves the other callback's data), steps on the caller's thread, and restores it."""
     from dacdr.sampled import check_rates
     from dacdr.testbed.callbacks import native_active
-    from dacdr.testbed.plant import MujocoPlant
+    from dacdr.plants.mujoco import MujocoPlant
     setup = _setup(_doc(paper_dir, "case1"), plant="mujoco", duration=0.01)
     timing = check_rates(physics_rate=1000.0, control_rate=1000.0, log_rate=100.0, duration=0.01)
     other_m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><freejoint/><geom size='1'/></body>"
@@ -305,17 +305,17 @@ def test_someone_elses_callback_keeps_the_python_path(paper_dir):
 def test_attitude_controller_recovers_from_an_error(paper_dir):
     """Start a spacecraft 0.2 rad off the Hill frame: the attitude loop brings it back."""
     from dacdr.sampled import check_rates
-    from dacdr.testbed.plant import MujocoPlant
+    from dacdr.plants.mujoco import MujocoPlant
     setup = _setup(_doc(paper_dir, "case1"), plant="mujoco", duration=0.01)
     timing = check_rates(physics_rate=1000.0, control_rate=100.0, log_rate=100.0, duration=0.01)
     with MujocoPlant(setup, timing) as plant:
         half = 0.1
-        plant.d.qpos[plant._quat[2]] = [np.cos(half), np.sin(half), 0.0, 0.0]
+        plant._qpos_agents[2, 3:] = [np.cos(half), np.sin(half), 0.0, 0.0]
         plant.apply(np.zeros((5, 3)))
         errs = []
         for _ in range(500):                                   # 5 s
             plant.advance(0.01)
-            q = plant.d.qpos[plant._quat[2]]
+            q = plant._qpos_agents[2, 3:]
             errs.append(2 * np.arcsin(min(1.0, np.linalg.norm(q[1:]))))
     assert errs[0] > 0.15 and errs[-1] < 1e-3
 
@@ -373,20 +373,9 @@ def test_sampled_data_at_the_longest_control_period(paper_dir, paper_run, case):
         assert np.min(out["alpha"] - out["b"]) >= -1e-9
 
 
-@pytest.mark.xfail(strict=True, reason="not met from t = 0: the error shrinks ~4.4x from 1 kHz to 10 kHz, not 10x "
-                                       "(measured 9.5e-5 -> 2.2e-5). It is first order in the period from ~5 kHz up "
-                                       "(1.96x from 10 to 20 kHz, the test below), and at 1 kHz it lies below that "
-                                       "line (error x rate 2.65e-3 at 1 kHz against 6.2e-3 at 10-20 kHz, 1 s); what is "
-                                       "not proportional is made in the first 2 ms and carried by theta (restarting from the "
-                                       "reference at 10 ms with only the sampled theta gives 5.1x, with the sampled "
-                                       "x, z or alpha, b 10.9-11.3x: benchmarks/sampled_error.py), see the tests below")
-def test_sampled_data_error_proportional_to_period(paper_dir, paper_run):
-    errs, _ = _sampled_vs_continuous(paper_dir, paper_run("case2", "linear"))
-    assert errs[10000.0] <= errs[1000.0] / 10.0
-
-
 def test_sampled_data_error_is_first_order_in_the_period_from_t0(paper_dir):
-    """From t = 0 on mujoco (the first 1 s of case 2), the sampled-data error
+    """The sampled-data requirement as accepted (issue 17; docs/validation.md explains the stiff
+    start), with the test below.  From t = 0 on mujoco (the first 1 s of case 2), the sampled-data error
     to the continuous reference halves with the period once the period is short against the
     observers' fast modes: 10 kHz -> 20 kHz shrinks 1.9-2.1x (measured 1.96x; zero-order hold
     is first order, so not 4x either), error x rate 6.1e-3 and 6.2e-3.  At 1 kHz the error

@@ -14,7 +14,7 @@ pytest.importorskip("mujoco")
 from dacdr.config import parse_experiment  # noqa: E402
 from dacdr.metrics import convergence_time, stacked_error  # noqa: E402
 from dacdr.runner import simulate  # noqa: E402
-from dacdr.setup import build_setup  # noqa: E402
+from dacdr.assembly import build_setup  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -72,7 +72,7 @@ def test_pwm_fires_centred_pulses_at_full_thrust():
     import mujoco  # noqa: F401
     from controllers import kernels
     from dacdr.sampled import check_rates
-    from dacdr.testbed.plant import MujocoPlant
+    from dacdr.plants.mujoco import MujocoPlant
     doc = _pwm(_case2(duration=0.01))
     doc["dynamics"]["eta0"] = 1e-14
     doc["initial"]["d"] = {"uniform": [0.0, 0.0]}
@@ -113,7 +113,6 @@ def test_a_thruster_that_fails_off_is_visible_in_the_log_and_the_summary(tmp_pat
     commanded, its pair still fires, /log says when, and summary.json lists the fault."""
     import json
 
-    from mcap.reader import make_reader
 
     import dacdr
     from dacdr.runner import run_experiment
@@ -129,8 +128,8 @@ def test_a_thruster_that_fails_off_is_visible_in_the_log_and_the_summary(tmp_pat
     assert np.array_equal(run.thrust[~late, a2], run.thrust_command[~late, a2])
     summary = json.loads((out / "summary.json").read_text())
     assert summary["faults"]["thrusters"]["faults"] == [{"agent": 2, "thruster": 0, "mode": "off", "at": 5.0}]
-    with open(out / "run.mcap", "rb") as fh:
-        logs = [(m.log_time, json.loads(m.data)["message"]) for _, _, m in make_reader(fh).iter_messages(topics=["/log"])]
+    from foxglove_official import log_entries
+    logs = [(round(t * 1e9), m) for t, _, m in log_entries(out / "run.mcap")]
     assert (5_000_000_000, "thruster 0 of agent 2 fails off") in logs
 
 

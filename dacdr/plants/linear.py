@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from dacdr.reference import ClosedLoop, simulate_reference
-from dacdr.setup import Setup, initial_q, log_sample, split_initial_x, stack_samples
+from dacdr.assembly import Setup, initial_q, log_sample, split_initial_x, stack_samples
 
 __all__ = ["run_linear", "closed_loop"]
 

@@ -27,17 +27,17 @@ from contextlib import contextmanager
 
 import mujoco
 
-__all__ = ["control_callback", "suspended", "native_active", "c_mj_step"]
+__all__ = ["control_callback", "suspended", "native_active", "c_mj_step", "raw_addresses"]
 
-_lock = threading.Lock()
-_handlers: dict[int, object] = {}
-_natives: dict[int, object] = {}          # data address -> its NativeSlot (registered in the table)
+_lock = threading.RLock()          # re-entrant: raw_addresses runs inside _install too
+_handlers: dict[int, object] = {}          # id(MjData) -> handler (callbacks get the very MjData object)
+_natives: dict[int, object] = {}          # id(MjData) -> its NativeSlot (registered in the table)
 _previous = None
 _installed = None                          # what this module put in the slot: _dispatch or the C callback
 
 
 def _dispatch(model, data):
-    h = _handlers.get(data._address)
+    h = _handlers.get(id(data))
     if h is not None:
         h(model, data)
     elif _previous is not None:
@@ -82,6 +82,27 @@ def c_mj_step() -> int | None:
 
 _lib: dict = {}
 
+_RECORDER = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p)
+
+
+def raw_addresses(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[int, int]:
+    """The C addresses of ``model`` and ``data`` (``mjModel *``, ``mjData *``), as MuJoCo itself
+    hands them to a C callback: one ``mj_forward`` with a recording ``mjcb_control`` in the slot,
+    the slot put back at once (under this module's lock; the bindings' public API has no
+    address).  ``mj_forward`` writes only what it derives from the state, as any forward does."""
+    me, seen = threading.get_ident(), []
+    recorder = _RECORDER(lambda m_, d_: seen.append((m_, d_)) if threading.get_ident() == me else None)
+    with _lock:
+        current = mujoco.get_mjcb_control()
+        mujoco.set_mjcb_control(recorder)
+        try:
+            mujoco.mj_forward(model, data)
+        finally:
+            mujoco.set_mjcb_control(current)
+    if not seen:                                   # pragma: no cover - MuJoCo calls it in every forward
+        raise RuntimeError("mjcb_control was not called by mj_forward")
+    return int(seen[0][0]), int(seen[0][1])
+
 
 def _find_mj_step():
     here = os.path.dirname(mujoco.__file__)
@@ -120,7 +141,7 @@ def control_callback(data: mujoco.MjData, handler, native=None):
     lets the C callback stand in for the handler (see the module's docstring).
     """
     global _previous
-    key = data._address
+    key = id(data)
     with _lock:
         if key in _handlers:
             raise RuntimeError("a control callback is already registered for this MjData")

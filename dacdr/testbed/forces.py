@@ -24,7 +24,7 @@ at a few microseconds plus a few nanoseconds per spacecraft.
 MuJoCo calls directly, without the Python interpreter or its lock, and that finds the
 arrays of the simulation being stepped in a table (:class:`NativeSlot`).  Stepping then
 never enters Python, so the physics can run on another thread while the controllers
-compute (:class:`dacdr.testbed.plant.MujocoPlant`).
+compute (:class:`dacdr.plants.mujoco.MujocoPlant`).
 """
 
 from __future__ import annotations
@@ -281,7 +281,8 @@ def _time_offset():
     m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><freejoint/><geom size='1'/></body>"
                                        "</worldbody></mujoco>")
     d = mujoco.MjData(m)
-    base, hits = d._address, None
+    from dacdr.testbed.callbacks import raw_addresses
+    base, hits = raw_addresses(m, d)[1], None
     for val in (1.2345678901234567e-3 * np.pi, -98.76543210987654 * np.e):
         d.time = val
         pat, found, off = np.float64(val).tobytes(), set(), 0
@@ -384,7 +385,9 @@ class NativeSlot:
         # ``orbit``: (P, ballistic, inertia) of orbit_stage_forces, or None (the linear Hill terms)
         self.orbit = None if orbit is None else tuple(np.ascontiguousarray(a, float) for a in orbit)
         tail = [0, 0, 0] if self.orbit is None else [a.ctypes.data for a in self.orbit]
-        self.row = np.array([data._address, k, s, nf] + [a.ctypes.data for a in self.arrays] + tail, np.int64)
+        from dacdr.testbed.callbacks import raw_addresses
+        address = raw_addresses(data.model, data)[1]               # the mjData * the C callback is given
+        self.row = np.array([address, k, s, nf] + [a.ctypes.data for a in self.arrays] + tail, np.int64)
         self.slot = None
 
     def register(self) -> bool:

@@ -11,7 +11,7 @@ compiled functions in the same order (the sensing, communication and actuation l
 thrust allocation, C ``mj_step`` with the C force callback): the results are bit for bit
 those of the Python loop (tested).  It stops early, and says why, where the Python loop
 would raise: a controller's step that fails, or a period after which MuJoCo's time did not
-advance (MuJoCo reset a bad state; the plant's :meth:`~dacdr.testbed.plant.MujocoPlant.stepped`
+advance (MuJoCo reset a bad state; the plant's :meth:`~dacdr.plants.mujoco.MujocoPlant.stepped`
 then says what it found).
 
 Two loops share the period's step (:func:`_step`): :func:`run_periods` for the ideal world

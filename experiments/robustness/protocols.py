@@ -1,7 +1,7 @@
 """Protocols of your own for the robustness experiments (``[protocol] class = "protocols.py:Name"``).
 
 * :class:`ConstantGain`: the static protocol (4) with the coupling ``rho (1 + beta_i)`` replaced
-  by the constant ``rho``: a linear protocol (the README's example without the beta term), so
+  by the constant ``rho``: a linear protocol (the example of docs/protocols.md without the beta term), so
   the sampled loop with delays is a linear time-invariant map whose spectral radius says whether
   it converges (``tests/test_lifted_model.py``).
 * :class:`LeakyAdaptive`: the adaptive protocol (18)-(21) with leakage of alpha toward a fixed

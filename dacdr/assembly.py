@@ -1,4 +1,5 @@
-"""From a validated experiment to the objects a plant runs: graph, model, design, protocol.
+"""The assembly of a run: from a validated experiment (plain data, :mod:`dacdr.config`) to the
+objects a plant runs: switching schedule, graph, model, exosystems, design, protocol.
 
 Every theory check happens here, before any run directory exists, so that bad input
 never leaves anything half-written.
@@ -19,11 +20,13 @@ from dacdr.disturbance import HarmonicDisturbance
 from dacdr.errors import ConfigError, DesignError
 from dacdr.faults.mismatch import PlantTruth, plant_truth
 from dacdr.faults.switching import Schedule, SwitchingWarning, schedule_warnings
+from dacdr.faults.switching import build_schedule as _build_schedule
 from dacdr.graphs import Digraph, lemma2
 from dacdr.metrics import error_norms
-from dacdr.models import LinearModel
+from dacdr.models import LinearModel, check_exosystems, harmonic_S, hill
 
-__all__ = ["Setup", "build_setup", "build_design", "log_sample", "stack_samples", "initial_from_log",
+__all__ = ["Setup", "build_setup", "build_design", "build_schedule", "build_graph", "build_model", "exosystems",
+           "log_sample", "stack_samples", "initial_from_log",
            "ConditionsWarning"]
 
 
@@ -59,11 +62,54 @@ class Setup:
         return self.graph.n_leaders > 1
 
 
-def build_design(exp: Experiment) -> tuple[Digraph, LinearModel, np.ndarray, Design]:
+def build_schedule(exp: Experiment) -> Schedule:
+    """The switching schedule of ``[graph]`` and ``[[graph.switch]]`` (:mod:`dacdr.faults.switching`),
+    checked; one mode without switches."""
+    g, c = exp.graph, exp.conditions
+    return _build_schedule(g.leaders, g.followers, g.edges, g.weights, c.switches, c.dwell, exp.experiment.duration)
+
+
+def build_graph(exp: Experiment, schedule: Schedule | None = None) -> Digraph:
+    """The graph of the run: ``[graph]``, or with a switching schedule the union of its graphs."""
+    return (schedule if schedule is not None else build_schedule(exp)).union
+
+
+def build_model(exp: Experiment) -> LinearModel:
+    """The linear model of ``[dynamics]``: Hill's equations, or the matrices given."""
+    d = exp.dynamics
+    if d.model == "hill":
+        return hill(d.eta0)
+    return LinearModel.from_matrices(d.A, d.B, d.E, where="dynamics")
+
+
+def exosystems(exp: Experiment, graph: Digraph, model: LinearModel) -> np.ndarray:
+    """S_i of every follower in ascending id, shape (N, s, s), with Assumption 2 checked."""
+    N, s = graph.n_followers, model.s
+    d = exp.disturbance
+    if d.omega is not None:
+        if len(d.omega) != N:
+            raise ConfigError(f"disturbance.omega has the wrong length; expected {N} (one per follower "
+                              f"{list(graph.followers)}), got {len(d.omega)}")
+        if s != 2:
+            raise ConfigError(f"disturbance.omega builds 2x2 S_i, but E has {s} columns; give disturbance.S")
+        S = np.array([harmonic_S(w) for w in d.omega])
+    else:
+        S = d.S
+        if S.shape[0] != N:
+            raise ConfigError(f"disturbance.S has the wrong number of matrices; expected {N} (one per follower "
+                              f"{list(graph.followers)}), got {S.shape[0]}")
+        if S.shape[1:] != (s, s):
+            raise ConfigError(f"disturbance.S has the wrong shape; expected ({N}, {s}, {s}) (s = columns of E), "
+                              f"got {S.shape}")
+    check_exosystems(S, graph.followers)
+    return S
+
+
+def build_design(exp: Experiment, schedule: Schedule | None = None) -> tuple[Digraph, LinearModel, np.ndarray, Design]:
     """Graph, model, exosystems and the checked design of an experiment."""
-    graph = exp.build_graph()
-    model = exp.build_model()
-    S = exp.exosystems(graph, model)
+    graph = build_graph(exp, schedule)
+    model = build_model(exp)
+    S = exosystems(exp, graph, model)
     p = exp.protocol
     des = design(model, graph, c=p.c, mu=p.mu, P=p.P, lmi_margin=p.lmi_margin)
     return graph, model, S, des
@@ -73,9 +119,9 @@ def build_setup(exp: Experiment) -> Setup:
     """Build and check everything; the experiment must be resolved (no uniform draws left)."""
     if not exp.resolved:
         raise ConfigError("the experiment has unresolved uniform initial values; call Experiment.resolve() first")
-    graph, model, S, des = build_design(exp)
+    schedule = build_schedule(exp)
+    graph, model, S, des = build_design(exp, schedule)
     p = exp.protocol
-    schedule = exp.schedule
     if p.kind == "static" and p.rho < des.rho_min and not p.allow_below_bound and not schedule.switching:
         raise DesignError(
             f"protocol.rho = {p.rho} is below Theorem 1's bound 4 c g_max / lambda_0 = {des.rho_min:.4f}; "
@@ -91,7 +137,7 @@ def build_setup(exp: Experiment) -> Setup:
                     f"protocol.rho = {p.rho} is below Theorem 1's bound 4 c g_max / lambda_0 = {bound:.4f} of mode "
                     f"{mode.index} of the switching schedule (the graph from t = {mode.start:g} s); raise rho or set "
                     "protocol.allow_below_bound = true")
-    not_applied = _say_what_does_not_apply(exp)
+    not_applied = _say_what_does_not_apply(exp, schedule)
     if p.kind == "lv":
         a0 = np.asarray(exp.initial["alpha"], float)
         bad = [graph.followers[i] for i in np.flatnonzero(a0 <= 0)]
@@ -122,11 +168,11 @@ def build_setup(exp: Experiment) -> Setup:
                  disturbance=truth.disturbance, schedule=schedule, plant=truth, not_applied=not_applied)
 
 
-def _say_what_does_not_apply(exp: Experiment) -> tuple:
+def _say_what_does_not_apply(exp: Experiment, schedule: Schedule) -> tuple:
     """One warning line for each real condition the plant has nothing to apply to (and for the
     modes of a switching schedule without a spanning tree of their own); returns them."""
     c, plant = exp.conditions, exp.experiment.plant
-    for line in schedule_warnings(exp.schedule):
+    for line in schedule_warnings(schedule):
         warnings.warn(line, SwitchingWarning, stacklevel=3)
     said = []
     if plant == "linear-sampled":

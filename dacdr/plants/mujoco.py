@@ -41,8 +41,8 @@ from dacdr.faults.actuation import Thrusters, pwm_step_thrust, thrust
 from dacdr.faults.spec import N_THRUSTERS
 from dacdr.orbit import P_SCALE
 from dacdr.sampled import Timing
-from dacdr.setup import Setup
-from dacdr.testbed.callbacks import c_mj_step, control_callback, native_active
+from dacdr.assembly import Setup
+from dacdr.testbed.callbacks import c_mj_step, control_callback, native_active, raw_addresses
 from dacdr.testbed.forces import (NativeSlot, command_thrust, gather_states, max_tilt, orbit_stage_forces, pwm_row,
                                   pwm_step_function, stage_forces)
 from dacdr.testbed.scene import THRUSTERS, build_scene
@@ -100,10 +100,6 @@ class MujocoPlant:
         sc_ = self.scene
         self.m, self.d = sc_.model, sc_.data
         qa, da = sc_.qpos_adr, sc_.dof_adr
-        self._pos = qa[:, None] + np.arange(3)
-        self._quat = qa[:, None] + np.arange(3, 7)
-        self._lin = da[:, None] + np.arange(3)
-        self._ang = da[:, None] + np.arange(3, 6)
         self._body = sc_.body_id
         n_agents = len(agents)
         # the scene is ours: free joints in agent order, which the compiled stage forces assume
@@ -119,10 +115,13 @@ class MujocoPlant:
         self._force_args = (np.ascontiguousarray(truth.mass, float), self.A1, self.A2, self.Ea, drow,
                             *(np.ascontiguousarray(a, complex) for a in self.dist.modes()))
         d = self.d
-        d.qpos[self._pos] = x0[:, :3]
-        d.qpos[self._quat] = [1.0, 0.0, 0.0, 0.0]
-        d.qvel[self._lin] = x0[:, 3:]
-        d.qvel[self._ang] = 0.0
+        # every agent's free joint as a row of live views (the layout was checked above)
+        self._qpos_agents = d.qpos[:7 * n_agents].reshape(n_agents, 7)     # position, attitude w x y z
+        self._qvel_agents = d.qvel[:6 * n_agents].reshape(n_agents, 6)     # velocity, body rates
+        self._qpos_agents[:, :3] = x0[:, :3]
+        self._qpos_agents[:, 3:] = [1.0, 0.0, 0.0, 0.0]
+        self._qvel_agents[:, :3] = x0[:, 3:]
+        self._qvel_agents[:, 3:] = 0.0
         self._orbit_args = None
         if orbit is not None:
             eta0 = truth.eta0 if truth.eta0 is not None else exp.dynamics.eta0    # the plant's orbit rate
@@ -139,6 +138,7 @@ class MujocoPlant:
             self._chief = (7 * n_agents, 6 * n_agents, L)
         d.time = 0.0
         mujoco.mj_forward(self.m, d)
+        self._addresses = raw_addresses(self.m, d)     # mjModel *, mjData *: for the compiled stepping
         hold = 1.0 if sc.attitude_hold else 0.0                      # [spacecraft] attitude_hold
         self.kp = hold * self.inertia * ATTITUDE_BANDWIDTH**2
         self.kd = hold * 2.0 * self.inertia * ATTITUDE_BANDWIDTH
@@ -239,10 +239,10 @@ class MujocoPlant:
         if fn is None or not self._native_in:
             return None
         if not self.pwm:
-            return fn, self.m._address, self.d._address
+            return fn, *self._addresses
         if self._pwm_row is None:
             th = self.thrusters
-            self._pwm_row = pwm_row(fn, self.m._address, self.d._address, th.on_time, th.level, th.axes,
+            self._pwm_row = pwm_row(fn, *self._addresses, th.on_time, th.level, th.axes,
                                     th.rxa, self._f_thr, self._tau_thr, th.step_counter, self._dt_phys)
         return pwm_step_function(), self._pwm_row.ctypes.data, 0
 
@@ -293,7 +293,7 @@ class MujocoPlant:
         qpos, qvel = d.qpos, d.qvel
         faulty = not layers.ideal or self.thrusters is not None
         rows = (np.ascontiguousarray(self.foll_rows, np.int64), np.ascontiguousarray(self.lead_rows, np.int64))
-        head = (*job, self.timing.physics_per_control, d._address + toff, qpos, qvel, *rows, float(self.mass),
+        head = (*job, self.timing.physics_per_control, self._addresses[1] + toff, qpos, qvel, *rows, float(self.mass),
                 self._f_world, self._axis, np.ascontiguousarray(self._r_x_axis, float), float(self.max_thrust),
                 self.thrust_command, self._f_thr, self._tau_thr)
         if faulty:
@@ -369,8 +369,9 @@ class MujocoPlant:
             raise ValueError(f"this plant steps control periods of {self.timing.control_dt} s: got {dt}")
 
     def extras(self) -> dict:
-        d = self.d
-        out = {"quat": d.qpos[self._quat].copy(), "omega": d.qvel[self._ang].copy(), "thrust": self.thrust.copy()}
+        quat = self._qpos_agents[:, 3:].copy()
+        out = {"quat": quat, "omega": self._qvel_agents[:, 3:].copy(), "thrust": self.thrust.copy(),
+               "thrust_accel": _rotate(quat, self._f_thr) / self._force_args[0][:, None]}
         if self.thrusters is not None:
             out["thrust_command"] = self.thrust_command.copy()
         return out
@@ -386,3 +387,10 @@ class MujocoPlant:
                 "max_attitude_error_rad": self.max_attitude_error, "mujoco_version": mujoco.__version__,
                 "gravity": "linear Hill terms" if self.orbit is None else self.orbit.gravity,
                 **({"thruster_draws": self.thrusters.fixed_draws()} if self.thrusters is not None else {})}
+
+
+def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R(q) v for quaternions (k, 4) w, x, y, z and vectors (k, 3): body to world."""
+    w, r = q[:, :1], q[:, 1:]
+    t = 2.0 * np.cross(r, v)
+    return v + w * t + np.cross(r, t)

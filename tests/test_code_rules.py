@@ -1,0 +1,155 @@
+"""Rules of the code base, checked over its source (issue 17).
+
+* No module reaches into a dependency's private names: an attribute with a leading underscore
+  (not a dunder) is read only where the project itself defines that name, and nothing private
+  is imported from another package.
+* Configuration is data: ``dacdr/config.py`` imports none of graphs, models, design, controllers.
+* The layout table of the README matches the tree.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+OURS = ("dacdr", "controllers", "tests", "benchmarks", "experiments")
+SOURCES = sorted(p for d in ("dacdr", "controllers", "benchmarks", "experiments") for p in (ROOT / d).rglob("*.py"))
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
+
+
+def _defined_names(trees) -> set[str]:
+    """Every private name the project defines: functions, classes, arguments, assignment targets
+    (``x._y = ...`` too), dataclass fields, ``__slots__`` entries, imports of its own modules."""
+    names: set[str] = set()
+    for tree in trees:
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                names.add(node.name)
+            elif isinstance(node, ast.arg):
+                names.add(node.arg)
+            elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+                names.add(node.id)
+            elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store):
+                names.add(node.attr)
+            elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+                names.add(node.target.id)
+            elif isinstance(node, ast.Constant) and isinstance(node.value, str) and re.fullmatch(r"_\w+", node.value):
+                names.add(node.value)                              # __slots__ entries, getattr of our own
+            elif isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in OURS:
+                names.update(a.asname or a.name for a in node.names)
+    return {n for n in names if _private(n)}
+
+
+def _trees():
+    return {p: ast.parse(p.read_text(), filename=str(p)) for p in SOURCES}
+
+
+def test_no_module_reaches_into_a_dependencys_private_names():
+    trees = _trees()
+    ours = _defined_names(trees.values())
+    found = []
+    for path, tree in trees.items():
+        rel = path.relative_to(ROOT)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and _private(node.attr) and isinstance(node.ctx, ast.Load):
+                if node.attr not in ours:
+                    found.append(f"{rel}:{node.lineno}: .{node.attr}")
+            elif isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] not in OURS:
+                if _private(node.module.split(".")[-1]) or any(_private(a.name) for a in node.names):
+                    found.append(f"{rel}:{node.lineno}: from {node.module} import "
+                                 f"{', '.join(a.name for a in node.names)}")
+            elif isinstance(node, ast.Import):
+                found += [f"{rel}:{node.lineno}: import {a.name}" for a in node.names
+                          if a.name.split(".")[0] not in OURS and any(_private(p) for p in a.name.split("."))]
+            elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in ("getattr", "setattr",
+                  "hasattr") and len(node.args) > 1 and isinstance(node.args[1], ast.Constant)
+                  and isinstance(node.args[1].value, str) and _private(node.args[1].value)
+                  and node.args[1].value not in ours):
+                found.append(f"{rel}:{node.lineno}: {node.func.id}(..., {node.args[1].value!r})")
+    assert not found, "private names of other packages:\n" + "\n".join(found)
+
+
+def test_the_check_sees_a_private_name_of_a_dependency(tmp_path):
+    """The check itself: a module reading mujoco's ``_address`` or mcap's writer internals is caught."""
+    tree = ast.parse("import mujoco\nd = mujoco.MjData(m)\na = d._address\nb = getattr(w, '_Writer__chunk_builder')\n"
+                     "from foxglove._foxglove_py import BaseChannel\n")
+    ours = _defined_names(_trees().values())
+    attrs = [n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute) and _private(n.attr) and n.attr not in ours]
+    assert attrs == ["_address"]
+    assert "_Writer__chunk_builder" not in ours
+    imports = [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and _private(n.module.split(".")[-1])]
+    assert len(imports) == 1
+
+
+@pytest.mark.parametrize("module", ["dacdr.graphs", "dacdr.models", "dacdr.design", "controllers"])
+def test_config_imports_none_of_the_things_it_describes(module):
+    tree = ast.parse((ROOT / "dacdr" / "config.py").read_text())
+    imported = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            imported.add(node.module)
+            imported.update(f"{node.module}.{a.name}" for a in node.names)
+        elif isinstance(node, ast.Import):
+            imported.update(a.name for a in node.names)
+    assert not any(m == module or m.startswith(module + ".") for m in imported), sorted(imported)
+    assert not re.search(r"\b(build_graph|build_model|exosystems)\b", (ROOT / "dacdr" / "config.py").read_text())
+
+
+def _layout_rows():
+    text = (ROOT / "README.md").read_text()
+    block = text[text.index("## Layout"):]
+    block = block[:block.index("\n## ", 4)]
+    rows = []
+    for line in block.splitlines():
+        if not line.startswith("| `"):
+            continue
+        cell = line.split("|")[1]
+        paths, base = [], ""
+        for span in re.findall(r"`([^`]+)`", cell):
+            if "/" in span.rstrip("/"):
+                base = span.rsplit("/", 1)[0] + "/" if not span.endswith("/") else ""
+                paths.append(span)
+            else:
+                paths.append(base + span if span.endswith(".py") else span)
+        rows.append(paths)
+    return rows
+
+
+def test_readme_layout_matches_the_tree():
+    """Every path of the README's layout table exists, and every package, top-level folder and
+    module of dacdr is in it (a module by its own name or by its package)."""
+    listed = [p for row in _layout_rows() for p in row]
+    assert listed
+    for p in listed:
+        assert (ROOT / p).exists(), f"README layout names {p}, which is not in the tree"
+    named = {p.rstrip("/") for p in listed}
+    for d in ("controllers", "experiments", "mjcf", "benchmarks", "docs", "tests", "dacdr/plants", "dacdr/testbed",
+              "dacdr/faults", "dacdr/campaigns"):
+        if (ROOT / d).is_dir() and d not in ("docs", "tests"):
+            assert d in named, f"{d}/ is missing from the README's layout"
+    for mod in sorted((ROOT / "dacdr").glob("*.py")):
+        rel = f"dacdr/{mod.name}"
+        if mod.name == "__init__.py":
+            continue
+        assert rel in named or mod.stem in _SUPPORT, f"{rel} is missing from the README's layout"
+
+
+#: small support modules the layout names by what they serve (each in docs/architecture.md)
+_SUPPORT = {"assets", "errors", "readers", "tomlio", "overrides", "csr", "metrics", "disturbance", "figures", "gl"}
+
+
+def test_architecture_page_names_every_module():
+    page = (ROOT / "docs" / "architecture.md").read_text()
+    for mod in sorted((ROOT / "dacdr").rglob("*.py")):
+        if mod.name == "__init__.py":
+            continue
+        rel = mod.relative_to(ROOT).as_posix()
+        short = rel.split("/", 1)[1]
+        assert rel in page or short in page or mod.name in page, f"docs/architecture.md does not name {rel}"
