@@ -3,11 +3,11 @@
 Prints, from one run:
 
 * the logging overhead of case 2 on mujoco at 100 Hz, at 5 followers (40 s) and at 1000
-  followers (a short horizon): the log written as ``dacdr run`` writes it (through Foxglove's
-  SDK, on the log's own thread beside the simulation: ``dacdr.runlog.LogThread``) against the
-  same run with logging off, alternated, medians of the stepping time from the first sample to
-  the end (the log's close included; without the scene build); beside it, the time the writes
-  take when made on the simulation's thread, timed inside the run;
+  followers (a short horizon), two ways: the time the log's writes take, timed inside the run
+  (one run, no run-to-run noise), on top of the rest of its stepping; and the stepping time of the
+  run with the log written (as ``dacdr run`` writes it, through Foxglove's SDK) against the same
+  run with logging off, alternated, medians (from the first sample to the end, the log's close
+  included; without the scene build);
 * the cost of serving ``--live`` with no client connected: the same logged run with and without
   the SDK's WebSocket server on the log's context, alternated;
 * the cost of one ``/tf`` and one ``/scene`` message (the SDK's typed messages, built and
@@ -32,7 +32,7 @@ from dacdr.assets import find_experiment
 from dacdr.config import load_experiment, parse_experiment
 from dacdr.foxglove import FrameTransformsBuilder, SceneBuilder
 from dacdr.graphs import random_digraph
-from dacdr.runlog import LogThread, RunWriter, load_run
+from dacdr.runlog import RunWriter, load_run
 from dacdr.runner import simulate
 
 
@@ -44,16 +44,11 @@ def _writer(path, setup, context=None):
                      context=context)
 
 
-def stepping(setup, *, log=None, live=None):
-    """One run; ``log``: None (off), "thread" (as dacdr run) or "inline" (writes on the run's
-    thread).  Returns (stepping s from the first sample to the end, the log's close included;
-    write s timed inside the run; samples; bytes)."""
+def stepping(setup, *, log=False, live=None):
+    """One run, its log written or not.  Returns (stepping s from the first sample to the end,
+    the log's close included; write s timed inside the run; samples; bytes)."""
     with tempfile.TemporaryDirectory() as tmp:
-        w = None
-        if log is not None:
-            w = _writer(Path(tmp) / "run.mcap", setup, context=live.context if live is not None else None)
-            if log == "thread":
-                w = LogThread(w)
+        w = _writer(Path(tmp) / "run.mcap", setup, context=live.context if live is not None else None) if log else None
         spent, first, n = [0.0], [], [0]
 
         def sink(t, sample):
@@ -72,37 +67,47 @@ def stepping(setup, *, log=None, live=None):
         if w is not None:
             w.close()
         end = time.perf_counter()
-        spent[0] += end - t1 if log == "inline" else 0.0
+        spent[0] += end - t1
         size = (Path(tmp) / "run.mcap").stat().st_size if w is not None else 0
         return end - first[0], spent[0], n[0], size
 
 
 def overhead(label, setup, repeats):
-    """Logging on (its own thread) against off, alternated; and the writes made inline."""
-    off, on = [], []
+    """Logging on against off, alternated; and the writes timed inside the logged runs."""
+    off, on, share = [], [], []
     for _ in range(repeats):
         off.append(stepping(setup)[0])
-        on.append(stepping(setup, log="thread")[0])
-    step, spent, n, size = stepping(setup, log="inline")
+        step, spent, n, size = stepping(setup, log=True)
+        on.append(step)
+        share.append((spent, step, n))
     mo, mn = statistics.median(off), statistics.median(on)
-    print(f"{label:40s} logging on {mn:6.2f} s vs off {mo:6.2f} s of stepping: {100 * (mn / mo - 1):+5.1f} % "
-          f"(runs off {', '.join(f'{v:.2f}' for v in off)} | on {', '.join(f'{v:.2f}' for v in on)}) | written "
-          f"on the run's thread instead: {spent:5.2f} s of {step:5.2f} s, {100 * spent / (step - spent):5.1f} % on "
-          f"top, {spent / n * 1e3:.3f} ms a sample | {n} samples, {size / 1e6:.1f} MB", flush=True)
+    inside = ", ".join(f"{100 * sp / (st - sp):.1f} %" for sp, st, _ in share)
+    per = statistics.median(sp / k for sp, _, k in share)
+    print(f"{label:40s} writes timed in the run: {inside} on top of the rest of its stepping "
+          f"({per * 1e3:.3f} ms a sample) | stepping logged {mn:6.2f} s vs off {mo:6.2f} s: {100 * (mn / mo - 1):+5.1f} % "
+          f"(runs off {', '.join(f'{v:.2f}' for v in off)} | on {', '.join(f'{v:.2f}' for v in on)}) | "
+          f"{n} samples, {size / 1e6:.1f} MB", flush=True)
 
 
 def live_cost(setup, repeats):
-    """--live with no client: the same logged run with and without the SDK's server, alternated."""
+    """--live with no client: the same logged run with and without the SDK's server, alternated:
+    the writes (and the server's time broadcast) timed inside the run, and the stepping."""
     from dacdr.live import LiveView
     plain, served = [], []
     for _ in range(repeats):
-        plain.append(stepping(setup, log="thread")[0])
+        plain.append(stepping(setup, log=True))
         with LiveView(port=0) as live:
-            served.append(stepping(setup, log="thread", live=live)[0])
-    mp, ms = statistics.median(plain), statistics.median(served)
-    print(f"--live, no client, case 2 (5 followers, 40 s): stepping {mp:6.2f} s plain, {ms:6.2f} s served "
-          f"({100 * (ms / mp - 1):+5.1f} %; runs {', '.join(f'{v:.2f}' for v in plain)} | "
-          f"{', '.join(f'{v:.2f}' for v in served)}; the time broadcast at every sample included)", flush=True)
+            served.append(stepping(setup, log=True, live=live))
+
+    def med(runs, k):
+        return statistics.median(r[k] for r in runs)
+    wp, ws = med(plain, 1), med(served, 1)
+    sp, ss = med(plain, 0), med(served, 0)
+    print(f"--live, no client, case 2 (5 followers, 40 s): writes timed in the run {wp:5.2f} s plain, {ws:5.2f} s "
+          f"served (+{100 * (ws - wp) / (sp - wp):4.1f} % of the run's other stepping; {', '.join(f'{r[1]:.2f}' for r in plain)}"
+          f" | {', '.join(f'{r[1]:.2f}' for r in served)}) | stepping {sp:5.2f} s plain, {ss:5.2f} s served "
+          f"({100 * (ss / sp - 1):+5.1f} %; runs {', '.join(f'{r[0]:.2f}' for r in plain)} | "
+          f"{', '.join(f'{r[0]:.2f}' for r in served)})", flush=True)
 
 
 def big_setup(N, horizon):

@@ -4,8 +4,9 @@ protocol by the SDK's own server (``foxglove.start_server``), while the run writ
 The server shares the run's ``foxglove.Context`` with the log's writer, so a client sees the
 same channels (``/tf``, ``/scene``, ``/log`` and the per-agent JSON series) with the same
 messages, from the moment it subscribes.  With no client connected the server is only a
-sink that nobody subscribed to.  It advertises the ``time`` capability and broadcasts the
-sim time at every log sample, so Foxglove's clock follows the simulation.
+sink that nobody subscribed to.  It advertises the ``time`` capability and, while a client
+holds a subscription, broadcasts the sim time at every log sample, so Foxglove's clock follows
+the simulation.
 
 In Foxglove: *Open connection* -> *Foxglove WebSocket* -> ``ws://localhost:8765``.
 """
@@ -19,6 +20,19 @@ from dacdr.errors import ConfigError
 __all__ = ["LiveView", "DEFAULT_PORT"]
 
 DEFAULT_PORT = 8765
+
+
+class _Subscriptions:
+    """The SDK server's listener: how many subscriptions its clients hold now."""
+
+    def __init__(self):
+        self.count = 0
+
+    def on_subscribe(self, client, channel) -> None:
+        self.count += 1
+
+    def on_unsubscribe(self, client, channel) -> None:     # also on a disconnect, per subscription
+        self.count = max(self.count - 1, 0)
 
 
 class LiveView:
@@ -52,9 +66,10 @@ class LiveView:
             raise ConfigError(f"--port should be a TCP port, 0 to 65535: got {port!r}")
         self.context = foxglove.Context()
         self.realtime = realtime
+        self._subscriptions = _Subscriptions()
         try:
             self._server = foxglove.start_server(name=name, host=host, port=int(port), context=self.context,
-                                                 capabilities=[Capability.Time])
+                                                 capabilities=[Capability.Time], server_listener=self._subscriptions)
         except RuntimeError as exc:
             why = str(exc).split(": ", 1)[-1]
             raise ConfigError(f"--live cannot listen on {host}:{port}: {why}; choose another --port") from None
@@ -75,7 +90,8 @@ class LiveView:
             ahead = self._t0_wall + t / self.realtime - now
             if ahead > 0:
                 time.sleep(ahead)
-        self._server.broadcast_time(int(round(t * 1e9)))
+        if self._subscriptions.count:           # the time only matters to a client taking data
+            self._server.broadcast_time(int(round(t * 1e9)))
 
     def close(self) -> None:
         """Stop the server (clients are disconnected); harmless twice."""

@@ -39,7 +39,7 @@ import orjson
 
 from dacdr.errors import RunError
 
-__all__ = ["TOPICS", "RunWriter", "LogThread", "Run", "load_run", "read_layout", "TornLogWarning", "ZSTD_LEVEL"]
+__all__ = ["TOPICS", "RunWriter", "Run", "load_run", "read_layout", "TornLogWarning", "ZSTD_LEVEL"]
 
 #: topic -> (field name, who: "agents" or "followers")
 TOPICS = {
@@ -244,77 +244,6 @@ class RunWriter:
         self._mcap.close()
         for ch in (*self._channels.values(), self._tf_channel, self._scene_channel, self._log_channel):
             ch.close()
-
-class LogThread:
-    """A :class:`RunWriter` driven from a thread of its own.
-
-    ``write_sample`` and ``event`` hand their arguments over (a bounded queue, ``depth``
-    samples) and return; the writing (encoding, the SDK's compression, the flushes) runs on the
-    log's thread, beside the simulation, whose compiled stepping releases the interpreter lock.
-    Order is kept (one thread writes).  The queue bounds what a killed process can lose beyond
-    the writer's own flushes to ``depth`` samples made in the last moments.  An error of the
-    writer (a full disk) is raised in the caller at its next call or at :meth:`close`, which
-    writes everything handed over, then finishes the file.
-
-    The samples must not change after they are handed over (the sampled loop makes each one
-    new).
-    """
-
-    def __init__(self, writer: RunWriter, *, depth: int = 64):
-        import queue
-        import threading
-
-        self.writer = writer
-        self._queue = queue.Queue(maxsize=depth)
-        self._error = None
-        self._closed = False
-        self.samples = 0                     # handed over: each is written before close returns
-        self._thread = threading.Thread(target=self._work, name="dacdr-log", daemon=True)
-        self._thread.start()
-
-    def _work(self) -> None:
-        while True:
-            item = self._queue.get()
-            if item is None:
-                return
-            if self._error is None:
-                name, args = item
-                try:
-                    getattr(self.writer, name)(*args)
-                except BaseException as exc:      # said in the caller's thread
-                    self._error = exc
-
-    def _put(self, item) -> None:
-        if self._error is not None:
-            raise self._error
-        self._queue.put(item)
-
-    @property
-    def context(self):
-        return self.writer.context
-
-    @property
-    def flushed_until(self):
-        return self.writer.flushed_until
-
-    def write_sample(self, t: float, sample: dict) -> None:
-        self._put(("write_sample", (t, sample)))
-        self.samples += 1
-
-    def event(self, t: float, level: str, message: str) -> None:
-        self._put(("event", (t, level, message)))
-
-    def close(self) -> None:
-        """Write what was handed over, finish the file; harmless twice."""
-        if self._closed:
-            return
-        self._closed = True
-        self._queue.put(None)
-        self._thread.join()
-        self.writer.close()
-        if self._error is not None:
-            raise self._error
-
 
 @dataclass
 class Run:

@@ -23,7 +23,7 @@ import numpy as np
 from dacdr.config import Experiment
 from dacdr.errors import ConfigError, RunError, RunTimeout
 from dacdr.metrics import summarize
-from dacdr.runlog import LogThread, RunWriter, load_run
+from dacdr.runlog import RunWriter, load_run
 from dacdr.assembly import Setup, build_setup
 
 __all__ = ["run_experiment", "log_times", "simulate", "warm_up"]
@@ -188,7 +188,7 @@ def conditions_summary(setup: Setup) -> dict:
     return out
 
 
-def _log_events(writer: RunWriter | LogThread, summary: dict, info: dict, t) -> None:
+def _log_events(writer: RunWriter, summary: dict, info: dict, t) -> None:
     """Events for Foxglove's log panel (foxglove.Log on /log)."""
     end = float(t[-1]) if len(t) else 0.0
     if summary.get("converged"):
@@ -350,12 +350,10 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
             for name in ("scene.xml", "spacecraft.xml"):
                 attachments[f"mjcf/{name}"] = ("application/xml", (mjcf_dir() / name).read_bytes())
         graphs = [(m.start, [list(ed) for ed in m.graph.edges]) for m in setup.schedule.modes]
-        # the log is written on a thread of its own, beside the simulation (LogThread)
-        writer = LogThread(RunWriter(tmp / "run.mcap", config_toml=config_toml, design=setup.design.to_dict(),
-                                     layout=layout, metadata=run_metadata(e.plant, exp.source),
-                                     attachments=attachments, flush_sim_s=flush_sim_s, flush_wall_s=flush_wall_s,
-                                     graphs=graphs, events=scheduled_events(setup),
-                                     context=live.context if live is not None else None))
+        writer = RunWriter(tmp / "run.mcap", config_toml=config_toml, design=setup.design.to_dict(), layout=layout,
+                           metadata=run_metadata(e.plant, exp.source), attachments=attachments,
+                           flush_sim_s=flush_sim_s, flush_wall_s=flush_wall_s, graphs=graphs,
+                           events=scheduled_events(setup), context=live.context if live is not None else None)
         bar = _Progress(e.duration, e.name) if not quiet else None
         t0 = time.perf_counter()
         with _whole_samples(writer.write_sample) as sink:

@@ -415,3 +415,30 @@ def test_layout_of_a_run_names_its_followers_and_its_topics(case2, tmp_path):
     assert '"/followers/error_norm.error_norm[5]"' not in lay
     assert {"/followers/error_norm", "/followers/alpha", "/scene", "/tf"} <= topics
     assert [p.name for p in out.parent.iterdir()] == ["layout.json"]
+
+
+def test_a_1000_follower_run_conforms(tmp_path):
+    """`dacdr run` of a 1000-follower random digraph (linear-sampled, 50 ms): every foxglove.*
+    message decodes with Foxglove's own classes, /tf places every agent where the log's x does,
+    and the scene's line list holds the graph's 2757 edges."""
+    from dacdr.graphs import random_digraph
+    from dacdr.tomlio import dumps_toml
+    g = random_digraph(1000, extra_in_degree=2, seed=0, window=10)
+    rng = np.random.default_rng(0)
+    doc = {"experiment": {"name": "big", "duration": 0.05, "plant": "linear-sampled", "log_rate": 100.0},
+           "dynamics": {"model": "hill"}, "graph": {"leaders": [0], "edges": [list(e) for e in g.edges]},
+           "disturbance": {"omega": rng.uniform(0.5, 2.5, 1000).tolist()},
+           "protocol": {"kind": "adaptive", "c": 14 / 17}}
+    (tmp_path / "big.toml").write_text(dumps_toml(doc))
+    out = tmp_path / "run"
+    assert main(["run", str(tmp_path / "big.toml"), "--out", str(out)]) == 0
+    msgs = _check_every_foxglove_message(out / "run.mcap")
+    run = load_run(out)
+    tfs = [m for _, tp, m in msgs if tp == "/tf"]
+    assert len(tfs) == len(run.t) == 6
+    np.testing.assert_array_equal([[f.translation.x, f.translation.y, f.translation.z] for f in tfs[-1].transforms],
+                                  run.x[-1, :, :3])
+    scene = next(m for _, tp, m in msgs if tp == "/scene")
+    graph = next(e for e in scene.entities if e.id == "graph")
+    assert len(graph.lines[0].indices) == 2 * 2757 == 2 * len(g.edges)
+    assert sum(len(e.texts) for e in scene.entities) == 1001

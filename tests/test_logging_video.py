@@ -292,3 +292,20 @@ def test_output_paths_report_plot_run(tmp_path, capsys, mujoco_run, paper_dir):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"dacdr: error: cannot create the run directory {deep / 'run'}"), err
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["a", "b", "report.html"]
+
+
+def test_run_with_video_in_a_fresh_process(tmp_path, paper_dir):
+    """`dacdr run --video` from a fresh interpreter (the user's path): MUJOCO_GL is chosen before
+    mujoco is first imported, so the offscreen renderer opens and the video is there, decoded."""
+    pytest.importorskip("mujoco")
+    import imageio_ffmpeg
+    out = tmp_path / "run"
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    proc = subprocess.run([sys.executable, "-m", "dacdr.cli", "run", str(paper_dir / "case2.toml"), "--out", str(out),
+                           "--duration", "0.5", "--video", "--width", "160", "--height", "120", "--fps", "10"],
+                          capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, proc.stderr
+    gen = imageio_ffmpeg.read_frames(str(out / "video.mp4"))
+    assert tuple(next(gen)["size"]) == (160, 120)
+    frames = [np.frombuffer(f, np.uint8).reshape(120, 160, 3) for f in gen]
+    assert len(frames) >= 2 and all(f.std() > 5 for f in frames)

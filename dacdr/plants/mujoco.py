@@ -34,7 +34,11 @@ from __future__ import annotations
 
 import numpy as np
 
-import mujoco
+from dacdr.gl import select_gl
+
+select_gl(required=False)              # MUJOCO_GL before mujoco is imported (no window on a headless machine)
+
+import mujoco  # noqa: E402
 
 from dacdr.errors import ConfigError, DivergedError
 from dacdr.faults.actuation import Thrusters, pwm_step_thrust, thrust
