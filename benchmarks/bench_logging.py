@@ -7,14 +7,17 @@ Prints, from one run:
   (one run, no run-to-run noise), on top of the rest of its stepping; and the stepping time of the
   run with the log written (as ``dacdr run`` writes it, through Foxglove's SDK) against the same
   run with logging off, alternated, medians (from the first sample to the end, the log's close
-  included; without the scene build);
+  included; without the scene build), as the median of the alternated pairs' ratios;
+* where the writes' time goes inside case 2's run: the same run writing only the twelve JSON
+  series, only ``/tf``, only ``/scene`` (each timed in the run as above, the chunks' compression
+  included);
 * the cost of serving ``--live`` with no client connected: the same logged run with and without
   the SDK's WebSocket server on the log's context, alternated;
 * the cost of one ``/tf`` and one ``/scene`` message (the SDK's typed messages, built and
   encoded) at 6 and 1001 agents;
 * offscreen rendering throughput at 640x480 in frames/s (render + H.264).
 
-    python benchmarks/bench_logging.py [--horizon-1000 0.3] [--repeats 3]
+    python benchmarks/bench_logging.py [--horizon-1000 0.3] [--repeats 5]
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import orjson
 
 from dacdr.assembly import build_setup
 from dacdr.assets import find_experiment
@@ -36,31 +40,39 @@ from dacdr.runlog import RunWriter, load_run
 from dacdr.runner import simulate
 
 
-def _writer(path, setup, context=None):
+def _writer(path, setup, context=None, cls=RunWriter):
     g = setup.graph
     layout = {"agents": list(g.agents), "leaders": list(g.leaders), "followers": list(g.followers),
               "edges": [list(e) for e in g.edges]}
-    return RunWriter(path, config_toml=setup.experiment.to_toml(), design=setup.design.to_dict(), layout=layout,
-                     context=context)
+    return cls(path, config_toml=setup.experiment.to_toml(), design=setup.design.to_dict(), layout=layout,
+               context=context)
 
 
-def stepping(setup, *, log=False, live=None):
+def stepping(setup, *, log=False, live=None, writer=RunWriter, again=False):
     """One run, its log written or not.  Returns (stepping s from the first sample to the end,
-    the log's close included; write s timed inside the run; samples; bytes)."""
+    the log's close included; write s timed inside the run; samples; bytes; the median stepping
+    between two samples, s; with ``again``, the run's samples written once more by a new writer
+    just after the run, s, else None)."""
     with tempfile.TemporaryDirectory() as tmp:
-        w = _writer(Path(tmp) / "run.mcap", setup, context=live.context if live is not None else None) if log else None
-        spent, first, n = [0.0], [], [0]
+        w = _writer(Path(tmp) / "run.mcap", setup, context=live.context if live is not None else None,
+                    cls=writer) if log else None
+        spent, first, n, gaps, last, kept = [0.0], [], [0], [], [None], []
 
         def sink(t, sample):
             t1 = time.perf_counter()
             if not first:
                 first.append(t1)            # the first sample: the scene is built, stepping starts
+            else:
+                gaps.append(t1 - last[0])
             n[0] += 1
             if w is not None:
                 w.write_sample(t, sample)
             if live is not None:
                 live.pace(t)
-            spent[0] += time.perf_counter() - t1
+            if again:
+                kept.append((t, sample))
+            last[0] = time.perf_counter()
+            spent[0] += last[0] - t1
 
         simulate(setup, sink=sink)
         t1 = time.perf_counter()
@@ -69,24 +81,84 @@ def stepping(setup, *, log=False, live=None):
         end = time.perf_counter()
         spent[0] += end - t1
         size = (Path(tmp) / "run.mcap").stat().st_size if w is not None else 0
-        return end - first[0], spent[0], n[0], size
+        after = None
+        if again:
+            w2 = _writer(Path(tmp) / "again.mcap", setup, cls=writer)
+            t2 = time.perf_counter()
+            for t, sample in kept:
+                w2.write_sample(t, sample)
+            w2.close()
+            after = time.perf_counter() - t2
+        return end - first[0], spent[0], n[0], size, statistics.median(gaps), after
 
 
 def overhead(label, setup, repeats):
-    """Logging on against off, alternated; and the writes timed inside the logged runs."""
-    off, on, share = [], [], []
+    """Logging on against off, alternated; the writes timed inside the logged runs and again
+    on the same samples just after each; the stepping between two samples."""
+    off, on, share, gap_off, gap_on, after = [], [], [], [], [], []
     for _ in range(repeats):
-        off.append(stepping(setup)[0])
-        step, spent, n, size = stepping(setup, log=True)
+        r = stepping(setup)
+        off.append(r[0])
+        gap_off.append(r[4])
+        step, spent, n, size, gap, again = stepping(setup, log=True, again=True)
         on.append(step)
+        gap_on.append(gap)
         share.append((spent, step, n))
+        after.append(again)
     mo, mn = statistics.median(off), statistics.median(on)
+    pairs = statistics.median(b / a for a, b in zip(off, on))
     inside = ", ".join(f"{100 * sp / (st - sp):.1f} %" for sp, st, _ in share)
     per = statistics.median(sp / k for sp, _, k in share)
     print(f"{label:40s} writes timed in the run: {inside} on top of the rest of its stepping "
-          f"({per * 1e3:.3f} ms a sample) | stepping logged {mn:6.2f} s vs off {mo:6.2f} s: {100 * (mn / mo - 1):+5.1f} % "
+          f"({per * 1e3:.3f} ms a sample; the same samples written again just after the run "
+          f"{statistics.median(a / k for a, (_, _, k) in zip(after, share)) * 1e3:.3f} ms) | "
+          f"stepping logged {mn:6.2f} s vs off {mo:6.2f} s: {100 * (mn / mo - 1):+5.1f} %, "
+          f"pairs {100 * (pairs - 1):+5.1f} % "
           f"(runs off {', '.join(f'{v:.2f}' for v in off)} | on {', '.join(f'{v:.2f}' for v in on)}) | "
-          f"{n} samples, {size / 1e6:.1f} MB", flush=True)
+          f"stepping between two samples, medians, logged {', '.join(f'{1e3 * g:.3f}' for g in gap_on)} ms vs off "
+          f"{', '.join(f'{1e3 * g:.3f}' for g in gap_off)} ms | {n} samples, {size / 1e6:.1f} MB", flush=True)
+
+
+class _SeriesOnly(RunWriter):
+    """The run's writer writing only the JSON series."""
+
+    def write_sample(self, t, sample):
+        ns, tt = int(round(t * 1e9)), float(t)
+        if len(sample) != self._series_keys:
+            self._series_plan, self._series_keys = self._series(sample), len(sample)
+        for name, log in self._series_plan:
+            log(orjson.dumps({"t": tt, name: np.ascontiguousarray(sample[name], float)},
+                             option=orjson.OPT_SERIALIZE_NUMPY), log_time=ns)
+
+
+class _TfOnly(RunWriter):
+    """... only /tf."""
+
+    def write_sample(self, t, sample):
+        self._tf_channel.log(self._tf(t, sample["x"], sample.get("quat")), log_time=int(round(t * 1e9)))
+
+
+class _SceneOnly(RunWriter):
+    """... only /scene (every 0.1 s)."""
+
+    def write_sample(self, t, sample):
+        if t >= self._next_scene - 1e-12:
+            self._scene_channel.log(self._scenes[0][1](t, sample["x"], sample.get("quat"), sample.get("thrust_accel")),
+                                    log_time=int(round(t * 1e9)))
+            self._next_scene = t + self._scene_every
+
+
+def parts(setup, repeats):
+    """The writes timed inside the run: all of them, and the series, /tf and /scene alone."""
+    shares = {}
+    for _ in range(repeats):
+        for label, cls in (("all", RunWriter), ("series", _SeriesOnly), ("/tf", _TfOnly), ("/scene", _SceneOnly)):
+            step, spent, n, *_ = stepping(setup, log=True, writer=cls)
+            shares.setdefault(label, []).append((spent, step - spent, n))
+    print("case 2 (5 followers, 40 s), the writes timed in the run, on top of the rest of its stepping: "
+          + " | ".join(f"{label} {statistics.median(100 * sp / st for sp, st, _ in v):4.1f} % "
+                       f"({statistics.median(sp / k for sp, _, k in v) * 1e6:5.0f} us a sample)"
+                       for label, v in shares.items()), flush=True)
 
 
 def live_cost(setup, repeats):
@@ -161,10 +233,11 @@ def rendering(run_dir):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--horizon-1000", type=float, default=0.3)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     case2 = load_experiment(find_experiment("paper/case2")).resolve(plant="mujoco")
     overhead("paper case 2 on mujoco, 5 followers, 40 s", build_setup(case2), args.repeats)
+    parts(build_setup(case2), 2)
     overhead(f"random digraph, 1000 followers, {args.horizon_1000:g} s", big_setup(1000, args.horizon_1000), 2)
     live_cost(build_setup(case2), args.repeats)
     messages()

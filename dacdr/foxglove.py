@@ -60,14 +60,13 @@ class FrameTransformsBuilder:
             rot = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
             return FrameTransforms(transforms=[
                 FrameTransform(timestamp=ts, parent_frame_id="world", child_frame_id=c,
-                               translation=Vector3(x=p[0], y=p[1], z=p[2]), rotation=rot)
-                for c, p in zip(self.frames, pos)])
+                               translation=Vector3(x=px, y=py, z=pz), rotation=rot)
+                for c, (px, py, pz) in zip(self.frames, pos)])
         q = np.asarray(quat, float).tolist()
         return FrameTransforms(transforms=[
             FrameTransform(timestamp=ts, parent_frame_id="world", child_frame_id=c,
-                           translation=Vector3(x=p[0], y=p[1], z=p[2]),
-                           rotation=Quaternion(x=r[1], y=r[2], z=r[3], w=r[0]))
-            for c, p, r in zip(self.frames, pos, q)])
+                           translation=Vector3(x=px, y=py, z=pz), rotation=Quaternion(x=qx, y=qy, z=qz, w=qw))
+            for c, (px, py, pz), (qw, qx, qy, qz) in zip(self.frames, pos, q)])
 
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -66,6 +66,9 @@ _UNITS = {"x": "m, m/s (Hill frame)", "u": "m/s^2 (commanded force per mass)", "
           "error_norm": "||xi_i||", "theta": "m, m/s", "d": "m/s^2", "dhat": "m/s^2", "alpha": "-", "b": "-"}
 
 
+_F8 = np.dtype(np.float64)
+
+
 class TornLogWarning(UserWarning):
     """A run log ended before its footer (killed run): only a prefix was recovered."""
 
@@ -165,6 +168,7 @@ class RunWriter:
         self._graph = 0                     # the graph of the last /scene
         self._events = sorted(events, key=lambda ev: ev[0])
         self._channels: dict = {}           # topic -> the SDK's JSON channel
+        self._series_plan, self._series_keys = [], -1
         self.flush_sim_s, self.flush_wall_s = flush_sim_s, flush_wall_s
         self._last_flush_t, self._last_flush_wall = 0.0, time.monotonic()
         self._scene_every, self._next_scene = scene_every_s, 0.0
@@ -185,18 +189,30 @@ class RunWriter:
                 schema=fg.Schema(name=f"dacdr.{name}", encoding="jsonschema", data=_schema(name, ndim)))
         return ch
 
+    def _series(self, sample: dict) -> list:
+        """(field name, its JSON channel's ``log``) of every quantity of :data:`TOPICS` in ``sample``."""
+        plan = []
+        for topic, (name, _) in TOPICS.items():
+            a = sample.get(name)
+            if a is not None:
+                ch = self._channels.get(topic) or self._json_channel(topic, name, np.ndim(a))
+                plan.append((name, ch.log))
+        return plan
+
     def write_sample(self, t: float, sample: dict) -> None:
         """One log sample: arrays of one time keyed by field name (x, u, xi, ...); ``quat`` and
         ``thrust_accel`` (net thrust per mass, Hill frame) when the plant has them."""
         ns, tt = _ns(t), float(t)
-        channels = self._channels
-        for topic, (name, _) in TOPICS.items():
+        if len(sample) != self._series_keys:            # the first sample (or a new set of quantities)
+            self._series_plan, self._series_keys = self._series(sample), len(sample)
+        dumps, numpy, f8 = orjson.dumps, orjson.OPT_SERIALIZE_NUMPY, _F8
+        for name, log in self._series_plan:
             a = sample.get(name)
             if a is None:
                 continue
-            a = np.ascontiguousarray(a, float)
-            ch = channels.get(topic) or self._json_channel(topic, name, a.ndim)
-            ch.log(orjson.dumps({"t": tt, name: a}, option=orjson.OPT_SERIALIZE_NUMPY), log_time=ns)
+            if type(a) is not np.ndarray or a.dtype != f8 or not a.flags.c_contiguous:
+                a = np.ascontiguousarray(a, float)      # (orjson writes C-ordered float64 as is)
+            log(dumps({"t": tt, name: a}, option=numpy), log_time=ns)
         x, quat = sample["x"], sample.get("quat")
         self._tf_channel.log(self._tf(t, x, quat), log_time=ns)
         graph = self._graph

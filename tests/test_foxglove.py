@@ -201,6 +201,39 @@ def test_a_1000_follower_log_conforms_and_reads_back(tmp_path):
     assert np.isnan(run.xi[3, 10, 2])
 
 
+def test_series_of_any_array_layout_read_back_as_float64(tmp_path):
+    """The series are written from whatever the sample holds: a strided view, Fortran order,
+    float32, integers, nested lists; each reads back as the float64 of its values, bit for bit
+    (a quantity that appears only from the second sample on is written from there)."""
+    layout = {"agents": [0, 1, 2], "leaders": [0], "followers": [1, 2], "edges": [[1, 0], [2, 1]]}
+    rng = np.random.default_rng(7)
+    w = RunWriter(tmp_path / "run.mcap", config_toml="a = 1\n", design={}, layout=layout)
+    late = RunWriter(tmp_path / "late.mcap", config_toml="a = 1\n", design={}, layout=layout)
+    want = []
+    for k in range(3):
+        big = rng.normal(size=(3, 12))
+        s = {"x": big[:, ::2], "u": np.asfortranarray(rng.normal(size=(3, 3))),
+             "xi": rng.normal(size=(2, 6)).astype(np.float32), "theta": rng.integers(-5, 5, size=(2, 6)),
+             "d": rng.normal(size=(2, 2)).tolist(), "dhat": rng.normal(size=(2, 2)), "alpha": rng.random(2),
+             "b": rng.random(2)}
+        w.write_sample(k * 0.01, s)
+        if k:
+            s["omega"] = rng.normal(size=(3, 3))
+        late.write_sample(k * 0.01, s)
+        want.append({name: np.array(a, dtype=float) for name, a in s.items()})
+    w.close()
+    late.close()
+    run = load_run(tmp_path / "run.mcap")
+    for name in ("x", "u", "xi", "theta", "d", "dhat", "alpha", "b"):
+        np.testing.assert_array_equal(getattr(run, name), np.stack([v[name] for v in want]), err_msg=name)
+        assert getattr(run, name).dtype == np.float64
+    from mcap.reader import make_reader
+    with open(tmp_path / "late.mcap", "rb") as fh:
+        omega = [json.loads(m.data) for _, _, m in make_reader(fh).iter_messages(topics=["/agents/omega"])]
+    assert [o["t"] for o in omega] == [0.01, 0.02]
+    np.testing.assert_array_equal(np.array([o["omega"] for o in omega]), np.stack([v["omega"] for v in want[1:]]))
+
+
 def test_thrust_arrows_point_along_the_world_force():
     """thrust_arrows: turned by the body's attitude, x goes onto the acceleration's direction,
     also for the opposite of x and for no attitude; zero acceleration is length zero."""
