@@ -19,9 +19,24 @@ def containment_error(x: np.ndarray, agents, leaders, W: np.ndarray) -> np.ndarr
     return x[:, ~lead] - np.einsum("ij,tjk->tik", W, x[:, lead])
 
 
+def _norms(a: np.ndarray) -> np.ndarray:
+    """2-norms over the last axis, ``sqrt(sum(a**2))`` as numpy computes them, except where the
+    squares overflow while the entries are finite (the last samples of a diverging run): there
+    the entries are scaled by their largest first, so the norm is the finite number it is."""
+    a = np.asarray(a, float)
+    with np.errstate(over="ignore"):
+        n = np.sqrt(np.sum(a * a, axis=-1))
+    redo = np.isinf(n) & np.all(np.isfinite(a), axis=-1)
+    if redo.any():
+        b = a[redo]
+        s = np.max(np.abs(b), axis=-1, keepdims=True)
+        n[redo] = s[:, 0] * np.sqrt(np.sum((b / s) ** 2, axis=-1))
+    return n
+
+
 def stacked_error(err: np.ndarray) -> np.ndarray:
     """Stacked 2-norm over followers and components, (T,)."""
-    return np.sqrt(np.sum(err.reshape(err.shape[0], -1) ** 2, axis=1))
+    return _norms(np.asarray(err, float).reshape(len(err), -1))
 
 
 def convergence_time(t: np.ndarray, err: np.ndarray, tol: float):
@@ -44,7 +59,7 @@ def summarize(t, out: dict, *, tolerance: float, containment: bool, agents, lead
         err = stacked_error(out["xi"])
         kind = "tracking: ||xi|| stacked"
     ct = convergence_time(t, err, tolerance)
-    unorm = np.linalg.norm(out["u"], axis=2)
+    unorm = _norms(out["u"])
     k_peak = np.unravel_index(np.argmax(unorm), unorm.shape)
     alpha, b = out["alpha"][-1], out["b"][-1]
     return {

@@ -171,10 +171,11 @@ def test_console_script_prints_one_line_no_traceback(tmp_path, case1):
 def test_a_diverging_run_stops_says_where_and_keeps_its_log(tmp_path, paper_dir, capsys, plant, who):
     """The [30] baseline with unlimited thrust bursts (claim 4) and, sampled at 1 kHz, diverges within
     5 ms: the run stops there with one line naming the period and the agent (exit code 1, no
-    traceback; on mujoco before MuJoCo's reset of the state would restart the run from t = 0), and
+    traceback, no numpy warning before it; on mujoco before MuJoCo's reset of the state would restart the run from t = 0), and
     keeps its log, summary and a /log event."""
     import json
     import re
+    import warnings
 
     from dacdr.runlog import load_run
     pytest.importorskip("mujoco")
@@ -184,7 +185,8 @@ def test_a_diverging_run_stops_says_where_and_keeps_its_log(tmp_path, paper_dir,
     f = tmp_path / "lv.toml"
     f.write_text(dumps_toml(doc))
     out = tmp_path / "run"
-    with pytest.warns(RuntimeWarning) if plant == "linear-sampled" else _nothing():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)          # the one line says it: no numpy warning before it
         assert main(["run", str(f), "--out", str(out)]) == 1
     err = capsys.readouterr().err
     assert "Traceback" not in err
@@ -198,11 +200,3 @@ def test_a_diverging_run_stops_says_where_and_keeps_its_log(tmp_path, paper_dir,
     from foxglove_official import log_entries
     logs = log_entries(out / "run.mcap")
     assert any(level == 4 and m.startswith("diverged: unstable in the control period") for _, level, m in logs)
-
-
-class _nothing:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -124,3 +125,32 @@ def test_import_dacdr_does_not_import_mujoco():
             "print(any(m == 'mujoco' or m.startswith('mujoco.') or m.startswith('dm_control') for m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def test_summary_norms_of_huge_finite_inputs_are_finite():
+    """The last samples of a diverging run hold inputs whose squares overflow: the summary's
+    norms are the finite numbers they are (3-4-5 at 1e200), numpy's own norms bit for bit elsewhere,
+    inf where an entry is inf."""
+    from dacdr.metrics import stacked_error, summarize
+    rng = np.random.default_rng(3)
+    T, agents = 6, [0, 1, 2]
+    out = {"u": rng.normal(size=(T, 3, 3)), "xi": rng.normal(size=(T, 2, 6)), "alpha": np.ones((T, 2)),
+           "b": np.ones((T, 2)), "x": rng.normal(size=(T, 3, 6))}
+    plain = np.linalg.norm(out["u"], axis=2)
+    out["u"][4, 1] = (3e200, 4e200, 0.0)
+    out["xi"][5, 0, :2] = (6e200, 8e200)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        s = summarize(np.arange(T) * 0.1, out, tolerance=1e-3, containment=False, agents=agents, leaders=[0])
+        err = stacked_error(out["xi"])
+    assert s["peak_control"] == pytest.approx(5e200, rel=1e-15) and s["peak_control_agent"] == 1
+    assert s["final_error"] == pytest.approx(1e201, rel=1e-15)
+    np.testing.assert_array_equal(err[:5], np.sqrt(np.sum(out["xi"][:5].reshape(5, -1) ** 2, axis=1)))
+    keep = np.ones((T, 3), bool)
+    keep[4, 1] = False
+    out["u"][2, 2, 0] = np.inf
+    keep[2, 2] = False
+    s = summarize(np.arange(T) * 0.1, out, tolerance=1e-3, containment=False, agents=agents, leaders=[0])
+    assert s["peak_control"] == np.inf
+    from dacdr.metrics import _norms
+    np.testing.assert_array_equal(_norms(out["u"])[keep], plain[keep])

@@ -73,8 +73,9 @@ class LinearSampledPlant:
         if abs(dt - self.h) > 1e-12 * self.h:
             raise ValueError(f"this plant was discretised for steps of {self.h} s: got {dt}")
         d = self.dist.at(self.t)
-        Bu = self.u @ self.Gu.T if self.Gu is not None else np.matmul(self._Gu_each, self.u[:, :, None])[:, :, 0]
-        self.xF = self.xF @ self.Phi.T + np.matmul(self.Gd, d[:, :, None])[:, :, 0] + Bu
+        with np.errstate(over="ignore", invalid="ignore"):      # a state no longer finite is told just below
+            Bu = self.u @ self.Gu.T if self.Gu is not None else np.matmul(self._Gu_each, self.u[:, :, None])[:, :, 0]
+            self.xF = self.xF @ self.Phi.T + np.matmul(self.Gd, d[:, :, None])[:, :, 0] + Bu
         self.xL = self.xL @ self.Phi.T
         self.k += 1
         self.t = self.k * self.h
