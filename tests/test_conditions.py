@@ -211,7 +211,20 @@ def test_shipped_robustness_experiments_run(name):
     assert text.startswith("# ") and "# Shows:" in text
     exp = load_experiment(path)
     assert not exp.conditions.ideal
-    setup = build_setup(exp.resolve(plant="mujoco"))
+    import warnings
+
+    from dacdr.faults.switching import SwitchingWarning
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        setup = build_setup(exp.resolve(plant="mujoco"))
+    # the one file that switches among graphs without a spanning tree each says so, and that
+    # their union over a window has one (the joint condition its comment is about)
+    said = [str(w.message) for w in caught if issubclass(w.category, SwitchingWarning)]
+    assert [w.category for w in caught if not issubclass(w.category, SwitchingWarning)] == []
+    if name == "switching":
+        assert len(said) == 1 and "have no spanning tree by itself" in said[0] and "window has one" in said[0], said
+    else:
+        assert said == []
     e = setup.experiment.experiment
     timing = check_rates(physics_rate=e.physics_rate, control_rate=e.control_rate, log_rate=e.log_rate, duration=0.2)
     with MujocoPlant(setup, timing) as plant:

@@ -105,8 +105,9 @@ def test_scene_draws_the_edges_active_at_each_time(tmp_path):
     end points at the agents' logged positions); /log says each switch."""
     doc = _alternating("case2", 0.25, 1.0, 0.5)
     doc["experiment"]["log_rate"] = 100.0
-    out = run_experiment(parse_experiment(copy.deepcopy(doc), source=str(tmp_path / "s.toml")), tmp_path / "run",
-                         plant="linear-sampled", figures=False)
+    with pytest.warns(SwitchingWarning, match=r"no spanning tree by itself .* the union over every 0\.5 s window has one"):
+        out = run_experiment(parse_experiment(copy.deepcopy(doc), source=str(tmp_path / "s.toml")), tmp_path / "run",
+                             plant="linear-sampled", figures=False)
     import dacdr
     run = dacdr.load_run(out)
     rows = {a: k for k, a in enumerate(run.agents)}
