@@ -57,16 +57,13 @@ class FrameTransformsBuilder:
         ts = stamp(t)
         pos = np.asarray(x, float)[:, :3].tolist()
         if quat is None:
-            rot = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
-            return FrameTransforms(transforms=[
-                FrameTransform(timestamp=ts, parent_frame_id="world", child_frame_id=c,
-                               translation=Vector3(x=px, y=py, z=pz), rotation=rot)
-                for c, (px, py, pz) in zip(self.frames, pos)])
-        q = np.asarray(quat, float).tolist()
+            rots = [Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)] * len(self.frames)
+        else:
+            rots = [Quaternion(x=qx, y=qy, z=qz, w=qw) for qw, qx, qy, qz in np.asarray(quat, float).tolist()]
         return FrameTransforms(transforms=[
             FrameTransform(timestamp=ts, parent_frame_id="world", child_frame_id=c,
-                           translation=Vector3(x=px, y=py, z=pz), rotation=Quaternion(x=qx, y=qy, z=qz, w=qw))
-            for c, (px, py, pz), (qw, qx, qy, qz) in zip(self.frames, pos, q)])
+                           translation=Vector3(x=px, y=py, z=pz), rotation=r)
+            for c, (px, py, pz), r in zip(self.frames, pos, rots)])
 
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

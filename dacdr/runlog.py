@@ -195,8 +195,7 @@ class RunWriter:
         for topic, (name, _) in TOPICS.items():
             a = sample.get(name)
             if a is not None:
-                ch = self._channels.get(topic) or self._json_channel(topic, name, np.ndim(a))
-                plan.append((name, ch.log))
+                plan.append((name, self._json_channel(topic, name, np.ndim(a)).log))
         return plan
 
     def write_sample(self, t: float, sample: dict) -> None:
@@ -260,6 +259,7 @@ class RunWriter:
         self._mcap.close()
         for ch in (*self._channels.values(), self._tf_channel, self._scene_channel, self._log_channel):
             ch.close()
+
 
 @dataclass
 class Run:
@@ -342,16 +342,21 @@ def _read_records(fh):
     return meta, series, times, torn
 
 
+def _log_path(p: Path) -> Path:
+    """The ``run.mcap`` of a run directory, or ``p`` itself; RunError where there is none."""
+    mcap_path = p / "run.mcap" if p.is_dir() else p
+    if not mcap_path.is_file():
+        raise RunError(f"no run log at {mcap_path}")
+    return mcap_path
+
+
 def read_layout(path) -> tuple[dict, str]:
     """The agent layout (``agents``, ``leaders``, ``followers``, ``edges``) and the experiment's
     name of a run directory or ``run.mcap``, from its first records (a torn log too)."""
     from mcap.records import Metadata
     from mcap.stream_reader import StreamReader
 
-    p = Path(path)
-    mcap_path = p / "run.mcap" if p.is_dir() else p
-    if not mcap_path.is_file():
-        raise RunError(f"no run log at {mcap_path}")
+    mcap_path = _log_path(Path(path))
     meta = {}
     with open(mcap_path, "rb") as fh:
         try:
@@ -380,9 +385,7 @@ def load_run(path) -> Run:
         When there is no readable log at ``path``.
     """
     p = Path(path)
-    mcap_path = p / "run.mcap" if p.is_dir() else p
-    if not mcap_path.is_file():
-        raise RunError(f"no run log at {mcap_path}")
+    mcap_path = _log_path(p)
     with open(mcap_path, "rb") as fh:
         meta, series, times, torn = _read_records(fh)
     if "dacdr.config" not in meta or "dacdr.layout" not in meta:

@@ -35,9 +35,9 @@ from dacdr.errors import ConfigError, DivergedError
 from dacdr.faults.actuation import NEVER, cut_dead
 from dacdr.faults.network import Network
 from dacdr.faults.sensing import Sensing
-from dacdr.assembly import Setup, initial_q, log_sample, split_initial_x, stack_samples
+from dacdr.assembly import Setup, initial_q, log_sample, stack_samples
 
-__all__ = ["Timing", "check_rates", "Layers", "build_layers", "LinearSampledPlant", "run_sampled", "WHOLE_PERIODS"]
+__all__ = ["Timing", "check_rates", "Layers", "build_layers", "run_sampled", "WHOLE_PERIODS"]
 
 
 @dataclass(frozen=True)

@@ -163,7 +163,7 @@ class MujocoPlant:
         self.saturated_periods = 0
         self.max_attitude_error = 0.0
         self._ctx = None
-        self._native = NativeSlot(d, d.qpos, d.qvel, d.qfrc_applied, *self._force_args, self._f_thr, self._tau_thr,
+        self._native = NativeSlot(self._addresses[1], d.qpos, d.qvel, d.qfrc_applied, *self._force_args, self._f_thr, self._tau_thr,
                                   self.kp, self.kd, orbit=self._orbit_args)
         self._pwm_row = None
         self._use_native = bool(native_callback)

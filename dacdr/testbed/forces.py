@@ -372,7 +372,7 @@ class NativeSlot:
     the table is full.
     """
 
-    def __init__(self, data, qpos, qvel, qfrc, mass, A1, A2, Ea, drow, V, lam, c, f_thr, tau_thr, kp, kd,
+    def __init__(self, data_address: int, qpos, qvel, qfrc, mass, A1, A2, Ea, drow, V, lam, c, f_thr, tau_thr, kp, kd,
                  orbit=None):
         f64 = [np.ascontiguousarray(a, float) for a in (mass, A1, A2, Ea)]
         cpx = [np.ascontiguousarray(a, complex) for a in (V, lam, c)]
@@ -385,9 +385,8 @@ class NativeSlot:
         # ``orbit``: (P, ballistic, inertia) of orbit_stage_forces, or None (the linear Hill terms)
         self.orbit = None if orbit is None else tuple(np.ascontiguousarray(a, float) for a in orbit)
         tail = [0, 0, 0] if self.orbit is None else [a.ctypes.data for a in self.orbit]
-        from dacdr.testbed.callbacks import raw_addresses
-        address = raw_addresses(data.model, data)[1]               # the mjData * the C callback is given
-        self.row = np.array([address, k, s, nf] + [a.ctypes.data for a in self.arrays] + tail, np.int64)
+        # ``data_address``: the mjData * the C callback is given (callbacks.raw_addresses)
+        self.row = np.array([int(data_address), k, s, nf] + [a.ctypes.data for a in self.arrays] + tail, np.int64)
         self.slot = None
 
     def register(self) -> bool:
