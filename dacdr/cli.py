@@ -173,15 +173,8 @@ def _cmd_layout(args) -> int:
     out = Path(args.out)
     if out.is_dir():
         raise RunError(f"--out {out} is a directory; give the layout's file name")
-    tmp = out.with_name(f".{out.name}.partial")
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(text + "\n")
-        tmp.replace(out)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise RunError(f"cannot write {out}: {exc.strerror}") from None
-    print(out)
+    from dacdr.files import write_text
+    print(write_text(out, text + "\n"))
     return 0
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from dacdr.errors import ConfigError, RunError
+from dacdr.files import replacing
 from dacdr.gl import select_gl
 
 __all__ = ["render_run", "check_video_options"]
@@ -135,62 +136,55 @@ def render_run(run, path, *, width: int = 640, height: int = 480, fps: float = 3
     except OSError as exc:
         renderer.close()
         raise RunError(f"cannot create the folder of {path}: {exc.strerror}") from None
-    tmp = path.parent / f".{path.stem}.partial{path.suffix or '.mp4'}"
-    # macro_block_size 2: even sizes pass unchanged (16 would pad 1080 to 1088)
-    writer = imageio_ffmpeg.write_frames(str(tmp), (width, height), fps=fps, codec="libx264", quality=7,
-                                         macro_block_size=2, ffmpeg_log_level="error")
-    frames, done = 0, False
-    try:
-        with renderer:
-            writer.send(None)
-            for k in idx:
-                pos = run.x[k, :, :3]
-                d.qpos.reshape(n_agents, 7)[:, :3] = pos
-                d.qpos.reshape(n_agents, 7)[:, 3:] = quat[k] if quat is not None else [1.0, 0.0, 0.0, 0.0]
-                mujoco.mj_kinematics(m, d)
-                centre = pos.mean(axis=0)
-                extent = max(2.0, float(np.max(np.linalg.norm(pos - centre, axis=1))))
-                look = centre if look is None else 0.8 * look + 0.2 * centre         # smoothed camera
-                dist = 3.0 * extent if dist is None else 0.9 * dist + 0.1 * 3.0 * extent
-                cam.lookat[:] = look
-                cam.distance = dist
-                renderer.update_scene(d, camera=cam)
-                scn = renderer.scene
-                lw = max(1.0, width / 320)
-                for i, j in edges:                                               # sender j -> receiver i
-                    if scn.ngeom >= scn.maxgeom:
-                        break
-                    g = scn.geoms[scn.ngeom]
-                    mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), np.eye(3).ravel(),
-                                        np.array([0.3, 0.7, 1.0, 0.9], np.float32))
-                    mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, lw, pos[row[j]], pos[row[i]])
-                    scn.ngeom += 1
-                lo = max(0, k - int(trail_s / max(run.t[1] - run.t[0], 1e-9)))
-                hist = run.x[lo:k + 1:max(1, (k + 1 - lo) // 20), :, :3]
-                for a in range(n_agents):                                          # trails
-                    colour = np.array([0.95, 0.75, 0.15, 0.7] if agents[a] in leaders else [0.8, 0.8, 0.9, 0.5],
-                                      np.float32)
-                    for s in range(len(hist) - 1):
+    frames = 0
+    with replacing(path, what="the video", suffix=path.suffix or ".mp4") as tmp:
+        # macro_block_size 2: even sizes pass unchanged (16 would pad 1080 to 1088)
+        writer = imageio_ffmpeg.write_frames(str(tmp), (width, height), fps=fps, codec="libx264", quality=7,
+                                             macro_block_size=2, ffmpeg_log_level="error")
+        try:
+            with renderer:
+                writer.send(None)
+                for k in idx:
+                    pos = run.x[k, :, :3]
+                    d.qpos.reshape(n_agents, 7)[:, :3] = pos
+                    d.qpos.reshape(n_agents, 7)[:, 3:] = quat[k] if quat is not None else [1.0, 0.0, 0.0, 0.0]
+                    mujoco.mj_kinematics(m, d)
+                    centre = pos.mean(axis=0)
+                    extent = max(2.0, float(np.max(np.linalg.norm(pos - centre, axis=1))))
+                    look = centre if look is None else 0.8 * look + 0.2 * centre         # smoothed camera
+                    dist = 3.0 * extent if dist is None else 0.9 * dist + 0.1 * 3.0 * extent
+                    cam.lookat[:] = look
+                    cam.distance = dist
+                    renderer.update_scene(d, camera=cam)
+                    scn = renderer.scene
+                    lw = max(1.0, width / 320)
+                    for i, j in edges:                                               # sender j -> receiver i
                         if scn.ngeom >= scn.maxgeom:
                             break
                         g = scn.geoms[scn.ngeom]
                         mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3),
-                                            np.eye(3).ravel(), colour)
-                        mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, lw, hist[s, a], hist[s + 1, a])
+                                            np.eye(3).ravel(), np.array([0.3, 0.7, 1.0, 0.9], np.float32))
+                        mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, lw, pos[row[j]], pos[row[i]])
                         scn.ngeom += 1
-                img = renderer.render().copy()
-                _stamp_text(img, f"t = {run.t[k]:.2f} s", scale=max(2, height // 160))
-                writer.send(np.ascontiguousarray(img))
-                frames += 1
-        writer.close()
+                    lo = max(0, k - int(trail_s / max(run.t[1] - run.t[0], 1e-9)))
+                    hist = run.x[lo:k + 1:max(1, (k + 1 - lo) // 20), :, :3]
+                    for a in range(n_agents):                                          # trails
+                        colour = np.array([0.95, 0.75, 0.15, 0.7] if agents[a] in leaders else [0.8, 0.8, 0.9, 0.5],
+                                          np.float32)
+                        for s in range(len(hist) - 1):
+                            if scn.ngeom >= scn.maxgeom:
+                                break
+                            g = scn.geoms[scn.ngeom]
+                            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3),
+                                                np.eye(3).ravel(), colour)
+                            mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, lw, hist[s, a], hist[s + 1, a])
+                            scn.ngeom += 1
+                    img = renderer.render().copy()
+                    _stamp_text(img, f"t = {run.t[k]:.2f} s", scale=max(2, height // 160))
+                    writer.send(np.ascontiguousarray(img))
+                    frames += 1
+        finally:
+            writer.close()
         if not (tmp.is_file() and tmp.stat().st_size > 0):
             raise RunError(f"ffmpeg wrote no video to {path}")
-        os.replace(tmp, path)
-        done = True
-    except OSError as exc:
-        raise RunError(f"cannot write the video {path}: {' '.join(str(exc).split())[:300]}") from None
-    finally:
-        if not done:
-            writer.close()
-            tmp.unlink(missing_ok=True)
     return {"frames": frames, "width": width, "height": height, "fps": fps, "gl": gl}

@@ -11,7 +11,6 @@ into the runs it reads.
 from __future__ import annotations
 
 import base64
-import contextlib
 import html
 import json
 import os
@@ -22,6 +21,7 @@ import numpy as np
 
 from dacdr.errors import RunError
 from dacdr.figures import figure_names, plot_run
+from dacdr.files import write_text
 from dacdr.runlog import load_run
 
 __all__ = ["write_report"]
@@ -127,13 +127,4 @@ def write_report(runs, out) -> Path:
             rel = os.path.relpath(video, out.parent)
             parts.append(f"<p><video controls width='640' src='{html.escape(rel)}'></video></p>")
     parts.append("</body></html>")
-    tmp = out.parent / f".{out.name}.partial"
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text("\n".join(parts))
-        os.replace(tmp, out)
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise RunError(f"cannot write the report {out}: {exc.strerror}") from None
-    return out
+    return write_text(out, "\n".join(parts), what="the report")

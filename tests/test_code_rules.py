@@ -142,7 +142,7 @@ def test_readme_layout_matches_the_tree():
 
 
 #: small support modules the layout names by what they serve (each in docs/architecture.md)
-_SUPPORT = {"assets", "errors", "readers", "tomlio", "overrides", "csr", "metrics", "disturbance", "figures", "gl"}
+_SUPPORT = {"assets", "errors", "files", "readers", "tomlio", "overrides", "csr", "metrics", "disturbance", "figures", "gl"}
 
 
 def test_architecture_page_names_every_module():

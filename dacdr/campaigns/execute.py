@@ -38,6 +38,7 @@ import uuid
 from pathlib import Path
 
 from dacdr.errors import ConfigError, DacdrError, RunError, RunTimeout
+from dacdr.files import PARTIAL, write_text
 
 __all__ = ["execute_run", "run_campaign", "CampaignDir", "ALLOWED_FAILURES"]
 
@@ -60,12 +61,6 @@ class CampaignDir:
 
     def done(self, run_id: str) -> bool:
         return (self.runs / run_id).is_dir() or (self.failed / f"{run_id}.json").is_file()
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _worker_name() -> str:
@@ -92,7 +87,7 @@ def read_record(cdir: CampaignDir, run_id: str) -> dict | None:
 def _fail(cdir: CampaignDir, run_id: str, status: str, error: str, worker: str, wall: float) -> dict:
     rec = {"run_id": run_id, "status": status, "error": error, "worker": worker, "task_wall_s": wall}
     cdir.failed.mkdir(parents=True, exist_ok=True)
-    _atomic_write(cdir.failed / f"{run_id}.json", json.dumps(rec, indent=2) + "\n")
+    write_text(cdir.failed / f"{run_id}.json", json.dumps(rec, indent=2) + "\n")
     return rec
 
 
@@ -170,7 +165,7 @@ def _prepare(cdir: CampaignDir, campaign, runs, resume: bool) -> None:
     except OSError as exc:
         raise RunError(f"cannot create the campaign directory {cdir.root}: {exc.strerror}") from None
     if not resume:
-        _atomic_write(cdir.campaign, campaign.to_toml())
+        write_text(cdir.campaign, campaign.to_toml())
         write_points(cdir.points, campaign, runs)
 
 
@@ -266,13 +261,13 @@ def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str |
         if cdir.root.is_dir():
             write_results(cdir.results, campaign, runs, records)
     shutil.rmtree(cdir.tmp, ignore_errors=True)
-    for stale in cdir.root.glob(".*.tmp"):                  # a table a killed driver was writing
+    for stale in cdir.root.glob(PARTIAL):                  # a table a killed driver was writing
         stale.unlink(missing_ok=True)
     counts = {}
     for rec in records.values():
         counts[rec["status"]] = counts.get(rec["status"], 0) + 1
     attempts = sum(len(list(d.iterdir())) for d in cdir.attempts.iterdir())
-    _atomic_write(cdir.root / "campaign.json", json.dumps({"runs": len(runs), "unique_runs": len(unique),
+    write_text(cdir.root / "campaign.json", json.dumps({"runs": len(runs), "unique_runs": len(unique),
                                                             "attempts": attempts, "status": counts}, indent=2) + "\n")
     return cdir.root, counts
 

@@ -14,7 +14,6 @@ import base64
 import html
 import io
 import math
-import os
 import shlex
 import tomllib
 from pathlib import Path
@@ -22,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from dacdr.errors import RunError
+from dacdr.files import write_text
 
 __all__ = ["write_campaign_report", "wilson", "groups"]
 
@@ -211,12 +211,4 @@ def write_campaign_report(root, out) -> Path:
                          "</code></td></tr>")
         parts.append("</table>")
     parts.append("</body></html>")
-    tmp = out.parent / f".{out.name}.partial"
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text("\n".join(parts))
-        os.replace(tmp, out)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise RunError(f"cannot write the report {out}: {exc.strerror}") from None
-    return out
+    return write_text(out, "\n".join(parts), what="the report")

@@ -12,11 +12,11 @@ and renamed, so a reader never sees half a table.
 from __future__ import annotations
 
 import json
-import os
-import uuid
 from pathlib import Path
 
 import numpy as np
+
+from dacdr.files import replacing
 
 __all__ = ["write_points", "write_results", "table", "load_campaign", "VARYING"]
 
@@ -32,9 +32,8 @@ def _cell(v):
 
 
 def _write(frame, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    frame.to_parquet(tmp, index=False)
-    os.replace(tmp, path)
+    with replacing(path, what="the table") as tmp:
+        frame.to_parquet(tmp, index=False)
 
 
 def write_points(path, campaign, runs) -> None:
