@@ -8,6 +8,9 @@ Prints, from one run:
   run with the log written (as ``dacdr run`` writes it, through Foxglove's SDK) against the same
   run with logging off, alternated, medians (from the first sample to the end, the log's close
   included; without the scene build), as the median of the alternated pairs' ratios;
+* the floor: the same samples, just after the run, through the least the issue's channels need
+  (each JSON series and the typed ``/tf`` a message through the SDK, nothing else), against the
+  rest of the run's stepping and the 10 % and 15 % aims;
 * where the writes' time goes inside case 2's run: the same run writing only the twelve JSON
   series, only ``/tf``, only ``/scene`` (each timed in the run as above, the chunks' compression
   included);
@@ -52,7 +55,8 @@ def stepping(setup, *, log=False, live=None, writer=RunWriter, again=False):
     """One run, its log written or not.  Returns (stepping s from the first sample to the end,
     the log's close included; write s timed inside the run; samples; bytes; the median stepping
     between two samples, s; with ``again``, the run's samples written once more by a new writer
-    just after the run, s, else None)."""
+    just after the run, s, else None; with ``again``, the same samples through the floor (the
+    series and /tf alone, :class:`_Floor`), s, else None)."""
     with tempfile.TemporaryDirectory() as tmp:
         w = _writer(Path(tmp) / "run.mcap", setup, context=live.context if live is not None else None,
                     cls=writer) if log else None
@@ -81,30 +85,35 @@ def stepping(setup, *, log=False, live=None, writer=RunWriter, again=False):
         end = time.perf_counter()
         spent[0] += end - t1
         size = (Path(tmp) / "run.mcap").stat().st_size if w is not None else 0
-        after = None
+        after = floor = None
         if again:
-            w2 = _writer(Path(tmp) / "again.mcap", setup, cls=writer)
-            t2 = time.perf_counter()
-            for t, sample in kept:
-                w2.write_sample(t, sample)
-            w2.close()
-            after = time.perf_counter() - t2
-        return end - first[0], spent[0], n[0], size, statistics.median(gaps), after
+            for cls, name in ((writer, "again"), (_Floor, "floor")):
+                w2 = _writer(Path(tmp) / f"{name}.mcap", setup, cls=cls)
+                t2 = time.perf_counter()
+                for t, sample in kept:
+                    w2.write_sample(t, sample)
+                w2.close()
+                if cls is writer:
+                    after = time.perf_counter() - t2
+                else:
+                    floor = time.perf_counter() - t2
+        return end - first[0], spent[0], n[0], size, statistics.median(gaps), after, floor
 
 
 def overhead(label, setup, repeats):
     """Logging on against off, alternated; the writes timed inside the logged runs and again
     on the same samples just after each; the stepping between two samples."""
-    off, on, share, gap_off, gap_on, after = [], [], [], [], [], []
+    off, on, share, gap_off, gap_on, after, floor = [], [], [], [], [], [], []
     for _ in range(repeats):
         r = stepping(setup)
         off.append(r[0])
         gap_off.append(r[4])
-        step, spent, n, size, gap, again = stepping(setup, log=True, again=True)
+        step, spent, n, size, gap, again, least = stepping(setup, log=True, again=True)
         on.append(step)
         gap_on.append(gap)
         share.append((spent, step, n))
         after.append(again)
+        floor.append(least)
     mo, mn = statistics.median(off), statistics.median(on)
     pairs = statistics.median(b / a for a, b in zip(off, on))
     inside = ", ".join(f"{100 * sp / (st - sp):.1f} %" for sp, st, _ in share)
@@ -117,6 +126,12 @@ def overhead(label, setup, repeats):
           f"(runs off {', '.join(f'{v:.2f}' for v in off)} | on {', '.join(f'{v:.2f}' for v in on)}) | "
           f"stepping between two samples, medians, logged {', '.join(f'{1e3 * g:.3f}' for g in gap_on)} ms vs off "
           f"{', '.join(f'{1e3 * g:.3f}' for g in gap_off)} ms | {n} samples, {size / 1e6:.1f} MB", flush=True)
+    rest = statistics.median((st - sp) / k for sp, st, k in share)
+    least = statistics.median(f / k for f, (_, _, k) in zip(floor, share))
+    print(f"{label:40s} the floor, the series and /tf alone (orjson and the SDK's Channel.log, the typed /tf, zstd; "
+          f"no /scene, no flush, no other Python) on the same samples just after the run: {least * 1e3:.3f} ms a "
+          f"sample, {100 * least / rest:.1f} % of the rest of the stepping ({rest * 1e3:.3f} ms a sample; "
+          f"10 % of it is {0.1 * rest * 1e3:.3f} ms, 15 % {0.15 * rest * 1e3:.3f} ms)", flush=True)
 
 
 class _SeriesOnly(RunWriter):
@@ -129,6 +144,23 @@ class _SeriesOnly(RunWriter):
         for name, log in self._series_plan:
             log(orjson.dumps({"t": tt, name: np.ascontiguousarray(sample[name], float)},
                              option=orjson.OPT_SERIALIZE_NUMPY), log_time=ns)
+
+
+class _Floor(RunWriter):
+    """The least a sample's log can cost through the SDK with the issue's channels: the JSON
+    series and the typed /tf, each a message, and nothing else (no /scene, no events, no flush)."""
+
+    def write_sample(self, t, sample):
+        ns, tt = int(round(t * 1e9)), float(t)
+        if len(sample) != self._series_keys:
+            self._series_plan, self._series_keys = self._series(sample), len(sample)
+        dumps, numpy, f8 = orjson.dumps, orjson.OPT_SERIALIZE_NUMPY, np.dtype(np.float64)
+        for name, log in self._series_plan:
+            a = sample[name]
+            if type(a) is not np.ndarray or a.dtype != f8 or not a.flags.c_contiguous:
+                a = np.ascontiguousarray(a, float)
+            log(dumps({"t": tt, name: a}, option=numpy), log_time=ns)
+        self._tf_channel.log(self._tf(t, sample["x"], sample.get("quat")), log_time=ns)
 
 
 class _TfOnly(RunWriter):
