@@ -209,6 +209,7 @@ def test_the_driver_killed_then_resumed(tmp_path):
     time.sleep(0.5)
     done = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (root / "runs").iterdir() if p.name != ".tmp"}
     assert 2 <= len(done) < 8
+    (root / ".results.parquet.0badc0de.partial").write_bytes(b"PAR1 half a table")   # as a killed write leaves it
     assert main(["sweep", str(path), "--resume", str(root), "--workers", "2"]) == 0
     after = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (root / "runs").iterdir()}
     assert len(after) == 8 and all(after[k] == v for k, v in done.items())

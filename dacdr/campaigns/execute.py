@@ -262,7 +262,8 @@ def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str |
             write_results(cdir.results, campaign, runs, records)
     shutil.rmtree(cdir.tmp, ignore_errors=True)
     for stale in cdir.root.glob(PARTIAL):                  # a table a killed driver was writing
-        stale.unlink(missing_ok=True)
+        if stale.is_file():
+            stale.unlink(missing_ok=True)
     counts = {}
     for rec in records.values():
         counts[rec["status"]] = counts.get(rec["status"], 0) + 1
