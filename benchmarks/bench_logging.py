@@ -32,7 +32,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import orjson
 
 from dacdr.assembly import build_setup
 from dacdr.assets import find_experiment
@@ -85,18 +84,15 @@ def stepping(setup, *, log=False, live=None, writer=RunWriter, again=False):
         end = time.perf_counter()
         spent[0] += end - t1
         size = (Path(tmp) / "run.mcap").stat().st_size if w is not None else 0
-        after = floor = None
-        if again:
-            for cls, name in ((writer, "again"), (_Floor, "floor")):
-                w2 = _writer(Path(tmp) / f"{name}.mcap", setup, cls=cls)
-                t2 = time.perf_counter()
-                for t, sample in kept:
-                    w2.write_sample(t, sample)
-                w2.close()
-                if cls is writer:
-                    after = time.perf_counter() - t2
-                else:
-                    floor = time.perf_counter() - t2
+        def rewrite(name, cls):
+            w2 = _writer(Path(tmp) / f"{name}.mcap", setup, cls=cls)
+            t2 = time.perf_counter()
+            for t, sample in kept:
+                w2.write_sample(t, sample)
+            w2.close()
+            return time.perf_counter() - t2
+
+        after, floor = (rewrite("again", writer), rewrite("floor", _Floor)) if again else (None, None)
         return end - first[0], spent[0], n[0], size, statistics.median(gaps), after, floor
 
 
@@ -138,12 +134,7 @@ class _SeriesOnly(RunWriter):
     """The run's writer writing only the JSON series."""
 
     def write_sample(self, t, sample):
-        ns, tt = int(round(t * 1e9)), float(t)
-        if len(sample) != self._series_keys:
-            self._series_plan, self._series_keys = self._series(sample), len(sample)
-        for name, log in self._series_plan:
-            log(orjson.dumps({"t": tt, name: np.ascontiguousarray(sample[name], float)},
-                             option=orjson.OPT_SERIALIZE_NUMPY), log_time=ns)
+        self._write_series(int(round(t * 1e9)), float(t), sample)
 
 
 class _Floor(RunWriter):
@@ -151,15 +142,8 @@ class _Floor(RunWriter):
     series and the typed /tf, each a message, and nothing else (no /scene, no events, no flush)."""
 
     def write_sample(self, t, sample):
-        ns, tt = int(round(t * 1e9)), float(t)
-        if len(sample) != self._series_keys:
-            self._series_plan, self._series_keys = self._series(sample), len(sample)
-        dumps, numpy, f8 = orjson.dumps, orjson.OPT_SERIALIZE_NUMPY, np.dtype(np.float64)
-        for name, log in self._series_plan:
-            a = sample[name]
-            if type(a) is not np.ndarray or a.dtype != f8 or not a.flags.c_contiguous:
-                a = np.ascontiguousarray(a, float)
-            log(dumps({"t": tt, name: a}, option=numpy), log_time=ns)
+        ns = int(round(t * 1e9))
+        self._write_series(ns, float(t), sample)
         self._tf_channel.log(self._tf(t, sample["x"], sample.get("quat")), log_time=ns)
 
 

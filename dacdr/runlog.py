@@ -198,10 +198,8 @@ class RunWriter:
                 plan.append((name, self._json_channel(topic, name, np.ndim(a)).log))
         return plan
 
-    def write_sample(self, t: float, sample: dict) -> None:
-        """One log sample: arrays of one time keyed by field name (x, u, xi, ...); ``quat`` and
-        ``thrust_accel`` (net thrust per mass, Hill frame) when the plant has them."""
-        ns, tt = _ns(t), float(t)
+    def _write_series(self, ns: int, t: float, sample: dict) -> None:
+        """A sample's quantities of :data:`TOPICS`, each a message on its JSON channel."""
         if len(sample) != self._series_keys:            # the first sample (or a new set of quantities)
             self._series_plan, self._series_keys = self._series(sample), len(sample)
         dumps, numpy, f8 = orjson.dumps, orjson.OPT_SERIALIZE_NUMPY, _F8
@@ -211,7 +209,13 @@ class RunWriter:
                 continue
             if type(a) is not np.ndarray or a.dtype != f8 or not a.flags.c_contiguous:
                 a = np.ascontiguousarray(a, float)      # (orjson writes C-ordered float64 as is)
-            log(dumps({"t": tt, name: a}, option=numpy), log_time=ns)
+            log(dumps({"t": t, name: a}, option=numpy), log_time=ns)
+
+    def write_sample(self, t: float, sample: dict) -> None:
+        """One log sample: arrays of one time keyed by field name (x, u, xi, ...); ``quat`` and
+        ``thrust_accel`` (net thrust per mass, Hill frame) when the plant has them."""
+        ns = _ns(t)
+        self._write_series(ns, float(t), sample)
         x, quat = sample["x"], sample.get("quat")
         self._tf_channel.log(self._tf(t, x, quat), log_time=ns)
         graph = self._graph

@@ -86,7 +86,6 @@ def read_record(cdir: CampaignDir, run_id: str) -> dict | None:
 
 def _fail(cdir: CampaignDir, run_id: str, status: str, error: str, worker: str, wall: float) -> dict:
     rec = {"run_id": run_id, "status": status, "error": error, "worker": worker, "task_wall_s": wall}
-    cdir.failed.mkdir(parents=True, exist_ok=True)
     write_text(cdir.failed / f"{run_id}.json", json.dumps(rec, indent=2) + "\n")
     return rec
 
