@@ -1,44 +1,45 @@
-"""Per-agent protocol objects of the paper, written once over a leading agent axis.
+"""Protocols of consensus control, described once and run on every backend.
 
-Every protocol holds its per-agent parameters as arrays with a leading agent axis
-``k``; a single agent's controller is the ``k = 1`` case and a fleet of identical
-agents steps in one call (STYLE.md habit 2).  This package imports numpy, and numba for
-the compiled step of the built-in protocols (:mod:`controllers.kernels`).
+A protocol is a subclass of :class:`Protocol` that declares its per-agent states
+(:class:`State`), parameters (:class:`Param`), what it sends (``sends``, a state's name or a
+:class:`Message`) and when (``send_when``), what it logs (:class:`Output`), and its equations as
+plain Python on numpy arrays: ``rates`` (or a ``rate=`` per state) and ``control``
+(:mod:`controllers.protocol`; the tutorial is docs/protocols.md).  From that one description
+:mod:`controllers.compile` makes the compiled functions, :mod:`controllers.derive` their exact
+derivatives (complex step), and every backend runs them: the continuous reference, the sampled
+controllers' implicit step (:class:`AgentController`, :mod:`controllers.kernels`) and the
+compiled loop of whole periods.
 
-Protocols
----------
-StaticCoupling       Theorem 1, (3)-(5)
-AdaptiveObserver     Theorem 2 / Theorem 3, (17)-(21); ``sigma = 0`` is "no filter"
-LvBaseline           ref. [30] (NOTES.md §9)
-NoControl            u = 0
-Each with the disturbance observer (7) read algebraically (NOTES.md §4), which can be
-switched off (``observer=False``).  A subclass of one of them is a protocol of your own
-(:mod:`controllers.custom` loads one named in an experiment file and checks its Jacobians).
+The paper's protocols are written the same way (:mod:`controllers.paper`):
+
+=======================  =========================================================
+``kind``                 class
+=======================  =========================================================
+``"static"``             :class:`StaticCoupling`, Theorem 1, (3)-(5)
+``"adaptive"``           :class:`AdaptiveObserver`, Theorems 2 and 3, (17)-(21)
+``"lv"``                 :class:`LvBaseline`, ref. [30] (NOTES.md §9)
+``"none"``               :class:`NoControl`, u = 0
+=======================  =========================================================
+
+each with the disturbance observer (7) (``observer = false`` switches it off).
 """
 
 from controllers import numba_cache
 
 numba_cache.configure()                 # before any compiled function is defined (see numba_cache)
 
-from controllers.protocols import (  # noqa: E402
-    AdaptiveObserver,
-    LvBaseline,
-    NoControl,
-    Protocol,
-    StaticCoupling,
-    StateLayout,
-    make_protocol,
-)
+from controllers.protocol import (Check, CheckContext, Message, Output, Param, Protocol, ProtocolError,  # noqa: E402
+                                  State, equation, uniform)
+from controllers.ops import dot, mtv, mv, quad, sq  # noqa: E402
+from controllers.paper import BUILT_IN, AdaptiveObserver, LvBaseline, NoControl, StaticCoupling  # noqa: E402
+from controllers.bound import BoundProtocol, ProtocolFailed, bind  # noqa: E402
 from controllers.agent import AgentController, StepFailed  # noqa: E402
+from controllers.custom import load_protocol  # noqa: E402
 
 __all__ = [
-    "Protocol",
-    "StateLayout",
-    "StaticCoupling",
-    "AdaptiveObserver",
-    "LvBaseline",
-    "NoControl",
-    "make_protocol",
-    "AgentController",
-    "StepFailed",
+    "Protocol", "State", "Param", "Message", "Output", "Check", "CheckContext", "ProtocolError", "equation",
+    "uniform", "mv", "mtv", "quad", "dot", "sq",
+    "StaticCoupling", "AdaptiveObserver", "LvBaseline", "NoControl", "BUILT_IN",
+    "BoundProtocol", "bind", "ProtocolFailed", "load_protocol",
+    "AgentController", "StepFailed",
 ]

@@ -1,30 +1,25 @@
-"""Compiled per-agent Radau IIA step for the built-in protocols (numba).
+"""The per-agent implicit step of the sampled controllers, compiled (numba), for any protocol.
 
-The same method as :class:`controllers.AgentController`'s numpy path (2-stage Radau IIA,
-implicit in the agent's own states with measurements and neighbours' messages held,
-simplified Newton with an iteration matrix from the own Jacobian, kept across periods),
-written as one loop over agents compiled with numba, so that a control period costs a few
-microseconds per agent instead of tens of numpy calls per Newton iteration.  Being per
-agent, it also decides per agent: an agent keeps its matrix while its iteration converges
-within 3 iterations, rebuilds it from its Jacobian at the step's start when it slows or
-fails and, if that fails too, halves its own substep there (and doubles it again once past
-the stiff part); the others are not touched.
+An agent's own states q are advanced over a control period with its measurement xi, its inbox
+(the weighted sum of what its in-neighbours sent) and its weight deg held: 2-stage Radau IIA
+(order 3, L-stable, stiffly accurate), simplified Newton with an iteration matrix from the
+agent's own Jacobian, kept across periods.  The protocol's equations come as the two C
+functions of :mod:`controllers.abi` (addresses) with its parameter buffer, so this module is
+compiled once for every protocol; it holds no protocol's equation.
 
-Protocol kinds (the rates and own Jacobians of ``controllers/protocols.py``, per agent):
+Being per agent, it also decides per agent: an agent keeps its matrix while its iteration
+converges within 3 iterations, rebuilds it from its Jacobian (complex step,
+:mod:`controllers.derive`) at the step's start when it slows or fails and, if that fails too,
+halves its own substep there (and doubles it again once past the stiff part); the others are
+not touched.
 
-* ``STATIC``  (4)-(5):   theta' = (A + cBK) theta + rho (1 + beta) BK r
-* ``ADAPTIVE`` (18)-(21): theta' = (A + cBK) theta + (alpha + beta) BK r, alpha', b'
-* ``LV``      ref. [30]:  alpha' = tau xi^T Gamma xi, observer input w from the nominal inputs
-
-with ``r = e - xi``, ``e = deg theta - inbox``, and for all the observer (7)
-``z' = S_i z + M_i xi - LB w`` (``w = c K e`` for the theta protocols).
-
-The structure is used, not approximated: z enters no other rate, and its own rate is linear
-in z, so Newton runs on the core ``[theta, alpha, b]`` only (2 (n + 2) unknowns for both
-stages) and the z stages then follow from one linear solve with the constant matrix
-``I - h (A (x) S_i)`` (factorised once per step length).  For [30] alpha' is constant over a
-period (xi held), so its step needs no iteration at all.  The result is the Radau solution
-of the whole system, as on the numpy path; tests check the two against each other.
+Where a protocol declares states linear (:class:`controllers.protocol.State`), their rate is
+``z' = J_z z + g(other states, xi, e, t)`` with J_z constant and no other rate depending on z,
+so Newton runs on the other states only (the core: 2 nc unknowns for both stages) and the z
+stages then follow from one linear solve with the constant matrix ``I - h (A (x) J_z)``
+(factorised once per step length).  The result is the Radau solution of the whole system, as
+on the numpy path of :class:`controllers.AgentController`; tests check the two against each
+other.  The agent's own message m enters its ``e = deg m - inbox`` at every stage.
 """
 
 from __future__ import annotations
@@ -40,14 +35,18 @@ try:
 except ImportError:                                        # pragma: no cover - numba is a dependency
     numba = None
 
-__all__ = ["available", "threads", "kernel_params", "advance_shared", "advance_serial", "advance_rows", "run_c",
-           "call_c", "output",
-           "lv_output", "STATIC", "ADAPTIVE", "LV"]
+from controllers import abi
+from controllers.derive import core_jacobian, rates_from_inbox
 
-STATIC, ADAPTIVE, LV = 0, 1, 2
+__all__ = ["available", "threads", "advance_shared", "advance_serial", "advance_rows", "run_c", "call_c",
+           "newton_verdict", "CONVERGED", "ITERATE", "DIVERGED", "workspace", "store"]
 
-# Radau IIA, 2 stages
+# Radau IIA, 2 stages: A and c
 _A11, _A12, _A21, _A22 = 5.0 / 12.0, -1.0 / 12.0, 3.0 / 4.0, 1.0 / 4.0
+_C1, _C2 = 1.0 / 3.0, 1.0
+
+#: :func:`newton_verdict`'s answers
+ITERATE, CONVERGED, DIVERGED = 0, 1, 2
 
 
 def available() -> bool:
@@ -59,136 +58,37 @@ def threads() -> int:
     return numba.get_num_threads() if numba is not None else 1
 
 
-def kernel_params(protocol):
-    """The protocol's parameters for the kernel, or None when it is not a built-in kind."""
-    from controllers.protocols import AdaptiveObserver, LvBaseline, StaticCoupling
-    t = type(protocol)
-    if t is StaticCoupling:
-        kind = STATIC
-    elif t is AdaptiveObserver:
-        kind = ADAPTIVE
-    elif t is LvBaseline:
-        kind = LV
-    else:
-        return None
-    pr, k = protocol, protocol.k
-
-    def per_agent(name, default=0.0):
-        v = getattr(pr, name, default)
-        return np.ascontiguousarray(np.broadcast_to(np.asarray(v, float), (k,)))
-
-    return (kind, np.ascontiguousarray(pr.Acl), np.ascontiguousarray(pr.BK), np.ascontiguousarray(pr.Pinv),
-            np.ascontiguousarray(pr.Gamma), np.ascontiguousarray(pr.K), np.ascontiguousarray(pr.LB),
-            np.ascontiguousarray(pr.LB @ pr.K), np.ascontiguousarray(pr.S), np.ascontiguousarray(pr.M),
-            per_agent("k_gain"), per_agent("sigma"), per_agent("filter_rate"), float(getattr(pr, "rho", 0.0)),
-            per_agent("tau"), float(pr.c), bool(pr.observer), pr.n, pr.s)
+def store(k: int, nc: int, nl: int) -> tuple:
+    """What each of k agents keeps across periods: the linear stages' LU (by step length), the core
+    Newton matrix's LU, the substep level it ended its last period on, its last core increments."""
+    return (np.zeros((k, 2 * nl, 2 * nl)), np.zeros((k, 2 * nl), np.int64), np.full(k, -1.0),
+            np.zeros((k, 2 * nc, 2 * nc)), np.zeros((k, 2 * nc), np.int64), np.full(k, -1.0),
+            np.zeros(k, np.int64), np.zeros((k, 2 * nc)), np.full(k, -1.0))
 
 
 if numba is not None:
-    @njit(cache=True, error_model="numpy")
-    def _quad(Mx, v):
-        """v^T Mx v."""
-        acc = 0.0
-        for a in range(v.shape[0]):
-            row = 0.0
-            for b in range(v.shape[0]):
-                row += Mx[a, b] * v[b]
-            acc += row * v[a]
-        return acc
+    @njit(cache=True, nogil=True, inline="always")
+    def newton_verdict(err, prev, it, max_newton, tol):
+        """After iteration ``it`` (from 0) with increment ``err`` (relative to 1 + |y0|) and the one
+        before ``prev`` (inf at the first): CONVERGED when the increment, or the remaining error
+        estimated from the observed contraction kappa, ``kappa / (1 - kappa) |dZ|`` (Hairer &
+        Wanner, IV.8), is below tol; DIVERGED as soon as kappa >= 1, or when at that contraction the
+        iterations left would not bring the error near tol (``kappa**left / (1 - kappa) |dZ| > 1e3
+        tol``), so that a substep too long costs a few iterations, not all; else ITERATE.  The one
+        rule of both the compiled step and the numpy path."""
+        if err <= tol:
+            return CONVERGED
+        if prev < np.inf:
+            kappa = err / prev
+            if kappa < 0.5 and kappa / (1.0 - kappa) * err <= tol:
+                return CONVERGED
+            if kappa >= 1.0 or kappa ** (max_newton - it - 1) / (1.0 - kappa) * err > 1e3 * tol:
+                return DIVERGED
+        if it + 1 >= max_newton:
+            return DIVERGED
+        return ITERATE
 
-    @njit(cache=True, error_model="numpy")
-    def _core_rates(prm, i, y, xi, inb, deg, out, r):
-        """Rates of the core y = [theta (n), alpha, b] of a theta protocol; r: scratch (n,)."""
-        (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
-        for a in range(n):
-            r[a] = deg * y[a] - inb[a] - xi[a]
-        beta = _quad(Pinv, r)
-        g = rho * (1.0 + beta) if kind == STATIC else y[n] + beta
-        for a in range(n):
-            acc = 0.0
-            bk = 0.0
-            for b in range(n):
-                acc += Acl[a, b] * y[b]
-                bk += BK[a, b] * r[b]
-            out[a] = acc + g * bk
-        if kind == ADAPTIVE:
-            quad = _quad(Gamma, r)
-            dab = y[n] - y[n + 1]
-            out[n] = kg[i] * quad - kg[i] * sg[i] * dab
-            out[n + 1] = fr[i] * dab
-        else:
-            out[n] = 0.0
-            out[n + 1] = 0.0
-
-    @njit(cache=True, error_model="numpy")
-    def _core_jacobian(prm, i, y, xi, inb, deg, J, r, Pr, BKr):
-        """d core' / d core (n + 2, n + 2), measurements and messages held."""
-        (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
-        nc = n + 2
-        for a in range(nc):
-            for b in range(nc):
-                J[a, b] = 0.0
-        for a in range(n):
-            r[a] = deg * y[a] - inb[a] - xi[a]
-        beta = 0.0
-        for a in range(n):
-            pa = 0.0
-            bk = 0.0
-            for b in range(n):
-                pa += Pinv[a, b] * r[b]
-                bk += BK[a, b] * r[b]
-            Pr[a] = pa
-            BKr[a] = bk
-            beta += pa * r[a]
-        if kind == STATIC:
-            g, dg = rho * (1.0 + beta), rho
-        else:
-            g, dg = y[n] + beta, 1.0
-        for a in range(n):
-            for b in range(n):
-                J[a, b] = Acl[a, b] + deg * (g * BK[a, b] + 2.0 * dg * BKr[a] * Pr[b])
-        if kind == ADAPTIVE:
-            for a in range(n):
-                J[a, n] = BKr[a]
-                ga = 0.0
-                for b in range(n):
-                    ga += Gamma[a, b] * r[b]
-                J[n, a] = 2.0 * kg[i] * deg * ga
-            ks = kg[i] * sg[i]
-            J[n, n] = -ks
-            J[n, n + 1] = ks
-            J[n + 1, n] = fr[i]
-            J[n + 1, n + 1] = -fr[i]
-
-    @njit(cache=True, error_model="numpy")
-    def _z_forcing(prm, i, theta, alpha, xi, inb, unom, deg, out):
-        """The part of z' = S_i z + g that does not depend on z: g (s,)."""
-        (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
-        for a in range(s):
-            acc = 0.0
-            for b in range(n):
-                acc += M[i, a, b] * xi[b]
-            out[a] = acc
-        if kind == LV:
-            if observer:
-                # w = deg u_nom - sum_j a_ij u_nom_j,  u_nom = (alpha + xi^T P^-1 xi) K xi
-                bxi = _quad(Pinv, xi)
-                m = K.shape[0]
-                for mm in range(m):
-                    kx = 0.0
-                    for b in range(n):
-                        kx += K[mm, b] * xi[b]
-                    w = deg * (alpha + bxi) * kx - unom[mm]
-                    for a in range(s):
-                        out[a] -= LB[a, mm] * w
-        else:
-            # w = c K e,  e = deg theta - inbox
-            for b in range(n):
-                eb = deg * theta[b] - inb[b]
-                for a in range(s):
-                    out[a] -= c * LBK[a, b] * eb
-
-    @njit(cache=True, error_model="numpy")
+    @njit(cache=True, error_model="numpy", inline="always")
     def _finite(q):
         for j in range(q.shape[0]):
             if not np.isfinite(q[j]):
@@ -223,7 +123,7 @@ if numba is not None:
                         Mx[row, b] -= f * Mx[col, b]
         return True
 
-    @njit(cache=True, error_model="numpy")
+    @njit(cache=True, error_model="numpy", inline="always")
     def _lu_solve(Mx, piv, x):
         nn = Mx.shape[0]
         for col in range(nn):
@@ -255,58 +155,68 @@ if numba is not None:
                 LU[nn + a, b] = -h * _A21 * J[a, b]
                 LU[nn + a, nn + b] = d - h * _A22 * J[a, b]
 
-    @njit(cache=True, error_model="numpy")
-    def _z_step(prm, i, q, h, g1, g2, LUz, pivz, luz_h, rhs):
-        """The z stages from the forcings at both stages (linear: one solve); q[z] advanced."""
-        (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
+    @njit(cache=True, error_model="numpy", inline="always")
+    def _linear_step(Jz, q, lin, h, g1, g2, LUz, pivz, luz_h, i, rhs):
+        """The linear states' stages from their forcings g1, g2 at both stages (one solve); q[lin]
+        advanced.  Zz = h (A (x) I) [Jz z0 + g1; Jz z0 + g2] + h (A (x) Jz) Zz."""
+        nl = lin.shape[0]
         if luz_h[i] != h:
-            Jz = np.empty((s, s))
-            for a in range(s):
-                for b in range(s):
-                    Jz[a, b] = S[i, a, b]
-            _radau_matrix(Jz, h, LUz[i])
-            if not _lu(LUz[i], pivz[i]):
+            _radau_matrix(Jz, h, LUz)
+            if not _lu(LUz, pivz):
                 return False
             luz_h[i] = h
-        # Zz = h (A (x) I) [S z0 + g1; S z0 + g2] + h (A (x) S) Zz
-        for a in range(s):
+        for a in range(nl):
             sz = 0.0
-            for b in range(s):
-                sz += S[i, a, b] * q[n + b]
+            for b in range(nl):
+                sz += Jz[a, b] * q[lin[b]]
             f1, f2 = sz + g1[a], sz + g2[a]
             rhs[a] = h * (_A11 * f1 + _A12 * f2)
-            rhs[s + a] = h * (_A21 * f1 + _A22 * f2)
-        _lu_solve(LUz[i], pivz[i], rhs)
-        for a in range(s):
-            q[n + a] += rhs[s + a]
+            rhs[nl + a] = h * (_A21 * f1 + _A22 * f2)
+        _lu_solve(LUz, pivz, rhs)
+        for a in range(nl):
+            q[lin[a]] += rhs[nl + a]
         return True
 
     @njit(cache=True, error_model="numpy")
-    def _core_newton(prm, i, y0, h, xi, inb, deg, LU, piv, Z, tol, max_newton, work, iters):
-        """Simplified Newton on the core stage increments Z (2 nc,), in place; True when converged.
+    def workspace(p, nc, nl, n, nm) -> tuple:
+        """A thread's scratch for :func:`_step`."""
+        return (np.empty(p), np.empty(p), np.empty(p), np.empty(max(nm, 1)), np.empty(max(nm, 1)),
+                np.empty(2 * nc), np.empty(2 * nc), np.empty(nc), np.empty(nc), np.empty(max(nc, 1)),
+                np.empty((nc, nc)), np.empty(max(2 * nl, 1)), np.empty(max(nl, 1)), np.empty(max(nl, 1)),
+                np.empty(p, np.complex128), np.empty(n, np.complex128), np.empty(max(nm, 1), np.complex128),
+                np.empty(max(nm, 1), np.complex128), np.empty(max(nm, 1), np.complex128),
+                np.zeros(p, np.complex128))
 
-        Stops when the increment, or the remaining error estimated from the observed
-        contraction kappa, ``kappa / (1 - kappa) |dZ|`` (Hairer & Wanner, IV.8), is below tol
-        (relative to 1 + |y0|); gives up as soon as kappa >= 1, or when at that contraction
-        the iterations left would not bring the error near tol (``kappa**left / (1 - kappa)
-        |dZ| > 1e3 tol``), so that a substep too long costs a few iterations, not all.
-        """
-        nc = y0.shape[0]
-        n = xi.shape[0]
-        Y = work[0:nc]
-        F1 = work[nc:2 * nc]
-        F2 = work[2 * nc:3 * nc]
-        rhs = work[3 * nc:5 * nc]
-        r = work[5 * nc:5 * nc + n]
+    @njit(cache=True, error_model="numpy", inline="always")
+    def _core_rates(fn, P, PC, i, t, deg, Y, xi, inb, sent, m, e, out, core, F):
+        """F (nc,) = the core rates at the stage state Y (p,); False where an equation raised."""
+        if rates_from_inbox(fn, abi.CORE, P, PC, i, t, deg, Y, xi, inb, sent, m, e, out) != 0:
+            return False
+        for j in range(core.shape[0]):
+            F[j] = out[core[j]]
+        return True
+
+    @njit(cache=True, error_model="numpy", inline="always")
+    def _core_newton(prm, i, q, y0, t, h, xi, inb, deg, LU, piv, Z, tol, max_newton, ws, iters):
+        """Simplified Newton on the core stage increments Z (2 nc,), in place: 1 when converged
+        (:func:`newton_verdict`), 0 when not, -1 where an equation raised."""
+        fn_r, fn_c, P, PC, core, lin, Jz, sent = prm
+        nc = core.shape[0]
+        Y, out, m, e, rhs, F1, F2 = ws[0], ws[1], ws[3], ws[4], ws[5], ws[7], ws[8]
+        nm = inb.shape[0]
         prev = np.inf
         for it in range(max_newton):
             iters[i] += 1
+            for j in range(q.shape[0]):
+                Y[j] = q[j]
             for j in range(nc):
-                Y[j] = y0[j] + Z[j]
-            _core_rates(prm, i, Y, xi, inb, deg, F1, r)
+                Y[core[j]] = y0[j] + Z[j]
+            if not _core_rates(fn_r, P, PC, i, t + _C1 * h, deg, Y, xi, inb, sent, m[:nm], e[:nm], out, core, F1):
+                return -1
             for j in range(nc):
-                Y[j] = y0[j] + Z[nc + j]
-            _core_rates(prm, i, Y, xi, inb, deg, F2, r)
+                Y[core[j]] = y0[j] + Z[nc + j]
+            if not _core_rates(fn_r, P, PC, i, t + _C2 * h, deg, Y, xi, inb, sent, m[:nm], e[:nm], out, core, F2):
+                return -1
             for j in range(nc):
                 rhs[j] = -(Z[j] - h * (_A11 * F1[j] + _A12 * F2[j]))
                 rhs[nc + j] = -(Z[nc + j] - h * (_A21 * F1[j] + _A22 * F2[j]))
@@ -315,99 +225,95 @@ if numba is not None:
             for j in range(2 * nc):
                 Z[j] += rhs[j]
                 if not np.isfinite(Z[j]):
-                    return False
+                    return 0
                 v = abs(rhs[j]) / (1.0 + abs(y0[j % nc]))
                 if v > err:
                     err = v
-            if err <= tol:
-                return True
-            if prev < np.inf:
-                kappa = err / prev
-                if kappa < 0.5 and kappa / (1.0 - kappa) * err <= tol:
-                    return True
-                # diverging, or contracting too slowly to reach tol in the iterations left
-                if kappa >= 1.0 or kappa ** (max_newton - it - 1) / (1.0 - kappa) * err > 1e3 * tol:
-                    return False
+            verdict = newton_verdict(err, prev, it, max_newton, tol)
+            if verdict == CONVERGED:
+                return 1
+            if verdict == DIVERGED:
+                return 0
             prev = err
-        return False
+        return 0
 
-    @njit(cache=True, error_model="numpy")
-    def _step(prm, i, q, h, xi, inb, unom, deg, ws, luc_h, tol, max_newton, iters):
-        """One Radau step of agent i over h, q (p,) updated in place; False when it fails.
+    @njit(cache=True, error_model="numpy", inline="always")
+    def _step(prm, i, q, t, h, xi, inb, deg, ws, store_, tol, max_newton, iters):
+        """One Radau step of agent i over [t, t + h], q (p,) updated in place: 1, or 0 when it fails
+        (Newton), -1 where an equation raised.
 
-        The agent's Newton matrix (LU of I - h (A (x) J), J its own Jacobian) is kept from its
+        The agent's Newton matrix (LU of I - h (A (x) J), J its own core Jacobian) is kept from its
         last step of the same length while the iteration keeps converging with it within 3
-        iterations; otherwise (or when it fails with the old one) it is rebuilt from J here,
-        as on the numpy path.  ``luc_h[i]`` is the step length of the kept matrix (-1: none),
-        ``zp_h[i]`` that of the increments ``Zp[i]`` kept as the next first guess.
-        """
-        (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
-        LUc, pivc, LUz, pivz, luz_h, Zp, zp_h, Z, work, J, y0, g1, g2 = ws
-        LU, piv = LUc[i], pivc[i]
-        ia, ib = n + s, n + s + 1
-        if kind == LV:
-            # alpha' = tau xi^T Gamma xi is constant over the period: alpha at the stages is exact
-            da = tau[i] * _quad(Gamma, xi)
-            _z_forcing(prm, i, q, q[ia] + h * (_A11 + _A12) * da, xi, inb, unom, deg, g1)
-            _z_forcing(prm, i, q, q[ia] + h * da, xi, inb, unom, deg, g2)
-            if not _z_step(prm, i, q, h, g1, g2, LUz, pivz, luz_h, work):
-                return False
-            q[ia] += h * da
-            return _finite(q)
-        nc = n + 2
-        for a in range(n):
-            y0[a] = q[a]
-        y0[n] = q[ia]
-        y0[n + 1] = q[ib]
-        # Newton's first guess: this agent's last stage increments where they were of this step
-        # length (they change slowly once the transient is over), else zero; zero after a failure
-        guess = zp_h[i] == h
-        converged = False
-        if luc_h[i] == h:                                   # the kept matrix first
+        iterations; otherwise (or when it fails with the old one) it is rebuilt from J here, as on
+        the numpy path.  ``luc_h[i]`` is the step length of the kept matrix (-1: none), ``zp_h[i]``
+        that of the increments ``Zp[i]`` kept as the next first guess."""
+        fn_r, fn_c, P, PC, core, lin, Jz, sent = prm
+        LUz, pivz, luz_h, LUc, pivc, luc_h, level, Zp, zp_h = store_
+        Y, out, m, e, Z, y0, J, rz, g1, g2 = ws[0], ws[1], ws[3], ws[4], ws[6], ws[9], ws[10], ws[11], ws[12], ws[13]
+        qc, xic, inbc, mc, ec, outc = ws[14], ws[15], ws[16], ws[17], ws[18], ws[19]
+        nc, nl, nm = core.shape[0], lin.shape[0], inb.shape[0]
+        if nc > 0:
+            for j in range(nc):
+                y0[j] = q[core[j]]
+            LU, piv = LUc[i], pivc[i]
+            # Newton's first guess: this agent's last stage increments where they were of this step
+            # length (they change slowly once the transient is over), else zero; zero after a failure
+            guess = zp_h[i] == h
+            converged = 0
+            if luc_h[i] == h:                                   # the kept matrix first
+                for j in range(2 * nc):
+                    Z[j] = Zp[i, j] if guess else 0.0
+                guess = False
+                before = iters[i]
+                converged = _core_newton(prm, i, q, y0, t, h, xi, inb, deg, LU, piv, Z, tol, max_newton, ws, iters)
+                if converged < 0:
+                    return -1
+                if converged == 0 or iters[i] - before > 3:
+                    luc_h[i] = -1.0                             # rebuild at the next step (or now)
+            if converged == 0:
+                if core_jacobian(fn_c, P, PC, i, t, deg, q, xi, inb, sent, core, J, qc, xic, inbc[:nm], mc[:nm], ec[:nm],
+                                 outc) != 0:
+                    return -1
+                _radau_matrix(J, h, LU)
+                if not _lu(LU, piv):
+                    luc_h[i] = -1.0
+                    return 0
+                luc_h[i] = h
+                for j in range(2 * nc):
+                    Z[j] = Zp[i, j] if guess else 0.0
+                converged = _core_newton(prm, i, q, y0, t, h, xi, inb, deg, LU, piv, Z, tol, max_newton, ws, iters)
+                if converged <= 0:
+                    luc_h[i] = -1.0
+                    zp_h[i] = -1.0
+                    return converged
             for j in range(2 * nc):
-                Z[j] = Zp[i, j] if guess else 0.0
-            guess = False
-            before = iters[i]
-            converged = _core_newton(prm, i, y0, h, xi, inb, deg, LU, piv, Z, tol, max_newton, work, iters)
-            if not converged or iters[i] - before > 3:
-                luc_h[i] = -1.0                             # rebuild at the next step (or now)
-        if not converged:
-            r, Pr, BKr = work[0:n], work[n:2 * n], work[2 * n:3 * n]
-            _core_jacobian(prm, i, y0, xi, inb, deg, J, r, Pr, BKr)
-            _radau_matrix(J, h, LU)
-            if not _lu(LU, piv):
-                luc_h[i] = -1.0
-                return False
-            luc_h[i] = h
-            for j in range(2 * nc):
-                Z[j] = Zp[i, j] if guess else 0.0
-            if not _core_newton(prm, i, y0, h, xi, inb, deg, LU, piv, Z, tol, max_newton, work, iters):
-                luc_h[i] = -1.0
-                zp_h[i] = -1.0
-                return False
-        for j in range(2 * nc):
-            Zp[i, j] = Z[j]
-        zp_h[i] = h
-        # z from the converged theta stages
-        Y = work[0:n]
-        for a in range(n):
-            Y[a] = y0[a] + Z[a]
-        _z_forcing(prm, i, Y, 0.0, xi, inb, unom, deg, g1)
-        for a in range(n):
-            Y[a] = y0[a] + Z[nc + a]
-        _z_forcing(prm, i, Y, 0.0, xi, inb, unom, deg, g2)
-        if not _z_step(prm, i, q, h, g1, g2, LUz, pivz, luz_h, work[n:]):
-            return False
-        for a in range(n):
-            q[a] += Z[nc + a]
-        q[ia] += Z[nc + n]
-        q[ib] += Z[nc + n + 1]
-        return _finite(q)
+                Zp[i, j] = Z[j]
+            zp_h[i] = h
+        if nl > 0:
+            # the linear states' forcings g at the converged stages (their own entries at zero)
+            for s_ in range(2):
+                for j in range(q.shape[0]):
+                    Y[j] = q[j]
+                for j in range(nc):
+                    Y[core[j]] = y0[j] + Z[s_ * nc + j]
+                for j in range(nl):
+                    Y[lin[j]] = 0.0
+                if rates_from_inbox(fn_r, abi.LINEAR, P, PC, i, t + (_C1 if s_ == 0 else _C2) * h, deg, Y, xi, inb,
+                                    sent, m[:nm], e[:nm], out) != 0:
+                    return -1
+                g = g1 if s_ == 0 else g2
+                for j in range(nl):
+                    g[j] = out[lin[j]]
+            if not _linear_step(Jz[i], q, lin, h, g1, g2, LUz[i], pivz[i], luz_h, i, rz):
+                return 0
+        for j in range(nc):
+            q[core[j]] = y0[j] + Z[nc + j]
+        return 1 if _finite(q) else 0
 
     @njit(cache=True, error_model="numpy", nogil=True)
-    def advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton, max_split, split_count,
-                     iters, lo, hi):
-        """Advance the agents of rows lo..hi-1 (on the calling thread); returns a failed row or -1.
+    def advance_rows(prm, Q, t, dt, XI, INB, DEG, store_, tol, max_newton, max_split, split_count, iters, lo, hi):
+        """Advance the agents of rows lo..hi-1 over [t, t + dt] (on the calling thread); returns -1,
+        a row whose step failed, or ``-2 - row`` for a row whose equations raised.
 
         Each agent crosses the period in dyadic substeps dt / 2**s of its own: a substep that
         fails is retried at s + 1 from the same state, and after one that succeeds s falls by
@@ -416,12 +322,10 @@ if numba is not None:
         at the level this agent ended its last one on (``level``, 0 once nothing is stiff:
         one step of the whole period).  It fails when a substep fails at s = max_split.
         """
-        (kind, Acl, BK, Pinv, Gamma, K, LB, LBK, S, M, kg, sg, fr, rho, tau, c, observer, n, s) = prm
+        fn_r, fn_c, P, PC, core, lin, Jz, sent = prm
         p = Q.shape[1]
-        nc = n + 2
-        LUz, pivz, luz_h, LUc, pivc, luc_h, level, Zp, zp_h = store
-        ws = (LUc, pivc, LUz, pivz, luz_h, Zp, zp_h, np.empty(2 * nc),
-              np.empty(5 * nc + 3 * n + 2 * s), np.empty((nc, nc)), np.empty(nc), np.empty(s), np.empty(s))
+        level = store_[6]
+        ws = workspace(p, core.shape[0], lin.shape[0], XI.shape[1], INB.shape[1])
         q = np.empty(p)
         trial = np.empty(p)
         full = 1 << max_split                   # the period in units of its finest substep
@@ -435,8 +339,11 @@ if numba is not None:
                 width = 1 << (max_split - lev)
                 for j in range(p):
                     trial[j] = q[j]
-                if _step(prm, i, trial, dt / (1 << lev), XI[i], INB[i], UNOM[i], DEG[i], ws, luc_h, tol,
-                         max_newton, iters):
+                status = _step(prm, i, trial, t + dt * pos / full, dt / (1 << lev), XI[i], INB[i], DEG[i], ws,
+                               store_, tol, max_newton, iters)
+                if status < 0:
+                    return -2 - i
+                if status > 0:
                     for j in range(p):
                         q[j] = trial[j]
                     pos += width
@@ -454,50 +361,6 @@ if numba is not None:
             for j in range(p):
                 Q[i, j] = q[j]
         return -1
-
-    @njit(cache=True, error_model="numpy", nogil=True)
-    def output(Q, XI, CqT, CxT, out):
-        """out = Q CqT + XI CxT (k, m): a theta protocol's output (3)/(17), linear in the packed
-        state and xi; one compiled function for the sampled loop's Python and compiled paths,
-        so the two give the same bits."""
-        for i in range(Q.shape[0]):
-            for c in range(CqT.shape[1]):
-                acc = 0.0
-                for j in range(Q.shape[1]):
-                    acc += Q[i, j] * CqT[j, c]
-                for j in range(XI.shape[1]):
-                    acc += XI[i, j] * CxT[j, c]
-                out[i, c] = acc
-
-    @njit(cache=True, error_model="numpy", nogil=True)
-    def lv_output(Q, XI, K, Pinv, F, L, ia, z0, observer, UNOM, U):
-        """The [30] baseline's nominal inputs UNOM = (alpha + xi^T P^-1 xi) K xi and output
-        U = UNOM - F (z + L xi) (observer on; else U = UNOM), (k, m) each; one compiled function
-        for the sampled loop's Python and compiled paths."""
-        n = XI.shape[1]
-        m = K.shape[0]
-        s = L.shape[0]
-        for i in range(Q.shape[0]):
-            bxi = 0.0
-            for a in range(n):
-                row = 0.0
-                for b in range(n):
-                    row += Pinv[a, b] * XI[i, b]
-                bxi += row * XI[i, a]
-            gain = Q[i, ia] + bxi
-            for mm in range(m):
-                kx = 0.0
-                for b in range(n):
-                    kx += K[mm, b] * XI[i, b]
-                UNOM[i, mm] = gain * kx
-                U[i, mm] = UNOM[i, mm]
-            if observer:
-                for a in range(s):
-                    dh = Q[i, z0 + a]
-                    for b in range(n):
-                        dh += L[a, b] * XI[i, b]
-                    for mm in range(m):
-                        U[i, mm] -= F[mm, a] * dh
 
     @intrinsic
     def call_c(typingctx, fn, a, b):
@@ -532,7 +395,7 @@ if numba is not None:
             call_c(job, job_a, job_b)
 
     @njit(cache=True, error_model="numpy", nogil=True)
-    def advance_serial(job, job_a, job_b, job_n, prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton, max_split,
+    def advance_serial(job, job_a, job_b, job_n, prm, Q, t, dt, XI, INB, DEG, store_, tol, max_newton, max_split,
                        split_count, iters):
         """:func:`advance_shared` on the calling thread alone: the job, then every agent.  No
         parallel region: with one thread a region's start and barrier cost more than they give,
@@ -541,36 +404,36 @@ if numba is not None:
         if job != 0:
             for _ in range(job_n):
                 call_c(job, job_a, job_b)
-        return advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton, max_split, split_count, iters, 0,
+        return advance_rows(prm, Q, t, dt, XI, INB, DEG, store_, tol, max_newton, max_split, split_count, iters, 0,
                             Q.shape[0])
 
     @njit(cache=True, error_model="numpy", parallel=True, nogil=True)
-    def advance_shared(job, job_a, job_b, job_n, prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton,
-                       max_split, split_count, iters, n_threads, chunk):
-        """Advance every agent's own states Q (k, p) over dt on ``n_threads`` threads that take
-        chunks of ``chunk`` agents in turn (agents are independent within a period: each has
+    def advance_shared(job, job_a, job_b, job_n, prm, Q, t, dt, XI, INB, DEG, store_, tol, max_newton, max_split,
+                       split_count, iters, n_threads, chunk):
+        """Advance every agent's own states Q (k, p) over [t, t + dt] on ``n_threads`` threads that
+        take chunks of ``chunk`` agents in turn (agents are independent within a period: each has
         only its own states and what it received, so who takes which chunk changes nothing).
         First, where ``job`` is not 0, one thread calls the C function ``job(job_a, job_b)``
         ``job_n`` times (a plant's physics for the period, which needs no Python), then takes
         chunks too.  Returns the index of an agent that failed even with 2**max_split
-        substeps, or -1.  ``iters`` counts Newton iterations, ``split_count`` the periods each
-        agent had to split."""
+        substeps (``-2 - row`` where its equations raised), or -1.  ``iters`` counts Newton
+        iterations, ``split_count`` the periods each agent had to split."""
         k = Q.shape[0]
         counter = np.zeros(1, np.int64)
-        failed = np.full(n_threads, -1, np.int64)
-        for t in numba.prange(n_threads):
-            if t == 0 and job != 0:
+        failed = np.full(n_threads, -1, np.int64)     # -1: none
+        for th in numba.prange(n_threads):
+            if th == 0 and job != 0:
                 for _ in range(job_n):
                     call_c(job, job_a, job_b)
             while True:
                 lo = _fetch_add(counter, chunk)
                 if lo >= k:
                     break
-                f = advance_rows(prm, Q, dt, XI, INB, UNOM, DEG, store, tol, max_newton, max_split,
-                                 split_count, iters, lo, min(k, lo + chunk))
-                if f >= 0:
-                    failed[t] = f
-        for t in range(n_threads):
-            if failed[t] >= 0:
-                return failed[t]
+                f = advance_rows(prm, Q, t, dt, XI, INB, DEG, store_, tol, max_newton, max_split, split_count, iters,
+                                 lo, min(k, lo + chunk))
+                if f != -1:
+                    failed[th] = f
+        for th in range(n_threads):
+            if failed[th] != -1:
+                return failed[th]
         return -1

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers import Protocol, make_protocol
-from controllers.custom import JacobianMismatch, check_jacobians, load_class
+from controllers import BUILT_IN, BoundProtocol, CheckContext, ProtocolError, bind
+from controllers.custom import check_equations
 from dacdr.config import Experiment
 from dacdr.design import Design, design
 from dacdr.disturbance import HarmonicDisturbance
@@ -26,8 +26,7 @@ from dacdr.metrics import error_norms
 from dacdr.models import LinearModel, check_exosystems, harmonic_S, hill
 
 __all__ = ["Setup", "build_setup", "build_design", "build_schedule", "build_graph", "build_model", "exosystems",
-           "log_sample", "stack_samples", "initial_from_log",
-           "ConditionsWarning"]
+           "build_protocol", "protocol_checks", "log_sample", "stack_samples", "initial_from_log", "ConditionsWarning"]
 
 
 class ConditionsWarning(UserWarning):
@@ -43,7 +42,7 @@ class Setup:
     model: LinearModel
     design: Design
     S: np.ndarray
-    protocol: Protocol
+    protocol: BoundProtocol
     #: the plant's disturbance (the design's S_i unless [mismatch] omega)
     disturbance: HarmonicDisturbance
     #: the graphs over time (one mode without [[graph.switch]]); ``graph`` is their union
@@ -52,6 +51,8 @@ class Setup:
     plant: PlantTruth | None = None
     #: the real conditions the plant has nothing to apply to (each said in a warning line)
     not_applied: tuple = ()
+    #: the protocol's checks before the run: (name, passed, detail)
+    checks: tuple = ()
 
     @property
     def initial(self) -> dict:
@@ -115,57 +116,88 @@ def build_design(exp: Experiment, schedule: Schedule | None = None) -> tuple[Dig
     return graph, model, S, des
 
 
-def build_setup(exp: Experiment) -> Setup:
-    """Build and check everything; the experiment must be resolved (no uniform draws left)."""
+def build_protocol(exp: Experiment, graph: Digraph, model: LinearModel, S: np.ndarray, des: Design) -> BoundProtocol:
+    """The experiment's protocol bound to its followers, its parameters and the design."""
+    design = {"A": model.A, "B": model.B, "E": model.E, "K": des.K, "P": des.P, "Pinv": des.Pinv,
+              "Gamma": des.Gamma, "L": des.L, "F": des.F, "c": des.c}
+    p = exp.protocol
+    try:
+        return bind(p.protocol, design=design, S=S, params=p.params, dims=exp.dims())
+    except ProtocolError as exc:
+        raise ConfigError(_where(p) + str(exc)) from None
+
+
+def _where(p) -> str:
+    return f"protocol.class = {p.cls!r}: " if p.cls is not None else ""
+
+
+def protocol_checks(exp: Experiment, graph: Digraph, des: Design, schedule: Schedule | None = None,
+                    protocol: BoundProtocol | None = None) -> list:
+    """The protocol's own checks (its ``check``: Theorem 1's bound, Lemma 4, ...) as
+    (name, passed, detail); with ``protocol``, also its equations run and checked
+    (:func:`controllers.custom.check_equations`).  Raises ConfigError where a check fails."""
+    p = exp.protocol
+    decl = p.protocol
+    out = []
+    check = decl.equation("check")
+    if check is not None:
+        modes = []
+        for mode in (schedule.modes if schedule is not None and schedule.switching else ()):
+            m = {"index": mode.index, "start": mode.start, "spanning": mode.spanning}
+            if mode.spanning:
+                g, lam0 = lemma2(mode.graph.L1)
+                m.update(g_max=float(np.max(g)), lambda0=float(lam0))
+            modes.append(m)
+        N = graph.n_followers
+        params = {k: (np.broadcast_to(np.asarray(v, float), (N,)) if decl.params[k].per_agent and
+                      decl.params[k].shape is None else v) for k, v in p.params.items()}
+        initial = {k: np.asarray(exp.initial[k], float) for k in decl.states}
+        ctx = CheckContext(protocol=decl.name, params=params, initial=initial, followers=tuple(graph.followers),
+                           design=des, modes=tuple(modes))
+        try:
+            results = list(check(ctx) or ())
+        except Exception as exc:
+            raise ConfigError(f"{_where(p)}{decl.label()}: check() raised {type(exc).__name__}: {exc}") from None
+        for c in results:
+            if not c.passed:
+                raise DesignError(_where(p) + c.detail)
+            out.append((c.name, True, c.detail))
+    if protocol is not None:
+        try:                                          # at measurements within [-1, 1] about its initial states
+            for name, detail in check_equations(protocol, initial_q_of(protocol, exp)):
+                out.append((name, True, detail))
+        except ProtocolError as exc:
+            raise ConfigError(_where(p) + str(exc)) from None
+    return out
+
+
+def initial_q_of(protocol: BoundProtocol, exp: Experiment) -> np.ndarray:
+    """The followers' packed initial states (N, p) of a resolved experiment."""
+    return protocol.pack({k: np.asarray(exp.initial[k], float) for k in protocol.state_names})
+
+
+def build_setup(exp: Experiment, *, check_equations_too: bool | None = None) -> Setup:
+    """Build and check everything; the experiment must be resolved (no uniform draws left).
+
+    A protocol of your own has its equations run and checked here (``check_equations_too``;
+    the built-in ones are checked by the tests), every protocol its own checks."""
     if not exp.resolved:
         raise ConfigError("the experiment has unresolved uniform initial values; call Experiment.resolve() first")
     schedule = build_schedule(exp)
     graph, model, S, des = build_design(exp, schedule)
-    p = exp.protocol
-    if p.kind == "static" and p.rho < des.rho_min and not p.allow_below_bound and not schedule.switching:
-        raise DesignError(
-            f"protocol.rho = {p.rho} is below Theorem 1's bound 4 c g_max / lambda_0 = {des.rho_min:.4f}; "
-            "raise rho or set protocol.allow_below_bound = true")
-    if p.kind == "static" and not p.allow_below_bound:
-        for mode in schedule.modes if schedule.switching else ():
-            if not mode.spanning:                    # Theorem 1 needs a spanning tree: no bound to check
-                continue
-            g, lam0 = lemma2(mode.graph.L1)
-            bound = 4.0 * des.c * float(np.max(g)) / lam0
-            if p.rho < bound:
-                raise DesignError(
-                    f"protocol.rho = {p.rho} is below Theorem 1's bound 4 c g_max / lambda_0 = {bound:.4f} of mode "
-                    f"{mode.index} of the switching schedule (the graph from t = {mode.start:g} s); raise rho or set "
-                    "protocol.allow_below_bound = true")
     not_applied = _say_what_does_not_apply(exp, schedule)
-    if p.kind == "lv":
-        a0 = np.asarray(exp.initial["alpha"], float)
-        bad = [graph.followers[i] for i in np.flatnonzero(a0 <= 0)]
-        if bad:
-            raise ConfigError(f"initial.alpha must be > 0 for the [30] baseline's gain; not so for followers "
-                              f"{', '.join(map(str, bad))}")
-    cls = None
-    if p.cls is not None:
-        try:
-            cls = load_class(p.cls)
-        except ValueError as exc:
-            raise ConfigError(f"protocol.class = {p.cls!r}: {exc}") from None
-    args = dict(A=model.A, B=model.B, K=des.K, Pinv=des.Pinv, Gamma=des.Gamma, L=des.L, F=des.F, c=des.c, S=S,
-                observer=p.observer, rho=p.rho, k_gain=p.k, sigma=p.sigma, filter_rate=p.filter_rate, tau=p.tau)
-    if cls is None:
-        protocol = make_protocol(p.kind, **args)
-    else:                           # a protocol of your own: built and its derivatives checked here
-        try:
-            protocol = make_protocol(p.kind, cls=cls, **args)
-            check_jacobians(protocol)
-        except (JacobianMismatch, TypeError) as exc:
-            raise ConfigError(f"protocol.class = {p.cls!r}: {exc}") from None
-        except Exception as exc:
-            raise ConfigError(f"protocol.class = {p.cls!r}: building and evaluating it failed: "
-                              f"{type(exc).__name__}: {exc}") from None
+    protocol = build_protocol(exp, graph, model, S, des)
+    if check_equations_too is None:
+        check_equations_too = exp.protocol.protocol not in BUILT_IN.values()
+    checks = protocol_checks(exp, graph, des, schedule, protocol if check_equations_too else None)
+    try:
+        protocol.functions                       # compiled (or read from the cache) before anything is written
+    except ProtocolError as exc:
+        raise ConfigError(_where(exp.protocol) + str(exc)) from None
     truth = plant_truth(exp, graph, model, S, np.asarray(exp.initial["d"], float))
     return Setup(experiment=exp, graph=graph, model=model, design=des, S=S, protocol=protocol,
-                 disturbance=truth.disturbance, schedule=schedule, plant=truth, not_applied=not_applied)
+                 disturbance=truth.disturbance, schedule=schedule, plant=truth, not_applied=not_applied,
+                 checks=tuple(checks))
 
 
 def _say_what_does_not_apply(exp: Experiment, schedule: Schedule) -> tuple:
@@ -200,33 +232,28 @@ def split_initial_x(setup: Setup):
 
 def initial_q(setup: Setup) -> np.ndarray:
     """Packed initial controller states of the followers, (N, p)."""
-    ini = setup.initial
-    return setup.protocol.layout.pack(ini["theta"], ini["z"], ini["alpha"], ini["b"])
+    return initial_q_of(setup.protocol, setup.experiment)
 
 
-def log_sample(setup: Setup, t: float, xF, xL, uF, xi, q, dhat, xi_measured=None) -> dict:
-    """One log sample: x, u (n_agents, ...) in ascending id; the followers' xi, theta, d, dhat, alpha, b.
+def log_sample(setup: Setup, t: float, xF, xL, uF, xi, q, outputs: dict, xi_measured=None) -> dict:
+    """One log sample: x, u (n_agents, ...) in ascending id; the followers' xi, d, every state of
+    the protocol by its name and its outputs (dhat).
 
     ``xi`` is the exact consensus error over the run's graph (what the metrics use), ``uF`` the
     input the plant took; ``xi_measured`` (logged where given) what the controllers measured,
     with the errors and delay of ``[sensing]`` and the graph of the period."""
     graph, pr = setup.graph, setup.protocol
-    lay = pr.layout
     order = graph.agent_order
-    N = graph.n_followers
     extra = {} if xi_measured is None else {"xi_measured": xi_measured}
     return {**extra,
-        "t": float(t),
-        "x": np.concatenate([xL, xF])[order],
-        "u": np.concatenate([np.zeros((graph.n_leaders, pr.m)), uF])[order],
-        "xi": xi,
-        "error_norm": error_norms(xi),
-        "theta": q[:, lay.theta].copy() if pr.uses_theta else np.full((N, pr.n), np.nan),
-        "d": setup.disturbance.at(t),             # the plant's
-        "dhat": dhat if pr.observer else np.full_like(dhat, np.nan),
-        "alpha": q[:, lay.alpha].copy() if pr.uses_alpha else np.full(N, np.nan),
-        "b": q[:, lay.b].copy() if pr.kind == "adaptive" else np.full(N, np.nan),
-    }
+            "t": float(t),
+            "x": np.concatenate([xL, xF])[order],
+            "u": np.concatenate([np.zeros((graph.n_leaders, pr.m)), uF])[order],
+            "xi": xi,
+            "error_norm": error_norms(xi),
+            "d": setup.disturbance.at(t),             # the plant's
+            **pr.unpack(q),
+            **{k: v.copy() for k, v in outputs.items()}}
 
 
 def stack_samples(samples: list[dict]) -> dict:
@@ -238,7 +265,6 @@ def stack_samples(samples: list[dict]) -> dict:
 
 def initial_from_log(setup: Setup, out: dict, k: int = -1) -> dict:
     """The ``[initial]`` values (lists) of every agent's state at log sample ``k`` of a run of
-    ``setup``: x, theta, z (from dhat = z + L xi), d, alpha, b, to restart an experiment there."""
-    return {"x": out["x"][k].tolist(), "theta": out["theta"][k].tolist(),
-            "z": (out["dhat"][k] - out["xi"][k] @ setup.protocol.L.T).tolist(),
-            "d": out["d"][k].tolist(), "alpha": out["alpha"][k].tolist(), "b": out["b"][k].tolist()}
+    ``setup``: x, d and every state of the protocol, to restart an experiment there."""
+    return {"x": out["x"][k].tolist(), "d": out["d"][k].tolist(),
+            **{name: out[name][k].tolist() for name in setup.protocol.state_names}}

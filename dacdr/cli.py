@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 import tomllib
 import warnings
@@ -34,21 +35,37 @@ def _load(file, sets=()):
 
 
 def _cmd_design(args) -> int:
-    from dacdr.assembly import build_design
+    from dacdr.assembly import build_design, build_protocol, protocol_checks
 
-    exp = _load(args.file, args.set)
-    graph, model, S, des = build_design(exp)
+    exp = _load(args.file, args.set).resolve()            # the protocol's checks see its initial states
+    schedule = None
+    from dacdr.assembly import build_schedule
+    schedule = build_schedule(exp)
+    graph, model, S, des = build_design(exp, schedule)
+    protocol = build_protocol(exp, graph, model, S, des)
+    checks = protocol_checks(exp, graph, des, schedule, protocol)
     d = des.to_dict()
+    for name, passed, detail in checks:
+        d["checks"][name] = {"passed": bool(passed), "detail": detail}
     p = exp.protocol
-    if p.kind == "static":
-        ok = p.rho >= des.rho_min
-        d["checks"]["theorem1_bound"] = {"passed": bool(ok), "detail": f"rho = {p.rho} vs 4 c g_max / lambda_0 = {des.rho_min:.6g}"}
+    decl = p.protocol
+    d["protocol"] = {"name": decl.name, "class": p.cls, "params": p.params,
+                     "states": {name: st.describe() for name, st in decl.states.items()},
+                     "sends": decl.describe()["sends"], "trigger": protocol.triggered,
+                     "outputs": list(decl.outputs)}
     if args.json:
         print(json.dumps(d, indent=2))
         return 0
     np.set_printoptions(precision=4, suppress=True, linewidth=120)
     print(f"experiment   {exp.experiment.name}  ({exp.source})")
     print(f"followers    {list(graph.followers)}   leaders {list(graph.leaders)}")
+    print(f"protocol     {decl.name}" + (f"  ({p.cls})" if p.cls else "  (built in)"))
+    for name, st in decl.states.items():
+        print(f"  state      {st.describe()}")
+    for name, prm in decl.params.items():
+        print(f"  parameter  {name} = {p.params[name]!r}   ({prm.describe()})")
+    print(f"  sends      {d['protocol']['sends'] or 'nothing'}" + ("  (when send_when says so)" if protocol.triggered
+                                                                   else ""))
     print(f"c            {des.c:.6g}")
     print(f"g            {np.round(des.g, 6).tolist()}")
     print(f"lambda0      {des.lambda0:.6g}")
@@ -58,6 +75,22 @@ def _cmd_design(args) -> int:
     print("checks:")
     for name, chk in d["checks"].items():
         print(f"  [{'ok' if chk['passed'] else 'FAIL'}] {name}: {chk['detail']}")
+    return 0
+
+
+def _cmd_protocols(args) -> int:
+    from controllers import BUILT_IN
+
+    rows = [(name, f"built in: kind = {name!r}", cls) for name, cls in BUILT_IN.items()]
+    rows += [(cls.name, f"class = {spec!r} beside experiments/{folder}", cls) for folder, spec, cls in _shipped_protocols()]
+    for name, where, cls in rows:
+        info = cls.describe()
+        print(f"{name}  ({where})" + (f"\n  {info['doc']}" if info["doc"] else ""))
+        for label, items in (("state", info["states"]), ("parameter", info["params"])):
+            for item in items or ["none"]:
+                print(f"  {label:10s} {item}")
+        print(f"  {'sends':10s} {info['sends'] or 'nothing'}" + ("  (when send_when says so)" if info["trigger"] else ""))
+        print()
     return 0
 
 
@@ -188,6 +221,27 @@ def _cmd_list(args) -> int:
     return 0
 
 
+def _shipped_protocols() -> list:
+    """(folder, "FILE.py:Class", class) of every protocol in the shipped experiments' Python files."""
+    import inspect
+
+    from controllers import Protocol
+    from controllers.custom import load_class
+    from dacdr.assets import experiments_dir
+
+    out = []
+    root = experiments_dir()
+    for path in sorted(root.glob("*/*.py")):
+        if path.name == "__init__.py" or path.name == "figure.py":
+            continue
+        text = path.read_text()
+        for name in sorted(set(re.findall(r"^class (\w+)\(", text, flags=re.M))):
+            obj = load_class(f"{path}:{name}")
+            if inspect.isclass(obj) and issubclass(obj, Protocol) and obj.__module__ != "controllers.paper":
+                out.append((path.parent.name, f"{path.name}:{name}", obj))
+    return out
+
+
 def _count(text):
     try:
         v = int(text)
@@ -298,6 +352,8 @@ def build_parser() -> argparse.ArgumentParser:
     lo.set_defaults(func=_cmd_layout)
     ls = sub.add_parser("experiments", help="list the experiment files shipped with dacdr")
     ls.set_defaults(func=_cmd_list)
+    pr = sub.add_parser("protocols", help="list the built-in and shipped protocols with their states and parameters")
+    pr.set_defaults(func=_cmd_protocols)
     return ap
 
 
@@ -334,6 +390,12 @@ def _main(argv) -> int:
     except KeyboardInterrupt:
         print("dacdr: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:          # an equation of a protocol of your own raised while the run went
+        notes = [n for n in getattr(exc, "__notes__", ()) if n.startswith("raised by protocol")]
+        if not notes:
+            raise
+        print(f"dacdr: error: {type(exc).__name__}: {exc} ({notes[0]}); nothing of the run is kept", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

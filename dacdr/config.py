@@ -11,11 +11,14 @@ from __future__ import annotations
 
 import copy
 import math
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from controllers.custom import load_protocol
+from controllers.protocol import DESIGN_KEYS, ProtocolError
 from dacdr.errors import ConfigError
 from dacdr.orbit import KEYS as ORBIT_KEYS, OrbitSection, parse_orbit
 from dacdr.faults.spec import SCHEDULE_KEYS, SECTIONS, Conditions, parse_conditions
@@ -23,11 +26,27 @@ from dacdr.readers import array as _array, boolean as _boolean, integer as _inte
 from dacdr.readers import number as _number, string as _string, type_name as _type_name
 from dacdr.tomlio import dumps_toml, load_toml, loads_toml
 
-__all__ = ["Experiment", "load_experiment", "parse_experiment", "PLANTS", "PROTOCOLS"]
+__all__ = ["Experiment", "load_experiment", "parse_experiment", "PLANTS", "PROTOCOLS", "LegacyConfigWarning"]
+
+
+class LegacyConfigWarning(UserWarning):
+    """A resolved file of a dacdr before protocols declared their parameters: the keys its
+    protocol does not have are dropped, and said."""
+
+
+#: what the resolver wrote into every [protocol] before protocols declared their parameters
+#: (a file with all of them, and a kind, is such a resolved file)
+_LEGACY_PROTOCOL = {"kind", "c", "k", "sigma", "filter_rate", "tau", "observer", "mu", "allow_below_bound",
+                    "lmi_margin"}
+_LEGACY_STATES = ("theta", "z", "alpha", "b")
 
 PLANTS = ("linear", "linear-sampled", "mujoco")
 PROTOCOLS = ("static", "adaptive", "lv", "none")
-INITIAL_KEYS = ("x", "theta", "z", "d", "alpha", "b")
+#: the plant's initial values; ``[initial]`` also has one key per state of the protocol
+INITIAL_KEYS = ("x", "d")
+#: the random stream of each initial value (``[seed, index]``), as it has been since the first
+#: experiment files: drawing a new key never changes another's draws
+_STREAM = {"x": 0, "theta": 1, "z": 2, "d": 3, "alpha": 4, "b": 5}
 
 _SCHEMA = {
     "experiment": {"name", "duration", "seed", "plant", "log_rate", "tolerance", "rtol", "atol", "method",
@@ -35,9 +54,8 @@ _SCHEMA = {
     "dynamics": {"model", "eta0", "A", "B", "E"},
     "graph": {"leaders", "followers", "edges", "weights"} | SCHEDULE_KEYS,
     "disturbance": {"omega", "S"},
-    "protocol": {"kind", "c", "rho", "k", "sigma", "filter_rate", "tau", "observer", "mu", "P",
-                 "allow_below_bound", "lmi_margin", "class"},
-    "initial": set(INITIAL_KEYS) | {"offset"},
+    "protocol": set(DESIGN_KEYS),            # and the parameters the protocol declares
+    "initial": set(INITIAL_KEYS) | {"offset"},  # and the protocol's states
     "spacecraft": {"mass", "inertia", "max_thrust", "drag_area", "drag_coefficient", "attitude_hold"},
     "orbit": ORBIT_KEYS,
     **SECTIONS,                     # the real conditions (dacdr.faults.spec)
@@ -46,21 +64,18 @@ _REQUIRED_SECTIONS = ("experiment", "dynamics", "graph", "protocol")
 
 _DEFAULT_INITIAL = {
     "x": {"uniform": [-10.0, 10.0]},
-    "theta": {"uniform": [-10.0, 10.0]},
-    "z": {"uniform": [-10.0, 10.0]},
     "d": {"uniform": [-5.0, 5.0]},
-    "alpha": {"uniform": [3.0, 10.0]},
-    "b": {"uniform": [0.0, 2.0]},
 }
 
 
-def _table(doc, name, where="the experiment file"):
+def _table(doc, name, where="the experiment file", extra=(), owner=""):
     t = doc.get(name, {})
     if not isinstance(t, dict):
         raise ConfigError(f"[{name}] should be a table in {where}: got {_type_name(t)}")
-    unknown = sorted(set(t) - _SCHEMA[name])
+    known = _SCHEMA[name] | set(extra)
+    unknown = sorted(set(t) - known)
     if unknown:
-        raise ConfigError(f"unknown key {name}.{unknown[0]} (known keys of [{name}]: {', '.join(sorted(_SCHEMA[name]))})")
+        raise ConfigError(f"unknown key {name}.{unknown[0]}{owner} (known keys of [{name}]: {', '.join(sorted(known))})")
     return t
 
 
@@ -113,20 +128,29 @@ class DisturbanceSection:
 
 @dataclass(frozen=True)
 class ProtocolSection:
-    kind: str
+    """``[protocol]``: which protocol, the design's keys, and the protocol's parameters."""
+
+    #: a built-in protocol (controllers.paper.BUILT_IN), or None for a class
+    kind: str | None
     c: float
-    rho: float | None
-    k: float
-    sigma: float
-    filter_rate: float
-    tau: float
-    observer: bool
     mu: float
     P: np.ndarray | None
-    allow_below_bound: bool
     lmi_margin: float
     #: a protocol of your own: "/abs/path/FILE.py:ClassName" or "module:ClassName" (controllers.custom)
     cls: str | None = None
+    #: its declared parameters' values (every one, defaults filled), as plain data
+    params: dict = field(default_factory=dict)
+    #: the protocol's description (a controllers.Protocol subclass)
+    protocol: type | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def name(self) -> str:
+        return self.protocol.name
+
+    @property
+    def observer(self):
+        """``observer`` where the protocol has one (the paper's), else None."""
+        return self.params.get("observer")
 
 
 @dataclass(frozen=True)
@@ -176,16 +200,19 @@ class Experiment:
 
     def sizes(self) -> tuple[int, int]:
         """(n, s): the state's and the disturbance's dimensions of ``[dynamics]``."""
+        d = self.dims()
+        return d["n"], d["s"]
+
+    def dims(self) -> dict:
+        """n, m, s: the state's, the input's and the disturbance's dimensions of ``[dynamics]``."""
         d = self.dynamics
         if d.model == "hill":
-            return 6, 2
-        return int(np.shape(d.A)[0]), int(np.shape(d.E)[1])
+            return {"n": 6, "m": 3, "s": 2}
+        return {"n": int(np.shape(d.A)[0]), "m": int(np.shape(d.B)[1]), "s": int(np.shape(d.E)[1])}
 
     def initial_shapes(self) -> dict:
-        """The shape of each ``[initial]`` value."""
-        leaders, followers = self.agent_ids()
-        (n, s), N = self.sizes(), len(followers)
-        return {"x": (len(leaders) + N, n), "theta": (N, n), "z": (N, s), "d": (N, s), "alpha": (N,), "b": (N,)}
+        """The shape of each ``[initial]`` value: x, d and every state of the protocol."""
+        return _initial_shapes(self.agent_ids(), self.dims(), self.protocol.protocol)
 
     # --------------------------------------------------------------- resolution
     def resolve(self, *, seed=None, duration=None, plant=None) -> "Experiment":
@@ -205,15 +232,11 @@ class Experiment:
                              "log_rate": e.log_rate, "tolerance": e.tolerance, "rtol": e.rtol, "atol": e.atol,
                              "method": e.method, "physics_rate": e.physics_rate, "control_rate": e.control_rate}
         p = base.protocol
-        prot = {"kind": p.kind, "c": p.c, "k": p.k, "sigma": p.sigma, "filter_rate": p.filter_rate, "tau": p.tau,
-                "observer": p.observer, "mu": p.mu, "allow_below_bound": p.allow_below_bound,
-                "lmi_margin": p.lmi_margin}
-        if p.rho is not None:
-            prot["rho"] = p.rho
+        prot = {"kind": p.kind} if p.cls is None else {"class": p.cls}
+        prot.update({"c": p.c, "mu": p.mu, "lmi_margin": p.lmi_margin})
         if p.P is not None:
             prot["P"] = p.P.tolist()
-        if p.cls is not None:
-            prot["class"] = p.cls
+        prot.update(p.params)
         doc["protocol"] = prot
         sc = base.spacecraft
         doc["spacecraft"] = {"mass": sc.mass, "inertia": list(sc.inertia), "max_thrust": sc.max_thrust,
@@ -221,11 +244,12 @@ class Experiment:
                              "attitude_hold": sc.attitude_hold}
         shapes = base.initial_shapes()
         init = {}
-        for i, key in enumerate(INITIAL_KEYS):
-            v = base.initial[key]
+        for key, v in base.initial.items():
             if isinstance(v, Uniform):
-                rng = np.random.default_rng([e.seed, i])  # one stream per key: independent draws
+                rng = np.random.default_rng(_stream(e.seed, key))  # one stream per key: independent draws
                 v = rng.uniform(v.lo, v.hi, size=shapes[key])
+            elif np.ndim(v) == 0:
+                v = np.full(shapes[key], float(v))         # one number for every follower and entry
             if key == "x" and base.offset is not None:
                 v = np.asarray(v, float) + base.offset        # resolved: the offset is in x, not written again
             init[key] = np.asarray(v, float).tolist()
@@ -237,7 +261,7 @@ class Experiment:
 
     @property
     def resolved(self) -> bool:
-        return not any(isinstance(v, Uniform) for v in self.initial.values())
+        return not any(isinstance(v, Uniform) or np.ndim(v) == 0 for v in self.initial.values())
 
     def to_toml(self, *, header: str = "") -> str:
         return dumps_toml(self.doc, header=header)
@@ -251,7 +275,7 @@ class Experiment:
 # ----------------------------------------------------------------------------- parsing
 def _protocol_class(t: dict, source: str) -> str | None:
     """``protocol.class``: "FILE.py:ClassName" (relative to the experiment file, made absolute)
-    or "package.module:ClassName"; loaded and checked when the setup is built."""
+    or "package.module:ClassName"; loaded and its description checked here."""
     if "class" not in t:
         return None
     v = t["class"]
@@ -350,33 +374,15 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
     else:
         raise ConfigError("[disturbance] needs omega (one frequency per follower) or S (one matrix per follower)")
 
-    t = _table(doc, "protocol")
-    if "kind" not in t:
-        raise ConfigError(f"protocol.kind is missing (one of {', '.join(PROTOCOLS)})")
-    kind = _string(t, "kind", "protocol", choices=PROTOCOLS)
-    rho = _number(t, "rho", "protocol", None, positive=True)
-    if kind == "static" and rho is None:
-        raise ConfigError("protocol.rho is missing: the static protocol (Theorem 1) needs the coupling rho of (4)")
-    protocol = ProtocolSection(
-        kind=kind,
-        c=_number(t, "c", "protocol", 1.0, positive=True),
-        rho=rho,
-        k=_number(t, "k", "protocol", 1.0, positive=True),
-        sigma=_number(t, "sigma", "protocol", 0.5, nonneg=True),
-        filter_rate=_number(t, "filter_rate", "protocol", 1.0, positive=True),
-        tau=_number(t, "tau", "protocol", 1.0, positive=True),
-        observer=_boolean(t, "observer", "protocol", True),
-        mu=_number(t, "mu", "protocol", 1.0, positive=True),
-        P=_array(t["P"], "protocol.P", ndim=2) if "P" in t else None,
-        allow_below_bound=_boolean(t, "allow_below_bound", "protocol", False),
-        lmi_margin=_number(t, "lmi_margin", "protocol", 1e-2, positive=True),
-        cls=_protocol_class(t, source),
-    )
+    protocol, doc = _protocol_section(doc, source, graph)
 
-    t = _table(doc, "initial")
+    decl = protocol.protocol
+    t = _table(doc, "initial", extra=decl.states, owner=f" (protocol {decl.name!r} has the states "
+                                                      f"{', '.join(decl.states) or 'none'})")
     initial = {}
-    for key in INITIAL_KEYS:
-        v = t.get(key, _DEFAULT_INITIAL[key])
+    for key in INITIAL_KEYS + tuple(decl.states):
+        default = _DEFAULT_INITIAL[key] if key in _DEFAULT_INITIAL else decl.states[key].initial
+        v = t.get(key, default)
         if isinstance(v, dict):
             if set(v) != {"uniform"}:
                 raise ConfigError(f"initial.{key} should be {{ uniform = [lo, hi] }} or explicit values: got keys {sorted(v)}")
@@ -390,8 +396,11 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
             if lo > hi:
                 raise ConfigError(f"initial.{key}.uniform has lo > hi: got [{lo}, {hi}]")
             initial[key] = Uniform(lo, hi)
+        elif not isinstance(v, list):
+            initial[key] = _number({key: v}, key, "initial")          # one number for every agent and entry
         else:
-            initial[key] = _array(v, f"initial.{key}", ndim=1 if key in ("alpha", "b") else 2)
+            scalar = key in decl.states and decl.states[key].size is None
+            initial[key] = _array(v, f"initial.{key}", ndim=1 if scalar else 2)
     offset = _array(t["offset"], "initial.offset", shape=(6,)) if "offset" in t else None
 
     t = _table(doc, "spacecraft")
@@ -470,36 +479,111 @@ def _int_list(v, key):
 
 
 def _check_initial_shapes(exp: Experiment) -> None:
-    """Explicit initial values must fit the graph and the model; Lemma 4 for alpha > b."""
-    explicit = {k: v for k, v in exp.initial.items() if not isinstance(v, Uniform)}
-    if not explicit and exp.protocol.kind != "adaptive":
+    """Explicit initial values must fit the graph, the model and the protocol's states."""
+    explicit = {k: v for k, v in exp.initial.items() if not isinstance(v, Uniform) and np.ndim(v) > 0}
+    if not explicit:
         return
     shapes = exp.initial_shapes()
-    followers = exp.agent_ids()[1]
-    what = {"x": "one row of n per agent, ascending id, leaders included", "theta": "one row of n per follower",
-            "z": "one row of s per follower", "d": "one row of s per follower", "alpha": "one number per follower",
-            "b": "one number per follower"}
+    what = {"x": "one row of n per agent, ascending id, leaders included", "d": "one row of s per follower"}
     for key, v in explicit.items():
         if v.shape != shapes[key]:
-            raise ConfigError(f"initial.{key} has the wrong shape; expected {shapes[key]} ({what[key]}), got {v.shape}")
-    if exp.protocol.kind == "adaptive":
-        a, b = exp.initial["alpha"], exp.initial["b"]
-        if isinstance(a, Uniform) and isinstance(b, Uniform):
-            if a.lo <= b.hi:
-                raise ConfigError(f"initial.alpha {{uniform = [{a.lo}, {a.hi}]}} may draw values <= initial.b "
-                                  f"{{uniform = [{b.lo}, {b.hi}]}}; Lemma 4 needs alpha_i(0) > b_i(0): make alpha's lo > b's hi")
-        elif not isinstance(a, Uniform) and not isinstance(b, Uniform):
-            bad = [followers[i] for i in np.flatnonzero(a <= b)]
-            if bad:
-                raise ConfigError(f"initial alpha_i <= b_i for followers {', '.join(map(str, bad))}; "
-                                  "Lemma 4 needs alpha_i(0) > b_i(0)")
-        else:
-            lo_a = a.lo if isinstance(a, Uniform) else a
-            hi_b = b.hi if isinstance(b, Uniform) else b
-            bad = [followers[i] for i in np.flatnonzero(np.broadcast_to(lo_a <= hi_b, (len(followers),)))]
-            if bad:
-                raise ConfigError(f"initial alpha_i may be <= b_i for followers {', '.join(map(str, bad))}; "
-                                  "Lemma 4 needs alpha_i(0) > b_i(0)")
+            desc = what.get(key) or ("one number per follower" if len(shapes[key]) == 1 else
+                                     f"one row of {shapes[key][1]} per follower")
+            raise ConfigError(f"initial.{key} has the wrong shape; expected {shapes[key]} ({desc}), got {v.shape}")
+
+
+def _stream(seed: int, key: str):
+    """The random stream of ``[initial] key``: its historical index, or one keyed by its name."""
+    if key in _STREAM:
+        return [seed, _STREAM[key]]
+    return np.random.SeedSequence([seed, 100, zlib.crc32(key.encode())])
+
+
+def _initial_shapes(ids, dims: dict, decl) -> dict:
+    leaders, followers = ids
+    N, n, s = len(followers), dims["n"], dims["s"]
+    out = {"x": (len(leaders) + N, n), "d": (N, s)}
+    for name, st in decl.states.items():
+        out[name] = (N,) + st.shape(dims)
+    return out
+
+
+def _protocol_section(doc: dict, source: str, graph) -> tuple[ProtocolSection, dict]:
+    """``[protocol]``: the protocol (a built-in kind or a class), the design's keys, and every
+    parameter the protocol declares, validated (type, shape, per-agent length, range); and the
+    document (a legacy resolved file's without what its protocol does not have)."""
+    raw = doc.get("protocol", {})
+    if not isinstance(raw, dict):
+        raise ConfigError(f"[protocol] should be a table in the experiment file: got {_type_name(raw)}")
+    if "kind" in raw and "class" in raw:
+        raise ConfigError("give protocol.kind (a built-in protocol) or protocol.class (a protocol of your own), "
+                          "not both")
+    if "kind" not in raw and "class" not in raw:
+        raise ConfigError(f"protocol.kind is missing (one of {', '.join(PROTOCOLS)}, or protocol.class for a "
+                          "protocol of your own)")
+    cls = _protocol_class(raw, source)
+    kind = None
+    if cls is None:
+        kind = _string(raw, "kind", "protocol", choices=PROTOCOLS)
+    try:
+        decl = load_protocol(kind, cls)
+    except ProtocolError as exc:
+        raise ConfigError(f"protocol.class = {cls!r}: {exc}" if cls is not None else str(exc)) from None
+    if "class" not in raw and _LEGACY_PROTOCOL <= set(raw):
+        doc = _legacy(copy.deepcopy(doc), decl)
+    t = _table(doc, "protocol", extra=decl.params,
+               owner=f" (protocol {decl.name!r} has the parameters {', '.join(decl.params) or 'none'}, beside the "
+                     "design's c, mu, P and lmi_margin)")
+    ids = (tuple(sorted(graph.leaders)), tuple(sorted(graph.followers if graph.followers is not None else
+                                                     {k for e in graph.edges for k in e} - set(graph.leaders))))
+    dims = _dims(doc)
+    params = {}
+    for name, prm in decl.params.items():
+        key = f"protocol.{name}"
+        if name not in t:
+            if prm.required:
+                raise ConfigError(f"{key} is missing: protocol {decl.name!r} needs it ({prm.describe()})")
+            value = prm.default
+            params[name] = list(value) if isinstance(value, tuple) else value
+            continue
+        try:
+            params[name] = prm.parse(t[name], key, followers=ids[1], dims=dims)
+        except ProtocolError as exc:
+            raise ConfigError(str(exc)) from None
+    return ProtocolSection(
+        kind=kind,
+        c=_number(t, "c", "protocol", 1.0, positive=True),
+        mu=_number(t, "mu", "protocol", 1.0, positive=True),
+        P=_array(t["P"], "protocol.P", ndim=2) if "P" in t else None,
+        lmi_margin=_number(t, "lmi_margin", "protocol", 1e-2, positive=True),
+        cls=cls, params=params, protocol=decl), doc
+
+
+def _legacy(doc: dict, decl) -> dict:
+    """A resolved file of an earlier dacdr (every protocol key of the time written into
+    [protocol], all four controller states into [initial]): without the keys and states its
+    protocol does not have, said in one warning line."""
+    import warnings
+    raw = doc["protocol"]
+    drop = sorted(k for k in raw if k not in DESIGN_KEYS and k not in decl.params)
+    init = doc.get("initial", {})
+    drop_init = [k for k in _LEGACY_STATES if k in init and k not in decl.states]
+    if drop or drop_init:
+        warnings.warn(f"read as a resolved file of an earlier dacdr: dropped "
+                      f"{', '.join([f'protocol.{k}' for k in drop] + [f'initial.{k}' for k in drop_init])}, "
+                      f"which protocol {decl.name!r} does not have", LegacyConfigWarning, stacklevel=4)
+    doc["protocol"] = {k: v for k, v in raw.items() if k not in drop}
+    if drop_init:
+        doc["initial"] = {k: v for k, v in init.items() if k not in drop_init}
+    return doc
+
+
+def _dims(doc: dict) -> dict:
+    """n, m, s from the raw ``[dynamics]`` (already validated by the caller)."""
+    d = doc.get("dynamics", {})
+    if d.get("model", "hill") == "hill":
+        return {"n": 6, "m": 3, "s": 2}
+    return {"n": int(np.shape(d["A"])[0]), "m": int(np.shape(d["B"])[1]), "s": int(np.shape(d["E"])[1])}
 
 
 def load_experiment(path, overrides=()) -> Experiment:

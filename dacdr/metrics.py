@@ -50,8 +50,9 @@ def convergence_time(t: np.ndarray, err: np.ndarray, tol: float):
     return float(t[last + 1])
 
 
-def summarize(t, out: dict, *, tolerance: float, containment: bool, agents, leaders, W=None) -> dict:
-    """The metrics of ``summary.json`` from logged arrays."""
+def summarize(t, out: dict, *, tolerance: float, containment: bool, agents, leaders, W=None, states=()) -> dict:
+    """The metrics of ``summary.json`` from logged arrays; ``states``: the protocol's, whose
+    final values (scalar ones) it reports."""
     if containment:
         err = stacked_error(containment_error(out["x"], agents, leaders, W))
         kind = "containment: ||x_F - (W (x) I) x_L||"
@@ -61,7 +62,9 @@ def summarize(t, out: dict, *, tolerance: float, containment: bool, agents, lead
     ct = convergence_time(t, err, tolerance)
     unorm = _norms(out["u"])
     k_peak = np.unravel_index(np.argmax(unorm), unorm.shape)
-    alpha, b = out["alpha"][-1], out["b"][-1]
+    last = {k: np.asarray(out[k][-1]) for k in ("alpha", "b") if k in out}
+    alpha, b = last.get("alpha"), last.get("b")
+    finals = {k: out[k][-1].tolist() for k in states if k in out and np.ndim(out[k]) == 2}
     return {
         "converged": ct is not None,
         "convergence_time": ct,
@@ -72,6 +75,7 @@ def summarize(t, out: dict, *, tolerance: float, containment: bool, agents, lead
         "peak_control": float(unorm[k_peak]),
         "peak_control_time": float(t[k_peak[0]]),
         "peak_control_agent": int(np.asarray(agents)[k_peak[1]]),
-        "final_alpha": None if np.all(np.isnan(alpha)) else alpha.tolist(),
-        "final_b": None if np.all(np.isnan(b)) else b.tolist(),
+        "final_alpha": None if alpha is None or np.all(np.isnan(alpha)) else alpha.tolist(),
+        "final_b": None if b is None or np.all(np.isnan(b)) else b.tolist(),
+        "final_states": finals,
     }

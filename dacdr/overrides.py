@@ -12,10 +12,11 @@ from __future__ import annotations
 import copy
 import re
 import tomllib
+from pathlib import Path
 
 from dacdr.errors import ConfigError
 
-__all__ = ["parse_set", "apply_overrides", "check_key"]
+__all__ = ["parse_set", "apply_overrides", "check_key", "absolute_class"]
 
 _KEY = re.compile(r"^[A-Za-z0-9_-]+(\.[A-Za-z0-9_-]+)*$")
 
@@ -25,6 +26,20 @@ def check_key(key: str, where: str = "--set") -> list[str]:
     if not isinstance(key, str) or not _KEY.match(key) or "." not in key:
         raise ConfigError(f"{where}: {key!r} is no dotted key; expected section.key, such as protocol.sigma")
     return key.split(".")
+
+
+def absolute_class(value, base=None):
+    """``"FILE.py:Name"`` with FILE.py made absolute against ``base`` (a folder; None: the working
+    directory); anything else as it is."""
+    if not isinstance(value, str):
+        return value
+    where, _, name = value.rpartition(":")
+    if not where.endswith(".py"):
+        return value
+    path = Path(where).expanduser()
+    if not path.is_absolute():
+        path = (Path(base) if base is not None else Path.cwd()) / path
+    return f"{path.resolve()}:{name}"
 
 
 def parse_set(text: str) -> tuple[str, object]:
@@ -42,10 +57,19 @@ def parse_set(text: str) -> tuple[str, object]:
     return key, parsed
 
 
-def apply_overrides(doc: dict, overrides, where: str = "--set") -> dict:
-    """A copy of ``doc`` with each (dotted key, value) of ``overrides`` put in place."""
+def apply_overrides(doc: dict, overrides, where: str = "--set", *, base=None) -> dict:
+    """A copy of ``doc`` with each (dotted key, value) of ``overrides`` put in place.
+
+    ``protocol.kind`` and ``protocol.class`` both name the protocol: setting one drops the
+    other.  A ``protocol.class`` of the form ``"FILE.py:Name"`` with a relative path is taken from
+    ``base``, the folder of the file that names it (the campaign's; the working directory for
+    ``--set``, the default), and made absolute."""
     doc = copy.deepcopy(doc)
     for key, value in overrides:
+        if key in ("protocol.class", "protocol.kind") and isinstance(doc.get("protocol"), dict):
+            doc["protocol"].pop("kind" if key == "protocol.class" else "class", None)
+        if key == "protocol.class":
+            value = absolute_class(value, base)
         parts = check_key(key, where)
         node = doc
         for depth, part in enumerate(parts[:-1]):

@@ -1,17 +1,18 @@
 """Continuous-time linear reference: the whole closed loop as one stiff ODE.
 
 State ``y = [x_F (N n), x_L (M n), q (N p)]`` with followers' and leaders' plant
-states and each follower's packed controller state ``q_i = [theta_i, z_i, alpha_i, b_i]``.
+states and each follower's packed controller state ``q_i`` (its protocol's states).
 
 .. math::
 
-    \\dot x_i = A x_i + B u_i + E d_i(t), \\qquad \\dot x_0 = A x_0, \\qquad \\dot q_i = f(q_i, \\xi_i, e_i, w_i)
+    \\dot x_i = A x_i + B u_i + E d_i(t), \\qquad \\dot x_0 = A x_0, \\qquad \\dot q_i = f(q_i, \\xi_i, e_i, t)
 
-with ``xi = (L1 (x) I) x_F + (L2 (x) I) x_L``, ``e = (L1 (x) I) theta`` and
-``w = (L1 (x) I) u_nom``, evaluated with sparse products (cost linear in the number of
-edges).  The disturbance ``d_i(t) = expm(S_i t) d_i(0)`` is exact.  The Jacobian is
-analytic: the protocol's per-agent partials chained through the graph, sparse, so the
-stiff solver (Radau by default, NOTES.md §8) factorises a sparse matrix.
+with ``xi = (L1 (x) I) x_F + (L2 (x) I) x_L`` and ``e = (L1 (x) I) m`` for the followers'
+messages ``m_i = m(q_i, xi_i)`` (theta_i for the paper's theta protocols, the nominal input
+for [30]), evaluated with sparse products (cost linear in the number of edges).  The
+disturbance ``d_i(t) = expm(S_i t) d_i(0)`` is exact.  The Jacobian is exact: the protocol's
+per-agent partial derivatives (complex step, :mod:`controllers.derive`) chained through the
+graph, sparse, so the stiff solver (Radau by default, NOTES.md §8) factorises a sparse matrix.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.integrate import solve_ivp
 
-from controllers import Protocol
+from controllers import BoundProtocol
 from dacdr.disturbance import HarmonicDisturbance
 from dacdr.errors import RunError
 from dacdr.graphs import Digraph
@@ -35,6 +36,8 @@ __all__ = ["ClosedLoop", "ReferenceResult", "simulate_reference"]
 def _block_diag(blocks: np.ndarray) -> sp.bsr_matrix:
     """Block-diagonal sparse matrix from (k, a, b) blocks."""
     k, a, b = blocks.shape
+    if a == 0 or b == 0:
+        return sp.csr_matrix((k * a, k * b))
     return sp.bsr_matrix((blocks, np.arange(k), np.arange(k + 1)), shape=(k * a, k * b))
 
 
@@ -65,16 +68,16 @@ class ClosedLoop:
     ----------
     model : LinearModel
     graph : Digraph
-    protocol : controllers.Protocol
-        Built for the N followers (ascending id).
+    protocol : controllers.BoundProtocol
+        Bound to the N followers (ascending id).
     disturbance : HarmonicDisturbance
     """
 
-    def __init__(self, model: LinearModel, graph: Digraph, protocol: Protocol, disturbance: HarmonicDisturbance):
+    def __init__(self, model: LinearModel, graph: Digraph, protocol: BoundProtocol, disturbance: HarmonicDisturbance):
         self.model, self.graph, self.protocol, self.disturbance = model, graph, protocol, disturbance
         n, m = model.n, model.m
         N, M = graph.n_followers, graph.n_leaders
-        p = protocol.layout.p
+        p, P = protocol.p, protocol.P
         self.n, self.m, self.N, self.M, self.p = n, m, N, M, p
         self.L1 = graph.L1.tocsr()
         self.L2 = graph.L2.tocsr()
@@ -83,14 +86,12 @@ class ClosedLoop:
         self._sl_xL = slice(N * n, N * n + M * n)
         self._sl_q = slice(N * n + M * n, self.ny)
         # network maps of the Jacobian, built once
-        In, Im = sp.identity(n, format="csr"), sp.identity(m, format="csr")
-        sel_theta = sp.csr_matrix((np.ones(n), (np.arange(n), np.arange(n))), shape=(n, p))
+        In = sp.identity(n, format="csr")
         Z = lambda r, c: sp.csr_matrix((r, c))  # noqa: E731
         Lk, L2k = sp.kron(self.L1, In, format="csr"), sp.kron(self.L2, In, format="csr")
         self._dxi = sp.hstack([Lk, L2k, Z(N * n, N * p)], format="csr")
-        self._de = sp.hstack([Z(N * n, N * n + M * n), sp.kron(self.L1, sel_theta, format="csr")], format="csr")
         self._dq = sp.hstack([Z(N * p, N * n + M * n), sp.identity(N * p, format="csr")], format="csr")
-        self._Lm = sp.kron(self.L1, Im, format="csr")
+        self._LP = sp.kron(self.L1, sp.identity(P, format="csr"), format="csr")    # e = (L1 (x) I) m
         self._IA_F = sp.hstack([sp.kron(sp.identity(N), model.A, format="csr"), Z(N * n, M * n + N * p)], format="csr")
         self._IA_L = sp.hstack([Z(M * n, N * n), sp.kron(sp.identity(M), model.A, format="csr"), Z(M * n, N * p)],
                                format="csr")
@@ -108,39 +109,38 @@ class ClosedLoop:
         q = y[..., self._sl_q].reshape(lead + (self.N, self.p))
         return xF, xL, q
 
-    def signals(self, xF, xL, q):
-        """Relative signals xi, e (N, n) and w (N, m) (w only when the protocol needs it)."""
-        th = q[:, self.protocol.layout.theta]
+    def signals(self, xF, xL, q, t: float = 0.0):
+        """The followers' relative signals: xi (N, n) and e (N, P), the combination of their
+        in-neighbours' messages."""
+        pr = self.protocol
         xi = self.L1 @ xF + self.L2 @ xL
-        e = self.L1 @ th
-        w = None
-        if self.protocol.needs_w:
-            w = self.L1 @ self.protocol.nominal(q, xi, e)
-        return xi, e, w
+        e = self.L1 @ pr.message(q, xi, t) if pr.P else np.zeros((self.N, 0))
+        return xi, e
 
     # --------------------------------------------------------------- dynamics
     def rhs(self, t, y):
         xF, xL, q = self.unpack(y)
-        xi, e, w = self.signals(xF, xL, q)
+        xi, e = self.signals(xF, xL, q, t)
         pr = self.protocol
-        u = pr.control(q, xi, e)
+        u = pr.control(q, xi, e, t)
         A, B, E = self.model.A, self.model.B, self.model.E
         dxF = xF @ A.T + u @ B.T + self.disturbance.at(t) @ E.T
         dxL = xL @ A.T
-        dq = pr.rates(q, xi, e, w)
+        dq = pr.rates(q, xi, e, t) if self.p else np.zeros((self.N, 0))
         return np.concatenate([dxF.ravel(), dxL.ravel(), dq.ravel()])
 
     def jac(self, t, y):
         xF, xL, q = self.unpack(y)
-        xi, e, _ = self.signals(xF, xL, q)
-        J = self.protocol.jacobians(q, xi, e)
+        xi, e = self.signals(xF, xL, q, t)
+        J = self.protocol.jacobians(q, xi, e, t)
         bd = _block_diag
-        dxi, de, dq = self._dxi, self._de, self._dq
-        du = bd(J["Uq"]) @ dq + bd(J["Uxi"]) @ dxi + bd(J["Ue"]) @ de
-        dqdot = bd(J["Fq"]) @ dq + bd(J["Fxi"]) @ dxi + bd(J["Fe"]) @ de
-        if self.protocol.needs_w:
-            dunom = bd(J["Nq"]) @ dq + bd(J["Nxi"]) @ dxi + bd(J["Ne"]) @ de
-            dqdot = dqdot + bd(J["Fw"]) @ (self._Lm @ dunom)
+        dxi, dq = self._dxi, self._dq
+        du = bd(J["Uq"]) @ dq + bd(J["Uxi"]) @ dxi
+        dqdot = bd(J["Fq"]) @ dq + bd(J["Fxi"]) @ dxi
+        if self.protocol.P:
+            de = self._LP @ (bd(J["Mq"]) @ dq + bd(J["Mxi"]) @ dxi)
+            du = du + bd(J["Ue"]) @ de
+            dqdot = dqdot + bd(J["Fe"]) @ de
         dxF = self._IA_F + self._IB @ du
         return sp.vstack([dxF, self._IA_L, dqdot], format="csc")
 

@@ -59,6 +59,8 @@ TOPICS = {
     "/followers/b": ("b", "followers"),
 }
 CORE = ("x", "u", "xi", "theta", "d", "dhat", "alpha", "b")
+#: of CORE, the paper's protocols' quantities: NaN in a run whose protocol has none of that name
+PROTOCOL_CORE = ("theta", "dhat", "alpha", "b")
 _UNITS = {"x": "m, m/s (Hill frame)", "u": "m/s^2 (commanded force per mass)", "quat": "w, x, y, z",
           "omega": "rad/s (body)", "thrust": "N per thruster (applied, after saturation; period average)",
           "thrust_command": "N per thruster (the allocation's command)", "xi": "m, m/s (exact, over the run's graph)",
@@ -74,7 +76,7 @@ class TornLogWarning(UserWarning):
 
 
 @lru_cache(maxsize=None)
-def _schema(fieldname: str, ndim: int) -> bytes:
+def _schema(fieldname: str, ndim: int, unit: str = "") -> bytes:
     item = {"type": "number"}
     for _ in range(ndim):
         item = {"type": "array", "items": item}
@@ -82,7 +84,7 @@ def _schema(fieldname: str, ndim: int) -> bytes:
         "type": "object",
         "title": f"dacdr.{fieldname}",
         "properties": {"t": {"type": "number", "description": "sim time, s"},
-                       fieldname: dict(item, description=_UNITS.get(fieldname, ""))},
+                       fieldname: dict(item, description=unit or _UNITS.get(fieldname, ""))},
     }).encode()
 
 
@@ -184,18 +186,26 @@ class RunWriter:
         ch = self._channels.get(topic)
         if ch is None:
             fg = self._foxglove
+            unit = self.layout.get("units", {}).get(name) or _UNITS.get(name, "")
             ch = self._channels[topic] = fg.Channel(
                 topic, message_encoding="json", context=self._ctx,
-                schema=fg.Schema(name=f"dacdr.{name}", encoding="jsonschema", data=_schema(name, ndim)))
+                schema=fg.Schema(name=f"dacdr.{name}", encoding="jsonschema", data=_schema(name, ndim, unit)))
         return ch
 
     def _series(self, sample: dict) -> list:
-        """(field name, its JSON channel's ``log``) of every quantity of :data:`TOPICS` in ``sample``."""
+        """(field name, its JSON channel's ``log``) of every quantity of :data:`TOPICS` in ``sample``
+        and of every state and output of the protocol (``/followers/NAME``)."""
         plan = []
+        known = set()
         for topic, (name, _) in TOPICS.items():
             a = sample.get(name)
+            known.add(name)
             if a is not None:
                 plan.append((name, self._json_channel(topic, name, np.ndim(a)).log))
+        for name in list(self.layout.get("states", ())) + list(self.layout.get("outputs", ())):
+            a = sample.get(name)
+            if name not in known and a is not None:
+                plan.append((name, self._json_channel(f"/followers/{name}", name, np.ndim(a)).log))
         return plan
 
     def _write_series(self, ns: int, t: float, sample: dict) -> None:
@@ -277,6 +287,9 @@ class Run:
     xi, theta : (T, n_followers, n) ndarray
     d, dhat : (T, n_followers, s) ndarray
     alpha, b : (T, n_followers) ndarray (NaN where the protocol has none)
+    states : dict
+        Every state of the run's protocol by its name, (T, n_followers) or (T, n_followers, size)
+        (``run.NAME`` too); ``outputs`` the same for its outputs (dhat).
     config : dict
         The resolved experiment file.
     design : dict
@@ -308,12 +321,31 @@ class Run:
     torn: bool = False
     metadata: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
+    #: the run's layout: agents, leaders, followers, edges, and the protocol's states and outputs
+    layout: dict = field(default_factory=dict)
 
     def __getattr__(self, name):
         extra = self.__dict__.get("extra", {})
         if name in extra:
             return extra[name]
         raise AttributeError(name)
+
+    def _protocol(self, key: str) -> dict:
+        names = self.layout.get(key)
+        if names is None:                     # a log written before the protocol's names were kept
+            cand = ("theta", "alpha", "b") if key == "states" else ("dhat",)
+            names = [k for k in cand if not np.all(np.isnan(getattr(self, k)))]
+        return {n: (self.extra[n] if n in self.extra else getattr(self, n)) for n in names}
+
+    @property
+    def states(self) -> dict:
+        """The protocol's states by name."""
+        return self._protocol("states")
+
+    @property
+    def outputs(self) -> dict:
+        """The protocol's outputs by name."""
+        return self._protocol("outputs")
 
 
 def _read_records(fh):
@@ -331,8 +363,8 @@ def _read_records(fh):
                 channels[rec.id] = rec.topic
             elif isinstance(rec, Message):
                 topic = channels.get(rec.channel_id)
-                if topic in TOPICS:
-                    name = TOPICS[topic][0]
+                name = _series_name(topic)
+                if name is not None:
                     try:
                         obj = orjson.loads(rec.data)
                     except orjson.JSONDecodeError:              # logs written before orjson: Infinity
@@ -344,6 +376,16 @@ def _read_records(fh):
     except Exception:  # a truncated record: keep everything before it
         torn = True
     return meta, series, times, torn
+
+
+def _series_name(topic):
+    """The quantity a topic holds: those of :data:`TOPICS`, and ``/followers/NAME`` (a state or
+    output of the protocol); None for the others (``/tf``, ``/scene``, ``/log``)."""
+    if topic in TOPICS:
+        return TOPICS[topic][0]
+    if isinstance(topic, str) and topic.startswith("/followers/") and topic.count("/") == 2:
+        return topic.rsplit("/", 1)[1]
+    return None
 
 
 def _log_path(p: Path) -> Path:
@@ -408,7 +450,12 @@ def load_run(path) -> Run:
     if p.is_dir() and (p / "summary.json").is_file():
         summary = json.loads((p / "summary.json").read_text())
     cfg = tomllib.loads(meta["dacdr.config"]["toml"])
+    T_, N, n, s = len(t), arrays["xi"].shape[1], arrays["xi"].shape[2], arrays["d"].shape[2]
+    shapes = {"theta": (T_, N, n), "dhat": (T_, N, s), "alpha": (T_, N), "b": (T_, N)}
+    for k in PROTOCOL_CORE:                        # a protocol without them: NaN, as the paper's logged before
+        if k not in arrays:
+            arrays[k] = np.full(shapes[k], np.nan)
     return Run(t=t, **{k: arrays[k] for k in CORE}, config=cfg, design=json.loads(meta["dacdr.design"]["json"]),
                agents=layout["agents"], leaders=layout["leaders"], followers=layout["followers"], summary=summary,
-               path=p, torn=torn, metadata=meta.get("dacdr.run", {}),
+               path=p, torn=torn, metadata=meta.get("dacdr.run", {}), layout=layout,
                extra={k: v for k, v in arrays.items() if k not in CORE})

@@ -257,12 +257,23 @@ def _deadline(progress, t0: float, timeout: float | None):
 
 
 def warm_up(exp: Experiment) -> None:
-    """Compile (and cache) every compiled function a run of ``exp`` uses, by running its first
-    few control periods (sampled plants) in this process; writes nothing."""
+    """Compile (and cache) every compiled function a run of ``exp`` uses, in this process, writing
+    nothing: its protocol's own (its setup is built) and, by running the first few control periods
+    (sampled plants), the generic ones.  A protocol of your own is not run here (it might take the
+    process with it): the periods run the built-in adaptive protocol in its place, which compiles
+    the same generic code."""
     setup = build_setup(exp.resolve())
     e = setup.experiment.experiment
     if e.plant == "linear":
         return
+    from controllers import BUILT_IN
+    if setup.experiment.protocol.protocol not in BUILT_IN.values():
+        from dacdr.config import parse_experiment
+        doc = dict(exp.doc)
+        p = doc["protocol"]
+        doc["protocol"] = {"kind": "adaptive", **{k: p[k] for k in ("c", "mu", "P", "lmi_margin") if k in p}}
+        doc["initial"] = {k: v for k, v in doc.get("initial", {}).items() if k in ("x", "d", "offset")}
+        setup = build_setup(parse_experiment(doc, source=exp.source).resolve())
     from dacdr.sampled import check_rates, run_sampled
     timing = check_rates(physics_rate=e.physics_rate, control_rate=e.control_rate, log_rate=e.control_rate,
                          duration=3.0 / e.control_rate)
@@ -338,8 +349,13 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
     try:
         config_toml = resolved.to_toml(header=f"resolved from {exp.source}: every draw made explicit (seed {e.seed})")
         (tmp / "config.resolved.toml").write_text(config_toml)
+        pr = setup.protocol
+        decl = pr.protocol
         layout = {"agents": list(setup.graph.agents), "leaders": list(setup.graph.leaders),
-                  "followers": list(setup.graph.followers), "edges": [list(ed) for ed in setup.graph.edges]}
+                  "followers": list(setup.graph.followers), "edges": [list(ed) for ed in setup.graph.edges],
+                  "states": pr.state_names, "outputs": pr.output_names,
+                  "units": {**{k: v.unit for k, v in decl.states.items() if v.unit},
+                            **{k: v.unit for k, v in decl.outputs.items() if v.unit}}}
         attachments = {"experiment.toml": ("application/toml", _source_bytes(exp, config_toml)),
                        "config.resolved.toml": ("application/toml", config_toml.encode())}
         where = (resolved.protocol.cls or "").rpartition(":")[0]
@@ -374,13 +390,15 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
         if len(t):
             W = setup.graph.containment_weights if setup.containment else None
             summary = summarize(t, outputs, tolerance=e.tolerance, containment=setup.containment,
-                                agents=setup.graph.agents, leaders=setup.graph.leaders, W=W)
+                                agents=setup.graph.agents, leaders=setup.graph.leaders, W=W,
+                                states=setup.protocol.state_names)
         else:
             summary = {"converged": False, "convergence_time": None, "final_error": None, "peak_control": None,
                        "final_alpha": None, "final_b": None}
-        summary.update({"name": e.name, "plant": e.plant, "protocol": resolved.protocol.kind,
+        summary.update({"name": e.name, "plant": e.plant, "protocol": resolved.protocol.name,
                         "protocol_class": resolved.protocol.cls,
-                        "observer": resolved.protocol.observer, "duration": e.duration, "seed": e.seed,
+                        "observer": resolved.protocol.observer, "protocol_params": resolved.protocol.params,
+                        "duration": e.duration, "seed": e.seed,
                         "n_followers": setup.graph.n_followers, "n_leaders": setup.graph.n_leaders,
                         "samples": int(len(t)), "simulated_until": float(t[-1]) if len(t) else 0.0,
                         "wall_time_s": wall, **info, "interrupted": interrupted})

@@ -80,14 +80,19 @@ def check_rates(*, physics_rate: float, control_rate: float, log_rate: float, du
 class Layers:
     """The sensing, communication and actuation layers of one run (:mod:`dacdr.faults`).
 
-    ``payload``: what followers send, "theta" (the theta protocols), "unom" (the [30] baseline
-    with the observer: its nominal inputs) or "none"; ``dead_from`` (N,): the first period each
-    follower is dead (``NEVER``)."""
+    ``P``: the entries of what followers send (0: nothing); ``dead_from`` (N,): the first period
+    each follower is dead (``NEVER``); ``triggered``: the protocol decides when each follower
+    sends (its ``send_when``, from its own states, what it last sent, the e_i of its last period
+    and the time): a follower that does not send leaves its out-neighbours holding what it sent
+    last, as on a lost message (``sent``, ``e_last``: (N, P), the layers' memory of both)."""
 
     sensing: Sensing
     network: Network
-    payload: str
+    P: int
     dead_from: np.ndarray
+    triggered: bool = False
+    sent: np.ndarray | None = None
+    e_last: np.ndarray | None = None
 
     @property
     def ideal(self) -> bool:
@@ -99,38 +104,56 @@ class Layers:
         if not np.all(self.dead_from == NEVER):
             cut_dead(k, u, self.dead_from)
 
-    def measure(self, k: int, xF, xL) -> np.ndarray:
-        """Period k's channels, then the controllers' xi without the edges whose link has no
-        usable message (:meth:`dacdr.faults.network.Network.route`)."""
+    def measure(self, k: int, xF, xL, ctrl: AgentController | None = None, t: float = 0.0) -> np.ndarray:
+        """Period k's sends (where the protocol decides them), channels, then the controllers' xi
+        without the edges whose link has no usable message (:meth:`dacdr.faults.network.Network.route`)."""
+        if self.triggered:
+            fired = self.network.fired
+            if k == 0:
+                fired[:] = True                   # the first message of every follower
+            else:
+                fired[:] = ctrl.protocol.sends(ctrl.q, self.sent, self.e_last, t)
         return self.sensing.measure(k, xF, xL, self.network.route(k))
 
-    def exchange(self, k: int, ctrl: AgentController, xi) -> tuple:
-        """Period k's messages, after :meth:`measure`: (inbox_theta (N, n), inbox_unom (N, m) or
-        None, deg (N,) or None)."""
-        if self.payload == "theta":
-            inbox, deg = self.network.deliver(k, ctrl.theta)
-            return inbox, None, deg
-        none = np.zeros((self.network.N, ctrl.protocol.n))
-        if self.payload == "unom":
-            inbox_unom, deg = self.network.deliver(k, ctrl.nominal(xi, none))
-            return none, inbox_unom, deg
-        return none, None, None
+    def exchange(self, k: int, ctrl: AgentController, xi, t: float = 0.0) -> tuple:
+        """Period k's messages, after :meth:`measure`: (the followers' messages m (N, P), the
+        inboxes (N, P), deg (N,) or None where nothing is sent)."""
+        if self.P == 0:
+            none = np.zeros((self.network.N, 0))
+            return none, none, None
+        m = ctrl.message(xi, t)
+        if self.triggered:
+            fired = self.network.fired
+            self.sent[fired] = m[fired]
+        inbox, deg = self.network.deliver(k, m)
+        return m, inbox, deg
+
+    def used(self, e) -> None:
+        """The e_i each follower used this period (its trigger's at the next)."""
+        if self.triggered:
+            self.e_last[:] = e
 
 
 def build_layers(setup: Setup, timing: Timing) -> Layers:
     """The layers of a sampled run of ``setup``, their random streams keyed by its seed."""
     exp, pr = setup.experiment, setup.protocol
     c, seed = exp.conditions, exp.experiment.seed
-    payload = "theta" if pr.uses_theta else "unom" if pr.needs_w else "none"
+    triggered = pr.triggered
+    if triggered and c.network is not None and any(ls.on_loss != "hold" for ls in
+                                                    [c.network.default, *c.network.links.values()]):
+        raise ConfigError(f"network.on_loss = 'zero' with {pr.label()}, which decides when it sends: its "
+                          "out-neighbours hold what it last sent (on_loss = 'hold')")
     network = Network(setup.schedule, timing.control_dt, c.network, c.agent_faults, seed=seed,
-                      payload=pr.m if payload == "unom" else pr.n)
+                      payload=max(pr.P, 1), general=triggered)
     sensing = Sensing(setup.schedule, timing.control_dt, c.sensing, seed=seed, n=pr.n, dropping=network.general)
     row = {a: r for r, a in enumerate(setup.graph.followers)}
     dead = np.full(setup.graph.n_followers, NEVER, np.int64)
     for f in c.agent_faults:
         if f.mode == "dead":
             dead[row[f.agent]] = int(np.ceil(f.at / timing.control_dt - 1e-9))
-    return Layers(sensing, network, payload, dead)
+    N = setup.graph.n_followers
+    return Layers(sensing, network, pr.P, dead, triggered, np.zeros((N, pr.P)) if triggered else None,
+                  np.zeros((N, pr.P)) if triggered else None)
 
 
 #: most periods one compiled call of the plant's ``periods_runner`` runs (Ctrl-C is heard between calls)
@@ -159,6 +182,7 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
     """
     graph, pr = setup.graph, setup.protocol
     ctrl = AgentController(pr, initial_q(setup), graph.in_degree)
+    dt = timing.control_dt
     layers = layers or build_layers(setup, timing)
     sensing = layers.sensing
     measured = not sensing.ideal                       # log what the controllers measured beside the exact xi
@@ -179,15 +203,17 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
     try:
         k = 0
         while True:
-            t = k * timing.control_dt
+            t = k * dt
             xF, xL = plant.measure()
-            xi = layers.measure(k, xF, xL)
-            inbox_theta, inbox_unom, deg = layers.exchange(k, ctrl, xi)
-            u = ctrl.control(xi, inbox_theta, deg)
+            xi = layers.measure(k, xF, xL, ctrl, t)
+            m, inbox, deg = layers.exchange(k, ctrl, xi, t)
+            e = (ctrl.deg if deg is None else deg)[:, None] * m - inbox          # e_i = deg_i m_i - inbox_i
+            u = pr.control(ctrl.q, xi, e, t)
+            layers.used(e)
             layers.cut_dead(k, u)
             plant.apply(u, period=k)
             if k % timing.controls_per_log == 0:
-                sample = log_sample(setup, t, xF, xL, u, sensing.xi(xF, xL), ctrl.q, ctrl.dhat(xi),
+                sample = log_sample(setup, t, xF, xL, u, sensing.xi(xF, xL), ctrl.q, pr.outputs(ctrl.q, xi, e, t),
                                     xi if measured else None)
                 sample.update(plant.extras())
                 samples.append(sample)
@@ -202,7 +228,7 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
                 # WHOLE_PERIODS at a time, so that Ctrl-C is heard) need no Python: one compiled
                 # call, given this period's start as made above
                 n = min((k // timing.controls_per_log + 1) * timing.controls_per_log, timing.n_controls) - k
-                res = whole(min(n, WHOLE_PERIODS), k, (xi, inbox_theta, inbox_unom, deg))
+                res = whole(min(n, WHOLE_PERIODS), k, (xi, inbox, deg))
                 if res is not None:
                     done, failed, stalled = res
                     k += done
@@ -225,11 +251,11 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
                     # too): one of the controllers' threads runs it, then takes its share of
                     # their step.  The two are independent over a period (held input;
                     # measurements and messages of t_k).
-                    ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom, deg=deg, beside=job)
+                    ctrl.advance(dt, xi, inbox, deg=deg, beside=job, t=t)
                     plant.stepped()
                 else:
-                    plant.advance(timing.control_dt)
-                    ctrl.advance(timing.control_dt, xi, inbox_theta, inbox_unom, deg=deg)
+                    plant.advance(dt)
+                    ctrl.advance(dt, xi, inbox, deg=deg, t=t)
             except (DivergedError, StepFailed) as exc:
                 diverged = unstable(t, exc)
                 break

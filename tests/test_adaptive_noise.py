@@ -37,6 +37,7 @@ def _run(cls=None, duration=20.0):
     doc["experiment"].update(duration=duration, log_rate=1000.0)
     doc["sensing"] = {"noise": list(NOISE)}
     if cls:
+        del doc["protocol"]["kind"]
         doc["protocol"]["class"] = str(ROOT / "experiments" / "robustness" / "protocols.py") + ":" + cls
     setup = build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear-sampled"))
     out, info = simulate(setup)
@@ -50,7 +51,7 @@ def _q(setup, out):
     A = np.diag(g.L1.diagonal()) - g.L1.toarray()
     th = out["theta"]
     r = g.in_degree[None, :, None] * th - np.einsum("ij,tjn->tin", A, th) - out["xi_measured"]
-    return np.einsum("tin,nm,tim->ti", r, pr.Gamma, r)
+    return np.einsum("tin,nm,tim->ti", r, setup.design.Gamma, r)
 
 
 @pytest.fixture(scope="module")
@@ -64,8 +65,8 @@ def test_filtered_law_drifts_at_the_predicted_slope(paper):
     observer answers the noise it holds, so q averaged over the period is a little below its value
     at the period's start), and E[q] is at least tr(Gamma Sigma_xi) (one-sided 99 %)."""
     setup, out = paper
-    p = setup.experiment.protocol
-    k, sigma, f = p.k, p.sigma, p.filter_rate
+    p = setup.experiment.protocol.params
+    k, sigma, f = p["k"], p["sigma"], p["filter_rate"]
     t = out["t"]
     late = t >= 10.0
     assert np.max(np.abs(out["xi"][late])) < 0.05                       # converged: noise-sized errors
@@ -81,23 +82,22 @@ def test_filtered_law_drifts_at_the_predicted_slope(paper):
     for (i, _), w in zip(g.edges, g.weights):
         scale[g.followers.index(i)] += w * w
     Sigma = np.diag([NOISE[0] ** 2] * 3 + [NOISE[1] ** 2] * 3)
-    floor = scale * np.trace(setup.protocol.Gamma @ Sigma)
+    floor = scale * np.trace(setup.design.Gamma @ Sigma)
     # q of successive periods are all but independent (white noise dominates r): its mean's error
     se = q.std(axis=0, ddof=1) / np.sqrt(len(q))
     assert np.all(Eq > floor - stats.norm.ppf(0.99) * se), (Eq, floor, se)
 
 
 def test_leakage_keeps_alpha_bounded_under_the_same_noise(paper):
-    """LeakyAdaptive (alpha' = ... - LEAK (alpha - ALPHA_STAR)) under the same noise and start:
-    its alpha never climbs above its start and falls toward its rest point ALPHA_STAR +
-    k E[q] / LEAK, where the paper's law climbs; at 20 s it lies between the rest point and its
+    """LeakyAdaptive (alpha' = ... - leak (alpha - alpha_star)) under the same noise and start:
+    its alpha never climbs above its start and falls toward its rest point alpha_star +
+    k E[q] / leak, where the paper's law climbs; at 20 s it lies between the rest point and its
     start, below the paper's by more than the paper's own climb over 10-20 s."""
     setup, out = _run("LeakyAdaptive")
-    from controllers.custom import load_class
-    cls = load_class(setup.experiment.protocol.cls)
-    k = setup.experiment.protocol.k
+    p = setup.experiment.protocol.params
+    k = p["k"]
     late = out["t"] >= 10.0
-    rest = cls.ALPHA_STAR + k * _q(setup, out)[late].mean(axis=0) / cls.LEAK
+    rest = p["alpha_star"] + k * _q(setup, out)[late].mean(axis=0) / p["leak"]
     a = out["alpha"]
     assert np.all(a <= a[0] + 1e-9)
     assert np.all((rest < a[-1]) & (a[-1] < a[0]))

@@ -83,7 +83,8 @@ CASES = [
      r"experiment.plant = 'mujoco' needs dynamics.model = 'hill'"),
     ("inertia not a rigid body's", lambda d: edit(d, "spacecraft", "inertia", [1.0, 1.0, 5.0]),
      r"spacecraft.inertia \[1.0, 1.0, 5.0\] is no rigid body's: .* Ixx \+ Iyy = 2 < Izz = 5"),
-    ("alpha <= b", lambda d: edit(edit(edit(d, "protocol", "kind", "adaptive"), "initial", "alpha", [1.0, 5.0, 5.0, 5.0, 0.5]),
+    ("alpha <= b", lambda d: edit(edit(edit(edit(d, "protocol", "kind", "adaptive"), "protocol", "rho", DELETE),
+                                       "initial", "alpha", [1.0, 5.0, 5.0, 5.0, 0.5]),
                                   "initial", "b", [1.0, 1.0, 1.0, 1.0, 1.0]),
      r"initial alpha_i <= b_i for followers 1, 5; Lemma 4"),
 ]

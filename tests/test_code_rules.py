@@ -3,7 +3,10 @@
 * No module reaches into a dependency's private names: an attribute with a leading underscore
   (not a dunder) is read only where the project itself defines that name, and nothing private
   is imported from another package.
-* Configuration is data: ``dacdr/config.py`` imports none of graphs, models, design, controllers.
+* Configuration is data: ``dacdr/config.py`` imports none of graphs, models, design, nor the
+  controllers' compiled runtime; of ``controllers`` only a protocol's description and its loading
+  (``controllers.protocol``, ``controllers.custom``: a protocol declares the keys of ``[protocol]``
+  and ``[initial]``).
 * The layout table of the README matches the tree.
 """
 
@@ -88,18 +91,39 @@ def test_the_check_sees_a_private_name_of_a_dependency(tmp_path):
     assert len(imports) == 1
 
 
-@pytest.mark.parametrize("module", ["dacdr.graphs", "dacdr.models", "dacdr.design", "controllers"])
-def test_config_imports_none_of_the_things_it_describes(module):
-    tree = ast.parse((ROOT / "dacdr" / "config.py").read_text())
-    imported = set()
+def _imports(path):
+    tree = ast.parse(path.read_text())
+    modules, names = set(), set()
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and node.module:
-            imported.add(node.module)
-            imported.update(f"{node.module}.{a.name}" for a in node.names)
+            modules.add(node.module)
+            names.update(f"{node.module}.{a.name}" for a in node.names)
         elif isinstance(node, ast.Import):
-            imported.update(a.name for a in node.names)
+            modules.update(a.name for a in node.names)
+    return modules, names
+
+
+@pytest.mark.parametrize("module", ["dacdr.graphs", "dacdr.models", "dacdr.design", "controllers.compile",
+                                    "controllers.bound", "controllers.kernels", "controllers.agent", "controllers.derive",
+                                    "controllers.abi", "controllers.paper"])
+def test_config_imports_none_of_the_things_it_describes(module):
+    modules, names = _imports(ROOT / "dacdr" / "config.py")
+    imported = modules | names
     assert not any(m == module or m.startswith(module + ".") for m in imported), sorted(imported)
-    assert not re.search(r"\b(build_graph|build_model|exosystems)\b", (ROOT / "dacdr" / "config.py").read_text())
+    assert not re.search(r"\b(build_graph|build_model|exosystems|bind)\b", (ROOT / "dacdr" / "config.py").read_text())
+
+
+def test_config_reads_only_a_protocols_description():
+    """Of controllers, config imports the description and its loader, which import only
+    descriptions themselves (the paper's protocols, their helpers): no compiled runtime (a
+    protocol's equations are compiled when a setup is built)."""
+    modules, _ = _imports(ROOT / "dacdr" / "config.py")
+    assert {m for m in modules if m.split(".")[0] == "controllers"} == {"controllers.protocol", "controllers.custom"}
+    descriptions = {"controllers.protocol", "controllers.paper", "controllers.ops"}
+    for name in ("protocol.py", "custom.py", "paper.py", "ops.py"):
+        mods, _ = _imports(ROOT / "controllers" / name)
+        ours = {m for m in mods if m.split(".")[0] == "controllers"}
+        assert ours <= descriptions, (name, ours)
 
 
 def _layout_rows():

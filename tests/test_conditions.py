@@ -230,6 +230,6 @@ def test_shipped_robustness_experiments_run(name):
     with MujocoPlant(setup, timing) as plant:
         out = run_sampled(setup, plant, timing)
         assert out["_diverged"] is None and out["t"][-1] == pytest.approx(0.2)
-        assert (plant.compiled_periods > 0) == (exp.protocol.cls is None)
+        assert plant.compiled_periods > 0              # every protocol, of your own too, runs compiled
 
 

@@ -1,4 +1,4 @@
-"""The compiled controller step (controllers.kernels) against the numpy path of the protocols."""
+"""The compiled controller step (controllers.kernels) against the numpy path, on the paper's protocols."""
 
 import copy
 import tomllib
@@ -16,39 +16,48 @@ from dacdr.assembly import build_setup, initial_q
 pytestmark = pytest.mark.skipif(not kernels.available(), reason="numba not installed")
 
 
+def _messages(ctrl, net, xi):
+    """The inbox of every follower: the weighted sum of its in-neighbours' messages."""
+    if ctrl.protocol.P == 0:
+        return np.zeros((ctrl.protocol.k, 0))
+    return net.inbox(ctrl.message(xi))
+
+
 def _loop(setup, periods, dt=1e-3):
-    """Run the numpy-path controllers on the linear-sampled plant; return the controller and
-    the held inputs of the last period."""
-    g, pr = setup.graph, setup.protocol
-    ctrl = AgentController(pr, initial_q(setup), g.in_degree, backend="numpy")
+    """Run the numpy-path controllers on the linear-sampled plant; return the controller, xi and
+    the inbox of the last period."""
+    g = setup.graph
+    ctrl = AgentController(setup.protocol, initial_q(setup), g.in_degree, backend="numpy")
     plant, sens, net = LinearSampledPlant(setup, dt), Sensing(g), Network(g)
     for _ in range(periods):
         xF, xL = plant.measure()
         xi = sens.xi(xF, xL)
-        inbox = net.inbox(ctrl.theta)
-        unom = net.inbox(ctrl.nominal(xi, inbox)) if pr.needs_w else None
+        inbox = _messages(ctrl, net, xi)
         plant.apply(ctrl.control(xi, inbox))
         plant.advance(dt)
-        ctrl.advance(dt, xi, inbox, unom)
+        ctrl.advance(dt, xi, inbox)
     xF, xL = plant.measure()
     xi = sens.xi(xF, xL)
-    inbox = net.inbox(ctrl.theta)
-    unom = net.inbox(ctrl.nominal(xi, inbox)) if pr.needs_w else None
-    return ctrl, xi, inbox, unom
+    return ctrl, xi, _messages(ctrl, net, xi)
+
+
+def _setup(paper_dir, case):
+    doc = tomllib.loads((paper_dir / f"{case}.toml").read_text())
+    return build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear-sampled"))
 
 
 @pytest.mark.parametrize("case", ["case1", "case2", "case2_nofilter", "baseline_lv"])
 def test_compiled_step_equals_numpy_step(paper_dir, case):
     """One period of 1 ms and one of 0.1 ms from the same state (after 50 periods, past the
-    splitting of the first ones; 1 for [30]): the compiled per-agent step and the numpy fleet step agree
-    to 1e-11 relative to 1 + |q| (Newton to 1e-12; measured ~1e-14).  [30]'s step is exact
-    in the compiled path (alpha' is constant over a period, z' linear) and Newton to 1e-9 on
-    the numpy path, whose inputs are ~1e5 there."""
-    doc = tomllib.loads((paper_dir / f"{case}.toml").read_text())
-    setup = build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear-sampled"))
+    splitting of the first ones; 1 for [30]): the compiled per-agent step (Newton on the states
+    not declared linear, the observer's z solved apart) and the numpy fleet step (Newton on every
+    state at once) agree to 1e-11 relative to 1 + |q| (Newton to 1e-12; measured ~1e-13).  [30]'s
+    alpha' is constant over a period, so its Newton needs one iteration and a check; Newton to
+    1e-9 there, whose inputs are ~1e5."""
+    setup = _setup(paper_dir, case)
     # [30] without thrust saturation diverges on linear-sampled at 1 kHz within 5 ms (its input
     # bursts): take its state before that
-    ctrl, xi, inbox, unom = _loop(setup, 1 if case == "baseline_lv" else 50)
+    ctrl, xi, inbox = _loop(setup, 1 if case == "baseline_lv" else 50)
     tol, agree = (1e-9, 1e-8) if case == "baseline_lv" else (1e-12, 1e-11)
     for dt in (1e-3, 1e-4):
         q0 = ctrl.q.copy()
@@ -56,7 +65,7 @@ def test_compiled_step_equals_numpy_step(paper_dir, case):
         for backend in ("numpy", "compiled"):
             c = AgentController(setup.protocol, q0, setup.graph.in_degree, backend=backend, newton_tol=tol)
             assert c.backend == backend
-            c.advance(dt, xi, inbox, unom)
+            c.advance(dt, xi, inbox)
             assert c.splits == 0
             out[backend] = c.q
         assert not np.array_equal(out["numpy"], q0)
@@ -68,17 +77,16 @@ def test_compiled_step_splits_only_the_agents_that_need_it(paper_dir):
     """At t = 0 of case 2 (beta in the thousands) a 1 ms period needs substeps; two followers
     are put on their quasi-steady state (e_i = xi_i, beta_i = 0) and take it whole, with the
     same result as alone, while the others split."""
-    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
-    setup = build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear-sampled"))
-    ctrl, xi, inbox, unom = _loop(setup, 0)
+    setup = _setup(paper_dir, "case2")
+    ctrl, xi, inbox = _loop(setup, 0)
     q = ctrl.q.copy()
     deg = setup.graph.in_degree
-    lay = setup.protocol.layout
-    q[:2, lay.theta] = (inbox[:2] + xi[:2]) / deg[:2, None]
+    theta = setup.protocol.layout.slices()["theta"]
+    q[:2, theta] = (inbox[:2] + xi[:2]) / deg[:2, None]
     ctrl.q = q
     c = AgentController(setup.protocol, ctrl.q, deg, backend="compiled")
     c.advance(1e-3, xi, inbox)
-    split = c._kernel["splits"]
+    split = c.kernel["splits"]
     assert np.all(split[:2] == 0) and np.all(split[2:] == 1)
     assert np.all(np.isfinite(c.q))
     for i in np.flatnonzero(split == 0):
@@ -88,17 +96,10 @@ def test_compiled_step_splits_only_the_agents_that_need_it(paper_dir):
         np.testing.assert_array_equal(one.q[0], c.q[i])
 
 
-def test_compiled_backend_refuses_what_it_cannot_run(paper_dir):
-    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
-    setup = build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear-sampled"))
-    with pytest.raises(ValueError, match="no compiled step for protocol AdaptiveObserver with method 'ros2'"):
-        AgentController(setup.protocol, initial_q(setup), setup.graph.in_degree, method="ros2", backend="compiled")
-
-
-def _case(paper_dir, case, periods):
-    doc = tomllib.loads((paper_dir / f"{case}.toml").read_text())
-    setup = build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear-sampled"))
-    return setup, _loop(setup, periods)
+def test_the_backend_is_named(paper_dir):
+    setup = _setup(paper_dir, "case2")
+    with pytest.raises(ValueError, match="backend should be 'compiled' or 'numpy': got 'fortran'"):
+        AgentController(setup.protocol, initial_q(setup), setup.graph.in_degree, backend="fortran")
 
 
 @pytest.mark.parametrize("periods", [0, 50])
@@ -114,44 +115,49 @@ def test_shared_step_equals_the_serial_step(paper_dir, periods):
         c = carray(a, (1,), np.int64)
         c[0] += 1
 
-    setup, (ctrl, xi, inbox, unom) = _case(paper_dir, "case2", periods)
+    setup = _setup(paper_dir, "case2")
+    ctrl, xi, inbox = _loop(setup, periods)
     pr, deg = setup.protocol, setup.graph.in_degree
     serial = AgentController(pr, ctrl.q, deg, backend="compiled")
-    serial._kernel["threads"] = 1
-    serial.advance(1e-3, xi, inbox, unom)
+    serial.kernel["threads"] = 1
+    serial.advance(1e-3, xi, inbox)
     calls = np.zeros(1, np.int64)
     for beside in (None, (count.address, calls.ctypes.data, 0, 7)):
         shared = AgentController(pr, ctrl.q, deg, backend="compiled")
-        shared._kernel["threads"] = kernels.threads()
-        shared.advance(1e-3, xi, inbox, unom, beside=beside)
+        shared.kernel["threads"] = kernels.threads()
+        shared.advance(1e-3, xi, inbox, beside=beside)
         np.testing.assert_array_equal(shared.q, serial.q)
-        np.testing.assert_array_equal(shared._kernel["iters"], serial._kernel["iters"])
+        np.testing.assert_array_equal(shared.kernel["iters"], serial.kernel["iters"])
         assert shared.splits == serial.splits == (1 if periods == 0 else 0)
     assert calls[0] == 7
     # without a compiled step to share (numpy backend) the function runs before the step
     slow = AgentController(pr, ctrl.q, deg, backend="numpy")
-    slow.advance(1e-3, xi, inbox, unom, beside=(count.address, calls.ctypes.data, 0, 3))
+    slow.advance(1e-3, xi, inbox, beside=(count.address, calls.ctypes.data, 0, 3))
     assert calls[0] == 10
 
 
 @pytest.mark.parametrize("case", ["case1", "case2", "case2_nofilter", "case1_noobserver", "baseline_lv"])
-def test_compiled_output_and_sensing_equal_the_protocol_and_scipy(paper_dir, case):
-    """The theta protocols' output in one product with the packed state equals (3)/(17) as the
-    protocol writes it, the [30] baseline's compiled nominal input and output equal its own
-    (NOTES §9); the compiled sensing and message sums equal scipy's sparse products."""
-    setup, (ctrl, xi, inbox, unom) = _case(paper_dir, case, 1 if case == "baseline_lv" else 20)
-    fast = AgentController(setup.protocol, ctrl.q, setup.graph.in_degree, backend="compiled")
-    e = fast._e(ctrl.q, inbox)
-    ref = setup.protocol.control(ctrl.q, xi, e)
-    np.testing.assert_allclose(fast.control(xi, inbox), ref, rtol=1e-13, atol=1e-13 * np.max(np.abs(ref)))
-    ref = setup.protocol.nominal(ctrl.q, xi, e)
-    np.testing.assert_allclose(fast.nominal(xi, inbox), ref, rtol=1e-13, atol=1e-13 * np.max(np.abs(ref)))
-    assert (fast._out is not None) == (case != "baseline_lv") and (fast._lv is not None) == (case == "baseline_lv")
+def test_compiled_output_and_sensing_equal_the_papers_equations_and_scipy(paper_dir, case):
+    """The compiled message and output equal (3)/(17) and [30]'s (NOTES §9) written out by the
+    test in numpy (tests/paper_equations.py), to 1e-13; the compiled sensing and message sums
+    equal scipy's sparse products."""
+    from paper_equations import equations
+    setup = _setup(paper_dir, case)
+    ctrl, xi, inbox = _loop(setup, 1 if case == "baseline_lv" else 20)
+    mine = equations(setup)
+    states = setup.protocol.unpack(ctrl.q)
+    e = ctrl.combination(xi, inbox)
+    ref = mine.control(states, xi, e)
+    np.testing.assert_allclose(ctrl.control(xi, inbox), ref, rtol=1e-13, atol=1e-13 * np.max(np.abs(ref)))
+    ref = mine.message(states, xi)
+    np.testing.assert_allclose(ctrl.message(xi), ref, rtol=1e-13, atol=1e-13 * (1 + np.max(np.abs(ref))))
+    assert setup.protocol.P == {"baseline_lv": 3}.get(case, 6)
     plant = LinearSampledPlant(setup, 1e-3)
     xF, xL = plant.measure()
     sens, net = Sensing(setup.graph), Network(setup.graph)
     np.testing.assert_allclose(sens.xi(xF, xL), sens.L1 @ xF + sens.L2 @ xL, rtol=1e-14, atol=1e-12)
-    np.testing.assert_allclose(net.inbox(ctrl.theta), net.A_FF @ ctrl.theta, rtol=1e-14, atol=1e-12)
+    m = ctrl.message(xi)
+    np.testing.assert_allclose(net.inbox(m), net.A_FF @ m, rtol=1e-14, atol=1e-12)
 
 
 def test_compiled_trajectory_keeps_newton_matrices_and_follows_the_numpy_path(paper_dir):
@@ -161,8 +167,7 @@ def test_compiled_trajectory_keeps_newton_matrices_and_follows_the_numpy_path(pa
     own copy of the linear-sampled plant.  The compiled step keeps each agent's Newton matrix
     across periods (rebuilding it when the iteration slows), as the numpy path keeps the fleet's;
     the trajectories agree within the sum of the periods' Newton tolerances (1e-11 each)."""
-    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
-    setup = build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear-sampled"))
+    setup = _setup(paper_dir, "case2")
     g, pr = setup.graph, setup.protocol
     start = AgentController(pr, initial_q(setup), g.in_degree, backend="numpy")
     plant0, sens, net = LinearSampledPlant(setup, 1e-3), Sensing(g), Network(g)
@@ -171,7 +176,7 @@ def test_compiled_trajectory_keeps_newton_matrices_and_follows_the_numpy_path(pa
         for _ in range(periods):
             xF, xL = plant.measure()
             xi = sens.xi(xF, xL)
-            inbox = net.inbox(ctrl.theta)
+            inbox = _messages(ctrl, net, xi)
             plant.apply(ctrl.control(xi, inbox))
             plant.advance(1e-3)
             ctrl.advance(1e-3, xi, inbox)
@@ -184,7 +189,7 @@ def test_compiled_trajectory_keeps_newton_matrices_and_follows_the_numpy_path(pa
         assert ctrl.splits == 0
         qs[backend] = ctrl.q
         if backend == "compiled":
-            assert np.sum(ctrl._kernel["store"][5] == 1e-3) >= 3   # most agents end on a kept matrix
+            assert np.sum(ctrl.kernel["store"][5] == 1e-3) >= 3   # most agents end on a kept matrix
     # each period's Newton stops within 1e-11: at most their sum over 250 periods (measured 4.9e-10)
     assert np.max(np.abs(qs["compiled"] - qs["numpy"]) / (1.0 + np.abs(qs["numpy"]))) < 250 * 1e-11
 
@@ -208,10 +213,10 @@ def test_own_integration_error_is_small_against_the_sampled_data_error(paper_dir
         doc["experiment"].update(physics_rate=1000.0, control_rate=rate)
         x = {}
         for n in (1,) + fine:
-            def advance(self, dt, xi, inbox_theta, inbox_unom=None, *, deg=None, beside=None, n=n):
+            def advance(self, dt, xi, inbox, *, deg=None, beside=None, t=0.0, n=n):
                 assert beside is None                      # linear-sampled runs nothing beside the step
-                for _ in range(n):
-                    whole(self, dt / n, xi, inbox_theta, inbox_unom, deg=deg)
+                for j in range(n):
+                    whole(self, dt / n, xi, inbox, deg=deg, t=t + j * dt / n)
             monkeypatch.setattr(AgentController, "advance", advance)
             out, info = simulate(build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant="linear-sampled")))
             assert info["diverged"] is None

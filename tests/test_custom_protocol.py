@@ -1,4 +1,7 @@
-"""Protocols of your own: ``[protocol] class = "FILE.py:ClassName"`` on every plant, and its bad input."""
+"""Protocols of your own (``[protocol] class = "FILE.py:ClassName"``): the paper's adaptive protocol
+re-declared in a user file from the public description alone, on every plant and with faults;
+derived Jacobians against central differences and against the test's own analytic ones; parameters
+in the file, on the command line and in a campaign; bad protocols refused before anything runs."""
 
 import json
 import re
@@ -10,152 +13,313 @@ import pytest
 from dacdr.cli import main
 from dacdr.tomlio import dumps_toml
 
-PROTOCOLS = '''
-import numpy as np
-from controllers import AdaptiveObserver, StaticCoupling
+#: the built-in adaptive protocol (controllers/paper.py) written again as a user would, from
+#: docs/protocols.md: the same equations, so the same numbers
+MINE = '''
+from controllers import Output, Param, Protocol, State, mv, quad, uniform
 
 
-class DoubleRho(StaticCoupling):
-    """(4) with twice the static coupling: the built-in static protocol with rho doubled."""
-
-    def _gain(self, q, beta):
-        return 2.0 * self.rho * (1.0 + beta), np.full_like(beta, 2.0 * self.rho)
+def theta_rate(theta, alpha, xi, e, Acl, BK, Pinv):
+    r = e - xi
+    return mv(Acl, theta) + (alpha + quad(r, Pinv)) * mv(BK, r)            # (18) with (20)
 
 
-class WrongSlope(StaticCoupling):
-    """A gain whose derivative is not the one returned (d/dbeta of rho beta^2 / 10 is rho beta / 5)."""
-
-    def _gain(self, q, beta):
-        return self.rho * (1.0 + beta ** 2 / 10.0), np.full_like(beta, self.rho)
+def alpha_rate(alpha, b, xi, e, Gamma, k, sigma):
+    return k * quad(e - xi, Gamma) - k * sigma * (alpha - b)               # (19)
 
 
-class Raises(AdaptiveObserver):
-    def nominal(self, q, xi, e):
-        raise RuntimeError("not written yet")
+def b_rate(alpha, b, filter_rate):
+    return filter_rate * (alpha - b)                                       # (21)
+
+
+def z_rate(z, xi, e, S, L, LA, LBK, c, observer):
+    return mv(S, z + mv(L, xi)) - mv(LA, xi) - c * mv(LBK, e) if observer else 0.0 * z   # (7)
+
+
+def estimate(z, xi, L):
+    return z + mv(L, xi)
+
+
+class MyAdaptive(Protocol):
+    """The paper's adaptive protocol, (17)-(21) with (7), written as a user would."""
+
+    sends = "theta"
+    theta = State("n", initial=uniform(-10.0, 10.0), rate=theta_rate)
+    alpha = State(initial=uniform(3.0, 10.0), rate=alpha_rate)
+    b = State(initial=uniform(0.0, 2.0), rate=b_rate)
+    z = State("s", initial=uniform(-10.0, 10.0), linear=True, rate=z_rate)
+    dhat = Output("s", estimate, when="observer")
+
+    k = Param(1.0, per_agent=True, gt=0.0)
+    sigma = Param(0.5, per_agent=True, ge=0.0)
+    filter_rate = Param(1.0, per_agent=True, gt=0.0)
+    observer = Param(True)
+
+    def constants(A, B, K, L, c):
+        BK = B @ K
+        return {"Acl": A + c * BK, "BK": BK, "LA": L @ A, "LBK": L @ BK}
+
+    def control(theta, z, xi, K, F, L, c, observer):
+        u = c * mv(K, theta)
+        return u - mv(F, estimate(z, xi, L)) if observer else u
 '''
 
 
-@pytest.fixture()
-def mine(tmp_path):
-    d = tmp_path / "lab"
-    d.mkdir()
-    (d / "mine.py").write_text(PROTOCOLS)
-    (d / "broken.py").write_text("1 / 0\n")
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    d = tmp_path_factory.mktemp("lab")
+    (d / "mine.py").write_text(MINE)
     return d
 
 
-def _case1(paper_dir, **protocol):
-    doc = tomllib.loads((paper_dir / "case1.toml").read_text())
+def _case2(paper_dir, **protocol):
+    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
     doc["protocol"].update(protocol)
-    doc["experiment"].update(duration=3.0, log_rate=100.0)
+    if "class" in protocol:
+        del doc["protocol"]["kind"]
+    doc["experiment"].update(duration=2.0, log_rate=100.0)
     return doc
 
 
-def _run(doc, folder, plant):
+def _run(doc, folder, plant, name="exp.toml"):
+    from dacdr.assembly import build_setup
     from dacdr.config import load_experiment
     from dacdr.runner import simulate
-    from dacdr.assembly import build_setup
-    f = folder / "exp.toml"
+    f = folder / name
     f.write_text(dumps_toml(doc))
     setup = build_setup(load_experiment(f).resolve(plant=plant))
-    return simulate(setup)[0], setup
+    out, info = simulate(setup)
+    return out, info, setup
 
 
 def _rel(a, b):
-    return float(np.max(np.abs(a[..., :3] - b[..., :3])) / np.max(np.abs(b[..., :3])))
+    return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
 
 
-def test_a_protocol_of_your_own_runs_on_every_plant(paper_dir, mine):
-    """DoubleRho (a StaticCoupling subclass in a file beside the experiment, relative path) is what
-    runs: on the continuous reference it gives the built-in static protocol with rho = 64 bit for bit
-    (its rates and analytic Jacobian enter the stiff solver), not rho = 32's trajectory (3.7e-4 apart in
-    position over 3 s: the graph, not the coupling, sets the pace); on linear-sampled at 1 kHz (its
-    controllers on the numpy path) it stays within issue 3's 3e-2 of that reference (measured 2.2e-3)
-    and within 1e-3 of the built-in rho = 64 on the compiled path (measured 2.7e-4: the numpy path halves
-    the stiff first periods' substeps for the fleet together, the compiled one agent by agent, and the
-    static protocol's sampled loop amplifies that ~1e-3 difference in theta over its first 0.1 s)."""
-    doc = _case1(paper_dir, **{"class": "mine.py:DoubleRho"})
-    ref_mine, setup = _run(doc, mine, "linear")
-    assert type(setup.protocol).__name__ == "DoubleRho" and setup.protocol.rho == 32.0
-    ref64, _ = _run(_case1(paper_dir, rho=64.0), mine, "linear")
-    ref32, _ = _run(_case1(paper_dir), mine, "linear")
-    np.testing.assert_array_equal(ref_mine["x"], ref64["x"])
-    assert _rel(ref32["x"], ref64["x"]) > 1e-4                   # a different protocol, not the file's rho
-    sampled, s_setup = _run(doc, mine, "linear-sampled")
-    np.testing.assert_array_equal(sampled["x"][0], ref64["x"][0])
-    assert _rel(sampled["x"], ref64["x"]) < 3e-2
-    builtin64, _ = _run(_case1(paper_dir, rho=64.0), mine, "linear-sampled")
-    assert _rel(sampled["x"], builtin64["x"]) < 1e-3
-    assert not np.array_equal(sampled["x"], builtin64["x"])      # the numpy path, not the compiled one
+def test_redeclared_adaptive_protocol_is_the_built_in_bit_for_bit(paper_dir, lab):
+    """MyAdaptive, written in a user file from the public description, gives the built-in
+    adaptive protocol's run bit for bit on linear-sampled (its equations compiled from its file,
+    stepped by the same generic compiled step) and on mujoco (its whole periods compiled too:
+    every period but the log samples'), and the continuous reference to round-off."""
+    mine = _case2(paper_dir, **{"class": "mine.py:MyAdaptive"})
+    builtin = _case2(paper_dir)
+    a, _, sa = _run(mine, lab, "linear-sampled")
+    b, _, _ = _run(builtin, lab, "linear-sampled")
+    assert sa.protocol.name == "MyAdaptive" and sa.experiment.protocol.cls.endswith("mine.py:MyAdaptive")
+    for key in ("x", "u", "theta", "alpha", "b", "z", "dhat"):
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    pytest.importorskip("mujoco")
+    a, ia, _ = _run(mine, lab, "mujoco")
+    b, ib, _ = _run(builtin, lab, "mujoco")
+    assert ia["compiled_periods"] == ib["compiled_periods"] > 0.8 * 2000
+    for key in ("x", "theta", "alpha", "dhat"):
+        assert _rel(a[key], b[key]) <= 1e-12, key
+    a, _, _ = _run(mine, lab, "linear")
+    b, _, _ = _run(builtin, lab, "linear")
+    assert _rel(a["x"], b["x"]) < 1e-12
 
 
-def test_a_protocol_of_your_own_on_mujoco_from_the_command_line(paper_dir, mine, tmp_path):
-    """`dacdr run` with the class on mujoco: the same controllers give the linear-sampled plant's positions
-    to 1e-6 (issue 3's plant-against-plant bar), the summary and the resolved file name the class by its
-    absolute path (so the resolved file reruns from the run directory, bit for bit), and the log carries
-    the protocol's source as an attachment."""
+def test_a_protocol_of_your_own_runs_with_delay_and_loss_on_both_sampled_plants(paper_dir, lab):
+    """With a 10 ms message delay and 20 % Bernoulli loss on every link, MyAdaptive runs on
+    linear-sampled and on mujoco (its faulty periods compiled), and the two plants agree on the
+    positions to 1e-6 (issue 3's plant-against-plant bar; measured ~1e-9), with the same link
+    statistics (the same channel draws)."""
+    pytest.importorskip("mujoco")
+    doc = _case2(paper_dir, **{"class": "mine.py:MyAdaptive"})
+    doc["network"] = {"delay": 0.01, "loss": 0.2}
+    lin, il, _ = _run(doc, lab, "linear-sampled")
+    muj, im, _ = _run(doc, lab, "mujoco")
+    assert il["diverged"] is None and im["diverged"] is None
+    assert im["compiled_periods"] > 0.8 * 2000
+    assert _rel(muj["x"][..., :3], lin["x"][..., :3]) < 1e-6
+    assert [ln["lost"] for ln in il["links"]] == [ln["lost"] for ln in im["links"]]
+    assert all(ln["lost"] > 0.1 * ln["sent"] for ln in il["links"])
+
+
+def test_derived_jacobians_agree_with_central_differences_and_with_the_papers_own(paper_dir, lab):
+    """For every built-in protocol and for MyAdaptive, at states within [-1, 1] (the gains alpha
+    in [1, 2] above b in [0.1, 0.9]), the derived Jacobians (complex step) of rates, control and
+    message agree with central differences (Richardson-extrapolated) to 1e-6 relative, and with the
+    Jacobians the test writes by hand (tests/paper_equations.py) to 1e-12."""
+    from paper_equations import equations
+    from dacdr.assembly import build_setup
+    from dacdr.config import load_experiment
+    from controllers.custom import _central
+    f = lab / "mine_case2.toml"
+    f.write_text(dumps_toml(_case2(paper_dir, **{"class": "mine.py:MyAdaptive"})))
+    rng = np.random.default_rng(3)
+    for case in ("case1", "case2", "case2_nofilter", "baseline_lv", "case1_noobserver", "containment", "mine"):
+        path = f if case == "mine" else paper_dir / f"{case}.toml"
+        setup = build_setup(load_experiment(path).resolve(), check_equations_too=False)
+        pr = setup.protocol
+        k = pr.k
+        states = {}
+        for name in pr.state_names:
+            shape = (k,) + setup.experiment.protocol.protocol.states[name].shape(setup.experiment.dims())
+            states[name] = rng.uniform(-1.0, 1.0, size=shape)
+        if "alpha" in states:
+            states["alpha"] = rng.uniform(1.0, 2.0, size=k)
+        if "b" in states:
+            states["b"] = rng.uniform(0.1, 0.9, size=k)
+        q = pr.pack(states)
+        xi, e = rng.uniform(-1.0, 1.0, size=(k, pr.n)), rng.uniform(-1.0, 1.0, size=(k, pr.P))
+        J = pr.jacobians(q, xi, e)
+        args = {"q": q, "xi": xi, "e": e}
+        for fkey, f_ in (("F", lambda a: pr.rates(a["q"], a["xi"], a["e"])),
+                         ("U", lambda a: pr.control(a["q"], a["xi"], a["e"])),
+                         ("M", lambda a: pr.message(a["q"], a["xi"]))):
+            for v in ("q", "xi", "e"):
+                key = f"{fkey}{v}"
+                if key not in J or J[key].size == 0:
+                    continue
+                fd, _ = _central(f_, args, v, args[v])
+                assert np.max(np.abs(J[key] - fd)) <= 1e-6 * (1.0 + np.max(np.abs(fd))), (case, key)
+        mine = equations(setup if case != "mine" else build_setup(load_experiment(paper_dir / "case2.toml").resolve(),
+                                                                   check_equations_too=False))
+        want = mine.jacobians(states, xi, e)
+        for key, W in want.items():
+            if W.size:
+                assert np.max(np.abs(J[key] - W)) <= 1e-12 * (1.0 + np.max(np.abs(W))), (case, key)
+
+
+def test_a_protocol_of_your_own_from_the_command_line(paper_dir, lab, tmp_path):
+    """`dacdr run` with the class on mujoco: the summary names it and its parameters, the resolved
+    file names it by its absolute path and every parameter (so it reruns from the run directory,
+    bit for bit), the log has a series per state (z too) and carries the protocol's source."""
     pytest.importorskip("mujoco")
     from mcap.reader import make_reader
     from dacdr.runlog import load_run
-    doc = _case1(paper_dir, **{"class": "mine.py:DoubleRho"})
+    doc = _case2(paper_dir, **{"class": "mine.py:MyAdaptive", "sigma": [0.5, 0.4, 0.3, 0.2, 0.1]})
     doc["experiment"]["duration"] = 0.5
-    f = mine / "exp.toml"
+    f = lab / "cli.toml"
     f.write_text(dumps_toml(doc))
     out = tmp_path / "run"
     assert main(["run", str(f), "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["protocol_class"] == f"{(mine / 'mine.py').resolve()}:DoubleRho"
-    assert summary["plant"] == "mujoco" and summary["diverged"] is None
-    assert summary["compiled_periods"] == 0                      # a protocol of your own runs from Python
+    assert summary["protocol_class"] == f"{(lab / 'mine.py').resolve()}:MyAdaptive"
+    assert summary["protocol"] == "MyAdaptive" and summary["protocol_params"]["sigma"] == [0.5, 0.4, 0.3, 0.2, 0.1]
+    assert summary["compiled_periods"] > 0
     resolved = tomllib.loads((out / "config.resolved.toml").read_text())
     assert resolved["protocol"]["class"] == summary["protocol_class"]
+    assert {"k", "sigma", "filter_rate", "observer"} <= set(resolved["protocol"])
     with open(out / "run.mcap", "rb") as fh:
-        att = {a.name: a.data for a in make_reader(fh).iter_attachments()}
-    assert att["protocol/mine.py"] == PROTOCOLS.encode()
+        reader = make_reader(fh)
+        att = {a.name: a.data for a in reader.iter_attachments()}
+    assert att["protocol/mine.py"] == MINE.encode()
     run = load_run(out)
-    lin, _ = _run(doc, mine, "linear-sampled")
-    assert _rel(run.x, lin["x"]) < 1e-6
+    assert set(run.states) == {"theta", "alpha", "b", "z"} and run.z.shape == (len(run.t), 5, 2)
+    np.testing.assert_allclose(run.dhat, run.z + np.einsum("sn,tin->tis", np.asarray(run.design["L"]), run.xi),
+                               rtol=1e-12, atol=1e-12)
     again = tmp_path / "again"
     assert main(["run", str(out / "config.resolved.toml"), "--out", str(again)]) == 0
     np.testing.assert_array_equal(load_run(again).x, run.x)
 
 
-BAD = [
-    ("not FILE:Class", {"class": "mine.py"}, r"protocol.class should be 'FILE.py:ClassName' or "
-                                             r"'package.module:ClassName': got 'mine.py'"),
-    ("no such file", {"class": "theirs.py:DoubleRho"}, r"protocol.class: no file .*lab/theirs.py"),
-    ("no such class", {"class": "mine.py:TripleRho"}, r"mine.py has no class TripleRho"),
-    ("not a subclass of the kind's class", {"class": "mine.py:Raises"},
-     r"Raises is not a subclass of StaticCoupling \(the class of protocol kind 'static'\)"),
-    ("wrong Jacobian", {"class": "mine.py:WrongSlope"},
-     r"jacobians\(\)\['F(e|xi)'\] disagrees with central differences of rates\(\): agent row \d+, entry \[\d+, \d+\]"),
-    ("import fails", {"class": "broken.py:X"}, r"importing .*broken.py failed: ZeroDivisionError: division by zero"),
-    ("no such module", {"class": "no_such_pkg.protocols:X"},
-     r"importing module 'no_such_pkg.protocols' failed: ModuleNotFoundError"),
-    ("raises when evaluated", {"kind": "adaptive", "class": "mine.py:Raises"},
-     r"building and evaluating it failed: RuntimeError: not written yet"),
-]
+def test_a_declared_parameter_is_validated_overridden_and_swept(paper_dir, lab, tmp_path, capsys):
+    """A parameter of the protocol is a key of [protocol]: a wrong shape, a per-agent list of the
+    wrong length and a value out of range stop the run (exit 2, one line naming protocol.KEY);
+    --set overrides it (resolved into config.resolved.toml); a campaign sweeps it and its results
+    table has its column."""
+    from conftest import assert_run_refused
+    base = _case2(paper_dir, **{"class": str(lab / "mine.py") + ":MyAdaptive"})
+    for value, match in (([[0.5, 0.5]], r"protocol.sigma should be a number or a list of 5 numbers \(one per follower "
+                                        r"\[1, 2, 3, 4, 5\]\): got a list of lists"),
+                         ([0.5, 0.5], r"protocol.sigma has the wrong length; expected 5 \(one per follower "
+                                      r"\[1, 2, 3, 4, 5\], ascending id\), got 2"),
+                         (-0.1, r"protocol.sigma should be >= 0: got -0.1"),
+                         ([0.5, 0.5, -1.0, 0.5, 0.5], r"protocol.sigma should be >= 0 \(entry 2, follower 3\): got -1"),
+                         ("0.5", r"protocol.sigma should be a number: got a string")):
+        d = tmp_path / f"bad{abs(hash(str(value)))}"
+        d.mkdir()
+        doc = json.loads(json.dumps(base))
+        doc["protocol"]["sigma"] = value
+        assert_run_refused(d, capsys, doc, match)
+    f = tmp_path / "good.toml"
+    base["experiment"].update(duration=0.05, plant="linear-sampled")
+    f.write_text(dumps_toml(base))
+    out = tmp_path / "set"
+    assert main(["run", str(f), "--out", str(out), "--set", "protocol.filter_rate=2.5"]) == 0
+    assert tomllib.loads((out / "config.resolved.toml").read_text())["protocol"]["filter_rate"] == 2.5
+    camp = tmp_path / "camp.toml"
+    camp.write_text(f'[sweep]\nexperiment = "{f.name}"\nseeds = 1\n[sweep.grid]\n"protocol.filter_rate" = [0.5, 2.0]\n')
+    assert main(["sweep", str(camp), "--workers", "0", "--out", str(tmp_path / "c"), "--keep", "summaries"]) == 0
+    from dacdr.campaigns.results import load_campaign
+    table = load_campaign(tmp_path / "c")
+    assert sorted(table["protocol.filter_rate"]) == [0.5, 2.0] and (table["status"] == "ok").all()
 
 
-@pytest.mark.parametrize("label, protocol, match", BAD, ids=[b[0] for b in BAD])
-def test_bad_protocol_class_exit_2_one_line_nothing_written(paper_dir, mine, tmp_path, capsys, label, protocol, match):
-    f = mine / "exp.toml"
-    f.write_text(dumps_toml(_case1(paper_dir, **protocol)))
+def test_a_relative_class_resolves_against_the_file_that_names_it(lab, monkeypatch):
+    """protocol.class "mine.py:MyAdaptive" in a campaign's grid is found beside the campaign, even
+    over a shipped experiment (whose protocol.kind it replaces); given with --set, in the working
+    directory."""
+    from dacdr.assets import find_experiment
+    from dacdr.campaigns.spec import load_campaign_file
+    from dacdr.config import load_experiment
+    from dacdr.overrides import parse_set
+    camp = lab / "over_shipped.toml"
+    camp.write_text('[sweep]\nexperiment = "paper/case2"\nseeds = 1\n[sweep.set]\n"experiment.duration" = 1.0\n'
+                    '[sweep.grid]\n"protocol.class" = ["mine.py:MyAdaptive"]\n')
+    runs = load_campaign_file(camp).runs()
+    prot = tomllib.loads(runs[0].toml)["protocol"]
+    assert prot["class"] == f"{(lab / 'mine.py').resolve()}:MyAdaptive" and "kind" not in prot
+    monkeypatch.chdir(lab)
+    exp = load_experiment(find_experiment("paper/case2"), [parse_set('protocol.class="mine.py:MyAdaptive"')])
+    assert exp.protocol.cls == f"{(lab / 'mine.py').resolve()}:MyAdaptive" and exp.protocol.name == "MyAdaptive"
+
+
+BAD = {
+    "syntax error": ("def control(:\n    pass\n", "Broken", r"importing .*broken.py failed: SyntaxError: .*line 1"),
+    "an exception in a rate": (MINE.replace("    return filter_rate * (alpha - b)",
+                                            "    raise ValueError('b is not written yet')"),
+                               "MyAdaptive", r"protocol 'MyAdaptive' \(broken.py\): the rate of b \(b_rate\(\)\) raised "
+                                             r"ValueError: b is not written yet \(broken.py, line \d+\)"),
+    "a rate of the wrong shape": (MINE.replace("    return mv(Acl, theta) + (alpha + quad(r, Pinv)) * mv(BK, r)",
+                                               "    return (mv(Acl, theta) + (alpha + quad(r, Pinv)) * mv(BK, r))[:3]"),
+                                  "MyAdaptive", r"protocol 'MyAdaptive' \(broken.py\): the rate of theta \(theta_rate\(\)\) "
+                                                r"gave the rate of theta of shape \(3,\); expected shape \(6,\)"),
+    "a state used but not declared": (MINE.replace("def b_rate(alpha, b, filter_rate):",
+                                                   "def b_rate(alpha, b, filter_rate, gamma_hat):"),
+                                      "MyAdaptive", r"protocol 'MyAdaptive' \(broken.py\): the rate of b \(b_rate\(\)\) "
+                                                    r"takes 'gamma_hat', which is no state, parameter or input"),
+    "a Jacobian that disagrees": (MINE + '''
+import numpy as np
+
+
+def wrong_jacobian(theta, alpha, b, z, xi, e, Acl):
+    Fq = np.zeros((10, 10))
+    Fq[:6, :6] = Acl
+    return Fq, np.zeros((10, 6)), np.zeros((10, 6))
+
+
+MyAdaptive.rates_jacobian = staticmethod(wrong_jacobian)
+''', "MyAdaptive", r"rates_jacobian\(\) gives d theta\[0\]/d theta\[0\] = .*, the derived one is .*look at "
+                   r"rates_jacobian\(\)'s Fq|rates_jacobian\(\) gives d theta\[\d\]/d alpha"),
+    "an unknown parameter": (MINE, "MyAdaptive", r"unknown key protocol.power \(protocol 'MyAdaptive' has the "
+                                                 r"parameters k, sigma, filter_rate, observer"),
+    "not a protocol": (MINE + "\nclass Helper:\n    pass\n", "Helper", r"Helper is not a protocol: a protocol subclasses "
+                                                                       r"controllers.Protocol"),
+    "no such class": (MINE, "Theirs", r"broken.py has no class Theirs"),
+}
+
+
+@pytest.mark.parametrize("command", ["design", "run"])
+@pytest.mark.parametrize("label", list(BAD), ids=list(BAD))
+def test_bad_protocols_are_refused_with_one_line_and_nothing_written(paper_dir, tmp_path, capsys, label, command):
+    source, cls, match = BAD[label]
+    d = tmp_path / "lab"
+    d.mkdir()
+    (d / "broken.py").write_text(source)
+    doc = _case2(paper_dir, **{"class": f"broken.py:{cls}"})
+    if label == "an unknown parameter":
+        doc["protocol"]["power"] = 1.0
+    f = d / "exp.toml"
+    f.write_text(dumps_toml(doc))
     out = tmp_path / "runs" / "run"
-    code = main(["run", str(f), "--out", str(out)])
-    err = capsys.readouterr().err
+    code = main([command, str(f)] + (["--out", str(out)] if command == "run" else []))
+    captured = capsys.readouterr()
+    err = captured.err
     assert code == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("dacdr: error: ") and "Traceback" not in err, err
     assert re.search(match, lines[0]), lines[0]
-    assert not (tmp_path / "runs").exists()
-
-
-def test_check_jacobians_passes_every_built_in_protocol(paper_dir):
-    """The finite-difference check a protocol of your own must pass holds for the built-in ones (their
-    analytic Jacobians: static, adaptive with and without the filter, [30], the observer off)."""
-    from controllers.custom import check_jacobians
-    from dacdr.config import load_experiment
-    from dacdr.assembly import build_setup
-    for case in ("case1", "case2", "case2_nofilter", "baseline_lv", "case1_noobserver", "containment"):
-        check_jacobians(build_setup(load_experiment(paper_dir / f"{case}.toml").resolve()).protocol, points=5)
+    assert not (tmp_path / "runs").exists() and captured.out == ""

@@ -260,9 +260,10 @@ def test_thrust_arrows_point_along_the_world_force():
 def test_logs_of_the_old_writer_still_load(paper_dir):
     """A log written by the writer before the SDK (mcap's, JSON /tf and /scene; a 1 s run of
     case 2 on mujoco at 20 Hz, kept as a fixture) loads, and equals a run of its own resolved
-    configuration made now."""
+    configuration made now (a resolved file of before protocols declared their parameters: the
+    keys its protocol does not have, dropped and said)."""
     pytest.importorskip("mujoco")
-    from dacdr.config import loads_experiment
+    from dacdr.config import LegacyConfigWarning, loads_experiment
     from dacdr.runner import simulate
     from dacdr.assembly import build_setup
     old = load_run(FIXTURE)
@@ -270,7 +271,10 @@ def test_logs_of_the_old_writer_still_load(paper_dir):
     from mcap.reader import make_reader
     with open(FIXTURE, "rb") as fh:
         toml = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}["dacdr.config"]["toml"]
-    out, _ = simulate(build_setup(loads_experiment(toml)))
+    with pytest.warns(LegacyConfigWarning, match="dropped protocol.allow_below_bound, protocol.tau, "
+                                                 "which protocol 'adaptive' does not have"):
+        exp = loads_experiment(toml)
+    out, _ = simulate(build_setup(exp))
     assert np.array_equal(old.t, out["t"])
     for f in ("x", "u", "xi", "theta", "d", "dhat", "alpha", "b", "quat", "thrust"):
         np.testing.assert_allclose(getattr(old, f), out[f], rtol=1e-9, atol=1e-12, err_msg=f)

@@ -24,6 +24,7 @@ delay d* (the first d with radius >= 1), d* - 1 periods converges and d* + 1 gro
 import copy
 import tomllib
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -40,6 +41,7 @@ DMAX = 12
 
 def _doc(kind: str, d: int, duration: float = 20.0) -> dict:
     doc = tomllib.loads((ROOT / "experiments" / "paper" / "case1.toml").read_text())
+    del doc["protocol"]["kind"]
     doc["protocol"]["class"] = str(ROOT / "experiments" / "robustness" / "protocols.py") + ":ConstantGain"
     doc["experiment"].update(duration=duration, control_rate=RATE, physics_rate=RATE, log_rate=RATE)
     if d:
@@ -53,7 +55,9 @@ class Lifted:
     the closed loop (k >= the delay, leader and disturbance zero)."""
 
     def __init__(self, setup, dm: int, ds: int):
-        pr, g = setup.protocol, setup.graph
+        g, des = setup.graph, setup.design
+        pr = SimpleNamespace(c=des.c, K=des.K, F=des.F, L=des.L, B=setup.model.B,
+                             rho=setup.experiment.protocol.params["rho"])
         self.h = h = 1.0 / RATE
         A, B, E = setup.model.A, setup.model.B, setup.model.E
         self.N = N = g.n_followers
@@ -196,7 +200,7 @@ def test_the_run_follows_the_exact_lifted_model(kind, critical):
             rec.append(lift.unpack(X))
             X = lift.step(k, X) if k < max(lift.dm, lift.ds) else Phi @ X
         xi_meas = out.get("xi_measured", out["xi"])
-        got = {"xF": out["x"][:, ~lead], "theta": out["theta"], "z": out["dhat"] - xi_meas @ setup.protocol.L.T}
+        got = {"xF": out["x"][:, ~lead], "theta": out["theta"], "z": out["dhat"] - xi_meas @ setup.design.L.T}
         for name, run in got.items():
             ref = np.stack([r[name] for r in rec])
             err = np.max(np.abs(run - ref)) / np.max(np.abs(ref))

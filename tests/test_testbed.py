@@ -39,7 +39,7 @@ def test_free_drift_follows_hill_solution_over_one_orbit(paper_dir):
     doc["experiment"].update(physics_rate=10.0, control_rate=10.0, log_rate=0.1,
                              duration=float(np.ceil(orbit / 10.0) * 10.0))
     doc["protocol"] = {"kind": "none", "c": doc["protocol"]["c"], "P": doc["protocol"]["P"]}
-    doc["initial"]["d"] = {"uniform": [0.0, 0.0]}
+    doc["initial"] = {"x": doc["initial"]["x"], "d": {"uniform": [0.0, 0.0]}}      # u = 0 has no states
     setup = _setup(doc, plant="mujoco")
     out, info = simulate(setup)
     assert out["t"][-1] >= orbit
@@ -55,6 +55,7 @@ def test_open_loop_disturbance_matches_exact_solution(paper_dir):
     doc = _doc(paper_dir, "case1")
     doc["experiment"].update(duration=60.0, log_rate=10.0)
     doc["protocol"] = {"kind": "none", "c": doc["protocol"]["c"], "P": doc["protocol"]["P"]}
+    doc["initial"] = {k: doc["initial"][k] for k in ("x", "d")}                      # u = 0 has no states
     setup = _setup(doc, plant="mujoco")
     out, _ = simulate(setup)
     m = setup.model
@@ -205,8 +206,8 @@ def test_c_callback_and_stepping_beside_the_controllers_match_the_python_callbac
         assert outs[m]["_controller_splits"] == ref["_controller_splits"]
         for key in ("max_attitude_error_rad", "saturated_control_periods"):
             assert info[m][key] == info[modes[0]][key]
-        for key in ("x", "u", "thrust", "quat", "omega", "theta", "alpha", "b", "dhat"):
-            np.testing.assert_array_equal(outs[m][key], ref[key])     # NaN where a protocol has no such state
+        for key in ("x", "u", "thrust", "quat", "omega", *setup.protocol.state_names, *setup.protocol.output_names):
+            np.testing.assert_array_equal(outs[m][key], ref[key])     # every state of the protocol, and dhat
 
 
 @pytest.mark.parametrize("fault", ["disturbance", "controller"])

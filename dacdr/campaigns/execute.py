@@ -170,16 +170,16 @@ def _prepare(cdir: CampaignDir, campaign, runs, resume: bool) -> None:
 
 def _warm_up(campaign, runs) -> None:
     """One short run of each kind (plant, protocol, with or without real conditions) in this
-    process, so that numba's cache holds every compiled function before workers start."""
-    from dacdr.config import loads_experiment, parse_experiment
+    process, so that numba's cache holds every compiled function (the protocol's own too) before
+    workers start."""
+    from dacdr.config import loads_experiment
     from dacdr.runner import warm_up
     kinds = {}
     for r in runs:
         exp = loads_experiment(r.toml, source=str(campaign.experiment_path))
-        if exp.protocol.cls is not None:                     # not run here: the built-in kind compiles the same
-            doc = dict(exp.doc, protocol={k: v for k, v in exp.doc["protocol"].items() if k != "class"})
-            exp = parse_experiment(doc, source=exp.source)
-        key = (exp.experiment.plant, exp.protocol.kind, exp.conditions.ideal, exp.conditions.thrusters is not None)
+        p = exp.protocol
+        key = (exp.experiment.plant, p.cls or p.kind, p.observer, exp.conditions.ideal,
+               exp.conditions.thrusters is not None, p.protocol.message_size(exp.dims(), p.params))
         kinds.setdefault(key, exp)
     for exp in kinds.values():
         try:

@@ -136,8 +136,8 @@ class Campaign:
         source = str(self.experiment_path)
         for p, values in enumerate(self.points()):
             where = "sweep." + ("grid" if self.sampler == "grid" else "ranges")
-            doc = apply_overrides(self.base, base_set, "sweep.set")
-            doc = apply_overrides(doc, list(values.items()), where)
+            doc = apply_overrides(self.base, base_set, "sweep.set", base=self.path.parent)
+            doc = apply_overrides(doc, list(values.items()), where, base=self.path.parent)
             try:
                 exp = parse_experiment(doc, source=source)
             except ConfigError as exc:

@@ -31,7 +31,10 @@ Each link's channel (``[network]``, overridden per link by ``[[network.link]]``)
   follower's xi too (:mod:`dacdr.faults.sensing`), so that each edge term
   ``a_ij ((theta_i - theta_j) - (x_i - x_j))`` is whole or absent.  Before a link's first
   message arrives its term is dropped so in either mode;
-* a follower that fails (``[[faults.agent]]``, silent or dead) sends nothing from then.
+* a follower that fails (``[[faults.agent]]``, silent or dead) sends nothing from then;
+* a follower whose protocol decides when it sends (``send_when``) sends nothing in a period it
+  does not (``fired``): its out-neighbours keep the last message they received, as on a loss,
+  and the link counts only what was sent.
 
 Every draw comes from the link's own stream (:mod:`dacdr.faults.streams`: "network.loss" for
 the channel, "network.jitter" for the extra delay).  Each link counts what it sent, delivered,
@@ -68,7 +71,7 @@ def route(k, NET, DROP):
     per period, in order, before :func:`deliver` (the messages' contents are not needed yet)."""
     (general, mode_start, ideal_csr_p, ideal_csr_i, ideal_csr_d, deg_mode, dlead, indptr, l_send, l_edge, W, base_d,
      jit, kind, prm, hold, keys_loss, keys_jit, out_ptr, out_k0, out_k1, quiet_from, h, ge_state, slot_arr, slot_send,
-     held_send, held_val, fresh, use, hist, stats, last) = NET
+     held_send, held_val, fresh, use, hist, stats, last, fired) = NET
     if not general[0]:
         return
     last[0] = k
@@ -79,7 +82,7 @@ def route(k, NET, DROP):
     for l in range(l_send.shape[0]):
         active = W[m, l] != 0.0
         st = stats[l]
-        if active and k < quiet_from[l_send[l]]:
+        if active and k < quiet_from[l_send[l]] and fired[l_send[l]]:
             st[_SENT] += 1
             down = False
             for q in range(out_ptr[l], out_ptr[l + 1]):
@@ -147,7 +150,7 @@ def deliver(k, PAY, NET, INB, DEG):
     (N, P), the weight of its e_i into DEG (N,).  NET: the layer's arrays (:attr:`Network.compiled`)."""
     (general, mode_start, ideal_csr_p, ideal_csr_i, ideal_csr_d, deg_mode, dlead, indptr, l_send, l_edge, W, base_d,
      jit, kind, prm, hold, keys_loss, keys_jit, out_ptr, out_k0, out_k1, quiet_from, h, ge_state, slot_arr, slot_send,
-     held_send, held_val, fresh, use, hist, stats, last) = NET
+     held_send, held_val, fresh, use, hist, stats, last, fired) = NET
     N, P = PAY.shape
     if not general[0]:
         csr_product(ideal_csr_p, ideal_csr_i, ideal_csr_d, PAY, INB, False)
@@ -203,10 +206,13 @@ class Network:
         The run seed (the links' streams).
     payload : int
         Entries of a message (n for theta, m for u_nom).
+    general : bool
+        Take every message through its link even where nothing else asks for it (a protocol that
+        decides when it sends: its links count what was sent).
     """
 
     def __init__(self, schedule, control_dt: float = 1.0, spec=None, agent_faults=(), *, seed: int = 0,
-                 payload: int = 6):
+                 payload: int = 6, general: bool = False):
         from dacdr.faults.switching import Mode, Schedule
         if not isinstance(schedule, Schedule):
             schedule = Schedule((Mode(0, 0.0, schedule, ()),), schedule, None)
@@ -254,7 +260,9 @@ class Network:
                 out_k0.append(int(math.ceil(t0 / control_dt - 1e-9)))
                 out_k1.append(int(math.ceil(t1 / control_dt - 1e-9)))
             out_ptr.append(len(out_k0))
-        self.general = spec is not None or schedule.switching or len(agent_faults) > 0
+        self.general = general or spec is not None or schedule.switching or len(agent_faults) > 0
+        #: which followers send this period (all, unless their protocol says otherwise)
+        self.fired = np.ones(N, np.bool_)
         self.h = control_dt
         self.delay_periods_max = dmax
         S = dmax + 1
@@ -269,7 +277,7 @@ class Network:
             np.array(out_ptr, np.int64), np.array(out_k0, np.int64), np.array(out_k1, np.int64), quiet,
             float(control_dt), np.full(L, -1, np.int64), np.full((L, S), -1, np.int64), np.zeros((L, S), np.int64),
             np.full(L, -1, np.int64), np.zeros((L, payload)), np.zeros(L, np.bool_), np.zeros(L, np.bool_),
-            np.zeros((S, N, payload)), self.stats, np.full(1, -1, np.int64))
+            np.zeros((S, N, payload)), self.stats, np.full(1, -1, np.int64), self.fired)
         self.N, self.P = N, payload
         #: the sensing layer's edges left out this period (written by :meth:`route`)
         self.drop = np.zeros(len(union_edges), np.bool_)

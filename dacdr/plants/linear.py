@@ -26,8 +26,8 @@ def run_linear(setup: Setup, t_log: np.ndarray, *, progress=None):
     samples = []
     for t, y in zip(res.t, res.y):  # one sample at a time, each vectorised over agents
         xF, xL, q = loop.unpack(y)
-        xi, eo, _ = loop.signals(xF, xL, q)
-        samples.append(log_sample(setup, t, xF, xL, pr.control(q, xi, eo), xi, q, pr.dhat(q, xi)))
+        xi, eo = loop.signals(xF, xL, q, t)
+        samples.append(log_sample(setup, t, xF, xL, pr.control(q, xi, eo, t), xi, q, pr.outputs(q, xi, eo, t)))
     out = stack_samples(samples)
     info = {"solver": e.method, "rtol": e.rtol, "atol": e.atol, "nfev": int(res.nfev), "njev": int(res.njev),
             "nlu": int(res.nlu), "integration_wall_time_s": res.wall_time_s}

@@ -275,18 +275,18 @@ class MujocoPlant:
         what :func:`dacdr.sampled.run_sampled` does period by period (:mod:`dacdr.testbed.loop`),
         with the run's ``layers`` (:class:`dacdr.sampled.Layers`), keeping this plant's and the
         controllers' bookkeeping; None where the C callback is not installed or the controllers
-        have no compiled output and step (a protocol of your own).
-        ``given = (xi, inbox_theta, inbox_unom, deg)``: the first period's start (measure to
-        thrust) was made by the caller, with these (``inbox_unom`` None where no nominal inputs
-        are sent, ``deg`` None where no messages are); only its step runs.
+        have nothing to integrate.
+        ``given = (xi, inbox, deg)``: the first period's start (measure to thrust) was made by the
+        caller, with these (``deg`` None where no messages are); only its step runs.
         ``done``: the periods completed; ``failed``: the row of an agent whose step failed in
         the next period (its physics stepped), else -1; ``stalled``: MuJoCo's time did not
-        advance in the next period (stepped whole): call :meth:`stepped`, which says why.
+        advance in the next period (stepped whole): call :meth:`stepped`, which says why.  An
+        equation of the protocol that raises raises here, as it does in Python.
         ``run`` returns None, running nothing, once the C callback is no longer the installed
         one."""
-        from controllers import kernels
+        from controllers import abi, kernels
         from dacdr.testbed.forces import time_offset
-        from dacdr.testbed.loop import NO_MESSAGES, STALLED, THETA, UNOM, run_periods, run_periods_with_faults
+        from dacdr.testbed.loop import RAISED, STALLED, run_periods, run_periods_with_faults, work_arrays
 
         parts = ctrl.compiled_parts(self.timing.control_dt)
         toff = time_offset()
@@ -296,44 +296,55 @@ class MujocoPlant:
         d = self.d
         qpos, qvel = d.qpos, d.qvel
         faulty = not layers.ideal or self.thrusters is not None
+        pr = ctrl.protocol
         rows = (np.ascontiguousarray(self.foll_rows, np.int64), np.ascontiguousarray(self.lead_rows, np.int64))
         head = (*job, self.timing.physics_per_control, self._addresses[1] + toff, qpos, qvel, *rows, float(self.mass),
                 self._f_world, self._axis, np.ascontiguousarray(self._r_x_axis, float), float(self.max_thrust),
                 self.thrust_command, self._f_thr, self._tau_thr)
+        work = list(work_arrays(pr.k, pr.n, pr.m, pr.P))
+        if layers.triggered:                                 # what was last sent, and the e used: the layers' own
+            work[5], work[6] = layers.sent, layers.e_last
+        work = tuple(work)
+        XI, M, INB, E, U, SENT, ELAST = work
         if faulty:
             th = self.thrusters or Thrusters(None, self.agents, self.scene.thruster_pos, self.scene.thruster_axis,
                                             self.max_thrust, self.timing.control_dt)
-            payload = {"theta": THETA, "unom": UNOM, "none": NO_MESSAGES}[layers.payload]
             fixed = (*head, self.thrusters is not None, float(self.timing.control_dt), th.compiled, self.thrust,
                      th.on_time, th.level, layers.sensing.compiled, layers.network.compiled, layers.network.drop,
-                     payload, layers.dead_from, parts["prm"])
+                     layers.dead_from, bool(layers.triggered), parts["prm"])
         else:
             fixed = (*head, layers.sensing.L1_csr, layers.sensing.L2_csr, layers.network.A_csr, parts["prm"])
-        deg = np.array(ctrl.deg, float)                      # the degree of each period, written by the loop
+        DEG = np.array(ctrl.deg, float)                      # the degree of each period, written by the loop
         dt = float(self.timing.control_dt)
-        rest = (deg, parts["no_unom"], parts["out_kind"], parts["CqT"], parts["CxT"], parts["lv"],
-                parts["needs_w"], parts["n_theta"], parts["store"],
-                parts["tol"], parts["max_newton"], parts["max_split"], parts["splits"], parts["iters"],
-                kernels.threads(), parts["chunk"])
-        report = np.zeros(5, np.int64)
+        rest = (DEG, work, parts["store"], parts["tol"], parts["max_newton"], parts["max_split"], parts["splits"],
+                parts["iters"], kernels.threads(), parts["chunk"])
+        report = np.zeros(6, np.int64)
 
         def run(n: int, k: int, given):
             if c_mj_step() is None or self._physics_job() != job:    # the C callback was replaced meanwhile
                 return None
-            xi, inbox_theta, inbox_unom, deg0 = given
-            start = (np.ascontiguousarray(xi, float), np.ascontiguousarray(inbox_theta, float),
-                     parts["no_unom"] if inbox_unom is None else np.ascontiguousarray(inbox_unom, float),
-                     np.ascontiguousarray(ctrl.deg if deg0 is None else deg0, float))
+            xi, inbox, deg0 = given
+            XI[:] = xi
+            INB[:] = inbox
+            DEG[:] = ctrl.deg if deg0 is None else deg0
             Q = ctrl.q.copy()
-            if faulty:
-                worst = run_periods_with_faults(int(n), int(k), *fixed, Q, dt, *rest, *start, report)
-            else:
-                worst = run_periods(int(n), *fixed, Q, dt, *rest, *start[:3], report)
+            with abi.quiet():
+                if faulty:
+                    worst = run_periods_with_faults(int(n), int(k), *fixed, Q, dt, *rest, report)
+                else:
+                    worst = run_periods(int(n), int(k), *fixed, Q, dt, *rest, report)
             done, status, row = int(report[0]), int(report[1]), int(report[2])
             self.compiled_periods += done + (status == STALLED)
             self.saturated_periods += int(report[3])
             self.max_attitude_error = max(self.max_attitude_error, float(worst))
             ctrl.took_periods(Q, int(report[4]))
+            if status == RAISED:
+                op, t = int(report[5]), (k + done) * dt
+                if op == abi.CORE:
+                    ctrl.equations_raised(row, XI, INB, DEG, t)
+                what = {abi.CONTROL: "control", abi.MESSAGE: "message", abi.TRIGGER: "send_when"}[op]
+                b, c = (SENT, ELAST) if op == abi.TRIGGER else (XI, E)
+                pr.subset([row]).explain(what, 0, Q[row], b[row], c[row], t, row=row)
             if status == STALLED:
                 self._t_stepped = None                       # stepped() reads the warnings
             else:
