@@ -1,79 +1,181 @@
-"""Benchmark: a protocol of your own (the numpy path) against the built-in one (compiled step).
+"""Benchmark: a protocol of your own against the built-in one, per step; a new protocol's first compile.
 
-Prints, from one run each, the wall time of the paper's case 1 and case 2 on ``linear-sampled``
-at 1 kHz over ``--duration`` seconds (the stiff first periods included) with the built-in
-protocol and with a subclass that changes nothing (so it runs on the vectorised numpy path of
-the same method), their ratio, the Radau steps the numpy path took, and how far apart the two
-runs' positions are (relative to the largest position).
+The paper's adaptive protocol re-declared in a user file from the public description alone (the
+same equations; tests/test_custom_protocol.py shows it gives the built-in's run bit for bit) runs
+beside the built-in adaptive protocol on
 
-    python benchmarks/bench_custom_protocol.py [--duration 2]
+* case 2 (5 followers) and bench_testbed.py's random local digraph of 1000 followers,
+* on ``linear-sampled`` and on ``mujoco`` (1 kHz physics and control),
+* ideal, and with bench_faults.py's conditions (noise on every edge measurement, a 5-period
+  message delay, Gilbert-Elliott loss on every link),
+
+each pair alternately ``--repeat`` times from the same initial state over the same window
+(``--steps`` periods from t = 0; this machine's speed drifts by tens of percent over seconds), the
+best of each compared: the per-step times and their ratio are printed (aim: at most 1.2x).
+
+Then the first use of a protocol never compiled before (a copy of the file with a new class
+name): in a fresh process, whose generic compiled code (the step, the loops) is in numba's cache,
+the time building its setup takes (its equations checked in Python, then its two C functions
+compiled and cached), and the same a second time in that process (read back).  Aim: at most 10 s.
+
+    python benchmarks/bench_custom_protocol.py [--steps 600] [--repeat 2] [--skip-1000]
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import subprocess
+import sys
 import tempfile
 import time
+import uuid
 from pathlib import Path
 
-import numpy as np
-
-from controllers import AgentController
-from dacdr.assets import find_experiment
-from dacdr.config import load_experiment, parse_experiment
-from dacdr.runner import simulate
+from bench_faults import FAULTS
+from bench_testbed import document
 from dacdr.assembly import build_setup
+from dacdr.assets import find_experiment
+from dacdr.config import parse_experiment
+from dacdr.sampled import check_rates, run_sampled
+from dacdr.tomlio import load_toml
 
-SOURCE = '''from controllers import AdaptiveObserver, StaticCoupling
+#: the built-in adaptive protocol (controllers/paper.py) as a user writes it from docs/protocols.md
+SOURCE = '''
+from controllers import Output, Param, Protocol, State, mv, quad, uniform
 
 
-class SameStatic(StaticCoupling):
-    """The built-in static protocol, as a protocol of your own."""
+def theta_rate(theta, alpha, xi, e, Acl, BK, Pinv):
+    r = e - xi
+    return mv(Acl, theta) + (alpha + quad(r, Pinv)) * mv(BK, r)            # (18) with (20)
 
 
-class SameAdaptive(AdaptiveObserver):
-    """The built-in adaptive protocol, as a protocol of your own."""
+def alpha_rate(alpha, b, xi, e, Gamma, k, sigma):
+    return k * quad(e - xi, Gamma) - k * sigma * (alpha - b)               # (19)
+
+
+def b_rate(alpha, b, filter_rate):
+    return filter_rate * (alpha - b)                                       # (21)
+
+
+def z_rate(z, xi, e, S, L, LA, LBK, c, observer):
+    return mv(S, z + mv(L, xi)) - mv(LA, xi) - c * mv(LBK, e) if observer else 0.0 * z   # (7)
+
+
+def estimate(z, xi, L):
+    return z + mv(L, xi)
+
+
+class MyAdaptive(Protocol):
+    sends = "theta"
+    theta = State("n", initial=uniform(-10.0, 10.0), rate=theta_rate)
+    alpha = State(initial=uniform(3.0, 10.0), rate=alpha_rate)
+    b = State(initial=uniform(0.0, 2.0), rate=b_rate)
+    z = State("s", initial=uniform(-10.0, 10.0), linear=True, rate=z_rate)
+    dhat = Output("s", estimate, when="observer")
+
+    k = Param(1.0, per_agent=True, gt=0.0)
+    sigma = Param(0.5, per_agent=True, ge=0.0)
+    filter_rate = Param(1.0, per_agent=True, gt=0.0)
+    observer = Param(True)
+
+    def constants(A, B, K, L, c):
+        BK = B @ K
+        return {"Acl": A + c * BK, "BK": BK, "LA": L @ A, "LBK": L @ BK}
+
+    def control(theta, z, xi, K, F, L, c, observer):
+        u = c * mv(K, theta)
+        return u - mv(F, estimate(z, xi, L)) if observer else u
+'''
+
+FIRST_USE = '''
+import sys, time
+from dacdr.config import load_experiment
+from dacdr.assembly import build_setup
+exp = load_experiment(sys.argv[1]).resolve(plant="linear-sampled")
+t0 = time.perf_counter()
+build_setup(exp)
+t1 = time.perf_counter()
+build_setup(exp)
+print(t1 - t0, time.perf_counter() - t1)
 '''
 
 
-def _timed(doc: dict) -> tuple[dict, float]:
-    setup = build_setup(parse_experiment(doc).resolve(plant="linear-sampled"))
-    t0 = time.perf_counter()
-    out, _ = simulate(setup)
-    return out, time.perf_counter() - t0
+def case2(steps: int) -> dict:
+    doc = load_toml(find_experiment("paper/case2"))
+    doc["experiment"].update(duration=steps / 1000.0, physics_rate=1000.0, control_rate=1000.0)
+    return doc
+
+
+def mine(doc: dict, path: Path, name: str = "MyAdaptive") -> dict:
+    out = copy.deepcopy(doc)
+    p = out["protocol"]
+    out["protocol"] = {"class": f"{path}:{name}", **{k: v for k, v in p.items() if k != "kind"}}
+    return out
+
+
+def per_step(doc: dict, plant: str, steps: int) -> float:
+    """Wall time (s) of one control period over the window (the plant built before the clock)."""
+    setup = build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant=plant))
+    e = setup.experiment.experiment
+    timing = check_rates(physics_rate=e.physics_rate, control_rate=e.control_rate, log_rate=e.log_rate,
+                         duration=e.duration)
+    if plant == "mujoco":
+        from dacdr.plants.mujoco import MujocoPlant
+        with MujocoPlant(setup, timing) as p:
+            t0 = time.perf_counter()
+            run_sampled(setup, p, timing)
+            wall = time.perf_counter() - t0
+            assert p.compiled_periods > 0.8 * steps or steps < 100
+    else:
+        from dacdr.plants.linear_sampled import LinearSampledPlant
+        p = LinearSampledPlant(setup, timing.control_dt)
+        t0 = time.perf_counter()
+        run_sampled(setup, p, timing)
+        wall = time.perf_counter() - t0
+    return wall / steps
+
+
+def pair(builtin: dict, own: dict, plant: str, steps: int, repeat: int) -> tuple[float, float]:
+    """The best per-step time of each, run in turn (A B, then B A, ...) after a short run of each."""
+    for doc in (builtin, own):
+        short = copy.deepcopy(doc)
+        short["experiment"]["duration"] = 0.02
+        per_step(short, plant, 20)
+    a, b = [], []
+    for r in range(repeat):
+        for which in ((0, 1) if r % 2 == 0 else (1, 0)):
+            (a if which == 0 else b).append(per_step(builtin if which == 0 else own, plant, steps))
+    return min(a), min(b)
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=2.0)
+    ap.add_argument("--steps", type=int, default=600, help="control periods (1 ms) from t = 0")
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--skip-1000", action="store_true")
     args = ap.parse_args(argv)
-    steps = [0]
-    radau = AgentController._radau_step
-
-    def counted(self, *a, **k):
-        steps[0] += 1
-        return radau(self, *a, **k)
-
     with tempfile.TemporaryDirectory() as tmp:
-        (Path(tmp) / "same.py").write_text(SOURCE)
-        for case, cls in (("case1", "SameStatic"), ("case2", "SameAdaptive")):
-            doc = copy.deepcopy(load_experiment(find_experiment(f"paper/{case}")).doc)
-            doc["experiment"].update(duration=args.duration)
-            _timed(doc)                                        # warm-up: numba's cache, imports
-            built_in, t_built_in = _timed(doc)
-            doc["protocol"]["class"] = str(Path(tmp) / "same.py") + ":" + cls
-            AgentController._radau_step = counted
-            try:
-                steps[0] = 0
-                mine, t_mine = _timed(doc)
-            finally:
-                AgentController._radau_step = radau
-            pos = np.max(np.abs(mine["x"][..., :3] - built_in["x"][..., :3])) / np.max(np.abs(built_in["x"][..., :3]))
-            periods = int(round(args.duration * 1000.0))
-            print(f"{case} on linear-sampled, {args.duration:g} s at 1 kHz: built-in (compiled) {t_built_in:6.2f} s, "
-                  f"{cls} (numpy path) {t_mine:6.2f} s: {t_mine / t_built_in:5.1f}x | numpy path: {steps[0]} Radau "
-                  f"steps in {periods} periods | positions apart {pos:.1e}", flush=True)
+        path = Path(tmp) / "mine.py"
+        path.write_text(SOURCE)
+        sizes = [(5, case2)] + ([] if args.skip_1000 else [(1000, lambda s: document(1000, s))])
+        for N, make in sizes:
+            base = make(args.steps)
+            for label, doc in (("ideal", base), ("noise, delay, loss", {**copy.deepcopy(base), **copy.deepcopy(FAULTS)})):
+                for plant in ("linear-sampled", "mujoco"):
+                    t_b, t_m = pair(doc, mine(doc, path), plant, args.steps, args.repeat)
+                    print(f"N = {N:4d}  {plant:15s} {label:19s}: built-in {t_b * 1e3:8.4f} ms, yours {t_m * 1e3:8.4f} ms "
+                          f"per step: {t_m / t_b:5.2f}x", flush=True)
+        # the first use of a protocol never compiled before, in a fresh process
+        fresh = f"Fresh{uuid.uuid4().hex[:8]}"
+        (Path(tmp) / "fresh.py").write_text(SOURCE.replace("class MyAdaptive(", f"class {fresh}("))
+        exp = Path(tmp) / "fresh.toml"
+        from dacdr.tomlio import dumps_toml
+        exp.write_text(dumps_toml(mine(case2(100), Path(tmp) / "fresh.py", fresh)))
+        res = subprocess.run([sys.executable, "-c", FIRST_USE, str(exp)], capture_output=True, text=True, check=True)
+        first, again = (float(v) for v in res.stdout.split()[-2:])
+        print(f"a new protocol's first use (a fresh process, the generic code cached): its setup took {first:.1f} s "
+              f"(checks and its compile); again in that process {again:.2f} s")
 
 
 if __name__ == "__main__":

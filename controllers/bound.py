@@ -114,7 +114,7 @@ class BoundProtocol:
                 for i in range(self.k):
                     if derive.linear_matrix(fc, self.buf, self.cbuf, i, 0.0, q, xi, e, self.linear, Jz[i],
                                             *scratch) != 0:
-                        self._raise("rates", i, q, xi, e, 0.0)
+                        self.explain("rates", i, q, xi, e, 0.0)
             self._Jz = Jz
         return self._Jz
 
@@ -146,13 +146,15 @@ class BoundProtocol:
         with abi.quiet():
             row = abi.batch(fr, op, self.buf, self.cbuf, float(t), A, B, C, out)
         if row >= 0:
-            self._raise(_WHAT[op], row, A[row], B[row], C[row], t)
+            self.explain(_WHAT[op], row, A[row], B[row], C[row], t)
         return out
 
     def message(self, Q, XI, t: float = 0.0) -> np.ndarray:
         """Every agent's message, (k, P)."""
+        if self.P == 0:
+            return np.zeros((self.k, 0))
         Q, XI = self._rows(Q, self.p), self._rows(XI, self.n)
-        return self._run(abi.MESSAGE, t, Q, XI, np.zeros((self.k, 0)), self.P)
+        return self._run(abi.MESSAGE, t, Q, XI, XI, self.P)
 
     def combination(self, Q, XI, inbox, deg, t: float = 0.0) -> np.ndarray:
         """e_i = deg_i m_i - inbox_i, (k, P)."""
@@ -196,7 +198,7 @@ class BoundProtocol:
         with abi.quiet():
             row = derive.blocks(fc, self.buf, self.cbuf, float(t), Q, XI, E, *J.values())
         if row >= 0:
-            self._raise("rates", row, Q[row], XI[row], E[row], t)
+            self.explain("rates", row, Q[row], XI[row], E[row], t)
         return J
 
     def own_jacobian(self, Q, XI, INB, DEG, t: float = 0.0) -> np.ndarray:
@@ -208,14 +210,12 @@ class BoundProtocol:
                                       self._rows(Q, self.p), self._rows(XI, self.n), self._rows(INB, self.P), self.sent,
                                       J)
         if row >= 0:
-            self._raise("rates", row, Q[row], XI[row], self.combination(Q[[row]], XI[[row]], INB[[row]],
-                                                                          np.asarray(DEG)[[row]], t)[0], t)
+            sub = self.subset([row])
+            e = sub.combination(Q[[row]], XI[[row]], INB[[row]], np.asarray(DEG)[[row]], t)
+            sub.explain("rates", 0, Q[row], XI[row], e[0], t, row=row)
         return J
 
     # --------------------------------------------------------------- failures
-    def _raise(self, what, row, a, b, c, t):
-        self.explain(what, row, a, b, c, t)
-
     def explain(self, what, i, a, b, c, t, *, row=None):
         """A compiled call of ``what`` raised for agent ``i`` (its arrays a, b, c as the op took
         them): run the same equations in Python and raise what they raise (the exception itself,

@@ -263,8 +263,8 @@ def check_equations(bound, initial_q, *, xi_scale: float = 1.0, rtol_fd: float =
             if bound.triggered:
                 _py(label, "send_when()", lambda: py.send_when(q[r], e[r], e[r], 0.0, r), r, rows)
         results.append({k_: np.array(v) for k_, v in res.items()})
-    done.append(("equations", f"run in Python at {len(pts)} states of agents {list(rows)}: no error, every shape as "
-                              "declared"))
+    done.append(("equations", f"run in Python at {len(pts)} states of agents {[int(r) for r in rows]}: no error, "
+                              "every shape as declared"))
     # 2. compiled: the same numbers
     for (q, xi, e), res in zip(pts, results):
         for what, got in (("rates", sub.rates(q, xi, e) if sub.p else np.zeros((len(rows), 0))),

@@ -123,7 +123,7 @@ if numba is not None:
                         Mx[row, b] -= f * Mx[col, b]
         return True
 
-    @njit(cache=True, error_model="numpy", inline="always")
+    @njit(cache=True, error_model="numpy")
     def _lu_solve(Mx, piv, x):
         nn = Mx.shape[0]
         for col in range(nn):
@@ -155,7 +155,7 @@ if numba is not None:
                 LU[nn + a, b] = -h * _A21 * J[a, b]
                 LU[nn + a, nn + b] = d - h * _A22 * J[a, b]
 
-    @njit(cache=True, error_model="numpy", inline="always")
+    @njit(cache=True, error_model="numpy")
     def _linear_step(Jz, q, lin, h, g1, g2, LUz, pivz, luz_h, i, rhs):
         """The linear states' stages from their forcings g1, g2 at both stages (one solve); q[lin]
         advanced.  Zz = h (A (x) I) [Jz z0 + g1; Jz z0 + g2] + h (A (x) Jz) Zz."""
@@ -196,13 +196,12 @@ if numba is not None:
             F[j] = out[core[j]]
         return True
 
-    @njit(cache=True, error_model="numpy", inline="always")
-    def _core_newton(prm, i, q, y0, t, h, xi, inb, deg, LU, piv, Z, tol, max_newton, ws, iters):
+    @njit(cache=True, error_model="numpy")
+    def _core_newton(fn_r, P, PC, core, sent, i, q, y0, t, h, xi, inb, deg, LU, piv, Z, tol, max_newton, Y, out, m, e,
+                     rhs, F1, F2, iters):
         """Simplified Newton on the core stage increments Z (2 nc,), in place: 1 when converged
         (:func:`newton_verdict`), 0 when not, -1 where an equation raised."""
-        fn_r, fn_c, P, PC, core, lin, Jz, sent = prm
         nc = core.shape[0]
-        Y, out, m, e, rhs, F1, F2 = ws[0], ws[1], ws[3], ws[4], ws[5], ws[7], ws[8]
         nm = inb.shape[0]
         prev = np.inf
         for it in range(max_newton):
@@ -237,6 +236,28 @@ if numba is not None:
             prev = err
         return 0
 
+    @njit(cache=True, error_model="numpy")
+    def _linear_states(fn_r, P, PC, lin, Jz, core, sent, i, q, y0, Z, t, h, xi, inb, deg, Y, out, m, e, g1, g2, LUz,
+                       pivz, luz_h, rz):
+        """The linear states' stages: their forcings g at the converged core stages (with their
+        own entries at zero), then one solve (:func:`_linear_step`); q[lin] advanced.  1, 0 where
+        the solve fails, -1 where an equation raised."""
+        nc, nl = core.shape[0], lin.shape[0]
+        for s_ in range(2):
+            for j in range(q.shape[0]):
+                Y[j] = q[j]
+            for j in range(nc):
+                Y[core[j]] = y0[j] + Z[s_ * nc + j]
+            for j in range(nl):
+                Y[lin[j]] = 0.0
+            if rates_from_inbox(fn_r, abi.LINEAR, P, PC, i, t + (_C1 if s_ == 0 else _C2) * h, deg, Y, xi, inb,
+                                sent, m, e, out) != 0:
+                return -1
+            g = g1 if s_ == 0 else g2
+            for j in range(nl):
+                g[j] = out[lin[j]]
+        return 1 if _linear_step(Jz[i], q, lin, h, g1, g2, LUz, pivz, luz_h, i, rz) else 0
+
     @njit(cache=True, error_model="numpy", inline="always")
     def _step(prm, i, q, t, h, xi, inb, deg, ws, store_, tol, max_newton, iters):
         """One Radau step of agent i over [t, t + h], q (p,) updated in place: 1, or 0 when it fails
@@ -250,6 +271,7 @@ if numba is not None:
         fn_r, fn_c, P, PC, core, lin, Jz, sent = prm
         LUz, pivz, luz_h, LUc, pivc, luc_h, level, Zp, zp_h = store_
         Y, out, m, e, Z, y0, J, rz, g1, g2 = ws[0], ws[1], ws[3], ws[4], ws[6], ws[9], ws[10], ws[11], ws[12], ws[13]
+        rhs, F1, F2 = ws[5], ws[7], ws[8]
         qc, xic, inbc, mc, ec, outc = ws[14], ws[15], ws[16], ws[17], ws[18], ws[19]
         nc, nl, nm = core.shape[0], lin.shape[0], inb.shape[0]
         if nc > 0:
@@ -260,52 +282,43 @@ if numba is not None:
             # length (they change slowly once the transient is over), else zero; zero after a failure
             guess = zp_h[i] == h
             converged = 0
-            if luc_h[i] == h:                                   # the kept matrix first
+            for attempt in range(2):                            # the kept matrix first, else one rebuilt here
+                kept = attempt == 0
+                if kept and luc_h[i] != h:
+                    continue
+                if not kept:
+                    if core_jacobian(fn_c, P, PC, i, t, deg, q, xi, inb, sent, core, J, qc, xic, inbc[:nm], mc[:nm],
+                                     ec[:nm], outc) != 0:
+                        return -1
+                    _radau_matrix(J, h, LU)
+                    if not _lu(LU, piv):
+                        luc_h[i] = -1.0
+                        return 0
+                    luc_h[i] = h
                 for j in range(2 * nc):
                     Z[j] = Zp[i, j] if guess else 0.0
-                guess = False
+                guess = guess and not kept                     # a failure with the kept one: start from zero
                 before = iters[i]
-                converged = _core_newton(prm, i, q, y0, t, h, xi, inb, deg, LU, piv, Z, tol, max_newton, ws, iters)
+                converged = _core_newton(fn_r, P, PC, core, sent, i, q, y0, t, h, xi, inb, deg, LU, piv, Z, tol,
+                                         max_newton, Y, out, m, e, rhs, F1, F2, iters)
                 if converged < 0:
                     return -1
-                if converged == 0 or iters[i] - before > 3:
+                if kept and (converged == 0 or iters[i] - before > 3):
                     luc_h[i] = -1.0                             # rebuild at the next step (or now)
+                if converged == 1:
+                    break
             if converged == 0:
-                if core_jacobian(fn_c, P, PC, i, t, deg, q, xi, inb, sent, core, J, qc, xic, inbc[:nm], mc[:nm], ec[:nm],
-                                 outc) != 0:
-                    return -1
-                _radau_matrix(J, h, LU)
-                if not _lu(LU, piv):
-                    luc_h[i] = -1.0
-                    return 0
-                luc_h[i] = h
-                for j in range(2 * nc):
-                    Z[j] = Zp[i, j] if guess else 0.0
-                converged = _core_newton(prm, i, q, y0, t, h, xi, inb, deg, LU, piv, Z, tol, max_newton, ws, iters)
-                if converged <= 0:
-                    luc_h[i] = -1.0
-                    zp_h[i] = -1.0
-                    return converged
+                luc_h[i] = -1.0
+                zp_h[i] = -1.0
+                return 0
             for j in range(2 * nc):
                 Zp[i, j] = Z[j]
             zp_h[i] = h
         if nl > 0:
-            # the linear states' forcings g at the converged stages (their own entries at zero)
-            for s_ in range(2):
-                for j in range(q.shape[0]):
-                    Y[j] = q[j]
-                for j in range(nc):
-                    Y[core[j]] = y0[j] + Z[s_ * nc + j]
-                for j in range(nl):
-                    Y[lin[j]] = 0.0
-                if rates_from_inbox(fn_r, abi.LINEAR, P, PC, i, t + (_C1 if s_ == 0 else _C2) * h, deg, Y, xi, inb,
-                                    sent, m[:nm], e[:nm], out) != 0:
-                    return -1
-                g = g1 if s_ == 0 else g2
-                for j in range(nl):
-                    g[j] = out[lin[j]]
-            if not _linear_step(Jz[i], q, lin, h, g1, g2, LUz[i], pivz[i], luz_h, i, rz):
-                return 0
+            st = _linear_states(fn_r, P, PC, lin, Jz, core, sent, i, q, y0, Z, t, h, xi, inb, deg, Y, out, m[:nm],
+                                e[:nm], g1, g2, LUz[i], pivz[i], luz_h, rz)
+            if st != 1:
+                return st
         for j in range(nc):
             q[core[j]] = y0[j] + Z[nc + j]
         return 1 if _finite(q) else 0

@@ -5,7 +5,7 @@ One row per run (point, replicate), in that order: ``run_id``, ``point``, ``repl
 ``failed`` | ``timeout``; empty until the run is done), ``error`` (the one-line error of a
 failed or timed-out run, the reason of a diverged one), every scalar of the run's
 ``summary.json`` (lists such as ``final_alpha`` as their mean and max: ``final_alpha_mean``,
-``final_alpha_max``), ``task_wall_s`` and ``worker``.  Both are written under a temporary name
+``final_alpha_max``; every scalar state of the protocol so: ``final_d_i_mean``, ...), ``task_wall_s`` and ``worker``.  Both are written under a temporary name
 and renamed, so a reader never sees half a table.
 """
 
@@ -51,6 +51,11 @@ def _scalars(summary: dict) -> dict:
         elif k in ("final_alpha", "final_b") and isinstance(v, list) and v:
             out[f"{k}_mean"] = float(np.mean(v))
             out[f"{k}_max"] = float(np.max(v))
+        elif k == "final_states" and isinstance(v, dict):      # every scalar state of the protocol
+            for name, vals in v.items():
+                if name not in ("alpha", "b") and isinstance(vals, list) and vals:
+                    out[f"final_{name}_mean"] = float(np.mean(vals))
+                    out[f"final_{name}_max"] = float(np.max(vals))
     return out
 
 
