@@ -2,14 +2,25 @@
 evaluate them at measurements within [-1, 1], a run's relative states are tens of metres): for
 the campaign tests.  Each is the built-in adaptive protocol with its theta rate replaced."""
 
-import ctypes
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from controllers import AdaptiveObserver, State, uniform
 from controllers.paper import adaptive_theta_rate
 
-_exit = ctypes.CDLL(None)["_exit"]            # the C library's, callable from compiled code
-_exit.argtypes = [ctypes.c_int]
-_exit.restype = None
+
+@intrinsic
+def _exit(typingctx, code):
+    """The C library's ``_exit(code)``, called by name from compiled code (a symbol, not an
+    address: the compiled protocol stays cacheable, so no worker compiles it again)."""
+    def codegen(context, builder, signature, args):
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [ir.IntType(32)]),
+                                            "_exit")
+        builder.call(fn, [context.cast(builder, args[0], signature.args[0], types.int32)])
+        return context.get_dummy_value()
+    return types.void(code), codegen
 
 
 def largest(v):

@@ -177,3 +177,58 @@ def test_architecture_page_names_every_module():
         rel = mod.relative_to(ROOT).as_posix()
         short = rel.split("/", 1)[1]
         assert rel in page or short in page or mod.name in page, f"docs/architecture.md does not name {rel}"
+
+
+#: the paper's protocols' own words: none of them may appear in the code that runs every protocol
+_PROTOCOL_WORDS = {"theta", "alpha", "beta", "rho", "sigma", "tau", "Gamma", "Pinv", "BK", "Acl", "LBK", "dhat",
+                   "static", "adaptive", "lv", "STATIC", "ADAPTIVE", "LV", "observer", "unom", "nominal"}
+
+
+def _code_words(path) -> set:
+    """Every name, attribute, argument and string of a module's code (docstrings left out)."""
+    tree = ast.parse(path.read_text())
+    docs = {id(n.body[0].value) for n in ast.walk(tree)
+            if isinstance(n, (ast.Module, ast.FunctionDef, ast.ClassDef)) and n.body
+            and isinstance(n.body[0], ast.Expr) and isinstance(n.body[0].value, ast.Constant)}
+    words = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Name):
+            words.add(node.id)
+        elif isinstance(node, ast.Attribute):
+            words.add(node.attr)
+        elif isinstance(node, ast.arg):
+            words.add(node.arg)
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in docs:
+            words.update(re.findall(r"[A-Za-z_]+", node.value))
+    return words
+
+
+@pytest.mark.parametrize("name", ["kernels.py", "derive.py", "abi.py", "compile.py", "bound.py", "agent.py"])
+def test_the_generic_code_holds_no_protocols_equation(name):
+    """The step, its derivatives, the glue and the controllers are the same code for every protocol:
+    no kind, state, parameter or matrix of the paper's protocols is named in them (issue 23)."""
+    found = _code_words(ROOT / "controllers" / name) & _PROTOCOL_WORDS
+    assert not found, f"controllers/{name} names {sorted(found)}"
+
+
+def test_the_loops_hold_no_protocols_equation():
+    for path in (ROOT / "dacdr" / "testbed" / "loop.py", ROOT / "dacdr" / "sampled.py", ROOT / "dacdr" / "reference.py"):
+        found = _code_words(path) & _PROTOCOL_WORDS
+        assert not found, f"{path.relative_to(ROOT)} names {sorted(found)}"
+
+
+def test_shipped_protocols_and_their_docs_use_no_underscore_hook():
+    """A protocol is written with the public description alone: no attribute of a shipped protocol
+    class, and no hook named in docs/protocols.md, starts with an underscore."""
+    import inspect
+
+    from dacdr.cli import _shipped_protocols
+    from controllers import BUILT_IN
+    classes = list(BUILT_IN.values()) + [cls for _, _, cls in _shipped_protocols()]
+    assert len(classes) >= 8
+    for cls in classes:
+        own = [k for k in vars(cls) if k.startswith("_") and not (k.startswith("__") and k.endswith("__"))]
+        assert not own, (cls.name, own)
+        assert inspect.getsourcefile(cls)
+    text = (ROOT / "docs" / "protocols.md").read_text()
+    assert not re.findall(r"`[\w.]*\._\w+|`_[a-z]\w*\(", text)
