@@ -1,12 +1,18 @@
 """Files shipped with dacdr: experiment files and MJCF, found the same way whether dacdr
-runs from a checkout, an editable install or an installed wheel."""
+runs from a checkout, an editable install or an installed wheel; and how a path is shown to
+a person (:func:`shown`: a shipped file by its shipped name, never the installed copy's
+absolute path)."""
 
 from __future__ import annotations
 
+import os
+import tomllib
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-__all__ = ["experiments_dir", "mjcf_dir", "find_experiment", "list_experiments"]
+__all__ = ["experiments_dir", "mjcf_dir", "find_experiment", "list_experiments", "Shipped", "shipped",
+           "is_campaign", "description", "shipped_name", "shown", "shown_class"]
 
 
 def _asset_dir(package: str, folder: str) -> Path:
@@ -32,6 +38,84 @@ def list_experiments() -> list[str]:
     """Names of the shipped experiments, e.g. ``paper/case2``."""
     root = experiments_dir()
     return sorted(str(p.relative_to(root).with_suffix("")) for p in root.rglob("*.toml"))
+
+
+@dataclass(frozen=True)
+class Shipped:
+    """A shipped experiment or campaign file."""
+
+    name: str           # what ``dacdr run`` / ``dacdr sweep`` take: ``paper/case2``
+    kind: str           # "experiment" or "campaign"
+    description: str    # the first line of the file's leading comment
+
+
+def is_campaign(doc: dict) -> bool:
+    """A TOML document is a campaign file when it has a ``[sweep]`` table (``dacdr sweep``);
+    else it is an experiment file (``dacdr run``)."""
+    return isinstance(doc.get("sweep"), dict)
+
+
+def description(path) -> str:
+    """The first line of a TOML file's leading ``#`` comment, without a closing ``.`` or ``:``
+    ("" where the file starts with no comment)."""
+    for line in Path(path).read_text(encoding="utf-8").splitlines():
+        text = line.strip()
+        if not text:
+            continue
+        if not text.startswith("#"):
+            return ""
+        text = text.lstrip("#").strip()
+        if text:
+            return text.rstrip(".:").rstrip()
+    return ""
+
+
+def shipped() -> list[Shipped]:
+    """Every shipped experiment and campaign file, by name."""
+    root = experiments_dir()
+    out = []
+    for name in list_experiments():
+        path = root / (name + ".toml")
+        kind = "campaign" if is_campaign(tomllib.loads(path.read_text(encoding="utf-8"))) else "experiment"
+        out.append(Shipped(name, kind, description(path)))
+    return out
+
+
+def shipped_name(path) -> str | None:
+    """The name of a shipped file (``paper/case2`` for an experiment or campaign file,
+    ``literature/li2015.py`` for another), None for a path outside the shipped experiments."""
+    try:
+        rel = Path(os.path.realpath(path)).relative_to(os.path.realpath(experiments_dir()))
+    except ValueError:
+        return None
+    if not rel.parts:
+        return None
+    return rel.with_suffix("").as_posix() if rel.suffix == ".toml" else rel.as_posix()
+
+
+def shown(path) -> str:
+    """``path`` as printed for a person: a relative path as given; a shipped file by its
+    shipped name (``paper/case2``); an absolute path under the working directory relative to
+    it; any other as given.  Never the absolute path of the installed package's files."""
+    p = Path(path)
+    if not p.is_absolute():
+        return str(path)
+    name = shipped_name(p)
+    if name is not None:
+        return name
+    try:
+        return str(p.relative_to(Path.cwd()))
+    except ValueError:
+        return str(path)
+
+
+def shown_class(spec) -> str:
+    """A protocol's ``"FILE.py:Name"`` with FILE shown as :func:`shown` does
+    (``literature/li2015.py:Li2015``); ``"module:Name"`` as it is."""
+    if not isinstance(spec, str):
+        return spec
+    where, _, name = spec.rpartition(":")
+    return f"{shown(where)}:{name}" if where.endswith(".py") else spec
 
 
 def find_experiment(name) -> Path:

@@ -1,6 +1,8 @@
 """The ``dacdr`` command line: ``design``, ``run``, ``plot``.
 
-Any failure is one line on stderr and exit code 2; no traceback.
+Any failure is one line on stderr and exit code 2; no traceback.  A path is printed as
+:func:`dacdr.assets.shown` gives it (a shipped file by its name, ``paper/case2``).  A reader that
+closes the pipe early (``dacdr design --json | head -1``) ends the command quietly, exit code 0.
 """
 
 from __future__ import annotations
@@ -8,14 +10,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import re
 import sys
-import tomllib
 import warnings
 from pathlib import Path
 
 import numpy as np
 
+from dacdr.assets import shown, shown_class
 from dacdr.errors import ConfigError, DacdrError, RunError
 
 __all__ = ["main"]
@@ -49,7 +52,7 @@ def _cmd_design(args) -> int:
         d["checks"][name] = {"passed": bool(passed), "detail": detail}
     p = exp.protocol
     decl = p.protocol
-    d["protocol"] = {"name": decl.name, "class": p.cls, "params": p.params,
+    d["protocol"] = {"name": decl.name, "class": shown_class(p.cls), "params": p.params,
                      "states": {name: st.describe() for name, st in decl.states.items()},
                      "sends": decl.describe()["sends"], "trigger": protocol.triggered,
                      "outputs": list(decl.outputs)}
@@ -57,9 +60,9 @@ def _cmd_design(args) -> int:
         print(json.dumps(d, indent=2))
         return 0
     np.set_printoptions(precision=4, suppress=True, linewidth=120)
-    print(f"experiment   {exp.experiment.name}  ({exp.source})")
+    print(f"experiment   {exp.experiment.name}  ({shown(exp.source)})")
     print(f"followers    {list(graph.followers)}   leaders {list(graph.leaders)}")
-    print(f"protocol     {decl.name}" + (f"  ({p.cls})" if p.cls else "  (built in)"))
+    print(f"protocol     {decl.name}" + (f"  ({shown_class(p.cls)})" if p.cls else "  (built in)"))
     for name, st in decl.states.items():
         print(f"  state      {st.describe()}")
     for name, prm in decl.params.items():
@@ -117,12 +120,12 @@ def _cmd_run(args) -> int:
             live.close()
     summary = json.loads((out / "summary.json").read_text())
     ct, fe, pk = summary["convergence_time"], summary["final_error"], summary["peak_control"]
-    print(f"{out}  converged={summary['converged']}  "
+    print(f"{shown(out)}  converged={summary['converged']}  "
           f"convergence_time={'-' if ct is None else f'{ct:.3f} s'}  "
           f"final_error={'-' if fe is None else f'{fe:.3e}'}  peak_control={'-' if pk is None else f'{pk:.4g}'}  "
           f"wall={summary['wall_time_s']:.2f} s" + ("  (interrupted)" if summary.get("interrupted") else ""))
     if summary.get("diverged"):
-        print(f"dacdr: the run diverged: {summary['diverged']} (its log is kept in {out})", file=sys.stderr)
+        print(f"dacdr: the run diverged: {summary['diverged']} (its log is kept in {shown(out)})", file=sys.stderr)
         return 1
     return 130 if summary.get("interrupted") else 0
 
@@ -135,7 +138,8 @@ def _cmd_render(args) -> int:
     out = Path(args.out) if args.out else (Path(args.run) / "video.mp4" if Path(args.run).is_dir()
                                            else Path(args.run).with_suffix(".mp4"))
     info = render_run(run, out, width=args.width, height=args.height, fps=args.fps, speed=args.speed)
-    print(f"{out}  {info['frames']} frames {info['width']}x{info['height']} at {info['fps']:g} fps ({info['gl']})")
+    print(f"{shown(out)}  {info['frames']} frames {info['width']}x{info['height']} at {info['fps']:g} fps "
+          f"({info['gl']})")
     return 0
 
 
@@ -145,9 +149,9 @@ def _cmd_report(args) -> int:
     out = Path(args.out) if args.out else Path(args.runs[0]) / "report.html"
     if len(args.runs) == 1 and (Path(args.runs[0]) / "campaign.toml").is_file():
         from dacdr.campaigns.report import write_campaign_report
-        print(write_campaign_report(args.runs[0], out))
+        print(shown(write_campaign_report(args.runs[0], out)))
         return 0
-    print(write_report(args.runs, out))
+    print(shown(write_report(args.runs, out)))
     return 0
 
 
@@ -163,27 +167,47 @@ def _cmd_sweep(args) -> int:
     root, counts = run_campaign(args.file, out, workers=args.workers, scheduler=args.scheduler, keep=args.keep,
                                 resume=args.resume is not None)
     total = sum(counts.values())
-    print(f"{root}  runs={total}  " + "  ".join(f"{k}={v}" for k, v in sorted(counts.items())))
+    print(f"{shown(root)}  runs={total}  " + "  ".join(f"{k}={v}" for k, v in sorted(counts.items())))
     bad = counts.get("failed", 0) + counts.get("timeout", 0)
     if bad:
-        print(f"dacdr: {bad} run(s) failed or timed out; their rows say why (dacdr report {root})", file=sys.stderr)
+        print(f"dacdr: {bad} run(s) failed or timed out; their rows say why (dacdr report {shown(root)})",
+              file=sys.stderr)
         return 1
     return 0
 
 
+def _figure_dir(out, default: Path) -> Path:
+    outdir = Path(out) if out else default
+    if outdir.exists() and not outdir.is_dir():
+        raise RunError(f"--out {shown(outdir)} is a file; figures are written into a directory")
+    return outdir
+
+
 def _cmd_plot(args) -> int:
-    from dacdr.figures import plot_compare, plot_run
+    from dacdr.figures import check_formats, plot_compare, plot_run
     from dacdr.runlog import load_run
 
+    formats = check_formats(args.format, args.dpi)
     run = load_run(args.run)
-    outdir = Path(args.out) if args.out else (Path(args.run) / "figures" if Path(args.run).is_dir() else Path("figures"))
-    if outdir.exists() and not outdir.is_dir():
-        raise RunError(f"--out {outdir} is a file; plot writes its figures into a directory")
-    paths = plot_run(run, outdir)
-    if args.compare:
-        paths += plot_compare(run, load_run(args.compare), outdir)
+    other = load_run(args.compare) if args.compare else None
+    outdir = _figure_dir(args.out, Path(args.run) / "figures" if Path(args.run).is_dir() else Path("figures"))
+    paths = plot_run(run, outdir, formats=formats, dpi=args.dpi)
+    if other is not None:
+        paths += plot_compare(run, other, outdir, formats=formats, dpi=args.dpi)
     for p in paths:
-        print(p)
+        print(shown(p))
+    return 0
+
+
+def _cmd_fig2(args) -> int:
+    from dacdr.figures import check_formats, plot_fig2
+    from dacdr.runlog import load_run
+
+    formats = check_formats(args.format, args.dpi)
+    runs = [load_run(r) for r in (args.case1, args.case2, args.nofilter)]
+    outdir = _figure_dir(args.out, Path("figures"))
+    for p in plot_fig2(*runs, outdir / "fig2", formats=formats, dpi=args.dpi):
+        print(shown(p))
     return 0
 
 
@@ -205,19 +229,25 @@ def _cmd_layout(args) -> int:
         return 0
     out = Path(args.out)
     if out.is_dir():
-        raise RunError(f"--out {out} is a directory; give the layout's file name")
+        raise RunError(f"--out {shown(out)} is a directory; give the layout's file name")
     from dacdr.files import write_text
-    print(write_text(out, text + "\n"))
+    print(shown(write_text(out, text + "\n")))
     return 0
 
 
 def _cmd_list(args) -> int:
-    from dacdr.assets import experiments_dir, list_experiments
+    from dacdr.assets import shipped
 
-    for name in list_experiments():
-        path = experiments_dir() / (name + ".toml")
-        kind = "campaign" if "sweep" in tomllib.loads(path.read_text()) else "experiment"   # dacdr sweep / run
-        print(f"{name:28s} {kind:10s} {path}")
+    files = shipped()
+    width = max(len(f.name) for f in files)
+    for kind, title in (("experiment", "experiments (dacdr run NAME, dacdr design NAME)"),
+                        ("campaign", "campaigns (dacdr sweep NAME)")):
+        if kind == "campaign":
+            print()
+        print(f"{title}:")
+        for f in files:
+            if f.kind == kind:
+                print(f"  {f.name:{width}s}  {f.description}".rstrip())
     return 0
 
 
@@ -261,6 +291,11 @@ def _frame_size(text):
         raise argparse.ArgumentTypeError(f"should be an even positive integer (H.264 4:2:0 needs even frame "
                                          f"sizes): got {v}")
     return v
+
+
+def _figure_args(p):
+    p.add_argument("--format", default="png", help="png, pdf, svg, or several comma-separated (default png)")
+    p.add_argument("--dpi", type=_positive_float, help="dots per inch of PNG (default 200)")
 
 
 def _positive_float(text):
@@ -333,7 +368,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run")
     p.add_argument("--compare")
     p.add_argument("--out")
+    _figure_args(p)
     p.set_defaults(func=_cmd_plot)
+    f2 = sub.add_parser("fig2", help="the paper's Fig. 2 from three runs: case 1, case 2 and case 2 without filter")
+    f2.add_argument("case1")
+    f2.add_argument("case2")
+    f2.add_argument("nofilter")
+    f2.add_argument("--out", help="the folder of fig2.<format> (default figures/)")
+    _figure_args(f2)
+    f2.set_defaults(func=_cmd_fig2)
     sw = sub.add_parser("sweep", help="run a campaign: a parameter sweep or Monte Carlo, on Dask")
     sw.add_argument("file", help="the campaign file (with --resume: the one the directory was started from)")
     sw.add_argument("--out", help="campaign directory (default campaigns/<file name>/)")
@@ -350,7 +393,7 @@ def build_parser() -> argparse.ArgumentParser:
     lo.add_argument("--out", help="write the layout here (default: print it)")
     _set_arg(lo)
     lo.set_defaults(func=_cmd_layout)
-    ls = sub.add_parser("experiments", help="list the experiment files shipped with dacdr")
+    ls = sub.add_parser("experiments", help="list the experiment and campaign files shipped with dacdr, by name")
     ls.set_defaults(func=_cmd_list)
     pr = sub.add_parser("protocols", help="list the built-in and shipped protocols with their states and parameters")
     pr.set_defaults(func=_cmd_protocols)
@@ -365,9 +408,30 @@ def _one_line_warning(message, category, filename, lineno, line=None) -> str:
 def main(argv=None) -> int:
     fmt, warnings.formatwarning = warnings.formatwarning, _one_line_warning
     try:
-        return _main(argv)
+        try:
+            code = _main(argv)
+        finally:
+            sys.stdout.flush()          # a closed pipe shows here (after --help too), not when the interpreter exits
+        return code
+    except BrokenPipeError:             # the reader has what it wanted (dacdr design --json | head -1)
+        _drop_stdout()
+        return 0
     finally:
         warnings.formatwarning = fmt
+
+
+def _drop_stdout() -> None:
+    """Point stdout at the null device, so that what its buffer holds, flushed at exit, goes
+    nowhere instead of raising BrokenPipeError again."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):     # not a file (a test's capture): nothing to flush into a pipe
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+    finally:
+        os.close(devnull)
 
 
 def _main(argv) -> int:
@@ -383,8 +447,10 @@ def _main(argv) -> int:
     except DacdrError as exc:
         print(f"dacdr: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:            # stdout's reader went away: main ends quietly
+        raise
     except OSError as exc:             # a file that cannot be read or written (disk full, permissions)
-        where = f": {exc.filename}" if exc.filename else ""
+        where = f": {shown(exc.filename)}" if exc.filename else ""
         print(f"dacdr: error: {exc.strerror or exc}{where}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -10,6 +10,7 @@ shapes, and out-of-range values raise :class:`~dacdr.errors.ConfigError` naming 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import zlib
 from dataclasses import dataclass, field
@@ -19,6 +20,7 @@ import numpy as np
 
 from controllers.custom import load_protocol
 from controllers.protocol import DESIGN_KEYS, ProtocolError
+from dacdr.assets import is_campaign, shown, shown_class
 from dacdr.errors import ConfigError
 from dacdr.orbit import KEYS as ORBIT_KEYS, OrbitSection, parse_orbit
 from dacdr.faults.spec import SCHEDULE_KEYS, SECTIONS, Conditions, parse_conditions
@@ -189,6 +191,8 @@ class Experiment:
     #: ``initial.offset`` (6,): added to every agent's initial x when resolved (the formation's
     #: place in the Hill frame of the chief); None: none
     offset: np.ndarray | None = None
+    #: the (dotted key, value) pairs put over the file (``--set``, a campaign's point), in order
+    overrides: tuple = ()
 
     # ------------------------------------------------------------------ sizes
     def agent_ids(self) -> tuple[tuple, tuple]:
@@ -226,6 +230,9 @@ class Experiment:
         if plant is not None:
             exp["plant"] = plant
         base = parse_experiment(doc, source=self.source)
+        given = dict(self.overrides)
+        given.update({f"experiment.{k}": v for k, v in (("seed", seed), ("duration", duration), ("plant", plant))
+                      if v is not None})
         e = base.experiment
         # write every default explicitly so the resolved file stands on its own
         doc["experiment"] = {"name": e.name, "duration": e.duration, "seed": e.seed, "plant": e.plant,
@@ -257,7 +264,7 @@ class Experiment:
         if base.orbit is not None:
             doc["orbit"] = base.orbit.to_doc()
         doc = {k: doc[k] for k in _SCHEMA if k in doc}
-        return parse_experiment(doc, source=self.source)
+        return dataclasses.replace(parse_experiment(doc, source=self.source), overrides=tuple(given.items()))
 
     @property
     def resolved(self) -> bool:
@@ -287,7 +294,7 @@ def _protocol_class(t: dict, source: str) -> str | None:
         if not path.is_absolute() and source not in ("<string>", ""):
             path = Path(source).parent / path
         if not path.is_file():
-            raise ConfigError(f"protocol.class: no file {path} (a relative path is taken from the experiment "
+            raise ConfigError(f"protocol.class: no file {shown(path)} (a relative path is taken from the experiment "
                               f"file's folder)")
         where = str(path.resolve())
     return f"{where}:{name}"
@@ -296,6 +303,10 @@ def _protocol_class(t: dict, source: str) -> str | None:
 def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
     """Validate a TOML document (a dict) into an :class:`Experiment`."""
     unknown = sorted(set(doc) - set(_SCHEMA))
+    if is_campaign(doc):
+        name = shown(source) if source not in ("<string>", "") else "this file"
+        raise ConfigError(f"{name} is a campaign file (it has a [sweep] table), not an experiment: run it with "
+                          f"dacdr sweep {name}")
     if unknown:
         raise ConfigError(f"unknown section [{unknown[0]}] (known sections: {', '.join(_SCHEMA)})")
     for name in _REQUIRED_SECTIONS:
@@ -528,7 +539,10 @@ def _protocol_section(doc: dict, source: str, graph) -> tuple[ProtocolSection, d
     try:
         decl = load_protocol(kind, cls)
     except ProtocolError as exc:
-        raise ConfigError(f"protocol.class = {cls!r}: {exc}" if cls is not None else str(exc)) from None
+        if cls is None:
+            raise ConfigError(str(exc)) from None
+        file = cls.rpartition(":")[0]                   # said as the file is shown, not the installed path
+        raise ConfigError(f"protocol.class = {shown_class(cls)!r}: {str(exc).replace(file, shown(file))}") from None
     if "class" not in raw and _LEGACY_PROTOCOL <= set(raw):
         doc = _legacy(copy.deepcopy(doc), decl)
     t = _table(doc, "protocol", extra=decl.params,
@@ -593,7 +607,7 @@ def load_experiment(path, overrides=()) -> Experiment:
     if overrides:
         from dacdr.overrides import apply_overrides
         doc = apply_overrides(doc, overrides)
-    return parse_experiment(doc, source=str(path))
+    return dataclasses.replace(parse_experiment(doc, source=str(path)), overrides=tuple(overrides))
 
 
 def loads_experiment(text: str, *, source: str = "<string>") -> Experiment:

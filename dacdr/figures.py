@@ -1,14 +1,53 @@
-"""The paper's Fig. 2 from runs: error norms on a log scale, alpha_i thick and b_i thin."""
+"""The figures of runs: the paper's Fig. 2 and its panels, for a screen or a paper.
+
+Every figure is drawn in the package's style (``dacdr/dacdr.mplstyle``: sizes for a paper's
+two columns, text kept as text in SVG, TrueType in PDF) and written in each format asked
+(PNG, PDF, SVG) at the dpi asked, each file whole or not at all.  Every axis names its unit;
+every kind of curve is in a legend; a title names the experiment, the plant and every key set
+over the file (``--set``, ``--plant``, ``--duration``, ``--seed``).
+
+* ``error_norms``: ||xi_i(t)|| per follower, log scale, with the tolerance (Fig. 2a, 2b),
+* ``alpha_b``: alpha_i thick, b_i thin, and another run's alpha_i dashed (Fig. 2c),
+* :func:`plot_fig2`: the three panels of Fig. 2, (a) case 1's errors, (b) case 2's, (c) case 2's
+  alpha_i and b_i with the no-filter run's alpha_i dashed, captioned as in the paper.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import textwrap
 from pathlib import Path
 
 import numpy as np
 
+from dacdr.errors import ConfigError
+from dacdr.files import replacing
 from dacdr.metrics import error_norms
 
-__all__ = ["plot_run", "plot_compare"]
+__all__ = ["FORMATS", "STYLE", "check_formats", "styled", "describe", "figure_names", "errors_figure", "adaptive_figure",
+           "fig2_figure", "plot_errors", "plot_adaptive", "plot_run", "plot_compare", "plot_fig2"]
+
+#: the formats a figure can be written in
+FORMATS = ("png", "pdf", "svg")
+#: the package's matplotlib style file
+STYLE = Path(__file__).with_name("dacdr.mplstyle")
+MANY = 20                      # more followers than this: one legend entry for them all
+
+
+def check_formats(formats, dpi=None) -> tuple[str, ...]:
+    """``formats`` (names or one comma-separated string) as a tuple, checked; ConfigError naming
+    what is wrong otherwise."""
+    if isinstance(formats, str):
+        formats = [f for f in formats.split(",")]
+    formats = tuple(f.strip().lower().lstrip(".") for f in formats)
+    bad = [f for f in formats if f not in FORMATS]
+    if bad or not formats:
+        raise ConfigError(f"--format should be one or more of {', '.join(FORMATS)} (comma-separated): "
+                          f"got {', '.join(bad) if bad else 'nothing'}")
+    if dpi is not None and (isinstance(dpi, bool) or not isinstance(dpi, (int, float)) or not 10 <= dpi <= 2400):
+        raise ConfigError(f"--dpi should be a number of dots per inch in [10, 2400]: got {dpi!r}")
+    return tuple(dict.fromkeys(formats))
 
 
 def _plt():
@@ -18,73 +57,215 @@ def _plt():
     return plt
 
 
-def _colors(n):
+@contextlib.contextmanager
+def _style():
     plt = _plt()
-    cmap = plt.get_cmap("tab10")
+    with plt.style.context(str(STYLE)):
+        yield plt
+
+
+def styled(fn):
+    """``fn`` (which draws or saves figures) run in the package's style, and only there."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with _style():
+            return fn(*args, **kwargs)
+    return wrapper
+
+
+def _colors(n):
+    cmap = _plt().get_cmap("tab10")
     return [cmap(i % 10) for i in range(n)]
 
 
-def plot_errors(run, path, *, title=None) -> Path:
-    """Fig. 2a/2b: ||xi_i(t)|| per follower, log scale."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), constrained_layout=True)
+def _value(v) -> str:
+    if isinstance(v, float):
+        return f"{v:g}"
+    if isinstance(v, list) and len(v) > 4:
+        return f"[{', '.join(_value(x) for x in v[:3])}, ...]"
+    if isinstance(v, list):
+        return f"[{', '.join(_value(x) for x in v)}]"
+    return str(v)
+
+
+def describe(run) -> str:
+    """``NAME on PLANT``, and ``set: KEY = VALUE, ...`` for what was set over the file."""
+    summary = run.summary or {}
+    plant = summary.get("plant") or run.config["experiment"].get("plant", "?")
+    text = f"{run.config['experiment']['name']} on {plant}"
+    overrides = {k: v for k, v in (summary.get("overrides") or {}).items() if k != "experiment.plant"}
+    if overrides:
+        text += "; set: " + ", ".join(f"{k} = {_value(v)}" for k, v in overrides.items())
+    return text
+
+
+def _title(ax, run, what: str, width: int = 80):
+    ax.set_title("\n".join(textwrap.wrap(f"{describe(run)}: {what}", width)), loc="left")
+
+
+def _xi_unit(run) -> str:
+    """The unit of ||xi_i||: positions and velocities together on the Hill model."""
+    return "m and m/s together" if run.config.get("dynamics", {}).get("model", "hill") == "hill" else "units of x"
+
+
+def _save(fig, stem: Path, formats, dpi) -> list[Path]:
+    """``fig`` to ``stem.<format>`` for each format, in the style (its savefig and font settings
+    hold only inside it), each file whole or not at all; closes the figure."""
+    out = []
+    try:
+        with _style():
+            for fmt in formats:
+                path = stem.with_suffix(f".{fmt}")
+                with replacing(path, what="the figure", suffix=f".{fmt}") as tmp:
+                    fig.savefig(tmp, format=fmt, dpi=dpi if dpi is not None else "figure" if fmt != "png" else None)
+                out.append(path)
+    finally:
+        _plt().close(fig)
+    return out
+
+
+def _errors_axes(ax, run, *, legend: bool = True):
     err = error_norms(run.xi)
-    many = err.shape[1] > 20
+    many = err.shape[1] > MANY
     for i, (fid, c) in enumerate(zip(run.followers, _colors(len(run.followers)))):
-        ax.semilogy(run.t, np.maximum(err[:, i], 1e-16), color=c, lw=0.6 if many else 1.2,
+        ax.semilogy(run.t, np.maximum(err[:, i], 1e-16), color=c, lw=0.5 if many else 1.1,
                     label=None if many else rf"$\|\xi_{{{fid}}}\|$")
+    if many:
+        ax.plot([], [], color="0.4", lw=0.8, label=rf"$\|\xi_i\|$, each of {err.shape[1]} followers")
     tol = run.config["experiment"]["tolerance"]
     ax.axhline(tol, color="k", ls=":", lw=0.8, label=f"tolerance {tol:g}")
     ax.set_xlabel("t (s)")
-    ax.set_ylabel(r"$\|\xi_i\|$")
-    ax.set_title(title or f"{run.config['experiment']['name']}: consensus error norms")
-    ax.grid(True, which="both", alpha=0.3)
-    if not many:
-        ax.legend(fontsize=8, ncol=2)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    ax.set_ylabel(rf"$\|\xi_i\|$ ({_xi_unit(run)})")
+    if legend:
+        ax.legend(ncol=2 if not many else 1, loc="upper right")
 
 
-def plot_adaptive(run, path, *, compare=None, title=None, compare_label="no filter") -> Path:
-    """Fig. 2c: alpha_i thick, b_i thin; with ``compare`` its alpha_i dashed (``compare_label``)."""
+def _adaptive_axes(ax, run, *, compare=None, compare_label="no filter", legend: bool = True):
+    from matplotlib.lines import Line2D
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), constrained_layout=True)
     cols = _colors(len(run.followers))
-    for i, (fid, c) in enumerate(zip(run.followers, cols)):
-        ax.plot(run.t, run.alpha[:, i], color=c, lw=2.2, label=rf"$\alpha_{{{fid}}}$")
-        if not np.all(np.isnan(run.b[:, i])):
-            ax.plot(run.t, run.b[:, i], color=c, lw=0.8)
+    many = len(run.followers) > MANY
+    has_b = not np.all(np.isnan(run.b))
+    for i, c in enumerate(cols):
+        ax.plot(run.t, run.alpha[:, i], color=c, lw=0.8 if many else 2.2)
+        if has_b:
+            ax.plot(run.t, run.b[:, i], color=c, lw=0.4 if many else 0.8)
         if compare is not None:
-            ax.plot(compare.t, compare.alpha[:, i], color=c, lw=1.4, ls="--")
+            ax.plot(compare.t, compare.alpha[:, i], color=c, lw=0.6 if many else 1.3, ls="--")
     ax.set_xlabel("t (s)")
-    ax.set_ylabel(r"$\alpha_i$ (thick), $b_i$ (thin)" + (f", {compare_label} (dashed)" if compare is not None else ""))
-    ax.set_title(title or f"{run.config['experiment']['name']}: adaptive couplings")
-    ax.grid(True, alpha=0.3)
-    if len(run.followers) <= 20:
-        ax.legend(fontsize=8, ncol=2)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    ax.set_ylabel(r"$\alpha_i$, $b_i$ (dimensionless)" if has_b else r"$\alpha_i$ (dimensionless)")
+    if not legend:
+        return
+    kinds = [Line2D([], [], color="0.3", lw=2.2, label=r"$\alpha_i$ (thick)")]
+    if has_b:
+        kinds.append(Line2D([], [], color="0.3", lw=0.8, label=r"$b_i$, the filter (thin)"))
+    if compare is not None:
+        kinds.append(Line2D([], [], color="0.3", lw=1.3, ls="--", label=rf"$\alpha_i$, {compare_label} (dashed)"))
+    first = ax.legend(handles=kinds, loc="upper left")
+    if not many:
+        ax.add_artist(first)
+        who = [Line2D([], [], color=c, lw=2.0, label=f"follower {fid}") for fid, c in zip(run.followers, cols)]
+        ax.legend(handles=who, loc="lower right", ncol=2)
+    plt.setp(first.get_texts(), fontsize="small")
 
 
-def figure_names(run) -> list[str]:
+def errors_figure(run, *, title=None):
+    """Fig. 2a/2b as a matplotlib Figure: ||xi_i(t)|| per follower, log scale, the tolerance."""
+    with _style() as plt:
+        fig, ax = plt.subplots()
+        _errors_axes(ax, run)
+        ax.set_title(title, loc="left") if title else _title(ax, run, "consensus error norms")
+    return fig
+
+
+def adaptive_figure(run, *, compare=None, title=None, compare_label="no filter"):
+    """Fig. 2c as a Figure: alpha_i thick, b_i thin; with ``compare`` its alpha_i dashed."""
+    with _style() as plt:
+        fig, ax = plt.subplots()
+        _adaptive_axes(ax, run, compare=compare, compare_label=compare_label)
+        ax.set_title(title, loc="left") if title else _title(ax, run, "adaptive couplings")
+    return fig
+
+
+def plot_errors(run, path, *, title=None, formats=None, dpi=None) -> list[Path]:
+    """:func:`errors_figure` written to ``path`` (its suffix replaced) in each format (PNG by default)."""
+    return _save(errors_figure(run, title=title), Path(path), formats or ("png",), dpi)
+
+
+def plot_adaptive(run, path, *, compare=None, title=None, compare_label="no filter", formats=None,
+                  dpi=None) -> list[Path]:
+    """:func:`adaptive_figure` written to ``path`` in each format."""
+    return _save(adaptive_figure(run, compare=compare, title=title, compare_label=compare_label), Path(path),
+                 formats or ("png",), dpi)
+
+
+def _has_alpha(run) -> bool:
+    return not np.all(np.isnan(run.alpha))
+
+
+def figure_names(run, formats=("png",)) -> list[str]:
     """The files :func:`plot_run` writes for this run."""
-    return ["error_norms.png"] + ([] if np.all(np.isnan(run.alpha)) else ["alpha_b.png"])
+    stems = ["error_norms"] + (["alpha_b"] if _has_alpha(run) else [])
+    return [f"{s}.{f}" for s in stems for f in formats]
 
 
-def plot_run(run, outdir) -> list[Path]:
-    """All figures of a run into ``outdir``."""
+def plot_run(run, outdir, *, formats=("png",), dpi=None) -> list[Path]:
+    """Every figure of a run into ``outdir``, in each of ``formats``."""
+    formats = check_formats(formats, dpi)
     outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
-    plot = {"error_norms.png": plot_errors, "alpha_b.png": plot_adaptive}
-    return [plot[name](run, outdir / name) for name in figure_names(run)]
+    paths = plot_errors(run, outdir / "error_norms", formats=formats, dpi=dpi)
+    if _has_alpha(run):
+        paths += plot_adaptive(run, outdir / "alpha_b", formats=formats, dpi=dpi)
+    return paths
 
 
-def plot_compare(run, other, outdir) -> list[Path]:
+def compare_name(other) -> str:
+    """The stem of :func:`plot_compare`'s figure: ``alpha_b_vs_<the other run's name>``."""
+    return f"alpha_b_vs_{other.config['experiment']['name']}"
+
+
+def plot_compare(run, other, outdir, *, formats=("png",), dpi=None) -> list[Path]:
     """Fig. 2c with ``other`` (e.g. the no-filter run) dashed beside ``run``."""
-    outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
+    formats = check_formats(formats, dpi)
+    if not (_has_alpha(run) and _has_alpha(other)):
+        from dacdr.errors import RunError
+        which = run if not _has_alpha(run) else other
+        raise RunError(f"--compare draws alpha_i of both runs: {which.config['experiment']['name']} has none "
+                       f"(protocol {(which.summary or {}).get('protocol', '?')})")
+    if len(other.followers) != len(run.followers):
+        from dacdr.errors import RunError
+        raise RunError(f"--compare needs runs of the same followers: {len(run.followers)} against "
+                       f"{len(other.followers)}")
     name = other.config["experiment"]["name"]
-    return [plot_adaptive(run, outdir / f"alpha_b_vs_{name}.png", compare=other, compare_label=name,
-                          title=f"{run.config['experiment']['name']} (solid) vs {name} (dashed)")]
+    return plot_adaptive(run, Path(outdir) / compare_name(other), compare=other, compare_label=name, formats=formats,
+                         dpi=dpi, title="\n".join(textwrap.wrap(
+                             f"{describe(run)} (solid) vs {describe(other)} (dashed): adaptive couplings", 80)))
+
+
+def fig2_figure(case1, case2, nofilter):
+    """The paper's Fig. 2 in one Figure, three panels side by side, captioned as the paper's:
+    (a) case 1's ||xi_i||, (b) case 2's, (c) case 2's alpha_i (thick) and b_i (thin) with the
+    no-filter run's alpha_i dashed."""
+    with _style() as plt:
+        fig, axes = plt.subplots(1, 3, figsize=(10.0, 3.6))
+        _errors_axes(axes[0], case1)
+        _errors_axes(axes[1], case2)
+        _adaptive_axes(axes[2], case2, compare=nofilter, compare_label="no filter")
+        n1, n2 = len(case1.followers), len(case2.followers)
+        captions = [rf"(a) Case 1: norm of consensus error $\xi_i$, " + "i = 1, ..., ".replace(" ", "\u00a0") + f"{n1}",
+                    rf"(b) Case 2: norm of consensus error $\xi_i$, " + "i = 1, ..., ".replace(" ", "\u00a0") + f"{n2}",
+                    r"(c) Case 2: the adaptive coupling $\alpha_i$ and filter state $b_i$"]
+        for ax, cap in zip(axes, captions):                      # the captions under the panels
+            ax.text(0.5, -0.2, "\n".join(textwrap.wrap(cap, 50)), transform=ax.transAxes, ha="center", va="top")
+        fig.suptitle("; ".join(dict.fromkeys(describe(r) for r in (case1, case2, nofilter))), fontsize=8)
+    return fig
+
+
+def plot_fig2(case1, case2, nofilter, path, *, formats=("png",), dpi=None) -> list[Path]:
+    """:func:`fig2_figure` written to ``path`` in each of ``formats``."""
+    formats = check_formats(formats, dpi)
+    for run, what in ((case1, "case 1"), (case2, "case 2"), (nofilter, "the no-filter run")):
+        if run is not case1 and not _has_alpha(run):
+            from dacdr.errors import RunError
+            raise RunError(f"Fig. 2c draws alpha_i: {what}, {run.config['experiment']['name']}, has none")
+    return _save(fig2_figure(case1, case2, nofilter), Path(path), formats, dpi)

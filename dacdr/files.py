@@ -16,6 +16,7 @@ import os
 import uuid
 from pathlib import Path
 
+from dacdr.assets import shown
 from dacdr.errors import RunError
 
 __all__ = ["replacing", "write_text", "PARTIAL"]
@@ -41,7 +42,7 @@ def replacing(path, *, what: str = "", suffix: str | None = None):
         os.replace(tmp, path)
     except OSError as exc:
         reason = exc.strerror or " ".join(str(exc).split())[:300]
-        raise RunError(f"cannot write {what + ' ' if what else ''}{path}: {reason}") from None
+        raise RunError(f"cannot write {what + ' ' if what else ''}{shown(path)}: {reason}") from None
     finally:
         with contextlib.suppress(OSError):
             tmp.unlink(missing_ok=True)

@@ -6,7 +6,8 @@ and Foxglove draws them without plugins (the SDK writes them as protobuf, its sc
 log):
 
 * ``/tf`` (``foxglove.FrameTransforms``): world (the Hill frame) to ``agent_<id>`` for every
-  spacecraft, at every log sample,
+  spacecraft, and world to ``formation`` (at the centre of the agents' bounding box, axes of the
+  world: the frame the layout's 3D panel follows), at every log sample,
 * ``/scene`` (``foxglove.SceneUpdate``): per spacecraft, in its own frame, a cube (leaders gold,
   followers grey), its id as a text label and its net thrust as an arrow; in the world frame,
   the communication edges active at that time as a line list from sender to receiver,
@@ -44,8 +45,12 @@ def _identity() -> Pose:
     return Pose(position=Vector3(x=0.0, y=0.0, z=0.0), orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
 
 
+FORMATION = "formation"
+
+
 class FrameTransformsBuilder:
-    """``/tf`` for a fixed list of agents: world -> ``agent_<id>``.
+    """``/tf`` for a fixed list of agents: world -> ``agent_<id>``, and world -> ``formation``
+    (the centre of the agents' bounding box, not turned), last.
 
     ``__call__(t, x, quat)``: ``x`` (n_agents, >= 3) positions in m (Hill frame), ``quat``
     (n_agents, 4) attitudes w, x, y, z, or None for identity (the linear plants)."""
@@ -60,10 +65,14 @@ class FrameTransformsBuilder:
             rots = [Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)] * len(self.frames)
         else:
             rots = [Quaternion(x=qx, y=qy, z=qz, w=qw) for qw, qx, qy, qz in np.asarray(quat, float).tolist()]
+        p = np.asarray(x, float)[:, :3]
+        cx, cy, cz = (0.5 * (p.min(axis=0) + p.max(axis=0))).tolist()
         return FrameTransforms(transforms=[
             FrameTransform(timestamp=ts, parent_frame_id="world", child_frame_id=c,
                            translation=Vector3(x=px, y=py, z=pz), rotation=r)
-            for c, (px, py, pz), r in zip(self.frames, pos, rots)])
+            for c, (px, py, pz), r in zip(self.frames, pos, rots)] + [
+            FrameTransform(timestamp=ts, parent_frame_id="world", child_frame_id=FORMATION,
+                           translation=Vector3(x=cx, y=cy, z=cz), rotation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))])
 
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -160,9 +169,10 @@ def log_message(t: float, level: str, message: str, *, name: str = "dacdr") -> L
     return Log(timestamp=stamp(t), level=LOG_LEVELS[level], message=message, name=name)
 
 
-def layout(followers, *, title: str = "dacdr") -> str:
+def layout(followers, *, title: str = "dacdr", distance: float = 60.0) -> str:
     """A Foxglove layout (JSON) for a run's channels, made with the SDK's :mod:`foxglove.layouts`:
-    the 3D panel on the formation (``/tf`` frames, ``/scene``), plots of ``||xi_i||`` and
+    the 3D panel on the formation (``/scene``, the camera following the ``formation`` frame of
+    ``/tf`` in position, ``distance`` m away, the world's axes kept), plots of ``||xi_i||`` and
     ``alpha_i`` for every follower in ``followers`` (ids, ascending: the order of the log's
     arrays), and the ``/log`` panel.  Import it in Foxglove with *Layouts -> Import from file*."""
     import foxglove.layouts as fl
@@ -174,7 +184,9 @@ def layout(followers, *, title: str = "dacdr") -> str:
                 for k, a in enumerate(followers)]
 
     three_d = fl.ThreeDeePanel(title=f"{title}: the formation (Hill frame)", config=fl.ThreeDeeConfig(
-        follow_tf="world", follow_mode="follow-none",
+        follow_tf=FORMATION, follow_mode="follow-position",
+        camera_state=fl.ThreeDeeCameraState(distance=float(distance), perspective=True, phi=60.0, theta_offset=30.0,
+                                            far=1e6),
         topics={"/scene": fl.BaseRendererSceneUpdateTopicSettings(visible=True)}))
     xi = fl.PlotPanel(title="||xi_i|| (m, m/s)", config=fl.PlotConfig(paths=series("error_norm", "||xi||"),
                                                                        show_legend=True))

@@ -1,8 +1,11 @@
 """``dacdr report RUN [RUN ...]``: one HTML page for a lab notebook or a paper draft.
 
-The page holds the design of the first run, a metrics table of every run side by side,
-the Fig. 2-style plots of each run (embedded as PNG) and its video where there is one.
-It is a single self-contained file (images inlined as base64; videos linked).  The plots
+The page holds, for runs side by side: the keys in which their configurations differ
+(highlighted), their metrics with units, the ``--compare`` figure (the first run's alpha_i
+against each other's, dashed); then for each run its design (matrices that scroll rather than
+overflow), its whole configuration (the differing keys highlighted), its real conditions, its
+Fig. 2-style plots (embedded as PNG) and its video where there is one.  It is a single
+self-contained file (images inlined as base64; videos linked) that fits a page 800 px wide.  The plots
 are the run's own ``figures/`` where ``dacdr run`` left them (every one there, none older
 than the log); otherwise they are drawn afresh in a temporary folder: a report never writes
 into the runs it reads.
@@ -19,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dacdr.assets import shown
 from dacdr.errors import RunError
 from dacdr.figures import figure_names, plot_run
 from dacdr.files import write_text
@@ -27,9 +31,18 @@ from dacdr.runlog import load_run
 __all__ = ["write_report"]
 
 _METRICS = (("plant", "plant"), ("protocol", "protocol"), ("observer", "observer"), ("converged", "converged"),
-            ("convergence_time", "convergence time (s)"), ("final_error", "final error"),
-            ("peak_control", "peak ||u|| (m/s^2)"), ("final_alpha", "final alpha"), ("wall_time_s", "wall time (s)"),
-            ("interrupted", "interrupted"))
+            ("convergence_time", "convergence time (s)"), ("final_error", "final error (m and m/s together)"),
+            ("max_error", "largest error (m and m/s together)"), ("peak_control", "peak ||u|| (m/s^2)"),
+            ("peak_control_time", "peak ||u|| at (s)"), ("final_alpha", "final alpha_i (dimensionless)"),
+            ("duration", "duration (s)"), ("wall_time_s", "wall time (s)"), ("interrupted", "interrupted"))
+
+_CSS = ("body{font-family:sans-serif;max-width:1100px;margin:1.5em auto;padding:0 1em;color:#222}"
+        "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #bbb;padding:3px 8px;font-size:13px;"
+        "vertical-align:top;overflow-wrap:anywhere}table.m td{border:none;font-family:monospace;text-align:right;"
+        "white-space:nowrap}.scroll{overflow-x:auto;max-width:100%}code{overflow-wrap:anywhere}"
+        "tr.diff td,tr.diff th{background:#fff3c4}img{max-width:49%;height:auto}img.wide{max-width:100%}"
+        "video{max-width:100%;height:auto}h2{border-bottom:1px solid #ccc}"
+        "@media (max-width:900px){img{max-width:100%}}")
 
 
 def _fmt(v) -> str:
@@ -45,8 +58,53 @@ def _fmt(v) -> str:
 
 
 def _matrix(M) -> str:
-    rows = "".join("<tr>" + "".join(f"<td>{x: .4f}</td>" for x in row) + "</tr>" for row in np.atleast_2d(M))
-    return f"<table class='m'>{rows}</table>"
+    rows = "".join("<tr>" + "".join(f"<td>{x: .4g}</td>" for x in row) + "</tr>" for row in np.atleast_2d(M))
+    return f"<div class='scroll'><table class='m'>{rows}</table></div>"
+
+
+def _flatten(doc: dict, prefix: str = "") -> dict:
+    """A resolved configuration as dotted key -> value (tables opened, arrays kept whole)."""
+    out = {}
+    for k, v in doc.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def _short(v, limit: int = 8) -> str:
+    """A value for a table cell: a long array as its first entries and its length."""
+    flat = np.asarray(v, dtype=object).ravel() if isinstance(v, list) else None
+    if flat is not None and len(flat) > limit:
+        return html.escape(", ".join(_fmt(x) for x in flat[:limit].tolist()) + f", ... ({len(flat)} values)")
+    return _fmt(v)
+
+
+def _differing(flats: list[dict]) -> list[str]:
+    """The keys whose values are not the same in every run (a key some run lacks, too)."""
+    keys = list(dict.fromkeys(k for f in flats for k in f))
+    missing = object()
+    return [k for k in keys if len({json.dumps(f.get(k, missing), default=str) for f in flats}) > 1]
+
+
+def _design(d: dict) -> list[str]:
+    parts = []
+    values = [(k, label) for k, label in (("c", "c"), ("g", "g"), ("lambda0", "lambda0"),
+                                          ("rho_min", "rho_min = 4 c g_max / lambda0")) if k in d]
+    if values:
+        parts.append("<p>" + ", ".join(f"{label} = {_fmt(d[k])}" for k, label in values)
+                     + (f"; P from {html.escape(str(d['P_source']))}" if "P_source" in d else "") + "</p>")
+    mats = [k for k in ("P", "K", "Gamma") if d.get(k) is not None]
+    if mats:
+        parts.append("<div class='scroll'><table><tr>" + "".join(f"<th>{k}</th>" for k in mats) + "</tr><tr>"
+                     + "".join(f"<td>{_matrix(d[k])}</td>" for k in mats) + "</tr></table></div>")
+    if d.get("checks"):
+        parts.append("<table><tr><th>check</th><th>passed</th><th>detail</th></tr>" + "".join(
+            f"<tr><td>{html.escape(k)}</td><td>{_fmt(v['passed'])}</td><td>{html.escape(v['detail'])}</td></tr>"
+            for k, v in d["checks"].items()) + "</table>")
+    return parts
 
 
 _LINK_COLUMNS = (("edge", "link [receiver, sender]"), ("sent", "sent"), ("delivered", "delivered"), ("lost", "lost"),
@@ -85,46 +143,75 @@ def run_figures(run, src, scratch) -> list[Path]:
     return plot_run(run, scratch)
 
 
+def _img(png: Path, cls: str = "") -> str:
+    b64 = base64.b64encode(png.read_bytes()).decode()
+    return f"<img{f' class={cls!r}' if cls else ''} alt='{html.escape(png.stem)}' src='data:image/png;base64,{b64}'>"
+
+
 def write_report(runs, out) -> Path:
     """Write ``out`` (an .html file) for the run directories ``runs``; its folder is made where
     missing, and the page is written under a hidden name and renamed when complete."""
+    from dacdr.figures import compare_name, describe, plot_compare
+
     out = Path(out)
     if out.is_dir():
-        raise RunError(f"--out {out} is a directory; give the report's file name, such as {out / 'report.html'}")
+        raise RunError(f"--out {shown(out)} is a directory; give the report's file name, such as "
+                       f"{shown(out / 'report.html')}")
     loaded = [load_run(r) for r in runs]
-    first = loaded[0]
-    d = first.design
-    parts = ["<!doctype html><html><head><meta charset='utf-8'><title>dacdr report</title><style>",
-             "body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
-             "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #bbb;padding:3px 8px;"
-             "font-size:13px}table.m td{border:none;font-family:monospace;text-align:right}"
-             "img{max-width:49%}h2{border-bottom:1px solid #ccc}",
-             "</style></head><body>", "<h1>dacdr report</h1>",
-             f"<p>{len(loaded)} run(s): " + ", ".join(html.escape(str(r)) for r in runs) + "</p>",
-             f"<h2>Design ({html.escape(first.config['experiment']['name'])})</h2>",
-             f"<p>c = {d['c']:.6g}, g = {_fmt(d['g'])}, lambda0 = {d['lambda0']:.6g}, "
-             f"rho_min = 4 c g_max / lambda0 = {d['rho_min']:.6g}; P from {html.escape(d['P_source'])}</p>",
-             "<table><tr><th>P</th><th>K</th><th>Gamma</th></tr><tr>"
-             f"<td>{_matrix(d['P'])}</td><td>{_matrix(d['K'])}</td><td>{_matrix(d['Gamma'])}</td></tr></table>",
-             "<table><tr><th>check</th><th>passed</th><th>detail</th></tr>" + "".join(
-                 f"<tr><td>{html.escape(k)}</td><td>{_fmt(v['passed'])}</td><td>{html.escape(v['detail'])}</td></tr>"
-                 for k, v in d["checks"].items()) + "</table>",
-             "<h2>Metrics</h2><table><tr><th>metric</th>" + "".join(
-                 f"<th>{html.escape(r.config['experiment']['name'])}</th>" for r in loaded) + "</tr>"]
+    names = [html.escape(describe(r)) for r in loaded]
+    flats = [_flatten(r.config) for r in loaded]
+    differ = _differing(flats) if len(loaded) > 1 else []
+    parts = ["<!doctype html><html><head><meta charset='utf-8'>"
+             "<meta name='viewport' content='width=device-width, initial-scale=1'>"
+             f"<title>dacdr report</title><style>{_CSS}</style></head><body>", "<h1>dacdr report</h1>",
+             f"<p>{len(loaded)} run(s): " + ", ".join(html.escape(shown(r)) for r in runs) + "</p>"]
+    head = "<tr><th>key</th>" + "".join(f"<th>run {k + 1}: {n}</th>" for k, n in enumerate(names)) + "</tr>"
+    if len(loaded) > 1:
+        parts.append("<h2>How the runs differ</h2>")
+        if differ:
+            parts.append(f"<p>{len(differ)} key(s) of the resolved configurations differ:</p><div class='scroll'>"
+                         f"<table id='differ'>{head}" + "".join(
+                             f"<tr class='diff'><td><code>{html.escape(k)}</code></td>"
+                             + "".join(f"<td>{_short(f.get(k))}</td>" for f in flats) + "</tr>" for k in differ)
+                         + "</table></div>")
+        else:
+            parts.append("<p>Their resolved configurations are the same.</p>")
+    parts.append("<h2>Metrics</h2><div class='scroll'><table id='metrics'><tr><th>metric</th>" + "".join(
+        f"<th>run {k + 1}: {n}</th>" for k, n in enumerate(names)) + "</tr>")
     for key, label in _METRICS:
-        parts.append(f"<tr><td>{label}</td>" + "".join(
-            f"<td>{_fmt((r.summary or {}).get(key))}</td>" for r in loaded) + "</tr>")
-    parts.append("</table>")
-    for k, (r, src) in enumerate(zip(loaded, runs)):
-        parts.append(f"<h2>{html.escape(r.config['experiment']['name'])}</h2>")
-        parts += _conditions(r.summary or {})
-        with tempfile.TemporaryDirectory(prefix="dacdr-report-") as scratch:
-            for png in run_figures(r, src, scratch):
-                b64 = base64.b64encode(png.read_bytes()).decode()
-                parts.append(f"<img alt='{png.stem}' src='data:image/png;base64,{b64}'>")
-        video = Path(src) / "video.mp4"
-        if video.is_file():
-            rel = os.path.relpath(video, out.parent)
-            parts.append(f"<p><video controls width='640' src='{html.escape(rel)}'></video></p>")
+        values = [(r.summary or {}).get(key) for r in loaded]
+        cls = " class='diff'" if len(loaded) > 1 and len({json.dumps(v) for v in values}) > 1 else ""
+        parts.append(f"<tr{cls}><td>{label}</td>" + "".join(f"<td>{_fmt(v)}</td>" for v in values) + "</tr>")
+    parts.append("</table></div>")
+    with tempfile.TemporaryDirectory(prefix="dacdr-report-") as scratch:
+        compared = []
+        for k, other in enumerate(loaded[1:], start=2):
+            try:
+                compared += [(k, p) for p in plot_compare(loaded[0], other, Path(scratch) / f"compare{k}")]
+            except RunError as exc:                # no alpha in one of them, or other followers
+                parts.append(f"<p>run 1 against run {k}: no comparison figure ({html.escape(str(exc))})</p>")
+        if compared:
+            parts.append("<h2>Compared</h2>")
+            for k, png in compared:
+                parts.append(f"<p>run 1 (solid) against run {k} (dashed): <code>{compare_name(loaded[k - 1])}</code></p>"
+                             + _img(png, "wide compare"))
+        for k, (r, src, flat) in enumerate(zip(loaded, runs, flats), start=1):
+            parts.append(f"<h2>Run {k}: {names[k - 1]}</h2><p><code>{html.escape(shown(src))}</code></p>")
+            parts.append("<h3>Design</h3>")
+            parts += _design(r.design or {})
+            parts.append(f"<details><summary>Configuration ({len(flat)} keys"
+                         + (f", {sum(key in flat for key in differ)} differing, highlighted" if differ else "")
+                         + ")</summary><div class='scroll'><table class='config'><tr><th>key</th><th>value</th></tr>"
+                         + "".join(f"<tr{' class=diff' if key in differ else ''}><td><code>{html.escape(key)}</code>"
+                                   f"</td><td>{_short(v)}</td></tr>" for key, v in flat.items())
+                         + "</table></div></details>")
+            parts += _conditions(r.summary or {})
+            with tempfile.TemporaryDirectory(prefix="dacdr-report-") as own:
+                for png in run_figures(r, src, own):
+                    parts.append(_img(png))
+            video = Path(src) / "video.mp4"
+            if video.is_file():
+                rel = os.path.relpath(video, out.parent)
+                parts.append(f"<p><video controls width='640' src='{html.escape(rel)}'></video></p>")
     parts.append("</body></html>")
     return write_text(out, "\n".join(parts), what="the report")

@@ -37,9 +37,10 @@ from pathlib import Path
 import numpy as np
 import orjson
 
+from dacdr.assets import shown, shown_class
 from dacdr.errors import RunError
 
-__all__ = ["TOPICS", "RunWriter", "Run", "load_run", "read_layout", "TornLogWarning", "ZSTD_LEVEL"]
+__all__ = ["TOPICS", "RunWriter", "Run", "AgentSeries", "load_run", "read_layout", "TornLogWarning", "ZSTD_LEVEL"]
 
 #: topic -> (field name, who: "agents" or "followers")
 TOPICS = {
@@ -59,6 +60,9 @@ TOPICS = {
     "/followers/b": ("b", "followers"),
 }
 CORE = ("x", "u", "xi", "theta", "d", "dhat", "alpha", "b")
+#: field name -> who it is logged for ("agents" or "followers"); a protocol's other states and
+#: outputs (``/followers/NAME``) are the followers'
+WHO = {name: who for name, who in TOPICS.values()}
 #: of CORE, the paper's protocols' quantities: NaN in a run whose protocol has none of that name
 PROTOCOL_CORE = ("theta", "dhat", "alpha", "b")
 _UNITS = {"x": "m, m/s (Hill frame)", "u": "m/s^2 (commanded force per mass)", "quat": "w, x, y, z",
@@ -277,29 +281,81 @@ class RunWriter:
 
 @dataclass
 class Run:
-    """A run read back: arrays in ascending agent id, configuration and design.
+    """A run read back (:func:`load_run`): every logged series as an array with a leading time
+    axis, and the run's configuration, design and summary.
+
+    The agent axis: ``x``, ``u`` and the other series of every agent are indexed by
+    :attr:`agents`, all agents in ascending id, leaders included (row ``k`` is agent
+    ``run.agents[k]``); ``xi``, ``theta``, ``d``, ``dhat``, ``alpha``, ``b``, ``error_norm`` and
+    every state and output of the protocol are the followers' alone, indexed by
+    :attr:`followers` (ascending follower id).  ``run.agent(ID)`` picks one agent's rows of
+    every series by its id (:meth:`agent`).
+
+    With ``[dynamics] model = "hill"`` (the paper's, every shipped experiment) ``n = 6``,
+    ``m = 3``, ``s = 2``, and a state (``x``, ``xi``, ``theta``) is position (m) then velocity
+    (m/s) in the Hill frame of the chief: its axes are (minus along-track, radial outward, orbit
+    normal), the paper's order of :func:`dacdr.models.hill` and MuJoCo's world axes.  With
+    ``model = "matrices"`` the sizes and units are those of the file's A, B and E.
 
     Attributes
     ----------
     t : (T,) ndarray, s
-    x : (T, n_agents, n) ndarray
-    u : (T, n_agents, m) ndarray
-    xi, theta : (T, n_followers, n) ndarray
-    d, dhat : (T, n_followers, s) ndarray
-    alpha, b : (T, n_followers) ndarray (NaN where the protocol has none)
-    states : dict
-        Every state of the run's protocol by its name, (T, n_followers) or (T, n_followers, size)
-        (``run.NAME`` too); ``outputs`` the same for its outputs (dhat).
+        Sim time of each log sample (``experiment.log_rate`` apart).
+    x : (T, n_agents, n) ndarray, m and m/s
+        Every agent's state: ``x[:, k, :3]`` position, ``x[:, k, 3:]`` velocity of agent
+        ``agents[k]``; on mujoco the bodies' (the plant's truth).
+    u : (T, n_agents, m) ndarray, m/s^2
+        The input the plant took, force per mass on the Hill axes; zero for a leader.
+    xi : (T, n_followers, n) ndarray, m and m/s
+        The consensus error ``xi_i = sum_j a_ij (x_i - x_j)`` over every in-neighbour j of
+        follower i (leaders included) in the run's graph, exact (what the controllers measured
+        is ``xi_measured``, in :attr:`extra`, logged with ``[sensing]``).
+    theta : (T, n_followers, n) ndarray, m and m/s
+        The observer state theta_i of (4) / (18); NaN where the protocol has none.
+    d : (T, n_followers, s) ndarray, m/s^2
+        The plant's disturbance d_i (exosystem ``d' = S_i d``; ``E d`` acts on the first two
+        accelerations).
+    dhat : (T, n_followers, s) ndarray, m/s^2
+        The disturbance observer's estimate (7); NaN where the protocol has none.
+    alpha, b : (T, n_followers) ndarray, dimensionless
+        The adaptive coupling alpha_i (19) and its low-pass filtered b_i (21); NaN where the
+        protocol has none.
+    error_norm : (T, n_followers) ndarray
+        ``||xi_i||`` (m and m/s together), in :attr:`extra` (``run.error_norm``).
+    quat, omega, thrust, thrust_command : (T, n_agents, 4), (T, n_agents, 3), (T, n_agents, 12)
+        On the mujoco plant, in :attr:`extra`: attitude (w, x, y, z, body to Hill frame),
+        body angular rate (rad/s), thrust per thruster (N, applied after saturation, the period's
+        average; ``thrust_command`` the allocation's command, with ``[thrusters]``).
+    extra : dict
+        The series beyond the fields above, each also an attribute (``run.z``): those of the
+        plant and every other state and output of the protocol, (T, n_followers, ...), with
+        the units of :attr:`layout` ``["units"]``.
+    states, outputs : dict
+        Every state (output) of the run's protocol by its name, (T, n_followers) or
+        (T, n_followers, size).
+    agents, leaders, followers : list of int
+        Agent ids, ascending.
     config : dict
         The resolved experiment file.
     design : dict
         Same keys as ``dacdr design --json``.
     summary : dict or None
         ``summary.json`` when a run directory was given.
+    path : Path
+        What was read.
     torn : bool
         True when the log ended before its footer and only a prefix was recovered.
-    quat (T, n_agents, 4), omega (T, n_agents, 3), thrust (T, n_agents, 12)
-        On the mujoco plant.
+    metadata : dict
+        The plant, the package versions and the git revision of the run.
+    layout : dict
+        The run's agents, leaders, followers, edges ([receiver, sender]), and its protocol's
+        states, outputs and their units.
+
+    Examples
+    --------
+    >>> run = load_run("runs/paper-case2-...")            # doctest: +SKIP
+    >>> run.agent(3).x[-1, :3]                            # agent 3's final position, m  # doctest: +SKIP
+    >>> run.agent(3).alpha                                # its alpha_i (a follower's)  # doctest: +SKIP
     """
 
     t: np.ndarray
@@ -347,6 +403,141 @@ class Run:
         """The protocol's outputs by name."""
         return self._protocol("outputs")
 
+    @property
+    def series(self) -> dict:
+        """Every logged series by its name but ``t``: the fields x .. b, then :attr:`extra`."""
+        return {**{k: getattr(self, k) for k in CORE}, **self.extra}
+
+    def agent(self, agent_id) -> "AgentSeries":
+        """One agent's rows of every series, by its id.
+
+        Parameters
+        ----------
+        agent_id : int
+            An id of :attr:`agents` (a leader's or a follower's).
+
+        Returns
+        -------
+        AgentSeries
+            ``.x`` (T, n), ``.u`` (T, m) and the plant's other per-agent series for any agent;
+            for a follower also ``.xi`` (T, n), ``.theta``, ``.d``, ``.dhat``, ``.alpha`` (T,),
+            ``.b``, ``.error_norm`` and every state and output of the protocol.  ``.index`` is
+            the agent's row of ``run.x`` (``run.agents.index(agent_id)``), ``.follower_index``
+            its row of ``run.xi`` (None for a leader).  The arrays are views of the run's.
+
+        Raises
+        ------
+        ValueError
+            When the run has no agent of that id.
+        """
+        if isinstance(agent_id, bool) or not isinstance(agent_id, (int, np.integer)):
+            raise TypeError(f"agent_id should be an agent id (an integer): got {agent_id!r:.40}")
+        aid = int(agent_id)
+        if aid not in self.agents:
+            raise ValueError(f"agent {aid} is not in this run: its agents are {_ids(self.agents)}")
+        row = self.agents.index(aid)
+        frow = self.followers.index(aid) if aid in self.followers else None
+        rows = {}
+        for name, a in self.series.items():
+            if WHO.get(name, "followers") == "agents":
+                rows[name] = a[:, row]
+            elif frow is not None:
+                rows[name] = a[:, frow]
+        return AgentSeries(id=aid, leader=frow is None, index=row, follower_index=frow, t=self.t, series=rows)
+
+    def _absent(self) -> set:
+        """The paper's quantities the run's protocol has not (read back as NaN)."""
+        if "states" not in self.layout:
+            return set()
+        return set(PROTOCOL_CORE) - set(self.layout["states"]) - set(self.layout.get("outputs", ()))
+
+    def __repr__(self) -> str:
+        e, p = self.config.get("experiment", {}), self.config.get("protocol", {})
+        where = f"  ({shown(self.path)})" if self.path is not None else ""
+        protocol = p.get("kind") or shown_class(p.get("class", "?"))
+        lines = [f"Run {e.get('name', '?')!r}{where}",
+                 f"  plant      {e.get('plant') or self.metadata.get('plant', '?')}; protocol {protocol}",
+                 f"  agents     {len(self.agents)}: {len(self.leaders)} leader(s) {_ids(self.leaders)}; "
+                 f"{len(self.followers)} follower(s) {_ids(self.followers)}"]
+        T = len(self.t)
+        span = f"t = {self.t[0]:g} .. {self.t[-1]:g} s" if T else "none"
+        rate = f", {e['log_rate']:g} Hz" if isinstance(e.get("log_rate"), (int, float)) else ""
+        lines.append(f"  samples    {T} ({span}{rate})" + ("; torn: a killed run's prefix" if self.torn else ""))
+        if self.summary:
+            s = self.summary
+            ct, fe = s.get("convergence_time"), s.get("final_error")
+            lines.append(f"  summary    converged={s.get('converged')}  convergence_time="
+                         f"{'-' if ct is None else f'{ct:.3f} s'}  final_error={'-' if fe is None else f'{fe:.3e}'}"
+                         + (f"  diverged: {s['diverged']}" if s.get("diverged") else ""))
+        absent = self._absent()
+        items = [f"t {self.t.shape}"] + [f"{k} {np.shape(a)}" + (" NaN" if k in absent else "")
+                                        for k, a in self.series.items()]
+        rows, line = [], ""
+        for item in items:
+            if line and len(line) + 2 + len(item) > 88:
+                rows.append(line)
+                line = item
+            else:
+                line = f"{line}  {item}" if line else item
+        rows.append(line)
+        if len(rows) > 8:
+            rows = rows[:7] + [f"... and {sum(r.count(' (') for r in rows[7:])} more (run.series)"]
+        lines += [f"  {'series' if k == 0 else '':10s} {r}" for k, r in enumerate(rows)]
+        lines.append("  (agent axis: run.agents for x, u; run.followers for the others; run.agent(ID) picks one)")
+        return "\n".join(lines)
+
+
+@dataclass(frozen=True, repr=False)
+class AgentSeries:
+    """One agent's series of a run (:meth:`Run.agent`): each of the run's series at the agent's
+    row, the time axis first, as attributes (``.x`` (T, n), ``.xi`` (T, n), ``.alpha`` (T,)).
+
+    Attributes
+    ----------
+    id : int
+    leader : bool
+    index : int
+        Its row of ``run.x``, ``run.u`` (in ``run.agents``).
+    follower_index : int or None
+        Its row of ``run.xi`` and the followers' other series (in ``run.followers``); None for
+        a leader.
+    t : (T,) ndarray, s
+    series : dict
+        name -> (T, ...) ndarray: a leader has the per-agent series (x, u; quat, omega, thrust
+        on mujoco), a follower the followers' too.
+    """
+
+    id: int
+    leader: bool
+    index: int
+    follower_index: int | None
+    t: np.ndarray
+    series: dict
+
+    def __getattr__(self, name):
+        series = self.__dict__.get("series", {})
+        if name in series:
+            return series[name]
+        if name.startswith("_") or "series" not in self.__dict__:
+            raise AttributeError(name)
+        role = "a leader" if self.leader else "a follower"
+        raise AttributeError(f"agent {self.id} ({role}) has no series {name!r}; it has {', '.join(series)}")
+
+    def __repr__(self) -> str:
+        role = "leader" if self.leader else f"follower (row {self.follower_index} of run.xi)"
+        shapes = "  ".join(f"{k} {np.shape(a)}" for k, a in self.series.items())
+        return f"agent {self.id}: {role}, row {self.index} of run.x; {len(self.t)} samples; {shapes}"
+
+
+def _ids(ids) -> str:
+    """Agent ids for a message: all of a few, the range of many consecutive ones."""
+    ids = [int(i) for i in ids]
+    if len(ids) <= 8:
+        return ", ".join(map(str, ids)) or "none"
+    if ids == list(range(ids[0], ids[-1] + 1)):
+        return f"{ids[0]}..{ids[-1]}"
+    return ", ".join(map(str, ids[:3])) + ", ..., " + ", ".join(map(str, ids[-2:]))
+
 
 def _read_records(fh):
     """Stream every record; returns (metadata, series, times, torn)."""
@@ -392,7 +583,7 @@ def _log_path(p: Path) -> Path:
     """The ``run.mcap`` of a run directory, or ``p`` itself; RunError where there is none."""
     mcap_path = p / "run.mcap" if p.is_dir() else p
     if not mcap_path.is_file():
-        raise RunError(f"no run log at {mcap_path}")
+        raise RunError(f"no run log at {shown(mcap_path)}")
     return mcap_path
 
 
@@ -414,7 +605,7 @@ def read_layout(path) -> tuple[dict, str]:
         except Exception:  # a truncated record: what came before it is all there is
             pass
     if "dacdr.layout" not in meta or "dacdr.config" not in meta:
-        raise RunError(f"{mcap_path} is not a readable dacdr run (no dacdr.layout metadata)")
+        raise RunError(f"{shown(mcap_path)} is not a readable dacdr run (no dacdr.layout metadata)")
     name = tomllib.loads(meta["dacdr.config"]["toml"]).get("experiment", {}).get("name", "dacdr")
     return {k: json.loads(v) for k, v in meta["dacdr.layout"].items()}, name
 
@@ -435,15 +626,15 @@ def load_run(path) -> Run:
     with open(mcap_path, "rb") as fh:
         meta, series, times, torn = _read_records(fh)
     if "dacdr.config" not in meta or "dacdr.layout" not in meta:
-        raise RunError(f"{mcap_path} is not a readable dacdr run (no dacdr.config metadata)")
+        raise RunError(f"{shown(mcap_path)} is not a readable dacdr run (no dacdr.config metadata)")
     if "x" not in series:
-        raise RunError(f"{mcap_path} holds no samples (the run ended before its first flush)")
+        raise RunError(f"{shown(mcap_path)} holds no samples (the run ended before its first flush)")
     # the common prefix of every quantity (a torn chunk can end between two topics of a sample)
     T = min(len(v) for v in series.values())
     arrays = {k: np.array(v[:T], dtype=float) for k, v in series.items()}
     t = np.array(times["x"][:T], dtype=float)
     if torn:
-        warnings.warn(f"{mcap_path} ends before its footer (the run was killed): recovered {T} samples, "
+        warnings.warn(f"{shown(mcap_path)} ends before its footer (the run was killed): recovered {T} samples, "
                       f"t = 0 .. {t[-1]:.6g} s", TornLogWarning, stacklevel=2)
     layout = {k: json.loads(v) for k, v in meta["dacdr.layout"].items()}
     summary = None

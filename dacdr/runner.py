@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dacdr.assets import shown
 from dacdr.config import Experiment
 from dacdr.errors import ConfigError, RunError, RunTimeout
 from dacdr.metrics import summarize
@@ -335,7 +336,7 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
     e = resolved.experiment
     out = Path(out) if out is not None else default_run_dir(e.name)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise RunError(f"--out {out} already exists and is not empty; choose another directory")
+        raise RunError(f"--out {shown(out)} already exists and is not empty; choose another directory")
     tmp = out.parent / f".{out.name}.partial"
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -343,11 +344,12 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
             shutil.rmtree(tmp)
         tmp.mkdir()
     except OSError as exc:
-        raise RunError(f"cannot create the run directory {out}: {exc.strerror}") from None
+        raise RunError(f"cannot create the run directory {shown(out)}: {exc.strerror}") from None
     video_failed = None
     writer = None
     try:
-        config_toml = resolved.to_toml(header=f"resolved from {exp.source}: every draw made explicit (seed {e.seed})")
+        config_toml = resolved.to_toml(header=f"resolved from {shown(exp.source)}: every draw made explicit "
+                                              f"(seed {e.seed})")
         (tmp / "config.resolved.toml").write_text(config_toml)
         pr = setup.protocol
         decl = pr.protocol
@@ -398,7 +400,7 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
         summary.update({"name": e.name, "plant": e.plant, "protocol": resolved.protocol.name,
                         "protocol_class": resolved.protocol.cls,
                         "observer": resolved.protocol.observer, "protocol_params": resolved.protocol.params,
-                        "duration": e.duration, "seed": e.seed,
+                        "duration": e.duration, "seed": e.seed, "overrides": dict(resolved.overrides),
                         "n_followers": setup.graph.n_followers, "n_leaders": setup.graph.n_leaders,
                         "samples": int(len(t)), "simulated_until": float(t[-1]) if len(t) else 0.0,
                         "wall_time_s": wall, **info, "interrupted": interrupted})
@@ -436,6 +438,6 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     if video_failed is not None:
-        raise RunError(f"the run is complete in {out}, but its video could not be rendered: {video_failed}; "
-                       f"try again with dacdr render {out}")
+        raise RunError(f"the run is complete in {shown(out)}, but its video could not be rendered: {video_failed}; "
+                       f"try again with dacdr render {shown(out)}")
     return out

@@ -10,6 +10,7 @@ import tomllib
 
 import tomli_w
 
+from dacdr.assets import shown
 from dacdr.errors import ConfigError
 
 __all__ = ["load_toml", "loads_toml", "dumps_toml"]
@@ -19,7 +20,7 @@ def loads_toml(text: str, *, source: str = "<string>") -> dict:
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source} is not valid TOML: {exc}") from None
+        raise ConfigError(f"{shown(source)} is not valid TOML: {exc}") from None
 
 
 def load_toml(path) -> dict:
@@ -27,11 +28,11 @@ def load_toml(path) -> dict:
         with open(path, "rb") as fh:
             data = fh.read()
     except OSError as exc:
-        raise ConfigError(f"cannot read experiment file {path}: {exc.strerror}") from None
+        raise ConfigError(f"cannot read experiment file {shown(path)}: {exc.strerror}") from None
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError:
-        raise ConfigError(f"{path} is not valid TOML: not UTF-8 text") from None
+        raise ConfigError(f"{shown(path)} is not valid TOML: not UTF-8 text") from None
     return loads_toml(text, source=str(path))
 
 

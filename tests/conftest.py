@@ -38,6 +38,19 @@ def paper_dir():
     return PAPER
 
 
+def big_experiment(duration: float) -> tuple[dict, object]:
+    """A 1000-follower experiment (bench_testbed's random digraph, 2757 edges) on linear-sampled,
+    ``duration`` s, as a TOML document, and its graph."""
+    import numpy as np
+    from dacdr.graphs import random_digraph
+    g = random_digraph(1000, extra_in_degree=2, seed=0, window=10)
+    rng = np.random.default_rng(0)
+    return {"experiment": {"name": "big", "duration": duration, "plant": "linear-sampled", "log_rate": 100.0},
+            "dynamics": {"model": "hill"}, "graph": {"leaders": [0], "edges": [list(e) for e in g.edges]},
+            "disturbance": {"omega": rng.uniform(0.5, 2.5, 1000).tolist()},
+            "protocol": {"kind": "adaptive", "c": 14 / 17}}, g
+
+
 def _run_cached(tmp_path_factory, name, plant="linear", **kw):
     from dacdr.config import load_experiment
     from dacdr.runlog import load_run

@@ -277,7 +277,7 @@ def test_wilson_interval():
 
 BAD = [
     ("unknown dotted key", {"grid": {"protocol.sigmaa": "[0.0, 1.0]"}}, r"unknown key protocol.sigmaa"),
-    ("empty grid", {"grid": {}}, r"sweep.grid is empty"),
+    ("empty ranges", {"sampler": "lhs", "n": 4, "ranges": {}}, r"sweep.ranges is empty: sampler = 'lhs' needs"),
     ("empty grid list", {"grid": {"protocol.sigma": "[]"}}, r'sweep.grid."protocol.sigma" should be a non-empty list'),
     ("range lo >= hi", {"sampler": "random", "n": 4, "ranges": {"network.delay": "[0.05, 0.05]"}},
      r'sweep.ranges."network.delay" should have lo < hi: got \[0.05, 0.05\]'),

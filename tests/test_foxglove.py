@@ -69,13 +69,19 @@ def test_case2_log_conforms_to_foxglove_schemas(case2):
     assert len(tfs) == len(run.t) and [round(t * 1e9) for t, _ in tfs] == np.round(run.t * 1e9).astype(int).tolist()
     for k in (0, 57, len(run.t) - 1):
         tf = tfs[k][1]
-        assert [f.child_frame_id for f in tf.transforms] == [f"agent_{a}" for a in run.agents]
+        assert [f.child_frame_id for f in tf.transforms] == [f"agent_{a}" for a in run.agents] + ["formation"]
         assert {f.parent_frame_id for f in tf.transforms} == {"world"}
         assert tf.transforms[0].timestamp.ToNanoseconds() == round(run.t[k] * 1e9)
-        np.testing.assert_array_equal([[f.translation.x, f.translation.y, f.translation.z] for f in tf.transforms],
+        agents, formation = tf.transforms[:-1], tf.transforms[-1]
+        np.testing.assert_array_equal([[f.translation.x, f.translation.y, f.translation.z] for f in agents],
                                       run.x[k, :, :3])
-        np.testing.assert_array_equal([[f.rotation.w, f.rotation.x, f.rotation.y, f.rotation.z] for f in tf.transforms],
+        np.testing.assert_array_equal([[f.rotation.w, f.rotation.x, f.rotation.y, f.rotation.z] for f in agents],
                                       run.quat[k])
+        # the frame the 3D panel follows: the centre of the agents' bounding box, not turned
+        box = run.x[k, :, :3]
+        np.testing.assert_allclose([formation.translation.x, formation.translation.y, formation.translation.z],
+                                   (box.min(axis=0) + box.max(axis=0)) / 2, rtol=1e-15, atol=1e-12)
+        assert (formation.rotation.w, formation.rotation.x, formation.rotation.y, formation.rotation.z) == (1, 0, 0, 0)
     scenes = [(t, m) for t, tp, m in msgs if tp == "/scene"]
     assert [t for t, _ in scenes] == pytest.approx(np.arange(0, 2.0001, 0.1))          # every 0.1 s
     layout = json.loads(_summary(case2 / "run.mcap")[1]["dacdr.layout"]["edges"])
@@ -358,7 +364,7 @@ def test_live_view_serves_the_runs_channels(tmp_path, paper_dir):
     assert len(tfs) > 50
     for ns, tf in tfs:
         k = int(np.flatnonzero(np.round(run.t * 1e9) == ns)[0])
-        np.testing.assert_array_equal([[f.translation.x, f.translation.y, f.translation.z] for f in tf.transforms],
+        np.testing.assert_array_equal([[f.translation.x, f.translation.y, f.translation.z] for f in tf.transforms[:-1]],
                                       run.x[k, :, :3])
     summary = json.loads((out / "summary.json").read_text())
     assert summary["wall_time_s"] >= 3.0 / 4 - 0.02               # paced: 3 s of sim at 4x
@@ -417,8 +423,8 @@ def test_bad_live_arguments_exit_2(tmp_path, paper_dir, capsys, args, match):
 
 
 def test_shipped_layout_is_the_one_dacdr_makes_for_case2(capsys):
-    """docs/foxglove-layout.json is `dacdr layout paper/case2`: the 3D panel on /scene in the
-    world frame, one plot series per follower of ||xi_i|| and alpha_i, the log panel."""
+    """docs/foxglove-layout.json is `dacdr layout paper/case2`: the 3D panel on /scene, its camera
+    following the formation frame of /tf in position, one plot series per follower of ||xi_i|| and alpha_i, the log panel."""
     shipped = (Path(__file__).parents[1] / "docs" / "foxglove-layout.json").read_text()
     assert main(["layout", "paper/case2"]) == 0
     assert capsys.readouterr().out == shipped
@@ -433,7 +439,9 @@ def test_shipped_layout_is_the_one_dacdr_makes_for_case2(capsys):
     walk(lay["content"])
     kinds = {p["panelType"]: p for p in panels}
     assert set(kinds) == {"ThreeDee", "Plot", "Log"}
-    assert kinds["ThreeDee"]["config"]["followTf"] == "world" and "/scene" in kinds["ThreeDee"]["config"]["topics"]
+    three_d = kinds["ThreeDee"]["config"]
+    assert three_d["followTf"] == "formation" and three_d["followMode"] == "follow-position"
+    assert "/scene" in three_d["topics"]
     paths = [s["value"] for p in panels if p["panelType"] == "Plot" for s in p["config"]["paths"]]
     assert paths == [f"/followers/error_norm.error_norm[{k}]" for k in range(5)] + \
                     [f"/followers/alpha.alpha[{k}]" for k in range(5)]
@@ -458,14 +466,9 @@ def test_a_1000_follower_run_conforms(tmp_path):
     """`dacdr run` of a 1000-follower random digraph (linear-sampled, 50 ms): every foxglove.*
     message decodes with Foxglove's own classes, /tf places every agent where the log's x does,
     and the scene's line list holds the graph's 2757 edges."""
-    from dacdr.graphs import random_digraph
+    from conftest import big_experiment
     from dacdr.tomlio import dumps_toml
-    g = random_digraph(1000, extra_in_degree=2, seed=0, window=10)
-    rng = np.random.default_rng(0)
-    doc = {"experiment": {"name": "big", "duration": 0.05, "plant": "linear-sampled", "log_rate": 100.0},
-           "dynamics": {"model": "hill"}, "graph": {"leaders": [0], "edges": [list(e) for e in g.edges]},
-           "disturbance": {"omega": rng.uniform(0.5, 2.5, 1000).tolist()},
-           "protocol": {"kind": "adaptive", "c": 14 / 17}}
+    doc, g = big_experiment(0.05)
     (tmp_path / "big.toml").write_text(dumps_toml(doc))
     out = tmp_path / "run"
     assert main(["run", str(tmp_path / "big.toml"), "--out", str(out)]) == 0
@@ -473,7 +476,7 @@ def test_a_1000_follower_run_conforms(tmp_path):
     run = load_run(out)
     tfs = [m for _, tp, m in msgs if tp == "/tf"]
     assert len(tfs) == len(run.t) == 6
-    np.testing.assert_array_equal([[f.translation.x, f.translation.y, f.translation.z] for f in tfs[-1].transforms],
+    np.testing.assert_array_equal([[f.translation.x, f.translation.y, f.translation.z] for f in tfs[-1].transforms[:-1]],
                                   run.x[-1, :, :3])
     scene = next(m for _, tp, m in msgs if tp == "/scene")
     graph = next(e for e in scene.entities if e.id == "graph")

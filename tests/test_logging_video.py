@@ -81,7 +81,7 @@ def test_sigkill_leaves_a_readable_prefix(tmp_path, paper_dir):
     for k in (0, T // 2, T - 1):
         ns, tf = tfs[k]
         assert ns == round(torn.t[k] * 1e9)
-        got = np.array([[f.translation.x, f.translation.y, f.translation.z] for f in tf.transforms])
+        got = np.array([[f.translation.x, f.translation.y, f.translation.z] for f in tf.transforms[:-1]])
         np.testing.assert_array_equal(got, torn.x[k, :, :3])
     # at the command line the recovery is said in one line
     proc = subprocess.run([sys.executable, "-m", "dacdr.cli", "plot", str(partial.parent), "--out",

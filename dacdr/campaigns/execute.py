@@ -37,6 +37,7 @@ import time
 import uuid
 from pathlib import Path
 
+from dacdr.assets import shown
 from dacdr.errors import ConfigError, DacdrError, RunError, RunTimeout
 from dacdr.files import PARTIAL, write_text
 
@@ -145,13 +146,13 @@ def _check_dir(campaign, out: Path, resume: bool) -> CampaignDir:
     cdir = CampaignDir(out)
     if resume:
         if not cdir.campaign.is_file():
-            raise RunError(f"--resume {out}: no campaign.toml there (not a campaign directory)")
+            raise RunError(f"--resume {shown(out)}: no campaign.toml there (not a campaign directory)")
         stored = cdir.campaign.read_text().splitlines()[1].removeprefix("# hash = ").strip()
         if stored != campaign.hash:
-            raise ConfigError(f"--resume {out}: the campaign changed since it started (hash {stored}, now "
+            raise ConfigError(f"--resume {shown(out)}: the campaign changed since it started (hash {stored}, now "
                               f"{campaign.hash}: its file or its experiment's); start it in another directory")
     elif out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise RunError(f"--out {out} already exists and is not empty; choose another directory or --resume it")
+        raise RunError(f"--out {shown(out)} already exists and is not empty; choose another directory or --resume it")
     return cdir
 
 
@@ -162,7 +163,7 @@ def _prepare(cdir: CampaignDir, campaign, runs, resume: bool) -> None:
         for d in (cdir.root, cdir.runs, cdir.failed, cdir.attempts):
             d.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise RunError(f"cannot create the campaign directory {cdir.root}: {exc.strerror}") from None
+        raise RunError(f"cannot create the campaign directory {shown(cdir.root)}: {exc.strerror}") from None
     if not resume:
         write_text(cdir.campaign, campaign.to_toml())
         write_points(cdir.points, campaign, runs)

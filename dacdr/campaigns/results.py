@@ -7,6 +7,11 @@ failed or timed-out run, the reason of a diverged one), every scalar of the run'
 ``summary.json`` (lists such as ``final_alpha`` as their mean and max: ``final_alpha_mean``,
 ``final_alpha_max``; every scalar state of the protocol so: ``final_d_i_mean``, ...), ``task_wall_s`` and ``worker``.  Both are written under a temporary name
 and renamed, so a reader never sees half a table.
+
+One type per column (:func:`typed`): a numeric column is float64 with NaN where a run has no
+value (``convergence_time`` of a run that did not converge, every metric of a failed or
+pending run), integers stay int64 where every run has one; a text column is text; a flag with
+a missing value is pandas' nullable ``boolean``.
 """
 
 from __future__ import annotations
@@ -16,12 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
+from dacdr.assets import shown
 from dacdr.files import replacing
 
-__all__ = ["write_points", "write_results", "table", "load_campaign", "VARYING"]
+__all__ = ["write_points", "write_results", "table", "typed", "load_campaign", "VARYING", "TEXT"]
 
 #: columns that differ between two runs of the same campaign (timing and placement)
 VARYING = ("task_wall_s", "worker", "wall_time_s", "integration_wall_time_s")
+#: the text columns that may have no value in any row (every run ok, a built-in protocol): they
+#: stay text; any other column without a value is a number that no run has (NaN)
+TEXT = ("run_id", "status", "error", "worker", "diverged", "protocol_class")
 
 
 def _cell(v):
@@ -80,6 +89,32 @@ def table(campaign, runs, records: dict):
             continue
         if frame[col].dtype == object:
             frame[col] = frame[col].map(lambda v: json.dumps(v) if isinstance(v, (list, dict)) else v)
+    return typed(frame)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def typed(frame):
+    """``frame`` with one type per column: numbers as float64 with NaN for a missing value (int64
+    where none is missing), text as text, flags with a missing value as ``boolean``; a column
+    without any value is text when :data:`TEXT` names it, else float64 (all NaN)."""
+    import pandas as pd
+    text = frame["run_id"].dtype if "run_id" in frame else object      # the frame's own text type
+    for col in frame.columns:
+        s = frame[col]
+        if s.dtype != object:                   # float64, int64, bool, str: one type already
+            continue
+        present = s[s.notna()]
+        if present.empty:
+            frame[col] = s.astype(text) if col in TEXT else s.astype(float)
+        elif present.map(_is_number).all():
+            frame[col] = pd.to_numeric(s).astype(float)
+        elif present.map(lambda v: isinstance(v, (bool, np.bool_))).all():
+            frame[col] = s.astype("boolean")
+        elif present.map(lambda v: isinstance(v, str)).all():
+            frame[col] = s.astype(text)
     return frame
 
 
@@ -88,12 +123,14 @@ def write_results(path, campaign, runs, records: dict) -> None:
 
 
 def load_campaign(path):
-    """A campaign directory's ``results.parquet`` as a pandas DataFrame (one row per run)."""
+    """A campaign directory's ``results.parquet`` as a pandas DataFrame, one row per run, one
+    type per column (:func:`typed`: ``convergence_time`` float64, NaN where a run did not
+    converge)."""
     import pandas as pd
 
     from dacdr.errors import RunError
     p = Path(path)
     f = p / "results.parquet" if p.is_dir() else p
     if not f.is_file():
-        raise RunError(f"no campaign results at {f}")
-    return pd.read_parquet(f)
+        raise RunError(f"no campaign results at {shown(f)}")
+    return typed(pd.read_parquet(f))

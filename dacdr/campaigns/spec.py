@@ -17,13 +17,15 @@
     "network.delay" = [0.0, 0.05]
 
 Keys are the dotted keys of ``--set`` (:mod:`dacdr.overrides`).  A grid is the product of its
-lists, its keys taken in sorted order; random, lhs and sobol draw ``n`` points in the box of the
-ranges (keys in sorted order) from the master seed, so that a point's index, and with it its
-runs' seeds, do not depend on the order of the keys in the file.  Replicate r of point p has the
-run seed ``SeedSequence([seed, p, r])`` (63 bits): independent of the backend, the worker count
-and the order of completion, and two campaigns of different master seeds share none.  A run's id
-is a hash of its canonical resolved configuration (the experiment with every draw explicit,
-``json`` with sorted keys): independent of key order, and an identical run is run once.
+lists, its keys taken in sorted order; no grid at all (``seeds = 100`` alone) is one point, the
+experiment with ``[sweep.set]``: the plainest Monte Carlo.  Random, lhs and sobol draw ``n``
+points in the box of the ranges (keys in sorted order) from the master seed, so that a point's
+index, and with it its runs' seeds, do not depend on the order of the keys in the file.
+Replicate r of point p has the run seed ``SeedSequence([seed, p, r])`` (63 bits): independent of
+the backend, the worker count and the order of completion, and two campaigns of different master
+seeds share none.  A run's id is a hash of its canonical resolved configuration (the experiment
+with every draw explicit, ``json`` with sorted keys): independent of key order, and an identical
+run is run once.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dacdr.assets import shown
 from dacdr.errors import ConfigError
 from dacdr.overrides import apply_overrides, check_key
 from dacdr.readers import integer, number, string, type_name
@@ -152,7 +155,7 @@ class Campaign:
     # ------------------------------------------------------------------ identity
     def resolved(self) -> dict:
         """The campaign with every default explicit and the experiment it sweeps in full."""
-        return {"sweep": {"experiment": str(self.experiment_path), "seed": self.seed,
+        return {"sweep": {"experiment": shown(self.experiment_path), "seed": self.seed,
                           "seeds": list(self.seeds) if isinstance(self.seeds, tuple) else self.seeds,
                           "sampler": self.sampler, **({"n": self.n} if self.n is not None else {}),
                           **({"timeout": self.timeout} if self.timeout is not None else {}),
@@ -171,7 +174,8 @@ class Campaign:
     def to_toml(self) -> str:
         """``campaign.toml``: :meth:`resolved` and its hash."""
         import tomli_w
-        return f"# the resolved campaign of {self.path}\n# hash = {self.hash}\n\n" + tomli_w.dumps(self.resolved())
+        return (f"# the resolved campaign of {shown(self.path)}\n# hash = {self.hash}\n\n"
+                + tomli_w.dumps(self.resolved()))
 
 
 # ----------------------------------------------------------------------------- parsing
@@ -190,7 +194,8 @@ def load_campaign_file(path) -> Campaign:
     path = Path(path)
     doc = load_toml(path)
     if "sweep" not in doc or not isinstance(doc["sweep"], dict):
-        raise ConfigError(f"{path} has no [sweep] table: a campaign file names an experiment and what to sweep")
+        raise ConfigError(f"{shown(path)} has no [sweep] table, so it is no campaign file: an experiment file runs "
+                          f"with dacdr run {shown(path)}")
     unknown = sorted(set(doc) - {"sweep"})
     if unknown:
         raise ConfigError(f"unknown section [{unknown[0]}] in a campaign file (it holds [sweep] and its tables)")
@@ -204,7 +209,8 @@ def load_campaign_file(path) -> Campaign:
     cand = (path.parent / name)
     exp_path = cand if cand.is_file() else find_experiment(name)
     if not Path(exp_path).is_file():
-        raise ConfigError(f"sweep.experiment = {name!r}: no such file beside {path} and no shipped experiment of that name")
+        raise ConfigError(f"sweep.experiment = {name!r}: no such file beside {shown(path)} and no shipped experiment "
+                          "of that name")
     base = load_toml(exp_path)
     seed = integer(t, "seed", "sweep", 0, nonneg=True)
     seeds = t.get("seeds", 1)
@@ -231,8 +237,6 @@ def load_campaign_file(path) -> Campaign:
         if n is not None:
             raise ConfigError("sweep.n is the number of points of sampler random, lhs or sobol; a grid has the product "
                               "of its lists")
-        if not grid:
-            raise ConfigError("sweep.grid is empty: sampler = 'grid' needs at least one \"key\" = [values]")
         for k, v in grid.items():
             if not isinstance(v, list) or not v:
                 raise ConfigError(f"sweep.grid.\"{k}\" should be a non-empty list of values: got {v!r:.60}")

@@ -44,7 +44,7 @@ class Scene:
 
 
 def build_scene(agents, leaders, *, mass: float, inertia, physics_dt: float, positions=None,
-                chief: bool = False) -> Scene:
+                chief: bool = False, materials: bool = True) -> Scene:
     """Build and compile the formation scene.
 
     Parameters
@@ -65,6 +65,11 @@ def build_scene(agents, leaders, *, mass: float, inertia, physics_dt: float, pos
         Add the chief of ``[orbit]`` after the spacecraft: a body of mass 1 without geoms on three
         slide joints (x, y, z), whose position and velocity are the chief's inertial state, scaled
         (:mod:`dacdr.orbit`), so that MuJoCo's RK4 integrates it with the spacecraft.
+    materials : bool
+        Keep each spacecraft's materials (three apiece).  False gives each geom its material's
+        colour instead and no material at all: MuJoCo's renderer takes at most 999 materials beside
+        a skybox, so a video of more than 332 spacecraft is made from such a scene.  The physics
+        is the same either way.
     """
     scene = mjcf.from_path(str(mjcf_dir() / "scene.xml"))
     scene.option.timestep = physics_dt
@@ -81,6 +86,13 @@ def build_scene(agents, leaders, *, mass: float, inertia, physics_dt: float, pos
         if a in lead:
             sc.find("material", "hull").rgba = LEADER_RGBA
             sc.find("material", "marker").rgba = LEADER_MARKER
+        if not materials:
+            for geom in sc.find_all("geom"):
+                if geom.material is not None:
+                    geom.rgba = list(geom.material.rgba)
+                    geom.material = None
+            for mat in sc.find_all("material"):
+                mat.remove()
         frame = scene.attach(sc)
         if positions is not None:
             frame.pos = list(np.asarray(positions[k], float))

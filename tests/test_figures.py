@@ -1,0 +1,120 @@
+"""Figures fit for a paper: PDF and SVG as well as PNG, parsed back; units on every axis, every
+kind of curve in a legend, titles naming the plant and what was set, checked on the matplotlib
+objects; the paper's Fig. 2 as its three captioned panels."""
+
+import re
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from dacdr import figures
+from dacdr.cli import main
+from dacdr.runlog import load_run
+
+UNIT = re.compile(r"\(([^()]|\([^()]*\))+\)\s*$")      # ends with "(unit)"
+
+
+@pytest.fixture(scope="module")
+def nofilter(tmp_path_factory, paper_dir):
+    """Case 2 without its filter on linear-sampled, 2 s, with k set over the file."""
+    out = tmp_path_factory.mktemp("figs") / "nofilter"
+    assert main(["run", str(paper_dir / "case2_nofilter.toml"), "--out", str(out), "--duration", "2",
+                 "--set", 'experiment.plant="linear-sampled"', "--set", "protocol.k=2.0"]) == 0
+    return out
+
+
+def _axes(fig):
+    return [ax for ax in fig.axes if ax.get_visible()]
+
+
+def _legend_texts(ax):
+    return [t.get_text() for leg in [*(c for c in ax.get_children() if type(c).__name__ == "Legend")]
+            for t in leg.get_texts()]
+
+
+def test_plot_writes_png_pdf_and_svg_that_parse_back(tmp_path, mujoco_run, capsys):
+    from PIL import Image
+    from pypdf import PdfReader
+    out = tmp_path / "figs"
+    assert main(["plot", str(mujoco_run), "--out", str(out), "--format", "png,pdf,svg", "--dpi", "150"]) == 0
+    printed = capsys.readouterr().out.split()
+    names = sorted(p.name for p in out.iterdir())
+    assert names == sorted(f"{s}.{f}" for s in ("error_norms", "alpha_b") for f in ("png", "pdf", "svg"))
+    assert len(printed) == 6
+    for stem in ("error_norms", "alpha_b"):
+        png = Image.open(out / f"{stem}.png")
+        png.verify()
+        assert Image.open(out / f"{stem}.png").info["dpi"] == pytest.approx((150, 150), abs=0.5)
+        pdf = PdfReader(out / f"{stem}.pdf")
+        assert len(pdf.pages) == 1
+        text = pdf.pages[0].extract_text()
+        assert "t (s)" in text and "paper-case2 on mujoco" in text, text[:400]
+        root = ET.parse(out / f"{stem}.svg").getroot()
+        assert root.tag == "{http://www.w3.org/2000/svg}svg"
+        svg_text = " ".join(t for t in root.itertext())
+        assert "t (s)" in svg_text                                  # text kept as text
+    # the PNG's pixel width follows the dpi: 300 dpi gives twice 150 dpi's (the same figure, tight box)
+    out2 = tmp_path / "figs300"
+    assert main(["plot", str(mujoco_run), "--out", str(out2), "--dpi", "300"]) == 0
+    w150, w300 = Image.open(out / "error_norms.png").size[0], Image.open(out2 / "error_norms.png").size[0]
+    assert w300 == pytest.approx(2 * w150, rel=0.02)
+
+
+def test_every_axis_has_a_unit_and_every_curve_kind_a_legend(mujoco_run, nofilter, paper_dir, tmp_path):
+    run, other = load_run(mujoco_run), load_run(nofilter)
+    figs = {"errors": figures.errors_figure(run), "adaptive": figures.adaptive_figure(run),
+            "compare": figures.adaptive_figure(run, compare=other, compare_label="no filter"),
+            "fig2": figures.fig2_figure(run, run, other)}
+    for name, fig in figs.items():
+        for ax in _axes(fig):
+            for label in (ax.get_xlabel(), ax.get_ylabel()):
+                assert UNIT.search(label), (name, label)
+    errors = _legend_texts(figs["errors"].axes[0])
+    assert [f"$\\|\\xi_{{{i}}}\\|$" for i in run.followers] + ["tolerance 0.001"] == errors
+    kinds = " ".join(_legend_texts(figs["compare"].axes[0]))
+    assert "(thick)" in kinds and "(thin)" in kinds and "no filter (dashed)" in kinds
+    assert all(f"follower {i}" in kinds for i in run.followers)
+    # the curves drawn are the kinds the legend names: thick alpha, thin b, dashed alpha of the other
+    lines = [ln for ln in figs["compare"].axes[0].get_lines() if len(ln.get_xdata())]
+    styles = {(ln.get_linewidth(), ln.get_linestyle()) for ln in lines}
+    assert styles == {(2.2, "-"), (0.8, "-"), (1.3, "--")}
+    np.testing.assert_array_equal(lines[2].get_ydata(), other.alpha[:, 0])
+    for fig in figs.values():
+        figures._plt().close(fig)
+
+
+def test_titles_name_the_plant_and_what_was_set(mujoco_run, nofilter):
+    run, other = load_run(mujoco_run), load_run(nofilter)
+    assert figures.describe(run) == "paper-case2 on mujoco; set: experiment.duration = 2"
+    assert figures.describe(other) == ("paper-case2-nofilter on linear-sampled; set: protocol.k = 2, "
+                                       "experiment.duration = 2")
+    fig = figures.errors_figure(other)
+    title = fig.axes[0].get_title(loc="left").replace("\n", " ")
+    assert title.startswith("paper-case2-nofilter on linear-sampled; set: protocol.k = 2") and "error norms" in title
+    figures._plt().close(fig)
+
+
+def test_fig2_is_the_papers_three_captioned_panels(tmp_path, mujoco_run, nofilter, capsys):
+    from pypdf import PdfReader
+    assert main(["fig2", str(mujoco_run), str(mujoco_run), str(nofilter), "--out", str(tmp_path), "--format",
+                 "pdf"]) == 0
+    text = PdfReader(tmp_path / "fig2.pdf").pages[0].extract_text()
+    for caption in ("(a) Case 1", "(b) Case 2", "(c) Case 2"):
+        assert caption in text
+    fig = figures.fig2_figure(load_run(mujoco_run), load_run(mujoco_run), load_run(nofilter))
+    axes = _axes(fig)
+    assert len(axes) == 3 and [ax.get_yscale() for ax in axes] == ["log", "log", "linear"]
+    figures._plt().close(fig)
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--format", "png,gif"], r"--format should be one or more of png, pdf, svg \(comma-separated\): got gif"),
+    (["--dpi", "5"], r"--dpi should be a number of dots per inch in \[10, 2400\]: got 5.0"),
+])
+def test_bad_figure_options_exit_2_with_one_line_and_write_nothing(tmp_path, capsys, mujoco_run, args, match):
+    out = tmp_path / "figs"
+    assert main(["plot", str(mujoco_run), "--out", str(out), *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(match, err[0]), err
+    assert not out.exists()

@@ -1,0 +1,196 @@
+"""What the command line lists and how it prints paths (issue 24, item 5).
+
+* ``dacdr experiments`` lists the shipped experiments and campaigns apart, each by the name the
+  commands take and the first line of its file's leading comment, never a path of the installed
+  package.
+* A path is printed as the user can use it: a shipped file by its name (``paper/case2``), a path
+  under the working directory relative to it (:func:`dacdr.assets.shown`).
+* A campaign file given to ``dacdr run`` (an experiment file to ``dacdr sweep``) is one line
+  naming the command that takes it, exit code 2.
+* A reader that closes the pipe early ends the command quietly: exit code 0, nothing on stderr.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+import dacdr
+from dacdr.assets import experiments_dir, shown
+from dacdr.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = Path(dacdr.__file__).resolve().parent.parent        # the installed copy (here the checkout)
+SHIPPED = sorted((ROOT / "experiments").rglob("*.toml"))
+
+
+def _no_installed_path(text: str) -> None:
+    assert str(PKG) not in text and "site-packages" not in text and str(experiments_dir()) not in text, text
+
+
+def _first_comment(path: Path) -> str:
+    """The file's first line, which is its description: ``# `` and a closing ``.`` or ``:`` off."""
+    first = path.read_text(encoding="utf-8").splitlines()[0]
+    assert first.startswith("# "), f"{path.name} does not start with a comment line: {first!r}"
+    return first[2:].strip().rstrip(".:")
+
+
+def _name(path: Path) -> str:
+    return path.relative_to(ROOT / "experiments").with_suffix("").as_posix()
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[_name(p) for p in SHIPPED])
+def test_every_shipped_file_starts_with_a_one_line_description(path):
+    """Line 1 is a comment that says in one whole sentence what the file is (it ends with a full
+    stop or a colon, so the listing never shows half a sentence), short enough for one line."""
+    first = path.read_text(encoding="utf-8").splitlines()[0]
+    assert first.startswith("# ") and first.rstrip()[-1] in ".:", first
+    assert 20 <= len(first) <= 110, (len(first), first)
+
+
+def test_experiments_lists_experiments_and_campaigns_apart(tmp_path, monkeypatch, capsys):
+    """From a directory outside the checkout: two sections; each shipped file in the one of its
+    kind (a campaign has a [sweep] table), by its name and its description; no absolute path."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["experiments"]) == 0
+    out = capsys.readouterr().out
+    _no_installed_path(out)
+    head, _, tail = out.partition("\n\n")
+    assert head.splitlines()[0] == "experiments (dacdr run NAME, dacdr design NAME):"
+    assert tail.splitlines()[0] == "campaigns (dacdr sweep NAME):"
+    row = re.compile(r"^  (\S+) +(\S.*)$")
+    listed = {}
+    for section, kind in ((head, "experiment"), (tail, "campaign")):
+        for line in section.splitlines()[1:]:
+            m = row.match(line)
+            assert m, line
+            listed[m.group(1)] = (kind, m.group(2))
+    want = {}
+    for path in SHIPPED:
+        kind = "campaign" if "sweep" in tomllib.loads(path.read_text()) else "experiment"
+        want[_name(path)] = (kind, _first_comment(path))
+    assert listed == want
+    assert listed["paper/case2"][0] == "experiment" and listed["orbit/observer_absorbs"][0] == "campaign"
+    assert listed["paper/case2"][1] == ("The paper's Section V, Case 2: Theorem 2 (adaptive observer with low-pass "
+                                        "filter)")
+
+
+def test_shown_names_a_shipped_file_and_a_path_under_the_working_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert shown(experiments_dir() / "paper" / "case2.toml") == "paper/case2"
+    assert shown(experiments_dir() / "literature" / "li2015.py") == "literature/li2015.py"
+    assert shown(tmp_path / "runs" / "a") == str(Path("runs") / "a")
+    assert shown("runs/a") == "runs/a"                              # relative: as given
+    assert shown("/elsewhere/run") == "/elsewhere/run"              # outside both: as given
+
+
+@pytest.mark.parametrize("name, protocol", [("paper/case2", "adaptive  (built in)"),
+                                            ("literature/li2015", "li2015  (literature/li2015.py:Li2015)")])
+def test_design_prints_the_shipped_name(tmp_path, monkeypatch, capsys, name, protocol):
+    """The experiment by its shipped name, a shipped protocol's file by its name too (text and
+    JSON), from a directory outside the checkout."""
+    import json
+    monkeypatch.chdir(tmp_path)
+    assert main(["design", name]) == 0
+    out = capsys.readouterr().out
+    _no_installed_path(out)
+    assert f"  ({name})\n" in out.splitlines(keepends=True)[0]
+    assert f"protocol     {protocol}\n" in out
+    assert main(["design", "--json", name]) == 0
+    text = capsys.readouterr().out
+    _no_installed_path(text)
+    assert json.loads(text)["protocol"]["class"] == (None if "built in" in protocol else "literature/li2015.py:Li2015")
+
+
+def _one_line(capsys) -> str:
+    cap = capsys.readouterr()
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in cap.err and cap.out == "", cap
+    _no_installed_path(cap.err)
+    return lines[0]
+
+
+@pytest.mark.parametrize("argv, line", [
+    (["run", "orbit/observer_absorbs"], "dacdr: error: orbit/observer_absorbs is a campaign file (it has a [sweep] "
+                                        "table), not an experiment: run it with dacdr sweep orbit/observer_absorbs"),
+    (["design", "studies/sigma_filter"], "dacdr: error: studies/sigma_filter is a campaign file (it has a [sweep] "
+                                         "table), not an experiment: run it with dacdr sweep studies/sigma_filter"),
+    (["sweep", "paper/case2"], "dacdr: error: paper/case2 has no [sweep] table, so it is no campaign file: an "
+                               "experiment file runs with dacdr run paper/case2"),
+])
+def test_a_file_given_to_the_other_command_says_which_to_use(tmp_path, monkeypatch, capsys, argv, line):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    assert _one_line(capsys) == line
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_campaign_or_experiment_of_your_own_by_its_path(tmp_path, monkeypatch, capsys):
+    """The same lines for your own files, named as you gave them (relative) or relative to the
+    working directory (given absolute)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "mine").mkdir()
+    camp = tmp_path / "mine" / "c.toml"
+    camp.write_text('[sweep]\nexperiment = "paper/case2"\n[sweep.grid]\n"protocol.sigma" = [0.0]\n')
+    exp = tmp_path / "mine" / "e.toml"
+    exp.write_text((ROOT / "experiments" / "paper" / "case2.toml").read_text())
+    assert main(["run", str(camp)]) == 2
+    assert _one_line(capsys).endswith(f"run it with dacdr sweep {Path('mine', 'c.toml')}")
+    assert main(["sweep", "mine/e.toml"]) == 2
+    assert _one_line(capsys).endswith("an experiment file runs with dacdr run mine/e.toml")
+
+
+def test_error_lines_show_paths_relative_to_the_working_directory(tmp_path, monkeypatch, capsys):
+    """Paths given absolute come back relative to the working directory in the error lines of
+    design, run, render, layout, sweep and load_campaign (a campaign's experiment not found)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "taken").mkdir()
+    (tmp_path / "taken" / "keep.txt").write_text("mine")
+    (tmp_path / "broken.toml").write_text("[experiment\n")
+    camp = tmp_path / "c.toml"
+    camp.write_text('[sweep]\nexperiment = "nothere"\n[sweep.grid]\n"protocol.sigma" = [0.0]\n')
+    cases = [
+        (["design", str(tmp_path / "broken.toml")], "dacdr: error: broken.toml is not valid TOML: "),
+        (["run", str(tmp_path / "nope.toml")], "dacdr: error: cannot read experiment file nope.toml: "),
+        (["run", "paper/case2", "--out", str(tmp_path / "taken"), "--plant", "linear"],
+         "dacdr: error: --out taken already exists and is not empty; choose another directory"),
+        (["render", str(tmp_path / "norun")], "dacdr: error: no run log at norun"),
+        (["layout", str(tmp_path / "taken")], "dacdr: error: no run log at taken/run.mcap"),
+        (["sweep", str(camp)], "dacdr: error: sweep.experiment = 'nothere': no such file beside c.toml and no "
+                               "shipped experiment of that name"),
+    ]
+    for argv, start in cases:
+        assert main(argv) == 2, argv
+        line = _one_line(capsys)
+        assert line.startswith(start), (argv, line)
+        assert str(tmp_path) not in line, line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.toml", "c.toml", "taken"]
+
+
+def _dacdr() -> list[str]:
+    script = shutil.which("dacdr", path=str(Path(sys.executable).parent))
+    return [script] if script else [sys.executable, "-m", "dacdr.cli"]
+
+
+@pytest.mark.parametrize("argv", [["design", "--json", "paper/case2"], ["experiments"], ["protocols"]])
+@pytest.mark.parametrize("reader", ["head -1", "true"])
+def test_a_closed_pipe_ends_quietly(tmp_path, argv, reader):
+    """``dacdr design --json paper/case2 | head -1``: head takes its line and closes the pipe;
+    dacdr exits 0 with nothing on stderr (no "Broken pipe", no "Exception ignored").  ``| true``
+    closes it before dacdr writes anything, so the write surely finds the pipe closed."""
+    import shlex
+    cmd = " ".join(shlex.quote(a) for a in _dacdr() + argv)
+    proc = subprocess.run(["bash", "-c", f"{cmd} 2>err.txt | {reader}; echo ${{PIPESTATUS[0]}}"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)
+    *shown_lines, code = proc.stdout.splitlines()
+    assert code == "0", (code, (tmp_path / "err.txt").read_text())
+    assert (tmp_path / "err.txt").read_text() == ""
+    first = {"design": "{", "experiments": "experiments (dacdr run NAME, dacdr design NAME):",
+             "protocols": "static  (built in: kind = 'static')"}[argv[0]]
+    assert shown_lines == ([first] if reader == "head -1" else [])
