@@ -1,4 +1,4 @@
-"""The README's campaign, run as written, and the report's figures (issue 24, item 4).
+"""The README's campaign, run as written, and the report's figures.
 
 * The campaign of the README's tour (step 7), taken from README.md, run with its own commands:
   one point at least converges, the success rate moves with the swept key, and the report holds
@@ -94,6 +94,8 @@ def test_the_readmes_campaign_shows_something(readme_campaign):
     assert sorted(set(frame[key])) == sorted(values)
     rates = {}
     page = (root / "report.html").read_text()
+    import dacdr
+    assert str(Path(dacdr.__file__).resolve().parent.parent) not in page and "site-packages" not in page
     for v in values:
         g = frame[frame[key] == v]
         s, n = int(g["converged"].sum()), len(g)

@@ -1,4 +1,4 @@
-"""What the command line lists and how it prints paths (issue 24, item 5).
+"""What the command line lists and how it prints paths.
 
 * ``dacdr experiments`` lists the shipped experiments and campaigns apart, each by the name the
   commands take and the first line of its file's leading comment, never a path of the installed

@@ -10,6 +10,7 @@ import json
 import re
 import shutil
 import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -79,9 +80,13 @@ def three_runs(tmp_path_factory, mujoco_run, paper_dir):
 
 @pytest.mark.parametrize("width", [1280, 800])
 def test_the_report_fits_the_page_and_compares(tmp_path, three_runs, width):
+    import dacdr
     out = tmp_path / "report.html"
     assert main(["report", *map(str, three_runs), "--out", str(out)]) == 0
-    got = measure(out.read_text(), width, tmp_path)
+    page = out.read_text()
+    package = str(Path(dacdr.__file__).resolve().parent.parent)          # the installed copy's folder
+    assert package not in page and "site-packages" not in page
+    got = measure(page, width, tmp_path)
     assert got["scrollWidth"] <= got["clientWidth"], got
     assert got["wide"] == [], got["wide"][:20]
     # the keys in which the runs differ, highlighted: the plant, the filter, the network

@@ -1,4 +1,4 @@
-"""Reading results back in Python (issue 24, item 6): ``load_run``'s Run and ``load_campaign``.
+"""Reading results back in Python: ``load_run``'s Run and ``load_campaign``.
 
 * ``repr(run)`` is a short summary (at most 15 lines): name, plant, protocol, agents, samples and
   every series with its shape; ``dataclasses.fields`` still lists the run's fields.
