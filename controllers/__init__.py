@@ -17,7 +17,7 @@ The paper's protocols are written the same way (:mod:`controllers.paper`):
 =======================  =========================================================
 ``"static"``             :class:`StaticCoupling`, Theorem 1, (3)-(5)
 ``"adaptive"``           :class:`AdaptiveObserver`, Theorems 2 and 3, (17)-(21)
-``"lv"``                 :class:`LvBaseline`, ref. [30] (NOTES.md §9)
+``"lv"``                 :class:`LvBaseline`, ref. [30] (docs/conventions.md, the [30] baseline)
 ``"none"``               :class:`NoControl`, u = 0
 =======================  =========================================================
 

@@ -13,7 +13,7 @@ call).  At each control update it is given only what the agents could know:
 so that ``e_i = deg_i m_i - inbox_i`` with its own message m_i.  It outputs the input ``u_i``
 held for the period and advances its own states over the period.
 
-The observers are stiff (NOTES.md §8: Jacobian spectral radius ~1e6 at t = 0), so the own
+The observers are stiff (docs/conventions.md, stiffness: Jacobian spectral radius ~1e6 at t = 0), so the own
 states are advanced by a method implicit in the agent's own states, with the measurements and
 the neighbours' messages held for the period: the 2-stage Radau IIA method (order 3, L-stable,
 simplified Newton to 1e-11), compiled per agent (:mod:`controllers.kernels`): each agent keeps

@@ -1,6 +1,6 @@
 """The paper's protocols, declared with the public description of :mod:`controllers.protocol`.
 
-Equation numbers are the paper's (NOTES.md §4, §9).  Every agent i has its measured relative
+Equation numbers are the paper's (docs/conventions.md).  Every agent i has its measured relative
 state ``xi_i`` and, from its in-neighbours' messages, ``e_i = sum_j a_ij (m_i - m_j) + a_i0 m_i``.
 
 * :class:`StaticCoupling` (``kind = "static"``), Theorem 1:
@@ -11,13 +11,13 @@ state ``xi_i`` and, from its in-neighbours' messages, ``e_i = sum_j a_ij (m_i - 
   theta_i' = A theta_i + c B K theta_i + (alpha_i + beta_i) B K (e_i - xi_i) (18);
   alpha_i' = k_i (e_i - xi_i)^T Gamma (e_i - xi_i) - k_i sigma_i (alpha_i - b_i) (19);
   beta_i as (5) (20); b_i' = rho_i (alpha_i - b_i) (21).  ``sigma = 0`` is "without the filter".
-* :class:`LvBaseline` (``kind = "lv"``), ref. [30] in the standard form of NOTES.md §9:
+* :class:`LvBaseline` (``kind = "lv"``), ref. [30] in the standard form of docs/conventions.md, the [30] baseline:
   u_i = (alpha_i + rho_i) K xi_i - F dhat_i, rho_i = xi_i^T P^-1 xi_i,
   alpha_i' = tau_i xi_i^T Gamma xi_i (its d_i, renamed: d is the disturbance here).  With the
   observer it sends its nominal input, and (7)'s ``- c L B K e_i`` becomes ``- L B w_i`` with
   w_i the combination of its in-neighbours' nominal inputs (its e_i).
 * :class:`NoControl` (``kind = "none"``): u_i = 0.
-* The disturbance observer (7), read algebraically (NOTES.md §4), in every protocol but none:
+* The disturbance observer (7), read algebraically (docs/conventions.md, the protocols' equations), in every protocol but none:
   dhat_i = z_i + L xi_i, z_i' = S_i z_i + (S_i L - L A) xi_i - L B w_i with w_i = c K e_i for
   (3)/(17): :func:`disturbance_estimate` and :func:`disturbance_observer`.  ``observer = false``
   switches it off (z frozen, no compensation).
@@ -144,7 +144,7 @@ class StaticCoupling(Protocol):
         for mode in ctx.modes:
             if not mode["spanning"]:                 # Theorem 1 needs a spanning tree: no bound to check
                 continue
-            bound = 4.0 * des.c * mode["g_max"] / mode["lambda0"]
+            bound = mode["rho_min"]
             if rho < bound:
                 return [Check("theorem1_bound", False,
                               f"protocol.rho = {rho} is below Theorem 1's bound 4 c g_max / lambda_0 = {bound:.4f} of "
@@ -212,7 +212,7 @@ def lv_control(alpha, z, xi, K, Pinv, F, L, observer):
 
 
 class LvBaseline(Protocol):
-    """The baseline of ref. [30] (NOTES.md §9): the adaptive gain multiplies the input, which
+    """The baseline of ref. [30] (docs/conventions.md, the [30] baseline): the adaptive gain multiplies the input, which
     makes it burst; with the disturbance observer (7) it sends its nominal input."""
 
     name = "lv"

@@ -15,7 +15,7 @@ import numpy as np
 from controllers import BUILT_IN, BoundProtocol, CheckContext, ProtocolError, bind
 from controllers.custom import check_equations
 from dacdr.config import Experiment
-from dacdr.design import Design, design
+from dacdr.design import Design, design, theorem1_bound
 from dacdr.disturbance import HarmonicDisturbance
 from dacdr.errors import ConfigError, DesignError
 from dacdr.faults.mismatch import PlantTruth, plant_truth
@@ -146,7 +146,7 @@ def protocol_checks(exp: Experiment, graph: Digraph, des: Design, schedule: Sche
             m = {"index": mode.index, "start": mode.start, "spanning": mode.spanning}
             if mode.spanning:
                 g, lam0 = lemma2(mode.graph.L1)
-                m.update(g_max=float(np.max(g)), lambda0=float(lam0))
+                m.update(g_max=float(np.max(g)), lambda0=float(lam0), rho_min=theorem1_bound(des.c, g, lam0))
             modes.append(m)
         N = graph.n_followers
         params = {k: (np.broadcast_to(np.asarray(v, float), (N,)) if decl.params[k].per_agent and

@@ -1,4 +1,4 @@
-"""Experiment files: TOML parsed into frozen, validated objects (STYLE.md habit 5).
+"""Experiment files: TOML parsed into frozen, validated objects (docs/conventions.md, configuration).
 
 ``load_experiment(path)`` reads a file; ``Experiment.resolve()`` draws every
 ``{ uniform = [lo, hi] }`` from the seed and returns an experiment whose initial
@@ -24,7 +24,7 @@ from dacdr.assets import is_campaign, shown, shown_class
 from dacdr.errors import ConfigError
 from dacdr.orbit import KEYS as ORBIT_KEYS, OrbitSection, parse_orbit
 from dacdr.faults.spec import SCHEDULE_KEYS, SECTIONS, Conditions, parse_conditions
-from dacdr.readers import array as _array, boolean as _boolean, integer as _integer
+from dacdr.readers import check_keys, is_integer, is_number, array as _array, boolean as _boolean, integer as _integer
 from dacdr.readers import number as _number, string as _string, type_name as _type_name
 from dacdr.tomlio import dumps_toml, load_toml, loads_toml
 
@@ -74,10 +74,7 @@ def _table(doc, name, where="the experiment file", extra=(), owner=""):
     t = doc.get(name, {})
     if not isinstance(t, dict):
         raise ConfigError(f"[{name}] should be a table in {where}: got {_type_name(t)}")
-    known = _SCHEMA[name] | set(extra)
-    unknown = sorted(set(t) - known)
-    if unknown:
-        raise ConfigError(f"unknown key {name}.{unknown[0]}{owner} (known keys of [{name}]: {', '.join(sorted(known))})")
+    check_keys(t, _SCHEMA[name] | set(extra), name, owner=owner)
     return t
 
 
@@ -273,11 +270,6 @@ class Experiment:
     def to_toml(self, *, header: str = "") -> str:
         return dumps_toml(self.doc, header=header)
 
-    def with_plant(self, plant: str) -> "Experiment":
-        doc = copy.deepcopy(self.doc)
-        doc.setdefault("experiment", {})["plant"] = plant
-        return parse_experiment(doc, source=self.source)
-
 
 # ----------------------------------------------------------------------------- parsing
 def _protocol_class(t: dict, source: str) -> str | None:
@@ -358,7 +350,7 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
     followers = _int_list(t["followers"], "graph.followers") if "followers" in t else None
     edges = t["edges"]
     if not isinstance(edges, list) or not all(
-            isinstance(e, list) and len(e) == 2 and all(isinstance(k, int) and not isinstance(k, bool) for k in e)
+            isinstance(e, list) and len(e) == 2 and all(is_integer(k) for k in e)
             for e in edges):
         raise ConfigError(f"graph.edges should be a list of [receiver, sender] integer pairs: got {edges!r:.80}")
     if any(k < 0 for e in edges for k in e):
@@ -366,7 +358,7 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
     weights = None
     if "weights" in t:
         w = t["weights"]
-        if not isinstance(w, list) or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in w):
+        if not isinstance(w, list) or any(not is_number(x) for x in w):
             raise ConfigError(f"graph.weights should be a list of numbers: got {w!r:.80}")
         weights = tuple(float(x) for x in w)
     graph = GraphSection(tuple(leaders), None if followers is None else tuple(followers),
@@ -377,7 +369,7 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
         raise ConfigError("give either disturbance.omega or disturbance.S, not both")
     if "omega" in t:
         om = t["omega"]
-        if not isinstance(om, list) or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in om):
+        if not isinstance(om, list) or any(not is_number(x) for x in om):
             raise ConfigError(f"disturbance.omega should be a list of numbers (rad/s): got {om!r:.80}")
         disturbance = DisturbanceSection(tuple(float(x) for x in om), None)
     elif "S" in t:
@@ -399,7 +391,7 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
                 raise ConfigError(f"initial.{key} should be {{ uniform = [lo, hi] }} or explicit values: got keys {sorted(v)}")
             r = v["uniform"]
             if (not isinstance(r, list) or len(r) != 2
-                    or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in r)):
+                    or any(not is_number(x) for x in r)):
                 raise ConfigError(f"initial.{key}.uniform should be [lo, hi] (two numbers): got {r!r:.60}")
             lo, hi = float(r[0]), float(r[1])
             if not (math.isfinite(lo) and math.isfinite(hi)):
@@ -459,7 +451,7 @@ def _per_agent(t, key, default):
         return default
     v = t[key]
     if isinstance(v, list):
-        if not v or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
+        if not v or any(not is_number(x) for x in v):
             raise ConfigError(f"spacecraft.{key} should be a number or a list of numbers (one per agent): got {v!r:.80}")
         bad = [i for i, x in enumerate(v) if not (math.isfinite(x) and x >= 0)]
         if bad:
@@ -482,7 +474,7 @@ def _check_per_agent(exp: Experiment) -> None:
 
 
 def _int_list(v, key):
-    if not isinstance(v, list) or any(isinstance(x, bool) or not isinstance(x, int) for x in v):
+    if not isinstance(v, list) or any(not is_integer(x) for x in v):
         raise ConfigError(f"{key} should be a list of integer agent ids: got {v!r:.80}")
     if any(x < 0 for x in v):
         raise ConfigError(f"{key} has negative agent ids: {v}")

@@ -16,7 +16,13 @@ from dacdr.errors import DesignError
 from dacdr.graphs import Digraph
 from dacdr.models import LinearModel, check_stabilizable, matching_F
 
-__all__ = ["Design", "solve_lmi", "check_lmi", "design"]
+__all__ = ["Design", "solve_lmi", "check_lmi", "design", "theorem1_bound"]
+
+
+def theorem1_bound(c: float, g, lambda0: float) -> float:
+    """Theorem 1's bound on the static coupling, ``rho >= 4 c g_max / lambda_0`` (Lemma 2's g and
+    lambda_0 of the graph, or of one mode of a switching graph)."""
+    return 4.0 * float(c) * float(np.max(g)) / float(lambda0)
 
 
 @dataclass(frozen=True)
@@ -182,7 +188,7 @@ def design(model: LinearModel, graph: Digraph, *, c: float, mu: float = 1.0, P=N
     checks["assumption_reachable"] = {
         "passed": True,
         "detail": f"every follower is reachable from the leaders {list(graph.leaders)}"}
-    rho_min = 4.0 * c * float(np.max(g)) / lam0
+    rho_min = theorem1_bound(c, g, lam0)
     checks["lemma2"] = {"passed": bool(lam0 > 0 and np.all(g > 0)),
                         "detail": f"g = {np.round(g, 6).tolist()}, lambda0 = {lam0:.6g}"}
     return Design(c=float(c), P=P, Pinv=Pinv, K=K, Gamma=Gamma, L=L, LE=LE, F=F, g=g, lambda0=lam0,

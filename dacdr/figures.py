@@ -24,6 +24,7 @@ import numpy as np
 from dacdr.errors import ConfigError
 from dacdr.files import replacing
 from dacdr.metrics import error_norms
+from dacdr.readers import is_number
 
 __all__ = ["FORMATS", "STYLE", "check_formats", "styled", "describe", "figure_names", "errors_figure", "adaptive_figure",
            "fig2_figure", "plot_errors", "plot_adaptive", "plot_run", "plot_compare", "plot_fig2"]
@@ -45,7 +46,7 @@ def check_formats(formats, dpi=None) -> tuple[str, ...]:
     if bad or not formats:
         raise ConfigError(f"--format should be one or more of {', '.join(FORMATS)} (comma-separated): "
                           f"got {', '.join(bad) if bad else 'nothing'}")
-    if dpi is not None and (isinstance(dpi, bool) or not isinstance(dpi, (int, float)) or not 10 <= dpi <= 2400):
+    if dpi is not None and (not is_number(dpi) or not 10 <= dpi <= 2400):
         raise ConfigError(f"--dpi should be a number of dots per inch in [10, 2400]: got {dpi!r}")
     return tuple(dict.fromkeys(formats))
 

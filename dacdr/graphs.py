@@ -1,6 +1,6 @@
 """Directed communication graphs with leaders (Section II-B, IV-C of the paper).
 
-Convention (NOTES.md §2): an edge ``[i, j]`` means agent ``i`` RECEIVES from agent
+Convention (docs/conventions.md, the graph): an edge ``[i, j]`` means agent ``i`` RECEIVES from agent
 ``j``; ``a_ij`` is its weight (1 by default).  With the leaders first the Laplacian is
 
 .. math::

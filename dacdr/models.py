@@ -83,7 +83,7 @@ def hill(eta0: float) -> LinearModel:
         A_2 = \\begin{bmatrix} 0 & 2\\eta_0 & 0 \\\\ -2\\eta_0 & 0 & 0 \\\\ 0 & 0 & 0\\end{bmatrix}
 
     ``A1`` is kept in the paper's printed order ``diag(0, 3 eta0^2, -eta0^2)`` (the
-    textbook CW order is ``diag(3 eta0^2, 0, -eta0^2)``; NOTES.md §5).  E puts the
+    textbook CW order is ``diag(3 eta0^2, 0, -eta0^2)``; docs/conventions.md, the paper's example).  E puts the
     two disturbance channels on the first two accelerations.  State: position (m)
     then velocity (m/s) in the Hill frame; eta0 in rad/s; u in m/s^2 (force per mass).
     """

@@ -46,7 +46,7 @@ import numpy as np
 from numba import njit
 
 from dacdr.errors import ConfigError
-from dacdr.readers import boolean, number, string, type_name
+from dacdr.readers import check_keys, boolean, number, string, type_name
 
 __all__ = ["GRAVITY", "OrbitSection", "parse_orbit", "relative_acceleration", "chief_derivatives", "hill_frame",
            "rotation_torque",
@@ -142,9 +142,7 @@ def parse_orbit(t: dict, eta0: float | None) -> OrbitSection | None:
         return None
     if not isinstance(t, dict):
         raise ConfigError(f"[orbit] should be a table: got {type_name(t)}")
-    unknown = sorted(set(t) - KEYS)
-    if unknown:
-        raise ConfigError(f"unknown key orbit.{unknown[0]} (known keys of [orbit]: {', '.join(sorted(KEYS))})")
+    check_keys(t, KEYS, "orbit")
     gravity = string(t, "gravity", "orbit", "hill", choices=GRAVITY)
     mu = number(t, "mu", "orbit", MU_EARTH, positive=True)
     e = number(t, "eccentricity", "orbit", 0.0)
@@ -157,9 +155,7 @@ def parse_orbit(t: dict, eta0: float | None) -> OrbitSection | None:
         dr = t["drag"]
         if not isinstance(dr, dict):
             raise ConfigError(f"orbit.drag should be a table {{ density = .., scale_height = .. }}: got {type_name(dr)}")
-        bad = sorted(set(dr) - {"density", "scale_height"})
-        if bad:
-            raise ConfigError(f"unknown key orbit.drag.{bad[0]} (known: density, scale_height)")
+        check_keys(dr, {"density", "scale_height"}, "orbit.drag", header=False)
         density = number(dr, "density", "orbit.drag", required=True, nonneg=True)
         scale_height = number(dr, "scale_height", "orbit.drag", required=True, positive=True)
     o = OrbitSection(gravity=gravity, mu=mu, eccentricity=e,

@@ -9,7 +9,29 @@ import numpy as np
 
 from dacdr.errors import ConfigError
 
-__all__ = ["type_name", "number", "integer", "string", "boolean", "array"]
+__all__ = ["type_name", "check_keys", "is_number", "is_integer", "number", "integer", "string", "boolean", "array"]
+
+
+def check_keys(table: dict, known, where: str, *, owner: str = "", header: bool = True) -> None:
+    """ConfigError ``unknown key WHERE.KEY (known keys of [WHERE]: ...)`` for the first key of
+    ``table`` (in sorted order) that is not in ``known``; ``owner`` is said after the key (the
+    protocol that does not declare it), ``header=False`` for a table that is no ``[section]`` of
+    the file (an inline or array table): ``(known keys: ...)``."""
+    unknown = sorted(set(table) - set(known))
+    if unknown:
+        of = f" of [{where}]" if header else ""
+        raise ConfigError(f"unknown key {where}.{unknown[0]}{owner} (known keys{of}: {', '.join(sorted(known))})")
+
+
+def is_number(v) -> bool:
+    """A number of a file or an argument: an int or a float (numpy's too), not a boolean (which
+    Python counts as an int)."""
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def is_integer(v) -> bool:
+    """An int (numpy's too), not a boolean."""
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
 
 
 def type_name(v) -> str:
@@ -23,7 +45,7 @@ def number(tbl, key, where, default=None, *, positive=False, nonneg=False, requi
             raise ConfigError(f"{where}.{key} is missing")
         return default
     v = tbl[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
+    if not is_number(v):
         raise ConfigError(f"{where}.{key} should be a number: got {type_name(v)} ({v!r:.60})")
     v = float(v)
     if not math.isfinite(v):
@@ -39,7 +61,7 @@ def integer(tbl, key, where, default=None, *, nonneg=False):
     if key not in tbl:
         return default
     v = tbl[key]
-    if isinstance(v, bool) or not isinstance(v, int):
+    if not is_integer(v):
         raise ConfigError(f"{where}.{key} should be an integer: got {type_name(v)} ({v!r:.60})")
     if nonneg and v < 0:
         raise ConfigError(f"{where}.{key} should be >= 0: got {v}")
@@ -71,7 +93,7 @@ def array(v, key, *, shape=None, ndim=None):
     def bad_leaf(x):
         if isinstance(x, list):
             return any(bad_leaf(y) for y in x)
-        return isinstance(x, bool) or not isinstance(x, (int, float))
+        return not is_number(x)
     if not isinstance(v, list) or bad_leaf(v):
         raise ConfigError(f"{key} should be a list of numbers (nested lists for matrices): got {v!r:.80}")
     try:

@@ -12,7 +12,7 @@ messages ``m_i = m(q_i, xi_i)`` (theta_i for the paper's theta protocols, the no
 for [30]), evaluated with sparse products (cost linear in the number of edges).  The
 disturbance ``d_i(t) = expm(S_i t) d_i(0)`` is exact.  The Jacobian is exact: the protocol's
 per-agent partial derivatives (complex step, :mod:`controllers.derive`) chained through the
-graph, sparse, so the stiff solver (Radau by default, NOTES.md §8) factorises a sparse matrix.
+graph, sparse, so the stiff solver (Radau by default, docs/conventions.md, stiffness) factorises a sparse matrix.
 """
 
 from __future__ import annotations

@@ -18,6 +18,7 @@ import numpy as np
 from dacdr.errors import ConfigError, RunError
 from dacdr.files import replacing
 from dacdr.gl import select_gl
+from dacdr.readers import is_number, is_integer
 
 __all__ = ["render_run", "check_video_options", "frame_formation", "camera_axes", "project"]
 
@@ -96,11 +97,11 @@ def check_video_options(*, width: int = 640, height: int = 480, fps: float = 30.
     players expect, needs even sizes; the frames are not resized) and fps and speed are finite
     and positive.  Cheap: run it before a run whose video is rendered at its end."""
     for name, v in (("width", width), ("height", height)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0 or v % 2:
+        if not is_integer(v) or v <= 0 or v % 2:
             raise ConfigError(f"video {name} should be an even positive number of pixels (H.264 4:2:0 needs even "
                               f"frame sizes): got {v!r}")
     for name, v in (("fps", fps), ("speed", speed)):
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (math.isfinite(v) and v > 0):
+        if not is_number(v) or not (math.isfinite(v) and v > 0):
             raise ConfigError(f"video {name} should be a finite number > 0: got {v!r}")
 
 

@@ -39,6 +39,7 @@ import orjson
 
 from dacdr.assets import shown, shown_class
 from dacdr.errors import RunError
+from dacdr.readers import is_integer
 
 __all__ = ["TOPICS", "RunWriter", "Run", "AgentSeries", "load_run", "read_layout", "TornLogWarning", "ZSTD_LEVEL"]
 
@@ -430,7 +431,7 @@ class Run:
         ValueError
             When the run has no agent of that id.
         """
-        if isinstance(agent_id, bool) or not isinstance(agent_id, (int, np.integer)):
+        if not is_integer(agent_id):
             raise TypeError(f"agent_id should be an agent id (an integer): got {agent_id!r:.40}")
         aid = int(agent_id)
         if aid not in self.agents:

@@ -1,7 +1,7 @@
 """Sampled-data closed loops: controllers at ``control_rate`` on a plant that advances
 between updates with the input held.
 
-Timing has one owner (STYLE.md habit 4): :func:`check_rates` fixes the physics step,
+Timing has one owner (docs/conventions.md, configuration): :func:`check_rates` fixes the physics step,
 the control period (an integer multiple of it) and the log period (an integer multiple
 of the control period), and says so when they do not divide.
 
@@ -33,6 +33,7 @@ import numpy as np
 from controllers import AgentController, StepFailed
 from dacdr.errors import ConfigError, DivergedError
 from dacdr.faults.actuation import NEVER, cut_dead
+from dacdr.faults.spec import agent_fault_periods
 from dacdr.faults.network import Network
 from dacdr.faults.sensing import Sensing
 from dacdr.assembly import Setup, initial_q, log_sample, stack_samples
@@ -146,11 +147,7 @@ def build_layers(setup: Setup, timing: Timing) -> Layers:
     network = Network(setup.schedule, timing.control_dt, c.network, c.agent_faults, seed=seed,
                       payload=max(pr.P, 1), general=triggered)
     sensing = Sensing(setup.schedule, timing.control_dt, c.sensing, seed=seed, n=pr.n, dropping=network.general)
-    row = {a: r for r, a in enumerate(setup.graph.followers)}
-    dead = np.full(setup.graph.n_followers, NEVER, np.int64)
-    for f in c.agent_faults:
-        if f.mode == "dead":
-            dead[row[f.agent]] = int(np.ceil(f.at / timing.control_dt - 1e-9))
+    dead = agent_fault_periods(c.agent_faults, setup.graph.followers, timing.control_dt, modes=("dead",))
     N = setup.graph.n_followers
     return Layers(sensing, network, pr.P, dead, triggered, np.zeros((N, pr.P)) if triggered else None,
                   np.zeros((N, pr.P)) if triggered else None)

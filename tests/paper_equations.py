@@ -2,7 +2,7 @@
 Jacobians by hand: an oracle independent of controllers/paper.py (its equations, its compiled
 code and its derived, complex-step Jacobians).
 
-NOTES.md §4 and §9: r_i = e_i - xi_i, beta_i = r_i^T P^-1 r_i,
+docs/conventions.md, the protocols' equations and §9: r_i = e_i - xi_i, beta_i = r_i^T P^-1 r_i,
   static    theta' = (A + cBK) theta + rho (1 + beta) BK r             (4)-(5)
   adaptive  theta' = (A + cBK) theta + (alpha + beta) BK r             (18), (20)
             alpha' = k r^T Gamma r - k sigma (alpha - b)              (19)

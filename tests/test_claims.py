@@ -1,4 +1,4 @@
-"""The paper's claims 1-5 (NOTES.md §6), each with numbers, on every plant that can run them."""
+"""The paper's claims 1-5 (docs/conventions.md, the claims), each with numbers, on every plant that can run them."""
 
 import numpy as np
 import pytest

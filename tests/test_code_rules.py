@@ -1,4 +1,4 @@
-"""Rules of the code base, checked over its source (issue 17).
+"""Rules of the code base, checked over its source.
 
 * No module reaches into a dependency's private names: an attribute with a leading underscore
   (not a dunder) is read only where the project itself defines that name, and nothing private
@@ -206,7 +206,7 @@ def _code_words(path) -> set:
 @pytest.mark.parametrize("name", ["kernels.py", "derive.py", "abi.py", "compile.py", "bound.py", "agent.py"])
 def test_the_generic_code_holds_no_protocols_equation(name):
     """The step, its derivatives, the glue and the controllers are the same code for every protocol:
-    no kind, state, parameter or matrix of the paper's protocols is named in them (issue 23)."""
+    no kind, state, parameter or matrix of the paper's protocols is named in them."""
     found = _code_words(ROOT / "controllers" / name) & _PROTOCOL_WORDS
     assert not found, f"controllers/{name} names {sorted(found)}"
 
@@ -232,3 +232,95 @@ def test_shipped_protocols_and_their_docs_use_no_underscore_hook():
         assert inspect.getsourcefile(cls)
     text = (ROOT / "docs" / "protocols.md").read_text()
     assert not re.findall(r"`[\w.]*\._\w+|`_[a-z]\w*\(", text)
+
+
+def _tracked_text():
+    import subprocess
+    names = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
+    for name in names:
+        path = ROOT / name
+        if path.suffix in {".py", ".md", ".toml", ".xml", ".json", ".txt", ".cfg", ".mplstyle"} or name == ".ci/run":
+            if path.is_file():
+                yield name, path.read_text(errors="replace")
+
+
+# a path into the repository, as code, docs and experiment files cite them
+_CITED_PATH = re.compile(r"(?<![\w/.-])((?:docs|tests|experiments|benchmarks|controllers|dacdr|mjcf)/[\w./-]*\w"
+                         r"\.(?:md|py|toml|xml|json|mplstyle))\b")
+
+
+def test_nothing_points_at_a_file_that_is_not_in_the_repository():
+    """Every path into the repository that a tracked file names exists (``docs/x.md``,
+    ``tests/y.py``, ...), and nothing cites the notes kept outside it (``NOTES.md``, ``STYLE.md``):
+    what a reader needs is in docs/."""
+    bad = []
+    for name, text in _tracked_text():
+        if name == "tests/test_code_rules.py":                       # this check's own examples
+            continue
+        for m in _CITED_PATH.finditer(text):
+            target = m.group(1)
+            if "*" in target or "<" in target:
+                continue
+            if not (ROOT / target).exists() and not (ROOT / Path(name).parent / target).exists():
+                bad.append(f"{name}: {target}")
+        for outside in ("NOTES.md", "STYLE.md"):
+            if outside in text:
+                bad.append(f"{name}: cites {outside}, which is not in the repository")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_reference_check_sees_a_missing_file(tmp_path):
+    """The pattern of the check above finds a path to a file that does not exist."""
+    text = "see docs/no-such-page.md and tests/test_docs.py, not `experiments/paper/case9.toml`"
+    found = [m.group(1) for m in _CITED_PATH.finditer(text)]
+    assert found == ["docs/no-such-page.md", "tests/test_docs.py", "experiments/paper/case9.toml"]
+    assert [f for f in found if not (ROOT / f).exists()] == ["docs/no-such-page.md", "experiments/paper/case9.toml"]
+
+
+def test_no_issue_numbers_in_code_tests_or_docs():
+    """Code, tests and docs say what is, not which issue asked for it."""
+    pattern = re.compile(r"\bissues? #?\d+", re.I)
+    bad = [f"{name}: {m.group(0)}" for name, text in _tracked_text() if name != "tests/test_code_rules.py"
+           for m in pattern.finditer(text)]
+    assert not bad, "\n".join(bad)
+
+
+# each small rule of the code, the one place it lives, and what a copy of it looks like
+_RULES = {
+    "a time to a control period (ceil(t / dt - 1e-9))":
+        ("dacdr/faults/spec.py", "def period_at(", re.compile(r"ceil\((?!np\.log2)[^\n]*/ ?[\w.\[\]]+ - 1e-9\)")),
+    "the bool-or-number test":
+        ("dacdr/readers.py", "def is_number(",
+         re.compile(r"isinstance\((\w+), bool\) or not isinstance|"
+                    r"isinstance\((\w+), \(?(?:np\.integer, )?int\)?\) and not isinstance\(\2, bool\)")),
+    "the unknown-key check": ("dacdr/readers.py", "def check_keys(", re.compile(r"f\"unknown key ")),
+    "Theorem 1's bound (4 c g_max / lambda_0)":
+        ("dacdr/design.py", "def theorem1_bound(", re.compile(r"\b4(?:\.0)? \* [\w.()]*\bc\b")),
+    "an agent fault's first period":
+        ("dacdr/faults/spec.py", "def agent_fault_periods(", re.compile(r"\bf\.at / ")),
+}
+
+
+@pytest.mark.parametrize("rule", list(_RULES))
+def test_each_small_rule_lives_once(rule):
+    """The rule is written in its one function; nothing else writes it again.  (The controllers
+    package, which imports nothing of dacdr, keeps its own bool-or-number test for a
+    protocol's declaration.)"""
+    home, definition, pattern = _RULES[rule]
+    copies = [f"{p.relative_to(ROOT)}:{text[:m.start()].count(chr(10)) + 1}"
+              for p in sorted((ROOT / "dacdr").rglob("*.py")) + sorted((ROOT / "controllers").rglob("*.py"))
+              for text in [p.read_text()] for m in pattern.finditer(text)]
+    allowed = {home} | ({"controllers/protocol.py"} if rule == "the bool-or-number test" else set())
+    assert [c for c in copies if c.rsplit(":", 1)[0] not in allowed] == [], copies
+    assert definition in (ROOT / home).read_text()
+
+
+def test_the_rule_patterns_find_the_copies_they_were_written_for():
+    """Each pattern above matches the copy it replaced, as it was written."""
+    was = {"a time to a control period (ceil(t / dt - 1e-9))": "d = int(math.ceil(sp.delay / control_dt - 1e-9))",
+           "the bool-or-number test": "any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v)",
+           "the unknown-key check": 'raise ConfigError(f"unknown key orbit.{unknown[0]} (known keys',
+           "Theorem 1's bound (4 c g_max / lambda_0)": 'bound = 4.0 * des.c * mode["g_max"] / mode["lambda0"]',
+           "an agent fault's first period": "quiet[row[f.agent]] = int(math.ceil(f.at / control_dt - 1e-9))"}
+    for rule, text in was.items():
+        assert _RULES[rule][2].search(text), rule

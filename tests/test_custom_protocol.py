@@ -122,7 +122,7 @@ def test_redeclared_adaptive_protocol_is_the_built_in_bit_for_bit(paper_dir, lab
 def test_a_protocol_of_your_own_runs_with_delay_and_loss_on_both_sampled_plants(paper_dir, lab):
     """With a 10 ms message delay and 20 % Bernoulli loss on every link, MyAdaptive runs on
     linear-sampled and on mujoco (its faulty periods compiled), and the two plants agree on the
-    positions to 1e-6 (issue 3's plant-against-plant bar; measured ~1e-9), with the same link
+    positions to 1e-6 (the plant-against-plant bar of docs/validation.md; measured ~1e-9), with the same link
     statistics (the same channel draws)."""
     pytest.importorskip("mujoco")
     doc = _case2(paper_dir, **{"class": "mine.py:MyAdaptive"})

@@ -27,7 +27,7 @@ def test_paper_P_gives_printed_K_and_Gamma(paper_dir):
     assert des.P_source == "experiment file"
     # K rounds to the printed values, every entry to 4 decimals
     np.testing.assert_array_equal(np.round(des.K, 4) + 0.0, K_PAPER)
-    # Gamma to 4 digits (NOTES.md §5): half a unit of the 4th decimal or of the 4th significant
+    # Gamma to 4 digits (docs/conventions.md, the paper's example): half a unit of the 4th decimal or of the 4th significant
     # digit.  The 3.9159/3.9160 entries come out 3.91603 from the printed (rounded) P; the paper
     # itself prints 3.9160 for one of the three entries that symmetry makes equal.
     np.testing.assert_allclose(des.Gamma, GAMMA_PAPER, rtol=5e-5, atol=5e-5)

@@ -5,7 +5,7 @@
   an anchor into a Markdown page at one of its headings.
 * Every ``dacdr <command>`` written in a code span or block names a real subcommand, and every
   ``--option`` after it on the same command is one its ``--help`` lists.
-* Every test cited as ``tests/test_x.py::name`` exists.
+* Every test cited as ``tests/<file>.py::<name>`` exists.
 * The docs pages exist, and the pages of the real conditions and the orbit name every key.
 """
 

@@ -1,4 +1,4 @@
-"""Issue 16: the log through Foxglove's SDK, held against Foxglove's own published schemas; the
+"""The log through Foxglove's SDK, held against Foxglove's own published schemas; the
 live view over Foxglove's WebSocket protocol; logs of the writer before it still load."""
 
 import asyncio

@@ -1,4 +1,4 @@
-"""Issue 4: the log in Foxglove's terms, crash safety, video, report."""
+"""The log in Foxglove's terms, crash safety, video, report."""
 
 import json
 import os

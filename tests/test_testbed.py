@@ -375,7 +375,7 @@ def test_sampled_data_at_the_longest_control_period(paper_dir, paper_run, case):
 
 
 def test_sampled_data_error_is_first_order_in_the_period_from_t0(paper_dir):
-    """The sampled-data requirement as accepted (issue 17; docs/validation.md explains the stiff
+    """The sampled-data requirement as accepted (docs/validation.md explains the stiff
     start), with the test below.  From t = 0 on mujoco (the first 1 s of case 2), the sampled-data error
     to the continuous reference halves with the period once the period is short against the
     observers' fast modes: 10 kHz -> 20 kHz shrinks 1.9-2.1x (measured 1.96x; zero-order hold

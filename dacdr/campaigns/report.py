@@ -26,6 +26,7 @@ from dacdr.assets import shown
 from dacdr.errors import RunError
 from dacdr.figures import styled
 from dacdr.files import write_text
+from dacdr.readers import is_integer
 
 __all__ = ["write_campaign_report", "wilson", "groups"]
 
@@ -130,7 +131,7 @@ def _toml_value(v) -> str:
             return json.dumps(v)
     if isinstance(v, (np.floating, float)):
         return repr(float(v))
-    if isinstance(v, (np.integer, int)) and not isinstance(v, bool):
+    if is_integer(v):
         return str(int(v))
     import tomli_w
     return tomli_w.dumps({"x": v}).split("=", 1)[1].strip()

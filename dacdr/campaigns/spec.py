@@ -44,7 +44,7 @@ import numpy as np
 from dacdr.assets import shown
 from dacdr.errors import ConfigError
 from dacdr.overrides import apply_overrides, check_key
-from dacdr.readers import integer, number, string, type_name
+from dacdr.readers import check_keys, is_integer, is_number, integer, number, string, type_name
 from dacdr.tomlio import dumps_toml, load_toml
 
 __all__ = ["Campaign", "RunSpec", "load_campaign_file", "SAMPLERS", "SamplerWarning", "canonical_hash"]
@@ -200,9 +200,7 @@ def load_campaign_file(path) -> Campaign:
     if unknown:
         raise ConfigError(f"unknown section [{unknown[0]}] in a campaign file (it holds [sweep] and its tables)")
     t = doc["sweep"]
-    bad = sorted(set(t) - _KEYS)
-    if bad:
-        raise ConfigError(f"unknown key sweep.{bad[0]} (known keys of [sweep]: {', '.join(sorted(_KEYS))})")
+    check_keys(t, _KEYS, "sweep")
     name = string(t, "experiment", "sweep")
     if name is None:
         raise ConfigError("sweep.experiment is missing (an experiment file, relative to this one, or a shipped name)")
@@ -215,7 +213,7 @@ def load_campaign_file(path) -> Campaign:
     seed = integer(t, "seed", "sweep", 0, nonneg=True)
     seeds = t.get("seeds", 1)
     if isinstance(seeds, list):
-        if not seeds or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
+        if not seeds or any(not is_integer(s) or s < 0 for s in seeds):
             raise ConfigError(f"sweep.seeds should be a count or a non-empty list of run seeds (integers >= 0): got "
                               f"{seeds!r:.60}")
         if len(set(seeds)) != len(seeds):
@@ -252,7 +250,7 @@ def load_campaign_file(path) -> Campaign:
             raise ConfigError(f"sweep.ranges is empty: sampler = '{sampler}' needs at least one \"key\" = [lo, hi]")
         for k, v in ranges.items():
             if (not isinstance(v, list) or len(v) != 2
-                    or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v)):
+                    or any(not is_number(x) for x in v)):
                 raise ConfigError(f"sweep.ranges.\"{k}\" should be [lo, hi] (two numbers): got {v!r:.60}")
             lo, hi = float(v[0]), float(v[1])
             if not (math.isfinite(lo) and math.isfinite(hi)) or not lo < hi:

@@ -43,11 +43,11 @@ import numpy as np
 from numba import njit
 
 from dacdr.faults import streams
+from dacdr.faults.spec import NEVER, period_at
 
 __all__ = ["cut_dead", "Thrusters", "thrust", "pwm_step_thrust", "OFF", "STUCK_ON", "NEVER"]
 
 OFF, STUCK_ON = 1, 2
-NEVER = np.iinfo(np.int64).max
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -74,8 +74,7 @@ def thrust(k, h, mag, TH, applied, on_time, level, f_body, tau_body):
     the body-frame force and torque (agents, 3) of the period (for continuous modulation; for
     PWM the physics steps take them from :func:`pwm_step_thrust`).  TH: the layer's arrays
     (:attr:`Thrusters.compiled`)."""
-    (pwm, max_thrust, min_impulse, axis, rxa, scale, noise_std, keys, fault_mode, fault_from, dead_from, pwm_step,
-     carry) = TH
+    (pwm, max_thrust, min_impulse, axis, rxa, scale, noise_std, keys, fault_mode, fault_from, pwm_step, carry) = TH
     n_agents, nt = mag.shape
     pwm_step[0] = 0                                       # the physics steps of the period start
     w = np.empty(8, np.uint64)
@@ -84,8 +83,6 @@ def thrust(k, h, mag, TH, applied, on_time, level, f_body, tau_body):
         acc[:] = 0.0
         for j in range(nt):
             c = mag[a, j]
-            if k >= dead_from[a]:
-                c = 0.0
             if min_impulse[0] > 0.0:
                 imp = c * h + carry[a, j]
                 if imp < min_impulse[0]:                  # below the impulse bit: not fired, carried over
@@ -164,13 +161,10 @@ class Thrusters:
         Full thrust (N): saturation, PWM and stuck-on level.
     control_dt : float
         The period (s).
-    dead : dict
-        agent id -> time (s) it dies (``[[faults.agent]]`` mode dead).
     seed : int
     """
 
-    def __init__(self, spec, agents, positions, axes, max_thrust: float, control_dt: float, dead=None, *,
-                 seed: int = 0):
+    def __init__(self, spec, agents, positions, axes, max_thrust: float, control_dt: float, *, seed: int = 0):
         agents = list(agents)
         n, nt = len(agents), len(axes)
         axes = np.asarray(axes, float)
@@ -195,20 +189,16 @@ class Thrusters:
         row = {a: r for r, a in enumerate(agents)}
         for f in (spec.faults if spec is not None else ()):
             mode[row[f.agent], f.thruster] = OFF if f.mode == "off" else STUCK_ON
-            start[row[f.agent], f.thruster] = int(math.ceil(f.at / control_dt - 1e-9))
-        dead_from = np.full(n, NEVER, np.int64)
-        for a, at in (dead or {}).items():
-            dead_from[row[a]] = int(math.ceil(at / control_dt - 1e-9))
+            start[row[f.agent], f.thruster] = period_at(f.at, control_dt)
         things = [(a, j) for a in agents for j in range(nt)]
         self.pwm = spec is not None and spec.modulation == "pwm"
-        self.active = spec is not None or bool(dead)
         #: r_j x a'_j (agents, 12, 3); the PWM period's physics-step counter; the impulses carried over
         self.rxa, self.step_counter, self.carry = rxa, np.zeros(1, np.int64), np.zeros((n, nt))
         self.compiled = (np.array([self.pwm], np.bool_), np.array([float(max_thrust)]),
                          np.array([spec.min_impulse if spec is not None else 0.0]), ax, rxa, scale,
                          np.array([spec.noise if spec is not None else 0.0]),
                          streams.keys(seed, "thrusters.noise", things) if spec is not None and spec.noise > 0 else
-                         np.zeros((0, 2), np.uint64), mode, start, dead_from, self.step_counter, self.carry)
+                         np.zeros((0, 2), np.uint64), mode, start, self.step_counter, self.carry)
         self.on_time = np.zeros((n, nt))
         self.level = np.zeros((n, nt))
         self.applied = np.zeros((n, nt))

@@ -45,14 +45,15 @@ in use (:meth:`Network.link_stats`).  Both sampled plants run this module's comp
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
 from dacdr.csr import csr_arrays, csr_product
 from dacdr.faults import streams
 from dacdr.faults.sensing import _mode
+from dacdr.faults.spec import agent_fault_periods, period_at
+
+_period_at = njit(cache=True, nogil=True, inline="always")(period_at)     # the same rule, compiled
 
 __all__ = ["Network", "route", "deliver", "NONE", "BERNOULLI", "GILBERT_ELLIOTT"]
 
@@ -121,7 +122,7 @@ def route(k, NET, DROP):
                     k0, k1 = keys_jit[l, 0], keys_jit[l, 1]
                     used = streams.start(w, k, k0, k1)
                     u, used = streams.uniform(w, used, k, k0, k1)
-                    d = np.int64(math.ceil((jit[l, 0] + jit[l, 1] + (jit[l, 2] - jit[l, 1]) * u) / h - 1e-9))
+                    d = np.int64(_period_at(jit[l, 0] + jit[l, 1] + (jit[l, 2] - jit[l, 1]) * u, h))
                 a = k + d
                 if slot_arr[l, a % S] == a:               # an older message arriving with it: never used
                     st[_DISCARDED] += 1
@@ -231,10 +232,7 @@ class Network:
         col = {e: c for c, e in enumerate(union_edges)}
         W = np.ascontiguousarray(Wu[:, [col[e] for e in self.links]]) if L else np.zeros((len(schedule.modes), 0))
         deg_mode, dlead = schedule.in_degrees             # sum_j a_ij + a_i0 and a_i0, (modes, N)
-        quiet = np.full(N, np.iinfo(np.int64).max, np.int64)
-        row = {a: r for r, a in enumerate(fol)}
-        for f in agent_faults:
-            quiet[row[f.agent]] = int(math.ceil(f.at / control_dt - 1e-9))
+        quiet = agent_fault_periods(agent_faults, fol, control_dt)
         base_d = np.zeros(L, np.int64)
         jit = np.zeros((L, 3))                                # delay, lo, hi (s)
         kind = np.zeros(L, np.int64)
@@ -247,18 +245,18 @@ class Network:
             if ls is None:
                 out_ptr.append(len(out_k0))
                 continue
-            base_d[l] = int(math.ceil(ls.delay / control_dt - 1e-9))
+            base_d[l] = period_at(ls.delay, control_dt)
             if ls.jitter is not None and ls.jitter[1] > 0.0:
                 jit[l] = (ls.delay, ls.jitter[0], ls.jitter[1])
-            dmax = max(dmax, int(math.ceil((ls.delay + (ls.jitter[1] if ls.jitter else 0.0)) / control_dt - 1e-9)))
+            dmax = max(dmax, period_at(ls.delay + (ls.jitter[1] if ls.jitter else 0.0), control_dt))
             if ls.loss is not None and not ls.loss.zero:
                 lo = ls.loss
                 kind[l] = BERNOULLI if lo.kind == "bernoulli" else GILBERT_ELLIOTT
                 prm[l] = (lo.p, lo.r, lo.loss_bad, lo.loss_good)
             hold[l] = ls.on_loss == "hold"
             for t0, t1 in ls.down:
-                out_k0.append(int(math.ceil(t0 / control_dt - 1e-9)))
-                out_k1.append(int(math.ceil(t1 / control_dt - 1e-9)))
+                out_k0.append(period_at(t0, control_dt))
+                out_k1.append(period_at(t1, control_dt))
             out_ptr.append(len(out_k0))
         self.general = general or spec is not None or schedule.switching or len(agent_faults) > 0
         #: which followers send this period (all, unless their protocol says otherwise)

@@ -48,6 +48,7 @@ from numba import njit
 
 from dacdr.csr import csr_arrays, csr_product
 from dacdr.faults import streams
+from dacdr.faults.spec import period_at
 
 __all__ = ["Sensing", "sense"]
 
@@ -200,7 +201,7 @@ class Sensing:
             for r, (i, j) in enumerate(edges):
                 bias[r] = scale * streams.generator(seed, "sensing.bias", i, j).standard_normal(n)
         biased = bool(np.any(bias != 0.0))
-        d = int(math.ceil((sp.delay if sp is not None else 0.0) / control_dt - 1e-9))
+        d = period_at(sp.delay if sp is not None else 0.0, control_dt)
         self.delay_periods = d
         self.edges = edges
         self.ideal = not (noise or biased or walking or quant or d > 0 or schedule.switching or dropping)

@@ -31,10 +31,11 @@ import math
 from dataclasses import dataclass, field
 
 from dacdr.errors import ConfigError
-from dacdr.readers import number, string, type_name
+from dacdr.readers import check_keys, is_integer, is_number, number, string, type_name
 
 __all__ = ["Loss", "LinkSpec", "NetworkSpec", "SensingSpec", "Switch", "ThrusterFault", "ThrustersSpec",
-           "MismatchSpec", "AgentFault", "Conditions", "parse_conditions", "SECTIONS", "SCHEDULE_KEYS", "N_THRUSTERS"]
+           "MismatchSpec", "AgentFault", "Conditions", "parse_conditions", "SECTIONS", "SCHEDULE_KEYS", "N_THRUSTERS",
+           "NEVER", "period_at", "agent_fault_periods"]
 
 #: the sections of the real conditions and their keys
 SECTIONS = {
@@ -50,6 +51,28 @@ _SWITCH_KEYS = {"at", "edges", "weights"}
 SCHEDULE_KEYS = {"switch", "dwell", "repeat"}
 #: thrusters on each spacecraft (mjcf/spacecraft.xml; the plant checks the model has as many)
 N_THRUSTERS = 12
+#: the period of something that never happens
+NEVER = 2 ** 63 - 1
+
+
+def period_at(t: float, control_dt: float) -> int:
+    """The first control period that starts at or after time ``t`` (s): ``ceil(t / dt)``, a time
+    within 1e-9 of a period of a period's start counting as that period (so 0.3 s at 0.1 s is
+    period 3, not 4).  Every time of the conditions (a switch, a fault, a delay, an outage) becomes
+    a period by this rule; the compiled layers call it too (numba compiles it as it is)."""
+    return int(math.ceil(t / control_dt - 1e-9))
+
+
+def agent_fault_periods(agent_faults, followers, control_dt: float, modes=("silent", "dead")):
+    """(N,) int64: the first period of each follower's ``[[faults.agent]]`` fault of one of
+    ``modes`` (followers in the order given), :data:`NEVER` for the others."""
+    import numpy as np
+    out = np.full(len(followers), NEVER, np.int64)
+    row = {a: r for r, a in enumerate(followers)}
+    for f in agent_faults:
+        if f.mode in modes:
+            out[row[f.agent]] = period_at(f.at, control_dt)
+    return out
 
 
 # ----------------------------------------------------------------------------- objects
@@ -68,12 +91,6 @@ class Loss:
     @property
     def zero(self) -> bool:
         return self.p == 0.0 if self.kind == "bernoulli" else (self.loss_bad == 0.0 and self.loss_good == 0.0)
-
-    @property
-    def stationary_loss(self) -> float:
-        if self.kind == "bernoulli":
-            return self.p
-        return (self.r * self.loss_good + self.p * self.loss_bad) / (self.p + self.r)
 
 
 @dataclass(frozen=True)
@@ -182,7 +199,7 @@ class Conditions:
 def _pair(v, where, *, nonneg=True):
     """``[position, velocity]``: two finite numbers (>= 0 where ``nonneg``)."""
     if (not isinstance(v, list) or len(v) != 2
-            or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v)):
+            or any(not is_number(x) for x in v)):
         raise ConfigError(f"{where} should be [position, velocity] (two numbers, m and m/s): got {v!r:.60}")
     a = (float(v[0]), float(v[1]))
     if not all(math.isfinite(x) for x in a):
@@ -195,9 +212,7 @@ def _pair(v, where, *, nonneg=True):
 def _table(v, where, known):
     if not isinstance(v, dict):
         raise ConfigError(f"{where} should be a table: got {type_name(v)} ({v!r:.60})")
-    unknown = sorted(set(v) - set(known))
-    if unknown:
-        raise ConfigError(f"unknown key {where}.{unknown[0]} (known keys: {', '.join(sorted(known))})")
+    check_keys(v, known, where, header=False)
     return v
 
 
@@ -220,7 +235,7 @@ def _probability(tbl, key, where, default=None):
 
 
 def _agent_id(v, where, agents):
-    if isinstance(v, bool) or not isinstance(v, int):
+    if not is_integer(v):
         raise ConfigError(f"{where} should be an agent id (an integer): got {v!r:.40}")
     if v not in agents:
         raise ConfigError(f"{where} = {v} is no agent of the graph (agents: {', '.join(map(str, sorted(agents)))})")
@@ -228,7 +243,7 @@ def _agent_id(v, where, agents):
 
 
 def _edge(v, where):
-    if not (isinstance(v, list) and len(v) == 2 and all(isinstance(k, int) and not isinstance(k, bool) for k in v)):
+    if not (isinstance(v, list) and len(v) == 2 and all(is_integer(k) for k in v)):
         raise ConfigError(f"{where} should be [receiver, sender] (two agent ids): got {v!r:.60}")
     return (v[0], v[1])
 
@@ -288,7 +303,7 @@ def _loss(v, where) -> Loss:
         if p + r == 0.0:
             raise ConfigError(f"{gw}: p + r should be > 0 (with both 0 the channel never changes state); got p = 0, r = 0")
         return Loss("gilbert_elliott", p, r, _probability(ge, "loss_bad", gw, 1.0), _probability(ge, "loss_good", gw, 0.0))
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
+    if not is_number(v):
         raise ConfigError(f"{where} should be a probability (Bernoulli) or {{ gilbert_elliott = {{ ... }} }}: "
                           f"got {type_name(v)} ({v!r:.60})")
     p = float(v)
@@ -305,7 +320,7 @@ def _channel(t, where, base: LinkSpec | None) -> LinkSpec:
         j = _table(t["jitter"], f"{where}.jitter", {"uniform"})
         r = j.get("uniform")
         if (not isinstance(r, list) or len(r) != 2
-                or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in r)):
+                or any(not is_number(x) for x in r)):
             raise ConfigError(f"{where}.jitter should be {{ uniform = [lo, hi] }} (s): got {t['jitter']!r:.60}")
         lo, hi = float(r[0]), float(r[1])
         if not (math.isfinite(lo) and math.isfinite(hi)) or lo < 0 or hi < lo:
@@ -339,7 +354,7 @@ def _network(t, edges, leaders, duration) -> NetworkSpec:
             intervals = [intervals]
         for j, iv in enumerate(intervals):
             if (not isinstance(iv, list) or len(iv) != 2
-                    or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in iv)):
+                    or any(not is_number(x) for x in iv)):
                 raise ConfigError(f"{w}.down should be a list of [t0, t1] intervals (s): got {lt['down']!r:.60}")
             t0, t1 = float(iv[0]), float(iv[1])
             if not (0.0 <= t0 < t1) or not math.isfinite(t1):
@@ -372,7 +387,7 @@ def _switches(g, agents, duration):
         weights = None
         if "weights" in st:
             wt = st["weights"]
-            if not isinstance(wt, list) or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in wt):
+            if not isinstance(wt, list) or any(not is_number(x) for x in wt):
                 raise ConfigError(f"{w}.weights should be a list of numbers: got {wt!r:.60}")
             if len(wt) != len(edges):
                 raise ConfigError(f"{w}.weights has the wrong length; expected {len(edges)} (one per edge), got {len(wt)}")
@@ -419,7 +434,7 @@ def _thrusters(t, agents, duration) -> ThrustersSpec:
                 raise ConfigError(f"{fw}.{k} is missing (agent, thruster, mode = 'off' | 'stuck-on', at)")
         agent = _agent_id(ft["agent"], f"{fw}.agent", agents)
         th = ft["thruster"]
-        if isinstance(th, bool) or not isinstance(th, int):
+        if not is_integer(th):
             raise ConfigError(f"{fw}.thruster should be a thruster index (an integer): got {th!r:.40}")
         if not 0 <= th < N_THRUSTERS:
             raise ConfigError(f"{fw}.thruster = {th} is out of range: each spacecraft has {N_THRUSTERS} thrusters, "
@@ -490,9 +505,7 @@ def parse_conditions(doc: dict, *, leaders, followers, edges, duration: float) -
         t = doc[name]
         if not isinstance(t, dict):
             raise ConfigError(f"[{name}] should be a table in the experiment file: got {type_name(t)}")
-        unknown = sorted(set(t) - known)
-        if unknown:
-            raise ConfigError(f"unknown key {name}.{unknown[0]} (known keys of [{name}]: {', '.join(sorted(known))})")
+        check_keys(t, known, name)
         sections[name] = t
         given += [f"{name}.{k}" for k in sorted(t)]
     net = sections.get("network")

@@ -30,6 +30,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from dacdr.errors import GraphError
+from dacdr.faults.spec import period_at
 from dacdr.graphs import Digraph
 
 __all__ = ["Mode", "Schedule", "build_schedule", "schedule_warnings", "SwitchingWarning"]
@@ -55,7 +56,7 @@ class Mode:
 
     def start_period(self, control_dt: float) -> int:
         """The first control period of this mode (its start rounded up to a period)."""
-        return int(np.ceil(self.start / control_dt - 1e-9))
+        return period_at(self.start, control_dt)
 
 
 @dataclass(frozen=True)
@@ -69,10 +70,6 @@ class Schedule:
     @property
     def switching(self) -> bool:
         return len(self.modes) > 1
-
-    def mode_at(self, t: float) -> Mode:
-        starts = [m.start for m in self.modes]
-        return self.modes[max(0, bisect.bisect_right(starts, t + 1e-12) - 1)]
 
     def start_periods(self, control_dt: float) -> np.ndarray:
         """(modes,) int64: the first control period of each mode."""
