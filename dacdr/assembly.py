@@ -23,6 +23,7 @@ from dacdr.faults.switching import Schedule, SwitchingWarning, schedule_warnings
 from dacdr.faults.switching import build_schedule as _build_schedule
 from dacdr.graphs import Digraph, lemma2
 from dacdr.metrics import error_norms
+from dacdr.plants import REGISTRY as PLANTS, plant as plant_kind
 from dacdr.models import LinearModel, check_exosystems, harmonic_S, hill
 
 __all__ = ["Setup", "build_setup", "build_design", "build_schedule", "build_graph", "build_model", "exosystems",
@@ -207,16 +208,20 @@ def _say_what_does_not_apply(exp: Experiment, schedule: Schedule) -> tuple:
     for line in schedule_warnings(schedule):
         warnings.warn(line, SwitchingWarning, stacklevel=3)
     said = []
-    if plant == "linear-sampled":
-        if c.thrusters is not None:
-            said.append("[thrusters] applies to the mujoco plant's thrusters; linear-sampled applies the input "
+    applies = plant_kind(plant).applies
+
+    def those(what):                       # the plants that apply it
+        return " or ".join(k for k, p in PLANTS.items() if what in p.applies)
+    if plant_kind(plant).conditions:       # (a plant that takes no conditions refused them when parsed)
+        if c.thrusters is not None and "thrusters" not in applies:
+            said.append(f"[thrusters] applies to the {those('thrusters')} plant's thrusters; {plant} applies the input "
                         "exactly and ignores it")
-        if c.mismatch is not None and c.mismatch.inertia > 0:
-            said.append("mismatch.inertia has no effect on linear-sampled (no attitude); it applies on mujoco")
+        if c.mismatch is not None and c.mismatch.inertia > 0 and "inertia" not in applies:
+            said.append(f"mismatch.inertia has no effect on {plant} (no attitude); it applies on {those('inertia')}")
     o = exp.orbit
-    if o is not None and o.exact and plant != "mujoco":
-        said.append(f"[orbit] gravity = {o.gravity!r} applies to the mujoco plant; {plant} runs the linear Hill model "
-                    f"of dynamics.eta0 = {exp.dynamics.eta0:g} rad/s")
+    if o is not None and o.exact and "orbit" not in applies:
+        said.append(f"[orbit] gravity = {o.gravity!r} applies to the {those('orbit')} plant; {plant} runs the linear "
+                    f"Hill model of dynamics.eta0 = {exp.dynamics.eta0:g} rad/s")
     for line in said:
         warnings.warn(line, ConditionsWarning, stacklevel=3)
     return tuple(said)

@@ -20,6 +20,7 @@ import numpy as np
 
 from dacdr.assets import shown, shown_class
 from dacdr.errors import ConfigError, DacdrError, RunError
+from dacdr.plants import plant_names
 
 __all__ = ["main"]
 
@@ -341,7 +342,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run an experiment file and write a run directory")
     r.add_argument("file")
     r.add_argument("--out", help="run directory (default runs/<name>-<UTC time>/)")
-    r.add_argument("--plant", choices=("linear", "linear-sampled", "mujoco"))
+    r.add_argument("--plant", choices=plant_names())
     r.add_argument("--seed", type=int)
     r.add_argument("--duration", type=float)
     r.add_argument("--video", action="store_true", help="also render video.mp4 (offscreen, EGL)")

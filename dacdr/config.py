@@ -24,6 +24,7 @@ from dacdr.assets import is_campaign, shown, shown_class
 from dacdr.errors import ConfigError
 from dacdr.orbit import KEYS as ORBIT_KEYS, OrbitSection, parse_orbit
 from dacdr.faults.spec import SCHEDULE_KEYS, SECTIONS, Conditions, parse_conditions
+from dacdr.plants import REGISTRY as _PLANTS, plant_names
 from dacdr.readers import check_keys, is_integer, is_number, array as _array, boolean as _boolean, integer as _integer
 from dacdr.readers import number as _number, string as _string, type_name as _type_name
 from dacdr.tomlio import dumps_toml, load_toml, loads_toml
@@ -42,7 +43,7 @@ _LEGACY_PROTOCOL = {"kind", "c", "k", "sigma", "filter_rate", "tau", "observer",
                     "lmi_margin"}
 _LEGACY_STATES = ("theta", "z", "alpha", "b")
 
-PLANTS = ("linear", "linear-sampled", "mujoco")
+PLANTS = plant_names()          # the built-in plants; experiment.plant takes any registered one
 PROTOCOLS = ("static", "adaptive", "lv", "none")
 #: the plant's initial values; ``[initial]`` also has one key per state of the protocol
 INITIAL_KEYS = ("x", "d")
@@ -312,7 +313,7 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
         name=_string(t, "name", "experiment", default_name),
         duration=_number(t, "duration", "experiment", 40.0, positive=True),
         seed=_integer(t, "seed", "experiment", 0, nonneg=True),
-        plant=_string(t, "plant", "experiment", "mujoco", choices=PLANTS),
+        plant=_string(t, "plant", "experiment", "mujoco", choices=plant_names()),
         log_rate=_number(t, "log_rate", "experiment", 100.0, positive=True),
         tolerance=_number(t, "tolerance", "experiment", 1e-3, positive=True),
         rtol=_number(t, "rtol", "experiment", 1e-8, positive=True),
@@ -428,9 +429,10 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
     orbit = parse_orbit(doc.get("orbit"), dynamics.eta0 if dynamics.model == "hill" else None)
     conditions = parse_conditions(doc, leaders=graph.leaders, followers=graph.followers, edges=graph.edges,
                                   duration=experiment.duration)
-    if experiment.plant == "linear" and not conditions.ideal:
-        raise ConfigError("experiment.plant = 'linear' is the ideal continuous-time reference and takes no real "
-                          f"conditions; got {', '.join(conditions.given)}: run them on 'linear-sampled' or 'mujoco'")
+    if not _PLANTS[experiment.plant].conditions and not conditions.ideal:
+        takers = " or ".join(repr(k) for k, p in _PLANTS.items() if p.conditions)
+        raise ConfigError(f"experiment.plant = {experiment.plant!r} is the ideal continuous-time reference and takes no "
+                          f"real conditions; got {', '.join(conditions.given)}: run them on {takers}")
     if conditions.mismatch is not None and conditions.mismatch.eta0 != 0.0 and dynamics.model != "hill":
         raise ConfigError("mismatch.eta0 offsets the orbit rate of the hill model: it needs dynamics.model = 'hill'")
     exp = Experiment(experiment=experiment, dynamics=dynamics, graph=graph, disturbance=disturbance,

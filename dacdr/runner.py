@@ -22,8 +22,9 @@ import numpy as np
 
 from dacdr.assets import shown
 from dacdr.config import Experiment
-from dacdr.errors import ConfigError, RunError, RunTimeout
+from dacdr.errors import RunError, RunTimeout
 from dacdr.metrics import summarize
+from dacdr.plants import plant as plant_kind
 from dacdr.runlog import RunWriter, load_run
 from dacdr.assembly import Setup, build_setup
 
@@ -59,14 +60,14 @@ class _Progress:
 def check_plant(setup: Setup):
     """Plant-specific checks, made before anything is written; returns the sampled timing or None."""
     e = setup.experiment.experiment
-    if e.plant == "linear":
+    kind = plant_kind(e.plant)
+    if not kind.sampled:
+        kind.check_experiment(setup.experiment)
         return None
     from dacdr.sampled import check_rates
     timing = check_rates(physics_rate=e.physics_rate, control_rate=e.control_rate, log_rate=e.log_rate,
                          duration=e.duration)
-    if e.plant == "mujoco":
-        from dacdr.plants.mujoco import check_model
-        check_model(setup.experiment)
+    kind.check_experiment(setup.experiment)
     return timing
 
 
@@ -78,10 +79,10 @@ def simulate(setup: Setup, *, progress=None, sink=None):
     """
     e = setup.experiment.experiment
     timing = check_plant(setup)
-    if e.plant == "linear":
-        from dacdr.plants.linear import run_linear
+    kind = plant_kind(e.plant)
+    if not kind.sampled:
         try:
-            out, info = run_linear(setup, log_times(e.duration, e.log_rate), progress=progress)
+            out, info = kind.load()(setup, log_times(e.duration, e.log_rate), progress=progress)
         except KeyboardInterrupt:
             return {"t": np.zeros(0)}, {"interrupted": True}
         if sink is not None:
@@ -89,19 +90,10 @@ def simulate(setup: Setup, *, progress=None, sink=None):
                 sink(float(t), {key: a[k] for key, a in out.items() if key != "t"})
         info["interrupted"] = False
         return out, info
-    from dacdr.plants.linear_sampled import LinearSampledPlant
     from dacdr.sampled import run_sampled
-    if e.plant == "linear-sampled":
-        plant = LinearSampledPlant(setup, timing.control_dt)
-        out = run_sampled(setup, plant, timing, progress=progress, sink=sink)
-        info = plant.info()
-    elif e.plant == "mujoco":
-        from dacdr.plants.mujoco import MujocoPlant
-        with MujocoPlant(setup, timing) as plant:
-            out = run_sampled(setup, plant, timing, progress=progress, sink=sink)
-            info = plant.info()
-    else:  # pragma: no cover - the parser only lets known plants through
-        raise ConfigError(f"unknown experiment.plant {e.plant!r}")
+    with kind.open(setup, timing) as p:
+        out = run_sampled(setup, p, timing, progress=progress, sink=sink)
+        info = p.info()
     info["controller_split_periods"] = int(out.pop("_controller_splits"))
     info["interrupted"] = bool(out.pop("_interrupted"))
     info["diverged"] = out.pop("_diverged")
@@ -265,7 +257,7 @@ def warm_up(exp: Experiment) -> None:
     the same generic code."""
     setup = build_setup(exp.resolve())
     e = setup.experiment.experiment
-    if e.plant == "linear":
+    if not plant_kind(e.plant).sampled:
         return
     from controllers import BUILT_IN
     if setup.experiment.protocol.protocol not in BUILT_IN.values():
@@ -280,13 +272,8 @@ def warm_up(exp: Experiment) -> None:
                          duration=3.0 / e.control_rate)
     import dataclasses
     timing = dataclasses.replace(timing, controls_per_log=2)     # a log sample's period and a compiled one
-    if e.plant == "linear-sampled":
-        from dacdr.plants.linear_sampled import LinearSampledPlant
-        run_sampled(setup, LinearSampledPlant(setup, timing.control_dt), timing)
-    else:
-        from dacdr.plants.mujoco import MujocoPlant
-        with MujocoPlant(setup, timing) as plant:
-            run_sampled(setup, plant, timing)
+    with plant_kind(e.plant).open(setup, timing) as p:
+        run_sampled(setup, p, timing)
 
 
 def default_run_dir(name: str) -> Path:
@@ -363,10 +350,7 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
         where = (resolved.protocol.cls or "").rpartition(":")[0]
         if where.endswith(".py"):                                  # a protocol of your own: its source
             attachments[f"protocol/{Path(where).name}"] = ("text/x-python", Path(where).read_bytes())
-        if e.plant == "mujoco":
-            from dacdr.assets import mjcf_dir
-            for name in ("scene.xml", "spacecraft.xml"):
-                attachments[f"mjcf/{name}"] = ("application/xml", (mjcf_dir() / name).read_bytes())
+        attachments.update(plant_kind(e.plant).files())
         graphs = [(m.start, [list(ed) for ed in m.graph.edges]) for m in setup.schedule.modes]
         writer = RunWriter(tmp / "run.mcap", config_toml=config_toml, design=setup.design.to_dict(), layout=layout,
                            metadata=run_metadata(e.plant, exp.source), attachments=attachments,
@@ -405,7 +389,8 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
                         "samples": int(len(t)), "simulated_until": float(t[-1]) if len(t) else 0.0,
                         "wall_time_s": wall, **info, "interrupted": interrupted})
         if resolved.orbit is not None:
-            summary["orbit"] = {**resolved.orbit.describe(), "applied": e.plant == "mujoco" or not resolved.orbit.exact}
+            summary["orbit"] = {**resolved.orbit.describe(),
+                                "applied": "orbit" in plant_kind(e.plant).applies or not resolved.orbit.exact}
         faults = conditions_summary(setup)
         if faults:
             summary["faults"] = faults

@@ -76,8 +76,11 @@ def test_claim_5_without_observer_error_stays(paper_run, plant):
 
 @pytest.mark.parametrize("plant", PLANTS)
 def test_containment_followers_reach_the_hull(paper_run, plant):
+    """Theorem 3: the followers go to (W (x) I) x_L, W = -L1^-1 L2 of the graph, made here from
+    the file's edges (not the code's); at the end each follower is also the mean of its
+    in-neighbours, the fixed point that puts it in the leaders' convex hull."""
     run = paper_run("containment", plant)
-    W = np.array(run.design.get("W") or _W(run))
+    W = _W(run)
     lead = np.isin(run.agents, run.leaders)
     target = np.einsum("ij,tjk->tik", W, run.x[:, lead])
     err = stacked(run.x[:, ~lead] - target)
@@ -85,10 +88,24 @@ def test_containment_followers_reach_the_hull(paper_run, plant):
     assert err[-1] < run.config["experiment"]["tolerance"]
     assert run.summary["converged"]
     # the target is in the convex hull: W >= 0 with unit rows
-    assert np.all(W >= 0) and np.allclose(W.sum(axis=1), 1.0)
+    assert np.all(W >= -1e-12) and np.allclose(W.sum(axis=1), 1.0)
+    rows = {a: k for k, a in enumerate(run.agents)}
+    x_end = run.x[-1]
+    for i in run.followers:
+        senders = [j for r, j in run.config["graph"]["edges"] if r == i]
+        mean = np.mean([x_end[rows[j]] for j in senders], axis=0)
+        assert np.linalg.norm(x_end[rows[i]] - mean) < run.config["experiment"]["tolerance"], i
 
 
 def _W(run):
-    from dacdr.graphs import Digraph
+    """-L1^-1 L2 from the file's edges ([receiver, sender], unit weights), the leaders' columns."""
     g = run.config["graph"]
-    return Digraph.from_edges(g["leaders"], g["edges"]).containment_weights
+    agents = sorted({a for e in g["edges"] for a in e} | set(g["leaders"]))
+    row = {a: k for k, a in enumerate(agents)}
+    L = np.zeros((len(agents), len(agents)))
+    for i, j in g["edges"]:
+        L[row[i], row[j]] -= 1.0
+        L[row[i], row[i]] += 1.0
+    f = [row[a] for a in agents if a not in g["leaders"]]
+    ld = [row[a] for a in agents if a in g["leaders"]]
+    return -np.linalg.solve(L[np.ix_(f, f)], L[np.ix_(f, ld)])

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from foxglove_official import check_schema, decode, log_entries, read
+from foxglove_official import check_schema, decode, log_entries, official, read
 from dacdr.cli import main
 from dacdr.runlog import RunWriter, load_run
 
@@ -119,8 +119,13 @@ def test_case2_log_conforms_to_foxglove_schemas(case2):
         np.testing.assert_array_equal(ends, want)
     logs = log_entries(case2 / "run.mcap")
     assert logs and all(isinstance(m, str) for _, _, m in logs)
-    assert any(m.startswith("not converged") or m.startswith("converged") for _, _, m in logs)
-    assert Log.get_schema().name == "foxglove.Log"
+    # the verdict said is the summary's: this 2 s run has not converged, at its last sample
+    summary = json.loads((case2 / "summary.json").read_text())
+    verdicts = [(t, m) for t, _, m in logs if m.startswith(("converged", "not converged"))]
+    assert summary["converged"] is False
+    assert verdicts == [(pytest.approx(run.t[-1]), f"not converged: final error {summary['final_error']:.3e}")]
+    # the schema name the SDK writes is the one of Foxglove's own published protobuf definitions
+    assert Log.get_schema().name == official("foxglove.Log").DESCRIPTOR.full_name
 
 
 def _rotate(q, v):

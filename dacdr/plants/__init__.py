@@ -1,4 +1,4 @@
-"""The three plants that run a :class:`~dacdr.assembly.Setup`, behind one interface.
+"""The plants that run a :class:`~dacdr.assembly.Setup`: one registry, one interface.
 
 * ``linear`` (:mod:`dacdr.plants.linear`): the continuous-time closed loop, solved whole by
   the reference (:mod:`dacdr.reference`); the one everything is compared with.
@@ -7,20 +7,121 @@
 * ``mujoco`` (:mod:`dacdr.plants.mujoco`): rigid spacecraft in MuJoCo moved by thrusters; its
   internals (scene, forces, thrusters, callbacks, the compiled loop) are in :mod:`dacdr.testbed`.
 
-The two sampled plants run in the sampled-data loop (:func:`dacdr.sampled.run_sampled`) and
-are objects of the shape of :class:`SampledPlant`.  Importing this package imports no MuJoCo.
+A plant is a :class:`Plant` entry in :data:`REGISTRY`, made by :func:`register` from the module
+that holds it (by its dotted name, imported when a run needs it): ``experiment.plant`` takes
+its name, ``dacdr run --plant`` lists it, and the runner asks the entry what to do.  A sampled
+plant (the sampled-data loop, :func:`dacdr.sampled.run_sampled`, steps it) is a class of the
+shape of :class:`SampledPlant`, made as ``cls(setup, timing)`` and used as a context manager
+when it is one; a continuous plant is a function ``run(setup, times, progress=None) -> (outputs,
+info)``.  Importing this package imports no MuJoCo.
 """
 
 from __future__ import annotations
 
+import importlib
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
-__all__ = ["PLANTS", "SampledPlant"]
+__all__ = ["Plant", "REGISTRY", "register", "plant", "plant_names", "SampledPlant"]
 
-#: the values of ``experiment.plant``
-PLANTS = ("linear", "linear-sampled", "mujoco")
+
+@dataclass(frozen=True)
+class Plant:
+    """A plant as the registry knows it.
+
+    Parameters
+    ----------
+    name : str
+        The value of ``experiment.plant``.
+    target : str
+        ``"module:attribute"``: a :class:`SampledPlant` class (``sampled``) or the continuous
+        plant's ``run`` function; imported when first used.
+    sampled : bool
+        Stepped period by period by the sampled-data loop (else solved whole).
+    check : str, optional
+        ``"module:function"``: ``check(experiment)`` raises a ConfigError before anything is
+        written where the plant cannot run the experiment (the mujoco plant's model checks).
+    attachments : str, optional
+        ``"module:function"``: ``attachments()`` gives what a run's log carries of the plant,
+        ``{name: (media type, bytes)}`` (the mujoco plant's MJCF).
+    conditions : bool
+        Whether the plant takes real conditions (``[sensing]``, ``[network]``, ...).
+    applies : frozenset
+        Which of ``"thrusters"``, ``"inertia"`` (mismatch of the inertia), ``"orbit"`` (the exact
+        orbit) it applies; a run says in one warning line what it ignores.
+    doc : str
+        One line for listings.
+    """
+
+    name: str
+    target: str
+    sampled: bool = True
+    check: str | None = None
+    attachments: str | None = None
+    conditions: bool = True
+    applies: frozenset = frozenset()
+    doc: str = ""
+
+    @staticmethod
+    def _load(target: str):
+        module, _, attr = target.partition(":")
+        return getattr(importlib.import_module(module), attr)
+
+    def load(self):
+        """The plant's class (sampled) or ``run`` function."""
+        return self._load(self.target)
+
+    def check_experiment(self, experiment) -> None:
+        if self.check is not None:
+            self._load(self.check)(experiment)
+
+    def files(self) -> dict:
+        return self._load(self.attachments)() if self.attachments is not None else {}
+
+    def open(self, setup, timing):
+        """A sampled plant made for ``setup`` as a context manager (the plant itself where it is
+        one: its ``__exit__`` frees what it holds)."""
+        import contextlib
+        p = self.load()(setup, timing)
+        return p if hasattr(p, "__enter__") else contextlib.nullcontext(p)
+
+
+#: the plants by name, in the order they were registered
+REGISTRY: dict[str, Plant] = {}
+
+
+def register(name: str, target: str, **kw) -> Plant:
+    """Add a plant (or replace the one of that name); returns its entry.  See :class:`Plant`."""
+    entry = Plant(name, target, **kw)
+    REGISTRY[name] = entry
+    return entry
+
+
+def plant_names() -> tuple[str, ...]:
+    return tuple(REGISTRY)
+
+
+def plant(name: str) -> Plant:
+    """The entry of ``name``; KeyError naming the known plants otherwise."""
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise KeyError(f"no plant {name!r} (known: {', '.join(REGISTRY)})") from None
+
+
+register("linear", "dacdr.plants.linear:run_linear", sampled=False, conditions=False,
+         doc="the continuous-time closed loop, solved whole (the reference)")
+register("linear-sampled", "dacdr.plants.linear_sampled:LinearSampledPlant",
+         doc="the linear model, discretised exactly under held input")
+register("mujoco", "dacdr.plants.mujoco:MujocoPlant", check="dacdr.plants.mujoco:check_model",
+         attachments="dacdr.plants.mujoco:attachments",
+         applies=frozenset({"thrusters", "inertia", "orbit"}),
+         doc="rigid spacecraft in MuJoCo moved by thrusters")
+
+#: the values of ``experiment.plant`` when this package was imported (:func:`plant_names` for now)
+PLANTS = plant_names()
 
 
 class SampledPlant(Protocol):

@@ -31,7 +31,9 @@ class LinearSampledPlant:
     plant's (:mod:`dacdr.faults.mismatch`): the design's unless ``[mismatch]`` says otherwise.
     """
 
-    def __init__(self, setup: Setup, control_dt: float):
+    def __init__(self, setup: Setup, timing):
+        """``timing``: the run's :class:`~dacdr.sampled.Timing`, or its control period (s)."""
+        control_dt = float(getattr(timing, "control_dt", timing))
         truth = setup.plant
         model, S = truth.model, truth.disturbance.S
         n, m, s = model.n, model.m, model.s

@@ -59,6 +59,13 @@ _BAD_STATE = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL
 _BAD_STATE_NAME = ("a position", "a velocity", "an acceleration")
 
 
+def attachments() -> dict:
+    """What a run's log carries of this plant: the scene and spacecraft MJCF it was built from."""
+    from dacdr.assets import mjcf_dir
+    return {f"mjcf/{name}": ("application/xml", (mjcf_dir() / name).read_bytes())
+            for name in ("scene.xml", "spacecraft.xml")}
+
+
 def check_model(exp) -> None:
     """The testbed flies spacecraft in the Hill frame: only the hill model applies."""
     if exp.dynamics.model != "hill":

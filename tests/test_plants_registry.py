@@ -1,0 +1,100 @@
+"""Plants are one registry: a plant of your own is one module and one registration."""
+
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from dacdr.config import load_experiment
+from dacdr.plants import REGISTRY, plant_names
+from dacdr.runlog import load_run
+from dacdr.runner import run_experiment
+
+TOY = '''
+"""A toy plant: the linear model integrated by solve_ivp (DOP853) over each period, the
+disturbance d_i(t) taken from the exosystem's exact solution inside the period."""
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from dacdr.assembly import split_initial_x
+from dacdr.plants import register
+
+
+class ToyPlant:
+    def __init__(self, setup, timing):
+        self.A, self.B, self.E = setup.plant.model.A, setup.plant.model.B, setup.plant.model.E
+        self.dist, self.h = setup.disturbance, timing.control_dt
+        self.xF, self.xL = (a.copy() for a in split_initial_x(setup))
+        self.u, self.t = np.zeros((len(self.xF), self.B.shape[1])), 0.0
+        self.periods = 0
+
+    def measure(self):
+        return self.xF.copy(), self.xL.copy()
+
+    def apply(self, uF, *, period=None):
+        self.u = np.array(uF, float)
+
+    def advance(self, dt):
+        A, B, E, u, n = self.A, self.B, self.E, self.u, self.xF.shape[1]
+
+        def rates(t, y):
+            x = y.reshape(-1, n)
+            out = x @ A.T
+            out[1:] += u @ B.T + self.dist.at(t) @ E.T        # the leader first: no input, no disturbance
+            return out.ravel()
+        y0 = np.vstack([self.xL, self.xF]).ravel()
+        sol = solve_ivp(rates, (self.t, self.t + dt), y0, method="DOP853", rtol=1e-12, atol=1e-12)
+        y = sol.y[:, -1].reshape(-1, n)
+        self.xL, self.xF = y[:1], y[1:]
+        self.periods += 1
+        self.t = self.periods * dt
+
+    def extras(self):
+        return {}
+
+    def info(self):
+        return {"toy_periods": self.periods}
+
+
+register("toy", "toy_plant:ToyPlant", doc="the linear model by solve_ivp, period by period")
+'''
+
+
+@pytest.fixture
+def toy(tmp_path, monkeypatch):
+    (tmp_path / "toy_plant.py").write_text(textwrap.dedent(TOY))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    before = dict(REGISTRY)
+    import toy_plant  # noqa: F401  (registers "toy")
+    yield tmp_path
+    REGISTRY.clear()
+    REGISTRY.update(before)
+    sys.modules.pop("toy_plant", None)
+
+
+def test_a_plant_of_your_own_runs_from_an_experiment_file(toy, paper_dir):
+    """The toy plant, registered by importing its module, runs case 2 from an experiment file
+    that names it (0.2 s); it is the linear model under held input integrated another way, so its
+    run agrees with linear-sampled's exact discretisation to the integrator's accuracy."""
+    assert "toy" in plant_names()
+    text = (paper_dir / "case2.toml").read_text().replace('[experiment]\n', '[experiment]\nplant = "toy"\n', 1)
+    (toy / "case2_toy.toml").write_text(text)
+    exp = load_experiment(toy / "case2_toy.toml", [("experiment.duration", 0.2)])
+    assert exp.experiment.plant == "toy"
+    run_experiment(exp, toy / "toy_run", figures=False)
+    run_experiment(load_experiment(paper_dir / "case2.toml", [("experiment.duration", 0.2),
+                                                             ("experiment.plant", "linear-sampled")]),
+                   toy / "ls_run", figures=False)
+    mine, ref = load_run(toy / "toy_run"), load_run(toy / "ls_run")
+    assert mine.summary["plant"] == "toy" and mine.summary["toy_periods"] == 200
+    assert mine.x.shape == ref.x.shape
+    scale = np.max(np.abs(ref.x))
+    np.testing.assert_allclose(mine.x, ref.x, rtol=0, atol=1e-8 * scale)
+    np.testing.assert_allclose(mine.alpha, ref.alpha, rtol=1e-8)
+
+
+def test_an_unregistered_plant_is_refused_with_the_known_ones(tmp_path, paper_dir):
+    from dacdr.errors import ConfigError
+    with pytest.raises(ConfigError, match=r"experiment.plant should be one of 'linear', 'linear-sampled', 'mujoco'"):
+        load_experiment(paper_dir / "case2.toml", [("experiment.plant", "toy")])
