@@ -92,15 +92,14 @@ def simulate(setup: Setup, *, progress=None, sink=None):
         return out, info
     from dacdr.sampled import run_sampled
     with kind.open(setup, timing) as p:
-        out = run_sampled(setup, p, timing, progress=progress, sink=sink)
+        result = run_sampled(setup, p, timing, progress=progress, sink=sink)
         info = p.info()
-    info["controller_split_periods"] = int(out.pop("_controller_splits"))
-    info["interrupted"] = bool(out.pop("_interrupted"))
-    info["diverged"] = out.pop("_diverged")
-    layers = out.pop("_layers")
-    if layers.network.general:
-        info["links"] = layers.network.link_stats()
-    return out, info
+    info["controller_split_periods"] = result.controller_splits
+    info["interrupted"] = result.interrupted
+    info["diverged"] = result.diverged
+    if result.layers.network.general:
+        info["links"] = result.layers.network.link_stats()
+    return result.outputs, info
 
 
 def run_metadata(plant: str, source: str) -> dict:

@@ -38,7 +38,7 @@ from dacdr.faults.network import Network
 from dacdr.faults.sensing import Sensing
 from dacdr.assembly import Setup, initial_q, log_sample, stack_samples
 
-__all__ = ["Timing", "check_rates", "Layers", "build_layers", "run_sampled", "WHOLE_PERIODS"]
+__all__ = ["Timing", "check_rates", "Layers", "build_layers", "run_sampled", "SampledRun", "WHOLE_PERIODS"]
 
 
 @dataclass(frozen=True)
@@ -157,9 +157,34 @@ def build_layers(setup: Setup, timing: Timing) -> Layers:
 WHOLE_PERIODS = 50
 
 
+@dataclass(frozen=True)
+class SampledRun:
+    """What :func:`run_sampled` gives back.
+
+    Attributes
+    ----------
+    outputs : dict
+        The logged samples stacked by field name, with ``t`` (s): (T, ...) arrays.
+    controller_splits : int
+        Control periods in which a controller split its step into substeps.
+    interrupted : bool
+        Ctrl-C stopped the run (``outputs`` holds what was logged before).
+    diverged : str or None
+        Why the run stopped where the plant or the controllers became unstable; None otherwise.
+    layers : Layers
+        The run's sensing, network and actuation layers (their link statistics).
+    """
+
+    outputs: dict
+    controller_splits: int
+    interrupted: bool
+    diverged: str | None
+    layers: "Layers"
+
+
 def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None, whole_periods: bool = True,
-                layers: Layers | None = None) -> dict:
-    """Run controllers at the control rate on ``plant``; returns logged outputs with ``t``.
+                layers: Layers | None = None) -> SampledRun:
+    """Run controllers at the control rate on ``plant``; returns a :class:`SampledRun`.
 
     The sequence at each update t_k: the plant is measured, the sensing layer forms
     xi_i, the communication layer delivers the neighbours' messages, each controller
@@ -175,7 +200,7 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
     Ctrl-C the loop stops and returns what it logged, with ``interrupted`` set; when the
     plant or the controllers become unstable (:class:`~dacdr.errors.DivergedError` from the
     plant, :class:`controllers.StepFailed` from the controllers) it stops too and says so in
-    ``_diverged``.  ``_layers`` holds the run's layers (their link statistics).
+    ``diverged``.
     """
     graph, pr = setup.graph, setup.protocol
     ctrl = AgentController(pr, initial_q(setup), graph.in_degree)
@@ -259,9 +284,5 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
             k += 1
     except KeyboardInterrupt:
         interrupted = True
-    out = stack_samples(samples)
-    out["_controller_splits"] = ctrl.splits
-    out["_interrupted"] = interrupted
-    out["_diverged"] = diverged
-    out["_layers"] = layers
-    return out
+    return SampledRun(outputs=stack_samples(samples), controller_splits=int(ctrl.splits), interrupted=bool(interrupted),
+                      diverged=diverged, layers=layers)

@@ -200,8 +200,7 @@ def test_report_shows_the_links_and_the_faults(tmp_path):
 def test_shipped_robustness_experiments_run(name):
     """Every shipped experiments/robustness file says what it shows in its comment, and runs: its
     first 0.2 s on mujoco (the file as it is, so that what happens later stays in the run), every
-    layer inside the compiled loop of whole periods (for the built-in protocols: a protocol of your
-    own runs every period from Python)."""
+    layer inside the compiled loop of whole periods."""
     from dacdr.assets import find_experiment
     from dacdr.config import load_experiment
     from dacdr.sampled import check_rates, run_sampled
@@ -228,8 +227,8 @@ def test_shipped_robustness_experiments_run(name):
     e = setup.experiment.experiment
     timing = check_rates(physics_rate=e.physics_rate, control_rate=e.control_rate, log_rate=e.log_rate, duration=0.2)
     with MujocoPlant(setup, timing) as plant:
-        out = run_sampled(setup, plant, timing)
-        assert out["_diverged"] is None and out["t"][-1] == pytest.approx(0.2)
+        result = run_sampled(setup, plant, timing)
+        assert result.diverged is None and result.outputs["t"][-1] == pytest.approx(0.2)
         assert plant.compiled_periods > 0              # every protocol, of your own too, runs compiled
 
 

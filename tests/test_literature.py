@@ -161,7 +161,7 @@ def test_event_triggers_in_the_compiled_loop_are_the_python_loops():
     for whole in (False, True):
         layers = build_layers(setup, timing)
         with MujocoPlant(setup, timing) as plant:
-            out = run_sampled(setup, plant, timing, whole_periods=whole, layers=layers)
+            out = run_sampled(setup, plant, timing, whole_periods=whole, layers=layers).outputs
             runs[whole] = (out, plant.compiled_periods, layers.network.link_stats())
     assert runs[False][1] == 0 and runs[True][1] > 40
     for key in ("x", "u", "theta", "z"):

@@ -200,14 +200,14 @@ def test_c_callback_and_stepping_beside_the_controllers_match_the_python_callbac
     # each log sample's period is started from Python, stepped compiled with the 9 after it
     assert [info[m]["compiled_periods"] for m in modes] == [0, 0, 0, 300]   # all 300 periods stepped compiled
     ref = outs[False, False, False]
-    assert ref["_controller_splits"] > 0 or case == "baseline_lv"   # the stiff start was in it ([30]: no Newton)
+    assert ref.controller_splits > 0 or case == "baseline_lv"   # the stiff start was in it ([30]: no Newton)
     assert info[modes[0]]["saturated_control_periods"] > 0
     for m in modes[1:]:
-        assert outs[m]["_controller_splits"] == ref["_controller_splits"]
+        assert outs[m].controller_splits == ref.controller_splits
         for key in ("max_attitude_error_rad", "saturated_control_periods"):
             assert info[m][key] == info[modes[0]][key]
         for key in ("x", "u", "thrust", "quat", "omega", *setup.protocol.state_names, *setup.protocol.output_names):
-            np.testing.assert_array_equal(outs[m][key], ref[key])     # every state of the protocol, and dhat
+            np.testing.assert_array_equal(outs[m].outputs[key], ref.outputs[key])     # every state, and dhat
 
 
 @pytest.mark.parametrize("fault", ["disturbance", "controller"])
@@ -268,11 +268,11 @@ def test_a_fault_in_a_compiled_period_stops_the_run_there_as_the_python_loop_doe
     who = ("MuJoCo found an acceleration that is not finite or is huge (spacecraft 2) and reset its state"
            if fault == "disturbance" else "follower 3: the controllers' implicit step did not converge even with 4096 "
                                        "substeps")
-    assert outs[True]["_diverged"] == outs[False]["_diverged"] == (
+    assert outs[True].diverged == outs[False].diverged == (
         f"unstable in the control period from t = 0.02 s: {who}; the run stops at its last sample before it")
     for whole in (False, True):
-        np.testing.assert_array_equal(outs[whole]["t"], [0.0, 0.01, 0.02])
-        np.testing.assert_array_equal(outs[whole]["x"], outs[False]["x"])
+        np.testing.assert_array_equal(outs[whole].outputs["t"], [0.0, 0.01, 0.02])
+        np.testing.assert_array_equal(outs[whole].outputs["x"], outs[False].outputs["x"])
 
 
 def test_someone_elses_callback_keeps_the_python_path(paper_dir):
