@@ -58,108 +58,76 @@ for _fn in (mv, mtv, quad, dot, sq):
     _fn.__dacdr_equation__ = True          # compiled by the overloads below, not made callable again
 
 
-def _complex(*tys) -> bool:
-    return any(isinstance(getattr(t, "dtype", t), types.Complex) for t in tys)
+def _kind(*tys):
+    """The scalar type of an equation's result on these argument types: complex where any of them
+    is (the complex step of the derived Jacobians), float64 otherwise."""
+    return np.complex128 if any(isinstance(getattr(t, "dtype", t), types.Complex) for t in tys) else np.float64
 
 
 @overload(mv)
 def _mv_impl(M, v):
-    if _complex(M, v):
-        def impl(M, v):
-            out = np.empty(M.shape[0], np.complex128)
-            for a in range(M.shape[0]):
-                acc = 0j
-                for b in range(M.shape[1]):
-                    acc += M[a, b] * v[b]
-                out[a] = acc
-            return out
-    else:
-        def impl(M, v):
-            out = np.empty(M.shape[0], np.float64)
-            for a in range(M.shape[0]):
-                acc = 0.0
-                for b in range(M.shape[1]):
-                    acc += M[a, b] * v[b]
-                out[a] = acc
-            return out
+    kind = _kind(M, v)
+
+    def impl(M, v):
+        out = np.empty(M.shape[0], kind)
+        for a in range(M.shape[0]):
+            acc = kind(0)
+            for b in range(M.shape[1]):
+                acc += M[a, b] * v[b]
+            out[a] = acc
+        return out
     return impl
 
 
 @overload(mtv)
 def _mtv_impl(M, v):
-    if _complex(M, v):
-        def impl(M, v):
-            out = np.empty(M.shape[1], np.complex128)
-            for a in range(M.shape[1]):
-                acc = 0j
-                for b in range(M.shape[0]):
-                    acc += M[b, a] * v[b]
-                out[a] = acc
-            return out
-    else:
-        def impl(M, v):
-            out = np.empty(M.shape[1], np.float64)
-            for a in range(M.shape[1]):
-                acc = 0.0
-                for b in range(M.shape[0]):
-                    acc += M[b, a] * v[b]
-                out[a] = acc
-            return out
+    kind = _kind(M, v)
+
+    def impl(M, v):
+        out = np.empty(M.shape[1], kind)
+        for a in range(M.shape[1]):
+            acc = kind(0)
+            for b in range(M.shape[0]):
+                acc += M[b, a] * v[b]
+            out[a] = acc
+        return out
     return impl
 
 
 @overload(quad)
 def _quad_impl(v, M):
-    if _complex(v, M):
-        def impl(v, M):
-            acc = 0j
-            for a in range(v.shape[0]):
-                row = 0j
-                for b in range(v.shape[0]):
-                    row += M[a, b] * v[b]
-                acc += row * v[a]
-            return acc
-    else:
-        def impl(v, M):
-            acc = 0.0
-            for a in range(v.shape[0]):
-                row = 0.0
-                for b in range(v.shape[0]):
-                    row += M[a, b] * v[b]
-                acc += row * v[a]
-            return acc
+    kind = _kind(v, M)
+
+    def impl(v, M):
+        acc = kind(0)
+        for a in range(v.shape[0]):
+            row = kind(0)
+            for b in range(v.shape[0]):
+                row += M[a, b] * v[b]
+            acc += row * v[a]
+        return acc
     return impl
 
 
 @overload(dot)
 def _dot_impl(a, b):
-    if _complex(a, b):
-        def impl(a, b):
-            acc = 0j
-            for j in range(a.shape[0]):
-                acc += a[j] * b[j]
-            return acc
-    else:
-        def impl(a, b):
-            acc = 0.0
-            for j in range(a.shape[0]):
-                acc += a[j] * b[j]
-            return acc
+    kind = _kind(a, b)
+
+    def impl(a, b):
+        acc = kind(0)
+        for j in range(a.shape[0]):
+            acc += a[j] * b[j]
+        return acc
     return impl
 
 
 @overload(sq)
 def _sq_impl(v):
-    if _complex(v):
-        def impl(v):
-            acc = 0j
-            for j in range(v.shape[0]):
-                acc += v[j] * v[j]
-            return acc
-    else:
-        def impl(v):
-            acc = 0.0
-            for j in range(v.shape[0]):
-                acc += v[j] * v[j]
-            return acc
+    kind = _kind(v)
+
+    def impl(v):
+        acc = kind(0)
+        for j in range(v.shape[0]):
+            acc += v[j] * v[j]
+        return acc
     return impl
