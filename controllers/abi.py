@@ -40,6 +40,7 @@ for every protocol: it takes the two functions as addresses.
 from __future__ import annotations
 
 import sys
+from collections import namedtuple
 from contextlib import contextmanager
 
 from llvmlite import ir
@@ -47,9 +48,15 @@ from numba import njit, types
 from numba.extending import intrinsic
 
 __all__ = ["RATES", "CORE", "LINEAR", "CONTROL", "MESSAGE", "OUTPUTS", "TRIGGER", "RATES_JACOBIAN",
-           "SIGNATURE", "call", "at", "addr", "batch", "quiet"]
+           "SIGNATURE", "Kernel", "call", "at", "addr", "batch", "quiet"]
 
-RATES, CORE, LINEAR, CONTROL, MESSAGE, OUTPUTS, TRIGGER, RATES_JACOBIAN = range(8)
+#: a protocol as the compiled step takes it: its two C functions (real, complex: addresses), its
+#: parameter buffers (real, complex), where its core and linear states are in q, the linear
+#: states' constant matrices J_z, and where in q its message is (when it sends a state)
+Kernel = namedtuple("Kernel", "fn_r fn_c P PC core lin Jz sent")
+
+RATES, CORE, LINEAR, CONTROL = 0, 1, 2, 3
+MESSAGE, OUTPUTS, TRIGGER, RATES_JACOBIAN = 4, 5, 6, 7
 
 _ARGS = (types.int64, types.CPointer(types.float64), types.CPointer(types.complex128), types.int64, types.float64,
          types.voidptr, types.voidptr, types.voidptr, types.voidptr)
@@ -83,13 +90,13 @@ def call(typingctx, fn, op, P, PC, i, t, a, b, c, out):
                       types.int64, types.int64, types.int64, types.int64)
 
     def codegen(context, builder, signature, args):
-        f, op_, P_, PC_, i_, t_, a_, b_, c_, out_ = args
         vp = ir.IntType(8).as_pointer()
         i64, f64 = ir.IntType(64), ir.DoubleType()
         fty = ir.FunctionType(i64, [i64, vp, vp, i64, f64, vp, vp, vp, vp])
-        fp = builder.inttoptr(f, fty.as_pointer())
-        ptr = [builder.inttoptr(v, vp) for v in (P_, PC_, a_, b_, c_, out_)]
-        raw = builder.call(fp, [op_, ptr[0], ptr[1], i_, t_, ptr[2], ptr[3], ptr[4], ptr[5]])
+        fp = builder.inttoptr(args[0], fty.as_pointer())
+        # (op, P, PC, i, t, a, b, c, out): the addresses become pointers, op, i and t stay as they are
+        c_args = [builder.inttoptr(v, vp) if j in (2, 3, 6, 7, 8, 9) else v for j, v in enumerate(args) if j > 0]
+        raw = builder.call(fp, c_args)
         return builder.zext(builder.icmp_signed("!=", raw, ir.Constant(i64, 1)), i64)
     return sig, codegen
 

@@ -96,7 +96,7 @@ class AgentController:
         self.kernel = None
         if backend == "compiled" and protocol.has_dynamics:
             self.kernel = {
-                "prm": protocol.kernel_params(), "splits": np.zeros(k, np.int64), "iters": np.zeros(k, np.int64),
+                "protocol": protocol.kernel_params(), "splits": np.zeros(k, np.int64), "iters": np.zeros(k, np.int64),
                 "store": kernels.store(k, len(protocol.core), len(protocol.linear)),
                 # threads sharing a step without a job beside it: none but the caller's under
                 # 16 agents a thread (waking one costs more)
@@ -148,8 +148,10 @@ class AgentController:
         threads runs it first and then takes its share of the agents; otherwise it runs
         before the step.  The function must not touch these controllers' arrays.
         """
+        if beside is not None:
+            beside = kernels.Job(*beside)
         if beside is not None and self.kernel is None:
-            kernels.run_c(*beside)
+            kernels.run_c(beside)
             beside = None
         if not self.protocol.has_dynamics:
             return
@@ -191,39 +193,44 @@ class AgentController:
             return int(self.max_split)
         return max(12, int(np.ceil(np.log2(dt / FINEST_SUBSTEP) - 1e-9)))
 
-    def _kernel_args(self, dt, xi, inbox, deg=None, t: float = 0.0) -> tuple:
-        """The compiled step's arguments up to its rows; args[1] is the new state array."""
+    def stepper(self, dt: float, threads: int | None = None):
+        """The compiled step of periods ``dt`` (:class:`controllers.kernels.Stepper`) on ``threads``
+        threads (default: numba's): the protocol, what each agent keeps across periods, Newton's
+        settings and the counters; None where it has nothing to integrate or runs on the numpy
+        backend.  A compiled loop (:mod:`dacdr.testbed.loop`) runs the step with it period after
+        period; the loop writes a copy of :attr:`q`, and :meth:`took_periods` takes it back."""
         kn = self.kernel
-        q = self.q.copy()             # a new array each period: whoever holds the old one keeps it
-        return (kn["prm"], q, float(t), float(dt), np.ascontiguousarray(xi, float), np.ascontiguousarray(inbox, float),
-                np.ascontiguousarray(self._degree(deg), float), kn["store"], self.newton_tol, self.max_newton,
-                self.levels(dt), kn["splits"], kn["iters"])
-
-    def _commit_compiled(self, args, failed: int, splits_before: int) -> None:
-        """Take the compiled step's new states, or raise as :meth:`advance` does."""
-        if failed <= -2:
-            self.equations_raised(-2 - failed, args[4], args[5], args[6], args[2])
-        if failed >= 0:
-            raise StepFailed(f"agent row {failed}: the controller's implicit step did not converge even "
-                             f"with {2 ** self.levels(args[3])} substeps of a {args[3]:g} s period", int(failed))
-        self.q = args[1]
-        if int(self.kernel["splits"].sum()) > splits_before:
-            self.splits += 1
+        if kn is None:
+            return None
+        return kernels.Stepper(kn["protocol"], kn["store"], float(self.newton_tol), int(self.max_newton),
+                               self.levels(dt), kn["splits"], kn["iters"],
+                               kernels.threads() if threads is None else int(threads), _CHUNK)
 
     def _advance_compiled(self, dt, xi, inbox, beside=None, deg=None, t=0.0):
         kn = self.kernel
         before = int(kn["splits"].sum())
-        args = self._kernel_args(dt, xi, inbox, deg, t)
+        st = self.stepper(dt, kernels.threads() if beside is not None else kn["threads"])
+        q = self.q.copy()             # a new array each period: whoever holds the old one keeps it
+        t, dt = float(t), float(dt)
+        xi, inbox = np.ascontiguousarray(xi, float), np.ascontiguousarray(inbox, float)
+        deg = np.ascontiguousarray(self._degree(deg), float)
         with abi.quiet():
             if beside is not None and kernels.threads() == 1:
-                failed = kernels.advance_serial(*beside, *args)
+                failed = kernels.advance_serial(beside, st, q, t, dt, xi, inbox, deg)
             elif beside is not None:
-                failed = kernels.advance_shared(*beside, *args, kernels.threads(), _CHUNK)
+                failed = kernels.advance_shared(beside, st, q, t, dt, xi, inbox, deg)
             elif kn["threads"] > 1:
-                failed = kernels.advance_shared(0, 0, 0, 0, *args, kn["threads"], _CHUNK)
+                failed = kernels.advance_shared(kernels.NO_JOB, st, q, t, dt, xi, inbox, deg)
             else:                         # no parallel region: nothing to wake
-                failed = kernels.advance_rows(*args, 0, self.protocol.k)
-        self._commit_compiled(args, failed, before)
+                failed = kernels.advance_rows(st, q, t, dt, xi, inbox, deg, 0, self.protocol.k)
+        if failed <= -2:
+            self.equations_raised(-2 - failed, xi, inbox, deg, t)
+        if failed >= 0:
+            raise StepFailed(f"agent row {failed}: the controller's implicit step did not converge even "
+                             f"with {2 ** self.levels(dt)} substeps of a {dt:g} s period", int(failed))
+        self.q = q
+        if int(kn["splits"].sum()) > before:
+            self.splits += 1
 
     def equations_raised(self, row: int, XI, INB, DEG, t: float):
         """The compiled step of agent ``row`` met an equation that raised: raise what the same
@@ -234,21 +241,8 @@ class AgentController:
         e = sub.combination(q, xi, np.asarray(INB)[[row]], np.asarray(DEG)[[row]], t)
         sub.explain("rates", 0, q[0], xi[0], e[0], t, row=row)
 
-    def compiled_parts(self, dt: float) -> dict | None:
-        """What a compiled loop needs to run this controller's output and step itself, period
-        after period (:mod:`dacdr.testbed.loop`), or None where it has nothing to integrate or runs
-        on the numpy backend.  The loop writes a copy of :attr:`q`; :meth:`took_periods` takes it
-        back.  ``dt``: the period."""
-        kn = self.kernel
-        if kn is None:
-            return None
-        return {"prm": kn["prm"], "store": kn["store"], "splits": kn["splits"], "iters": kn["iters"],
-                "deg": self.deg, "tol": float(self.newton_tol), "max_newton": int(self.max_newton),
-                "max_split": self.levels(dt), "chunk": _CHUNK, "P": int(self.protocol.P), "m": int(self.protocol.m),
-                "triggered": bool(self.protocol.triggered)}
-
     def took_periods(self, q: np.ndarray, split_periods: int) -> None:
-        """The states a compiled loop advanced (see :meth:`compiled_parts`), and how many of its
+        """The states a compiled loop advanced (see :meth:`stepper`), and how many of its
         periods needed substeps."""
         self.q = q
         self.splits += int(split_periods)

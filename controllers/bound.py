@@ -109,20 +109,17 @@ class BoundProtocol:
             if nl:
                 fr, fc = self.functions
                 q, xi, e = np.zeros(self.p), np.zeros(self.n), np.zeros(self.P)
-                scratch = (np.empty(self.p, complex), np.empty(self.n, complex), np.empty(self.P, complex),
-                           np.zeros(self.p, complex))
                 for i in range(self.k):
-                    if derive.linear_matrix(fc, self.buf, self.cbuf, i, 0.0, q, xi, e, self.linear, Jz[i],
-                                            *scratch) != 0:
+                    if derive.linear_matrix(fc, self.buf, self.cbuf, i, 0.0, q, xi, e, self.linear, Jz[i]) != 0:
                         self.explain("rates", i, q, xi, e, 0.0)
             self._Jz = Jz
         return self._Jz
 
-    def kernel_params(self) -> tuple:
-        """What the compiled step needs: (fn_real, fn_complex, P, PC, core, linear, Jz, sent)."""
+    def kernel_params(self) -> abi.Kernel:
+        """What the compiled step needs (:class:`controllers.abi.Kernel`)."""
         fr, fc = self.functions
-        return (fr, fc, self.buf, self.cbuf, np.ascontiguousarray(self.core), np.ascontiguousarray(self.linear),
-                np.ascontiguousarray(self.linear_matrices()), self.sent)
+        return abi.Kernel(fr, fc, self.buf, self.cbuf, np.ascontiguousarray(self.core),
+                          np.ascontiguousarray(self.linear), np.ascontiguousarray(self.linear_matrices()), self.sent)
 
     @property
     def sent(self) -> np.ndarray:
@@ -196,7 +193,7 @@ class BoundProtocol:
         Q, XI, E = self._rows(Q, p), self._rows(XI, n), self._rows(E, P)
         fr, fc = self.functions
         with abi.quiet():
-            row = derive.blocks(fc, self.buf, self.cbuf, float(t), Q, XI, E, *J.values())
+            row = derive.blocks(fc, self.buf, self.cbuf, float(t), Q, XI, E, derive.Partials(**J))
         if row >= 0:
             self.explain("rates", row, Q[row], XI[row], E[row], t)
         return J

@@ -16,6 +16,8 @@ every protocol (the function comes as an address):
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit
 
@@ -74,9 +76,13 @@ def core_jacobian(fn_c, P, PC, i, t, deg, q, xi, inb, sent, idx, J, qc, xic, inb
 
 
 @njit(cache=True, nogil=True)
-def linear_matrix(fn_c, P, PC, i, t, q, xi, e, lin, Jz, qc, xic, ec, outc):
+def linear_matrix(fn_c, P, PC, i, t, q, xi, e, lin, Jz):
     """Jz (nl, nl) = d (linear states)' / d (linear states) of agent i (constant by declaration),
     at q, xi and e."""
+    qc = np.empty(q.shape[0], np.complex128)
+    xic = np.empty(xi.shape[0], np.complex128)
+    ec = np.empty(e.shape[0], np.complex128)
+    outc = np.zeros(q.shape[0], np.complex128)
     for a in range(q.shape[0]):
         qc[a] = q[a]
     for a in range(xi.shape[0]):
@@ -127,11 +133,16 @@ def own_jacobian(fn_c, P, PC, t, DEG, Q, XI, INB, sent, J):
     return -1
 
 
+#: every agent's partial derivatives (complex step, :func:`blocks`): of the rates (p) Fq (k, p, p),
+#: Fxi (k, p, n), Fe (k, p, P); of the control (m) Uq, Uxi, Ue; of the message (P) Mq (k, P, p),
+#: Mxi (k, P, n)
+Partials = namedtuple("Partials", "Fq Fxi Fe Uq Uxi Ue Mq Mxi")
+
+
 @njit(cache=True, nogil=True)
-def blocks(fn_c, P, PC, t, Q, XI, E, Fq, Fxi, Fe, Uq, Uxi, Ue, Mq, Mxi):
-    """Every agent's partial derivatives: of the rates (p) Fq (k, p, p), Fxi (k, p, n), Fe (k, p, P);
-    of the control (m) Uq, Uxi, Ue; of the message (P) Mq (k, P, p), Mxi (k, P, n).  Returns a
-    failed row or -1."""
+def blocks(fn_c, P, PC, t, Q, XI, E, D):
+    """Every agent's partial derivatives into D (:class:`Partials`).  Returns a failed row or -1."""
+    Fq, Fxi, Fe, Uq, Uxi, Ue, Mq, Mxi = D.Fq, D.Fxi, D.Fe, D.Uq, D.Uxi, D.Ue, D.Mq, D.Mxi
     k, p = Q.shape
     n, nm = XI.shape[1], E.shape[1]
     m = Uq.shape[1]

@@ -24,6 +24,8 @@ other.  The agent's own message m enters its ``e = deg m - inbox`` at every stag
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 
 try:
@@ -39,7 +41,24 @@ from controllers import abi
 from controllers.derive import core_jacobian, rates_from_inbox
 
 __all__ = ["available", "threads", "advance_shared", "advance_serial", "advance_rows", "run_c", "call_c",
-           "newton_verdict", "CONVERGED", "ITERATE", "DIVERGED", "workspace", "store"]
+           "newton_verdict", "CONVERGED", "ITERATE", "DIVERGED", "workspace", "store", "Store", "Stepper", "Job",
+           "NO_JOB"]
+
+#: what each agent keeps across periods (:func:`store`): the linear stages' LU, pivots and step
+#: length, the core Newton matrix's, the substep level it ended its last period on, its last core
+#: increments and their step length
+Store = namedtuple("Store", "LUz pivz luz_h LUc pivc luc_h level Zp zp_h")
+#: the controllers' step as the compiled code takes it: the protocol (:class:`controllers.abi.Kernel`),
+#: the :class:`Store`, Newton's tolerance and iterations, how often a period may be halved, the
+#: counters of periods split and Newton iterations (k,) each, and the threads that share a step
+#: (taking chunks of ``chunk`` agents in turn: :func:`advance_shared`)
+Stepper = namedtuple("Stepper", "kernel store tol max_newton max_split splits iters threads chunk")
+#: a C function ``void fn(void *a, void *b)`` (addresses) called n times beside the step (a plant's
+#: physics for the period); fn = 0: none
+Job = namedtuple("Job", "fn a b n")
+NO_JOB = Job(0, 0, 0, 0)
+#: a thread's scratch for :func:`_step` (:func:`workspace`)
+Workspace = namedtuple("Workspace", "Y out m e rhs Z F1 F2 y0 J rz g1 g2 qc xic inbc mc ec outc")
 
 # Radau IIA, 2 stages: A and c
 _A11, _A12, _A21, _A22 = 5.0 / 12.0, -1.0 / 12.0, 3.0 / 4.0, 1.0 / 4.0
@@ -58,12 +77,11 @@ def threads() -> int:
     return numba.get_num_threads() if numba is not None else 1
 
 
-def store(k: int, nc: int, nl: int) -> tuple:
-    """What each of k agents keeps across periods: the linear stages' LU (by step length), the core
-    Newton matrix's LU, the substep level it ended its last period on, its last core increments."""
-    return (np.zeros((k, 2 * nl, 2 * nl)), np.zeros((k, 2 * nl), np.int64), np.full(k, -1.0),
-            np.zeros((k, 2 * nc, 2 * nc)), np.zeros((k, 2 * nc), np.int64), np.full(k, -1.0),
-            np.zeros(k, np.int64), np.zeros((k, 2 * nc)), np.full(k, -1.0))
+def store(k: int, nc: int, nl: int) -> Store:
+    """What each of k agents keeps across periods (:class:`Store`)."""
+    return Store(np.zeros((k, 2 * nl, 2 * nl)), np.zeros((k, 2 * nl), np.int64), np.full(k, -1.0),
+                 np.zeros((k, 2 * nc, 2 * nc)), np.zeros((k, 2 * nc), np.int64), np.full(k, -1.0),
+                 np.zeros(k, np.int64), np.zeros((k, 2 * nc)), np.full(k, -1.0))
 
 
 if numba is not None:
@@ -178,14 +196,15 @@ if numba is not None:
         return True
 
     @njit(cache=True, error_model="numpy")
-    def workspace(p, nc, nl, n, nm) -> tuple:
+    def workspace(p, nc, nl, n, nm) -> Workspace:
         """A thread's scratch for :func:`_step`."""
-        return (np.empty(p), np.empty(p), np.empty(p), np.empty(max(nm, 1)), np.empty(max(nm, 1)),
-                np.empty(2 * nc), np.empty(2 * nc), np.empty(nc), np.empty(nc), np.empty(max(nc, 1)),
-                np.empty((nc, nc)), np.empty(max(2 * nl, 1)), np.empty(max(nl, 1)), np.empty(max(nl, 1)),
-                np.empty(p, np.complex128), np.empty(n, np.complex128), np.empty(max(nm, 1), np.complex128),
-                np.empty(max(nm, 1), np.complex128), np.empty(max(nm, 1), np.complex128),
-                np.zeros(p, np.complex128))
+        return Workspace(Y=np.empty(p), out=np.empty(p), m=np.empty(max(nm, 1)), e=np.empty(max(nm, 1)),
+                         rhs=np.empty(2 * nc), Z=np.empty(2 * nc), F1=np.empty(nc), F2=np.empty(nc),
+                         y0=np.empty(max(nc, 1)), J=np.empty((nc, nc)), rz=np.empty(max(2 * nl, 1)),
+                         g1=np.empty(max(nl, 1)), g2=np.empty(max(nl, 1)), qc=np.empty(p, np.complex128),
+                         xic=np.empty(n, np.complex128), inbc=np.empty(max(nm, 1), np.complex128),
+                         mc=np.empty(max(nm, 1), np.complex128), ec=np.empty(max(nm, 1), np.complex128),
+                         outc=np.zeros(p, np.complex128))
 
     @njit(cache=True, error_model="numpy", inline="always")
     def _core_rates(fn, P, PC, i, t, deg, Y, xi, inb, sent, m, e, out, core, F):
@@ -259,7 +278,7 @@ if numba is not None:
         return 1 if _linear_step(Jz[i], q, lin, h, g1, g2, LUz, pivz, luz_h, i, rz) else 0
 
     @njit(cache=True, error_model="numpy", inline="always")
-    def _step(prm, i, q, t, h, xi, inb, deg, ws, store_, tol, max_newton, iters):
+    def _step(st, i, q, t, h, xi, inb, deg, ws):
         """One Radau step of agent i over [t, t + h], q (p,) updated in place: 1, or 0 when it fails
         (Newton), -1 where an equation raised.
 
@@ -268,11 +287,10 @@ if numba is not None:
         iterations; otherwise (or when it fails with the old one) it is rebuilt from J here, as on
         the numpy path.  ``luc_h[i]`` is the step length of the kept matrix (-1: none), ``zp_h[i]``
         that of the increments ``Zp[i]`` kept as the next first guess."""
-        fn_r, fn_c, P, PC, core, lin, Jz, sent = prm
-        LUz, pivz, luz_h, LUc, pivc, luc_h, level, Zp, zp_h = store_
-        Y, out, m, e, Z, y0, J, rz, g1, g2 = ws[0], ws[1], ws[3], ws[4], ws[6], ws[9], ws[10], ws[11], ws[12], ws[13]
-        rhs, F1, F2 = ws[5], ws[7], ws[8]
-        qc, xic, inbc, mc, ec, outc = ws[14], ws[15], ws[16], ws[17], ws[18], ws[19]
+        kn, sto, tol, max_newton, iters = st.kernel, st.store, st.tol, st.max_newton, st.iters
+        fn_r, P, PC, core, lin, sent = kn.fn_r, kn.P, kn.PC, kn.core, kn.lin, kn.sent
+        LUc, pivc, luc_h, Zp, zp_h = sto.LUc, sto.pivc, sto.luc_h, sto.Zp, sto.zp_h
+        Y, out, m, e, Z, y0 = ws.Y, ws.out, ws.m, ws.e, ws.Z, ws.y0
         nc, nl, nm = core.shape[0], lin.shape[0], inb.shape[0]
         if nc > 0:
             for j in range(nc):
@@ -287,10 +305,10 @@ if numba is not None:
                 if kept and luc_h[i] != h:
                     continue
                 if not kept:
-                    if core_jacobian(fn_c, P, PC, i, t, deg, q, xi, inb, sent, core, J, qc, xic, inbc[:nm], mc[:nm],
-                                     ec[:nm], outc) != 0:
+                    if core_jacobian(kn.fn_c, P, PC, i, t, deg, q, xi, inb, sent, core, ws.J, ws.qc, ws.xic,
+                                     ws.inbc[:nm], ws.mc[:nm], ws.ec[:nm], ws.outc) != 0:
                         return -1
-                    _radau_matrix(J, h, LU)
+                    _radau_matrix(ws.J, h, LU)
                     if not _lu(LU, piv):
                         luc_h[i] = -1.0
                         return 0
@@ -300,7 +318,7 @@ if numba is not None:
                 guess = guess and not kept                     # a failure with the kept one: start from zero
                 before = iters[i]
                 converged = _core_newton(fn_r, P, PC, core, sent, i, q, y0, t, h, xi, inb, deg, LU, piv, Z, tol,
-                                         max_newton, Y, out, m, e, rhs, F1, F2, iters)
+                                         max_newton, Y, out, m, e, ws.rhs, ws.F1, ws.F2, iters)
                 if converged < 0:
                     return -1
                 if kept and (converged == 0 or iters[i] - before > 3):
@@ -315,16 +333,16 @@ if numba is not None:
                 Zp[i, j] = Z[j]
             zp_h[i] = h
         if nl > 0:
-            st = _linear_states(fn_r, P, PC, lin, Jz, core, sent, i, q, y0, Z, t, h, xi, inb, deg, Y, out, m[:nm],
-                                e[:nm], g1, g2, LUz[i], pivz[i], luz_h, rz)
-            if st != 1:
-                return st
+            status = _linear_states(fn_r, P, PC, lin, kn.Jz, core, sent, i, q, y0, Z, t, h, xi, inb, deg, Y, out,
+                                    m[:nm], e[:nm], ws.g1, ws.g2, sto.LUz[i], sto.pivz[i], sto.luz_h, ws.rz)
+            if status != 1:
+                return status
         for j in range(nc):
             q[core[j]] = y0[j] + Z[nc + j]
         return 1 if _finite(q) else 0
 
     @njit(cache=True, error_model="numpy", nogil=True)
-    def advance_rows(prm, Q, t, dt, XI, INB, DEG, store_, tol, max_newton, max_split, split_count, iters, lo, hi):
+    def advance_rows(st, Q, t, dt, XI, INB, DEG, lo, hi):
         """Advance the agents of rows lo..hi-1 over [t, t + dt] (on the calling thread); returns -1,
         a row whose step failed, or ``-2 - row`` for a row whose equations raised.
 
@@ -335,10 +353,9 @@ if numba is not None:
         at the level this agent ended its last one on (``level``, 0 once nothing is stiff:
         one step of the whole period).  It fails when a substep fails at s = max_split.
         """
-        fn_r, fn_c, P, PC, core, lin, Jz, sent = prm
         p = Q.shape[1]
-        level = store_[6]
-        ws = workspace(p, core.shape[0], lin.shape[0], XI.shape[1], INB.shape[1])
+        level, max_split = st.store.level, st.max_split
+        ws = workspace(p, st.kernel.core.shape[0], st.kernel.lin.shape[0], XI.shape[1], INB.shape[1])
         q = np.empty(p)
         trial = np.empty(p)
         full = 1 << max_split                   # the period in units of its finest substep
@@ -352,8 +369,7 @@ if numba is not None:
                 width = 1 << (max_split - lev)
                 for j in range(p):
                     trial[j] = q[j]
-                status = _step(prm, i, trial, t + dt * pos / full, dt / (1 << lev), XI[i], INB[i], DEG[i], ws,
-                               store_, tol, max_newton, iters)
+                status = _step(st, i, trial, t + dt * pos / full, dt / (1 << lev), XI[i], INB[i], DEG[i], ws)
                 if status < 0:
                     return -2 - i
                 if status > 0:
@@ -370,7 +386,7 @@ if numba is not None:
                     return i
             level[i] = lev
             if split:
-                split_count[i] += 1
+                st.splits[i] += 1
             for j in range(p):
                 Q[i, j] = q[j]
         return -1
@@ -402,48 +418,54 @@ if numba is not None:
         return sig, codegen
 
     @njit(cache=True, nogil=True)
-    def run_c(job, job_a, job_b, job_n):
-        """Call the C function ``job(job_a, job_b)`` job_n times, without the interpreter lock."""
-        for _ in range(job_n):
-            call_c(job, job_a, job_b)
+    def run_c(job):
+        """Call the C function of ``job`` (:class:`Job`) its n times, without the interpreter lock."""
+        for _ in range(job.n):
+            call_c(job.fn, job.a, job.b)
 
     @njit(cache=True, error_model="numpy", nogil=True)
-    def advance_serial(job, job_a, job_b, job_n, prm, Q, t, dt, XI, INB, DEG, store_, tol, max_newton, max_split,
-                       split_count, iters):
+    def advance_serial(job, st, Q, t, dt, XI, INB, DEG):
         """:func:`advance_shared` on the calling thread alone: the job, then every agent.  No
         parallel region: with one thread a region's start and barrier cost more than they give,
         and an OpenMP team's spinning thread takes a core from whatever else runs (a campaign's
         other workers)."""
-        if job != 0:
-            for _ in range(job_n):
-                call_c(job, job_a, job_b)
-        return advance_rows(prm, Q, t, dt, XI, INB, DEG, store_, tol, max_newton, max_split, split_count, iters, 0,
-                            Q.shape[0])
+        if job.fn != 0:
+            for _ in range(job.n):
+                call_c(job.fn, job.a, job.b)
+        return advance_rows(st, Q, t, dt, XI, INB, DEG, 0, Q.shape[0])
 
     @njit(cache=True, error_model="numpy", parallel=True, nogil=True)
-    def advance_shared(job, job_a, job_b, job_n, prm, Q, t, dt, XI, INB, DEG, store_, tol, max_newton, max_split,
-                       split_count, iters, n_threads, chunk):
-        """Advance every agent's own states Q (k, p) over [t, t + dt] on ``n_threads`` threads that
-        take chunks of ``chunk`` agents in turn (agents are independent within a period: each has
+    def advance_shared(job, st, Q, t, dt, XI, INB, DEG):
+        """Advance every agent's own states Q (k, p) over [t, t + dt] on ``st.threads`` threads that
+        take chunks of ``st.chunk`` agents in turn (agents are independent within a period: each has
         only its own states and what it received, so who takes which chunk changes nothing).
-        First, where ``job`` is not 0, one thread calls the C function ``job(job_a, job_b)``
-        ``job_n`` times (a plant's physics for the period, which needs no Python), then takes
+        First, where ``job`` (:class:`Job`) has a function, one thread calls it ``job.n`` times (a plant's physics for the period, which needs no Python), then takes
         chunks too.  Returns the index of an agent that failed even with 2**max_split
-        substeps (``-2 - row`` where its equations raised), or -1.  ``iters`` counts Newton
-        iterations, ``split_count`` the periods each agent had to split."""
-        k = Q.shape[0]
+        substeps (``-2 - row`` where its equations raised), or -1.  ``st`` (:class:`Stepper`)
+        counts Newton iterations and the periods each agent had to split."""
+        k, n_threads, chunk = Q.shape[0], st.threads, st.chunk
+        # numba's parallel loop takes no tuples of arrays: the structures go in as their arrays and
+        # are put together again inside it
+        kn, sto = st.kernel, st.store
+        fn_r, fn_c, P, PC, core, lin = kn.fn_r, kn.fn_c, kn.P, kn.PC, kn.core, kn.lin
+        Jz, sent, tol, max_newton, max_split = kn.Jz, kn.sent, st.tol, st.max_newton, st.max_split
+        LUz, pivz, luz_h, LUc, pivc, luc_h = sto.LUz, sto.pivz, sto.luz_h, sto.LUc, sto.pivc, sto.luc_h
+        level, Zp, zp_h, splits, iters = sto.level, sto.Zp, sto.zp_h, st.splits, st.iters
+        fn, job_a, job_b, job_n = job.fn, job.a, job.b, job.n
         counter = np.zeros(1, np.int64)
         failed = np.full(n_threads, -1, np.int64)     # -1: none
         for th in numba.prange(n_threads):
-            if th == 0 and job != 0:
+            if th == 0 and fn != 0:
                 for _ in range(job_n):
-                    call_c(job, job_a, job_b)
+                    call_c(fn, job_a, job_b)
+            mine = Stepper(abi.Kernel(fn_r, fn_c, P, PC, core, lin, Jz, sent),
+                           Store(LUz, pivz, luz_h, LUc, pivc, luc_h, level, Zp, zp_h), tol, max_newton, max_split,
+                           splits, iters, n_threads, chunk)
             while True:
                 lo = _fetch_add(counter, chunk)
                 if lo >= k:
                     break
-                f = advance_rows(prm, Q, t, dt, XI, INB, DEG, store_, tol, max_newton, max_split, split_count, iters,
-                                 lo, min(k, lo + chunk))
+                f = advance_rows(mine, Q, t, dt, XI, INB, DEG, lo, min(k, lo + chunk))
                 if f != -1:
                     failed[th] = f
         for th in range(n_threads):

@@ -7,11 +7,16 @@ the compiled loop of whole periods share.
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 import scipy.sparse as sp
 from numba import njit
 
-__all__ = ["csr_product", "csr_arrays"]
+__all__ = ["csr_product", "csr_arrays", "CSR"]
+
+#: a sparse matrix's CSR arrays (int64, int64, float64), as the compiled code takes them
+CSR = namedtuple("CSR", "indptr indices data")
 
 
 @njit(cache=True, error_model="numpy")
@@ -26,9 +31,9 @@ def csr_product(indptr, indices, data, X, out, accumulate):
             out[i, c] = acc
 
 
-def csr_arrays(A) -> tuple:
-    """(indptr, indices, data) of A as contiguous int64, int64, float64 arrays (duplicates summed)."""
+def csr_arrays(A) -> CSR:
+    """:class:`CSR` (indptr, indices, data) of A as contiguous int64, int64, float64 arrays (duplicates summed)."""
     A = sp.csr_matrix(A)
     A.sum_duplicates()
-    return (np.ascontiguousarray(A.indptr, np.int64), np.ascontiguousarray(A.indices, np.int64),
-            np.ascontiguousarray(A.data, float))
+    return CSR(np.ascontiguousarray(A.indptr, np.int64), np.ascontiguousarray(A.indices, np.int64),
+               np.ascontiguousarray(A.data, float))

@@ -59,7 +59,8 @@ R_EARTH = 6378137.0
 KEYS = {"gravity", "mu", "eccentricity", "true_anomaly", "inclination", "raan", "arg_perigee", "j2", "radius",
         "drag", "gravity_gradient_torque"}
 #: entries of the parameter vector the compiled forces read
-P_MODE, P_MU, P_J2, P_RADIUS, P_RHO0, P_H, P_RREF, P_BCHIEF, P_GG, P_SCALE = range(10)
+P_MODE, P_MU, P_J2, P_RADIUS, P_RHO0 = 0, 1, 2, 3, 4
+P_H, P_RREF, P_BCHIEF, P_GG, P_SCALE = 5, 6, 7, 8, 9
 N_PARAMS = 10
 
 

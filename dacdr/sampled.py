@@ -26,6 +26,7 @@ plant's bookkeeping after it.
 
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,7 +39,17 @@ from dacdr.faults.network import Network
 from dacdr.faults.sensing import Sensing
 from dacdr.assembly import Setup, initial_q, log_sample, stack_samples
 
-__all__ = ["Timing", "check_rates", "Layers", "build_layers", "run_sampled", "SampledRun", "WHOLE_PERIODS"]
+__all__ = ["Timing", "check_rates", "Layers", "build_layers", "run_sampled", "SampledRun", "WHOLE_PERIODS",
+           "LoopGraph", "FaultArrays"]
+
+#: the run's graph as the compiled loop's ideal world takes it: L1, L2 and the followers'
+#: adjacency A (:class:`dacdr.csr.CSR` each)
+LoopGraph = namedtuple("LoopGraph", "L1 L2 A")
+#: the fault layers as the compiled loop takes them: the sensing and communication layers' arrays
+#: (:class:`~dacdr.faults.sensing.SensingArrays`, :class:`~dacdr.faults.network.NetworkArrays`),
+#: the edges left out this period, each follower's first dead period, whether the protocol decides
+#: when it sends, and what each follower last sent and the e of its last period (N, P)
+FaultArrays = namedtuple("FaultArrays", "sensing network drop dead_from triggered sent e_last")
 
 
 @dataclass(frozen=True)
@@ -133,6 +144,19 @@ class Layers:
         """The e_i each follower used this period (its trigger's at the next)."""
         if self.triggered:
             self.e_last[:] = e
+
+    def loop_parts(self) -> tuple:
+        """What the compiled loop of whole periods (:mod:`dacdr.testbed.loop`) takes of these
+        layers: (the run's graph, :class:`LoopGraph`; the fault layers, :class:`FaultArrays`, or
+        None where the layers are ideal: the loop then leaves them out of its compiled code)."""
+        s, net = self.sensing, self.network
+        graph = LoopGraph(s.L1_csr, s.L2_csr, net.A_csr)
+        if self.ideal:
+            return graph, None
+        none = np.zeros((net.N, self.P))
+        faults = FaultArrays(s.compiled, net.compiled, net.drop, self.dead_from, bool(self.triggered),
+                             none if self.sent is None else self.sent, none if self.e_last is None else self.e_last)
+        return graph, faults
 
 
 def build_layers(setup: Setup, timing: Timing) -> Layers:

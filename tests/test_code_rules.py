@@ -16,6 +16,7 @@ import ast
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -324,3 +325,130 @@ def test_the_rule_patterns_find_the_copies_they_were_written_for():
            "an agent fault's first period": "quiet[row[f.agent]] = int(math.ceil(f.at / control_dt - 1e-9))"}
     for rule, text in was.items():
         assert _RULES[rule][2].search(text), rule
+
+
+# ------------------------------------------------------------------ the compiled boundary
+#: the most positional arguments of a compiled function called from Python, and the most fields
+#: of a tuple unpacked by position (``a, b, ... = t``; a parallel assignment of named values,
+#: ``a, b = x.a, x.b``, unpacks nothing)
+MAX_BOUNDARY_ARGS, MAX_UNPACKED = 12, 6
+_COMPILERS = {"njit", "jit", "cfunc", "intrinsic", "generated_jit", "vectorize", "guvectorize"}
+
+
+def _compiled(fn) -> bool:
+    return any(getattr(n, "id", getattr(n, "attr", None)) in _COMPILERS for d in fn.decorator_list for n in ast.walk(d))
+
+
+def boundary_findings(trees: dict) -> list[str]:
+    """Compiled functions of more than MAX_BOUNDARY_ARGS positional arguments called from Python,
+    and tuples of more than MAX_UNPACKED fields unpacked by position, in ``trees`` ({name: ast})."""
+    compiled = {}
+    for tree in trees.values():
+        for node in ast.walk(tree):
+            if isinstance(node, ast.FunctionDef) and _compiled(node):
+                compiled.setdefault(node.name, []).append(len(node.args.args))
+    found = []
+
+    def visit(node, rel, in_compiled):
+        for child in ast.iter_child_nodes(node):
+            inside = in_compiled or (isinstance(child, ast.FunctionDef) and _compiled(child))
+            if isinstance(child, ast.Call) and not in_compiled:
+                f = child.func
+                name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else None
+                n = max(compiled.get(name, [0]))
+                if n > MAX_BOUNDARY_ARGS:
+                    found.append(f"{rel}:{child.lineno}: Python calls compiled {name}() of {n} positional arguments")
+            targets = (child.targets if isinstance(child, ast.Assign) else
+                       [child.target] if isinstance(child, (ast.For, ast.comprehension)) else [])
+            value = getattr(child, "value", None)
+            for t in targets:
+                if isinstance(t, (ast.Tuple, ast.List)) and len(t.elts) > MAX_UNPACKED and not isinstance(value, ast.Tuple):
+                    found.append(f"{rel}:{getattr(child, 'lineno', None) or node.lineno}: a tuple of {len(t.elts)} fields "
+                                 "unpacked by position")
+            visit(child, rel, inside)
+
+    for rel, tree in trees.items():
+        visit(tree, rel, False)
+    return found
+
+
+def test_the_compiled_boundary_takes_named_structures():
+    """No function crosses the Python-compiled boundary with more than 12 positional arguments,
+    and no tuple of more than 6 fields is unpacked by position: what goes across is a named
+    structure (a namedtuple numba compiles), read by field name on both sides."""
+    trees = {str(p.relative_to(ROOT)): ast.parse(p.read_text()) for d in ("dacdr", "controllers")
+             for p in sorted((ROOT / d).rglob("*.py"))}
+    assert boundary_findings(trees) == []
+
+
+def test_the_boundary_check_sees_a_long_call_and_a_long_unpack():
+    """The check itself, on the shapes it was written against: the loop of 44 positional arguments
+    called from Python, a layer's 23 arrays unpacked by position in a compiled function."""
+    src = ("from numba import njit\n"
+           f"@njit(cache=True)\ndef run_periods({', '.join(f'a{i}' for i in range(44))}):\n    return 0\n"
+           "@njit\ndef sense(S):\n"
+           f"    ({', '.join(f's{i}' for i in range(23))}) = S\n"
+           "    a, b, c, d, e, f, g = S.a, S.b, S.c, S.d, S.e, S.f, S.g\n    return a\n"
+           "def caller(x):\n"
+           f"    return run_periods({', '.join(['x'] * 44)})\n")
+    found = boundary_findings({"toy.py": ast.parse(src)})
+    assert len(found) == 2, found
+    assert "toy.py:11: Python calls compiled run_periods() of 44 positional arguments" in found
+    assert any("a tuple of 23 fields unpacked by position" in f for f in found)
+
+
+def test_one_body_each_for_the_periods_and_the_stage_forces():
+    """The ideal world and the faulty one are one loop, the linear Hill terms and the exact orbit one
+    stage-force function: a branch on an argument that is None, which numba compiles out."""
+    defined = {p.name: {n.name for n in ast.walk(ast.parse(p.read_text())) if isinstance(n, ast.FunctionDef)}
+               for p in ((ROOT / "dacdr/testbed/loop.py"), (ROOT / "dacdr/testbed/forces.py"))}
+    assert "run_periods" in defined["loop.py"] and not any(n.startswith("run_periods_") for n in defined["loop.py"])
+    assert "stage_forces" in defined["forces.py"] and not any(n.endswith("_stage_forces") for n in defined["forces.py"])
+
+
+def _layer_attributes() -> dict:
+    """The data attributes (not methods) of a run's fault layers, thrusters and controllers, by
+    the class that holds them: what a plant must not read."""
+    import dataclasses
+
+    from controllers import AgentController
+    from dacdr.assembly import build_setup
+    from dacdr.config import load_experiment
+    from dacdr.faults.actuation import Thrusters
+    from dacdr.sampled import build_layers, check_rates
+    exp = load_experiment(ROOT / "experiments/robustness/loss.toml").resolve()
+    setup = build_setup(exp)
+    e = exp.experiment
+    timing = check_rates(physics_rate=e.physics_rate, control_rate=e.control_rate, log_rate=e.log_rate,
+                         duration=e.duration)
+    layers = build_layers(setup, timing)
+    ctrl = AgentController(setup.protocol, np.zeros((setup.protocol.k, setup.protocol.p)), setup.graph.in_degree)
+    th = Thrusters(None, setup.graph.agents, np.zeros((12, 3)), np.eye(3)[np.arange(12) % 3], 10.0, timing.control_dt)
+    out = {}
+    for obj in (layers.sensing, layers.network, th, ctrl):
+        out[type(obj).__name__] = {a for a in vars(obj) if not callable(getattr(obj, a))}
+    out["Layers"] = {f.name for f in dataclasses.fields(layers)}
+    return out
+
+
+def _foreign_reads(tree, forbidden: dict) -> list[str]:
+    """Attribute reads ``x.a`` (x not ``self``) of a name in ``forbidden``'s sets."""
+    names = {a: cls for cls, attrs in forbidden.items() for a in attrs}
+    return [f"{node.lineno}: .{node.attr} (of {names[node.attr]})" for node in ast.walk(tree)
+            if isinstance(node, ast.Attribute) and node.attr in names
+            and not (isinstance(node.value, ast.Name) and node.value.id == "self")]
+
+
+def test_the_mujoco_plant_reads_no_layers_or_controllers_internals():
+    """The plant gives its physics and its state arrays; the layers and the controllers hand the
+    compiled loop their own parts (``Layers.loop_parts``, ``AgentController.stepper``,
+    ``Thrusters.arrays``): ``plants/mujoco.py`` reads none of their attributes."""
+    forbidden = _layer_attributes()
+    assert {"compiled", "drop", "A_csr"} <= forbidden["Network"] and "L1_csr" in forbidden["Sensing"]
+    assert {"dead_from", "sent", "e_last"} <= forbidden["Layers"] and "kernel" in forbidden["AgentController"]
+    found = _foreign_reads(ast.parse((ROOT / "dacdr/plants/mujoco.py").read_text()), forbidden)
+    assert found == [], found
+    # the check sees the reads the plant made of them before
+    was = ("fixed = (layers.sensing.compiled, layers.network.compiled, layers.network.drop, layers.dead_from,"
+           " layers.sensing.L1_csr, layers.network.A_csr, parts['prm'], ctrl.kernel, th.on_time)")
+    assert len(_foreign_reads(ast.parse(was), forbidden)) == 12       # .sensing and .network (of Layers) too

@@ -86,7 +86,7 @@ def test_pwm_fires_centred_pulses_at_full_thrust():
         assert job is not None and plant.pwm
         v = [plant.d.qvel[6:9].copy()]                    # follower 1 is the second body
         for _ in range(10):
-            kernels.run_c(job[0], job[1], job[2], 1)
+            kernels.run_c(kernels.Job(job[0], job[1], job[2], 1))
             v.append(plant.d.qvel[6:9].copy())
     dv = np.diff(np.array(v)[:, 0])                       # per 1 ms step, m = 1 kg
     on = 45.0 * 0.01 / 100.0                              # each thruster: 4.5 ms at 100 N (the pair: 200 N) ...

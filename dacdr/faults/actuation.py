@@ -38,6 +38,7 @@ inside the compiled loop of whole periods.  Theory-side: no MuJoCo.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 from numba import njit
@@ -45,7 +46,16 @@ from numba import njit
 from dacdr.faults import streams
 from dacdr.faults.spec import NEVER, period_at
 
-__all__ = ["cut_dead", "Thrusters", "thrust", "pwm_step_thrust", "OFF", "STUCK_ON", "NEVER"]
+__all__ = ["cut_dead", "Thrusters", "ThrusterArrays", "thrust", "pwm_step_thrust", "OFF", "STUCK_ON", "NEVER"]
+
+#: the thrusters' arrays, as :func:`thrust` takes them: PWM or continuous, the period h (s), full
+#: thrust (N), the impulse bit (N s), the actual axes and r x axes (agents, 12, 3), the magnitude
+#: factors (agents, 12), the noise std and its stream keys, each thruster's fault mode and first
+#: faulty period; then the states: the PWM step counter (1,), the impulses carried over, the
+#: period's on-times, levels and period-average thrusts (agents, 12)
+ThrusterArrays = namedtuple("ThrusterArrays", (
+    "pwm", "h", "max_thrust", "min_impulse", "axes", "rxa", "scale", "noise_std", "keys", "fault_mode", "fault_from",
+    "pwm_step", "carry", "on_time", "level", "applied"))
 
 OFF, STUCK_ON = 1, 2
 
@@ -68,45 +78,47 @@ def _push(T, ax, rx, acc):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def thrust(k, h, mag, TH, applied, on_time, level, f_body, tau_body):
+def thrust(k, mag, TH, f_body, tau_body):
     """The thrusters' period k: from the commanded magnitudes ``mag`` (agents, 12) to the
-    period-average thrust ``applied`` (agents, 12), the PWM on-times and levels (agents, 12) and
+    period-average thrust ``TH.applied`` (agents, 12), the PWM on-times and levels (agents, 12) and
     the body-frame force and torque (agents, 3) of the period (for continuous modulation; for
     PWM the physics steps take them from :func:`pwm_step_thrust`).  TH: the layer's arrays
-    (:attr:`Thrusters.compiled`)."""
-    (pwm, max_thrust, min_impulse, axis, rxa, scale, noise_std, keys, fault_mode, fault_from, pwm_step, carry) = TH
+    (:class:`ThrusterArrays`)."""
+    h, max_thrust, min_impulse, noise_std = TH.h, TH.max_thrust, TH.min_impulse, TH.noise_std
+    axis, rxa, scale, keys, carry = TH.axes, TH.rxa, TH.scale, TH.keys, TH.carry
+    on_time, level, applied = TH.on_time, TH.level, TH.applied
     n_agents, nt = mag.shape
-    pwm_step[0] = 0                                       # the physics steps of the period start
+    TH.pwm_step[0] = 0                                       # the physics steps of the period start
     w = np.empty(8, np.uint64)
     acc = np.empty(6)
     for a in range(n_agents):
         acc[:] = 0.0
         for j in range(nt):
             c = mag[a, j]
-            if min_impulse[0] > 0.0:
+            if min_impulse > 0.0:
                 imp = c * h + carry[a, j]
-                if imp < min_impulse[0]:                  # below the impulse bit: not fired, carried over
+                if imp < min_impulse:                  # below the impulse bit: not fired, carried over
                     carry[a, j] = imp
                     c = 0.0
                 else:
                     carry[a, j] = 0.0
                     c = imp / h
-            if pwm[0]:
-                on, lev = min(c * h / max_thrust[0], h), max_thrust[0]
+            if TH.pwm:
+                on, lev = min(c * h / max_thrust, h), max_thrust
             else:
                 on, lev = h, c
-            if k >= fault_from[a, j]:
+            if k >= TH.fault_from[a, j]:
                 carry[a, j] = 0.0
-                if fault_mode[a, j] == OFF:
+                if TH.fault_mode[a, j] == OFF:
                     on, lev = 0.0, 0.0
                 else:
-                    on, lev = h, max_thrust[0]
+                    on, lev = h, max_thrust
             lev *= scale[a, j]
-            if noise_std[0] > 0.0 and lev > 0.0:
+            if noise_std > 0.0 and lev > 0.0:
                 k0, k1 = keys[a * nt + j, 0], keys[a * nt + j, 1]
                 used = streams.start(w, k, k0, k1)
                 nu, used = streams.normal(w, used, k, k0, k1)
-                lev *= max(0.0, 1.0 + noise_std[0] * nu)
+                lev *= max(0.0, 1.0 + noise_std * nu)
             on_time[a, j] = on
             level[a, j] = lev
             T = lev if on >= h else lev * on / h          # the period-average thrust
@@ -194,14 +206,32 @@ class Thrusters:
         self.pwm = spec is not None and spec.modulation == "pwm"
         #: r_j x a'_j (agents, 12, 3); the PWM period's physics-step counter; the impulses carried over
         self.rxa, self.step_counter, self.carry = rxa, np.zeros(1, np.int64), np.zeros((n, nt))
-        self.compiled = (np.array([self.pwm], np.bool_), np.array([float(max_thrust)]),
-                         np.array([spec.min_impulse if spec is not None else 0.0]), ax, rxa, scale,
-                         np.array([spec.noise if spec is not None else 0.0]),
-                         streams.keys(seed, "thrusters.noise", things) if spec is not None and spec.noise > 0 else
-                         np.zeros((0, 2), np.uint64), mode, start, self.step_counter, self.carry)
-        self.on_time = np.zeros((n, nt))
-        self.level = np.zeros((n, nt))
-        self.applied = np.zeros((n, nt))
+        self._arrays = ThrusterArrays(
+            pwm=self.pwm, h=float(control_dt), max_thrust=float(max_thrust),
+            min_impulse=float(spec.min_impulse) if spec is not None else 0.0, axes=ax, rxa=rxa, scale=scale,
+            noise_std=float(spec.noise) if spec is not None else 0.0,
+            keys=streams.keys(seed, "thrusters.noise", things) if spec is not None and spec.noise > 0 else
+            np.zeros((0, 2), np.uint64), fault_mode=mode, fault_from=start, pwm_step=self.step_counter,
+            carry=self.carry, on_time=np.zeros((n, nt)), level=np.zeros((n, nt)), applied=np.zeros((n, nt)))
+    def arrays(self) -> ThrusterArrays:
+        """The layer's arrays, as the compiled code takes them (:func:`thrust`); the states in them
+        are the layer's own, written in place."""
+        return self._arrays
+
+    def applied(self) -> np.ndarray:
+        """Each thruster's period-average thrust of the last period (agents, 12), written in place."""
+        return self._arrays.applied
+
+    def apply(self, k: int, command, f_body, tau_body) -> None:
+        """Period k of the thrusters (:func:`thrust`): the commanded magnitudes ``command``
+        (agents, 12) to :attr:`applied`, and the body-frame force and torque into ``f_body``,
+        ``tau_body`` (agents, 3)."""
+        thrust(int(k), command, self._arrays, f_body, tau_body)
+
+    def pwm_step(self, i: int, dt: float, f_body, tau_body) -> None:
+        """Physics step i (of length dt) of a PWM period: its thrust into ``f_body``, ``tau_body``."""
+        th = self._arrays
+        pwm_step_thrust(int(i), dt, th.h, th.on_time, th.level, th.axes, th.rxa, f_body, tau_body)
 
     def fixed_draws(self) -> dict:
         """The draws made once for the run (for ``summary.json``)."""

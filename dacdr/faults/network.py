@@ -45,6 +45,8 @@ in use (:meth:`Network.link_stats`).  Both sampled plants run this module's comp
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit
 
@@ -55,12 +57,28 @@ from dacdr.faults.spec import agent_fault_periods, period_at
 
 _period_at = njit(cache=True, nogil=True, inline="always")(period_at)     # the same rule, compiled
 
-__all__ = ["Network", "route", "deliver", "NONE", "BERNOULLI", "GILBERT_ELLIOTT"]
+__all__ = ["Network", "NetworkArrays", "route", "deliver", "NONE", "BERNOULLI", "GILBERT_ELLIOTT"]
+
+#: the communication layer's arrays, as :func:`route` and :func:`deliver` take them: whether
+#: messages go through their links (``general``; else the ideal CSR product ``A``), the modes'
+#: first periods, each mode's degrees (sum_j a_ij + a_i0, and a_i0: (modes, N)), the links (CSR
+#: rows ``indptr``, senders, their sensing edges, weights per mode (modes, links)), each link's
+#: base delay (periods), jitter (delay, lo, hi: s), loss model (``kind``, its (p, r, loss_bad,
+#: loss_good)), hold-on-loss, stream keys, outages (CSR rows of [k0, k1)), each follower's first
+#: silent period, the period h (s); then the states: Gilbert-Elliott's, the channel slots
+#: (arrival and send period), the message held (its send period and value), fresh and used this
+#: period, the payload history, the link statistics, the last period routed, who sends
+NetworkArrays = namedtuple("NetworkArrays", (
+    "general", "mode_start", "A", "deg_mode", "deg_lead", "indptr", "l_send", "l_edge", "W", "base_delay", "jitter",
+    "kind", "loss", "hold", "keys_loss", "keys_jitter", "out_ptr", "out_k0", "out_k1", "quiet_from", "h",
+    "ge_state", "slot_arrival", "slot_sent", "held_sent", "held_val", "fresh", "use", "hist", "stats", "last",
+    "fired"))
 
 NONE, BERNOULLI, GILBERT_ELLIOTT = 0, 1, 2
 #: link statistics columns (int64): sent, delivered, lost, discarded, current loss burst,
 #: longest loss burst, periods with a message in use, sum and max of its age (periods)
-_SENT, _DELIVERED, _LOST, _DISCARDED, _BURST, _BURST_MAX, _IN_USE, _AGE_SUM, _AGE_MAX = range(9)
+_SENT, _DELIVERED, _LOST, _DISCARDED = 0, 1, 2, 3
+_BURST, _BURST_MAX, _IN_USE, _AGE_SUM, _AGE_MAX = 4, 5, 6, 7, 8
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -70,29 +88,28 @@ def route(k, NET, DROP):
     term is decided: used (a usable message) or left out, in which case its edge is marked in
     DROP (the sensing layer's edges) so that the follower's xi leaves it out too.  Called once
     per period, in order, before :func:`deliver` (the messages' contents are not needed yet)."""
-    (general, mode_start, ideal_csr_p, ideal_csr_i, ideal_csr_d, deg_mode, dlead, indptr, l_send, l_edge, W, base_d,
-     jit, kind, prm, hold, keys_loss, keys_jit, out_ptr, out_k0, out_k1, quiet_from, h, ge_state, slot_arr, slot_send,
-     held_send, held_val, fresh, use, hist, stats, last, fired) = NET
-    if not general[0]:
+    if not NET.general:
         return
-    last[0] = k
-    m = _mode(k, mode_start)
+    l_send, W, stats, kind, prm = NET.l_send, NET.W, NET.stats, NET.kind, NET.loss
+    slot_arr, slot_send, held_send, fresh, use = NET.slot_arrival, NET.slot_sent, NET.held_sent, NET.fresh, NET.use
+    NET.last[0] = k
+    m = _mode(k, NET.mode_start)
     S = slot_arr.shape[1]
     w = np.empty(8, np.uint64)
     s = k % S
     for l in range(l_send.shape[0]):
         active = W[m, l] != 0.0
         st = stats[l]
-        if active and k < quiet_from[l_send[l]] and fired[l_send[l]]:
+        if active and k < NET.quiet_from[l_send[l]] and NET.fired[l_send[l]]:
             st[_SENT] += 1
             down = False
-            for q in range(out_ptr[l], out_ptr[l + 1]):
-                if out_k0[q] <= k < out_k1[q]:
+            for q in range(NET.out_ptr[l], NET.out_ptr[l + 1]):
+                if NET.out_k0[q] <= k < NET.out_k1[q]:
                     down = True
             lost = down
             kd = kind[l]
             if kd != NONE:                                # the channel's draw (and Gilbert-Elliott state)
-                k0, k1 = keys_loss[l, 0], keys_loss[l, 1]
+                k0, k1 = NET.keys_loss[l, 0], NET.keys_loss[l, 1]
                 used = streams.start(w, k, k0, k1)
                 u, used = streams.uniform(w, used, k, k0, k1)
                 p = prm[l, 0]
@@ -100,14 +117,14 @@ def route(k, NET, DROP):
                     lost = lost or u < p
                 else:
                     r = prm[l, 1]
-                    state = ge_state[l]
+                    state = NET.ge_state[l]
                     if state < 0:                         # the first message: the stationary law
                         bad = u < p / (p + r)
                     elif state == 0:
                         bad = u < p
                     else:
                         bad = not (u < r)
-                    ge_state[l] = 1 if bad else 0
+                    NET.ge_state[l] = 1 if bad else 0
                     u2, used = streams.uniform(w, used, k, k0, k1)
                     lost = lost or u2 < (prm[l, 2] if bad else prm[l, 3])
             if lost:
@@ -117,12 +134,13 @@ def route(k, NET, DROP):
                     st[_BURST_MAX] = st[_BURST]
             else:
                 st[_BURST] = 0
-                d = base_d[l]
+                d = NET.base_delay[l]
+                jit = NET.jitter
                 if jit[l, 2] > 0.0:
-                    k0, k1 = keys_jit[l, 0], keys_jit[l, 1]
+                    k0, k1 = NET.keys_jitter[l, 0], NET.keys_jitter[l, 1]
                     used = streams.start(w, k, k0, k1)
                     u, used = streams.uniform(w, used, k, k0, k1)
-                    d = np.int64(_period_at(jit[l, 0] + jit[l, 1] + (jit[l, 2] - jit[l, 1]) * u, h))
+                    d = np.int64(_period_at(jit[l, 0] + jit[l, 1] + (jit[l, 2] - jit[l, 1]) * u, NET.h))
                 a = k + d
                 if slot_arr[l, a % S] == a:               # an older message arriving with it: never used
                     st[_DISCARDED] += 1
@@ -139,9 +157,9 @@ def route(k, NET, DROP):
             else:
                 st[_DISCARDED] += 1
         fresh[l] = got
-        usable = active and held_send[l] >= 0 and (hold[l] or got)
+        usable = active and held_send[l] >= 0 and (NET.hold[l] or got)
         use[l] = usable
-        DROP[l_edge[l]] = active and not usable
+        DROP[NET.l_edge[l]] = active and not usable
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -149,33 +167,31 @@ def deliver(k, PAY, NET, INB, DEG):
     """Period k's messages: every follower's payload PAY (N, P) (theta_j, or u_nom_j) goes out,
     and what each follower uses (as :func:`route` decided) is summed with its weights into INB
     (N, P), the weight of its e_i into DEG (N,).  NET: the layer's arrays (:attr:`Network.compiled`)."""
-    (general, mode_start, ideal_csr_p, ideal_csr_i, ideal_csr_d, deg_mode, dlead, indptr, l_send, l_edge, W, base_d,
-     jit, kind, prm, hold, keys_loss, keys_jit, out_ptr, out_k0, out_k1, quiet_from, h, ge_state, slot_arr, slot_send,
-     held_send, held_val, fresh, use, hist, stats, last, fired) = NET
     N, P = PAY.shape
-    if not general[0]:
-        csr_product(ideal_csr_p, ideal_csr_i, ideal_csr_d, PAY, INB, False)
+    if not NET.general:
+        csr_product(NET.A.indptr, NET.A.indices, NET.A.data, PAY, INB, False)
         for i in range(N):
-            DEG[i] = deg_mode[0, i]
+            DEG[i] = NET.deg_mode[0, i]
         return
-    m = _mode(k, mode_start)
+    m = _mode(k, NET.mode_start)
+    hist, indptr, W, held_val, held_send, stats = NET.hist, NET.indptr, NET.W, NET.held_val, NET.held_sent, NET.stats
     H = hist.shape[0]
     for j in range(N):
         for c in range(P):
             hist[k % H, j, c] = PAY[j, c]
     for i in range(N):
-        acc_w = dlead[m, i]
+        acc_w = NET.deg_lead[m, i]
         whole = True
         for c in range(P):
             INB[i, c] = 0.0
         for l in range(indptr[i], indptr[i + 1]):
-            if fresh[l]:
+            if NET.fresh[l]:
                 src = held_send[l] % H
                 for c in range(P):
-                    held_val[l, c] = hist[src, l_send[l], c]
+                    held_val[l, c] = hist[src, NET.l_send[l], c]
             if W[m, l] == 0.0:
                 continue
-            if not use[l]:
+            if not NET.use[l]:
                 whole = False
                 continue
             a_l = W[m, l]
@@ -187,7 +203,7 @@ def deliver(k, PAY, NET, INB, DEG):
             stats[l, _AGE_SUM] += age
             if age > stats[l, _AGE_MAX]:
                 stats[l, _AGE_MAX] = age
-        DEG[i] = deg_mode[m, i] if whole else acc_w
+        DEG[i] = NET.deg_mode[m, i] if whole else acc_w
 
 
 class Network:
@@ -268,14 +284,17 @@ class Network:
         #: per link (int64): sent, delivered, lost, discarded, current and longest loss burst, periods
         #: with a message in use, sum and max of its age (periods)
         self.stats = np.zeros((L, 9), np.int64)
-        self.compiled = (
-            np.array([self.general], np.bool_), schedule.start_periods(control_dt), *self.A_csr, deg_mode, dlead,
-            np.ascontiguousarray(indptr), np.ascontiguousarray(l_send), l_edge, W, base_d, jit, kind, prm, hold,
-            streams.keys(seed, "network.loss", self.links), streams.keys(seed, "network.jitter", self.links),
-            np.array(out_ptr, np.int64), np.array(out_k0, np.int64), np.array(out_k1, np.int64), quiet,
-            float(control_dt), np.full(L, -1, np.int64), np.full((L, S), -1, np.int64), np.zeros((L, S), np.int64),
-            np.full(L, -1, np.int64), np.zeros((L, payload)), np.zeros(L, np.bool_), np.zeros(L, np.bool_),
-            np.zeros((S, N, payload)), self.stats, np.full(1, -1, np.int64), self.fired)
+        self.compiled = NetworkArrays(
+            general=self.general, mode_start=schedule.start_periods(control_dt), A=self.A_csr, deg_mode=deg_mode,
+            deg_lead=dlead, indptr=np.ascontiguousarray(indptr), l_send=np.ascontiguousarray(l_send), l_edge=l_edge,
+            W=W, base_delay=base_d, jitter=jit, kind=kind, loss=prm, hold=hold,
+            keys_loss=streams.keys(seed, "network.loss", self.links),
+            keys_jitter=streams.keys(seed, "network.jitter", self.links), out_ptr=np.array(out_ptr, np.int64),
+            out_k0=np.array(out_k0, np.int64), out_k1=np.array(out_k1, np.int64), quiet_from=quiet,
+            h=float(control_dt), ge_state=np.full(L, -1, np.int64), slot_arrival=np.full((L, S), -1, np.int64),
+            slot_sent=np.zeros((L, S), np.int64), held_sent=np.full(L, -1, np.int64), held_val=np.zeros((L, payload)),
+            fresh=np.zeros(L, np.bool_), use=np.zeros(L, np.bool_), hist=np.zeros((S, N, payload)), stats=self.stats,
+            last=np.full(1, -1, np.int64), fired=self.fired)
         self.N, self.P = N, payload
         #: the sensing layer's edges left out this period (written by :meth:`route`)
         self.drop = np.zeros(len(union_edges), np.bool_)

@@ -42,6 +42,7 @@ Python at a log sample's period and inside the compiled loop of whole periods
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 from numba import njit
@@ -50,7 +51,18 @@ from dacdr.csr import csr_arrays, csr_product
 from dacdr.faults import streams
 from dacdr.faults.spec import period_at
 
-__all__ = ["Sensing", "sense"]
+__all__ = ["Sensing", "SensingArrays", "sense"]
+
+#: the sensing layer's arrays, as :func:`sense` takes them: what is on (noisy, walking, quant,
+#: delayed, biased, dropping, switching), the modes' first periods, the run's graph (L1, L2:
+#: :class:`dacdr.csr.CSR`), the edges (receiver and sender rows, from a leader, weight per mode
+#: (modes, edges)), the edges' stream keys, the white and walk stds (2 n,), the biases (edges, n),
+#: the walks' states (edges, n), their phi and drive (n,), the quanta (n,), the delay lines
+#: (d + 1, N or M, n) and the last period sensed (1,)
+SensingArrays = namedtuple("SensingArrays", (
+    "noisy", "walking", "quant", "delayed", "biased", "dropping", "switching", "mode_start", "L1", "L2", "e_recv",
+    "e_send", "e_lead", "e_w", "keys_noise", "keys_walk", "std", "bias", "walk", "phi", "drive", "quantum",
+    "ring_followers", "ring_leaders", "last"))
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -68,15 +80,16 @@ def sense(k, xF, xL, S, XI, DROP):
     (N, n) and xL (M, n); S: the layer's arrays (:attr:`Sensing.compiled`); DROP (edges,): the
     edges the communication layer leaves out this period (no usable message on the link).
     Called once per period, in order (the walk and the delay line are states)."""
-    (flags, mode_start, p1, i1, d1, p2, i2, d2, e_recv, e_send, e_lead, e_w, keys_n, keys_w, std, bias,
-     walk, phi, drive, quantum, ringF, ringL, last) = S
-    noisy, walking, quant, delayed, biased, dropping = flags[0], flags[1], flags[2], flags[3], flags[4], flags[5]
-    switching = flags[6]
+    mode_start, e_recv, e_send, e_lead, e_w = S.mode_start, S.e_recv, S.e_send, S.e_lead, S.e_w
+    std, bias, walk, phi, drive, quantum = S.std, S.bias, S.walk, S.phi, S.drive, S.quantum
+    noisy, walking, quant, delayed, biased = S.noisy, S.walking, S.quant, S.delayed, S.biased
+    dropping, switching, last = S.dropping, S.switching, S.last
     m = _mode(k, mode_start)
     N, n = XI.shape
     last[0] = k
     km = k                                        # the period the relative states were measured in
     if delayed:
+        ringF, ringL = S.ring_followers, S.ring_leaders
         D = ringF.shape[0] - 1
         ringF[k % (D + 1)] = xF
         ringL[k % (D + 1)] = xL
@@ -87,8 +100,8 @@ def sense(k, xF, xL, S, XI, DROP):
         xF = ringF[km % (D + 1)]
         xL = ringL[km % (D + 1)]
     if not quant and not switching:                # one graph: L1 x_F + L2 x_L over its CSR rows
-        csr_product(p1, i1, d1, xF, XI, False)
-        csr_product(p2, i2, d2, xL, XI, True)
+        csr_product(S.L1.indptr, S.L1.indices, S.L1.data, xF, XI, False)
+        csr_product(S.L2.indptr, S.L2.indices, S.L2.data, xL, XI, True)
         if dropping:
             for e in range(e_recv.shape[0]):
                 if DROP[e]:
@@ -115,8 +128,8 @@ def sense(k, xF, xL, S, XI, DROP):
             for src in range(2):
                 if (src == 0 and not walking) or (src == 1 and (skip or not noisy)):
                     continue
-                k0 = keys_w[e, 0] if src == 0 else keys_n[e, 0]
-                k1 = keys_w[e, 1] if src == 0 else keys_n[e, 1]
+                k0 = S.keys_walk[e, 0] if src == 0 else S.keys_noise[e, 0]
+                k1 = S.keys_walk[e, 1] if src == 0 else S.keys_noise[e, 1]
                 used = streams.start(w, km, k0, k1)
                 for c in range(n):
                     nu[src, c], used = streams.normal(w, used, km, k0, k1)
@@ -205,11 +218,13 @@ class Sensing:
         self.delay_periods = d
         self.edges = edges
         self.ideal = not (noise or biased or walking or quant or d > 0 or schedule.switching or dropping)
-        self.compiled = (np.array([noise, walking, quant, d > 0, biased, dropping, schedule.switching], np.bool_),
-                         mode_start, *self.L1_csr, *self.L2_csr,
-                         e_recv, e_send, e_lead, np.ascontiguousarray(W), streams.keys(seed, "sensing.noise", edges),
-                         streams.keys(seed, "sensing.walk", edges), std, bias, np.zeros((E, n)), float(phi), drive,
-                         quantum, np.zeros((d + 1, N, n)), np.zeros((d + 1, g.n_leaders, n)), np.full(1, -1, np.int64))
+        self.compiled = SensingArrays(
+            noisy=noise, walking=walking, quant=quant, delayed=d > 0, biased=biased, dropping=dropping,
+            switching=schedule.switching, mode_start=mode_start, L1=self.L1_csr, L2=self.L2_csr, e_recv=e_recv,
+            e_send=e_send, e_lead=e_lead, e_w=np.ascontiguousarray(W), keys_noise=streams.keys(seed, "sensing.noise", edges),
+            keys_walk=streams.keys(seed, "sensing.walk", edges), std=std, bias=bias, walk=np.zeros((E, n)),
+            phi=float(phi), drive=drive, quantum=quantum, ring_followers=np.zeros((d + 1, N, n)),
+            ring_leaders=np.zeros((d + 1, g.n_leaders, n)), last=np.full(1, -1, np.int64))
         self.N, self.n = N, n
         self.no_drop = np.zeros(E, np.bool_)
 

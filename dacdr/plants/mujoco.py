@@ -41,14 +41,15 @@ select_gl(required=False)              # MUJOCO_GL before mujoco is imported (no
 import mujoco  # noqa: E402
 
 from dacdr.errors import ConfigError, DivergedError
-from dacdr.faults.actuation import Thrusters, pwm_step_thrust, thrust
+from controllers.kernels import Job
+from dacdr.faults.actuation import Thrusters
 from dacdr.faults.spec import N_THRUSTERS
 from dacdr.orbit import P_SCALE
 from dacdr.sampled import Timing
 from dacdr.assembly import Setup
 from dacdr.testbed.callbacks import c_mj_step, control_callback, native_active, raw_addresses
-from dacdr.testbed.forces import (NativeSlot, command_thrust, gather_states, max_tilt, orbit_stage_forces, pwm_row,
-                                  pwm_step_function, stage_forces)
+from dacdr.testbed.forces import (NativeSlot, command_thrust, force_arrays, gather_states, max_tilt, orbit_arrays,
+                                  pwm_row, pwm_step_function, stage_forces)
 from dacdr.testbed.scene import THRUSTERS, build_scene
 
 __all__ = ["MujocoPlant", "check_model", "ATTITUDE_BANDWIDTH"]
@@ -123,8 +124,7 @@ class MujocoPlant:
             raise RuntimeError("the spacecraft's centre of mass must be at its free joint (inertial pos = 0)")
         drow = np.full(n_agents, -1, np.int64)
         drow[self.foll_rows] = np.arange(len(self.foll_rows))   # follower rows of the disturbance
-        self._force_args = (np.ascontiguousarray(truth.mass, float), self.A1, self.A2, self.Ea, drow,
-                            *(np.ascontiguousarray(a, complex) for a in self.dist.modes()))
+        self._mass = np.ascontiguousarray(truth.mass, float)
         d = self.d
         # every agent's free joint as a row of live views (the layout was checked above)
         self._qpos_agents = d.qpos[:7 * n_agents].reshape(n_agents, 7)     # position, attitude w x y z
@@ -133,15 +133,14 @@ class MujocoPlant:
         self._qpos_agents[:, 3:] = [1.0, 0.0, 0.0, 0.0]
         self._qvel_agents[:, :3] = x0[:, 3:]
         self._qvel_agents[:, 3:] = 0.0
-        self._orbit_args = None
+        self._orbit = None                                                  # OrbitArrays with [orbit]
         if orbit is not None:
             eta0 = truth.eta0 if truth.eta0 is not None else exp.dynamics.eta0    # the plant's orbit rate
             ball = sc.ballistic(n_agents, truth.mass)
             first = agents.index(min(graph.leaders)) if graph.leaders else 0
             chief_ball = float(sc.ballistic(n_agents, sc.mass)[first])        # the first leader's, nominal mass
             P = orbit.params(eta0, chief_ball)
-            self._orbit_args = (P, np.ascontiguousarray(ball, float),
-                                np.ascontiguousarray(np.broadcast_to(truth.inertia, (n_agents, 3)), float))
+            self._orbit = orbit_arrays(P, ball, np.broadcast_to(truth.inertia, (n_agents, 3)))
             rc, vc = orbit.chief_state(eta0)
             L = P[P_SCALE]
             d.qpos[7 * n_agents:7 * n_agents + 3] = rc / L
@@ -154,7 +153,6 @@ class MujocoPlant:
         self.kp = hold * self.inertia * ATTITUDE_BANDWIDTH**2
         self.kd = hold * 2.0 * self.inertia * ATTITUDE_BANDWIDTH
         # written in place each period (the native callback holds their addresses)
-        self.thrust = np.zeros((n_agents, len(sc_.thruster_axis)))
         self._f_thr = np.zeros((n_agents, 3))
         self._tau_thr = np.zeros((n_agents, 3))
         self._f_world = np.zeros((n_agents, 3))                      # leaders' rows stay zero
@@ -164,14 +162,19 @@ class MujocoPlant:
         cond = exp.conditions
         self.thrusters = Thrusters(cond.thrusters, agents, sc_.thruster_pos, sc_.thruster_axis, sc.max_thrust,
                                    timing.control_dt, seed=exp.experiment.seed) if cond.thrusters is not None else None
-        self.thrust_command = np.zeros_like(self.thrust) if self.thrusters is not None else self.thrust
-        self.pwm = self.thrusters is not None and self.thrusters.pwm
+        shape = (n_agents, len(sc_.thruster_axis))
+        #: each thruster's period-average thrust (agents, 12), and what the allocation commands
+        self.thrust = self.thrusters.applied() if self.thrusters is not None else np.zeros(shape)
+        self.thrust_command = np.zeros(shape) if self.thrusters is not None else self.thrust
+        self.pwm = cond.thrusters is not None and cond.thrusters.modulation == "pwm"
         self._dt_phys = np.array([timing.physics_dt, timing.control_dt])      # what the PWM step reads
         self.saturated_periods = 0
         self.max_attitude_error = 0.0
         self._ctx = None
-        self._native = NativeSlot(self._addresses[1], d.qpos, d.qvel, d.qfrc_applied, *self._force_args, self._f_thr, self._tau_thr,
-                                  self.kp, self.kd, orbit=self._orbit_args)
+        self._force_arrays = force_arrays(self._mass, self.A1, self.A2, self.Ea, drow, self.dist.modes(), self._f_thr,
+                                          self._tau_thr, self.kp, self.kd)
+        self._native = NativeSlot(self._addresses[1], d.qpos, d.qvel, d.qfrc_applied, self._force_arrays,
+                                  orbit=self._orbit)
         self._pwm_row = None
         self._use_native = bool(native_callback)
         self._native_in = False
@@ -195,17 +198,11 @@ class MujocoPlant:
     # ------------------------------------------------------------ forces
     def _forces(self, m, d):
         """Every RK4 stage: Hill terms, disturbance, held thrust, attitude torque."""
-        if self._orbit_args is not None:
-            mass, _, _, Ea, drow, V, lam, c = self._force_args
-            orbit_stage_forces(d.qpos, d.qvel, d.qfrc_applied, d.time, mass, Ea, drow, V, lam, c,
-                               self._f_thr, self._tau_thr, self.kp, self.kd, *self._orbit_args)
-            return
-        stage_forces(d.qpos, d.qvel, d.qfrc_applied, d.time, *self._force_args,
-                     self._f_thr, self._tau_thr, self.kp, self.kd)
+        stage_forces(d.qpos, d.qvel, d.qfrc_applied, d.time, self._force_arrays, self._orbit)
 
     def chief_state(self):
         """The chief's inertial position and velocity (m, m/s) now; None on the linear Hill terms."""
-        if self._orbit_args is None:
+        if self._orbit is None:
             return None
         p, v, L = self._chief
         return self.d.qpos[p:p + 3] * L, self.d.qvel[v:v + 3] * L
@@ -225,19 +222,15 @@ class MujocoPlant:
                           self.thrust_command, self._f_thr, self._tau_thr):
             self.saturated_periods += 1
         if self.thrusters is not None:
-            th = self.thrusters
-            thrust(int(period), self.timing.control_dt, self.thrust_command, th.compiled, self.thrust, th.on_time,
-                   th.level, self._f_thr, self._tau_thr)
+            self.thrusters.apply(period, self.thrust_command, self._f_thr, self._tau_thr)
 
     def advance(self, dt: float) -> None:
         """Step one control period (``dt``, the timing's control period), input held."""
         self._check_period(dt)
         n = self.timing.physics_per_control
         if self.pwm:                              # the thrust changes between the period's physics steps
-            th, h = self.thrusters, self.timing.physics_dt
             for i in range(n):
-                pwm_step_thrust(i, h, self.timing.control_dt, th.on_time, th.level, th.axes, th.rxa,
-                                self._f_thr, self._tau_thr)
+                self.thrusters.pwm_step(i, self.timing.physics_dt, self._f_thr, self._tau_thr)
                 mujoco.mj_step(self.m, self.d)
         else:
             mujoco.mj_step(self.m, self.d, nstep=n)
@@ -252,9 +245,8 @@ class MujocoPlant:
         if not self.pwm:
             return fn, *self._addresses
         if self._pwm_row is None:
-            th = self.thrusters
-            self._pwm_row = pwm_row(fn, *self._addresses, th.on_time, th.level, th.axes,
-                                    th.rxa, self._f_thr, self._tau_thr, th.step_counter, self._dt_phys)
+            self._pwm_row = pwm_row(fn, *self._addresses, self.thrusters.arrays(), self._f_thr, self._tau_thr,
+                                    self._dt_phys)
         return pwm_step_function(), self._pwm_row.ctypes.data, 0
 
     def native_step(self, dt: float):
@@ -279,86 +271,37 @@ class MujocoPlant:
         """A function ``run(n, k, given) -> (done, failed, stalled)`` that runs ``n`` whole
         control periods from period ``k`` of the sampled loop (measure, sense, communicate,
         output, thrust, physics beside the controllers' step) in one compiled call, bit for bit
-        what :func:`dacdr.sampled.run_sampled` does period by period (:mod:`dacdr.testbed.loop`),
-        with the run's ``layers`` (:class:`dacdr.sampled.Layers`), keeping this plant's and the
-        controllers' bookkeeping; None where the C callback is not installed or the controllers
-        have nothing to integrate.
-        ``given = (xi, inbox, deg)``: the first period's start (measure to thrust) was made by the
-        caller, with these (``deg`` None where no messages are); only its step runs.
-        ``done``: the periods completed; ``failed``: the row of an agent whose step failed in
-        the next period (its physics stepped), else -1; ``stalled``: MuJoCo's time did not
-        advance in the next period (stepped whole): call :meth:`stepped`, which says why.  An
-        equation of the protocol that raises raises here, as it does in Python.
-        ``run`` returns None, running nothing, once the C callback is no longer the installed
-        one."""
-        from controllers import abi, kernels
+        what :func:`dacdr.sampled.run_sampled` does period by period
+        (:func:`dacdr.testbed.loop.periods_runner`, which says what ``run`` takes and gives), with
+        the run's ``layers`` (:class:`dacdr.sampled.Layers`), keeping this plant's bookkeeping;
+        None where the C callback is not installed or the controllers have nothing to integrate.
+        After a ``run`` that says MuJoCo's time stalled, call :meth:`stepped`, which says why."""
         from dacdr.testbed.forces import time_offset
-        from dacdr.testbed.loop import RAISED, STALLED, run_periods, run_periods_with_faults, work_arrays
+        from dacdr.testbed.loop import Actuation, Physics, periods_runner
 
-        parts = ctrl.compiled_parts(self.timing.control_dt)
         toff = time_offset()
         job = self._physics_job()
-        if parts is None or toff is None or job is None or self.native_step(self.timing.control_dt) is None:
+        if toff is None or job is None or self.native_step(self.timing.control_dt) is None:
             return None
         d = self.d
-        qpos, qvel = d.qpos, d.qvel
-        faulty = not layers.ideal or self.thrusters is not None
-        pr = ctrl.protocol
-        rows = (np.ascontiguousarray(self.foll_rows, np.int64), np.ascontiguousarray(self.lead_rows, np.int64))
-        head = (*job, self.timing.physics_per_control, self._addresses[1] + toff, qpos, qvel, *rows, float(self.mass),
-                self._f_world, self._axis, np.ascontiguousarray(self._r_x_axis, float), float(self.max_thrust),
-                self.thrust_command, self._f_thr, self._tau_thr)
-        work = list(work_arrays(pr.k, pr.n, pr.m, pr.P))
-        if layers.triggered:                                 # what was last sent, and the e used: the layers' own
-            work[5], work[6] = layers.sent, layers.e_last
-        work = tuple(work)
-        XI, M, INB, E, U, SENT, ELAST = work
-        if faulty:
-            th = self.thrusters or Thrusters(None, self.agents, self.scene.thruster_pos, self.scene.thruster_axis,
-                                            self.max_thrust, self.timing.control_dt)
-            fixed = (*head, self.thrusters is not None, float(self.timing.control_dt), th.compiled, self.thrust,
-                     th.on_time, th.level, layers.sensing.compiled, layers.network.compiled, layers.network.drop,
-                     layers.dead_from, bool(layers.triggered), parts["prm"])
-        else:
-            fixed = (*head, layers.sensing.L1_csr, layers.sensing.L2_csr, layers.network.A_csr, parts["prm"])
-        DEG = np.array(ctrl.deg, float)                      # the degree of each period, written by the loop
-        dt = float(self.timing.control_dt)
-        rest = (DEG, work, parts["store"], parts["tol"], parts["max_newton"], parts["max_split"], parts["splits"],
-                parts["iters"], kernels.threads(), parts["chunk"])
-        report = np.zeros(6, np.int64)
+        phys = Physics(Job(*job, self.timing.physics_per_control), self._addresses[1] + toff, d.qpos, d.qvel)
+        act = Actuation(np.ascontiguousarray(self.foll_rows, np.int64), np.ascontiguousarray(self.lead_rows, np.int64),
+                        float(self.mass), self._f_world, self._axis, np.ascontiguousarray(self._r_x_axis, float),
+                        float(self.max_thrust), self.thrust_command, self._f_thr, self._tau_thr)
+        thrusters = self.thrusters.arrays() if self.thrusters is not None else None
 
-        def run(n: int, k: int, given):
-            if c_mj_step() is None or self._physics_job() != job:    # the C callback was replaced meanwhile
-                return None
-            xi, inbox, deg0 = given
-            XI[:] = xi
-            INB[:] = inbox
-            DEG[:] = ctrl.deg if deg0 is None else deg0
-            Q = ctrl.q.copy()
-            with abi.quiet():
-                if faulty:
-                    worst = run_periods_with_faults(int(n), int(k), *fixed, Q, dt, *rest, report)
-                else:
-                    worst = run_periods(int(n), int(k), *fixed, Q, dt, *rest, report)
-            done, status, row = int(report[0]), int(report[1]), int(report[2])
-            self.compiled_periods += done + (status == STALLED)
-            self.saturated_periods += int(report[3])
-            self.max_attitude_error = max(self.max_attitude_error, float(worst))
-            ctrl.took_periods(Q, int(report[4]))
-            if status == RAISED:
-                op, t = int(report[5]), (k + done) * dt
-                if op == abi.CORE:
-                    ctrl.equations_raised(row, XI, INB, DEG, t)
-                what = {abi.CONTROL: "control", abi.MESSAGE: "message", abi.TRIGGER: "send_when"}[op]
-                b, c = (SENT, ELAST) if op == abi.TRIGGER else (XI, E)
-                pr.subset([row]).explain(what, 0, Q[row], b[row], c[row], t, row=row)
-            if status == STALLED:
-                self._t_stepped = None                       # stepped() reads the warnings
-            else:
-                self._t_stepped = self.d.time
-            return done, row, status == STALLED
+        def still() -> bool:                                   # the C callback was not replaced meanwhile
+            return c_mj_step() is not None and self._physics_job() == job
 
-        return run
+        return periods_runner(phys, act, thrusters, ctrl, layers, self.timing.control_dt, still=still,
+                              took=self._took_periods)
+
+    def _took_periods(self, periods: int, stalled: bool, saturated: int, worst: float) -> None:
+        """Bookkeeping after periods run whole by :meth:`periods_runner`'s loop."""
+        self.compiled_periods += periods
+        self.saturated_periods += saturated
+        self.max_attitude_error = max(self.max_attitude_error, worst)
+        self._t_stepped = None if stalled else self.d.time      # None: stepped() reads the warnings
 
     def stepped(self) -> None:
         """Bookkeeping once a control period has been stepped (here or by :meth:`native_step`'s
@@ -393,7 +336,7 @@ class MujocoPlant:
     def extras(self) -> dict:
         quat = self._qpos_agents[:, 3:].copy()
         out = {"quat": quat, "omega": self._qvel_agents[:, 3:].copy(), "thrust": self.thrust.copy(),
-               "thrust_accel": _rotate(quat, self._f_thr) / self._force_args[0][:, None]}
+               "thrust_accel": _rotate(quat, self._f_thr) / self._mass[:, None]}
         if self.thrusters is not None:
             out["thrust_command"] = self.thrust_command.copy()
         return out

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import ctypes
 import threading
+from collections import namedtuple
 
 import numpy as np
 from numba import carray, cfunc, njit, types
@@ -39,8 +40,31 @@ from numba.core.extending import intrinsic
 from dacdr.orbit import (N_PARAMS, P_GG, P_MU, P_SCALE, chief_derivatives, hill_frame, relative_acceleration,
                          rotation_torque)
 
-__all__ = ["stage_forces", "orbit_stage_forces", "command_thrust", "max_tilt", "gather_states", "NativeSlot", "native_stage_callback",
+__all__ = ["stage_forces", "ForceArrays", "OrbitArrays", "force_arrays", "orbit_arrays", "command_thrust", "max_tilt", "gather_states", "NativeSlot", "native_stage_callback",
            "time_offset", "read_f64", "pwm_step_function", "pwm_row"]
+
+#: what :func:`stage_forces` takes of every spacecraft: masses (k,) kg; A1, A2 (3, 3), Ea (3, s):
+#: the acceleration blocks of A and E; each agent's disturbance row (-1 for leaders); the
+#: disturbance's modes (V, lambda, c: :meth:`dacdr.disturbance.HarmonicDisturbance.modes`); the
+#: held body-frame thrust force and torque (k, 3); the attitude gains kp, kd (3,)
+ForceArrays = namedtuple("ForceArrays", "mass A1 A2 Ea drow V lam c f_thr tau_thr kp kd")
+#: the exact orbit's: its parameters (:mod:`dacdr.orbit`'s ``P_*``), each body's Cd A / m (k,) and
+#: principal inertia (k, 3)
+OrbitArrays = namedtuple("OrbitArrays", "P ball inert")
+
+
+def force_arrays(mass, A1, A2, Ea, drow, modes, f_thr, tau_thr, kp, kd) -> ForceArrays:
+    """:class:`ForceArrays` as contiguous arrays of the types the compiled forces take (the held
+    thrust ``f_thr``, ``tau_thr`` as given: they are written in place)."""
+    f64 = [np.ascontiguousarray(a, float) for a in (mass, A1, A2, Ea)]
+    V, lam, c = (np.ascontiguousarray(a, complex) for a in modes)
+    return ForceArrays(*f64, np.ascontiguousarray(drow, np.int64), V, lam, c, f_thr, tau_thr,
+                       np.ascontiguousarray(kp, float), np.ascontiguousarray(kd, float))
+
+
+def orbit_arrays(P, ball, inert) -> OrbitArrays:
+    """:class:`OrbitArrays` as contiguous float64 arrays."""
+    return OrbitArrays(*(np.ascontiguousarray(a, float) for a in (P, ball, inert)))
 
 
 @njit(cache=True, error_model="numpy")
@@ -52,11 +76,11 @@ def _unit_quat(qpos, p0):
 
 
 @njit(cache=True, error_model="numpy")
-def _rotation(w, x, y, z):
-    """Entries R00, R01, ..., R22 of the rotation (body -> world) of a unit quaternion."""
-    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+def _rotation(w, x, y, z, R):
+    """The rotation (body -> world) of a unit quaternion, into R (3, 3)."""
+    R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    R[1, 0], R[1, 1], R[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    R[2, 0], R[2, 1], R[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -72,105 +96,89 @@ def _harmonic(d, r, t, V, lam, c):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def stage_forces(qpos, qvel, qfrc, t, mass, A1, A2, Ea, drow, V, lam, c, f_thr, tau_thr, kp, kd):
+def stage_forces(qpos, qvel, qfrc, t, F, orbit):
     """Write the stage forces of every spacecraft into ``qfrc`` (6 k,).
 
-    qpos (7 k,), qvel (6 k,), qfrc (6 k,): free joints in agent order; mass (k,): kg;
-    A1, A2 (3, 3), Ea (3, s): the acceleration blocks of A and E; ``drow[i]``: agent i's row in
-    the disturbance (-1 for leaders); f_thr, tau_thr (k, 3): held body-frame thrust force and
-    torque; kp, kd (3,): attitude gains.
+    qpos (7 k,), qvel (6 k,), qfrc (6 k,): free joints in agent order (then, with ``orbit``, the
+    chief's three slide joints); ``F`` (:class:`ForceArrays`): the spacecraft's masses, the Hill
+    terms, the disturbance, the held thrust and the attitude gains.  ``orbit``
+    (:class:`OrbitArrays`), or None for the linear Hill terms: the exact relative motion of
+    ``[orbit]`` (:mod:`dacdr.orbit`) in their place: the chief's slide joints follow the free
+    joints (position and velocity scaled by ``P[P_SCALE]``, mass 1); each body gets its exact
+    relative acceleration, its fictitious torques and (``P[P_GG]``) the gravity-gradient torque.
+    (numba leaves the branches on ``orbit`` that do not apply out of what it compiles.)
     """
+    mass, A1, A2, Ea, drow = F.mass, F.A1, F.A2, F.Ea, F.drow
+    f_thr, tau_thr, kp, kd = F.f_thr, F.tau_thr, F.kp, F.kd
     k = f_thr.shape[0]
-    s = lam.shape[1]
+    s = F.lam.shape[1]
     d = np.empty(s)
-    F = np.empty(3)
+    Fv = np.empty(3)
+    R = np.empty((3, 3))
+    if orbit is not None:
+        P = orbit.P
+        L = P[P_SCALE]
+        rc = np.empty(3)
+        vc = np.empty(3)
+        for a in range(3):
+            rc[a] = qpos[7 * k + a] * L
+            vc[a] = qvel[6 * k + a] * L
+        ac, jc, pc = chief_derivatives(rc, vc, P)
+        C, w, wd = hill_frame(rc, vc, ac, jc)
+        for a in range(3):
+            qfrc[6 * k + a] = ac[a] / L
+        r = np.sqrt(rc[0] * rc[0] + rc[1] * rc[1] + rc[2] * rc[2])
+        gg = P[P_GG] != 0.0
+        wb = np.empty(3)
     for i in range(k):
         p0, v0 = 7 * i, 6 * i
         m = mass[i]
-        # Hill-frame terms
-        for a in range(3):
-            acc = 0.0
-            for b in range(3):
-                acc += (m * A1[a, b]) * qpos[p0 + b] + (m * A2[a, b]) * qvel[v0 + b]
-            F[a] = acc
-        # exact harmonic disturbance at the stage time
-        r = drow[i]
-        if r >= 0:
-            _harmonic(d, r, t, V, lam, c)
+        rr = drow[i]
+        if orbit is None:
+            # Hill-frame terms
             for a in range(3):
                 acc = 0.0
+                for b in range(3):
+                    acc += (m * A1[a, b]) * qpos[p0 + b] + (m * A2[a, b]) * qvel[v0 + b]
+                Fv[a] = acc
+            # exact harmonic disturbance at the stage time
+            if rr >= 0:
+                _harmonic(d, rr, t, F.V, F.lam, F.c)
+                for a in range(3):
+                    acc = 0.0
+                    for j in range(s):
+                        acc += (m * Ea[a, j]) * d[j]
+                    Fv[a] += acc
+            F0, F1, F2 = Fv[0], Fv[1], Fv[2]
+        else:
+            a0, a1, a2, rd = relative_acceleration(qpos[p0], qpos[p0 + 1], qpos[p0 + 2], qvel[v0], qvel[v0 + 1],
+                                                   qvel[v0 + 2], rc, vc, C, w, wd, P, orbit.ball[i], pc)
+            F0, F1, F2 = m * a0, m * a1, m * a2
+            if rr >= 0:
+                _harmonic(d, rr, t, F.V, F.lam, F.c)
                 for j in range(s):
-                    acc += (m * Ea[a, j]) * d[j]
-                F[a] += acc
-        w, x, y, z = _unit_quat(qpos, p0)                   # stage attitude
-        sg = -1.0 if w < 0.0 else 1.0
+                    F0 += (m * Ea[0, j]) * d[j]
+                    F1 += (m * Ea[1, j]) * d[j]
+                    F2 += (m * Ea[2, j]) * d[j]
+        w_, x, y, z = _unit_quat(qpos, p0)                  # stage attitude
+        sg = -1.0 if w_ < 0.0 else 1.0
         # attitude PD (target: identity), torque in the body frame
         tb0 = -kp[0] * 2.0 * sg * x - kd[0] * qvel[v0 + 3] + tau_thr[i, 0]
         tb1 = -kp[1] * 2.0 * sg * y - kd[1] * qvel[v0 + 4] + tau_thr[i, 1]
         tb2 = -kp[2] * 2.0 * sg * z - kd[2] * qvel[v0 + 5] + tau_thr[i, 2]
         # thrust: rotation matrix body -> world
-        R00, R01, R02, R10, R11, R12, R20, R21, R22 = _rotation(w, x, y, z)
+        _rotation(w_, x, y, z, R)
+        if orbit is not None:
+            wb[0], wb[1], wb[2] = qvel[v0 + 3], qvel[v0 + 4], qvel[v0 + 5]
+            e0, e1, e2 = rotation_torque(R, wb, w, wd, orbit.inert[i], qpos[p0], qpos[p0 + 1], qpos[p0 + 2], r, rd,
+                                         P[P_MU], gg)
+            tb0 += e0
+            tb1 += e1
+            tb2 += e2
         f0, f1, f2 = f_thr[i, 0], f_thr[i, 1], f_thr[i, 2]
-        qfrc[v0 + 0] = F[0] + R00 * f0 + R01 * f1 + R02 * f2
-        qfrc[v0 + 1] = F[1] + R10 * f0 + R11 * f1 + R12 * f2
-        qfrc[v0 + 2] = F[2] + R20 * f0 + R21 * f1 + R22 * f2
-        qfrc[v0 + 3] = tb0
-        qfrc[v0 + 4] = tb1
-        qfrc[v0 + 5] = tb2
-
-
-@njit(cache=True, error_model="numpy", nogil=True)
-def orbit_stage_forces(qpos, qvel, qfrc, t, mass, Ea, drow, V, lam, c, f_thr, tau_thr, kp, kd, P, ball, inert):
-    """:func:`stage_forces` with the exact relative motion of ``[orbit]`` (:mod:`dacdr.orbit`)
-    in place of the linear Hill terms: the chief's three slide joints follow the free joints
-    (position and velocity scaled by ``P[P_SCALE]``, mass 1); each body gets its exact
-    relative acceleration, its fictitious torques and (``P[P_GG]``) the gravity-gradient
-    torque.  ``ball`` (k,): each body's Cd A / m; ``inert`` (k, 3): its principal inertia."""
-    k = f_thr.shape[0]
-    s = lam.shape[1]
-    L = P[P_SCALE]
-    rc = np.empty(3)
-    vc = np.empty(3)
-    for a in range(3):
-        rc[a] = qpos[7 * k + a] * L
-        vc[a] = qvel[6 * k + a] * L
-    ac, jc, pc = chief_derivatives(rc, vc, P)
-    C, w, wd = hill_frame(rc, vc, ac, jc)
-    for a in range(3):
-        qfrc[6 * k + a] = ac[a] / L
-    r = np.sqrt(rc[0] * rc[0] + rc[1] * rc[1] + rc[2] * rc[2])
-    gg = P[P_GG] != 0.0
-    d = np.empty(s)
-    R = np.empty((3, 3))
-    wb = np.empty(3)
-    for i in range(k):
-        p0, v0 = 7 * i, 6 * i
-        m = mass[i]
-        a0, a1, a2, rd = relative_acceleration(qpos[p0], qpos[p0 + 1], qpos[p0 + 2], qvel[v0], qvel[v0 + 1],
-                                               qvel[v0 + 2], rc, vc, C, w, wd, P, ball[i], pc)
-        F0, F1, F2 = m * a0, m * a1, m * a2
-        rr = drow[i]
-        if rr >= 0:
-            _harmonic(d, rr, t, V, lam, c)
-            for j in range(s):
-                F0 += (m * Ea[0, j]) * d[j]
-                F1 += (m * Ea[1, j]) * d[j]
-                F2 += (m * Ea[2, j]) * d[j]
-        w_, x, y, z = _unit_quat(qpos, p0)
-        sg = -1.0 if w_ < 0.0 else 1.0
-        R00, R01, R02, R10, R11, R12, R20, R21, R22 = _rotation(w_, x, y, z)
-        R[0, 0], R[0, 1], R[0, 2] = R00, R01, R02
-        R[1, 0], R[1, 1], R[1, 2] = R10, R11, R12
-        R[2, 0], R[2, 1], R[2, 2] = R20, R21, R22
-        wb[0], wb[1], wb[2] = qvel[v0 + 3], qvel[v0 + 4], qvel[v0 + 5]
-        e0, e1, e2 = rotation_torque(R, wb, w, wd, inert[i], qpos[p0], qpos[p0 + 1], qpos[p0 + 2], r, rd, P[P_MU], gg)
-        tb0 = -kp[0] * 2.0 * sg * x - kd[0] * wb[0] + tau_thr[i, 0] + e0
-        tb1 = -kp[1] * 2.0 * sg * y - kd[1] * wb[1] + tau_thr[i, 1] + e1
-        tb2 = -kp[2] * 2.0 * sg * z - kd[2] * wb[2] + tau_thr[i, 2] + e2
-        f0, f1, f2 = f_thr[i, 0], f_thr[i, 1], f_thr[i, 2]
-        qfrc[v0 + 0] = F0 + R00 * f0 + R01 * f1 + R02 * f2
-        qfrc[v0 + 1] = F1 + R10 * f0 + R11 * f1 + R12 * f2
-        qfrc[v0 + 2] = F2 + R20 * f0 + R21 * f1 + R22 * f2
+        qfrc[v0 + 0] = F0 + R[0, 0] * f0 + R[0, 1] * f1 + R[0, 2] * f2
+        qfrc[v0 + 1] = F1 + R[1, 0] * f0 + R[1, 1] * f1 + R[1, 2] * f2
+        qfrc[v0 + 2] = F2 + R[2, 0] * f0 + R[2, 1] * f1 + R[2, 2] * f2
         qfrc[v0 + 3] = tb0
         qfrc[v0 + 4] = tb1
         qfrc[v0 + 5] = tb2
@@ -189,13 +197,15 @@ def command_thrust(qpos, f_world, axis, r_x_axis, max_thrust, mag, f_body, tau_b
     k = f_world.shape[0]
     nt = axis.shape[0]
     sat = False
+    R = np.empty((3, 3))
     for i in range(k):
-        R00, R01, R02, R10, R11, R12, R20, R21, R22 = _rotation(*_unit_quat(qpos, 7 * i))
+        w, x, y, z = _unit_quat(qpos, 7 * i)
+        _rotation(w, x, y, z, R)
         g0, g1, g2 = f_world[i, 0], f_world[i, 1], f_world[i, 2]
         # R^T g (world -> body)
-        b0 = R00 * g0 + R10 * g1 + R20 * g2
-        b1 = R01 * g0 + R11 * g1 + R21 * g2
-        b2 = R02 * g0 + R12 * g1 + R22 * g2
+        b0 = R[0, 0] * g0 + R[1, 0] * g1 + R[2, 0] * g2
+        b1 = R[0, 1] * g0 + R[1, 1] * g1 + R[2, 1] * g2
+        b2 = R[0, 2] * g0 + R[1, 2] * g1 + R[2, 2] * g2
         f0 = f1 = f2 = t0 = t1 = t2 = 0.0
         for j in range(nt):
             proj = b0 * axis[j, 0] + b1 * axis[j, 1] + b2 * axis[j, 2]
@@ -335,56 +345,48 @@ def _compile_native():
                 continue
             k, s, nf = r[1], r[2], r[3]
             t = carray(_as_ptr(da + toff), (1,), np.float64)[0]
+            nq, nv = (7 * k + 3, 6 * k + 3) if r[19] != 0 else (7 * k, 6 * k)
+            qpos = carray(_as_ptr(r[4]), (nq,), np.float64)
+            qvel = carray(_as_ptr(r[5]), (nv,), np.float64)
+            qfrc = carray(_as_ptr(r[6]), (nv,), np.float64)
+            F = ForceArrays(carray(_as_ptr(r[7]), (k,), np.float64), carray(_as_ptr(r[8]), (3, 3), np.float64),
+                            carray(_as_ptr(r[9]), (3, 3), np.float64), carray(_as_ptr(r[10]), (3, s), np.float64),
+                            carray(_as_ptr(r[11]), (k,), np.int64), carray(_as_ptr(r[12]), (nf, s, s), np.complex128),
+                            carray(_as_ptr(r[13]), (nf, s), np.complex128),
+                            carray(_as_ptr(r[14]), (nf, s), np.complex128),
+                            carray(_as_ptr(r[15]), (k, 3), np.float64), carray(_as_ptr(r[16]), (k, 3), np.float64),
+                            carray(_as_ptr(r[17]), (3,), np.float64), carray(_as_ptr(r[18]), (3,), np.float64))
             if r[19] != 0:
-                orbit_stage_forces(carray(_as_ptr(r[4]), (7 * k + 3,), np.float64),
-                                   carray(_as_ptr(r[5]), (6 * k + 3,), np.float64),
-                                   carray(_as_ptr(r[6]), (6 * k + 3,), np.float64), t,
-                                   carray(_as_ptr(r[7]), (k,), np.float64), carray(_as_ptr(r[10]), (3, s), np.float64),
-                                   carray(_as_ptr(r[11]), (k,), np.int64),
-                                   carray(_as_ptr(r[12]), (nf, s, s), np.complex128),
-                                   carray(_as_ptr(r[13]), (nf, s), np.complex128),
-                                   carray(_as_ptr(r[14]), (nf, s), np.complex128),
-                                   carray(_as_ptr(r[15]), (k, 3), np.float64),
-                                   carray(_as_ptr(r[16]), (k, 3), np.float64),
-                                   carray(_as_ptr(r[17]), (3,), np.float64), carray(_as_ptr(r[18]), (3,), np.float64),
-                                   carray(_as_ptr(r[19]), (N_PARAMS,), np.float64), carray(_as_ptr(r[20]), (k,), np.float64),
-                                   carray(_as_ptr(r[21]), (k, 3), np.float64))
-                return
-            stage_forces(carray(_as_ptr(r[4]), (7 * k,), np.float64), carray(_as_ptr(r[5]), (6 * k,), np.float64),
-                         carray(_as_ptr(r[6]), (6 * k,), np.float64), t, carray(_as_ptr(r[7]), (k,), np.float64),
-                         carray(_as_ptr(r[8]), (3, 3), np.float64), carray(_as_ptr(r[9]), (3, 3), np.float64),
-                         carray(_as_ptr(r[10]), (3, s), np.float64), carray(_as_ptr(r[11]), (k,), np.int64),
-                         carray(_as_ptr(r[12]), (nf, s, s), np.complex128),
-                         carray(_as_ptr(r[13]), (nf, s), np.complex128),
-                         carray(_as_ptr(r[14]), (nf, s), np.complex128),
-                         carray(_as_ptr(r[15]), (k, 3), np.float64), carray(_as_ptr(r[16]), (k, 3), np.float64),
-                         carray(_as_ptr(r[17]), (3,), np.float64), carray(_as_ptr(r[18]), (3,), np.float64))
+                stage_forces(qpos, qvel, qfrc, t, F,
+                             OrbitArrays(carray(_as_ptr(r[19]), (N_PARAMS,), np.float64),
+                                         carray(_as_ptr(r[20]), (k,), np.float64),
+                                         carray(_as_ptr(r[21]), (k, 3), np.float64)))
+            else:
+                stage_forces(qpos, qvel, qfrc, t, F, None)
             return
 
     return ctypes.cast(callback.address, ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p))
 
 
 class NativeSlot:
-    """One simulation's row in the native table: the arrays :func:`stage_forces` takes.
+    """One simulation's row in the native table: the arrays :func:`stage_forces` takes (``forces``:
+    :func:`force_arrays`; ``orbit``: :func:`orbit_arrays`, or None).
 
     The arrays are kept here (the table holds only their addresses); they must not be
     replaced while registered, only written in place.  ``register()`` returns False when
     the table is full.
     """
 
-    def __init__(self, data_address: int, qpos, qvel, qfrc, mass, A1, A2, Ea, drow, V, lam, c, f_thr, tau_thr, kp, kd,
-                 orbit=None):
-        f64 = [np.ascontiguousarray(a, float) for a in (mass, A1, A2, Ea)]
-        cpx = [np.ascontiguousarray(a, complex) for a in (V, lam, c)]
-        self.arrays = (qpos, qvel, qfrc, *f64, np.ascontiguousarray(drow, np.int64), *cpx, f_thr, tau_thr,
-                       np.ascontiguousarray(kp, float), np.ascontiguousarray(kd, float))
-        for a in (qpos, qvel, qfrc, f_thr, tau_thr):
+    def __init__(self, data_address: int, qpos, qvel, qfrc, forces: ForceArrays, orbit=None):
+        self.forces = forces
+        self.arrays = (qpos, qvel, qfrc, *forces)
+        for a in (qpos, qvel, qfrc, forces.f_thr, forces.tau_thr):
             if not (a.flags.c_contiguous and a.dtype == np.float64):
                 raise ValueError("the native callback writes and reads float64 arrays in place")
-        k, s, nf = f_thr.shape[0], f64[3].shape[1], cpx[1].shape[0]
-        # ``orbit``: (P, ballistic, inertia) of orbit_stage_forces, or None (the linear Hill terms)
-        self.orbit = None if orbit is None else tuple(np.ascontiguousarray(a, float) for a in orbit)
-        tail = [0, 0, 0] if self.orbit is None else [a.ctypes.data for a in self.orbit]
+        k, s, nf = forces.f_thr.shape[0], forces.Ea.shape[1], forces.lam.shape[0]
+        # ``orbit``: the OrbitArrays of stage_forces, or None (the linear Hill terms)
+        self.orbit = orbit
+        tail = [0, 0, 0] if orbit is None else [a.ctypes.data for a in orbit]
         # ``data_address``: the mjData * the C callback is given (callbacks.raw_addresses)
         self.row = np.array([int(data_address), k, s, nf] + [a.ctypes.data for a in self.arrays] + tail, np.int64)
         self.slot = None
@@ -440,9 +442,12 @@ def pwm_step_function():
         return _pwm["fn"].address
 
 
-def pwm_row(mj_step, model_addr, data_addr, on_time, level, axis, rxa, f_thr, tau_thr, step_counter, dt) -> np.ndarray:
+def pwm_row(mj_step, model_addr, data_addr, th, f_thr, tau_thr, dt) -> np.ndarray:
     """The row (13,) int64 of addresses :func:`pwm_step_function` reads (the arrays must stay alive
-    and in place while it is used); ``dt`` (2,): the physics step and the control period (s)."""
+    and in place while it is used); ``th``: the thrusters' arrays
+    (:class:`~dacdr.faults.actuation.ThrusterArrays`); ``dt`` (2,): the physics step and the
+    control period (s)."""
+    on_time, level, axis, rxa, step_counter = th.on_time, th.level, th.axes, th.rxa, th.pwm_step
     for a in (on_time, level, axis, rxa, f_thr, tau_thr, dt):
         if not (a.flags.c_contiguous and a.dtype == np.float64):
             raise ValueError("the PWM step reads and writes float64 arrays in place")

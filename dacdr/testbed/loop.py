@@ -15,16 +15,26 @@ would raise: a controller's step that fails, an equation of the protocol that ra
 period after which MuJoCo's time did not advance (MuJoCo reset a bad state; the plant's
 :meth:`~dacdr.plants.mujoco.MujocoPlant.stepped` then says what it found).
 
-Two loops share the period's step (:func:`_step`): :func:`run_periods` for the ideal world
-(the graph's CSR products, the allocation), :func:`run_periods_with_faults` through the layers
-of :mod:`dacdr.faults` (noise, delays, losses, switching, failing agents, thruster faults, and
-a protocol that decides when it sends).  Keeping them apart keeps the fault layer out of the
-ideal loop's compiled code: numba compiles every function a loop calls on its first call, and
-the fault layer's would more than double the first run's compile time of a run that uses none
-of it.  Both are compiled once for every protocol: the protocol comes as addresses.
+One loop, :func:`run_periods`, runs the ideal world (the graph's CSR products) and the world
+through the layers of :mod:`dacdr.faults` (noise, delays, losses, switching, failing agents,
+and a protocol that decides when it sends) and the thrusters' faults: the fault layers and
+the thrusters come as arguments that are None where there are none, and numba leaves a branch
+on an argument that is None out of the code it compiles for that call.  So the ideal world's
+compiled code holds none of the fault layers (numba compiles every function a loop calls on
+its first call, and the fault layers' would more than double the first run's compile time of a
+run that uses none of them).  It is compiled once for every protocol: the protocol comes as
+addresses.
+
+The arguments are named structures (namedtuples, which numba compiles): :class:`Physics` and
+:class:`Actuation` from the plant, :class:`dacdr.sampled.LoopGraph` and
+:class:`dacdr.sampled.FaultArrays` from the layers, the thrusters'
+:class:`~dacdr.faults.actuation.ThrusterArrays`, the controllers'
+:class:`controllers.kernels.Stepper`, and the period's :class:`Work` arrays.
 """
 
 from __future__ import annotations
+
+from collections import namedtuple
 
 import numpy as np
 from numba import njit
@@ -36,36 +46,52 @@ from dacdr.faults.network import deliver, route
 from dacdr.faults.sensing import sense
 from dacdr.testbed.forces import command_thrust, gather_states, max_tilt, read_f64
 
-__all__ = ["run_periods", "run_periods_with_faults", "OK", "FAILED", "STALLED", "RAISED", "work_arrays"]
+__all__ = ["run_periods", "periods_runner", "Physics", "Actuation", "Work", "work_arrays", "OK", "FAILED", "STALLED",
+           "RAISED", "DONE", "STATUS", "ROW", "SATURATED", "SPLIT", "OP"]
 
-#: status of the loops: all periods done; a controller's step failed (in period ``done``: its
+#: status of the loop: all periods done; a controller's step failed (in period ``done``: its
 #: physics was stepped); MuJoCo's time did not advance in period ``done`` (stepped whole,
-#: controllers included); an equation of the protocol raised (report[5]: the op, report[2] the row)
+#: controllers included); an equation of the protocol raised (the report's OP: which, ROW: the row)
 OK, FAILED, STALLED, RAISED = 0, 1, 2, 3
+#: the entries of the loop's report (int64 array): periods done, status, the failed agent's row
+#: (-1), periods that saturated a thruster, periods in which an agent split, the op that raised
+DONE, STATUS, ROW, SATURATED, SPLIT, OP = 0, 1, 2, 3, 4, 5
+
+#: the plant's physics: the C function that steps one physics step of a period, and its
+#: arguments, n steps a period (:class:`controllers.kernels.Job`); the address of MuJoCo's time;
+#: the state arrays the controllers measure (qpos, qvel)
+Physics = namedtuple("Physics", "job time_addr qpos qvel")
+#: the plant's thrust allocation: the followers' and leaders' free-body rows, the nominal mass,
+#: the world-frame force (agents, 3), the thrusters' axes and r x axes (12, 3), full thrust, the
+#: commanded magnitudes (agents, 12) and the held body-frame force and torque (agents, 3)
+Actuation = namedtuple("Actuation", "foll_rows lead_rows mass f_world axis r_x_axis max_thrust command f_thr tau_thr")
+#: the arrays of a period, (k, ...) each: xi, the messages, the inboxes, e, the inputs, and the
+#: weight of each e_i (k,)
+Work = namedtuple("Work", "xi messages inbox e u deg")
 
 
-def work_arrays(k: int, n: int, m: int, P: int) -> tuple:
-    """The loops' arrays of a period, (k, ...) each: XI, M (messages), INB, E, U, SENT, ELAST.
-    Kept by the caller, so that a failure can be explained from them."""
-    return (np.zeros((k, n)), np.zeros((k, P)), np.zeros((k, P)), np.zeros((k, P)), np.zeros((k, m)),
-            np.zeros((k, P)), np.zeros((k, P)))
+def work_arrays(k: int, n: int, m: int, P: int, deg) -> Work:
+    """The loop's :class:`Work` arrays, ``deg`` the in-degrees to start from.  Kept by the caller,
+    so that a failure can be explained from them."""
+    return Work(np.zeros((k, n)), np.zeros((k, P)), np.zeros((k, P)), np.zeros((k, P)), np.zeros((k, m)),
+                np.array(deg, float))
 
 
 @njit(cache=True, nogil=True)
 def _raised(report, op, row):
-    report[1] = RAISED
-    report[5] = op
-    report[2] = row
+    report[STATUS] = RAISED
+    report[OP] = op
+    report[ROW] = row
 
 
 @njit(cache=True, nogil=True)
-def _control(prm, Q, XI, M, INB, DEG, E, U, t, report):
-    """e = DEG m - inbox and the inputs U of every follower; False where an equation raised."""
-    fn_r, P, PC = prm[0], prm[2], prm[3]
+def _control(kn, Q, w, t, report):
+    """e = deg m - inbox and the inputs of every follower; False where an equation raised."""
+    E, M, INB, DEG = w.e, w.messages, w.inbox, w.deg
     for i in range(Q.shape[0]):
         for a in range(M.shape[1]):
             E[i, a] = DEG[i] * M[i, a] - INB[i, a]
-    row = abi.batch(fn_r, abi.CONTROL, P, PC, t, Q, XI, E, U)
+    row = abi.batch(kn.fn_r, abi.CONTROL, kn.P, kn.PC, t, Q, w.xi, E, w.u)
     if row >= 0:
         _raised(report, abi.CONTROL, row)
         return False
@@ -73,11 +99,11 @@ def _control(prm, Q, XI, M, INB, DEG, E, U, t, report):
 
 
 @njit(cache=True, nogil=True)
-def _messages(prm, Q, XI, M, t, report):
-    """Every follower's message into M; False where an equation raised."""
-    if M.shape[1] == 0:
+def _messages(kn, Q, w, t, report):
+    """Every follower's message; False where an equation raised."""
+    if w.messages.shape[1] == 0:
         return True
-    row = abi.batch(prm[0], abi.MESSAGE, prm[2], prm[3], t, Q, XI, XI, M)
+    row = abi.batch(kn.fn_r, abi.MESSAGE, kn.P, kn.PC, t, Q, w.xi, w.xi, w.messages)
     if row >= 0:
         _raised(report, abi.MESSAGE, row)
         return False
@@ -85,171 +111,193 @@ def _messages(prm, Q, XI, M, t, report):
 
 
 @njit(cache=True, nogil=True)
-def _start(qpos, qvel, foll_rows, lead_rows, L1, L2, A_FF, prm, Q, XI, M, INB, DEG, E, U, t, report):
+def _start(phys, act, graph, kn, Q, w, t, report):
     """A period's start up to the output, in the ideal world: measure, sense (xi), the messages
     and their sums, output."""
-    xF = gather_states(qpos, qvel, foll_rows)
-    xL = gather_states(qpos, qvel, lead_rows)
-    csr_product(L1[0], L1[1], L1[2], xF, XI, False)
-    csr_product(L2[0], L2[1], L2[2], xL, XI, True)
-    if not _messages(prm, Q, XI, M, t, report):
+    xF = gather_states(phys.qpos, phys.qvel, act.foll_rows)
+    xL = gather_states(phys.qpos, phys.qvel, act.lead_rows)
+    csr_product(graph.L1.indptr, graph.L1.indices, graph.L1.data, xF, w.xi, False)
+    csr_product(graph.L2.indptr, graph.L2.indices, graph.L2.data, xL, w.xi, True)
+    if not _messages(kn, Q, w, t, report):
         return False
-    if M.shape[1] > 0:
-        csr_product(A_FF[0], A_FF[1], A_FF[2], M, INB, False)
-    return _control(prm, Q, XI, M, INB, DEG, E, U, t, report)
+    if w.messages.shape[1] > 0:
+        csr_product(graph.A.indptr, graph.A.indices, graph.A.data, w.messages, w.inbox, False)
+    return _control(kn, Q, w, t, report)
 
 
 @njit(cache=True, nogil=True)
-def _start_with_faults(k, qpos, qvel, foll_rows, lead_rows, SENS, NET, DROP, dead_from, triggered, prm, Q, XI, M, INB,
-                       DEG, E, U, SENT, ELAST, t, report):
+def _start_with_faults(k, phys, act, faults, kn, Q, w, t, report):
     """A period's start up to the output through the layers of :mod:`dacdr.faults`, as the
     sampled loop makes it: the senders' triggers, the channels, sense (xi without the edges left
     out), the messages, their delivery, output, the dead agents' input."""
-    xF = gather_states(qpos, qvel, foll_rows)
-    xL = gather_states(qpos, qvel, lead_rows)
-    fired = NET[-1]
-    if triggered:
-        row = abi.batch(prm[0], abi.TRIGGER, prm[2], prm[3], t, Q, SENT, ELAST, U)
+    xF = gather_states(phys.qpos, phys.qvel, act.foll_rows)
+    xL = gather_states(phys.qpos, phys.qvel, act.lead_rows)
+    NET, U, M = faults.network, w.u, w.messages
+    fired = NET.fired
+    if faults.triggered:
+        row = abi.batch(kn.fn_r, abi.TRIGGER, kn.P, kn.PC, t, Q, faults.sent, faults.e_last, U)
         if row >= 0:
             _raised(report, abi.TRIGGER, row)
             return False
         for i in range(U.shape[0]):
             fired[i] = U[i, 0] != 0.0
-    route(k, NET, DROP)
-    sense(k, xF, xL, SENS, XI, DROP)
-    if not _messages(prm, Q, XI, M, t, report):
+    route(k, NET, faults.drop)
+    sense(k, xF, xL, faults.sensing, w.xi, faults.drop)
+    if not _messages(kn, Q, w, t, report):
         return False
     if M.shape[1] > 0:
-        if triggered:
+        if faults.triggered:
             for i in range(M.shape[0]):
                 if fired[i]:
                     for a in range(M.shape[1]):
-                        SENT[i, a] = M[i, a]
-        deliver(k, M, NET, INB, DEG)
-    if not _control(prm, Q, XI, M, INB, DEG, E, U, t, report):
+                        faults.sent[i, a] = M[i, a]
+        deliver(k, M, NET, w.inbox, w.deg)
+    if not _control(kn, Q, w, t, report):
         return False
-    if triggered:
-        for i in range(E.shape[0]):
-            for a in range(E.shape[1]):
-                ELAST[i, a] = E[i, a]
-    cut_dead(k, U, dead_from)
+    if faults.triggered:
+        for i in range(w.e.shape[0]):
+            for a in range(w.e.shape[1]):
+                faults.e_last[i, a] = w.e[i, a]
+    cut_dead(k, U, faults.dead_from)
     return True
 
 
 @njit(cache=True, nogil=True)
-def _hold_thrust(U, foll_rows, f_world, mass, qpos, axis, r_x_axis, max_thrust, mag, f_thr, tau_thr, report):
+def _hold_thrust(act, qpos, U, report):
     """Allocate the followers' inputs to thrusters and hold the thrust for the period."""
     k, m = U.shape
     for r in range(k):
         for a in range(m):
-            f_world[foll_rows[r], a] = mass * U[r, a]
-    if command_thrust(qpos, f_world, axis, r_x_axis, max_thrust, mag, f_thr, tau_thr):
-        report[3] += 1
+            act.f_world[act.foll_rows[r], a] = act.mass * U[r, a]
+    if command_thrust(qpos, act.f_world, act.axis, act.r_x_axis, act.max_thrust, act.command, act.f_thr,
+                      act.tau_thr):
+        report[SATURATED] += 1
 
 
 @njit(cache=True, nogil=True)
-def _step(step_fn, job_a, job_b, n_phys, prm, Q, t, dt, XI, INB, DEG, store, tol, max_newton, max_split,
-          split_count, iters, n_threads, chunk, qpos, time_addr, t_before, report):
+def _step(phys, st, Q, t, dt, w, t_before, report):
     """The period's physics beside the controllers' step, and its bookkeeping; returns (status,
     the attitude error after it)."""
     k = Q.shape[0]
     splits_before = 0
     for i in range(k):
-        splits_before += split_count[i]
-    if n_threads == 1:
-        failed = kernels.advance_serial(step_fn, job_a, job_b, n_phys, prm, Q, t, dt, XI, INB, DEG, store, tol,
-                                        max_newton, max_split, split_count, iters)
+        splits_before += st.splits[i]
+    if st.threads == 1:
+        failed = kernels.advance_serial(phys.job, st, Q, t, dt, w.xi, w.inbox, w.deg)
     else:
-        failed = kernels.advance_shared(step_fn, job_a, job_b, n_phys, prm, Q, t, dt, XI, INB, DEG, store, tol,
-                                        max_newton, max_split, split_count, iters, n_threads, chunk)
+        failed = kernels.advance_shared(phys.job, st, Q, t, dt, w.xi, w.inbox, w.deg)
     if failed <= -2:
         _raised(report, abi.CORE, -2 - failed)
         return RAISED, 0.0
     if failed >= 0:
-        report[1] = FAILED
-        report[2] = failed
+        report[STATUS] = FAILED
+        report[ROW] = failed
         return FAILED, 0.0
     splits_after = 0
     for i in range(k):
-        splits_after += split_count[i]
+        splits_after += st.splits[i]
     if splits_after > splits_before:
-        report[4] += 1
-    tilt = max_tilt(qpos, qpos.shape[0] // 7)
-    if not read_f64(time_addr) > t_before:
-        report[1] = STALLED
+        report[SPLIT] += 1
+    tilt = max_tilt(phys.qpos, phys.qpos.shape[0] // 7)
+    if not read_f64(phys.time_addr) > t_before:
+        report[STATUS] = STALLED
         return STALLED, tilt
-    report[0] += 1
+    report[DONE] += 1
     return OK, tilt
 
 
 @njit(cache=True, nogil=True)
 def _reset(report):
-    report[0] = 0
-    report[1] = OK
-    report[2] = -1
-    report[3] = 0
-    report[4] = 0
-    report[5] = -1
+    report[DONE] = 0
+    report[STATUS] = OK
+    report[ROW] = -1
+    report[SATURATED] = 0
+    report[SPLIT] = 0
+    report[OP] = -1
 
 
 @njit(cache=True, nogil=True)
-def run_periods(n, k0, step_fn, job_a, job_b, n_phys, time_addr, qpos, qvel, foll_rows, lead_rows, mass, f_world, axis,
-                r_x_axis, max_thrust, thrust_mag, f_thr, tau_thr, L1, L2, A_FF, prm, Q, dt, DEG, work, store, tol,
-                max_newton, max_split, split_count, iters, n_threads, chunk, report):
-    """Run ``n`` whole periods from period ``k0`` in the ideal world; ``report`` (int64 array of
-    6) gets: periods done, status, failed agent row (-1), periods that saturated a thruster,
-    periods in which an agent split, the op of an equation that raised; returns the largest
-    attitude error (rad) after any of them.  Q is advanced in place.  ``work``
-    (:func:`work_arrays`) holds the period's xi, messages, inboxes, e and inputs: the first
-    period's start (measure to thrust) was made by the caller, with its xi and inbox in there;
-    only its step runs here.  ``step_fn(job_a, job_b)``, ``n_phys`` times, steps a period's
-    physics."""
-    XI, M, INB, E, U, SENT, ELAST = work
+def run_periods(n, k0, phys, act, graph, faults, thrusters, st, Q, dt, w, report):
+    """Run ``n`` whole periods from period ``k0``; ``report`` (int64 array of 6: DONE, STATUS,
+    ROW, SATURATED, SPLIT, OP) says how it went; returns the largest attitude error (rad) after
+    any of them.  Q is advanced in place.  ``faults`` (:class:`dacdr.sampled.FaultArrays`) and
+    ``thrusters`` (:class:`~dacdr.faults.actuation.ThrusterArrays`): None in the ideal world
+    (``graph``'s CSR products) and with ideal thrusters.  ``w`` (:func:`work_arrays`) holds the
+    period's xi, messages, inboxes, e, inputs and degrees: the first period's start (measure to
+    thrust) was made by the caller, with its xi, inbox and degree in there; only its step runs
+    here.  ``phys.job`` steps a period's physics."""
     worst = 0.0
     _reset(report)
+    kn = st.kernel
     for period in range(n):
-        t_before = read_f64(time_addr)
-        t = (k0 + period) * dt
-        if period > 0:
-            if not _start(qpos, qvel, foll_rows, lead_rows, L1, L2, A_FF, prm, Q, XI, M, INB, DEG, E, U, t, report):
-                return worst
-            _hold_thrust(U, foll_rows, f_world, mass, qpos, axis, r_x_axis, max_thrust, thrust_mag, f_thr, tau_thr,
-                         report)
-        status, tilt = _step(step_fn, job_a, job_b, n_phys, prm, Q, t, dt, XI, INB, DEG, store, tol, max_newton,
-                             max_split, split_count, iters, n_threads, chunk, qpos, time_addr, t_before, report)
-        worst = max(worst, tilt)
-        if status != OK:
-            return worst
-    return worst
-
-
-@njit(cache=True, nogil=True)
-def run_periods_with_faults(n, k0, step_fn, job_a, job_b, n_phys, time_addr, qpos, qvel, foll_rows, lead_rows, mass,
-                            f_world, axis, r_x_axis, max_thrust, mag_cmd, f_thr, tau_thr, thr_on, h, THR, applied,
-                            on_time, level, SENS, NET, DROP, dead_from, triggered, prm, Q, dt, DEG, work, store, tol,
-                            max_newton, max_split, split_count, iters, n_threads, chunk, report):
-    """:func:`run_periods` through the layers of :mod:`dacdr.faults`: SENS, NET, THR are the
-    sensing, communication and thruster layers' arrays (advanced once a period, as the Python
-    loop does; the thrusters' faults where ``thr_on``), DEG each period's degree of e_i (the
-    first period's made by the caller); ``triggered``: the protocol decides when each follower
-    sends (``work``'s SENT and ELAST: what it last sent, the e of its last period)."""
-    XI, M, INB, E, U, SENT, ELAST = work
-    worst = 0.0
-    _reset(report)
-    for period in range(n):
-        t_before = read_f64(time_addr)
+        t_before = read_f64(phys.time_addr)
         kp = k0 + period
         t = kp * dt
         if period > 0:
-            if not _start_with_faults(kp, qpos, qvel, foll_rows, lead_rows, SENS, NET, DROP, dead_from, triggered, prm,
-                                      Q, XI, M, INB, DEG, E, U, SENT, ELAST, t, report):
-                return worst
-            _hold_thrust(U, foll_rows, f_world, mass, qpos, axis, r_x_axis, max_thrust, mag_cmd, f_thr, tau_thr, report)
-            if thr_on:
-                thrust(kp, h, mag_cmd, THR, applied, on_time, level, f_thr, tau_thr)
-        status, tilt = _step(step_fn, job_a, job_b, n_phys, prm, Q, t, dt, XI, INB, DEG, store, tol, max_newton,
-                             max_split, split_count, iters, n_threads, chunk, qpos, time_addr, t_before, report)
+            if faults is None:
+                if not _start(phys, act, graph, kn, Q, w, t, report):
+                    return worst
+            else:
+                if not _start_with_faults(kp, phys, act, faults, kn, Q, w, t, report):
+                    return worst
+            _hold_thrust(act, phys.qpos, w.u, report)
+            if thrusters is not None:
+                thrust(kp, act.command, thrusters, act.f_thr, act.tau_thr)
+        status, tilt = _step(phys, st, Q, t, dt, w, t_before, report)
         worst = max(worst, tilt)
         if status != OK:
             return worst
     return worst
+
+
+def periods_runner(phys: Physics, act: Actuation, thrusters, ctrl, layers, dt: float, *, still, took):
+    """A function ``run(n, k, given) -> (done, failed, stalled)`` that runs ``n`` whole control
+    periods of ``dt`` from period ``k`` of the sampled loop in one compiled call (:func:`run_periods`),
+    with the plant's ``phys``, ``act`` and ``thrusters`` (None where ideal), the controllers
+    ``ctrl`` (their :meth:`~controllers.AgentController.stepper`) and the run's ``layers``
+    (:meth:`dacdr.sampled.Layers.loop_parts`); None where the controllers have nothing to
+    integrate.  ``still()``: whether the plant can still be stepped from compiled code (else
+    ``run`` returns None, running nothing); ``took(periods, stalled, saturated, worst)``: the
+    plant's bookkeeping after a call (the periods its physics ran, whether MuJoCo's time stalled,
+    the periods that saturated a thruster, the largest attitude error).
+    ``given = (xi, inbox, deg)``: the first period's start (measure to thrust) was made by the
+    caller, with these (``deg`` None where no messages are); only its step runs.  ``done``: the
+    periods completed; ``failed``: the row of an agent whose step failed in the next period (its
+    physics stepped), else -1; ``stalled``: MuJoCo's time did not advance in the next period
+    (stepped whole).  An equation of the protocol that raises raises here, as it does in Python."""
+    st = ctrl.stepper(dt)
+    if st is None:
+        return None
+    pr = ctrl.protocol
+    graph, faults = layers.loop_parts()
+    w = work_arrays(pr.k, pr.n, pr.m, pr.P, ctrl.deg)
+    report = np.zeros(6, np.int64)
+    dt = float(dt)
+
+    def run(n: int, k: int, given):
+        if not still():
+            return None
+        xi, inbox, deg0 = given
+        w.xi[:] = xi
+        w.inbox[:] = inbox
+        w.deg[:] = ctrl.deg if deg0 is None else deg0
+        Q = ctrl.q.copy()
+        with abi.quiet():
+            worst = run_periods(int(n), int(k), phys, act, graph, faults, thrusters, st, Q, dt, w, report)
+        done, status, row = int(report[DONE]), int(report[STATUS]), int(report[ROW])
+        took(done + (status == STALLED), status == STALLED, int(report[SATURATED]), float(worst))
+        ctrl.took_periods(Q, int(report[SPLIT]))
+        if status == RAISED:
+            _explain(ctrl, int(report[OP]), row, Q, w, faults, (k + done) * dt)
+        return done, row, status == STALLED
+
+    return run
+
+
+def _explain(ctrl, op: int, row: int, Q, w: Work, faults, t: float):
+    """Raise what the protocol's equation ``op`` that raised in the loop raises in Python."""
+    if op == abi.CORE:
+        ctrl.equations_raised(row, w.xi, w.inbox, w.deg, t)
+    what = {abi.CONTROL: "control", abi.MESSAGE: "message", abi.TRIGGER: "send_when"}[op]
+    b, c = (faults.sent, faults.e_last) if op == abi.TRIGGER else (w.xi, w.e)
+    ctrl.protocol.subset([row]).explain(what, 0, Q[row], b[row], c[row], t, row=row)
