@@ -55,15 +55,51 @@ def _trees():
     return {p: ast.parse(p.read_text(), filename=str(p)) for p in SOURCES}
 
 
-def test_no_module_reaches_into_a_dependencys_private_names():
-    trees = _trees()
+def _our_methods_and_module_names(trees) -> tuple[set[str], set[str]]:
+    """The private names another object of ours may be asked for: methods of our classes
+    (``g._check_reachable``), and module-level names of our modules (``forces._native``, read on a
+    name the module imported from one of ours)."""
+    methods: set[str] = set()
+    module_level: set[str] = set()
+    for tree in trees:
+        for node in tree.body:
+            if isinstance(node, (ast.FunctionDef, ast.ClassDef)):
+                module_level.add(node.name)
+            elif isinstance(node, ast.Assign):
+                module_level.update(t.id for t in node.targets if isinstance(t, ast.Name))
+            if isinstance(node, ast.ClassDef):
+                methods.update(n.name for n in node.body if isinstance(n, ast.FunctionDef))
+    return {n for n in methods if _private(n)}, {n for n in module_level if _private(n)}
+
+
+def _our_imports(tree) -> set[str]:
+    """Names a module binds to something imported from one of our packages."""
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in OURS:
+            names.update(a.asname or a.name for a in node.names)
+        elif isinstance(node, ast.Import):
+            names.update(a.asname or a.name.split(".")[0] for a in node.names if a.name.split(".")[0] in OURS)
+    return names
+
+
+def private_reads(trees: dict) -> list[str]:
+    """Every place in ``trees`` ({name: ast}) that reads a private name that is not ours: an
+    attribute with a leading underscore read on ``self``/``cls`` that the project never defines
+    (a dependency's base class's), read on any other object unless it is a method of one of our
+    classes or a module-level name of one of our modules, a private module or name imported from
+    another package, or ``getattr`` of one."""
     ours = _defined_names(trees.values())
+    methods, module_level = _our_methods_and_module_names(trees.values())
     found = []
-    for path, tree in trees.items():
-        rel = path.relative_to(ROOT)
+    for rel, tree in trees.items():
+        imported = _our_imports(tree)
         for node in ast.walk(tree):
             if isinstance(node, ast.Attribute) and _private(node.attr) and isinstance(node.ctx, ast.Load):
-                if node.attr not in ours:
+                base = node.value.id if isinstance(node.value, ast.Name) else None
+                allowed = (ours if base in ("self", "cls") else
+                           methods | module_level if base in imported else methods)
+                if node.attr not in allowed:
                     found.append(f"{rel}:{node.lineno}: .{node.attr}")
             elif isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] not in OURS:
                 if _private(node.module.split(".")[-1]) or any(_private(a.name) for a in node.names):
@@ -75,21 +111,33 @@ def test_no_module_reaches_into_a_dependencys_private_names():
             elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in ("getattr", "setattr",
                   "hasattr") and len(node.args) > 1 and isinstance(node.args[1], ast.Constant)
                   and isinstance(node.args[1].value, str) and _private(node.args[1].value)
-                  and node.args[1].value not in ours):
+                  and node.args[1].value not in methods | module_level):
                 found.append(f"{rel}:{node.lineno}: {node.func.id}(..., {node.args[1].value!r})")
+    return found
+
+
+def test_no_module_reaches_into_a_dependencys_private_names():
+    trees = {str(p.relative_to(ROOT)): t for p, t in _trees().items()}
+    found = private_reads(trees)
     assert not found, "private names of other packages:\n" + "\n".join(found)
 
 
-def test_the_check_sees_a_private_name_of_a_dependency(tmp_path):
-    """The check itself: a module reading mujoco's ``_address`` or mcap's writer internals is caught."""
-    tree = ast.parse("import mujoco\nd = mujoco.MjData(m)\na = d._address\nb = getattr(w, '_Writer__chunk_builder')\n"
-                     "from foxglove._foxglove_py import BaseChannel\n")
-    ours = _defined_names(_trees().values())
-    attrs = [n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute) and _private(n.attr) and n.attr not in ours]
-    assert attrs == ["_address"]
-    assert "_Writer__chunk_builder" not in ours
-    imports = [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and _private(n.module.split(".")[-1])]
-    assert len(imports) == 1
+def test_the_check_sees_a_private_name_of_a_dependency():
+    """The check itself (the same function, over the project's sources and one more module): a
+    module reading mujoco's ``_address``, another object's ``_writer`` (a name the project uses
+    for an attribute of its own), a dependency's base class's private attribute through ``self``,
+    a private ``getattr`` or a private module is caught; a method of one of our classes on one of
+    our objects is not."""
+    trees = {str(p.relative_to(ROOT)): t for p, t in _trees().items()}
+    assert "_writer" in _our_methods_and_module_names(trees.values())[1]     # a name of ours (a function)
+    toy = ast.parse("import mujoco\nd = mujoco.MjData(m)\na = d._address\nb = getattr(w, '_Writer__chunk_builder')\n"
+                    "from foxglove._foxglove_py import BaseChannel\nc = log._writer\n"
+                    "class Mine(Base):\n    def f(self):\n        return self._base_private\n"
+                    "def ok(g):\n    return g._check_reachable(0)\n")
+    found = sorted(f for f in private_reads({**trees, "toy.py": toy}) if f.startswith("toy.py"))
+    assert found == ["toy.py:3: ._address", "toy.py:4: getattr(..., '_Writer__chunk_builder')",
+                     "toy.py:5: from foxglove._foxglove_py import BaseChannel", "toy.py:6: ._writer",
+                     "toy.py:9: ._base_private"], found
 
 
 def _imports(path):

@@ -215,19 +215,40 @@ def test_cited_tests_exist(doc):
 
 
 # --------------------------------------------------------------------------- every key documented
-def test_faults_page_names_every_key_of_the_real_conditions():
+def undocumented_condition_keys(page: str) -> list[str]:
+    """The keys of the real conditions (``SECTIONS``, and ``[graph]``'s schedule keys) that no row
+    of the faults page's key table names under their own section: a row whose key cell names
+    ``[section]`` (or ``[[section.table]]``) documents the keys it names as words, for that section
+    only (``delay`` in the ``[network]`` row says nothing of ``[sensing] delay``)."""
     from dacdr.faults.spec import SCHEDULE_KEYS, SECTIONS
 
+    cells = [line.split(" | ")[0] for line in page.splitlines() if line.startswith("| `")]
+    missing = []
+    for section, keys in [*SECTIONS.items(), ("graph", SCHEDULE_KEYS)]:
+        text = " ".join(c for c in cells if f"[{section}]" in c or f"[[{section}." in c)
+        for key in sorted(keys):
+            table = f"[[{section}.{key}]]"
+            if table not in text and not re.search(rf"(?<![\w.]){re.escape(key)}(?![\w])", text.replace(table, "")):
+                missing.append(f"{section}.{key}")
+    return missing
+
+
+def test_faults_page_names_every_key_of_the_real_conditions():
     page = (DOCS / "faults.md").read_text()
-    for section, keys in SECTIONS.items():
-        for key in keys:
-            name = f"{section}.{key}" if key not in ("link", "fault", "agent") else f"[[{section}.{key}]]"
-            assert f"[{section}] {key}" in page or name in page or f"`{key}" in page, name
-    for key in SCHEDULE_KEYS:
-        assert key in page, key
+    assert undocumented_condition_keys(page) == []
     for key in ("gilbert_elliott", "loss_bad", "loss_good", "on_loss", "down", "uniform", "tau", "std", "stuck-on",
                 "silent", "dead", "pwm", "continuous", "weights", "edge = [receiver, sender]"):
         assert key in page, key
+
+
+def test_the_key_check_reads_each_section_apart():
+    """A key documented for one section is not documented for another: without the ``[sensing]
+    delay`` row, ``sensing.delay`` is missing although ``[network] delay`` is there."""
+    page = (DOCS / "faults.md").read_text()
+    row = next(line for line in page.splitlines() if line.startswith("| `[sensing] delay`"))
+    assert undocumented_condition_keys(page.replace(row + "\n", "")) == ["sensing.delay"]
+    row = next(line for line in page.splitlines() if line.startswith("| `[[thrusters.fault]]"))
+    assert undocumented_condition_keys(page.replace(row + "\n", "")) == ["thrusters.fault"]
 
 
 def test_orbit_page_names_every_key_of_the_orbit():
