@@ -48,7 +48,7 @@ from numba import njit, types
 from numba.extending import intrinsic
 
 __all__ = ["RATES", "CORE", "LINEAR", "CONTROL", "MESSAGE", "OUTPUTS", "TRIGGER", "RATES_JACOBIAN",
-           "SIGNATURE", "Kernel", "call", "at", "addr", "batch", "quiet"]
+           "SIGNATURE", "Kernel", "call", "at", "addr", "batch", "quiet", "entry"]
 
 #: a protocol as the compiled step takes it: its two C functions (real, complex: addresses), its
 #: parameter buffers (real, complex), where its core and linear states are in q, the linear
@@ -62,6 +62,19 @@ _ARGS = (types.int64, types.CPointer(types.float64), types.CPointer(types.comple
          types.voidptr, types.voidptr, types.voidptr, types.voidptr)
 #: the numba signature of both C functions (the complex one reads a, b, c, out as complex)
 SIGNATURE = types.int64(*_ARGS)
+
+
+def entry(dispatcher, *args):
+    """The compiled function of the numba ``dispatcher`` for the types of ``args`` (compiled, or
+    loaded from numba's cache, where needed), to call with arguments of these types only.
+
+    A call through the dispatcher types every argument first, and numba types a namedtuple in
+    Python, field by field (some microseconds an array): for the named structures that cross into
+    the compiled code (:class:`Kernel`, :class:`controllers.kernels.Stepper`, a layer's arrays)
+    that would be paid at every period.  Typed once here, a call costs what the old positional
+    arguments cost."""
+    from numba import typeof
+    return dispatcher.compile(tuple(typeof(a) for a in args))
 
 
 @contextmanager

@@ -102,6 +102,7 @@ class AgentController:
                 # 16 agents a thread (waking one costs more)
                 "threads": max(1, min(kernels.threads(), k // 16)),
             }
+        self._entries = {}           # the compiled step's functions, typed for their arguments (abi.entry)
         self._Z_prev = None          # last converged stage increments and their step: Newton's first guess
         self._newton = None          # (h, inverse Newton matrix) reused across periods
         self._level = 0              # the substep level the last period ended on
@@ -151,7 +152,7 @@ class AgentController:
         if beside is not None:
             beside = kernels.Job(*beside)
         if beside is not None and self.kernel is None:
-            kernels.run_c(beside)
+            self._call(kernels.run_c, beside)
             beside = None
         if not self.protocol.has_dynamics:
             return
@@ -214,15 +215,16 @@ class AgentController:
         t, dt = float(t), float(dt)
         xi, inbox = np.ascontiguousarray(xi, float), np.ascontiguousarray(inbox, float)
         deg = np.ascontiguousarray(self._degree(deg), float)
+        if beside is not None and kernels.threads() == 1:
+            fn, args = kernels.advance_serial, (beside, st, q, t, dt, xi, inbox, deg)
+        elif beside is not None:
+            fn, args = kernels.advance_shared, (beside, st, q, t, dt, xi, inbox, deg)
+        elif kn["threads"] > 1:
+            fn, args = kernels.advance_shared, (kernels.NO_JOB, st, q, t, dt, xi, inbox, deg)
+        else:                             # no parallel region: nothing to wake
+            fn, args = kernels.advance_rows, (st, q, t, dt, xi, inbox, deg, 0, self.protocol.k)
         with abi.quiet():
-            if beside is not None and kernels.threads() == 1:
-                failed = kernels.advance_serial(beside, st, q, t, dt, xi, inbox, deg)
-            elif beside is not None:
-                failed = kernels.advance_shared(beside, st, q, t, dt, xi, inbox, deg)
-            elif kn["threads"] > 1:
-                failed = kernels.advance_shared(kernels.NO_JOB, st, q, t, dt, xi, inbox, deg)
-            else:                         # no parallel region: nothing to wake
-                failed = kernels.advance_rows(st, q, t, dt, xi, inbox, deg, 0, self.protocol.k)
+            failed = self._call(fn, *args)
         if failed <= -2:
             self.equations_raised(-2 - failed, xi, inbox, deg, t)
         if failed >= 0:
@@ -231,6 +233,13 @@ class AgentController:
         self.q = q
         if int(kn["splits"].sum()) > before:
             self.splits += 1
+
+    def _call(self, fn, *args):
+        """``fn(*args)`` for a compiled ``fn``, typed at its first call (:func:`controllers.abi.entry`):
+        the arguments' types stay those of the first period."""
+        if fn not in self._entries:
+            self._entries[fn] = abi.entry(fn, *args)
+        return self._entries[fn](*args)
 
     def equations_raised(self, row: int, XI, INB, DEG, t: float):
         """The compiled step of agent ``row`` met an equation that raised: raise what the same

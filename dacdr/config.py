@@ -22,12 +22,16 @@ from controllers.custom import load_protocol
 from controllers.protocol import DESIGN_KEYS, ProtocolError
 from dacdr.assets import is_campaign, shown, shown_class
 from dacdr.errors import ConfigError
-from dacdr.orbit import KEYS as ORBIT_KEYS, OrbitSection, parse_orbit
+from dacdr.orbit import GRAVITY, J2_EARTH, MU_EARTH, R_EARTH, OrbitSection
 from dacdr.faults.spec import SCHEDULE_KEYS, SECTIONS, Conditions, parse_conditions
 from dacdr.plants import REGISTRY as _PLANTS, plant_names
 from dacdr.readers import check_keys, is_integer, is_number, array as _array, boolean as _boolean, integer as _integer
 from dacdr.readers import number as _number, string as _string, type_name as _type_name
 from dacdr.tomlio import dumps_toml, load_toml, loads_toml
+
+#: the keys of ``[orbit]``
+ORBIT_KEYS = {"gravity", "mu", "eccentricity", "true_anomaly", "inclination", "raan", "arg_perigee", "j2", "radius",
+              "drag", "gravity_gradient_torque"}
 
 __all__ = ["Experiment", "load_experiment", "parse_experiment", "PLANTS", "PROTOCOLS", "LegacyConfigWarning"]
 
@@ -293,8 +297,75 @@ def _protocol_class(t: dict, source: str) -> str | None:
     return f"{where}:{name}"
 
 
+
+
+def parse_orbit(t: dict, eta0: float | None) -> OrbitSection | None:
+    """Validate ``[orbit]`` (:class:`dacdr.orbit.OrbitSection`) (None when absent); ``eta0``: the hill model's mean motion (rad/s)."""
+    if t is None:
+        return None
+    if not isinstance(t, dict):
+        raise ConfigError(f"[orbit] should be a table: got {_type_name(t)}")
+    check_keys(t, ORBIT_KEYS, "orbit")
+    gravity = _string(t, "gravity", "orbit", "hill", choices=GRAVITY)
+    mu = _number(t, "mu", "orbit", MU_EARTH, positive=True)
+    e = _number(t, "eccentricity", "orbit", 0.0)
+    if not 0.0 <= e < 1.0:
+        raise ConfigError(f"orbit.eccentricity should be in [0, 1) (a closed orbit): got {e}")
+    radius = _number(t, "radius", "orbit", R_EARTH, positive=True)
+    j2 = _number(t, "j2", "orbit", J2_EARTH)
+    density = scale_height = None
+    if "drag" in t:
+        dr = t["drag"]
+        if not isinstance(dr, dict):
+            raise ConfigError(f"orbit.drag should be a table {{ density = .., scale_height = .. }}: got {_type_name(dr)}")
+        check_keys(dr, {"density", "scale_height"}, "orbit.drag", header=False)
+        density = _number(dr, "density", "orbit.drag", required=True, nonneg=True)
+        scale_height = _number(dr, "scale_height", "orbit.drag", required=True, positive=True)
+    o = OrbitSection(gravity=gravity, mu=mu, eccentricity=e,
+                     true_anomaly=_number(t, "true_anomaly", "orbit", 0.0),
+                     inclination=_number(t, "inclination", "orbit", 0.0),
+                     raan=_number(t, "raan", "orbit", 0.0), arg_perigee=_number(t, "arg_perigee", "orbit", 0.0),
+                     j2=j2, radius=radius, density=density, scale_height=scale_height,
+                     gravity_gradient_torque=_boolean(t, "gravity_gradient_torque", "orbit", True))
+    if o.exact:
+        if eta0 is None:
+            raise ConfigError("[orbit] gravity = '{}' needs dynamics.model = 'hill' (the chief's semi-major axis "
+                              "comes from dynamics.eta0)".format(gravity))
+        a = o.semi_major_axis(eta0)
+        perigee = a * (1.0 - e)
+        if perigee <= radius:
+            raise ConfigError(f"orbit: the chief's perigee a (1 - e) = {perigee:.6g} m is below orbit.radius = "
+                              f"{radius:.6g} m (a = {a:.6g} m from dynamics.eta0 = {eta0:g} rad/s, e = {e:g}): "
+                              "lower eta0 or the eccentricity")
+    return o
+
+
 def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
-    """Validate a TOML document (a dict) into an :class:`Experiment`."""
+    """Validate a TOML document (a dict) into an :class:`Experiment`: its sections checked, then
+    each parsed by its own function, in order (a protocol's ``[initial]`` states come from its
+    declaration, so ``[initial]`` follows ``[protocol]``), then what spans sections."""
+    _check_sections(doc, source)
+    experiment = _experiment_section(_table(doc, "experiment"), source)
+    dynamics = _dynamics_section(_table(doc, "dynamics"))
+    graph = _graph_section(_table(doc, "graph"))
+    disturbance = _disturbance_section(_table(doc, "disturbance"))
+    protocol, doc = _protocol_section(doc, source, graph)
+    initial, offset = _initial_section(doc, protocol.protocol)
+    spacecraft = _spacecraft_section(_table(doc, "spacecraft"))
+    orbit = parse_orbit(doc.get("orbit"), dynamics.eta0 if dynamics.model == "hill" else None)
+    conditions = parse_conditions(doc, leaders=graph.leaders, followers=graph.followers, edges=graph.edges,
+                                  duration=experiment.duration)
+    _check_conditions(experiment, dynamics, conditions)
+    exp = Experiment(experiment=experiment, dynamics=dynamics, graph=graph, disturbance=disturbance,
+                     protocol=protocol, initial=initial, spacecraft=spacecraft, doc=copy.deepcopy(doc), source=source,
+                     offset=offset, conditions=conditions, orbit=orbit)
+    _check_initial_shapes(exp)
+    _check_per_agent(exp)
+    return exp
+
+
+def _check_sections(doc: dict, source: str) -> None:
+    """An experiment (not a campaign), its sections known, the required ones there."""
     unknown = sorted(set(doc) - set(_SCHEMA))
     if is_campaign(doc):
         name = shown(source) if source not in ("<string>", "") else "this file"
@@ -306,7 +377,10 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
         if name not in doc:
             raise ConfigError(f"section [{name}] is missing")
 
-    t = _table(doc, "experiment")
+
+
+def _experiment_section(t: dict, source: str) -> ExperimentSection:
+    """``[experiment]``: name (the file's stem by default), duration, seed, plant, rates, tolerances."""
     default_name = Path(source).stem if source not in ("<string>", "") else "experiment"
     physics_rate = _number(t, "physics_rate", "experiment", 1000.0, positive=True)
     experiment = ExperimentSection(
@@ -324,8 +398,11 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
     )
     if not experiment.name or any(ch in experiment.name for ch in "/\\\0"):
         raise ConfigError(f"experiment.name should be a non-empty name without slashes: got {experiment.name!r}")
+    return experiment
 
-    t = _table(doc, "dynamics")
+
+def _dynamics_section(t: dict) -> DynamicsSection:
+    """``[dynamics]``: the hill model (eta0) or matrices A, B, E."""
     model = _string(t, "model", "dynamics", "hill", choices=("hill", "matrices"))
     if model == "hill":
         extra = sorted({"A", "B", "E"} & set(t))
@@ -341,8 +418,11 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
                 raise ConfigError(f"dynamics.{key} is missing (model = \"matrices\" needs A, B and E)")
             mats[key] = _array(t[key], f"dynamics.{key}", ndim=2)
         dynamics = DynamicsSection(model, None, mats["A"], mats["B"], mats["E"])
+    return dynamics
 
-    t = _table(doc, "graph")
+
+def _graph_section(t: dict) -> GraphSection:
+    """``[graph]``: leaders, followers, edges [receiver, sender], weights."""
     if "leaders" not in t:
         raise ConfigError("graph.leaders is missing")
     if "edges" not in t:
@@ -364,8 +444,11 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
         weights = tuple(float(x) for x in w)
     graph = GraphSection(tuple(leaders), None if followers is None else tuple(followers),
                          tuple(tuple(e) for e in edges), weights)
+    return graph
 
-    t = _table(doc, "disturbance")
+
+def _disturbance_section(t: dict) -> DisturbanceSection:
+    """``[disturbance]``: one frequency (omega) or one matrix (S) per follower."""
     if "omega" in t and "S" in t:
         raise ConfigError("give either disturbance.omega or disturbance.S, not both")
     if "omega" in t:
@@ -377,10 +460,11 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
         disturbance = DisturbanceSection(None, _array(t["S"], "disturbance.S", ndim=3))
     else:
         raise ConfigError("[disturbance] needs omega (one frequency per follower) or S (one matrix per follower)")
+    return disturbance
 
-    protocol, doc = _protocol_section(doc, source, graph)
 
-    decl = protocol.protocol
+def _initial_section(doc: dict, decl) -> tuple:
+    """(every agent's initial value by key: the plant's and the protocol's states, ``initial.offset``)."""
     t = _table(doc, "initial", extra=decl.states, owner=f" (protocol {decl.name!r} has the states "
                                                       f"{', '.join(decl.states) or 'none'})")
     initial = {}
@@ -406,8 +490,11 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
             scalar = key in decl.states and decl.states[key].size is None
             initial[key] = _array(v, f"initial.{key}", ndim=1 if scalar else 2)
     offset = _array(t["offset"], "initial.offset", shape=(6,)) if "offset" in t else None
+    return initial, offset
 
-    t = _table(doc, "spacecraft")
+
+def _spacecraft_section(t: dict) -> SpacecraftSection:
+    """``[spacecraft]``: mass, inertia (a rigid body's), thrust, drag, attitude hold."""
     inertia = t.get("inertia", [0.1, 0.1, 0.1])
     inertia = _array(inertia, "spacecraft.inertia", shape=(3,))
     if np.any(inertia <= 0):
@@ -426,21 +513,17 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
         drag_coefficient=_per_agent(t, "drag_coefficient", 2.2),
         attitude_hold=_boolean(t, "attitude_hold", "spacecraft", True),
     )
-    orbit = parse_orbit(doc.get("orbit"), dynamics.eta0 if dynamics.model == "hill" else None)
-    conditions = parse_conditions(doc, leaders=graph.leaders, followers=graph.followers, edges=graph.edges,
-                                  duration=experiment.duration)
+    return spacecraft
+
+
+def _check_conditions(experiment: ExperimentSection, dynamics: DynamicsSection, conditions: Conditions) -> None:
+    """Real conditions only on a plant that takes them; ``mismatch.eta0`` only on the hill model."""
     if not _PLANTS[experiment.plant].conditions and not conditions.ideal:
         takers = " or ".join(repr(k) for k, p in _PLANTS.items() if p.conditions)
         raise ConfigError(f"experiment.plant = {experiment.plant!r} is the ideal continuous-time reference and takes no "
                           f"real conditions; got {', '.join(conditions.given)}: run them on {takers}")
     if conditions.mismatch is not None and conditions.mismatch.eta0 != 0.0 and dynamics.model != "hill":
         raise ConfigError("mismatch.eta0 offsets the orbit rate of the hill model: it needs dynamics.model = 'hill'")
-    exp = Experiment(experiment=experiment, dynamics=dynamics, graph=graph, disturbance=disturbance,
-                     protocol=protocol, initial=initial, spacecraft=spacecraft, doc=copy.deepcopy(doc), source=source, offset=offset,
-                     conditions=conditions, orbit=orbit)
-    _check_initial_shapes(exp)
-    _check_per_agent(exp)
-    return exp
 
 
 def _plain(v):

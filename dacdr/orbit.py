@@ -45,10 +45,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from dacdr.errors import ConfigError
-from dacdr.readers import check_keys, boolean, number, string, type_name
 
-__all__ = ["GRAVITY", "OrbitSection", "parse_orbit", "relative_acceleration", "chief_derivatives", "hill_frame",
+__all__ = ["GRAVITY", "OrbitSection", "relative_acceleration", "chief_derivatives", "hill_frame",
            "rotation_torque",
            "elements_to_state", "MU_EARTH", "J2_EARTH", "R_EARTH"]
 
@@ -56,8 +54,6 @@ GRAVITY = ("hill", "two-body", "two-body-j2")
 MU_EARTH = 3.986004418e14
 J2_EARTH = 1.08262668e-3
 R_EARTH = 6378137.0
-KEYS = {"gravity", "mu", "eccentricity", "true_anomaly", "inclination", "raan", "arg_perigee", "j2", "radius",
-        "drag", "gravity_gradient_torque"}
 #: entries of the parameter vector the compiled forces read
 P_MODE, P_MU, P_J2, P_RADIUS, P_RHO0 = 0, 1, 2, 3, 4
 P_H, P_RREF, P_BCHIEF, P_GG, P_SCALE = 5, 6, 7, 8, 9
@@ -135,47 +131,6 @@ class OrbitSection:
         if self.drag:
             out["drag"] = {"density": self.density, "scale_height": self.scale_height}
         return out
-
-
-def parse_orbit(t: dict, eta0: float | None) -> OrbitSection | None:
-    """Validate ``[orbit]`` (None when absent); ``eta0``: the hill model's mean motion (rad/s)."""
-    if t is None:
-        return None
-    if not isinstance(t, dict):
-        raise ConfigError(f"[orbit] should be a table: got {type_name(t)}")
-    check_keys(t, KEYS, "orbit")
-    gravity = string(t, "gravity", "orbit", "hill", choices=GRAVITY)
-    mu = number(t, "mu", "orbit", MU_EARTH, positive=True)
-    e = number(t, "eccentricity", "orbit", 0.0)
-    if not 0.0 <= e < 1.0:
-        raise ConfigError(f"orbit.eccentricity should be in [0, 1) (a closed orbit): got {e}")
-    radius = number(t, "radius", "orbit", R_EARTH, positive=True)
-    j2 = number(t, "j2", "orbit", J2_EARTH)
-    density = scale_height = None
-    if "drag" in t:
-        dr = t["drag"]
-        if not isinstance(dr, dict):
-            raise ConfigError(f"orbit.drag should be a table {{ density = .., scale_height = .. }}: got {type_name(dr)}")
-        check_keys(dr, {"density", "scale_height"}, "orbit.drag", header=False)
-        density = number(dr, "density", "orbit.drag", required=True, nonneg=True)
-        scale_height = number(dr, "scale_height", "orbit.drag", required=True, positive=True)
-    o = OrbitSection(gravity=gravity, mu=mu, eccentricity=e,
-                     true_anomaly=number(t, "true_anomaly", "orbit", 0.0),
-                     inclination=number(t, "inclination", "orbit", 0.0),
-                     raan=number(t, "raan", "orbit", 0.0), arg_perigee=number(t, "arg_perigee", "orbit", 0.0),
-                     j2=j2, radius=radius, density=density, scale_height=scale_height,
-                     gravity_gradient_torque=boolean(t, "gravity_gradient_torque", "orbit", True))
-    if o.exact:
-        if eta0 is None:
-            raise ConfigError("[orbit] gravity = '{}' needs dynamics.model = 'hill' (the chief's semi-major axis "
-                              "comes from dynamics.eta0)".format(gravity))
-        a = o.semi_major_axis(eta0)
-        perigee = a * (1.0 - e)
-        if perigee <= radius:
-            raise ConfigError(f"orbit: the chief's perigee a (1 - e) = {perigee:.6g} m is below orbit.radius = "
-                              f"{radius:.6g} m (a = {a:.6g} m from dynamics.eta0 = {eta0:g} rad/s, e = {e:g}): "
-                              "lower eta0 or the eccentricity")
-    return o
 
 
 def elements_to_state(a, e, inc, raan, argp, f, mu):

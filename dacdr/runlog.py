@@ -41,7 +41,8 @@ from dacdr.assets import shown, shown_class
 from dacdr.errors import RunError
 from dacdr.readers import is_integer
 
-__all__ = ["TOPICS", "RunWriter", "Run", "AgentSeries", "load_run", "read_layout", "TornLogWarning", "ZSTD_LEVEL"]
+__all__ = ["TOPICS", "RunWriter", "Run", "AgentSeries", "load_run", "read_layout", "run_metadata", "TornLogWarning",
+           "ZSTD_LEVEL"]
 
 #: topic -> (field name, who: "agents" or "followers")
 TOPICS = {
@@ -651,3 +652,23 @@ def load_run(path) -> Run:
                agents=layout["agents"], leaders=layout["leaders"], followers=layout["followers"], summary=summary,
                path=p, torn=torn, metadata=meta.get("dacdr.run", {}), layout=layout,
                extra={k: v for k, v in arrays.items() if k not in CORE})
+
+
+def run_metadata(plant: str, source: str) -> dict:
+    """Package versions and the git revision, for the log's metadata."""
+    import importlib.metadata as md
+    import subprocess
+
+    meta = {"plant": plant, "source": source}
+    for pkg in ("dacdr", "numpy", "scipy", "cvxpy", "clarabel", "mcap", "mujoco", "dm-control", "matplotlib"):
+        try:
+            meta[f"version.{pkg}"] = md.version(pkg)
+        except md.PackageNotFoundError:
+            meta[f"version.{pkg}"] = "not installed"
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
+                             text=True, timeout=5)
+        meta["git_revision"] = rev.stdout.strip() if rev.returncode == 0 else "unknown (not a git checkout)"
+    except (OSError, subprocess.SubprocessError):
+        meta["git_revision"] = "unknown"
+    return meta

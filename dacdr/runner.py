@@ -25,7 +25,7 @@ from dacdr.config import Experiment
 from dacdr.errors import RunError, RunTimeout
 from dacdr.metrics import summarize
 from dacdr.plants import plant as plant_kind
-from dacdr.runlog import RunWriter, load_run
+from dacdr.runlog import RunWriter, load_run, run_metadata
 from dacdr.assembly import Setup, build_setup
 
 __all__ = ["run_experiment", "log_times", "simulate", "warm_up"]
@@ -100,26 +100,6 @@ def simulate(setup: Setup, *, progress=None, sink=None):
     if result.layers.network.general:
         info["links"] = result.layers.network.link_stats()
     return result.outputs, info
-
-
-def run_metadata(plant: str, source: str) -> dict:
-    """Package versions and the git revision, for the log's metadata."""
-    import importlib.metadata as md
-    import subprocess
-
-    meta = {"plant": plant, "source": source}
-    for pkg in ("dacdr", "numpy", "scipy", "cvxpy", "clarabel", "mcap", "mujoco", "dm-control", "matplotlib"):
-        try:
-            meta[f"version.{pkg}"] = md.version(pkg)
-        except md.PackageNotFoundError:
-            meta[f"version.{pkg}"] = "not installed"
-    try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
-                             text=True, timeout=5)
-        meta["git_revision"] = rev.stdout.strip() if rev.returncode == 0 else "unknown (not a git checkout)"
-    except (OSError, subprocess.SubprocessError):
-        meta["git_revision"] = "unknown"
-    return meta
 
 
 def _source_bytes(exp: Experiment, fallback: str) -> bytes:
@@ -282,8 +262,7 @@ def default_run_dir(name: str) -> Path:
 
 def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, duration=None, plant=None,
                    figures: bool = True, quiet: bool = True, video: bool = False, video_options=None,
-                   flush_sim_s: float = 1.0, flush_wall_s: float = 1.0, timeout: float | None = None,
-                   live=None) -> Path:
+                   timeout: float | None = None, live=None) -> Path:
     """Run an experiment and write its run directory; returns its path.
 
     Parameters
@@ -294,10 +273,13 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
         Run directory; ``runs/<name>-<UTC time>/`` by default.  Must not exist or be empty.
     seed, duration, plant : optional
         Overrides of ``[experiment]``.
+    figures : bool
+        Also plot the run's figures into ``figures/``.
+    quiet : bool
+        No progress bar.
     video : bool
-        Also render ``video.mp4`` from the log (after the run).
-    flush_sim_s, flush_wall_s : float
-        The log flushes a complete chunk at least this often (sim s, wall s).
+        Also render ``video.mp4`` from the log (after the run), with ``video_options``
+        (:func:`dacdr.render.render_run`'s keywords).
     timeout : float, optional
         Wall time (s) the simulation may take: past it the run stops at its next log sample (or
         solver step) with :class:`~dacdr.errors.RunTimeout`, and nothing is left of it.
@@ -306,110 +288,26 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
         clients get every message the log does, and it paces the run (``realtime``).  The
         caller closes it.
 
-    The log streams while the run goes, so a killed run leaves ``.NAME.partial/run.mcap``
-    readable to its last flush.  Ctrl-C ends the run cleanly: the log is finished and the
-    summary says ``"interrupted": true``.
+    The phases: everything checked (:func:`_checked`), the run directory under its temporary
+    name (:func:`_partial_dir`), the log opened (:func:`_open_log`), the simulation streamed into
+    it (:func:`_simulate_logged`), the summary (:func:`run_summary`) and the log's events, the
+    figures and the video (:func:`_products`), then the rename.  The log streams while the run
+    goes, so a killed run leaves ``.NAME.partial/run.mcap`` readable to its last flush.  Ctrl-C
+    ends the run cleanly: the log is finished and the summary says ``"interrupted": true``.
     """
-    resolved = exp.resolve(seed=seed, duration=duration, plant=plant)
-    setup = build_setup(resolved)          # every check before anything is written
-    check_plant(setup)
-    if video:                              # the video is made at the end: its options are checked now
-        from dacdr.gl import select_gl
-        from dacdr.render import check_video_options
-        check_video_options(**{k: v for k, v in (video_options or {}).items()
-                               if k in ("width", "height", "fps", "speed")})
-        select_gl()
-    e = resolved.experiment
-    out = Path(out) if out is not None else default_run_dir(e.name)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise RunError(f"--out {shown(out)} already exists and is not empty; choose another directory")
-    tmp = out.parent / f".{out.name}.partial"
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        tmp.mkdir()
-    except OSError as exc:
-        raise RunError(f"cannot create the run directory {shown(out)}: {exc.strerror}") from None
+    resolved, setup = _checked(exp, seed=seed, duration=duration, plant=plant,
+                               video_options=video_options if video else None)
+    out, tmp = _partial_dir(out, resolved.experiment.name)
     video_failed = None
     writer = None
     try:
-        config_toml = resolved.to_toml(header=f"resolved from {shown(exp.source)}: every draw made explicit "
-                                              f"(seed {e.seed})")
-        (tmp / "config.resolved.toml").write_text(config_toml)
-        pr = setup.protocol
-        decl = pr.protocol
-        layout = {"agents": list(setup.graph.agents), "leaders": list(setup.graph.leaders),
-                  "followers": list(setup.graph.followers), "edges": [list(ed) for ed in setup.graph.edges],
-                  "states": pr.state_names, "outputs": pr.output_names,
-                  "units": {**{k: v.unit for k, v in decl.states.items() if v.unit},
-                            **{k: v.unit for k, v in decl.outputs.items() if v.unit}}}
-        attachments = {"experiment.toml": ("application/toml", _source_bytes(exp, config_toml)),
-                       "config.resolved.toml": ("application/toml", config_toml.encode())}
-        where = (resolved.protocol.cls or "").rpartition(":")[0]
-        if where.endswith(".py"):                                  # a protocol of your own: its source
-            attachments[f"protocol/{Path(where).name}"] = ("text/x-python", Path(where).read_bytes())
-        attachments.update(plant_kind(e.plant).files())
-        graphs = [(m.start, [list(ed) for ed in m.graph.edges]) for m in setup.schedule.modes]
-        writer = RunWriter(tmp / "run.mcap", config_toml=config_toml, design=setup.design.to_dict(), layout=layout,
-                           metadata=run_metadata(e.plant, exp.source), attachments=attachments,
-                           flush_sim_s=flush_sim_s, flush_wall_s=flush_wall_s, graphs=graphs,
-                           events=scheduled_events(setup), context=live.context if live is not None else None)
-        bar = _Progress(e.duration, e.name) if not quiet else None
-        t0 = time.perf_counter()
-        with _whole_samples(writer.write_sample) as sink:
-            if live is not None:             # the pace is kept outside the write: Ctrl-C acts at once there
-                def sink(t, sample, _write=sink, _pace=live.pace):
-                    _write(t, sample)
-                    _pace(t)
-            outputs, info = simulate(setup, progress=_deadline(bar, t0, timeout), sink=sink)
-        wall = time.perf_counter() - t0
-        if bar is not None:
-            bar.close()
-        t = outputs.pop("t")
-        interrupted = bool(info.get("interrupted"))
-        if interrupted and writer.samples < len(t):
-            # Ctrl-C inside the log's write of a sample: that sample is not whole in the log
-            t = t[:writer.samples]
-            outputs = {k: v[:writer.samples] for k, v in outputs.items()}
-        if len(t):
-            W = setup.graph.containment_weights if setup.containment else None
-            summary = summarize(t, outputs, tolerance=e.tolerance, containment=setup.containment,
-                                agents=setup.graph.agents, leaders=setup.graph.leaders, W=W,
-                                states=setup.protocol.state_names)
-        else:
-            summary = {"converged": False, "convergence_time": None, "final_error": None, "peak_control": None,
-                       "final_alpha": None, "final_b": None}
-        summary.update({"name": e.name, "plant": e.plant, "protocol": resolved.protocol.name,
-                        "protocol_class": resolved.protocol.cls,
-                        "observer": resolved.protocol.observer, "protocol_params": resolved.protocol.params,
-                        "duration": e.duration, "seed": e.seed, "overrides": dict(resolved.overrides),
-                        "n_followers": setup.graph.n_followers, "n_leaders": setup.graph.n_leaders,
-                        "samples": int(len(t)), "simulated_until": float(t[-1]) if len(t) else 0.0,
-                        "wall_time_s": wall, **info, "interrupted": interrupted})
-        if resolved.orbit is not None:
-            summary["orbit"] = {**resolved.orbit.describe(),
-                                "applied": "orbit" in plant_kind(e.plant).applies or not resolved.orbit.exact}
-        faults = conditions_summary(setup)
-        if faults:
-            summary["faults"] = faults
-        if setup.not_applied:
-            summary["conditions_not_applied"] = list(setup.not_applied)
-        if "thruster_draws" in summary:
-            summary.setdefault("faults", {}).setdefault("thrusters", {}).update(summary.pop("thruster_draws"))
+        writer = _open_log(tmp, exp, resolved, setup, live)
+        t, outputs, info, wall = _simulate_logged(writer, setup, quiet=quiet, timeout=timeout, live=live)
+        summary = run_summary(resolved, setup, t, outputs, info, wall)
         _log_events(writer, summary, info, t)
         writer.close()
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        logged = load_run(tmp) if (figures or video) and len(t) else None
-        if figures and logged is not None:
-            from dacdr.figures import plot_run
-            plot_run(logged, tmp / "figures")
-        if video and logged is not None:
-            from dacdr.render import render_run
-            try:
-                render_run(logged, tmp / "video.mp4", **(video_options or {}))
-            except RunError as exc:        # the run is kept without its video
-                video_failed = str(exc)
+        video_failed = _products(tmp, len(t) > 0, figures=figures, video=video, video_options=video_options)
         if out.exists():
             out.rmdir()
         tmp.rename(out)
@@ -425,3 +323,134 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
         raise RunError(f"the run is complete in {shown(out)}, but its video could not be rendered: {video_failed}; "
                        f"try again with dacdr render {shown(out)}")
     return out
+
+
+def _checked(exp: Experiment, *, seed, duration, plant, video_options) -> tuple:
+    """(the resolved experiment, its setup), every check made before anything is written; the
+    video's options (None: no video) are checked now, as the video is made at the end."""
+    resolved = exp.resolve(seed=seed, duration=duration, plant=plant)
+    setup = build_setup(resolved)
+    check_plant(setup)
+    if video_options is not None:
+        from dacdr.gl import select_gl
+        from dacdr.render import check_video_options
+        check_video_options(**{k: v for k, v in video_options.items() if k in ("width", "height", "fps", "speed")})
+        select_gl()
+    return resolved, setup
+
+
+def _partial_dir(out, name: str) -> tuple[Path, Path]:
+    """(the run directory, the empty temporary one beside it that becomes it at the end)."""
+    out = Path(out) if out is not None else default_run_dir(name)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise RunError(f"--out {shown(out)} already exists and is not empty; choose another directory")
+    tmp = out.parent / f".{out.name}.partial"
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir()
+    except OSError as exc:
+        raise RunError(f"cannot create the run directory {shown(out)}: {exc.strerror}") from None
+    return out, tmp
+
+
+def _open_log(tmp: Path, exp: Experiment, resolved: Experiment, setup: Setup, live) -> RunWriter:
+    """``config.resolved.toml`` written, and the run's log opened with what it carries before the
+    first sample: the configuration, the design, the layout, the metadata, the attachments (the
+    experiment file, a protocol of your own's source, the plant's files), the graphs and the
+    events the experiment schedules."""
+    e = resolved.experiment
+    config_toml = resolved.to_toml(header=f"resolved from {shown(exp.source)}: every draw made explicit "
+                                          f"(seed {e.seed})")
+    (tmp / "config.resolved.toml").write_text(config_toml)
+    pr = setup.protocol
+    decl = pr.protocol
+    layout = {"agents": list(setup.graph.agents), "leaders": list(setup.graph.leaders),
+              "followers": list(setup.graph.followers), "edges": [list(ed) for ed in setup.graph.edges],
+              "states": pr.state_names, "outputs": pr.output_names,
+              "units": {**{k: v.unit for k, v in decl.states.items() if v.unit},
+                        **{k: v.unit for k, v in decl.outputs.items() if v.unit}}}
+    attachments = {"experiment.toml": ("application/toml", _source_bytes(exp, config_toml)),
+                   "config.resolved.toml": ("application/toml", config_toml.encode())}
+    where = (resolved.protocol.cls or "").rpartition(":")[0]
+    if where.endswith(".py"):                                  # a protocol of your own: its source
+        attachments[f"protocol/{Path(where).name}"] = ("text/x-python", Path(where).read_bytes())
+    attachments.update(plant_kind(e.plant).files())
+    graphs = [(m.start, [list(ed) for ed in m.graph.edges]) for m in setup.schedule.modes]
+    return RunWriter(tmp / "run.mcap", config_toml=config_toml, design=setup.design.to_dict(), layout=layout,
+                     metadata=run_metadata(e.plant, exp.source), attachments=attachments, graphs=graphs,
+                     events=scheduled_events(setup), context=live.context if live is not None else None)
+
+
+def _simulate_logged(writer: RunWriter, setup: Setup, *, quiet: bool, timeout, live) -> tuple:
+    """Simulate, every log sample streamed into ``writer`` (and paced by a live view); returns
+    (t, outputs, info, wall s), cut to the samples the log holds whole."""
+    e = setup.experiment.experiment
+    bar = _Progress(e.duration, e.name) if not quiet else None
+    t0 = time.perf_counter()
+    with _whole_samples(writer.write_sample) as sink:
+        if live is not None:             # the pace is kept outside the write: Ctrl-C acts at once there
+            def sink(t, sample, _write=sink, _pace=live.pace):
+                _write(t, sample)
+                _pace(t)
+        outputs, info = simulate(setup, progress=_deadline(bar, t0, timeout), sink=sink)
+    wall = time.perf_counter() - t0
+    if bar is not None:
+        bar.close()
+    t = outputs.pop("t")
+    if info.get("interrupted") and writer.samples < len(t):
+        # Ctrl-C inside the log's write of a sample: that sample is not whole in the log
+        t = t[:writer.samples]
+        outputs = {k: v[:writer.samples] for k, v in outputs.items()}
+    return t, outputs, info, wall
+
+
+def run_summary(resolved: Experiment, setup: Setup, t, outputs: dict, info: dict, wall: float) -> dict:
+    """What ``summary.json`` says of a run: its metrics (:func:`dacdr.metrics.summarize`), what
+    ran, the plant's and the run's information, the orbit and the real conditions."""
+    e = resolved.experiment
+    if len(t):
+        W = setup.graph.containment_weights if setup.containment else None
+        summary = summarize(t, outputs, tolerance=e.tolerance, containment=setup.containment,
+                            agents=setup.graph.agents, leaders=setup.graph.leaders, W=W,
+                            states=setup.protocol.state_names)
+    else:
+        summary = {"converged": False, "convergence_time": None, "final_error": None, "peak_control": None,
+                   "final_alpha": None, "final_b": None}
+    summary.update({"name": e.name, "plant": e.plant, "protocol": resolved.protocol.name,
+                    "protocol_class": resolved.protocol.cls,
+                    "observer": resolved.protocol.observer, "protocol_params": resolved.protocol.params,
+                    "duration": e.duration, "seed": e.seed, "overrides": dict(resolved.overrides),
+                    "n_followers": setup.graph.n_followers, "n_leaders": setup.graph.n_leaders,
+                    "samples": int(len(t)), "simulated_until": float(t[-1]) if len(t) else 0.0,
+                    "wall_time_s": wall, **info, "interrupted": bool(info.get("interrupted"))})
+    if resolved.orbit is not None:
+        summary["orbit"] = {**resolved.orbit.describe(),
+                            "applied": "orbit" in plant_kind(e.plant).applies or not resolved.orbit.exact}
+    faults = conditions_summary(setup)
+    if faults:
+        summary["faults"] = faults
+    if setup.not_applied:
+        summary["conditions_not_applied"] = list(setup.not_applied)
+    if "thruster_draws" in summary:
+        summary.setdefault("faults", {}).setdefault("thrusters", {}).update(summary.pop("thruster_draws"))
+    return summary
+
+
+def _products(tmp: Path, logged: bool, *, figures: bool, video: bool, video_options) -> str | None:
+    """The figures and the video, made from the log read back (where it holds a sample); returns
+    why the video failed (the run is kept without it), or None."""
+    run = load_run(tmp) if (figures or video) and logged else None
+    if run is None:
+        return None
+    if figures:
+        from dacdr.figures import plot_run
+        plot_run(run, tmp / "figures")
+    if video:
+        from dacdr.render import render_run
+        try:
+            render_run(run, tmp / "video.mp4", **(video_options or {}))
+        except RunError as exc:
+            return str(exc)
+    return None

@@ -226,87 +226,117 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
     plant, :class:`controllers.StepFailed` from the controllers) it stops too and says so in
     ``diverged``.
     """
-    graph, pr = setup.graph, setup.protocol
-    ctrl = AgentController(pr, initial_q(setup), graph.in_degree)
-    dt = timing.control_dt
-    layers = layers or build_layers(setup, timing)
-    sensing = layers.sensing
-    measured = not sensing.ideal                       # log what the controllers measured beside the exact xi
-    native = getattr(plant, "native_step", None)
-    runner = getattr(plant, "periods_runner", None)
-    whole = runner(ctrl, layers) if runner is not None and whole_periods else None
-    samples: list[dict] = []
-    interrupted = False
-    diverged = None
-
-    def unstable(t, exc):
-        who = ""
-        if isinstance(exc, StepFailed):
-            who = "" if exc.row is None else f"follower {graph.followers[exc.row]}: "
-            exc = f"the controllers' implicit step did not converge even with {2 ** ctrl.levels(timing.control_dt)} substeps"
-        return f"unstable in the control period from t = {t:.6g} s: {who}{exc}; the run stops at its last sample before it"
-
+    loop = _Loop(setup, plant, timing, layers or build_layers(setup, timing), progress=progress, sink=sink,
+                 whole_periods=whole_periods)
+    interrupted, diverged = False, None
     try:
         k = 0
         while True:
-            t = k * dt
-            xF, xL = plant.measure()
-            xi = layers.measure(k, xF, xL, ctrl, t)
-            m, inbox, deg = layers.exchange(k, ctrl, xi, t)
-            e = (ctrl.deg if deg is None else deg)[:, None] * m - inbox          # e_i = deg_i m_i - inbox_i
-            u = pr.control(ctrl.q, xi, e, t)
-            layers.used(e)
-            layers.cut_dead(k, u)
-            plant.apply(u, period=k)
-            if k % timing.controls_per_log == 0:
-                sample = log_sample(setup, t, xF, xL, u, sensing.xi(xF, xL), ctrl.q, pr.outputs(ctrl.q, xi, e, t),
-                                    xi if measured else None)
-                sample.update(plant.extras())
-                samples.append(sample)
-                if sink is not None:
-                    sink(t, sample)
-                if progress is not None:
-                    progress(t)
+            given = loop.start(k)                  # measure to thrust, and the log sample
             if k == timing.n_controls:
                 break
-            if whole is not None:
-                # this period's step and the whole periods up to the next log sample (at most
-                # WHOLE_PERIODS at a time, so that Ctrl-C is heard) need no Python: one compiled
-                # call, given this period's start as made above
-                n = min((k // timing.controls_per_log + 1) * timing.controls_per_log, timing.n_controls) - k
-                res = whole(min(n, WHOLE_PERIODS), k, (xi, inbox, deg))
-                if res is not None:
-                    done, failed, stalled = res
-                    k += done
-                    if failed >= 0:
-                        diverged = unstable(k * timing.control_dt, StepFailed("", failed))
-                        break
-                    if stalled:
-                        try:
-                            plant.stepped()
-                        except DivergedError as exc:
-                            diverged = unstable(k * timing.control_dt, exc)
-                            break
-                        k += 1
-                    continue
-                whole = None                      # the plant can no longer run them compiled
-            job = native(timing.control_dt) if native is not None else None
-            try:
-                if job is not None:
-                    # the plant's physics for the period is a C call (its force callback is C
-                    # too): one of the controllers' threads runs it, then takes its share of
-                    # their step.  The two are independent over a period (held input;
-                    # measurements and messages of t_k).
-                    ctrl.advance(dt, xi, inbox, deg=deg, beside=job, t=t)
-                    plant.stepped()
-                else:
-                    plant.advance(dt)
-                    ctrl.advance(dt, xi, inbox, deg=deg, t=t)
-            except (DivergedError, StepFailed) as exc:
-                diverged = unstable(t, exc)
-                break
-            k += 1
+            after = loop.whole(k, given)            # whole periods compiled, where the plant runs them
+            k = after if after is not None else loop.one(k, given)
     except KeyboardInterrupt:
         interrupted = True
-    return SampledRun(outputs=stack_samples(samples), controller_splits=int(ctrl.splits), interrupted=bool(interrupted),
-                      diverged=diverged, layers=layers)
+    except _Unstable as exc:
+        diverged = str(exc)
+    return SampledRun(outputs=stack_samples(loop.samples), controller_splits=int(loop.ctrl.splits),
+                      interrupted=interrupted, diverged=diverged, layers=loop.layers)
+
+
+class _Unstable(Exception):
+    """The plant or the controllers became unstable in a period: why, as the run reports it."""
+
+
+class _Loop:
+    """The sampled loop's parts and its three ways of stepping: a period's start from Python
+    (:meth:`start`), then whole periods in one compiled call where the plant offers them
+    (:meth:`whole`), else one period, the plant's physics beside the controllers' step where the
+    plant steps from C, or one after the other (:meth:`one`)."""
+
+    def __init__(self, setup: Setup, plant, timing: Timing, layers: Layers, *, progress, sink, whole_periods: bool):
+        self.setup, self.plant, self.timing, self.layers = setup, plant, timing, layers
+        self.progress, self.sink = progress, sink
+        self.ctrl = AgentController(setup.protocol, initial_q(setup), setup.graph.in_degree)
+        self.measured = not layers.sensing.ideal       # log what the controllers measured beside the exact xi
+        self.native = getattr(plant, "native_step", None)
+        runner = getattr(plant, "periods_runner", None)
+        self.runner = runner(self.ctrl, layers) if runner is not None and whole_periods else None
+        self.samples: list[dict] = []
+
+    def start(self, k: int) -> tuple:
+        """Period k up to the held input, and its log sample where one falls: returns what the
+        controllers' step takes, (xi, inbox, deg)."""
+        setup, plant, layers, ctrl, pr = self.setup, self.plant, self.layers, self.ctrl, self.setup.protocol
+        t = k * self.timing.control_dt
+        xF, xL = plant.measure()
+        xi = layers.measure(k, xF, xL, ctrl, t)
+        m, inbox, deg = layers.exchange(k, ctrl, xi, t)
+        e = (ctrl.deg if deg is None else deg)[:, None] * m - inbox          # e_i = deg_i m_i - inbox_i
+        u = pr.control(ctrl.q, xi, e, t)
+        layers.used(e)
+        layers.cut_dead(k, u)
+        plant.apply(u, period=k)
+        if k % self.timing.controls_per_log == 0:
+            sample = log_sample(setup, t, xF, xL, u, layers.sensing.xi(xF, xL), ctrl.q, pr.outputs(ctrl.q, xi, e, t),
+                                xi if self.measured else None)
+            sample.update(plant.extras())
+            self.samples.append(sample)
+            if self.sink is not None:
+                self.sink(t, sample)
+            if self.progress is not None:
+                self.progress(t)
+        return xi, inbox, deg
+
+    def whole(self, k: int, given) -> int | None:
+        """Period k's step and the whole periods up to the next log sample (at most WHOLE_PERIODS
+        at a time, so that Ctrl-C is heard) in one compiled call, given period k's start: the next
+        period to start, or None where the plant cannot run them compiled (any more)."""
+        if self.runner is None:
+            return None
+        tm = self.timing
+        n = min((k // tm.controls_per_log + 1) * tm.controls_per_log, tm.n_controls) - k
+        res = self.runner(min(n, WHOLE_PERIODS), k, given)
+        if res is None:
+            self.runner = None
+            return None
+        done, failed, stalled = res
+        k += done
+        if failed >= 0:
+            raise _Unstable(self._why(k * tm.control_dt, StepFailed("", failed)))
+        if stalled:
+            try:
+                self.plant.stepped()
+            except DivergedError as exc:
+                raise _Unstable(self._why(k * tm.control_dt, exc)) from None
+            k += 1
+        return k
+
+    def one(self, k: int, given) -> int:
+        """Period k's step from Python: the next period."""
+        xi, inbox, deg = given
+        dt, ctrl, plant = self.timing.control_dt, self.ctrl, self.plant
+        t = k * dt
+        job = self.native(dt) if self.native is not None else None
+        try:
+            if job is not None:
+                # the plant's physics for the period is a C call (its force callback is C too): one
+                # of the controllers' threads runs it, then takes its share of their step.  The two
+                # are independent over a period (held input; measurements and messages of t_k).
+                ctrl.advance(dt, xi, inbox, deg=deg, beside=job, t=t)
+                plant.stepped()
+            else:
+                plant.advance(dt)
+                ctrl.advance(dt, xi, inbox, deg=deg, t=t)
+        except (DivergedError, StepFailed) as exc:
+            raise _Unstable(self._why(t, exc)) from None
+        return k + 1
+
+    def _why(self, t: float, exc) -> str:
+        who = ""
+        if isinstance(exc, StepFailed):
+            who = "" if exc.row is None else f"follower {self.setup.graph.followers[exc.row]}: "
+            exc = (f"the controllers' implicit step did not converge even with "
+                   f"{2 ** self.ctrl.levels(self.timing.control_dt)} substeps")
+        return f"unstable in the control period from t = {t:.6g} s: {who}{exc}; the run stops at its last sample before it"

@@ -500,3 +500,37 @@ def test_the_mujoco_plant_reads_no_layers_or_controllers_internals():
     was = ("fixed = (layers.sensing.compiled, layers.network.compiled, layers.network.drop, layers.dead_from,"
            " layers.sensing.L1_csr, layers.network.A_csr, parts['prm'], ctrl.kernel, th.on_time)")
     assert len(_foreign_reads(ast.parse(was), forbidden)) == 12       # .sensing and .network (of Layers) too
+
+
+# ------------------------------------------------------------------ functions that do one thing
+#: the longest body (statements' lines, the docstring left out) of the functions that once did
+#: several things at once: an experiment's parse, a run, the sampled loop, the MuJoCo plant's build
+MAX_BODY_LINES = 30
+_SPLIT = {"dacdr/config.py": "parse_experiment", "dacdr/runner.py": "run_experiment", "dacdr/sampled.py": "run_sampled",
+          "dacdr/plants/mujoco.py": "__init__"}
+
+
+def _body_lines(fn) -> int:
+    body = fn.body[1:] if (fn.body and isinstance(fn.body[0], ast.Expr)
+                           and isinstance(fn.body[0].value, ast.Constant)) else fn.body
+    return body[-1].end_lineno - body[0].lineno + 1 if body else 0
+
+
+@pytest.mark.parametrize("path", list(_SPLIT))
+def test_the_long_functions_are_split_into_their_phases(path):
+    """Each is a short sequence of its phases, each phase a function of its own."""
+    tree = ast.parse((ROOT / path).read_text())
+    fn = next(n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef) and n.name == _SPLIT[path])
+    assert _body_lines(fn) <= MAX_BODY_LINES, f"{path}: {fn.name} has {_body_lines(fn)} lines"
+
+
+def test_each_module_keeps_to_its_job():
+    """The orbit's physics parses no TOML (``[orbit]`` is read in ``dacdr/config.py``), the run
+    pipeline runs no git (the log's metadata is made in ``dacdr/runlog.py``), and the log's
+    format names no protocol (its series come from what the protocol declares)."""
+    orbit = (ROOT / "dacdr/orbit.py").read_text()
+    assert not re.search(r"\b(check_keys|ConfigError|readers)\b", orbit)
+    runner = (ROOT / "dacdr/runner.py").read_text()
+    assert not re.search(r"\b(subprocess|git)\b", runner)
+    assembly = (ROOT / "dacdr/assembly.py").read_text()
+    assert not re.search(r"[\"'](adaptive|static|lv|none)[\"']", assembly)

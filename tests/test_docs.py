@@ -252,7 +252,7 @@ def test_the_key_check_reads_each_section_apart():
 
 
 def test_orbit_page_names_every_key_of_the_orbit():
-    from dacdr.orbit import KEYS
+    from dacdr.config import ORBIT_KEYS as KEYS
 
     page = (DOCS / "orbit.md").read_text()
     for key in sorted(KEYS) + ["density", "scale_height"]:

@@ -201,7 +201,7 @@ def _jacobian(rc, vc, P, h=1.0, hv=1e-3):
 
 
 def _params(gravity, e, eta0, **el):
-    from dacdr.orbit import parse_orbit
+    from dacdr.config import parse_orbit
     return parse_orbit({"gravity": gravity, "eccentricity": e, **{**ELEMENTS, **el}}, eta0).params(eta0, 0.0)
 
 

@@ -43,6 +43,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
+from controllers.abi import entry
 from dacdr.faults import streams
 from dacdr.faults.spec import NEVER, period_at
 
@@ -213,6 +214,8 @@ class Thrusters:
             keys=streams.keys(seed, "thrusters.noise", things) if spec is not None and spec.noise > 0 else
             np.zeros((0, 2), np.uint64), fault_mode=mode, fault_from=start, pwm_step=self.step_counter,
             carry=self.carry, on_time=np.zeros((n, nt)), level=np.zeros((n, nt)), applied=np.zeros((n, nt)))
+    _thrust = None
+
     def arrays(self) -> ThrusterArrays:
         """The layer's arrays, as the compiled code takes them (:func:`thrust`); the states in them
         are the layer's own, written in place."""
@@ -226,7 +229,9 @@ class Thrusters:
         """Period k of the thrusters (:func:`thrust`): the commanded magnitudes ``command``
         (agents, 12) to :attr:`applied`, and the body-frame force and torque into ``f_body``,
         ``tau_body`` (agents, 3)."""
-        thrust(int(k), command, self._arrays, f_body, tau_body)
+        if self._thrust is None:                 # typed once (abi.entry): the arrays keep their types
+            self._thrust = entry(thrust, int(k), command, self._arrays, f_body, tau_body)
+        self._thrust(int(k), command, self._arrays, f_body, tau_body)
 
     def pwm_step(self, i: int, dt: float, f_body, tau_body) -> None:
         """Physics step i (of length dt) of a PWM period: its thrust into ``f_body``, ``tau_body``."""

@@ -41,6 +41,7 @@ select_gl(required=False)              # MUJOCO_GL before mujoco is imported (no
 import mujoco  # noqa: E402
 
 from dacdr.errors import ConfigError, DivergedError
+from controllers.abi import entry
 from controllers.kernels import Job
 from dacdr.faults.actuation import Thrusters
 from dacdr.faults.spec import N_THRUSTERS
@@ -87,46 +88,77 @@ class MujocoPlant:
     """
 
     def __init__(self, setup: Setup, timing: Timing, *, native_callback: bool = True):
-        exp = setup.experiment
-        check_model(exp)
-        truth = setup.plant
-        model = truth.model                                             # the plant's A (the design's unless [mismatch])
-        graph = setup.graph
-        sc = exp.spacecraft
+        check_model(setup.experiment)
         self.timing = timing
+        self._nominal(setup)
+        self._build(setup)
+        self._initial_state(setup)
+        self._actuation(setup)
+        self._force_arrays = force_arrays(self._mass, self.A1, self.A2, self.Ea, self._drow, self.dist.modes(),
+                                          self._f_thr, self._tau_thr, self.kp, self.kd)
+        d = self.d
+        self._native = NativeSlot(self._addresses[1], d.qpos, d.qvel, d.qfrc_applied, self._force_arrays,
+                                  orbit=self._orbit)
+        self.saturated_periods = 0
+        self.max_attitude_error = 0.0
+        self._ctx = None
+        self._stage_forces = None
+        self._pwm_row = None
+        self._use_native = bool(native_callback)
+        self._native_in = False
+        self._stepped_beside = False
+        self._bad_seen = (0, 0, 0)
+        self._t_stepped = None        # data.time after the last period stepped
+        self.compiled_periods = 0     # periods run whole by periods_runner's compiled loop
+
+    def _nominal(self, setup: Setup) -> None:
+        """What the controllers and the allocation assume, the plant's A and E, the agents' rows."""
+        exp, truth, graph = setup.experiment, setup.plant, setup.graph
+        model = truth.model                                             # the plant's A (the design's unless [mismatch])
+        sc = exp.spacecraft
         self.mass = sc.mass                                             # nominal: what the thrust allocation assumes
         self.max_thrust = sc.max_thrust
         self.inertia = np.asarray(sc.inertia, float)                    # nominal: the attitude gains'
         self.A1, self.A2 = model.A[3:, :3].copy(), model.A[3:, 3:].copy()
         self.Ea = model.E[3:].copy()                                    # (3, s) acceleration rows
         self.dist = setup.disturbance
-        agents = graph.agents
-        self.agents = agents
-        lead = np.isin(agents, graph.leaders)
+        self.agents = graph.agents
+        lead = np.isin(self.agents, graph.leaders)
         self.lead_rows, self.foll_rows = np.flatnonzero(lead), np.flatnonzero(~lead)
-        x0 = setup.initial["x"]
-        orbit = exp.orbit if exp.orbit is not None and exp.orbit.exact else None
-        self.orbit = orbit
-        self.scene = build_scene(agents, graph.leaders, mass=truth.mass, inertia=truth.inertia,
-                                 physics_dt=timing.physics_dt, positions=x0[:, :3], chief=orbit is not None)
+        self._drow = np.full(len(self.agents), -1, np.int64)
+        self._drow[self.foll_rows] = np.arange(len(self.foll_rows))     # follower rows of the disturbance
+        self._mass = np.ascontiguousarray(truth.mass, float)            # each spacecraft's own
+        hold = 1.0 if sc.attitude_hold else 0.0                         # [spacecraft] attitude_hold
+        self.kp = hold * self.inertia * ATTITUDE_BANDWIDTH**2
+        self.kd = hold * 2.0 * self.inertia * ATTITUDE_BANDWIDTH
+        self.orbit = exp.orbit if exp.orbit is not None and exp.orbit.exact else None
+
+    def _build(self, setup: Setup) -> None:
+        """The scene, and the layout the compiled forces assume checked: free joints in agent order
+        (then the chief's three slide joints with ``[orbit]``), centres of mass at the joints."""
+        truth, graph = setup.plant, setup.graph
+        self.scene = build_scene(self.agents, graph.leaders, mass=truth.mass, inertia=truth.inertia,
+                                 physics_dt=self.timing.physics_dt, positions=setup.initial["x"][:, :3],
+                                 chief=self.orbit is not None)
         sc_ = self.scene
         self.m, self.d = sc_.model, sc_.data
         qa, da = sc_.qpos_adr, sc_.dof_adr
         self._body = sc_.body_id
-        n_agents = len(agents)
-        # the scene is ours: free joints in agent order, which the compiled stage forces assume
-        extra = 3 if orbit is not None else 0          # the chief's slide joints, after the spacecraft
+        n_agents = len(self.agents)
+        extra = 3 if self.orbit is not None else 0     # the chief's slide joints, after the spacecraft
         if not (np.array_equal(qa, 7 * np.arange(n_agents)) and np.array_equal(da, 6 * np.arange(n_agents))
                 and self.m.nq == 7 * n_agents + extra and self.m.nv == 6 * n_agents + extra):
             raise RuntimeError("unexpected joint layout in the composed scene (free joints in agent order expected)")
         # the wrench goes on the free joint's dofs: the centre of mass must be at the joint
         if np.any(self.m.body_ipos[self._body] != 0.0) or np.any(self.m.jnt_pos[self.m.body_jntadr[self._body]] != 0.0):
             raise RuntimeError("the spacecraft's centre of mass must be at its free joint (inertial pos = 0)")
-        drow = np.full(n_agents, -1, np.int64)
-        drow[self.foll_rows] = np.arange(len(self.foll_rows))   # follower rows of the disturbance
-        self._mass = np.ascontiguousarray(truth.mass, float)
-        d = self.d
-        # every agent's free joint as a row of live views (the layout was checked above)
+
+    def _initial_state(self, setup: Setup) -> None:
+        """The initial state (attitudes at the Hill frame, at rest; the chief on its orbit), forwarded,
+        and the C addresses of the model and data for the compiled stepping."""
+        exp, truth = setup.experiment, setup.plant
+        x0, d, n_agents = setup.initial["x"], self.d, len(self.agents)
+        # every agent's free joint as a row of live views (the layout was checked)
         self._qpos_agents = d.qpos[:7 * n_agents].reshape(n_agents, 7)     # position, attitude w x y z
         self._qvel_agents = d.qvel[:6 * n_agents].reshape(n_agents, 6)     # velocity, body rates
         self._qpos_agents[:, :3] = x0[:, :3]
@@ -134,10 +166,11 @@ class MujocoPlant:
         self._qvel_agents[:, :3] = x0[:, 3:]
         self._qvel_agents[:, 3:] = 0.0
         self._orbit = None                                                  # OrbitArrays with [orbit]
+        orbit, sc, graph = self.orbit, exp.spacecraft, setup.graph
         if orbit is not None:
             eta0 = truth.eta0 if truth.eta0 is not None else exp.dynamics.eta0    # the plant's orbit rate
             ball = sc.ballistic(n_agents, truth.mass)
-            first = agents.index(min(graph.leaders)) if graph.leaders else 0
+            first = self.agents.index(min(graph.leaders)) if graph.leaders else 0
             chief_ball = float(sc.ballistic(n_agents, sc.mass)[first])        # the first leader's, nominal mass
             P = orbit.params(eta0, chief_ball)
             self._orbit = orbit_arrays(P, ball, np.broadcast_to(truth.inertia, (n_agents, 3)))
@@ -149,39 +182,26 @@ class MujocoPlant:
         d.time = 0.0
         mujoco.mj_forward(self.m, d)
         self._addresses = raw_addresses(self.m, d)     # mjModel *, mjData *: for the compiled stepping
-        hold = 1.0 if sc.attitude_hold else 0.0                      # [spacecraft] attitude_hold
-        self.kp = hold * self.inertia * ATTITUDE_BANDWIDTH**2
-        self.kd = hold * 2.0 * self.inertia * ATTITUDE_BANDWIDTH
-        # written in place each period (the native callback holds their addresses)
+
+    def _actuation(self, setup: Setup) -> None:
+        """The thrust arrays (written in place each period: the native callback holds their
+        addresses) and the thrusters' faults of ``[thrusters]`` (the allocation's command, then what
+        they do with it)."""
+        exp, sc_, n_agents = setup.experiment, self.scene, len(self.agents)
         self._f_thr = np.zeros((n_agents, 3))
         self._tau_thr = np.zeros((n_agents, 3))
         self._f_world = np.zeros((n_agents, 3))                      # leaders' rows stay zero
         self._axis = np.ascontiguousarray(sc_.thruster_axis, float)
         self._r_x_axis = np.cross(sc_.thruster_pos, sc_.thruster_axis)
-        # the thrusters' faults ([thrusters]): the allocation's command, then what they do with it
-        cond = exp.conditions
-        self.thrusters = Thrusters(cond.thrusters, agents, sc_.thruster_pos, sc_.thruster_axis, sc.max_thrust,
-                                   timing.control_dt, seed=exp.experiment.seed) if cond.thrusters is not None else None
+        spec = exp.conditions.thrusters
+        self.thrusters = Thrusters(spec, self.agents, sc_.thruster_pos, sc_.thruster_axis, exp.spacecraft.max_thrust,
+                                   self.timing.control_dt, seed=exp.experiment.seed) if spec is not None else None
         shape = (n_agents, len(sc_.thruster_axis))
         #: each thruster's period-average thrust (agents, 12), and what the allocation commands
         self.thrust = self.thrusters.applied() if self.thrusters is not None else np.zeros(shape)
         self.thrust_command = np.zeros(shape) if self.thrusters is not None else self.thrust
-        self.pwm = cond.thrusters is not None and cond.thrusters.modulation == "pwm"
-        self._dt_phys = np.array([timing.physics_dt, timing.control_dt])      # what the PWM step reads
-        self.saturated_periods = 0
-        self.max_attitude_error = 0.0
-        self._ctx = None
-        self._force_arrays = force_arrays(self._mass, self.A1, self.A2, self.Ea, drow, self.dist.modes(), self._f_thr,
-                                          self._tau_thr, self.kp, self.kd)
-        self._native = NativeSlot(self._addresses[1], d.qpos, d.qvel, d.qfrc_applied, self._force_arrays,
-                                  orbit=self._orbit)
-        self._pwm_row = None
-        self._use_native = bool(native_callback)
-        self._native_in = False
-        self._stepped_beside = False
-        self._bad_seen = (0, 0, 0)
-        self._t_stepped = None        # data.time after the last period stepped
-        self.compiled_periods = 0     # periods run whole by periods_runner's compiled loop
+        self.pwm = spec is not None and spec.modulation == "pwm"
+        self._dt_phys = np.array([self.timing.physics_dt, self.timing.control_dt])      # what the PWM step reads
 
     # ------------------------------------------------------------ context
     def __enter__(self):
@@ -198,7 +218,10 @@ class MujocoPlant:
     # ------------------------------------------------------------ forces
     def _forces(self, m, d):
         """Every RK4 stage: Hill terms, disturbance, held thrust, attitude torque."""
-        stage_forces(d.qpos, d.qvel, d.qfrc_applied, d.time, self._force_arrays, self._orbit)
+        if self._stage_forces is None:           # typed once (abi.entry): the arrays keep their types
+            self._stage_forces = entry(stage_forces, d.qpos, d.qvel, d.qfrc_applied, d.time, self._force_arrays,
+                                       self._orbit)
+        self._stage_forces(d.qpos, d.qvel, d.qfrc_applied, d.time, self._force_arrays, self._orbit)
 
     def chief_state(self):
         """The chief's inertial position and velocity (m, m/s) now; None on the linear Hill terms."""

@@ -273,6 +273,8 @@ def periods_runner(phys: Physics, act: Actuation, thrusters, ctrl, layers, dt: f
     w = work_arrays(pr.k, pr.n, pr.m, pr.P, ctrl.deg)
     report = np.zeros(6, np.int64)
     dt = float(dt)
+    # typed once: the structures are the same at every call (abi.entry)
+    loop = abi.entry(run_periods, 1, 0, phys, act, graph, faults, thrusters, st, ctrl.q.copy(), dt, w, report)
 
     def run(n: int, k: int, given):
         if not still():
@@ -283,7 +285,7 @@ def periods_runner(phys: Physics, act: Actuation, thrusters, ctrl, layers, dt: f
         w.deg[:] = ctrl.deg if deg0 is None else deg0
         Q = ctrl.q.copy()
         with abi.quiet():
-            worst = run_periods(int(n), int(k), phys, act, graph, faults, thrusters, st, Q, dt, w, report)
+            worst = loop(int(n), int(k), phys, act, graph, faults, thrusters, st, Q, dt, w, report)
         done, status, row = int(report[DONE]), int(report[STATUS]), int(report[ROW])
         took(done + (status == STALLED), status == STALLED, int(report[SATURATED]), float(worst))
         ctrl.took_periods(Q, int(report[SPLIT]))
