@@ -9,6 +9,8 @@ Prints
   cost of a run is the slope between the two sizes (what one more run adds), so that what a
   campaign pays once (starting the cluster, the warm-up run of each kind, the first table) is
   printed apart, as the intercept (aim: at most 3 % a run),
+* the runs per hour of a serial campaign with its logs and with ``--keep summaries`` (which
+  writes none),
 * the parallel efficiency at 2 workers: the 1-worker campaign's cost a run over twice the
   2-worker campaign's (aim: at least 90 % on 2 cores), and the runs per hour at 2 workers,
 * the workers' memory over a campaign of ``--memory-runs`` short runs on 2 workers: their
@@ -58,9 +60,9 @@ def plain(path: Path, folder: Path) -> float:
     return time.perf_counter() - t0
 
 
-def timed_campaign(path: Path, out: Path, workers: int) -> float:
+def timed_campaign(path: Path, out: Path, workers: int, keep: str = "logs") -> float:
     t0 = time.perf_counter()
-    _, counts = run_campaign(path, out, workers=workers, progress=False)
+    _, counts = run_campaign(path, out, workers=workers, keep=keep, progress=False)
     assert set(counts) == {"ok"}, counts
     return time.perf_counter() - t0
 
@@ -110,6 +112,7 @@ def main():
         rows = {}
         for label, timer in (("run_experiment one after the other", lambda p, o: plain(p, o)),
                              ("campaign, serial (--workers 0)", lambda p, o: timed_campaign(p, o, 0)),
+                             ("campaign, serial, --keep summaries", lambda p, o: timed_campaign(p, o, 0, "summaries")),
                              ("campaign, 1 worker", lambda p, o: timed_campaign(p, o, 1)),
                              ("campaign, 2 workers", lambda p, o: timed_campaign(p, o, 2))):
             t = [timer(p, folder / f"{label[:12].replace(' ', '_')}-{n}") for p, n in zip(paths, sizes)]
@@ -120,6 +123,9 @@ def main():
         for label, (t, per_run, fixed) in rows.items():
             extra = "" if per_run == base else f", overhead a run {100 * (per_run / base - 1):+.1f} %"
             print(f"  {label:38s} {t[0]:7.2f} s, {t[1]:7.2f} s: {per_run:.3f} s a run, {fixed:+6.2f} s once{extra}")
+        logs, lean = rows["campaign, serial (--workers 0)"][1], rows["campaign, serial, --keep summaries"][1]
+        print(f"  serially: {3600 / logs:.0f} runs an hour with their logs, {3600 / lean:.0f} with --keep summaries "
+              f"(no log written): {logs / lean:.2f}x")
         one, two = rows["campaign, 1 worker"][1], rows["campaign, 2 workers"][1]
         print(f"  parallel efficiency at 2 workers: {100 * one / (2 * two):.1f} % ({3600 / two:.0f} runs an hour; "
               f"with what is paid once, {sizes[1]} runs: {100 * rows['campaign, 1 worker'][0][1] / (2 * rows['campaign, 2 workers'][0][1]):.1f} %)")

@@ -11,7 +11,9 @@ Theorem 2 with the observer, 1 kHz physics and control), prints from one run:
   communication, every controller's implicit step, thruster allocation and log samples
   (100 Hz; the periods between them run whole in one compiled call, dacdr/testbed/loop.py),
 
-and their ratio, then the wall time of the paper's case 2 (40 s at 1 kHz) on ``mujoco``.
+and their ratio, the time to build the plant and its scene (from the template of
+:mod:`dacdr.testbed.scene`) beside composing every spacecraft with dm_control's mjcf as the
+builder did before, then the wall time of the paper's case 2 (40 s at 1 kHz) on ``mujoco``.
 
 Every N runs the same window (``--steps`` control periods from t = 0, 0.6 s by default), so
 the stiff start (the first ~10 periods, where agents split their periods: ~0.1 s of extra
@@ -92,10 +94,36 @@ def bench(N: int, steps: int, quiet: bool = False) -> None:
     last = (ts[-1, 1] - ts[-1 - third, 1]) / ((ts[-1, 0] - ts[-1 - third, 0]) * 1000.0)
     if quiet:
         return
+    composed = compose_every_spacecraft(setup)
     print(f"N = {N:5d} followers ({len(setup.graph.edges):5d} edges): bare mj_step {bare * 1e3:8.3f} ms | testbed "
           f"{full * 1e3:8.3f} ms per step overall, ratio {full / bare:6.1f}x | first third {first * 1e3:8.3f} ms "
           f"({first / bare:6.1f}x), last third {last * 1e3:8.3f} ms ({last / bare:6.1f}x)   "
-          f"(scene built in {build:.1f} s)", flush=True)
+          f"(plant built in {build:.2f} s; its scene from the template {scene_time(setup):.2f} s, composing every "
+          f"spacecraft with mjcf {composed:.2f} s)", flush=True)
+
+
+def scene_time(setup) -> float:
+    """The scene of ``setup`` built as the plant builds it (s)."""
+    from dacdr.testbed.scene import build_scene
+    t0 = time.perf_counter()
+    build_scene(setup.graph.agents, setup.graph.leaders, mass=1.0, inertia=(0.1, 0.1, 0.1), physics_dt=1e-3,
+                positions=setup.initial["x"][:, :3])
+    return time.perf_counter() - t0
+
+
+def compose_every_spacecraft(setup) -> float:
+    """The same scene as the builder before the template made it: every spacecraft composed with
+    dm_control's mjcf, compiled by its Physics (s)."""
+    from dm_control import mjcf
+
+    from dacdr.testbed.callbacks import suspended
+    from dacdr.testbed.scene import compose_xml
+    t0 = time.perf_counter()
+    xml = compose_xml(setup.graph.agents, setup.graph.leaders, mass=1.0, inertia=(0.1, 0.1, 0.1), physics_dt=1e-3,
+                      positions=setup.initial["x"][:, :3])
+    with suspended():
+        mjcf.Physics.from_xml_string(xml_string=xml)
+    return time.perf_counter() - t0
 
 
 def main():

@@ -262,7 +262,7 @@ def default_run_dir(name: str) -> Path:
 
 def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, duration=None, plant=None,
                    figures: bool = True, quiet: bool = True, video: bool = False, video_options=None,
-                   timeout: float | None = None, live=None) -> Path:
+                   timeout: float | None = None, live=None, log: bool = True) -> Path:
     """Run an experiment and write its run directory; returns its path.
 
     Parameters
@@ -287,6 +287,10 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
         A live view (already listening): the log's channels are made in its context, so its
         clients get every message the log does, and it paces the run (``realtime``).  The
         caller closes it.
+    log : bool
+        Write ``run.mcap`` (and what is made from it: figures, video).  Without it the run
+        directory holds ``config.resolved.toml`` and ``summary.json`` only, the summary made from
+        the samples in memory, as a logged run's is (a campaign's ``--keep summaries``).
 
     The phases: everything checked (:func:`_checked`), the run directory under its temporary
     name (:func:`_partial_dir`), the log opened (:func:`_open_log`), the simulation streamed into
@@ -295,34 +299,49 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
     goes, so a killed run leaves ``.NAME.partial/run.mcap`` readable to its last flush.  Ctrl-C
     ends the run cleanly: the log is finished and the summary says ``"interrupted": true``.
     """
+    if not log and (figures or video or live is not None):
+        raise ValueError("figures, a video and a live view are made from the log: they need log=True")
     resolved, setup = _checked(exp, seed=seed, duration=duration, plant=plant,
                                video_options=video_options if video else None)
     out, tmp = _partial_dir(out, resolved.experiment.name)
     video_failed = None
     writer = None
     try:
-        writer = _open_log(tmp, exp, resolved, setup, live)
+        config_toml = _write_config(tmp, exp, resolved)
+        writer = _open_log(tmp, exp, resolved, setup, config_toml, live) if log else None
         t, outputs, info, wall = _simulate_logged(writer, setup, quiet=quiet, timeout=timeout, live=live)
         summary = run_summary(resolved, setup, t, outputs, info, wall)
-        _log_events(writer, summary, info, t)
-        writer.close()
+        _close_log(writer, summary, info, t)
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         video_failed = _products(tmp, len(t) > 0, figures=figures, video=video, video_options=video_options)
         if out.exists():
             out.rmdir()
         tmp.rename(out)
     except BaseException:
-        if writer is not None:
-            try:
-                writer.close()           # its channels leave a live view too
-            except Exception:            # pragma: no cover - the first error is the one to tell
-                pass
-        shutil.rmtree(tmp, ignore_errors=True)
+        _abandon(writer, tmp)
         raise
     if video_failed is not None:
         raise RunError(f"the run is complete in {shown(out)}, but its video could not be rendered: {video_failed}; "
                        f"try again with dacdr render {shown(out)}")
     return out
+
+
+def _close_log(writer: RunWriter | None, summary: dict, info: dict, t) -> None:
+    """The log's events of the run's end (:func:`_log_events`), and the log closed."""
+    if writer is not None:
+        _log_events(writer, summary, info, t)
+        writer.close()
+
+
+def _abandon(writer: RunWriter | None, tmp: Path) -> None:
+    """A run that failed or was stopped: its log closed (its channels leave a live view too), its
+    temporary directory removed."""
+    if writer is not None:
+        try:
+            writer.close()
+        except Exception:                # pragma: no cover - the first error is the one to tell
+            pass
+    shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _checked(exp: Experiment, *, seed, duration, plant, video_options) -> tuple:
@@ -355,15 +374,19 @@ def _partial_dir(out, name: str) -> tuple[Path, Path]:
     return out, tmp
 
 
-def _open_log(tmp: Path, exp: Experiment, resolved: Experiment, setup: Setup, live) -> RunWriter:
-    """``config.resolved.toml`` written, and the run's log opened with what it carries before the
-    first sample: the configuration, the design, the layout, the metadata, the attachments (the
-    experiment file, a protocol of your own's source, the plant's files), the graphs and the
-    events the experiment schedules."""
-    e = resolved.experiment
+def _write_config(tmp: Path, exp: Experiment, resolved: Experiment) -> str:
+    """``config.resolved.toml`` written (every draw made explicit); returns its text."""
     config_toml = resolved.to_toml(header=f"resolved from {shown(exp.source)}: every draw made explicit "
-                                          f"(seed {e.seed})")
+                                          f"(seed {resolved.experiment.seed})")
     (tmp / "config.resolved.toml").write_text(config_toml)
+    return config_toml
+
+
+def _open_log(tmp: Path, exp: Experiment, resolved: Experiment, setup: Setup, config_toml: str, live) -> RunWriter:
+    """The run's log opened with what it carries before the first sample: the configuration, the
+    design, the layout, the metadata, the attachments (the experiment file, a protocol of your
+    own's source, the plant's files), the graphs and the events the experiment schedules."""
+    e = resolved.experiment
     pr = setup.protocol
     decl = pr.protocol
     layout = {"agents": list(setup.graph.agents), "leaders": list(setup.graph.leaders),
@@ -383,12 +406,18 @@ def _open_log(tmp: Path, exp: Experiment, resolved: Experiment, setup: Setup, li
                      events=scheduled_events(setup), context=live.context if live is not None else None)
 
 
-def _simulate_logged(writer: RunWriter, setup: Setup, *, quiet: bool, timeout, live) -> tuple:
-    """Simulate, every log sample streamed into ``writer`` (and paced by a live view); returns
-    (t, outputs, info, wall s), cut to the samples the log holds whole."""
+def _simulate_logged(writer: RunWriter | None, setup: Setup, *, quiet: bool, timeout, live) -> tuple:
+    """Simulate, every log sample streamed into ``writer`` (None: no log) and paced by a live view;
+    returns (t, outputs, info, wall s), cut to the samples the log holds whole."""
     e = setup.experiment.experiment
     bar = _Progress(e.duration, e.name) if not quiet else None
     t0 = time.perf_counter()
+    if writer is None:
+        outputs, info = simulate(setup, progress=_deadline(bar, t0, timeout))
+        wall = time.perf_counter() - t0
+        if bar is not None:
+            bar.close()
+        return outputs.pop("t"), outputs, info, wall
     with _whole_samples(writer.write_sample) as sink:
         if live is not None:             # the pace is kept outside the write: Ctrl-C acts at once there
             def sink(t, sample, _write=sink, _pace=live.pace):

@@ -268,6 +268,27 @@ def test_keep_summaries_and_the_report(tmp_path):
     assert "<h2>protocol.k</h2>" in page and "<h2>protocol.k x protocol.sigma</h2>" in page and "Wilson 95 %" in page
 
 
+def test_keep_summaries_writes_no_log_and_the_same_summary(tmp_path, monkeypatch):
+    """``--keep summaries`` runs write no log at all (no RunWriter is made), and each summary is the
+    one the same run writes with its log, but for the wall time."""
+    import dacdr.runner
+    made = []
+    real = dacdr.runner.RunWriter
+    monkeypatch.setattr(dacdr.runner, "RunWriter", lambda *a, **kw: made.append(a) or real(*a, **kw))
+    path = _campaign(tmp_path, grid={"protocol.sigma": "[0.0, 1.0]"}, seeds=1,
+                     sets={"experiment.plant": '"mujoco"', "experiment.duration": 2.0})
+    lean, _ = run_campaign(path, tmp_path / "lean", workers=0, keep="summaries", progress=False)
+    assert made == []
+    logged, _ = run_campaign(path, tmp_path / "logged", workers=0, keep="logs", progress=False)
+    assert len(made) == 2
+    for d in sorted((lean / "runs").iterdir()):
+        a = json.loads((d / "summary.json").read_text())
+        b = json.loads((logged / "runs" / d.name / "summary.json").read_text())
+        assert (logged / "runs" / d.name / "run.mcap").is_file()
+        assert a.pop("wall_time_s") > 0 and b.pop("wall_time_s") > 0
+        assert a == b
+
+
 def test_wilson_interval():
     from dacdr.campaigns.report import wilson
     np.testing.assert_allclose(wilson(0, 10), (0.0, 0.27753279), atol=1e-8)

@@ -131,6 +131,52 @@ def test_compiled_thrust_command_matches_the_allocation():
     np.testing.assert_allclose(tau, tau_ref, rtol=0, atol=1e-12)
 
 
+def _model_fields(m) -> dict:
+    """Every array of an MjModel, and its option and statistics structs' fields."""
+    out = {name: np.array(getattr(m, name)) for name in dir(m)
+           if not name.startswith("_") and isinstance(getattr(m, name, None), np.ndarray)}
+    for struct in ("opt", "stat", "vis"):
+        obj = getattr(m, struct)
+        for name in dir(obj):
+            v = getattr(obj, name, None)
+            if not name.startswith("_") and isinstance(v, (int, float, np.ndarray)):
+                out[f"{struct}.{name}"] = np.array(v)
+    return out
+
+
+SCENES = {"case2": ("case2", {}), "containment": ("containment", {}), "orbit's chief": ("case2", {"chief": True}),
+          "no materials, no positions": ("case1", {"materials": False, "positions": None})}
+
+
+@pytest.mark.parametrize("scene", list(SCENES) + ["100 followers, mismatched masses"])
+def test_the_scene_is_dm_controls_composition_bit_for_bit(paper_dir, scene):
+    """The scene built from the template is what composing every spacecraft with dm_control's mjcf
+    gives, its text and its compiled model (every field, as dm_control's Physics compiles it),
+    on the paper's scenes and a 100-follower one with a mass and inertia per spacecraft."""
+    from dm_control import mjcf
+
+    from dacdr.testbed.callbacks import suspended
+    from dacdr.testbed.scene import build_scene, compose_xml
+    rng = np.random.default_rng(7)
+    if scene in SCENES:
+        name, kw = SCENES[scene]
+        setup = _setup(_doc(paper_dir, name), plant="mujoco")
+        agents, leaders = setup.graph.agents, setup.graph.leaders
+        kw = {"mass": 1.0, "inertia": (0.1, 0.1, 0.1), "positions": setup.initial["x"][:, :3], **kw}
+    else:
+        agents, leaders = list(range(101)), [0]
+        kw = {"mass": rng.uniform(0.8, 1.2, 101), "inertia": rng.uniform(0.08, 0.12, (101, 3)),
+              "positions": rng.normal(0.0, 50.0, (101, 3))}
+    built = build_scene(agents, leaders, physics_dt=1e-3, **kw)
+    xml = compose_xml(agents, leaders, physics_dt=1e-3, **kw)
+    assert built.mjcf_xml == xml
+    with suspended():
+        ref = mjcf.Physics.from_xml_string(xml_string=xml).model.ptr
+    a, b = _model_fields(built.model), _model_fields(ref)
+    assert a.keys() == b.keys() and len(a) > 200
+    assert [k for k in a if not np.array_equal(a[k], b[k], equal_nan=True)] == []
+
+
 def test_mujoco_refuses_other_models(paper_dir):
     doc = _doc(paper_dir, "case1")
     m = hill(0.001)

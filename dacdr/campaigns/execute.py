@@ -6,7 +6,7 @@ A campaign directory holds
 * ``points.parquet``: every run's id, point, replicate, seed and swept values, written before
   anything runs,
 * ``runs/<run_id>/``: ordinary run directories (``--keep summaries``: only ``summary.json`` and
-  ``config.resolved.toml``), each with ``campaign.json`` (status, worker, wall time of the task);
+  ``config.resolved.toml``, the run writing no log), each with ``campaign.json`` (status, worker, wall time of the task);
   an attempt runs under ``runs/.tmp/<run_id>-<attempt>/`` and is renamed into place when complete,
   so a run killed halfway leaves nothing that looks done, and a second attempt of a run already
   done returns the first's result,
@@ -111,7 +111,7 @@ def execute_run(task: dict) -> dict:
     t0 = time.perf_counter()
     try:
         exp = loads_experiment(task["toml"], source=task["source"])
-        out = run_experiment(exp, tmp / "run", figures=False, timeout=task["timeout"])
+        out = run_experiment(exp, tmp / "run", figures=False, timeout=task["timeout"], log=task["keep"] == "logs")
     except RunTimeout as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         return _fail(cdir, run_id, "timeout", str(exc), worker, time.perf_counter() - t0)
@@ -123,10 +123,6 @@ def execute_run(task: dict) -> dict:
         line = f"{type(exc).__name__}: {exc}".splitlines()[0]
         return _fail(cdir, run_id, "failed", line, worker, time.perf_counter() - t0)
     summary = json.loads((out / "summary.json").read_text())
-    if task["keep"] == "summaries":
-        for p in out.iterdir():
-            if p.name not in ("summary.json", "config.resolved.toml"):
-                shutil.rmtree(p) if p.is_dir() else p.unlink()
     rec = {"run_id": run_id, "status": "diverged" if summary.get("diverged") else "ok", "error": summary.get("diverged"),
            "worker": worker, "task_wall_s": time.perf_counter() - t0}
     (out / "campaign.json").write_text(json.dumps(rec, indent=2) + "\n")
