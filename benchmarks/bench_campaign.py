@@ -115,7 +115,7 @@ def main():
                              ("campaign, serial, --keep summaries", lambda p, o: timed_campaign(p, o, 0, "summaries")),
                              ("campaign, 1 worker", lambda p, o: timed_campaign(p, o, 1)),
                              ("campaign, 2 workers", lambda p, o: timed_campaign(p, o, 2))):
-            t = [timer(p, folder / f"{label[:12].replace(' ', '_')}-{n}") for p, n in zip(paths, sizes)]
+            t = [timer(p, folder / f"{''.join(c if c.isalnum() else '_' for c in label)}-{n}") for p, n in zip(paths, sizes)]
             per_run = (t[1] - t[0]) / (sizes[1] - sizes[0])
             rows[label] = (t, per_run, t[0] - sizes[0] * per_run)
         print(f"case 2, {args.duration:g} s on linear-sampled; campaigns of {sizes[0]} and {sizes[1]} runs:")
