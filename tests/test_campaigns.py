@@ -190,6 +190,8 @@ def test_a_worker_killed_mid_campaign_loses_nothing(tmp_path):
     attempts = sum(len(list(d.iterdir())) for d in (root / "attempts").iterdir())
     assert attempts > 8
     assert json.loads((root / "campaign.json").read_text())["attempts"] == attempts
+    # a cluster given by --scheduler, its workers started with numba's default threads: each run on one
+    assert {json.loads((d / "campaign.json").read_text())["threads"] for d in (root / "runs").iterdir()} == {1}
 
 
 def test_the_driver_killed_then_resumed(tmp_path):
