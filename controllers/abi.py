@@ -48,7 +48,7 @@ from numba import njit, types
 from numba.extending import intrinsic
 
 __all__ = ["RATES", "CORE", "LINEAR", "CONTROL", "MESSAGE", "OUTPUTS", "TRIGGER", "RATES_JACOBIAN",
-           "SIGNATURE", "Kernel", "call", "at", "addr", "batch", "quiet", "entry"]
+           "SIGNATURE", "Kernel", "call", "at", "addr", "batch", "quiet", "entry", "Typed"]
 
 #: a protocol as the compiled step takes it: its two C functions (real, complex: addresses), its
 #: parameter buffers (real, complex), where its core and linear states are in q, the linear
@@ -75,6 +75,23 @@ def entry(dispatcher, *args):
     arguments cost."""
     from numba import typeof
     return dispatcher.compile(tuple(typeof(a) for a in args))
+
+
+class Typed:
+    """A compiled function called through :func:`entry`, typed at its first call: for a caller
+    whose arguments keep the types of that call (the same arrays and structures, period after
+    period)."""
+
+    __slots__ = ("dispatcher", "_fn")
+
+    def __init__(self, dispatcher):
+        self.dispatcher = dispatcher
+        self._fn = None
+
+    def __call__(self, *args):
+        if self._fn is None:
+            self._fn = entry(self.dispatcher, *args)
+        return self._fn(*args)
 
 
 @contextmanager

@@ -102,7 +102,7 @@ class AgentController:
                 # 16 agents a thread (waking one costs more)
                 "threads": max(1, min(kernels.threads(), k // 16)),
             }
-        self._entries = {}           # the compiled step's functions, typed for their arguments (abi.entry)
+        self._entries = {}           # the compiled step's functions, typed at their first call (abi.Typed)
         self._Z_prev = None          # last converged stage increments and their step: Newton's first guess
         self._newton = None          # (h, inverse Newton matrix) reused across periods
         self._level = 0              # the substep level the last period ended on
@@ -238,7 +238,7 @@ class AgentController:
         """``fn(*args)`` for a compiled ``fn``, typed at its first call (:func:`controllers.abi.entry`):
         the arguments' types stay those of the first period."""
         if fn not in self._entries:
-            self._entries[fn] = abi.entry(fn, *args)
+            self._entries[fn] = abi.Typed(fn)
         return self._entries[fn](*args)
 
     def equations_raised(self, row: int, XI, INB, DEG, t: float):

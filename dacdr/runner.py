@@ -15,7 +15,7 @@ import signal
 import sys
 import threading
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -412,13 +412,7 @@ def _simulate_logged(writer: RunWriter | None, setup: Setup, *, quiet: bool, tim
     e = setup.experiment.experiment
     bar = _Progress(e.duration, e.name) if not quiet else None
     t0 = time.perf_counter()
-    if writer is None:
-        outputs, info = simulate(setup, progress=_deadline(bar, t0, timeout))
-        wall = time.perf_counter() - t0
-        if bar is not None:
-            bar.close()
-        return outputs.pop("t"), outputs, info, wall
-    with _whole_samples(writer.write_sample) as sink:
+    with _whole_samples(writer.write_sample) if writer is not None else nullcontext(None) as sink:
         if live is not None:             # the pace is kept outside the write: Ctrl-C acts at once there
             def sink(t, sample, _write=sink, _pace=live.pace):
                 _write(t, sample)
@@ -428,7 +422,7 @@ def _simulate_logged(writer: RunWriter | None, setup: Setup, *, quiet: bool, tim
     if bar is not None:
         bar.close()
     t = outputs.pop("t")
-    if info.get("interrupted") and writer.samples < len(t):
+    if writer is not None and info.get("interrupted") and writer.samples < len(t):
         # Ctrl-C inside the log's write of a sample: that sample is not whole in the log
         t = t[:writer.samples]
         outputs = {k: v[:writer.samples] for k, v in outputs.items()}

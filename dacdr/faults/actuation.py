@@ -43,7 +43,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from controllers.abi import entry
+from controllers.abi import Typed
 from dacdr.faults import streams
 from dacdr.faults.spec import NEVER, period_at
 
@@ -207,6 +207,7 @@ class Thrusters:
         self.pwm = spec is not None and spec.modulation == "pwm"
         #: r_j x a'_j (agents, 12, 3); the PWM period's physics-step counter; the impulses carried over
         self.rxa, self.step_counter, self.carry = rxa, np.zeros(1, np.int64), np.zeros((n, nt))
+        self._thrust = Typed(thrust)                # the arrays keep their types
         self._arrays = ThrusterArrays(
             pwm=self.pwm, h=float(control_dt), max_thrust=float(max_thrust),
             min_impulse=float(spec.min_impulse) if spec is not None else 0.0, axes=ax, rxa=rxa, scale=scale,
@@ -214,8 +215,6 @@ class Thrusters:
             keys=streams.keys(seed, "thrusters.noise", things) if spec is not None and spec.noise > 0 else
             np.zeros((0, 2), np.uint64), fault_mode=mode, fault_from=start, pwm_step=self.step_counter,
             carry=self.carry, on_time=np.zeros((n, nt)), level=np.zeros((n, nt)), applied=np.zeros((n, nt)))
-    _thrust = None
-
     def arrays(self) -> ThrusterArrays:
         """The layer's arrays, as the compiled code takes them (:func:`thrust`); the states in them
         are the layer's own, written in place."""
@@ -229,8 +228,6 @@ class Thrusters:
         """Period k of the thrusters (:func:`thrust`): the commanded magnitudes ``command``
         (agents, 12) to :attr:`applied`, and the body-frame force and torque into ``f_body``,
         ``tau_body`` (agents, 3)."""
-        if self._thrust is None:                 # typed once (abi.entry): the arrays keep their types
-            self._thrust = entry(thrust, int(k), command, self._arrays, f_body, tau_body)
         self._thrust(int(k), command, self._arrays, f_body, tau_body)
 
     def pwm_step(self, i: int, dt: float, f_body, tau_body) -> None:

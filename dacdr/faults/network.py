@@ -50,7 +50,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from controllers.abi import entry
+from controllers.abi import Typed
 from dacdr.csr import csr_arrays, csr_product
 from dacdr.faults import streams
 from dacdr.faults.sensing import _mode
@@ -299,13 +299,11 @@ class Network:
         self.N, self.P = N, payload
         #: the sensing layer's edges left out this period (written by :meth:`route`)
         self.drop = np.zeros(len(union_edges), np.bool_)
-        self._route = self._deliver = None
+        self._route, self._deliver = Typed(route), Typed(deliver)      # the arrays keep their types
 
     def route(self, k: int) -> np.ndarray:
         """Period k's channels (:func:`route`); returns the edges left out this period (edges,) bool."""
         if self.general:
-            if self._route is None:              # typed once (abi.entry): the arrays keep their types
-                self._route = entry(route, int(k), self.compiled, self.drop)
             self._route(int(k), self.compiled, self.drop)
         return self.drop
 
@@ -316,8 +314,6 @@ class Network:
             return self.inbox(payload), self.in_degree.copy()
         inb, deg = np.empty((self.N, self.P)), np.empty(self.N)
         payload = np.ascontiguousarray(payload, float)
-        if self._deliver is None:
-            self._deliver = entry(deliver, int(k), payload, self.compiled, inb, deg)
         self._deliver(int(k), payload, self.compiled, inb, deg)
         return inb, deg
 

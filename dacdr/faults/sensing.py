@@ -47,7 +47,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from controllers.abi import entry
+from controllers.abi import Typed
 from dacdr.csr import csr_arrays, csr_product
 from dacdr.faults import streams
 from dacdr.faults.spec import period_at
@@ -228,7 +228,7 @@ class Sensing:
             ring_leaders=np.zeros((d + 1, g.n_leaders, n)), last=np.full(1, -1, np.int64))
         self.N, self.n = N, n
         self.no_drop = np.zeros(E, np.bool_)
-        self._sense = None
+        self._sense = Typed(sense)                  # the arrays keep their types
 
     def measure(self, k: int, xF, xL, drop=None) -> np.ndarray:
         """The controllers' xi (N, n) of control period ``k`` (once per period, in order), without
@@ -238,8 +238,6 @@ class Sensing:
         out = np.empty((self.N, self.n))
         xF, xL = np.ascontiguousarray(xF, float), np.ascontiguousarray(xL, float)
         drop = self.no_drop if drop is None else drop
-        if self._sense is None:                  # typed once (abi.entry): the arrays keep their types
-            self._sense = entry(sense, int(k), xF, xL, self.compiled, out, drop)
         self._sense(int(k), xF, xL, self.compiled, out, drop)
         return out
 

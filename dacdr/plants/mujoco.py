@@ -41,7 +41,7 @@ select_gl(required=False)              # MUJOCO_GL before mujoco is imported (no
 import mujoco  # noqa: E402
 
 from dacdr.errors import ConfigError, DivergedError
-from controllers.abi import entry
+from controllers.abi import Typed
 from controllers.kernels import Job
 from dacdr.faults.actuation import Thrusters
 from dacdr.faults.spec import N_THRUSTERS
@@ -102,7 +102,7 @@ class MujocoPlant:
         self.saturated_periods = 0
         self.max_attitude_error = 0.0
         self._ctx = None
-        self._stage_forces = None
+        self._stage_forces = Typed(stage_forces)    # the Python callback's: the arrays keep their types
         self._pwm_row = None
         self._use_native = bool(native_callback)
         self._native_in = False
@@ -218,9 +218,6 @@ class MujocoPlant:
     # ------------------------------------------------------------ forces
     def _forces(self, m, d):
         """Every RK4 stage: Hill terms, disturbance, held thrust, attitude torque."""
-        if self._stage_forces is None:           # typed once (abi.entry): the arrays keep their types
-            self._stage_forces = entry(stage_forces, d.qpos, d.qvel, d.qfrc_applied, d.time, self._force_arrays,
-                                       self._orbit)
         self._stage_forces(d.qpos, d.qvel, d.qfrc_applied, d.time, self._force_arrays, self._orbit)
 
     def chief_state(self):
