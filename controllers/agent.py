@@ -196,16 +196,16 @@ class AgentController:
 
     def stepper(self, dt: float, threads: int | None = None):
         """The compiled step of periods ``dt`` (:class:`controllers.kernels.Stepper`) on ``threads``
-        threads (default: numba's): the protocol, what each agent keeps across periods, Newton's
+        threads (default: numba's; its ``threads`` field None for one): the protocol, what each agent keeps across periods, Newton's
         settings and the counters; None where it has nothing to integrate or runs on the numpy
         backend.  A compiled loop (:mod:`dacdr.testbed.loop`) runs the step with it period after
         period; the loop writes a copy of :attr:`q`, and :meth:`took_periods` takes it back."""
         kn = self.kernel
         if kn is None:
             return None
+        n = kernels.threads() if threads is None else int(threads)
         return kernels.Stepper(kn["protocol"], kn["store"], float(self.newton_tol), int(self.max_newton),
-                               self.levels(dt), kn["splits"], kn["iters"],
-                               kernels.threads() if threads is None else int(threads), _CHUNK)
+                               self.levels(dt), kn["splits"], kn["iters"], None if n == 1 else n, _CHUNK)
 
     def _advance_compiled(self, dt, xi, inbox, beside=None, deg=None, t=0.0):
         kn = self.kernel

@@ -33,14 +33,14 @@ try:
     from llvmlite import ir
     from numba import njit, types
     from numba.core import cgutils
-    from numba.extending import intrinsic
+    from numba.extending import intrinsic, overload
 except ImportError:                                        # pragma: no cover - numba is a dependency
     numba = None
 
 from controllers import abi
 from controllers.derive import core_jacobian, rates_from_inbox
 
-__all__ = ["available", "threads", "advance_shared", "advance_serial", "advance_rows", "run_c", "call_c",
+__all__ = ["available", "threads", "advance", "advance_shared", "advance_serial", "advance_rows", "run_c", "call_c",
            "newton_verdict", "CONVERGED", "ITERATE", "DIVERGED", "workspace", "store", "Store", "Stepper", "Job",
            "NO_JOB"]
 
@@ -51,7 +51,9 @@ Store = namedtuple("Store", "LUz pivz luz_h LUc pivc luc_h level Zp zp_h")
 #: the controllers' step as the compiled code takes it: the protocol (:class:`controllers.abi.Kernel`),
 #: the :class:`Store`, Newton's tolerance and iterations, how often a period may be halved, the
 #: counters of periods split and Newton iterations (k,) each, and the threads that share a step
-#: (taking chunks of ``chunk`` agents in turn: :func:`advance_shared`)
+#: (taking chunks of ``chunk`` agents in turn: :func:`advance_shared`), None where the calling
+#: thread steps alone (:func:`advance_serial`).  :func:`advance` chooses between the two by that
+#: field's type, so a loop compiles only the one its run takes.
 Stepper = namedtuple("Stepper", "kernel store tol max_newton max_split splits iters threads chunk")
 #: a C function ``void fn(void *a, void *b)`` (addresses) called n times beside the step (a plant's
 #: physics for the period); fn = 0: none
@@ -472,3 +474,20 @@ if numba is not None:
             if failed[th] != -1:
                 return failed[th]
         return -1
+
+
+def advance(job, st, Q, t, dt, XI, INB, DEG):
+    """:func:`advance_serial` where ``st.threads`` is None, else :func:`advance_shared`.  Called
+    from compiled code, the choice is made by the field's type when the caller compiles, so that
+    a loop of one thread never compiles the parallel region (and the other way round)."""
+    return (advance_serial if st.threads is None else advance_shared)(job, st, Q, t, dt, XI, INB, DEG)
+
+
+if numba is not None:
+    # the bodies themselves, not wrappers calling them: a wrapper's compile links and optimises
+    # the whole step once more (some 2 s)
+    @overload(advance, jit_options={"error_model": "numpy", "nogil": True, "parallel": True})
+    def _advance_typed(job, st, Q, t, dt, XI, INB, DEG):
+        if isinstance(st[st.fields.index("threads")], types.NoneType):
+            return advance_serial.py_func
+        return advance_shared.py_func

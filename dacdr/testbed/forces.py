@@ -252,8 +252,9 @@ def gather_states(qpos, qvel, rows):
 
 # ----------------------------------------------------------------------------- native callback
 #: columns of a row of the native table: the mjData address, sizes, then array addresses
+#: and the row's own function (:func:`_row_function`) with the byte offset of mjData's time
 _COLS = ("data", "k", "s", "nf", "qpos", "qvel", "qfrc", "mass", "A1", "A2", "Ea", "drow", "V", "lam", "c",
-         "f_thr", "tau_thr", "kp", "kd", "orb", "ball", "inert")
+         "f_thr", "tau_thr", "kp", "kd", "orb", "ball", "inert", "fn", "toff")
 _MAX_SLOTS = 64
 _TABLE = np.zeros((_MAX_SLOTS, len(_COLS)), np.int64)       # row 0 of a free slot: data = 0
 _lock = threading.Lock()
@@ -315,7 +316,9 @@ def _time_offset():
 def native_stage_callback():
     """The C function pointer (ctypes) that applies :func:`stage_forces` for every simulation
     in the table, or None where this MuJoCo's mjData layout could not be checked.
-    Compiled on first use (about half a second), once per process."""
+    Compiled on first use, once per process: a small function that finds the row of the mjData
+    being stepped and calls the row's own function (:func:`_row_function`), the linear Hill
+    terms' or the exact orbit's, each compiled only when a simulation of its kind registers."""
     with _lock:
         if "fn" not in _native:
             _native["fn"] = _compile_native()
@@ -329,43 +332,71 @@ def time_offset():
 
 
 def _compile_native():
+    from controllers.kernels import call_c
     toff = _time_offset()
     if toff is None:
         return None
     _native["toff"] = toff
-    taddr, nslots, ncols = _TABLE.ctypes.data, _MAX_SLOTS, len(_COLS)
+    taddr, nslots, ncols, FN = _TABLE.ctypes.data, _MAX_SLOTS, len(_COLS), _COLS.index("fn")
 
     @cfunc(types.void(types.voidptr, types.voidptr), error_model="numpy")
     def callback(m_, d_):
         tab = carray(_as_ptr(taddr), (nslots, ncols), np.int64)
         da = _as_int(d_)
         for slot in range(nslots):
-            r = tab[slot]
-            if r[0] != da:
-                continue
-            k, s, nf = r[1], r[2], r[3]
-            t = carray(_as_ptr(da + toff), (1,), np.float64)[0]
-            nq, nv = (7 * k + 3, 6 * k + 3) if r[19] != 0 else (7 * k, 6 * k)
-            qpos = carray(_as_ptr(r[4]), (nq,), np.float64)
-            qvel = carray(_as_ptr(r[5]), (nv,), np.float64)
-            qfrc = carray(_as_ptr(r[6]), (nv,), np.float64)
-            F = ForceArrays(carray(_as_ptr(r[7]), (k,), np.float64), carray(_as_ptr(r[8]), (3, 3), np.float64),
-                            carray(_as_ptr(r[9]), (3, 3), np.float64), carray(_as_ptr(r[10]), (3, s), np.float64),
-                            carray(_as_ptr(r[11]), (k,), np.int64), carray(_as_ptr(r[12]), (nf, s, s), np.complex128),
-                            carray(_as_ptr(r[13]), (nf, s), np.complex128),
-                            carray(_as_ptr(r[14]), (nf, s), np.complex128),
-                            carray(_as_ptr(r[15]), (k, 3), np.float64), carray(_as_ptr(r[16]), (k, 3), np.float64),
-                            carray(_as_ptr(r[17]), (3,), np.float64), carray(_as_ptr(r[18]), (3,), np.float64))
-            if r[19] != 0:
-                stage_forces(qpos, qvel, qfrc, t, F,
-                             OrbitArrays(carray(_as_ptr(r[19]), (N_PARAMS,), np.float64),
-                                         carray(_as_ptr(r[20]), (k,), np.float64),
-                                         carray(_as_ptr(r[21]), (k, 3), np.float64)))
-            else:
-                stage_forces(qpos, qvel, qfrc, t, F, None)
-            return
+            if tab[slot, 0] == da:
+                call_c(tab[slot, FN], taddr + 8 * ncols * slot, da)
+                return
 
     return ctypes.cast(callback.address, ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p))
+
+
+@njit(cache=True, error_model="numpy")
+def _row_forces(r):
+    """The arrays of a table row ``r``: qpos, qvel, qfrc and the :class:`ForceArrays`."""
+    k, s, nf = r[1], r[2], r[3]
+    nq, nv = (7 * k + 3, 6 * k + 3) if r[19] != 0 else (7 * k, 6 * k)
+    F = ForceArrays(carray(_as_ptr(r[7]), (k,), np.float64), carray(_as_ptr(r[8]), (3, 3), np.float64),
+                    carray(_as_ptr(r[9]), (3, 3), np.float64), carray(_as_ptr(r[10]), (3, s), np.float64),
+                    carray(_as_ptr(r[11]), (k,), np.int64), carray(_as_ptr(r[12]), (nf, s, s), np.complex128),
+                    carray(_as_ptr(r[13]), (nf, s), np.complex128), carray(_as_ptr(r[14]), (nf, s), np.complex128),
+                    carray(_as_ptr(r[15]), (k, 3), np.float64), carray(_as_ptr(r[16]), (k, 3), np.float64),
+                    carray(_as_ptr(r[17]), (3,), np.float64), carray(_as_ptr(r[18]), (3,), np.float64))
+    return (carray(_as_ptr(r[4]), (nq,), np.float64), carray(_as_ptr(r[5]), (nv,), np.float64),
+            carray(_as_ptr(r[6]), (nv,), np.float64), F)
+
+
+@njit(cache=True, error_model="numpy")
+def _apply_linear(r, t):
+    qpos, qvel, qfrc, F = _row_forces(r)
+    stage_forces(qpos, qvel, qfrc, t, F, None)
+
+
+@njit(cache=True, error_model="numpy")
+def _apply_orbit(r, t):
+    qpos, qvel, qfrc, F = _row_forces(r)
+    k = r[1]
+    stage_forces(qpos, qvel, qfrc, t, F, OrbitArrays(carray(_as_ptr(r[19]), (N_PARAMS,), np.float64),
+                                                     carray(_as_ptr(r[20]), (k,), np.float64),
+                                                     carray(_as_ptr(r[21]), (k, 3), np.float64)))
+
+
+def _row_function(orbit: bool) -> int:
+    """The address of the C function ``void fn(int64 *row, mjData *d)`` that applies
+    :func:`stage_forces` for one row of the table, the exact orbit's or the linear Hill terms'
+    (made on first use, once per process; its body is cached on disk as any compiled function)."""
+    key = "orbit" if orbit else "linear"
+    with _lock:
+        if key not in _native:
+            apply, ncols, TOFF = (_apply_orbit if orbit else _apply_linear), len(_COLS), _COLS.index("toff")
+
+            @cfunc(types.void(types.voidptr, types.voidptr), error_model="numpy")
+            def row_forces(row_, d_):
+                r = carray(_as_ptr(_as_int(row_)), (ncols,), np.int64)
+                apply(r, read_f64(_as_int(d_) + r[TOFF]))
+
+            _native[key] = row_forces
+        return _native[key].address
 
 
 class NativeSlot:
@@ -374,7 +405,7 @@ class NativeSlot:
 
     The arrays are kept here (the table holds only their addresses); they must not be
     replaced while registered, only written in place.  ``register()`` returns False when
-    the table is full.
+    the table is full, or where the C callback could not be made (:func:`time_offset`).
     """
 
     def __init__(self, data_address: int, qpos, qvel, qfrc, forces: ForceArrays, orbit=None):
@@ -388,10 +419,15 @@ class NativeSlot:
         self.orbit = orbit
         tail = [0, 0, 0] if orbit is None else [a.ctypes.data for a in orbit]
         # ``data_address``: the mjData * the C callback is given (callbacks.raw_addresses)
-        self.row = np.array([int(data_address), k, s, nf] + [a.ctypes.data for a in self.arrays] + tail, np.int64)
+        self.row = np.array([int(data_address), k, s, nf] + [a.ctypes.data for a in self.arrays] + tail + [0, 0],
+                            np.int64)
         self.slot = None
 
     def register(self) -> bool:
+        toff = time_offset()
+        if toff is None:
+            return False
+        self.row[-2:] = _row_function(self.orbit is not None), toff
         with _lock:
             free = np.flatnonzero(_TABLE[:, 0] == 0)
             if not len(free):

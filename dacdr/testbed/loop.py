@@ -77,14 +77,14 @@ def work_arrays(k: int, n: int, m: int, P: int, deg) -> Work:
                 np.array(deg, float))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _raised(report, op, row):
     report[STATUS] = RAISED
     report[OP] = op
     report[ROW] = row
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _control(kn, Q, w, t, report):
     """e = deg m - inbox and the inputs of every follower; False where an equation raised."""
     E, M, INB, DEG = w.e, w.messages, w.inbox, w.deg
@@ -98,7 +98,7 @@ def _control(kn, Q, w, t, report):
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _messages(kn, Q, w, t, report):
     """Every follower's message; False where an equation raised."""
     if w.messages.shape[1] == 0:
@@ -110,7 +110,7 @@ def _messages(kn, Q, w, t, report):
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _start(phys, act, graph, kn, Q, w, t, report):
     """A period's start up to the output, in the ideal world: measure, sense (xi), the messages
     and their sums, output."""
@@ -125,7 +125,7 @@ def _start(phys, act, graph, kn, Q, w, t, report):
     return _control(kn, Q, w, t, report)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _start_with_faults(k, phys, act, faults, kn, Q, w, t, report):
     """A period's start up to the output through the layers of :mod:`dacdr.faults`, as the
     sampled loop makes it: the senders' triggers, the channels, sense (xi without the edges left
@@ -162,7 +162,7 @@ def _start_with_faults(k, phys, act, faults, kn, Q, w, t, report):
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _hold_thrust(act, qpos, U, report):
     """Allocate the followers' inputs to thrusters and hold the thrust for the period."""
     k, m = U.shape
@@ -174,7 +174,7 @@ def _hold_thrust(act, qpos, U, report):
         report[SATURATED] += 1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _step(phys, st, Q, t, dt, w, t_before, report):
     """The period's physics beside the controllers' step, and its bookkeeping; returns (status,
     the attitude error after it)."""
@@ -182,10 +182,7 @@ def _step(phys, st, Q, t, dt, w, t_before, report):
     splits_before = 0
     for i in range(k):
         splits_before += st.splits[i]
-    if st.threads == 1:
-        failed = kernels.advance_serial(phys.job, st, Q, t, dt, w.xi, w.inbox, w.deg)
-    else:
-        failed = kernels.advance_shared(phys.job, st, Q, t, dt, w.xi, w.inbox, w.deg)
+    failed = kernels.advance(phys.job, st, Q, t, dt, w.xi, w.inbox, w.deg)
     if failed <= -2:
         _raised(report, abi.CORE, -2 - failed)
         return RAISED, 0.0
@@ -206,7 +203,7 @@ def _step(phys, st, Q, t, dt, w, t_before, report):
     return OK, tilt
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _reset(report):
     report[DONE] = 0
     report[STATUS] = OK

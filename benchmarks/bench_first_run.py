@@ -1,0 +1,64 @@
+"""Benchmark: the first run on a fresh machine (numba compiles) against a cached run, from one run.
+
+For the README's main job (``paper/case2``) and a robustness experiment (``robustness/loss``,
+on the fault layers' loop), runs ``dacdr run`` in a fresh process with an empty numba cache
+(a new ``NUMBA_CACHE_DIR``: what a new machine or a cluster's new node has), then again in a
+fresh process on the cache the first one filled, and prints for each the simulation's wall
+time (``summary.json``'s ``wall_time_s``: what ``dacdr run`` prints as ``wall``) and the
+whole process's.  ``--vs DIR`` runs the same in another checkout (``PYTHONPATH=DIR``, e.g.
+``git worktree add /tmp/before <commit>``) beside each, so that the cached runs are compared
+on the same machine at the same time; ``--threads N`` sets ``NUMBA_NUM_THREADS`` for all.
+
+    python benchmarks/bench_first_run.py [--vs DIR] [--threads N] [--only case2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+EXPERIMENTS = {"case2": "paper/case2", "loss": "robustness/loss"}
+_CLI = "import sys; from dacdr.cli import main; sys.exit(main(sys.argv[1:]))"
+
+
+def run(tree: Path, experiment: str, cache: str, out: Path, threads: int | None) -> tuple[float, float]:
+    """(simulation wall, process wall) of ``dacdr run experiment`` from ``tree`` on ``cache``."""
+    env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=cache)
+    if threads is not None:
+        env["NUMBA_NUM_THREADS"] = str(threads)
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-c", _CLI, "run", experiment, "--out", str(out)], cwd=tree, env=env,
+                          capture_output=True, text=True)
+    took = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise SystemExit(f"dacdr run {experiment} in {tree} failed ({done.returncode}):\n{done.stderr[-2000:]}")
+    return json.loads((out / "summary.json").read_text())["wall_time_s"], took
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--vs", type=Path, help="another checkout to measure beside this one")
+    ap.add_argument("--threads", type=int)
+    ap.add_argument("--only", choices=sorted(EXPERIMENTS), action="append")
+    a = ap.parse_args()
+    trees = [("this tree", ROOT)] + ([("--vs", a.vs.resolve())] if a.vs else [])
+    print(f"numba threads: {a.threads or 'default'}; simulation wall (process wall), s")
+    with tempfile.TemporaryDirectory(prefix="bench-first-") as tmp:
+        for key in a.only or EXPERIMENTS:
+            for label, tree in trees:
+                cache = tempfile.mkdtemp(dir=tmp, prefix="numba-")
+                first = run(tree, EXPERIMENTS[key], cache, Path(tmp) / f"{key}-{id(tree)}-first", a.threads)
+                cached = run(tree, EXPERIMENTS[key], cache, Path(tmp) / f"{key}-{id(tree)}-cached", a.threads)
+                print(f"{EXPERIMENTS[key]:16s} {label:10s} first {first[0]:6.2f} ({first[1]:6.2f})   "
+                      f"cached {cached[0]:6.2f} ({cached[1]:6.2f})", flush=True)
+
+
+if __name__ == "__main__":
+    main()
