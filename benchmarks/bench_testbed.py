@@ -13,7 +13,10 @@ Theorem 2 with the observer, 1 kHz physics and control), prints from one run:
 
 and their ratio, the time to build the plant and its scene (from the template of
 :mod:`dacdr.testbed.scene`) beside composing every spacecraft with dm_control's mjcf as the
-builder did before, then the wall time of the paper's case 2 (40 s at 1 kHz) on ``mujoco``.
+builder did before, then the wall time of the paper's case 2 (40 s at 1 kHz) on ``mujoco``, and
+that wall time at the default threads (:mod:`dacdr.threads`), at one and at numba's count, on
+an idle machine and with two busy processes beside it (aim: default at most 1.5x one thread
+under load, and no slower than numba's count idle).
 
 Every N runs the same window (``--steps`` control periods from t = 0, 0.6 s by default), so
 the stiff start (the first ~10 periods, where agents split their periods: ~0.1 s of extra
@@ -147,7 +150,37 @@ def main():
         t2 = time.perf_counter()
         print(f"paper case 2 on mujoco (40 s at 1 kHz): {t2 - t1:.1f} s wall (design and setup before it "
               f"{t1 - t0:.1f} s)")
+        case2_threads()
 
+
+def case2_threads(busy: int = 2):
+    """Case 2's wall time at the default threads (dacdr.threads: the free cores), at one and at
+    numba's count (what every run took before the default followed the free cores), idle and
+    with ``busy`` processes that spin beside it."""
+    import subprocess
+    import sys
+
+    from dacdr.overrides import parse_set
+    from dacdr.threads import maximum
+
+    def wall(threads):
+        sets = [] if threads is None else [parse_set(f"experiment.threads={threads}")]
+        setup = build_setup(load_experiment(find_experiment("paper/case2"), sets).resolve(plant="mujoco"))
+        t0 = time.perf_counter()
+        _, info = simulate(setup)
+        return time.perf_counter() - t0, info["threads"]
+
+    print(f"paper case 2 on mujoco, wall s (threads taken): default, one thread, numba's {maximum()}")
+    for label, n in (("idle", 0), (f"{busy} busy processes", busy)):
+        spin = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+        try:
+            time.sleep(0.5 if n else 0.0)
+            (d, dn), (o, _), (m, _) = wall(None), wall(1), wall(maximum())
+        finally:
+            for p in spin:
+                p.kill()
+                p.wait()
+        print(f"  {label:18s} default {d:6.2f} ({dn})  one {o:6.2f}  numba's {m:6.2f}   default / one {d / o:.2f}x")
 
 if __name__ == "__main__":
     main()

@@ -484,10 +484,15 @@ def advance(job, st, Q, t, dt, XI, INB, DEG):
 
 
 if numba is not None:
-    # the bodies themselves, not wrappers calling them: a wrapper's compile links and optimises
-    # the whole step once more (some 2 s)
+    # the bodies themselves, not wrappers calling them (a wrapper's compile links and optimises
+    # the whole step once more): one overload each, for the type it takes (None: not this one)
+    def _serial_threads(st):
+        return isinstance(st[st.fields.index("threads")], types.NoneType)
+
+    @overload(advance, jit_options={"error_model": "numpy", "nogil": True})
+    def _advance_serial(job, st, Q, t, dt, XI, INB, DEG):
+        return advance_serial.py_func if _serial_threads(st) else None
+
     @overload(advance, jit_options={"error_model": "numpy", "nogil": True, "parallel": True})
-    def _advance_typed(job, st, Q, t, dt, XI, INB, DEG):
-        if isinstance(st[st.fields.index("threads")], types.NoneType):
-            return advance_serial.py_func
-        return advance_shared.py_func
+    def _advance_shared(job, st, Q, t, dt, XI, INB, DEG):
+        return None if _serial_threads(st) else advance_shared.py_func

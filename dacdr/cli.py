@@ -104,7 +104,8 @@ def _cmd_run(args) -> int:
     if not args.live and (args.port is not None or args.host is not None or args.realtime is not None):
         given = [f"--{k}" for k in ("port", "host", "realtime") if getattr(args, k) is not None]
         raise ConfigError(f"{', '.join(given)} set the live view: add --live")
-    exp = _load(args.file, args.set)
+    exp = _load(args.file, list(args.set or ()) + ([f"experiment.threads={args.threads}"] if args.threads is not None
+                                                    else []))
     video = {"width": args.width, "height": args.height, "fps": args.fps} if args.video else None
     live = None
     if args.live:                   # listening first: a port in use stops the run before it starts
@@ -345,6 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--plant", choices=plant_names())
     r.add_argument("--seed", type=int)
     r.add_argument("--duration", type=float)
+    r.add_argument("--threads", type=int, help="threads of the compiled step (default: the cores free when the run "
+                                               "starts; as [experiment] threads)")
     r.add_argument("--video", action="store_true", help="also render video.mp4 (offscreen, EGL)")
     r.add_argument("--live", action="store_true",
                    help="serve the run's channels over Foxglove's WebSocket protocol while it runs")

@@ -57,7 +57,7 @@ _STREAM = {"x": 0, "theta": 1, "z": 2, "d": 3, "alpha": 4, "b": 5}
 
 _SCHEMA = {
     "experiment": {"name", "duration", "seed", "plant", "log_rate", "tolerance", "rtol", "atol", "method",
-                   "physics_rate", "control_rate"},
+                   "physics_rate", "control_rate", "threads"},
     "dynamics": {"model", "eta0", "A", "B", "E"},
     "graph": {"leaders", "followers", "edges", "weights"} | SCHEDULE_KEYS,
     "disturbance": {"omega", "S"},
@@ -105,6 +105,7 @@ class ExperimentSection:
     method: str
     physics_rate: float
     control_rate: float
+    threads: int | None = None       # the compiled step's threads; None: the free cores (dacdr.threads)
 
 
 @dataclass(frozen=True)
@@ -240,6 +241,8 @@ class Experiment:
         doc["experiment"] = {"name": e.name, "duration": e.duration, "seed": e.seed, "plant": e.plant,
                              "log_rate": e.log_rate, "tolerance": e.tolerance, "rtol": e.rtol, "atol": e.atol,
                              "method": e.method, "physics_rate": e.physics_rate, "control_rate": e.control_rate}
+        if e.threads is not None:
+            doc["experiment"]["threads"] = e.threads
         p = base.protocol
         prot = {"kind": p.kind} if p.cls is None else {"class": p.cls}
         prot.update({"c": p.c, "mu": p.mu, "lmi_margin": p.lmi_margin})
@@ -395,10 +398,22 @@ def _experiment_section(t: dict, source: str) -> ExperimentSection:
         method=_string(t, "method", "experiment", "Radau", choices=("Radau", "BDF")),
         physics_rate=physics_rate,
         control_rate=_number(t, "control_rate", "experiment", physics_rate, positive=True),
+        threads=_threads(t),
     )
     if not experiment.name or any(ch in experiment.name for ch in "/\\\0"):
         raise ConfigError(f"experiment.name should be a non-empty name without slashes: got {experiment.name!r}")
     return experiment
+
+
+def _threads(t: dict) -> int | None:
+    """``[experiment] threads``: 1 to numba's NUMBA_NUM_THREADS, or absent (the free cores)."""
+    n = _integer(t, "threads", "experiment", None)
+    if n is not None:
+        from dacdr.threads import maximum
+        if not 1 <= n <= maximum():
+            raise ConfigError(f"experiment.threads should be 1 to {maximum()} (numba's NUMBA_NUM_THREADS on this "
+                              f"machine): got {n}")
+    return n
 
 
 def _dynamics_section(t: dict) -> DynamicsSection:

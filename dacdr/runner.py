@@ -91,9 +91,11 @@ def simulate(setup: Setup, *, progress=None, sink=None):
         info["interrupted"] = False
         return out, info
     from dacdr.sampled import run_sampled
-    with kind.open(setup, timing) as p:
+    from dacdr.threads import for_run
+    with for_run(e.threads) as threads, kind.open(setup, timing) as p:
         result = run_sampled(setup, p, timing, progress=progress, sink=sink)
         info = p.info()
+    info["threads"] = threads
     info["controller_split_periods"] = result.controller_splits
     info["interrupted"] = result.interrupted
     info["diverged"] = result.diverged

@@ -41,6 +41,7 @@ from pathlib import Path
 from dacdr.assets import shown
 from dacdr.errors import ConfigError, DacdrError, RunError, RunTimeout
 from dacdr.files import PARTIAL, write_text
+from dacdr.threads import pinned
 
 __all__ = ["execute_run", "run_campaign", "CampaignDir", "ALLOWED_FAILURES"]
 
@@ -75,17 +76,14 @@ def _worker_name() -> str:
 
 @contextmanager
 def _threads_of(worker: str):
-    """The threads a run's compiled code takes (yielded): one on a Dask worker, of our cluster or
-    of one given by ``--scheduler`` (a cluster runs a run per core: a second thread would spin
-    beside another run's), numba's default in a serial campaign."""
-    import numba
-    before = numba.get_num_threads()
-    if worker != "serial":
-        numba.set_num_threads(1)
-    try:
-        yield numba.get_num_threads()
-    finally:
-        numba.set_num_threads(before)
+    """On a Dask worker, of our cluster or of one given by ``--scheduler``, a run takes one thread
+    whatever its file says (a cluster runs a run per core: a second thread would spin beside
+    another run's); in a serial campaign the run chooses its own (:mod:`dacdr.threads`)."""
+    if worker == "serial":
+        yield
+    else:
+        with pinned(1):
+            yield
 
 
 def read_record(cdir: CampaignDir, run_id: str) -> dict | None:
@@ -127,7 +125,7 @@ def execute_run(task: dict) -> dict:
     t0 = time.perf_counter()
     try:
         exp = loads_experiment(task["toml"], source=task["source"])
-        with _threads_of(worker) as threads:
+        with _threads_of(worker):
             out = run_experiment(exp, tmp / "run", figures=False, timeout=task["timeout"], log=task["keep"] == "logs")
     except RunTimeout as exc:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -141,7 +139,7 @@ def execute_run(task: dict) -> dict:
         return _fail(cdir, run_id, "failed", line, worker, time.perf_counter() - t0)
     summary = json.loads((out / "summary.json").read_text())
     rec = {"run_id": run_id, "status": "diverged" if summary.get("diverged") else "ok", "error": summary.get("diverged"),
-           "worker": worker, "threads": threads, "task_wall_s": time.perf_counter() - t0}
+           "worker": worker, "threads": summary.get("threads"), "task_wall_s": time.perf_counter() - t0}
     (out / "campaign.json").write_text(json.dumps(rec, indent=2) + "\n")
     try:
         os.rename(out, cdir.runs / run_id)                   # complete, or not there at all

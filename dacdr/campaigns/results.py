@@ -26,8 +26,9 @@ from dacdr.files import replacing
 
 __all__ = ["write_points", "write_results", "table", "typed", "load_campaign", "VARYING", "TEXT"]
 
-#: columns that differ between two runs of the same campaign (timing and placement)
-VARYING = ("task_wall_s", "worker", "wall_time_s", "integration_wall_time_s")
+#: columns that differ between two runs of the same campaign (timing, placement and the threads
+#: a run took, which follow the free cores: dacdr.threads)
+VARYING = ("task_wall_s", "worker", "wall_time_s", "integration_wall_time_s", "threads")
 #: the text columns that may have no value in any row (every run ok, a built-in protocol): they
 #: stay text; any other column without a value is a number that no run has (NaN)
 TEXT = ("run_id", "status", "error", "worker", "diverged", "protocol_class")

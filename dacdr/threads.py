@@ -1,0 +1,112 @@
+"""How many threads a run's compiled step takes: the measured crossover, and the cores free now.
+
+The controllers' compiled step shares a period between threads (one of them steps the physics
+first, then takes its share of the agents: :func:`controllers.kernels.advance_shared`).  On an
+idle machine a second thread pays at every formation size measured (docs/performance.md: 16 %
+at 5 followers, some 38 % at 50 and 100), but a thread that has no core of its own costs far
+more than it gives: the team waits at every period's barrier for the thread the scheduler
+left out (case 2 with two other busy processes on 2 cores: 2.55 s on 2 threads, 1.30 s on one).
+So a run takes, unless told otherwise (``[experiment] threads``, ``dacdr run --threads``):
+
+* as many threads as there are cores free when it starts (the cores this process may use less
+  the other runnable tasks, counted from ``/proc/loadavg``'s running tasks over a few samples),
+  at most numba's (``NUMBA_NUM_THREADS``) and at least one;
+* one thread on a campaign's worker, whatever the file says (:func:`pinned`): a cluster runs a
+  run per core.
+
+Results do not depend on the count: the agents of a period are independent (tested).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from contextlib import contextmanager
+
+__all__ = ["free_cores", "choose", "pinned", "for_run", "maximum"]
+
+_local = threading.local()          # .pinned: the count a campaign's task fixed, on this thread
+
+
+def maximum() -> int:
+    """The most threads numba may run (``NUMBA_NUM_THREADS``, fixed when numba starts)."""
+    import numba
+    return int(numba.config.NUMBA_NUM_THREADS)
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):                   # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _running(loadavg: str = "/proc/loadavg") -> int | None:
+    """The runnable tasks now (the 4th field's numerator), or None where it cannot be read."""
+    try:
+        with open(loadavg) as f:
+            return int(f.read().split()[3].split("/")[0])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def free_cores(samples: int = 5, every: float = 0.01, loadavg: str = "/proc/loadavg") -> int:
+    """The cores of this process's affinity that no other runnable task holds now: the cores
+    less the median of ``samples`` counts of running tasks (this one among them), at least 0.
+    Where the count cannot be read (not Linux), every core."""
+    counts = []
+    for i in range(samples):
+        n = _running(loadavg)
+        if n is None:
+            return _cores()
+        counts.append(n)
+        if i + 1 < samples:
+            time.sleep(every)
+    others = sorted(counts)[len(counts) // 2] - 1
+    return max(0, _cores() - max(0, others))
+
+
+def choose(requested: int | None = None) -> int:
+    """The threads a run takes: the count a campaign's task pinned (:func:`pinned`), else
+    ``requested`` where given (1 to :func:`maximum`), else the free cores, 1 to :func:`maximum`."""
+    top = maximum()
+    if requested is not None and not 1 <= int(requested) <= top:
+        raise ValueError(f"threads should be 1 to {top} (numba's NUMBA_NUM_THREADS): got {requested}")
+    pin = getattr(_local, "pinned", None)
+    if pin is not None:
+        return pin
+    if requested is not None:
+        return int(requested)
+    return max(1, min(top, free_cores()))
+
+
+@contextmanager
+def _numba_threads(n: int):
+    import numba
+    before = numba.get_num_threads()
+    numba.set_num_threads(n)
+    try:
+        yield n
+    finally:
+        numba.set_num_threads(before)
+
+
+@contextmanager
+def pinned(n: int):
+    """Runs on this thread take ``n`` threads, whatever their files or the free cores say
+    (yields n): a campaign's task on a Dask worker."""
+    before = getattr(_local, "pinned", None)
+    _local.pinned = int(n)
+    try:
+        with _numba_threads(int(n)):
+            yield int(n)
+    finally:
+        _local.pinned = before
+
+
+@contextmanager
+def for_run(requested: int | None = None):
+    """numba's threads set for one run (:func:`choose`), restored after it; yields the count."""
+    with _numba_threads(choose(requested)) as n:
+        yield n
