@@ -18,7 +18,8 @@ Prints, from one run:
   the SDK's WebSocket server on the log's context, alternated;
 * the cost of one ``/tf`` and one ``/scene`` message (the SDK's typed messages, built and
   encoded) at 6 and 1001 agents;
-* offscreen rendering throughput at 640x480 in frames/s (render + H.264).
+* offscreen rendering throughput at 640x480 in frames/s (render + H.264), overlapped and one
+  frame at a time (aim: at least 100 overlapped).
 
     python benchmarks/bench_logging.py [--horizon-1000 0.3] [--repeats 5]
 """
@@ -235,15 +236,24 @@ def messages():
               f"{n:8d} B | /scene built {sb * 1e3:7.3f} ms, encoded {se * 1e3:6.3f} ms, {m:8d} B", flush=True)
 
 
-def rendering(run_dir):
+def rendering(run_dir, frames: int = 300):
+    """Frames a second at 640x480, rendered and encoded to H.264, with the overlap (the default)
+    and one at a time with every overlay geom made by MuJoCo's calls (``overlap=False``); the
+    scene build, the renderer and ffmpeg's start included."""
     from dacdr.render import render_run
     run = load_run(run_dir)
+    rates = {}
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        info = render_run(run, Path(tmp) / "v.mp4", width=640, height=480, max_frames=120)
-        dt = time.perf_counter() - t0
-    print(f"rendering 640x480 (EGL {info['gl']}), render + H.264: {info['frames'] / dt:6.1f} frames/s "
-          f"({info['frames']} frames, scene build included)")
+        render_run(run, Path(tmp) / "warm.mp4", width=640, height=480, max_frames=5)
+        for overlap in (True, False):
+            t0 = time.perf_counter()
+            info = render_run(run, Path(tmp) / f"v{overlap}.mp4", width=640, height=480, max_frames=frames,
+                              overlap=overlap)
+            rates[overlap] = info["frames"] / (time.perf_counter() - t0)
+        same = (Path(tmp) / "vTrue.mp4").read_bytes() == (Path(tmp) / "vFalse.mp4").read_bytes()
+    print(f"rendering 640x480 (EGL {info['gl']}), render + H.264, {info['frames']} frames of case 2: "
+          f"{rates[True]:6.1f} frames/s overlapped, {rates[False]:6.1f} one at a time "
+          f"({rates[True] / rates[False]:.2f}x; the two files {'identical' if same else 'differ'})", flush=True)
 
 
 def main():

@@ -141,8 +141,156 @@ def _stamp_text(img: np.ndarray, text: str, *, x: int = 10, y: int = 10, scale: 
         cx += 6 * scale
 
 
+class _Decor:
+    """Decor geoms (lines from point to point, spheres) written into an ``MjvScene`` in bulk.
+
+    The first geom of a batch is made by MuJoCo itself (``mjv_initGeom``, ``mjv_connector``);
+    its bytes are copied to the rest of the batch, and only their size, position, orientation
+    and colour are written, as arrays, where MuJoCo's ``mjvGeom`` has them.  The layout is found
+    once, from the offsets of the fields the bindings expose (the ints before ``size``, the
+    struct's stride); where it cannot be found, :meth:`make` returns None and the geoms are
+    made one by one as MuJoCo makes them.  The result is what MuJoCo's own calls write, to float32
+    rounding (``tests/test_video_camera.py::test_bulk_decor_is_what_mujoco_writes``).
+    """
+
+    def __init__(self, scn, start: int, stride: int, fields: dict):
+        import ctypes
+        base = _address(scn.geoms[0].size) + start
+        raw = (ctypes.c_uint8 * (stride * scn.maxgeom)).from_address(base)
+        self.scn = scn
+        self.raw = np.frombuffer(raw, np.uint8).reshape(scn.maxgeom, stride)
+        f = self.raw.view(np.float32)
+        self.size, self.pos = f[:, fields["size"]:fields["size"] + 3], f[:, fields["pos"]:fields["pos"] + 3]
+        self.mat, self.rgba = f[:, fields["mat"]:fields["mat"] + 9], f[:, fields["rgba"]:fields["rgba"] + 4]
+
+    @classmethod
+    def make(cls, scn):
+        """A writer for ``scn``, or None where the layout of ``mjvGeom`` is not the one expected."""
+        import mujoco
+        probe = mujoco.MjvScene(mujoco.MjModel.from_xml_string("<mujoco/>"), maxgeom=2)
+        g0, g1 = probe.geoms[0], probe.geoms[1]
+        stride = _address(g1.size) - _address(g0.size)
+        base = _address(g0.size)
+        ints = ("type", "dataid", "objtype", "objid", "category", "matid", "texid", "texuniform", "texcoord", "segid")
+        try:
+            for i, name in enumerate(ints):
+                setattr(g0, name, 1000 + i)
+            import ctypes
+            window = np.frombuffer((ctypes.c_uint8 * 128).from_address(base - 128), np.int32)
+            offsets = []
+            for i, name in enumerate(ints):
+                hit = np.flatnonzero(window == 1000 + i)
+                if len(hit) != 1:
+                    return None
+                offsets.append(4 * int(hit[0]) - 128)
+        except (TypeError, AttributeError, ValueError):
+            return None
+        start = min(offsets)
+        fields = {name: (_address(getattr(g0, name)) - base - start) // 4 for name in ("size", "pos", "mat", "rgba")}
+        ends = [fields["mat"] * 4 + 36, fields["rgba"] * 4 + 16, fields["pos"] * 4 + 12]
+        if start >= 0 or stride <= 0 or max(ends) > stride or start % 4:
+            return None
+        return cls(scn, start, stride, fields)
+
+    def _batch(self, n: int, first) -> int:
+        """Slots for n geoms after the scene's (as many as fit), the first made by ``first(geom)``
+        (and :func:`_as_decor`) and copied to the others; returns the slot of the first (its
+        count: ``self.n``)."""
+        s = self.scn.ngeom
+        self.n = max(0, min(n, self.scn.maxgeom - s))
+        if self.n:
+            _as_decor(first(self.scn.geoms[s]))
+            self.raw[s + 1:s + self.n] = self.raw[s]
+            self.scn.ngeom = s + self.n
+        return s
+
+    def lines(self, frm, to, width: float, rgba) -> None:
+        """Lines from ``frm`` to ``to`` (n, 3), ``width`` pixels, colours ``rgba`` (4,) or (n, 4): as
+        ``mjv_connector(g, mjGEOM_LINE, width, frm, to)`` makes each."""
+        import mujoco
+        frm, to = np.asarray(frm, float), np.asarray(to, float)
+        rgba = np.broadcast_to(np.asarray(rgba, np.float32), (len(frm), 4))
+        _one_transparency(rgba)
+
+        def first(g):
+            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), np.eye(3).ravel(), rgba[0])
+            mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, width, frm[0], to[0])
+            return g
+        s = self._batch(len(frm), first)
+        n = self.n
+        if not n:
+            return
+        dif = to[:n] - frm[:n]
+        length = np.sqrt((dif * dif).sum(1))
+        self.size[s:s + n, :2] = width
+        self.size[s:s + n, 2] = length
+        self.pos[s:s + n] = frm[:n]
+        self.mat[s:s + n] = _z_to(dif, length).reshape(n, 9)
+        self.rgba[s:s + n] = rgba[:n]
+
+    def spheres(self, pos, radius: float, rgba) -> None:
+        """Spheres of ``radius`` at ``pos`` (n, 3), colours ``rgba`` (n, 4): as ``mjv_initGeom`` makes each."""
+        import mujoco
+        pos = np.asarray(pos, float)
+        _one_transparency(rgba)
+
+        def first(g):
+            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_SPHERE, np.array([radius] * 3), pos[0], np.eye(3).ravel(),
+                                rgba[0])
+            return g
+        s = self._batch(len(pos), first)
+        n = self.n
+        if n:
+            self.pos[s:s + n] = pos[:n]
+            self.rgba[s:s + n] = rgba[:n]
+
+
+def _as_decor(g):
+    """What ``mjv_initGeom`` leaves as it was (its previous contents, or uninitialised memory),
+    set as for a decor geom: no object, the decor category, no segment, transparent where its
+    alpha is below 1, and no camera distance (``mjv_updateScene`` computed none for it)."""
+    import mujoco
+    g.objtype, g.objid, g.segid = int(mujoco.mjtObj.mjOBJ_UNKNOWN), -1, -1
+    g.category = int(mujoco.mjtCatBit.mjCAT_DECOR)
+    g.transparent = int(g.rgba[3] < 1.0)
+    g.camdist = g.modelrbound = 0.0
+    return g
+
+
+def _one_transparency(rgba) -> None:
+    if len(rgba) and len(set((np.asarray(rgba)[:, 3] < 1.0).tolist())) > 1:
+        raise ValueError("a batch of decor geoms is transparent or opaque throughout (alpha < 1 or not)")
+
+
+def _address(a: np.ndarray) -> int:
+    return a.__array_interface__["data"][0]
+
+
+def _z_to(dif: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """The rotations (n, 3, 3) that take the z axis along ``dif`` (n, 3) by the shortest arc, as
+    MuJoCo's ``mju_quatZ2Vec`` and ``mju_quat2Mat`` make them: the identity for a zero vector, a
+    half turn about x for one along -z."""
+    n = len(dif)
+    R = np.tile(np.eye(3), (n, 1, 1))
+    ok = length >= 1e-15
+    v = np.zeros_like(dif)
+    v[ok] = dif[ok] / length[ok, None]
+    s = np.hypot(v[:, 0], v[:, 1])
+    c = v[:, 2]
+    turn = ok & (s >= 1e-15)
+    k = np.zeros((n, 3))
+    k[turn, 0], k[turn, 1] = -v[turn, 1] / s[turn], v[turn, 0] / s[turn]
+    K = np.zeros((n, 3, 3))
+    K[:, 0, 2], K[:, 1, 2], K[:, 2, 0], K[:, 2, 1] = k[:, 1], -k[:, 0], -k[:, 1], k[:, 0]
+    rot = c[:, None, None] * np.eye(3) + s[:, None, None] * K + (1 - c)[:, None, None] * k[:, :, None] * k[:, None, :]
+    R[turn] = rot[turn]
+    flip = ok & (s < 1e-15) & (c < 0)
+    R[flip] = np.diag([1.0, -1.0, -1.0])
+    return R
+
+
 def render_run(run, path, *, width: int = 640, height: int = 480, fps: float = 30.0, speed: float = 4.0,
-               trail_s: float = 3.0, max_frames: int | None = None) -> dict:
+               trail_s: float = 3.0, max_frames: int | None = None, overlap: bool = True) -> dict:
     """Render ``run`` (a :class:`dacdr.runlog.Run`) to an MP4 at ``path``.
 
     Parameters
@@ -155,6 +303,12 @@ def render_run(run, path, *, width: int = 640, height: int = 480, fps: float = 3
         Sim seconds per video second.
     trail_s : float
         Length of the trails, sim seconds.
+    overlap : bool
+        Render a frame while the frames before it are handed to the encoder (a thread writes
+        them to ffmpeg, which encodes in its own process), and write the overlays (edges,
+        trails, markers) in bulk (:class:`_Decor`).  False: every frame drawn, read and written
+        one at a time and every overlay geom made by MuJoCo's own calls: the same frames
+        (``tests/test_video_camera.py::test_overlapped_frames_are_those_drawn_one_at_a_time``).
 
     Returns
     -------
@@ -168,6 +322,9 @@ def render_run(run, path, *, width: int = 640, height: int = 480, fps: float = 3
     positions (:func:`frame_formation`): no agent leaves the picture, however far the formation
     travels or however tight it converges.  Each agent also carries a marker sphere that grows
     with the camera's distance, so a spacecraft a kilometre away is a few pixels, not none.
+    Space is black and edges are not smoothed: the scene's skybox (a gradient from near black to
+    black) and multisampling are left out of the video; in Mesa's software renderer they took
+    9 ms of a frame's 11.5 ms (the frame alone: 2.2 ms without them).
 
     The video is written beside ``path`` under a hidden name and renamed when complete, so a
     failure leaves no file and an existing video at ``path`` stays until the new one replaces it.
@@ -178,7 +335,47 @@ def render_run(run, path, *, width: int = 640, height: int = 480, fps: float = 3
         raise RunError(f"the video path {path} is a directory; give a file name such as {path / 'video.mp4'}")
     gl = select_gl()
     import mujoco
-    import imageio_ffmpeg
+
+    m, d, look = _video_scene(run)
+    idx = _frame_samples(run, speed, fps, max_frames)
+    m.vis.global_.offwidth = max(int(m.vis.global_.offwidth), width)       # the framebuffer fits the frame
+    m.vis.global_.offheight = max(int(m.vis.global_.offheight), height)
+    m.vis.quality.offsamples = 0          # no multisampling: its resolve took 4 ms a frame in Mesa
+    try:
+        renderer = mujoco.Renderer(m, height, width)
+    except Exception as exc:
+        raise RunError(f"cannot create a {width}x{height} offscreen renderer with MUJOCO_GL={gl}: "
+                       + " ".join(str(exc).split())) from None
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        renderer.close()
+        raise RunError(f"cannot create the folder of {path}: {exc.strerror}") from None
+    cameras, framing = np.zeros((len(idx), 14)), np.zeros((len(idx), 4))
+    decor = _Decor.make(renderer.scene) if overlap else None
+    with replacing(path, what="the video", suffix=path.suffix or ".mp4") as tmp, renderer, \
+            _Encoder(tmp, width, height, fps, slots=4 if overlap else 1) as enc:
+        for frame, k in enumerate(idx):
+            img = enc.buffer()
+            cameras[frame], framing[frame] = _draw(renderer, run, look, k, width, height, trail_s, decor, img)
+            enc.send(img)
+    return {"frames": len(idx), "width": width, "height": height, "fps": fps, "gl": gl, "samples": idx,
+            "cameras": cameras, "lookat": framing[:, :3], "distance": framing[:, 3]}
+
+
+def _frame_samples(run, speed: float, fps: float, max_frames) -> np.ndarray:
+    """The log sample each frame shows."""
+    n_frames = int(np.floor(float(run.t[-1]) / speed * fps)) + 1
+    if max_frames is not None:
+        n_frames = min(n_frames, max_frames)
+    return np.searchsorted(run.t, np.arange(n_frames) * speed / fps - 1e-12).clip(0, len(run.t) - 1)
+
+
+def _video_scene(run):
+    """The run's scene (model, data) and what every frame looks with: a dict of the camera, the
+    colours, the edges and the agents' rows."""
+    import mujoco
 
     from dacdr.testbed.scene import build_scene
 
@@ -187,101 +384,149 @@ def render_run(run, path, *, width: int = 640, height: int = 480, fps: float = 3
     agents, leaders = list(run.agents), list(run.leaders)
     scene = build_scene(agents, leaders, mass=sc.get("mass", 1.0), inertia=sc.get("inertia", [0.1, 0.1, 0.1]),
                         physics_dt=1e-3, materials=3 * len(agents) <= 999)
-    m, d = scene.model, scene.data
-    edges = cfg["graph"]["edges"]
-    row = {a: k for k, a in enumerate(agents)}
-    t_end = float(run.t[-1])
-    n_frames = int(np.floor(t_end / speed * fps)) + 1
-    if max_frames is not None:
-        n_frames = min(n_frames, max_frames)
-    t_frames = np.arange(n_frames) * speed / fps
-    idx = np.searchsorted(run.t, t_frames - 1e-12).clip(0, len(run.t) - 1)
-    quat = run.extra.get("quat")
-    n_agents = len(agents)
+    m = scene.model
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE
     cam.azimuth, cam.elevation = AZIMUTH, ELEVATION
-    fovy, extent = float(m.vis.global_.fovy), float(m.stat.extent)
-    colours = np.array([[0.95, 0.75, 0.15, 1.0] if a in leaders else [0.8, 0.8, 0.9, 1.0] for a in agents],
-                       np.float32)
-    trail_colours = np.array([[0.95, 0.75, 0.15, 0.7] if a in leaders else [0.8, 0.8, 0.9, 0.5] for a in agents],
-                             np.float32)
-    cameras, framing = np.zeros((len(idx), 14)), np.zeros((len(idx), 4))
-    m.vis.global_.offwidth = max(int(m.vis.global_.offwidth), width)       # the framebuffer fits the frame
-    m.vis.global_.offheight = max(int(m.vis.global_.offheight), height)
-    try:
-        renderer = mujoco.Renderer(m, height, width)
-    except Exception as exc:
-        raise RunError(f"cannot create a {width}x{height} offscreen renderer with MUJOCO_GL={gl}: "
-                       + " ".join(str(exc).split())) from None
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        renderer.close()
-        raise RunError(f"cannot create the folder of {path}: {exc.strerror}") from None
-    frames = 0
-    with replacing(path, what="the video", suffix=path.suffix or ".mp4") as tmp:
+    row = {a: k for k, a in enumerate(agents)}
+    edges = np.array([[row[j], row[i]] for i, j in cfg["graph"]["edges"]], int).reshape(-1, 2)  # sender, receiver
+    lead = np.array([a in leaders for a in agents])
+    look = {"cam": cam, "edges": edges, "quat": run.extra.get("quat"), "fovy": float(m.vis.global_.fovy),
+            "extent": float(m.stat.extent), "model": m, "data": scene.data,
+            "colours": np.where(lead[:, None], [0.95, 0.75, 0.15, 1.0], [0.8, 0.8, 0.9, 1.0]).astype(np.float32),
+            "trail_colours": np.where(lead[:, None], [0.95, 0.75, 0.15, 0.7], [0.8, 0.8, 0.9, 0.5]).astype(np.float32)}
+    return m, scene.data, look
+
+
+_EDGE_RGBA = np.array([0.3, 0.7, 1.0, 0.9], np.float32)
+
+
+def _draw(renderer, run, look, k: int, width: int, height: int, trail_s: float, decor, img):
+    """Draw log sample ``k`` into ``img`` (height, width, 3); returns the camera as the renderer
+    used it and the framing asked of it (lookat, distance)."""
+    import mujoco
+
+    m, d, cam = look["model"], look["data"], look["cam"]
+    n_agents = len(run.agents)
+    pos = run.x[k, :, :3]
+    d.qpos.reshape(n_agents, 7)[:, :3] = pos
+    d.qpos.reshape(n_agents, 7)[:, 3:] = look["quat"][k] if look["quat"] is not None else [1.0, 0.0, 0.0, 0.0]
+    mujoco.mj_kinematics(m, d)
+    at, dist = frame_formation(pos, fovy=look["fovy"], aspect=width / height)
+    cam.lookat[:] = at
+    cam.distance = dist
+    # the clipping planes around the formation (MuJoCo's are in units of the extent)
+    depth = float(np.max(np.abs((pos - at) @ camera_axes(AZIMUTH, ELEVATION)[0]))) + BODY_RADIUS
+    m.vis.map.znear = max(0.01, 0.5 * (dist - depth)) / look["extent"]
+    m.vis.map.zfar = 2.0 * (dist + depth) / look["extent"]
+    renderer.update_scene(d, camera=cam)
+    scn = renderer.scene
+    camera = _gl_camera(scn)
+    lw = max(1.0, width / 320)
+    r = MARKER * dist
+    E = look["edges"]
+    # trails: up to 20 segments each, fewer where the scene's geoms would not hold every
+    # agent's (1000 spacecraft), so that no agent's trail is left out
+    room = scn.maxgeom - scn.ngeom - (n_agents if r > 0.1 else 0) - len(E)
+    segments = min(20, max(0, room) // n_agents)
+    lo = max(0, k - int(trail_s / max(run.t[1] - run.t[0], 1e-9)))
+    hist = run.x[lo:k + 1:max(1, -(-(k + 1 - lo) // max(segments, 1))), :, :3]
+    if decor is not None:
+        if r > 0.1:                                  # markers once a hull is a few pixels
+            decor.spheres(pos, r, look["colours"])
+        decor.lines(pos[E[:, 0]], pos[E[:, 1]], lw, _EDGE_RGBA)
+        if segments > 0 and len(hist) > 1:           # agent by agent, segment by segment
+            frm = hist[:-1].transpose(1, 0, 2).reshape(-1, 3)
+            to = hist[1:].transpose(1, 0, 2).reshape(-1, 3)
+            decor.lines(frm, to, lw, np.repeat(look["trail_colours"], len(hist) - 1, axis=0))
+    else:
+        _draw_one_by_one(scn, pos, r, E, hist if segments > 0 else hist[:1], lw, look)
+    renderer.render(out=img)
+    _stamp_text(img, f"t = {run.t[k]:.2f} s", scale=max(2, height // 160))
+    return camera, (*at, dist)
+
+
+def _draw_one_by_one(scn, pos, r, E, hist, lw, look) -> None:
+    """The overlays as MuJoCo's own calls make them, geom by geom (what :class:`_Decor` writes in bulk)."""
+    import mujoco
+
+    def add(kind, size, at, rgba):
+        if scn.ngeom >= scn.maxgeom:
+            return None
+        g = scn.geoms[scn.ngeom]
+        mujoco.mjv_initGeom(g, kind, size, at, np.eye(3).ravel(), rgba)
+        _as_decor(g)
+        scn.ngeom += 1
+        return g
+
+    if r > 0.1:
+        for a in range(len(pos)):
+            add(mujoco.mjtGeom.mjGEOM_SPHERE, np.array([r, r, r]), pos[a], look["colours"][a])
+    for sender, receiver in E:
+        g = add(mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), _EDGE_RGBA)
+        if g is not None:
+            mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, lw, pos[sender], pos[receiver])
+    for a in range(len(pos)):
+        for s in range(len(hist) - 1):
+            g = add(mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), look["trail_colours"][a])
+            if g is not None:
+                mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, lw, hist[s, a], hist[s + 1, a])
+
+
+class _Encoder:
+    """H.264 through the ffmpeg of imageio-ffmpeg, fed from a thread: :meth:`buffer` gives a free
+    frame buffer (of ``slots``), :meth:`send` queues it, and the thread writes it to ffmpeg's pipe
+    (without the interpreter lock) while the next frame is drawn.  With one slot every frame
+    waits for its own write: one at a time."""
+
+    def __init__(self, path, width: int, height: int, fps: float, slots: int):
+        import queue
+        import threading
+
+        import imageio_ffmpeg
+
         # macro_block_size 2: even sizes pass unchanged (16 would pad 1080 to 1088)
-        writer = imageio_ffmpeg.write_frames(str(tmp), (width, height), fps=fps, codec="libx264", quality=7,
-                                             macro_block_size=2, ffmpeg_log_level="error")
-        try:
-            with renderer:
-                writer.send(None)
-                for k in idx:
-                    pos = run.x[k, :, :3]
-                    d.qpos.reshape(n_agents, 7)[:, :3] = pos
-                    d.qpos.reshape(n_agents, 7)[:, 3:] = quat[k] if quat is not None else [1.0, 0.0, 0.0, 0.0]
-                    mujoco.mj_kinematics(m, d)
-                    look, dist = frame_formation(pos, fovy=fovy, aspect=width / height)
-                    cam.lookat[:] = look
-                    cam.distance = dist
-                    # the clipping planes around the formation (MuJoCo's are in units of the extent)
-                    depth = float(np.max(np.abs((pos - look) @ camera_axes(AZIMUTH, ELEVATION)[0]))) + BODY_RADIUS
-                    m.vis.map.znear = max(0.01, 0.5 * (dist - depth)) / extent
-                    m.vis.map.zfar = 2.0 * (dist + depth) / extent
-                    renderer.update_scene(d, camera=cam)
-                    scn = renderer.scene
-                    cameras[frames] = _gl_camera(scn)
-                    framing[frames] = (*look, dist)
-                    lw = max(1.0, width / 320)
-                    r = MARKER * dist
-                    if r > 0.1:                                  # markers once a hull is a few pixels
-                        for a in range(n_agents):
-                            if scn.ngeom >= scn.maxgeom:
-                                break
-                            mujoco.mjv_initGeom(scn.geoms[scn.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE,
-                                                np.array([r, r, r]), pos[a], np.eye(3).ravel(), colours[a])
-                            scn.ngeom += 1
-                    for i, j in edges:                                               # sender j -> receiver i
-                        if scn.ngeom >= scn.maxgeom:
-                            break
-                        g = scn.geoms[scn.ngeom]
-                        mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3),
-                                            np.eye(3).ravel(), np.array([0.3, 0.7, 1.0, 0.9], np.float32))
-                        mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, lw, pos[row[j]], pos[row[i]])
-                        scn.ngeom += 1
-                    # trails: up to 20 segments each, fewer where the scene's geoms would not hold
-                    # every agent's (1000 spacecraft), so that no agent's trail is left out
-                    segments = min(20, (scn.maxgeom - scn.ngeom) // n_agents)
-                    lo = max(0, k - int(trail_s / max(run.t[1] - run.t[0], 1e-9)))
-                    hist = run.x[lo:k + 1:max(1, -(-(k + 1 - lo) // max(segments, 1))), :, :3]
-                    for a in range(n_agents if segments > 0 else 0):
-                        colour = trail_colours[a]
-                        for s in range(len(hist) - 1):
-                            if scn.ngeom >= scn.maxgeom:
-                                break
-                            g = scn.geoms[scn.ngeom]
-                            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3),
-                                                np.eye(3).ravel(), colour)
-                            mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, lw, hist[s, a], hist[s + 1, a])
-                            scn.ngeom += 1
-                    img = renderer.render().copy()
-                    _stamp_text(img, f"t = {run.t[k]:.2f} s", scale=max(2, height // 160))
-                    writer.send(np.ascontiguousarray(img))
-                    frames += 1
-        finally:
-            writer.close()
-        if not (tmp.is_file() and tmp.stat().st_size > 0):
-            raise RunError(f"ffmpeg wrote no video to {path}")
-    return {"frames": frames, "width": width, "height": height, "fps": fps, "gl": gl, "samples": idx[:frames],
-            "cameras": cameras[:frames], "lookat": framing[:frames, :3], "distance": framing[:frames, 3]}
+        self.writer = imageio_ffmpeg.write_frames(str(path), (width, height), fps=fps, codec="libx264", quality=7,
+                                                  macro_block_size=2, ffmpeg_log_level="error")
+        self.path = path
+        self.free, self.full = queue.Queue(), queue.Queue()
+        for _ in range(slots):
+            self.free.put(np.empty((height, width, 3), np.uint8))
+        self.error = None
+        self.thread = threading.Thread(target=self._feed, name="dacdr-video-encoder", daemon=True)
+
+    def __enter__(self):
+        self.writer.send(None)
+        self.thread.start()
+        return self
+
+    def _feed(self):
+        while True:
+            img = self.full.get()
+            if img is None:
+                return
+            try:
+                if self.error is None:
+                    self.writer.send(img)
+            except BaseException as exc:          # reported by the drawing thread at its next frame
+                self.error = exc
+            self.free.put(img)
+
+    def buffer(self) -> np.ndarray:
+        img = self.free.get()
+        if self.error is not None:
+            raise self.error
+        return img
+
+    def send(self, img) -> None:
+        self.full.put(img)
+
+    def __exit__(self, *exc):
+        self.full.put(None)
+        self.thread.join()
+        self.writer.close()
+        if self.error is not None and exc[0] is None:
+            raise self.error
+        if exc[0] is None and not (Path(self.path).is_file() and Path(self.path).stat().st_size > 0):
+            raise RunError(f"ffmpeg wrote no video to {self.path}")
+        return False

@@ -102,3 +102,73 @@ def test_the_projection_lands_on_the_rendered_spacecraft(tmp_path, mujoco_run):
     for u, v in uv:
         patch = frame[max(0, int(v) - 2):int(v) + 3, max(0, int(u) - 2):int(u) + 3]
         assert patch.max() > background + 60, (u, v, patch.max(), background)
+
+
+_GEOM_FIELDS = ("type", "dataid", "objtype", "objid", "category", "matid", "texid", "texuniform", "texcoord", "segid",
+                "emission", "specular", "shininess", "reflectance", "transparent", "castshadow", "label", "camdist",
+                "modelrbound")
+
+
+def test_bulk_decor_is_what_mujoco_writes():
+    """Lines and spheres written in bulk (one geom made by MuJoCo, copied, then its size, position,
+    orientation and colour written as arrays) are, field by field, what ``mjv_initGeom`` and
+    ``mjv_connector`` make of each (and the decor fields they leave as they were): along +z,
+    along -z, of length zero, and random ones."""
+    import mujoco
+    from dacdr.render import _Decor, _as_decor
+
+    m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")
+    rng = np.random.default_rng(3)
+    frm = rng.normal(size=(40, 3)) * 50
+    to = frm + rng.normal(size=(40, 3)) * 20
+    to[0] = frm[0] + [0, 0, 7.0]            # along +z
+    to[1] = frm[1] + [0, 0, -3.0]           # along -z
+    to[2] = frm[2]                          # zero length
+    rgba = rng.uniform(size=(40, 4)).astype(np.float32)
+    rgba[:, 3] = np.minimum(rgba[:, 3], 0.99)          # the lines all transparent
+    opaque = rng.uniform(size=(5, 4)).astype(np.float32)
+    opaque[:, 3] = 1.0                                  # the markers opaque
+    bulk, ref = mujoco.MjvScene(m, maxgeom=100), mujoco.MjvScene(m, maxgeom=100)
+    decor = _Decor.make(bulk)
+    assert decor is not None, "the layout of mjvGeom was not found"
+    decor.spheres(frm[:5], 0.7, opaque)
+    decor.lines(frm, to, 2.0, rgba)
+    for a in range(5):
+        mujoco.mjv_initGeom(ref.geoms[ref.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE, np.array([0.7] * 3), frm[a],
+                            np.eye(3).ravel(), opaque[a])
+        _as_decor(ref.geoms[ref.ngeom])
+        ref.ngeom += 1
+    for a in range(40):
+        g = ref.geoms[ref.ngeom]
+        mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), np.eye(3).ravel(), rgba[a])
+        mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, 2.0, frm[a], to[a])
+        _as_decor(g)
+        ref.ngeom += 1
+    assert bulk.ngeom == ref.ngeom == 45
+    for i in range(45):
+        a, b = bulk.geoms[i], ref.geoms[i]
+        for name in _GEOM_FIELDS:
+            assert getattr(a, name) == getattr(b, name), (i, name)
+        for name in ("size", "pos", "rgba", "texrepeat"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=f"{i} {name}")
+        np.testing.assert_allclose(a.mat, b.mat, rtol=0, atol=2e-7, err_msg=str(i))
+    # a batch larger than the room left: as many as fit, the scene's count at its maxgeom
+    decor.lines(frm, to, 2.0, rgba)
+    decor.lines(frm, to, 2.0, rgba)
+    assert bulk.ngeom == 100
+
+
+def test_overlapped_frames_are_those_drawn_one_at_a_time(tmp_path, mujoco_run):
+    """Case 2 rendered with the overlap (a thread feeding the encoder, overlays in bulk) and one
+    frame at a time with MuJoCo's own calls for every overlay geom: the decoded frames agree
+    within the encoder's noise, and the frames move (the comparison is not of blank frames)."""
+    run = load_run(mujoco_run)
+    a = render_run(run, tmp_path / "a.mp4", width=W, height=H, speed=1.0, max_frames=40)
+    b = render_run(run, tmp_path / "b.mp4", width=W, height=H, speed=1.0, max_frames=40, overlap=False)
+    fa, fb = _frames(tmp_path / "a.mp4"), _frames(tmp_path / "b.mp4")
+    assert len(fa) == len(fb) == a["frames"] == b["frames"] == 40
+    np.testing.assert_array_equal(a["cameras"], b["cameras"])
+    for k, (x, y) in enumerate(zip(fa, fb)):
+        diff = np.abs(x.astype(int) - y.astype(int))
+        assert diff.mean() < 0.5 and diff.max() <= 24, (k, diff.mean(), diff.max())
+    assert np.abs(fa[0].astype(int) - fa[-1].astype(int)).mean() > 1.0
