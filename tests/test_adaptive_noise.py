@@ -34,7 +34,9 @@ def _run(cls=None, duration=20.0):
     zero = {"uniform": [0.0, 0.0]}
     doc["initial"] = {"x": zero, "d": zero, "theta": zero, "z": zero, "alpha": {"uniform": [5.0, 5.0]},
                       "b": {"uniform": [1.0, 1.0]}}
-    doc["experiment"].update(duration=duration, log_rate=1000.0)
+    # a log sample every 10th period: q at its start is as good an estimate of E[q] (the noise of
+    # one period is independent of the next's), and the other periods run whole in one compiled call
+    doc["experiment"].update(duration=duration, log_rate=100.0)
     doc["sensing"] = {"noise": list(NOISE)}
     if cls:
         del doc["protocol"]["kind"]
@@ -46,7 +48,8 @@ def _run(cls=None, duration=20.0):
 
 
 def _q(setup, out):
-    """q_i = r_i^T Gamma r_i at every period start, r = e - xi with the xi the controllers measured."""
+    """q_i = r_i^T Gamma r_i at the start of every log sample's period, r = e - xi with the xi the
+    controllers measured."""
     g, pr = setup.graph, setup.protocol
     A = np.diag(g.L1.diagonal()) - g.L1.toarray()
     th = out["theta"]
