@@ -438,6 +438,17 @@ def _drop_stdout() -> None:
         os.close(devnull)
 
 
+#: what Python's str.splitlines breaks a line at, and the other control characters
+_BREAKS = {c: f"\\x{c:02x}" if c < 0x100 else f"\\u{c:04x}" for c in
+           [*range(0x00, 0x20), 0x7f, 0x85, 0x2028, 0x2029] if chr(c) not in " "}
+
+
+def one_line(text: str) -> str:
+    """``text`` as one line: line breaks and control characters (a value a user gave, echoed back)
+    written as escapes."""
+    return text.translate(_BREAKS)
+
+
 def _main(argv) -> int:
     args = build_parser().parse_args(argv)
     if getattr(args, "duration", None) is not None and not args.duration > 0:
@@ -449,13 +460,13 @@ def _main(argv) -> int:
     try:
         return args.func(args)
     except DacdrError as exc:
-        print(f"dacdr: error: {exc}", file=sys.stderr)
+        print(f"dacdr: error: {one_line(str(exc))}", file=sys.stderr)
         return 2
     except BrokenPipeError:            # stdout's reader went away: main ends quietly
         raise
     except OSError as exc:             # a file that cannot be read or written (disk full, permissions)
         where = f": {shown(exc.filename)}" if exc.filename else ""
-        print(f"dacdr: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        print(f"dacdr: error: {one_line(str(exc.strerror or exc))}{one_line(where)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("dacdr: interrupted", file=sys.stderr)

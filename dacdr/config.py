@@ -25,7 +25,7 @@ from dacdr.errors import ConfigError
 from dacdr.orbit import GRAVITY, J2_EARTH, MU_EARTH, R_EARTH, OrbitSection
 from dacdr.faults.spec import SCHEDULE_KEYS, SECTIONS, Conditions, parse_conditions
 from dacdr.plants import REGISTRY as _PLANTS, plant_names
-from dacdr.readers import check_keys, is_integer, is_number, array as _array, boolean as _boolean, integer as _integer
+from dacdr.readers import check_keys, check_sizes, is_integer, is_number, array as _array, boolean as _boolean, integer as _integer
 from dacdr.readers import number as _number, string as _string, type_name as _type_name
 from dacdr.tomlio import dumps_toml, load_toml, loads_toml
 
@@ -68,6 +68,9 @@ _SCHEMA = {
     **SECTIONS,                     # the real conditions (dacdr.faults.spec)
 }
 _REQUIRED_SECTIONS = ("experiment", "dynamics", "graph", "protocol")
+#: the largest mean motion of the hill model (rad/s): an orbit of 6.3 ms, beyond any body's and
+#: any normalised unit's (eta0 = 1), where 3 eta0^2 is still far from overflow
+MAX_ETA0 = 1e3
 
 _DEFAULT_INITIAL = {
     "x": {"uniform": [-10.0, 10.0]},
@@ -259,7 +262,7 @@ class Experiment:
         for key, v in base.initial.items():
             if isinstance(v, Uniform):
                 rng = np.random.default_rng(_stream(e.seed, key))  # one stream per key: independent draws
-                v = rng.uniform(v.lo, v.hi, size=shapes[key])
+                v = rng.uniform(v.lo + 0.0, v.hi + 0.0, size=shapes[key])   # + 0.0: -0.0 is 0 here, as numpy wants
             elif np.ndim(v) == 0:
                 v = np.full(shapes[key], float(v))         # one number for every follower and entry
             if key == "x" and base.offset is not None:
@@ -348,6 +351,7 @@ def parse_experiment(doc: dict, *, source: str = "<string>") -> Experiment:
     each parsed by its own function, in order (a protocol's ``[initial]`` states come from its
     declaration, so ``[initial]`` follows ``[protocol]``), then what spans sections."""
     _check_sections(doc, source)
+    check_sizes(doc)
     experiment = _experiment_section(_table(doc, "experiment"), source)
     dynamics = _dynamics_section(_table(doc, "dynamics"))
     graph = _graph_section(_table(doc, "graph"))
@@ -423,7 +427,11 @@ def _dynamics_section(t: dict) -> DynamicsSection:
         extra = sorted({"A", "B", "E"} & set(t))
         if extra:
             raise ConfigError(f"dynamics.{extra[0]} is only used with model = \"matrices\"; the hill model builds A, B, E")
-        dynamics = DynamicsSection(model, _number(t, "eta0", "dynamics", 0.001, positive=True), None, None, None)
+        eta0 = _number(t, "eta0", "dynamics", 0.001, positive=True)
+        if eta0 > MAX_ETA0:
+            raise ConfigError(f"dynamics.eta0 should be a mean motion of at most {MAX_ETA0:g} rad/s (an orbit of "
+                              f"{2 * math.pi / MAX_ETA0:.3g} s; the Hill model's A holds 3 eta0^2): got {eta0:g}")
+        dynamics = DynamicsSection(model, eta0, None, None, None)
     else:
         if "eta0" in t:
             raise ConfigError("dynamics.eta0 is only used with model = \"hill\"")
@@ -470,6 +478,10 @@ def _disturbance_section(t: dict) -> DisturbanceSection:
         om = t["omega"]
         if not isinstance(om, list) or any(not is_number(x) for x in om):
             raise ConfigError(f"disturbance.omega should be a list of numbers (rad/s): got {om!r:.80}")
+        bad = [i for i, x in enumerate(om) if not math.isfinite(x)]
+        if bad:
+            raise ConfigError(f"disturbance.omega should be finite (rad/s, one per follower): entry {bad[0]} is "
+                              f"{om[bad[0]]}")
         disturbance = DisturbanceSection(tuple(float(x) for x in om), None)
     elif "S" in t:
         disturbance = DisturbanceSection(None, _array(t["S"], "disturbance.S", ndim=3))

@@ -9,7 +9,7 @@ import numpy as np
 
 from dacdr.errors import ConfigError
 
-__all__ = ["type_name", "check_keys", "is_number", "is_integer", "number", "integer", "string", "boolean", "array"]
+__all__ = ["type_name", "check_sizes", "check_keys", "is_number", "is_integer", "number", "integer", "string", "boolean", "array"]
 
 
 def check_keys(table: dict, known, where: str, *, owner: str = "", header: bool = True) -> None:
@@ -21,6 +21,22 @@ def check_keys(table: dict, known, where: str, *, owner: str = "", header: bool 
     if unknown:
         of = f" of [{where}]" if header else ""
         raise ConfigError(f"unknown key {where}.{unknown[0]}{owner} (known keys{of}: {', '.join(sorted(known))})")
+
+
+#: the largest integer a file may give (TOML's are 64-bit; a --set value's are not)
+MAX_INT = 2 ** 63 - 1
+
+
+def check_sizes(doc, where: str = "") -> None:
+    """ConfigError naming the first integer of ``doc`` (nested tables and lists) beyond 64 bits,
+    which no float holds exactly and some not at all."""
+    items = doc.items() if isinstance(doc, dict) else enumerate(doc) if isinstance(doc, list) else ()
+    for k, v in items:
+        here = f"{where}.{k}" if isinstance(doc, dict) and where else str(k) if isinstance(doc, dict) else f"{where}[{k}]"
+        if isinstance(v, int) and not isinstance(v, bool) and abs(v) > MAX_INT:
+            raise ConfigError(f"{here} should fit in 64 bits: got an integer of {len(str(abs(v)))} digits")
+        if isinstance(v, (dict, list)):
+            check_sizes(v, here)
 
 
 def is_number(v) -> bool:

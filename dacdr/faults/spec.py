@@ -49,6 +49,8 @@ _LINK_KEYS = {"edge", "delay", "jitter", "loss", "on_loss", "down"}
 _SWITCH_KEYS = {"at", "edges", "weights"}
 #: [graph] keys of a schedule (the rest are the graph's own)
 SCHEDULE_KEYS = {"switch", "dwell", "repeat"}
+#: the most switches a repeated schedule may make over a run (each is a mode of the graph)
+MAX_SWITCHES = 1e6
 #: thrusters on each spacecraft (mjcf/spacecraft.xml; the plant checks the model has as many)
 N_THRUSTERS = 12
 #: the period of something that never happens
@@ -408,6 +410,11 @@ def _switches(g, agents, duration):
     base = Switch(0.0, tuple(tuple(e) for e in g["edges"]),
                   None if "weights" not in g else tuple(float(x) for x in g["weights"]))
     one = [base] + out
+    count = (duration / repeat + 1.0) * len(one)
+    if count > MAX_SWITCHES or round(repeat, 12) <= 0.0:
+        raise ConfigError(f"graph.repeat = {repeat:g} s over the run's {duration:g} s makes some {count:.3g} switches "
+                          f"of the graph: at most {MAX_SWITCHES:g} (a longer repeat, at least 1e-12 s, or a shorter "
+                          "run)")
     every = []
     r = 0
     while True:

@@ -1,0 +1,309 @@
+"""Generated experiment files and --set values, from the schema the parser itself knows.
+
+Each input is a shipped experiment with one to three mutations: a key of any table set to a value
+of the right type but out of range (negative, zero, NaN, inf, huge, empty, ragged, non-square,
+asymmetric or indefinite matrices, agents out of range, duplicate edges, self-loops) or of the
+wrong type (strings, unicode, booleans, tables, deep nesting), a key or a table removed, or an
+unknown one added.  :func:`check` gives one to ``dacdr design`` (the parser, every check and the
+LMI design; nothing simulated) and says what was wrong with the answer: every input is either
+accepted (exit 0) or refused with exit 2 and one line ``dacdr: error: ...``, never a traceback,
+never a hang, and nothing written but the input.
+
+``tests/test_fuzz.py`` runs a bounded number of examples; this file, run as a script, runs many::
+
+    python tests/fuzz.py [--examples 10000] [--seed 0]
+
+and prints every input that broke a rule, with its answer.
+"""
+
+from __future__ import annotations
+
+import copy
+import io
+import os
+import sys
+import time
+import tomllib
+from contextlib import redirect_stderr, redirect_stdout
+from pathlib import Path
+
+from hypothesis import strategies as st
+
+ROOT = Path(__file__).resolve().parents[1]
+BASES = ["paper/case2", "paper/containment", "robustness/loss", "robustness/switching", "robustness/pwm",
+         "paper/case1"]
+#: how many answers of each exit code :func:`check` has seen (the script prints them)
+ANSWERS: dict = {}
+#: an answer slower than this is a hang (the design of a shipped experiment takes ~30 ms)
+HANG_S = 10.0
+
+
+def _bases() -> dict:
+    return {name: tomllib.loads((ROOT / "experiments" / f"{name}.toml").read_text()) for name in BASES}
+
+
+def schema_keys() -> dict:
+    """{table: sorted keys} of every table the parser knows (dacdr.config's schema)."""
+    from dacdr.config import _SCHEMA
+    return {t: sorted(k) for t, k in _SCHEMA.items()}
+
+
+_finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+_special = st.sampled_from([0.0, -0.0, -1.0, 1e-300, -1e300, 1e300, float("nan"), float("inf"), float("-inf"),
+                            2 ** 63, -(2 ** 63), 10 ** 30, 0, -1, 1, 2, 3, 7, 10 ** 6])
+_number = st.one_of(_special, _finite, st.integers(-10 ** 20, 10 ** 20))
+_text = st.one_of(st.text(max_size=12), st.sampled_from(["", "mujoco", "linear", "adaptive", "hill", "∞", "é",
+                                                         "x" * 300, "paper/case2", "../../etc/passwd"]))
+_scalar = st.one_of(_number, st.booleans(), _text)
+
+
+def _matrix(n_max: int = 4):
+    """Square, non-square, ragged, asymmetric, indefinite or non-finite matrices."""
+    rows = st.lists(st.lists(_number, min_size=0, max_size=n_max), min_size=0, max_size=n_max)
+    square = st.integers(1, n_max).flatmap(
+        lambda n: st.lists(st.lists(_number, min_size=n, max_size=n), min_size=n, max_size=n))
+    return st.one_of(rows, square)
+
+
+def _edges():
+    agent = st.one_of(st.integers(-3, 12), st.sampled_from([10 ** 9, -(10 ** 9), 2 ** 62]), _finite, _text)
+    edge = st.one_of(st.lists(agent, min_size=2, max_size=2), st.lists(agent, max_size=4), agent)
+    return st.lists(edge, max_size=8)
+
+
+def _nested(depth: int):
+    v = st.just([1.0])
+    for _ in range(depth):
+        v = v.map(lambda x: [x])
+    return v
+
+
+values = st.one_of(
+    _scalar,
+    st.lists(_number, max_size=8),
+    st.lists(_scalar, max_size=4),
+    _matrix(),
+    st.lists(_matrix(3), max_size=3),
+    _edges(),
+    st.dictionaries(_text, _scalar, max_size=3),
+    st.dictionaries(st.sampled_from(["uniform", "value", "lo", "hi"]), st.lists(_number, max_size=3), max_size=2),
+    st.integers(5, 40).flatmap(_nested),
+    st.just([]), st.just({}),
+)
+
+
+@st.composite
+def mutation(draw, tables: dict):
+    """(kind, table, key, value): 'set', 'drop', 'drop_table', 'unknown_key', 'unknown_table'."""
+    kind = draw(st.sampled_from(["set", "set", "set", "set", "drop", "drop_table", "unknown_key", "unknown_table"]))
+    table = draw(st.sampled_from(sorted(tables)))
+    keys = tables[table] or ["x"]
+    if kind == "set":
+        return kind, table, draw(st.sampled_from(keys)), draw(values)
+    if kind == "drop":
+        return kind, table, draw(st.sampled_from(keys)), None
+    if kind == "unknown_key":
+        return kind, table, draw(st.sampled_from(["colour", "ω", "durations", "Edges", "", "a.b"])), draw(_scalar)
+    if kind == "unknown_table":
+        return kind, draw(st.sampled_from(["experiments", "noise", "ω", "sensor"])), "x", draw(_scalar)
+    return kind, table, None, None
+
+
+@st.composite
+def _perturbed(draw, v, depth=0):
+    """``v`` of the same shape with one part changed: a number out of range or of another type, a
+    list one entry shorter or longer (ragged where it is a row), a string of other text."""
+    if isinstance(v, list) and v and depth < 6:
+        v = list(v)
+        how = draw(st.sampled_from(["entry", "entry", "entry", "shorter", "longer", "empty"]))
+        i = draw(st.integers(0, len(v) - 1))
+        if how == "entry":
+            v[i] = draw(_perturbed(v[i], depth + 1))
+        elif how == "shorter":
+            del v[i]
+        elif how == "longer":
+            v.insert(i, copy.deepcopy(v[i]))
+        else:
+            v = []
+        return v
+    if isinstance(v, dict) and v and depth < 6:
+        v = dict(v)
+        k = draw(st.sampled_from(sorted(v)))
+        v[k] = draw(_perturbed(v[k], depth + 1))
+        return v
+    if isinstance(v, bool):
+        return draw(st.one_of(st.booleans(), _number, _text))
+    if isinstance(v, (int, float)):
+        return draw(st.one_of(_special, _special, _number, st.booleans(), _text))
+    return draw(st.one_of(_text, _number, values))
+
+
+@st.composite
+def documents(draw):
+    """(base name, mutated document, the mutations)."""
+    bases = _bases()
+    name = draw(st.sampled_from(sorted(bases)))
+    doc = copy.deepcopy(bases[name])
+    tables = schema_keys()
+    muts = draw(st.lists(mutation(tables), min_size=0, max_size=2))
+    present = sorted((t, k) for t, v in doc.items() if isinstance(v, dict) for k in v)
+    for _ in range(draw(st.integers(0 if muts else 1, 3))):      # a key the file has, its value perturbed
+        t, k = draw(st.sampled_from(present))
+        muts.append(("set", t, k, draw(_perturbed(doc[t][k]))))
+    for kind, table, key, value in muts:
+        if kind in ("set", "unknown_key", "unknown_table"):
+            t = doc.setdefault(table, {})
+            if isinstance(t, dict):
+                t[key] = value
+            else:
+                doc[table] = {key: value}
+        elif kind == "drop" and isinstance(doc.get(table), dict):
+            doc[table].pop(key, None)
+        elif kind == "drop_table":
+            doc.pop(table, None)
+    return name, doc, muts
+
+
+@st.composite
+def set_values(draw):
+    """(base name, a --set KEY=VALUE string)."""
+    tables = schema_keys()
+    table = draw(st.sampled_from(sorted(tables)))
+    key = draw(st.sampled_from(tables[table] or ["x"]))
+    value = draw(st.one_of(
+        st.sampled_from(["nan", "inf", "-inf", "1e400", "-1", "0", "[]", "[[1, 2], [3]]", '"∞"', "true", "{}",
+                         "[1, 2", "'", '"', "{a = 1}", "[[1,0],[0,-1]]", "1" * 400]),
+        _text))
+    return draw(st.sampled_from(BASES)), f"{table}.{key}={value}"
+
+
+def warm() -> None:
+    """Design every base once, so that numba's first compile of the protocols' functions (some
+    seconds on a fresh cache) is not taken for a hang."""
+    from dacdr.cli import main
+    with redirect_stderr(io.StringIO()), redirect_stdout(io.StringIO()):
+        for name in BASES:
+            main(["design", name])
+
+
+class _Hang(BaseException):
+    """An answer that took more than :data:`HANG_S`."""
+
+
+def check(doc: dict | None, tmp: Path, sets=(), base: str | None = None) -> str | None:
+    """Give ``doc`` (written as tmp/in.toml), or the shipped ``base`` with ``sets``, to
+    ``dacdr design``; None where the answer keeps the rules, else what broke them."""
+    from dacdr.cli import main
+    from dacdr.tomlio import dumps_toml
+
+    tmp.mkdir(parents=True, exist_ok=True)
+    if doc is not None:
+        try:
+            text = dumps_toml(doc)
+        except Exception:                          # not writable as TOML (a value TOML has no form for)
+            return None
+        (tmp / "in.toml").write_text(text, encoding="utf-8")
+        target = str(tmp / "in.toml")
+    else:
+        target = base
+    before = sorted(p.name for p in tmp.iterdir())
+    argv = ["design", target] + [a for s in sets for a in ("--set", s)]
+    err, out = io.StringIO(), io.StringIO()
+    t0 = time.perf_counter()
+    import signal
+
+    def hang(*_):
+        raise _Hang()
+    before_alarm = signal.signal(signal.SIGALRM, hang)
+    signal.alarm(int(HANG_S))
+    try:
+        with redirect_stderr(err), redirect_stdout(out):
+            code = main(argv)
+    except SystemExit as exc:                      # argparse's own refusals
+        code = exc.code
+    except _Hang:
+        return f"took more than {HANG_S:g} s"
+    except BaseException as exc:                   # a traceback a user would see
+        import traceback
+        return "raised " + "".join(traceback.format_exception_only(type(exc), exc)).strip()
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, before_alarm)
+    took = time.perf_counter() - t0
+    ANSWERS[code] = ANSWERS.get(code, 0) + 1
+    after = sorted(p.name for p in tmp.iterdir())
+    lines = err.getvalue().strip().splitlines()
+    if took > HANG_S:
+        return f"took {took:.1f} s"
+    if after != before:
+        return f"wrote {sorted(set(after) - set(before))}"
+    if code == 0:
+        return None
+    if code != 2:
+        return f"exit {code}: {err.getvalue()[-300:]}"
+    if "Traceback" in err.getvalue():
+        return "a traceback: " + err.getvalue()[-300:]
+    errors = [ln for ln in lines if ln.startswith("dacdr: error: ")]
+    if len(errors) != 1 or (lines and not lines[-1].startswith("dacdr: error: ")):
+        return f"not one error line: {lines[-3:]}"
+    return None
+
+
+def main() -> int:
+    import argparse
+    import tempfile
+
+    from hypothesis import HealthCheck, given, settings
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--examples", type=int, default=10000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--memory-gb", type=float, default=8.0,
+                    help="address space of this process: an input that needs more is a MemoryError, found")
+    a = ap.parse_args()
+    import resource
+    limit = int(a.memory_gb * 2 ** 30)
+    resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    found: dict[str, tuple] = {}
+    counts = {"inputs": 0}
+    tmp_root = Path(tempfile.mkdtemp(prefix="dacdr-fuzz-"))
+
+    def record(what, problem, code_ok):
+        counts["inputs"] += 1
+        if problem is None:
+            return
+        found.setdefault(problem.splitlines()[0][:160], what)
+
+    cfg = settings(max_examples=a.examples, deadline=None, derandomize=False, database=None,
+                   suppress_health_check=list(HealthCheck), phases=("generate",))
+
+    @cfg
+    @given(documents())
+    def docs(case):
+        name, doc, muts = case
+        record((name, muts), check(doc, tmp_root / f"d{counts['inputs']}"), True)
+
+    @settings(max_examples=max(1, a.examples // 10), deadline=None, database=None,
+              suppress_health_check=list(HealthCheck), phases=("generate",))
+    @given(set_values())
+    def sets(case):
+        base, s = case
+        record((base, s), check(None, tmp_root / f"s{counts['inputs']}", sets=[s], base=base), True)
+
+    warm()
+    t0 = time.perf_counter()
+    from hypothesis import seed as hseed
+    hseed(a.seed)(docs)()
+    hseed(a.seed)(sets)()
+    print(f"{counts['inputs']} inputs in {time.perf_counter() - t0:.0f} s (exit codes: "
+          f"{', '.join(f'{k}: {v}' for k, v in sorted(ANSWERS.items()))}; the rest not writable as TOML); "
+          f"{len(found)} distinct problems")
+    for problem, what in found.items():
+        print(f"- {problem}\n    input: {what!r:.400}")
+    return 1 if found else 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(ROOT))
+    sys.exit(main())

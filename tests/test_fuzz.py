@@ -1,0 +1,82 @@
+"""Generated inputs (tests/fuzz.py): every experiment file and --set value either designs or is
+refused with exit 2 and one line, never a traceback or a hang, nothing written; and each failure
+the generator found, fixed, with a test of its own."""
+
+import pytest
+
+pytest.importorskip("hypothesis")
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+
+import fuzz  # noqa: E402
+from conftest import PAPER, assert_run_refused  # noqa: E402
+from dacdr.tomlio import load_toml  # noqa: E402
+
+_FEW = settings(max_examples=150, deadline=None, database=None, derandomize=True,
+                suppress_health_check=list(HealthCheck))
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _warm():
+    fuzz.warm()
+
+
+@_FEW
+@given(case=fuzz.documents())
+def test_generated_experiment_files_design_or_are_refused_in_one_line(tmp_path_factory, case):
+    name, doc, muts = case
+    problem = fuzz.check(doc, tmp_path_factory.mktemp("fuzz"))
+    assert problem is None, (problem, name, muts)
+
+
+@settings(max_examples=60, deadline=None, database=None, derandomize=True, suppress_health_check=list(HealthCheck))
+@given(case=fuzz.set_values())
+def test_generated_set_values_design_or_are_refused_in_one_line(tmp_path_factory, case):
+    base, s = case
+    problem = fuzz.check(None, tmp_path_factory.mktemp("fuzzset"), sets=[s], base=base)
+    assert problem is None, (problem, base, s)
+
+
+def _case2():
+    return load_toml(PAPER / "case2.toml")
+
+
+@pytest.mark.parametrize("value", [float("inf"), float("-inf"), float("nan")])
+def test_a_non_finite_disturbance_frequency_is_refused(tmp_path, capsys, value):
+    doc = _case2()
+    doc["disturbance"]["omega"][4] = value
+    assert_run_refused(tmp_path, capsys, doc, r"disturbance\.omega should be finite .*entry 4 is")
+
+
+def test_a_mean_motion_whose_square_overflows_is_refused(tmp_path, capsys):
+    doc = _case2()
+    doc["dynamics"]["eta0"] = 1e300
+    assert_run_refused(tmp_path, capsys, doc, r"dynamics\.eta0 should be a mean motion of at most 1000 rad/s")
+
+
+def test_a_repeat_that_would_make_too_many_switches_is_refused_at_once(tmp_path, capsys):
+    import time
+    doc = load_toml(PAPER.parent / "robustness" / "switching.toml")
+    doc["experiment"]["duration"] = 3e16
+    t0 = time.perf_counter()
+    assert_run_refused(tmp_path, capsys, doc, r"graph\.repeat = .* makes some .* switches of the graph: at most 1e\+06")
+    assert time.perf_counter() - t0 < 5.0
+
+
+def test_a_huge_integer_and_a_value_with_line_breaks_are_one_line(capsys):
+    from dacdr.cli import main
+    assert main(["design", "paper/case2", "--set", "sensing.delay=" + "1" * 400]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "sensing.delay should fit in 64 bits: got an integer of 400 digits" in err[0], err
+    assert main(["design", "paper/case2", "--set", "sensing.bias=\x97\x1c`V\nx"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "\\x1c" in err and "\\x0a" in err, err
+
+
+def test_a_uniform_draw_between_zero_and_minus_zero_is_zero(tmp_path):
+    """[0.0, -0.0] is a range of one value (numpy refused it: high - low < 0)."""
+    from dacdr.config import parse_experiment
+    doc = _case2()
+    doc["initial"]["b"] = {"uniform": [0.0, -0.0]}
+    exp = parse_experiment(doc).resolve()
+    assert exp.doc["initial"]["b"] == [0.0] * 5
