@@ -7,11 +7,13 @@ wrong type (strings, unicode, booleans, tables, deep nesting), a key or a table 
 unknown one added.  :func:`check` gives one to ``dacdr design`` (the parser, every check and the
 LMI design; nothing simulated) and says what was wrong with the answer: every input is either
 accepted (exit 0) or refused with exit 2 and one line ``dacdr: error: ...``, never a traceback,
-never a hang, and nothing written but the input.
+never a hang, and nothing written but the input.  With ``command="run"`` (0.05 s on
+linear-sampled: :func:`for_run`) a run that becomes unstable may also end as documented: its
+run directory kept with ``"diverged"`` in its summary, one line, exit 1.
 
 ``tests/test_fuzz.py`` runs a bounded number of examples; this file, run as a script, runs many::
 
-    python tests/fuzz.py [--examples 10000] [--seed 0]
+    python tests/fuzz.py [--examples 10000] [--runs 0] [--seed 0]
 
 and prints every input that broke a rule, with its answer.
 """
@@ -190,9 +192,29 @@ class _Hang(BaseException):
     """An answer that took more than :data:`HANG_S`."""
 
 
-def check(doc: dict | None, tmp: Path, sets=(), base: str | None = None) -> str | None:
+def _diverged(run: Path) -> bool:
+    """Whether ``run`` is a run directory whose summary says it diverged (docs/runs.md: exit 1)."""
+    import json
+    try:
+        return bool(json.loads((run / "summary.json").read_text()).get("diverged"))
+    except (OSError, ValueError):
+        return False
+
+
+def for_run(doc: dict) -> dict:
+    """``doc`` made quick to run: 0.05 s on linear-sampled (what the run checks beyond the design
+    shows in its first periods)."""
+    doc = copy.deepcopy(doc)
+    e = doc.get("experiment")
+    if isinstance(e, dict):
+        e["duration"], e["plant"] = 0.05, "linear-sampled"
+    return doc
+
+
+def check(doc: dict | None, tmp: Path, sets=(), base: str | None = None, command: str = "design") -> str | None:
     """Give ``doc`` (written as tmp/in.toml), or the shipped ``base`` with ``sets``, to
-    ``dacdr design``; None where the answer keeps the rules, else what broke them."""
+    ``dacdr design`` (or ``run``, into tmp/run); None where the answer keeps the rules, else
+    what broke them.  A run may write its run directory, and only where it exits 0."""
     from dacdr.cli import main
     from dacdr.tomlio import dumps_toml
 
@@ -207,7 +229,9 @@ def check(doc: dict | None, tmp: Path, sets=(), base: str | None = None) -> str 
     else:
         target = base
     before = sorted(p.name for p in tmp.iterdir())
-    argv = ["design", target] + [a for s in sets for a in ("--set", s)]
+    argv = [command, target] + [a for s in sets for a in ("--set", s)]
+    if command == "run":
+        argv += ["--out", str(tmp / "run")]
     err, out = io.StringIO(), io.StringIO()
     t0 = time.perf_counter()
     import signal
@@ -235,10 +259,15 @@ def check(doc: dict | None, tmp: Path, sets=(), base: str | None = None) -> str 
     lines = err.getvalue().strip().splitlines()
     if took > HANG_S:
         return f"took {took:.1f} s"
-    if after != before:
-        return f"wrote {sorted(set(after) - set(before))}"
+    diverged = code == 1 and command == "run" and _diverged(tmp / "run")
+    if after != before and not (code in (0, 1) and command == "run" and set(after) - set(before) == {"run"}
+                                and (code == 0 or diverged)):
+        return f"wrote {sorted(set(after) - set(before))} (exit {code})"
     if code == 0:
         return None
+    if diverged:                                   # a run that became unstable: its log kept, exit 1, one line
+        ok = lines and all(ln.startswith("dacdr: ") for ln in lines) and "Traceback" not in err.getvalue()
+        return None if ok else f"diverged, but said {lines[-3:]}"
     if code != 2:
         return f"exit {code}: {err.getvalue()[-300:]}"
     if "Traceback" in err.getvalue():
@@ -258,6 +287,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--examples", type=int, default=10000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--runs", type=int, default=0, help="inputs also run (0.05 s on linear-sampled)")
     ap.add_argument("--memory-gb", type=float, default=8.0,
                     help="address space of this process: an input that needs more is a MemoryError, found")
     a = ap.parse_args()
@@ -292,10 +322,21 @@ def main() -> int:
         record((base, s), check(None, tmp_root / f"s{counts['inputs']}", sets=[s], base=base), True)
 
     warm()
+    @settings(max_examples=max(1, a.runs), deadline=None, database=None,
+              suppress_health_check=list(HealthCheck), phases=("generate",))
+    @given(documents())
+    def runs(case):
+        name, doc, muts = case
+        record((name, muts, "run"), check(for_run(doc), tmp_root / f"r{counts['inputs']}", command="run"), True)
+
     t0 = time.perf_counter()
     from hypothesis import seed as hseed
     hseed(a.seed)(docs)()
     hseed(a.seed)(sets)()
+    if a.runs:
+        global HANG_S
+        HANG_S = 120.0                              # a run's first compile of its loop
+        hseed(a.seed)(runs)()
     print(f"{counts['inputs']} inputs in {time.perf_counter() - t0:.0f} s (exit codes: "
           f"{', '.join(f'{k}: {v}' for k, v in sorted(ANSWERS.items()))}; the rest not writable as TOML); "
           f"{len(found)} distinct problems")

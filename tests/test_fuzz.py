@@ -37,6 +37,17 @@ def test_generated_set_values_design_or_are_refused_in_one_line(tmp_path_factory
     assert problem is None, (problem, base, s)
 
 
+@settings(max_examples=30, deadline=None, database=None, derandomize=True, suppress_health_check=list(HealthCheck))
+@given(case=fuzz.documents())
+def test_generated_experiment_files_run_or_are_refused_in_one_line(tmp_path_factory, case, monkeypatch):
+    """The same, run (0.05 s on linear-sampled): exit 0 with the run directory, 2 and one line
+    with nothing written, or 1 for a run that became unstable, its directory kept."""
+    monkeypatch.setattr(fuzz, "HANG_S", 120.0)     # the first compile of a run's loop is no hang
+    name, doc, muts = case
+    problem = fuzz.check(fuzz.for_run(doc), tmp_path_factory.mktemp("fuzzrun"), command="run")
+    assert problem is None, (problem, name, muts)
+
+
 def _case2():
     return load_toml(PAPER / "case2.toml")
 
