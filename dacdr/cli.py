@@ -104,8 +104,10 @@ def _cmd_run(args) -> int:
     if not args.live and (args.port is not None or args.host is not None or args.realtime is not None):
         given = [f"--{k}" for k in ("port", "host", "realtime") if getattr(args, k) is not None]
         raise ConfigError(f"{', '.join(given)} set the live view: add --live")
-    exp = _load(args.file, list(args.set or ()) + ([f"experiment.threads={args.threads}"] if args.threads is not None
-                                                    else []))
+    sets = list(args.set or ())
+    if args.threads is not None:                 # --threads N is [experiment] threads = N
+        sets.append(f"experiment.threads={args.threads}")
+    exp = _load(args.file, sets)
     video = {"width": args.width, "height": args.height, "fps": args.fps} if args.video else None
     live = None
     if args.live:                   # listening first: a port in use stops the run before it starts

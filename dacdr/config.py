@@ -413,10 +413,8 @@ def _threads(t: dict) -> int | None:
     """``[experiment] threads``: 1 to numba's NUMBA_NUM_THREADS, or absent (the free cores)."""
     n = _integer(t, "threads", "experiment", None)
     if n is not None:
-        from dacdr.threads import maximum
-        if not 1 <= n <= maximum():
-            raise ConfigError(f"experiment.threads should be 1 to {maximum()} (numba's NUMBA_NUM_THREADS on this "
-                              f"machine): got {n}")
+        from dacdr.threads import check
+        check(n, "experiment.threads")
     return n
 
 

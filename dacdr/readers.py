@@ -30,9 +30,13 @@ MAX_INT = 2 ** 63 - 1
 def check_sizes(doc, where: str = "") -> None:
     """ConfigError naming the first integer of ``doc`` (nested tables and lists) beyond 64 bits,
     which no float holds exactly and some not at all."""
-    items = doc.items() if isinstance(doc, dict) else enumerate(doc) if isinstance(doc, list) else ()
-    for k, v in items:
-        here = f"{where}.{k}" if isinstance(doc, dict) and where else str(k) if isinstance(doc, dict) else f"{where}[{k}]"
+    if isinstance(doc, dict):
+        items = ((f"{where}.{k}" if where else str(k), v) for k, v in doc.items())
+    elif isinstance(doc, list):
+        items = ((f"{where}[{i}]", v) for i, v in enumerate(doc))
+    else:
+        return
+    for here, v in items:
         if isinstance(v, int) and not isinstance(v, bool) and abs(v) > MAX_INT:
             raise ConfigError(f"{here} should fit in 64 bits: got an integer of {len(str(abs(v)))} digits")
         if isinstance(v, (dict, list)):

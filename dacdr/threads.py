@@ -24,7 +24,7 @@ import threading
 import time
 from contextlib import contextmanager
 
-__all__ = ["free_cores", "choose", "pinned", "for_run", "maximum"]
+__all__ = ["free_cores", "choose", "check", "pinned", "for_run", "maximum"]
 
 _local = threading.local()          # .pinned: the count a campaign's task fixed, on this thread
 
@@ -67,18 +67,26 @@ def free_cores(samples: int = 5, every: float = 0.01, loadavg: str = "/proc/load
     return max(0, _cores() - max(0, others))
 
 
+def check(n: int, key: str = "threads") -> int:
+    """``n``, or ConfigError naming ``key`` unless it is 1 to :func:`maximum`."""
+    from dacdr.errors import ConfigError
+    top = maximum()
+    if not 1 <= int(n) <= top:
+        raise ConfigError(f"{key} should be 1 to {top} (numba's NUMBA_NUM_THREADS on this machine): got {n}")
+    return int(n)
+
+
 def choose(requested: int | None = None) -> int:
     """The threads a run takes: the count a campaign's task pinned (:func:`pinned`), else
-    ``requested`` where given (1 to :func:`maximum`), else the free cores, 1 to :func:`maximum`."""
-    top = maximum()
-    if requested is not None and not 1 <= int(requested) <= top:
-        raise ValueError(f"threads should be 1 to {top} (numba's NUMBA_NUM_THREADS): got {requested}")
+    ``requested`` where given (:func:`check`), else the free cores, 1 to :func:`maximum`."""
+    if requested is not None:
+        check(requested)
     pin = getattr(_local, "pinned", None)
     if pin is not None:
         return pin
     if requested is not None:
         return int(requested)
-    return max(1, min(top, free_cores()))
+    return max(1, min(maximum(), free_cores()))
 
 
 @contextmanager
