@@ -21,6 +21,7 @@ import hashlib
 import importlib
 import importlib.util
 import inspect
+import logging
 import sys
 from pathlib import Path
 
@@ -31,6 +32,16 @@ from controllers.protocol import (DESIGN, DESIGN_KEYS, DESIGN_SHAPES, DIMS, INPU
 
 __all__ = ["load_class", "load_protocol", "check_declaration", "check_equations", "JacobianMismatch", "ProtocolError",
            "sample_points"]
+
+
+#: where :func:`load_class` says which file of code it is about to run (INFO): ``dacdr run`` and
+#: ``dacdr sweep`` print it on stderr (a protocol named by a file is code that runs as you)
+log = logging.getLogger("dacdr.protocols")
+
+
+def _running(path) -> None:
+    log.info("running protocol code from %s (named by the experiment; it runs as Python with your permissions)",
+             path)
 
 
 class JacobianMismatch(ProtocolError):
@@ -54,6 +65,7 @@ def load_class(spec: str) -> type:
             module = importlib.util.module_from_spec(spec_)
             module.__dacdr_stamp__ = _file_stamp(path)
             sys.modules[modname] = module            # dataclasses, pickling and numba look the module up
+            _running(path)
             try:
                 spec_.loader.exec_module(module)
             except Exception as exc:
@@ -63,6 +75,13 @@ def load_class(spec: str) -> type:
                     detail = f"SyntaxError: {exc.msg} (line {exc.lineno})"
                 raise ProtocolError(f"importing {path} failed: {detail}") from None
     else:
+        if where not in sys.modules:
+            try:
+                origin = getattr(importlib.util.find_spec(where), "origin", None)
+            except (ImportError, ValueError):
+                origin = None
+            if origin:
+                _running(origin)
         try:
             module = importlib.import_module(where)
         except Exception as exc:

@@ -8,6 +8,7 @@ closes the pipe early (``dacdr design --json | head -1``) ends the command quiet
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -451,6 +452,29 @@ def one_line(text: str) -> str:
     return text.translate(_BREAKS)
 
 
+@contextlib.contextmanager
+def _protocol_notices(on: bool):
+    """``dacdr run`` and ``dacdr sweep`` say on stderr which file of protocol code they run
+    (:data:`controllers.custom.log`), before it runs."""
+    if not on:
+        yield
+        return
+    import logging
+    from controllers.custom import log
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("dacdr: %(message)s"))
+    level, propagate = log.level, log.propagate
+    log.addHandler(handler)
+    log.setLevel(logging.INFO)
+    log.propagate = False
+    try:
+        yield
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(level)
+        log.propagate = propagate
+
+
 def _main(argv) -> int:
     args = build_parser().parse_args(argv)
     if getattr(args, "duration", None) is not None and not args.duration > 0:
@@ -460,7 +484,8 @@ def _main(argv) -> int:
         print(f"dacdr: error: --seed should be >= 0: got {args.seed}", file=sys.stderr)
         return 2
     try:
-        return args.func(args)
+        with _protocol_notices(args.func in (_cmd_run, _cmd_sweep)):
+            return args.func(args)
     except DacdrError as exc:
         print(f"dacdr: error: {one_line(str(exc))}", file=sys.stderr)
         return 2

@@ -5,7 +5,8 @@ They subclass Python's built-ins (as python-control does) so callers can catch
 line on stderr and exit code 2.
 """
 
-__all__ = ["DacdrError", "ConfigError", "GraphError", "DesignError", "RunError", "DivergedError", "RunTimeout"]
+__all__ = ["DacdrError", "ConfigError", "GraphError", "DesignError", "RunError", "StorageError", "DivergedError",
+           "RunTimeout"]
 
 
 class DacdrError(Exception):
@@ -36,3 +37,10 @@ class DivergedError(RunError):
 
 class RunTimeout(RunError):
     """A run took longer than the wall time it was given (a campaign's ``[sweep] timeout``)."""
+
+
+class StorageError(RunError):
+    """A file could not be written (the disk full, a file size limit, no permission): says what,
+    where and why.  Nothing half-written is left: a run's directory is removed, a table or record
+    keeps its last whole version.  A campaign stops at it (its runs are not failed rows) and
+    ``--resume`` completes it once the cause is gone."""

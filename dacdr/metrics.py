@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["error_norms", "containment_error", "stacked_error", "convergence_time", "summarize"]
+__all__ = ["error_norms", "containment_error", "stacked_error", "convergence_time", "summarize", "RunningSummary"]
 
 
 def error_norms(xi: np.ndarray) -> np.ndarray:
@@ -79,3 +79,70 @@ def summarize(t, out: dict, *, tolerance: float, containment: bool, agents, lead
         "final_b": None if b is None or np.all(np.isnan(b)) else b.tolist(),
         "final_states": finals,
     }
+
+
+class RunningSummary:
+    """:func:`summarize`'s metrics made sample by sample, in constant memory: what a run that
+    streams its log keeps of its samples (their stacked error's running facts, the peak of the
+    control, the last sample), instead of every sample (``benchmarks/soak.py``: one orbit of
+    case 2 held 6.5 kB a log sample).  :meth:`result` equals :func:`summarize` of the same samples
+    stacked, number for number (``tests/test_metrics.py``; the soak checks it against the log).
+
+    Parameters are :func:`summarize`'s.
+    """
+
+    def __init__(self, *, tolerance: float, containment: bool, agents, leaders, W=None, states=()):
+        self.tolerance, self.containment = tolerance, containment
+        self.agents, self.leaders, self.W, self.states = np.asarray(agents), leaders, W, tuple(states)
+        self.n = 0
+        self._ct = None                  # the first time of the last run of samples below tolerance
+        self._pending = False            # the last sample was above it: the next one below starts a run
+        self._max = None                 # the largest error (NaN once one is NaN, as np.max)
+        self._peak = None                # (value, time, agent row) of the largest control norm
+        self._last_err = None
+        self._last: dict = {}
+
+    def add(self, t: float, sample: dict) -> None:
+        """One log sample (arrays of one time, as the log takes them)."""
+        if self.containment:
+            e = float(stacked_error(containment_error(np.asarray(sample["x"])[None], self.agents, self.leaders,
+                                                      self.W))[0])
+        else:
+            e = float(stacked_error(np.asarray(sample["xi"])[None])[0])
+        if e >= self.tolerance:          # as convergence_time (a NaN error counts as below, as there)
+            self._ct, self._pending = None, True
+        elif self._pending or self.n == 0:
+            self._ct, self._pending = float(t), False
+        if self._max is None or (not np.isnan(self._max) and (np.isnan(e) or e > self._max)):
+            self._max = e                # as np.max: the first NaN stays
+        unorm = _norms(sample["u"])
+        j = int(np.argmax(unorm))
+        v = float(unorm[j])
+        best = self._peak[0] if self._peak is not None else None
+        if best is None or (not np.isnan(best) and (np.isnan(v) or v > best)):
+            self._peak = (v, float(t), j)
+        self._last_err = e
+        self._last = {k: np.asarray(sample[k]) for k in ("alpha", "b", *self.states) if k in sample}
+        self.n += 1
+
+    def result(self) -> dict:
+        """The metrics of :func:`summarize` (at least one sample added)."""
+        if self.n == 0:
+            raise ValueError("no sample was added")
+        last = self._last
+        alpha, b = last.get("alpha"), last.get("b")
+        v, t_peak, j = self._peak
+        return {
+            "converged": self._ct is not None,
+            "convergence_time": self._ct,
+            "final_error": self._last_err,
+            "max_error": self._max,
+            "error_kind": ("containment: ||x_F - (W (x) I) x_L||" if self.containment else "tracking: ||xi|| stacked"),
+            "tolerance": self.tolerance,
+            "peak_control": v,
+            "peak_control_time": t_peak,
+            "peak_control_agent": int(self.agents[j]),
+            "final_alpha": None if alpha is None or np.all(np.isnan(alpha)) else alpha.tolist(),
+            "final_b": None if b is None or np.all(np.isnan(b)) else b.tolist(),
+            "final_states": {k: last[k].tolist() for k in self.states if k in last and np.ndim(last[k]) == 1},
+        }

@@ -27,7 +27,10 @@ of the writer before this one (mcap's, all JSON) as well.
 from __future__ import annotations
 
 import json
+import logging
+import re
 import time
+from contextlib import contextmanager
 import tomllib
 import warnings
 from dataclasses import dataclass, field
@@ -38,7 +41,8 @@ import numpy as np
 import orjson
 
 from dacdr.assets import shown, shown_class
-from dacdr.errors import RunError
+from dacdr.errors import RunError, StorageError
+from dacdr.files import why_not_written
 from dacdr.readers import is_integer
 
 __all__ = ["TOPICS", "RunWriter", "Run", "AgentSeries", "load_run", "read_layout", "run_metadata", "TornLogWarning",
@@ -106,6 +110,43 @@ def _ns(t: float) -> int:
 ZSTD_LEVEL = 1
 
 
+class _SinkErrors(logging.Filter):
+    """The SDK's MCAP sink does not raise when a message cannot be written (the disk full, a file
+    size limit): it logs a warning on ``foxglove.log_sink_set`` for that message and every one
+    after it.  This filter takes those warnings off the logger (one line of ours instead of one
+    per message) and tells every open :class:`RunWriter`, which raises at the end of its sample.
+    A process writes one log at a time (a warning does not say whose file it is)."""
+
+    LOGGER = "foxglove.log_sink_set"
+
+    def __init__(self):
+        super().__init__()
+        self.writers: set = set()
+
+    def filter(self, record) -> bool:
+        msg = record.getMessage()
+        if "McapError" not in msg:
+            return True
+        m = re.search(r'message: "([^"]+)"', msg)
+        for w in self.writers:
+            if w.sink_error is None or (m and w.sink_error.startswith("McapError")):
+                w.sink_error = m.group(1) if m else msg
+        return False
+
+    def add(self, writer) -> None:
+        if not self.writers:
+            logging.getLogger(self.LOGGER).addFilter(self)
+        self.writers.add(writer)
+
+    def remove(self, writer) -> None:
+        self.writers.discard(writer)
+        if not self.writers:
+            logging.getLogger(self.LOGGER).removeFilter(self)
+
+
+_SINK_ERRORS = _SinkErrors()
+
+
 class RunWriter:
     """Writes ``run.mcap`` as the run goes.
 
@@ -149,20 +190,33 @@ class RunWriter:
         from dacdr import foxglove as fox
 
         self._foxglove = foxglove
+        self.path = Path(path)
         self._ctx = context if context is not None else foxglove.Context()
-        self._mcap = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx, writer_options=MCAPWriteOptions(
-            compression=MCAPCompression.Zstd, compression_level=ZSTD_LEVEL, compression_threads=0, profile=""))
         self._closed = False
-        self._mcap.write_metadata("dacdr.config", {"toml": config_toml})
-        self._mcap.write_metadata("dacdr.design", {"json": json.dumps(design)})
-        self._mcap.write_metadata("dacdr.layout", {k: json.dumps(v) for k, v in layout.items()})
-        self._mcap.write_metadata("dacdr.run", {k: str(v) for k, v in (metadata or {}).items()})
-        for name, (media, data) in (attachments or {}).items():
-            self._mcap.attach(log_time=0, create_time=time.time_ns(), name=name, media_type=media, data=data)
+        self.sink_error = None             # what the SDK's sink could not write (_SinkErrors)
+        _SINK_ERRORS.add(self)
+        with self._storage():
+            self._mcap = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx, writer_options=MCAPWriteOptions(
+                compression=MCAPCompression.Zstd, compression_level=ZSTD_LEVEL, compression_threads=0, profile=""))
+        self._channels: dict = {}           # topic -> the SDK's JSON channel
         self._tf_channel = FrameTransformsChannel("/tf", context=self._ctx)
         self._scene_channel = SceneUpdateChannel("/scene", context=self._ctx)
         self._log_channel = LogChannel("/log", context=self._ctx)
-        self._mcap.flush()
+        try:
+            with self._storage():
+                self._mcap.write_metadata("dacdr.config", {"toml": config_toml})
+                self._mcap.write_metadata("dacdr.design", {"json": json.dumps(design)})
+                self._mcap.write_metadata("dacdr.layout", {k: json.dumps(v) for k, v in layout.items()})
+                self._mcap.write_metadata("dacdr.run", {k: str(v) for k, v in (metadata or {}).items()})
+                for name, (media, data) in (attachments or {}).items():
+                    self._mcap.attach(log_time=0, create_time=time.time_ns(), name=name, media_type=media, data=data)
+                self._mcap.flush()
+        except BaseException:
+            try:                            # the channels leave a live view; the first error is the one to tell
+                self.close()
+            except RunError:
+                pass
+            raise
         self.layout = layout
         self._tf = fox.FrameTransformsBuilder(layout["agents"])
         builders: dict = {}                 # one per distinct graph (a schedule may alternate a few)
@@ -175,7 +229,6 @@ class RunWriter:
         self._log_message = fox.log_message
         self._graph = 0                     # the graph of the last /scene
         self._events = sorted(events, key=lambda ev: ev[0])
-        self._channels: dict = {}           # topic -> the SDK's JSON channel
         self._series_plan, self._series_keys = [], -1
         self.flush_sim_s, self.flush_wall_s = flush_sim_s, flush_wall_s
         self._last_flush_t, self._last_flush_wall = 0.0, time.monotonic()
@@ -187,6 +240,28 @@ class RunWriter:
     def context(self):
         """The SDK context of the run's channels."""
         return self._ctx
+
+    @contextmanager
+    def _storage(self):
+        """The SDK's failure to write the file (it says ``I/O error`` and not why) as a
+        :class:`~dacdr.errors.StorageError` that says why (:func:`dacdr.files.why_not_written`)."""
+        try:
+            yield
+        except OSError as exc:
+            raise StorageError(f"cannot write the log {shown(self.path)}: {why_not_written(exc, self.path)}") from None
+        except RuntimeError as exc:
+            if isinstance(exc, RunError) or "MCAP error" not in str(exc):
+                raise
+            raise StorageError(f"cannot write the log {shown(self.path)}: "
+                               f"{why_not_written(self._sink_oserror(), self.path)}") from None
+        if self.sink_error is not None:
+            raise StorageError(f"cannot write the log {shown(self.path)}: "
+                               f"{why_not_written(self._sink_oserror(), self.path)}")
+
+    def _sink_oserror(self):
+        """The sink's failure as an OSError where its warning said why (None where not)."""
+        e = self.sink_error
+        return OSError(0, e) if e is not None and not e.startswith("McapError") else None
 
     def _json_channel(self, topic: str, name: str, ndim: int):
         ch = self._channels.get(topic)
@@ -230,6 +305,10 @@ class RunWriter:
     def write_sample(self, t: float, sample: dict) -> None:
         """One log sample: arrays of one time keyed by field name (x, u, xi, ...); ``quat`` and
         ``thrust_accel`` (net thrust per mass, Hill frame) when the plant has them."""
+        with self._storage():
+            self._write_sample(t, sample)
+
+    def _write_sample(self, t: float, sample: dict) -> None:
         ns = _ns(t)
         self._write_series(ns, float(t), sample)
         x, quat = sample["x"], sample.get("quat")
@@ -260,11 +339,13 @@ class RunWriter:
 
     def event(self, t: float, level: str, message: str) -> None:
         """An event on ``/log`` (foxglove.Log): convergence, saturation, warnings."""
-        self._log_channel.log(self._log_message(t, level, message), log_time=_ns(t))
+        with self._storage():
+            self._log_channel.log(self._log_message(t, level, message), log_time=_ns(t))
 
     def flush(self, t: float | None = None) -> None:
         """Close the current chunk and push it to the file."""
-        self._mcap.flush()
+        with self._storage():
+            self._mcap.flush()
         self._last_flush_wall = time.monotonic()
         if t is not None:
             self._last_flush_t = t
@@ -276,9 +357,22 @@ class RunWriter:
         if self._closed:
             return
         self._closed = True
-        self._mcap.close()
-        for ch in (*self._channels.values(), self._tf_channel, self._scene_channel, self._log_channel):
-            ch.close()
+        if self.sink_error is not None:                 # the file is lost: its end is not written
+            _SINK_ERRORS.remove(self)
+            try:
+                self._mcap.close()
+            except RuntimeError:
+                pass
+            for ch in (*self._channels.values(), self._tf_channel, self._scene_channel, self._log_channel):
+                ch.close()
+            return
+        try:
+            with self._storage():
+                self._mcap.close()
+        finally:
+            _SINK_ERRORS.remove(self)
+            for ch in (*self._channels.values(), self._tf_channel, self._scene_channel, self._log_channel):
+                ch.close()
 
 
 @dataclass

@@ -22,8 +22,9 @@ import numpy as np
 
 from dacdr.assets import shown
 from dacdr.config import Experiment
-from dacdr.errors import RunError, RunTimeout
-from dacdr.metrics import summarize
+from dacdr.errors import RunError, RunTimeout, StorageError
+from dacdr.files import why_not_written
+from dacdr.metrics import RunningSummary
 from dacdr.plants import plant as plant_kind
 from dacdr.runlog import RunWriter, load_run, run_metadata
 from dacdr.assembly import Setup, build_setup
@@ -71,11 +72,12 @@ def check_plant(setup: Setup):
     return timing
 
 
-def simulate(setup: Setup, *, progress=None, sink=None):
+def simulate(setup: Setup, *, progress=None, sink=None, keep: bool = True):
     """Run the setup's plant; returns (outputs dict with t, info dict).
 
     ``sink(t, sample)`` receives each log sample as it is made (sampled plants stream;
-    the continuous reference hands its samples over when its solve ends).
+    the continuous reference hands its samples over when its solve ends).  ``keep=False``: a
+    sampled plant's outputs are ``t`` alone, its samples not kept (they went to the sink).
     """
     e = setup.experiment.experiment
     timing = check_plant(setup)
@@ -93,7 +95,7 @@ def simulate(setup: Setup, *, progress=None, sink=None):
     from dacdr.sampled import run_sampled
     from dacdr.threads import for_run
     with for_run(e.threads) as threads, kind.open(setup, timing) as p:
-        result = run_sampled(setup, p, timing, progress=progress, sink=sink)
+        result = run_sampled(setup, p, timing, progress=progress, sink=sink, keep=keep)
         info = p.info()
     info["threads"] = threads
     info["controller_split_periods"] = result.controller_splits
@@ -216,6 +218,14 @@ def _whole_samples(write):
         signal.signal(signal.SIGINT, previous)
 
 
+def _both(first, second):
+    """One progress callable that tells two."""
+    def both(t):
+        first(t)
+        second(t)
+    return both
+
+
 def _deadline(progress, t0: float, timeout: float | None):
     """``progress`` that also raises RunTimeout once ``timeout`` s have passed since t0."""
     if timeout is None:
@@ -264,7 +274,7 @@ def default_run_dir(name: str) -> Path:
 
 def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, duration=None, plant=None,
                    figures: bool = True, quiet: bool = True, video: bool = False, video_options=None,
-                   timeout: float | None = None, live=None, log: bool = True) -> Path:
+                   timeout: float | None = None, live=None, log: bool = True, progress=None) -> Path:
     """Run an experiment and write its run directory; returns its path.
 
     Parameters
@@ -293,6 +303,10 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
         Write ``run.mcap`` (and what is made from it: figures, video).  Without it the run
         directory holds ``config.resolved.toml`` and ``summary.json`` only, the summary made from
         the samples in memory, as a logged run's is (a campaign's ``--keep summaries``).
+    progress : callable, optional
+        Called with the sim time (s) as the run goes, at least once a log sample (a notebook's own
+        progress, or ``benchmarks/soak.py``'s memory trace); it runs between samples, in the run's
+        thread.
 
     The phases: everything checked (:func:`_checked`), the run directory under its temporary
     name (:func:`_partial_dir`), the log opened (:func:`_open_log`), the simulation streamed into
@@ -311,14 +325,18 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
     try:
         config_toml = _write_config(tmp, exp, resolved)
         writer = _open_log(tmp, exp, resolved, setup, config_toml, live) if log else None
-        t, outputs, info, wall = _simulate_logged(writer, setup, quiet=quiet, timeout=timeout, live=live)
-        summary = run_summary(resolved, setup, t, outputs, info, wall)
+        t, metrics, info, wall = _simulate_logged(writer, setup, quiet=quiet, timeout=timeout, live=live,
+                                                  progress=progress)
+        summary = run_summary(resolved, setup, t, metrics, info, wall)
         _close_log(writer, summary, info, t)
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         video_failed = _products(tmp, len(t) > 0, figures=figures, video=video, video_options=video_options)
         if out.exists():
             out.rmdir()
         tmp.rename(out)
+    except (OSError, StorageError) as exc:     # the disk full, a file size limit: nothing kept
+        _abandon(writer, tmp)
+        raise _not_written(exc, out, tmp) from None
     except BaseException:
         _abandon(writer, tmp)
         raise
@@ -326,6 +344,16 @@ def run_experiment(exp: Experiment, out: Path | None = None, *, seed=None, durat
         raise RunError(f"the run is complete in {shown(out)}, but its video could not be rendered: {video_failed}; "
                        f"try again with dacdr render {shown(out)}")
     return out
+
+
+def _not_written(exc, out: Path, tmp: Path) -> StorageError:
+    """The StorageError of a run that could not be written (``exc`` an OSError or the log's own
+    StorageError), saying that nothing of it is kept."""
+    if isinstance(exc, StorageError):
+        return StorageError(f"{exc}; nothing of the run {shown(out)} is kept")
+    where = Path(exc.filename) if exc.filename else tmp
+    return StorageError(f"cannot write the run {shown(out)}: {why_not_written(exc, where)} ({shown(where)}); "
+                        "nothing of it is kept")
 
 
 def _close_log(writer: RunWriter | None, summary: dict, info: dict, t) -> None:
@@ -408,38 +436,47 @@ def _open_log(tmp: Path, exp: Experiment, resolved: Experiment, setup: Setup, co
                      events=scheduled_events(setup), context=live.context if live is not None else None)
 
 
-def _simulate_logged(writer: RunWriter | None, setup: Setup, *, quiet: bool, timeout, live) -> tuple:
-    """Simulate, every log sample streamed into ``writer`` (None: no log) and paced by a live view;
-    returns (t, outputs, info, wall s), cut to the samples the log holds whole."""
+def _simulate_logged(writer: RunWriter | None, setup: Setup, *, quiet: bool, timeout, live, progress=None) -> tuple:
+    """Simulate, every log sample streamed into ``writer`` (None: no log) and paced by a live view,
+    ``progress`` (and the bar) told the sim time; returns (t, the metrics of the samples the log
+    holds whole, info, wall s).  Nothing of the samples is kept in memory but their running
+    metrics (:class:`dacdr.metrics.RunningSummary`): a run's memory does not grow with its length."""
     e = setup.experiment.experiment
     bar = _Progress(e.duration, e.name) if not quiet else None
+    told = progress if bar is None else bar if progress is None else _both(bar, progress)
+    metrics = RunningSummary(tolerance=e.tolerance, containment=setup.containment, agents=setup.graph.agents,
+                             leaders=setup.graph.leaders, W=setup.graph.containment_weights if setup.containment else None,
+                             states=setup.protocol.state_names)
     t0 = time.perf_counter()
-    with _whole_samples(writer.write_sample) if writer is not None else nullcontext(None) as sink:
+    with _whole_samples(writer.write_sample) if writer is not None else nullcontext(None) as write:
+        if writer is None:
+            sink = metrics.add
+        else:
+            def sink(t, sample, _write=write):
+                try:
+                    _write(t, sample)
+                finally:                 # Ctrl-C held until the write is done: the sample is whole in the log
+                    if writer.samples > metrics.n:
+                        metrics.add(t, sample)
         if live is not None:             # the pace is kept outside the write: Ctrl-C acts at once there
             def sink(t, sample, _write=sink, _pace=live.pace):
                 _write(t, sample)
                 _pace(t)
-        outputs, info = simulate(setup, progress=_deadline(bar, t0, timeout), sink=sink)
+        outputs, info = simulate(setup, progress=_deadline(told, t0, timeout), sink=sink, keep=False)
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()
-    t = outputs.pop("t")
-    if writer is not None and info.get("interrupted") and writer.samples < len(t):
-        # Ctrl-C inside the log's write of a sample: that sample is not whole in the log
-        t = t[:writer.samples]
-        outputs = {k: v[:writer.samples] for k, v in outputs.items()}
-    return t, outputs, info, wall
+    t = outputs["t"][:metrics.n]         # Ctrl-C inside the log's write of a sample: that sample is not whole
+    return t, (metrics.result() if metrics.n else None), info, wall
 
 
-def run_summary(resolved: Experiment, setup: Setup, t, outputs: dict, info: dict, wall: float) -> dict:
-    """What ``summary.json`` says of a run: its metrics (:func:`dacdr.metrics.summarize`), what
-    ran, the plant's and the run's information, the orbit and the real conditions."""
+def run_summary(resolved: Experiment, setup: Setup, t, metrics: dict | None, info: dict, wall: float) -> dict:
+    """What ``summary.json`` says of a run: its metrics (:func:`dacdr.metrics.summarize`'s, made as
+    the samples came: :class:`~dacdr.metrics.RunningSummary`; None: no sample), what ran, the
+    plant's and the run's information, the orbit and the real conditions."""
     e = resolved.experiment
-    if len(t):
-        W = setup.graph.containment_weights if setup.containment else None
-        summary = summarize(t, outputs, tolerance=e.tolerance, containment=setup.containment,
-                            agents=setup.graph.agents, leaders=setup.graph.leaders, W=W,
-                            states=setup.protocol.state_names)
+    if metrics is not None:
+        summary = dict(metrics)
     else:
         summary = {"converged": False, "convergence_time": None, "final_error": None, "peak_control": None,
                    "final_alpha": None, "final_b": None}

@@ -26,6 +26,7 @@ plant's bookkeeping after it.
 
 from __future__ import annotations
 
+from array import array
 from collections import namedtuple
 from dataclasses import dataclass
 
@@ -207,7 +208,7 @@ class SampledRun:
 
 
 def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None, whole_periods: bool = True,
-                layers: Layers | None = None) -> SampledRun:
+                layers: Layers | None = None, keep: bool = True) -> SampledRun:
     """Run controllers at the control rate on ``plant``; returns a :class:`SampledRun`.
 
     The sequence at each update t_k: the plant is measured, the sensing layer forms
@@ -220,14 +221,15 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
     whole periods up to the next sample, runs that same sequence in one compiled call, bit for
     bit (``whole_periods=False``: every period from Python).
 
-    ``sink(t, sample)`` receives every log sample as it is made (the streaming log).  On
+    ``sink(t, sample)`` receives every log sample as it is made (the streaming log);
+    ``keep=False``: the outputs are the samples' times alone (memory flat over a long run).  On
     Ctrl-C the loop stops and returns what it logged, with ``interrupted`` set; when the
     plant or the controllers become unstable (:class:`~dacdr.errors.DivergedError` from the
     plant, :class:`controllers.StepFailed` from the controllers) it stops too and says so in
     ``diverged``.
     """
     loop = _Loop(setup, plant, timing, layers or build_layers(setup, timing), progress=progress, sink=sink,
-                 whole_periods=whole_periods)
+                 whole_periods=whole_periods, keep=keep)
     interrupted, diverged = False, None
     try:
         k = 0
@@ -241,7 +243,8 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
         interrupted = True
     except _Unstable as exc:
         diverged = str(exc)
-    return SampledRun(outputs=stack_samples(loop.samples), controller_splits=int(loop.ctrl.splits),
+    outputs = stack_samples(loop.samples) if keep else {"t": np.frombuffer(loop.times, float).copy()}
+    return SampledRun(outputs=outputs, controller_splits=int(loop.ctrl.splits),
                       interrupted=interrupted, diverged=diverged, layers=loop.layers)
 
 
@@ -255,7 +258,8 @@ class _Loop:
     (:meth:`whole`), else one period, the plant's physics beside the controllers' step where the
     plant steps from C, or one after the other (:meth:`one`)."""
 
-    def __init__(self, setup: Setup, plant, timing: Timing, layers: Layers, *, progress, sink, whole_periods: bool):
+    def __init__(self, setup: Setup, plant, timing: Timing, layers: Layers, *, progress, sink, whole_periods: bool,
+                 keep: bool = True):
         self.setup, self.plant, self.timing, self.layers = setup, plant, timing, layers
         self.progress, self.sink = progress, sink
         self.ctrl = AgentController(setup.protocol, initial_q(setup), setup.graph.in_degree)
@@ -264,6 +268,8 @@ class _Loop:
         runner = getattr(plant, "periods_runner", None)
         self.runner = runner(self.ctrl, layers) if runner is not None and whole_periods else None
         self.samples: list[dict] = []
+        self.keep = keep
+        self.times = array("d")                     # the samples' times (keep=False: all that is kept)
 
     def start(self, k: int) -> tuple:
         """Period k up to the held input, and its log sample where one falls: returns what the
@@ -282,7 +288,9 @@ class _Loop:
             sample = log_sample(setup, t, xF, xL, u, layers.sensing.xi(xF, xL), ctrl.q, pr.outputs(ctrl.q, xi, e, t),
                                 xi if self.measured else None)
             sample.update(plant.extras())
-            self.samples.append(sample)
+            if self.keep:
+                self.samples.append(sample)
+            self.times.append(t)
             if self.sink is not None:
                 self.sink(t, sample)
             if self.progress is not None:

@@ -16,7 +16,8 @@ import pandas as pd
 import pytest
 
 from dacdr.campaigns.execute import run_campaign
-from dacdr.campaigns.results import VARYING, load_campaign
+from dacdr.campaigns.results import load_campaign
+from tables import same_table
 from dacdr.campaigns.spec import SamplerWarning, load_campaign_file
 from dacdr.cli import main
 
@@ -39,12 +40,6 @@ def _campaign(tmp_path, name="c.toml", *, grid=None, ranges=None, sampler="grid"
     path = tmp_path / name
     path.write_text("\n".join(lines) + "\n")
     return path
-
-
-def _same(a: pd.DataFrame, b: pd.DataFrame) -> None:
-    cols = [c for c in a.columns if c not in VARYING]
-    assert sorted(cols) == sorted(c for c in b.columns if c not in VARYING)
-    pd.testing.assert_frame_equal(a[cols].reset_index(drop=True), b[cols].reset_index(drop=True))
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +87,7 @@ def test_serial_one_and_two_workers_give_the_same_table(two_by_three, tmp_path):
     path, root, _ = two_by_three
     for workers in (0, 1):
         other, _ = run_campaign(path, tmp_path / f"w{workers}", workers=workers, progress=False)
-        _same(load_campaign(root), load_campaign(other))
+        same_table(load_campaign(root), load_campaign(other))
         assert set(load_campaign(other)["worker"]) == ({"serial"} if workers == 0 else
                                                       set(load_campaign(other)["worker"]))
 
@@ -218,7 +213,7 @@ def test_the_driver_killed_then_resumed(tmp_path):
     for rid in done:                                         # not run again: one attempt each
         assert len(list((root / "attempts" / rid).iterdir())) == 1
     ref, _ = run_campaign(path, tmp_path / "uninterrupted", workers=0, progress=False)
-    _same(load_campaign(root), load_campaign(ref))
+    same_table(load_campaign(root), load_campaign(ref))
     assert not (root / "runs" / ".tmp").exists() and not list(root.glob(".*"))
     # a changed campaign is refused
     path.write_text(path.read_text().replace("seeds = 2", "seeds = 3"))

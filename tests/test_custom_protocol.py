@@ -256,6 +256,36 @@ MyAdaptive.rates_jacobian = staticmethod(wrong_jacobian)
 }
 
 
+#: what dacdr run and dacdr sweep print before they run a protocol file's code
+NOTICE = "dacdr: running protocol code from {} (named by the experiment; it runs as Python with your permissions)"
+
+
+def test_run_and_sweep_say_which_protocol_file_they_run(tmp_path):
+    """A protocol named by a file is code that runs: `dacdr run` and `dacdr sweep` (fresh
+    processes, as a user runs them) print the file's absolute path on stderr, once, before the
+    run; a built-in protocol prints nothing of the kind."""
+    import subprocess
+    import sys
+    root = Path(__file__).resolve().parents[1]
+    lit = root / "experiments" / "literature"
+    r = subprocess.run([sys.executable, "-m", "dacdr.cli", "run", str(lit / "li2015.toml"), "--plant", "linear",
+                        "--duration", "0.1", "--out", str(tmp_path / "run")], capture_output=True, text=True, cwd=root,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.splitlines().count(NOTICE.format(lit / "li2015.py")) == 1, r.stderr
+    camp = tmp_path / "c.toml"
+    camp.write_text(f'[sweep]\nexperiment = "{lit / "li2015.toml"}"\nseeds = 2\n[sweep.set]\n'
+                    '"experiment.duration" = 0.1\n"experiment.plant" = "linear"\n')
+    r = subprocess.run([sys.executable, "-m", "dacdr.cli", "sweep", str(camp), "--out", str(tmp_path / "camp"),
+                        "--workers", "0"], capture_output=True, text=True, cwd=root, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.splitlines().count(NOTICE.format(lit / "li2015.py")) == 1, r.stderr
+    r = subprocess.run([sys.executable, "-m", "dacdr.cli", "run", "paper/case2", "--plant", "linear-sampled",
+                        "--duration", "0.1", "--out", str(tmp_path / "builtin")], capture_output=True, text=True,
+                       cwd=root, timeout=600)
+    assert r.returncode == 0 and "protocol code" not in r.stderr, r.stderr
+
+
 @pytest.mark.parametrize("command", ["design", "run"])
 @pytest.mark.parametrize("label", list(BAD), ids=list(BAD))
 def test_bad_protocols_are_refused_with_one_line_and_nothing_written(paper_dir, tmp_path, capsys, label, command):
@@ -274,6 +304,9 @@ def test_bad_protocols_are_refused_with_one_line_and_nothing_written(paper_dir, 
     err = captured.err
     assert code == 2
     lines = err.strip().splitlines()
+    if command == "run":                # dacdr run says which file of code it runs, before it runs it
+        assert lines[0] == NOTICE.format(d / "broken.py"), err
+        lines = lines[1:]
     assert len(lines) == 1 and lines[0].startswith("dacdr: error: ") and "Traceback" not in err, err
     assert re.search(match, lines[0]), lines[0]
     assert not (tmp_path / "runs").exists() and captured.out == ""

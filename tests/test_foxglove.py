@@ -348,16 +348,37 @@ async def _client(port, *, want_tf=3, on_tf=None, deadline=90.0):
     return info, channels, tfs, ended
 
 
+def _listening(port: int) -> set:
+    """The local addresses of the sockets listening on TCP ``port`` (/proc/net/tcp and tcp6)."""
+    found = set()
+    for table, width in (("/proc/net/tcp", 8), ("/proc/net/tcp6", 32)):
+        try:
+            lines = open(table).read().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            local, state = line.split()[1], line.split()[3]
+            addr, p = local.split(":")
+            if state == "0A" and int(p, 16) == port:                 # LISTEN
+                raw = bytes.fromhex(addr)
+                words = b"".join(raw[i:i + 4][::-1] for i in range(0, len(raw), 4))   # each 32-bit word is host order
+                found.add(socket.inet_ntop(socket.AF_INET if width == 8 else socket.AF_INET6, words))
+    return found
+
+
 def test_live_view_serves_the_runs_channels(tmp_path, paper_dir):
     """dacdr run --live: a client speaking Foxglove's protocol gets the server's info and the
     advertisements of /tf and /scene, subscribes, and decodes /tf messages whose positions are
     those the log holds for their time; --realtime 4 paces the 3 s run to >= 0.75 s of wall
-    time; at the end the server closes the connection and the run exits 0."""
+    time; at the end the server closes the connection and the run exits 0.  Without --host the
+    server listens on 127.0.0.1 alone (this machine only)."""
     port = _free_port()
     out = tmp_path / "live"
     proc = _live([str(paper_dir / "case2.toml"), "--plant", "linear-sampled", "--duration", "3", "--out", str(out),
                   "--live", "--port", str(port), "--realtime", "4"], tmp_path)
-    info, channels, tfs, ended = asyncio.run(_client(port))
+    seen = set()
+    info, channels, tfs, ended = asyncio.run(_client(port, on_tf=lambda: seen.update(_listening(port))))
+    assert seen == {"127.0.0.1"}, seen
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 0, stderr
     assert f"live view at ws://localhost:{port}" in stderr

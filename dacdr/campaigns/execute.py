@@ -39,11 +39,11 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from dacdr.assets import shown
-from dacdr.errors import ConfigError, DacdrError, RunError, RunTimeout
-from dacdr.files import PARTIAL, write_text
+from dacdr.errors import ConfigError, DacdrError, RunError, RunTimeout, StorageError
+from dacdr.files import PARTIAL, why_not_written, write_text
 from dacdr.threads import pinned
 
-__all__ = ["execute_run", "run_campaign", "CampaignDir", "ALLOWED_FAILURES"]
+__all__ = ["execute_run", "run_campaign", "CampaignDir", "ClusterLost", "ALLOWED_FAILURES"]
 
 #: worker deaths a run may be involved in before it is a failed row (Dask's allowed-failures)
 ALLOWED_FAILURES = 2
@@ -116,8 +116,9 @@ def execute_run(task: dict) -> dict:
     cdir, run_id = CampaignDir(task["dir"]), task["run_id"]
     worker = _worker_name()
     attempt = uuid.uuid4().hex[:12]
-    (cdir.attempts / run_id).mkdir(parents=True, exist_ok=True)
-    (cdir.attempts / run_id / attempt).write_text(worker + "\n")
+    with _storage(cdir.attempts / run_id / attempt, "the attempt's record"):
+        (cdir.attempts / run_id).mkdir(parents=True, exist_ok=True)
+        (cdir.attempts / run_id / attempt).write_text(worker + "\n")
     done = read_record(cdir, run_id)
     if done is not None:
         return done
@@ -127,6 +128,9 @@ def execute_run(task: dict) -> dict:
         exp = loads_experiment(task["toml"], source=task["source"])
         with _threads_of(worker):
             out = run_experiment(exp, tmp / "run", figures=False, timeout=task["timeout"], log=task["keep"] == "logs")
+    except StorageError:                                      # not the run's failure: the campaign stops
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     except RunTimeout as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         return _fail(cdir, run_id, "timeout", str(exc), worker, time.perf_counter() - t0)
@@ -140,15 +144,28 @@ def execute_run(task: dict) -> dict:
     summary = json.loads((out / "summary.json").read_text())
     rec = {"run_id": run_id, "status": "diverged" if summary.get("diverged") else "ok", "error": summary.get("diverged"),
            "worker": worker, "threads": summary.get("threads"), "task_wall_s": time.perf_counter() - t0}
-    (out / "campaign.json").write_text(json.dumps(rec, indent=2) + "\n")
     try:
-        os.rename(out, cdir.runs / run_id)                   # complete, or not there at all
-    except OSError:
-        if not (cdir.runs / run_id).is_dir():               # not a second attempt that lost the race
-            raise
-    shutil.rmtree(tmp, ignore_errors=True)
+        with _storage(out / "campaign.json", "the run's record"):
+            (out / "campaign.json").write_text(json.dumps(rec, indent=2) + "\n")
+        try:
+            os.rename(out, cdir.runs / run_id)               # complete, or not there at all
+        except OSError as exc:
+            if not (cdir.runs / run_id).is_dir():           # not a second attempt that lost the race
+                raise StorageError(f"cannot move the run into {shown(cdir.runs / run_id)}: "
+                                   f"{why_not_written(exc, cdir.runs)}") from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     rec["summary"] = summary
     return rec
+
+
+@contextmanager
+def _storage(path: Path, what: str):
+    """An OSError writing ``path`` as a :class:`~dacdr.errors.StorageError` naming ``what``."""
+    try:
+        yield
+    except OSError as exc:
+        raise StorageError(f"cannot write {what} {shown(path)}: {why_not_written(exc, path)}") from None
 
 
 # ----------------------------------------------------------------------------- the driver
@@ -157,7 +174,8 @@ def _check_dir(campaign, out: Path, resume: bool) -> CampaignDir:
     cdir = CampaignDir(out)
     if resume:
         if not cdir.campaign.is_file():
-            raise RunError(f"--resume {shown(out)}: no campaign.toml there (not a campaign directory)")
+            raise RunError(f"--resume {shown(out)}: no campaign.toml there (not a campaign directory, or one whose "
+                           "start could not write it: start it again without --resume)")
         stored = cdir.campaign.read_text().splitlines()[1].removeprefix("# hash = ").strip()
         if stored != campaign.hash:
             raise ConfigError(f"--resume {shown(out)}: the campaign changed since it started (hash {stored}, now "
@@ -167,17 +185,53 @@ def _check_dir(campaign, out: Path, resume: bool) -> CampaignDir:
     return cdir
 
 
-def _prepare(cdir: CampaignDir, campaign, runs, resume: bool) -> None:
-    """Make the directory; a new campaign's campaign.toml and points.parquet first of all."""
-    from dacdr.campaigns.results import write_points
+@contextmanager
+def _driver_lock(cdir: CampaignDir, check):
+    """Hold the campaign directory for this driver while the block runs (``fcntl.flock`` of the
+    directory itself: no file is added): a second driver (another ``dacdr sweep`` of the same
+    directory) is refused in one line.  The lock goes with the process (a killed driver holds
+    nothing).  ``check()`` is made again under the lock (the directory may have changed since it
+    was first looked at); a directory this call made is removed again when nothing was written
+    into it."""
+    import fcntl
+    created = not cdir.root.exists()
     try:
-        for d in (cdir.root, cdir.runs, cdir.failed, cdir.attempts):
-            d.mkdir(parents=True, exist_ok=True)
+        cdir.root.mkdir(parents=True, exist_ok=True)
+        fd = os.open(cdir.root, os.O_RDONLY | os.O_DIRECTORY)
     except OSError as exc:
-        raise RunError(f"cannot create the campaign directory {shown(cdir.root)}: {exc.strerror}") from None
+        raise StorageError(f"cannot create the campaign directory {shown(cdir.root)}: "
+                           f"{why_not_written(exc, cdir.root)}") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RunError(f"{shown(cdir.root)} is in use: another dacdr sweep is running its campaign; wait for it "
+                           "to end, or give another --out") from None
+        try:
+            check()
+            yield
+        except BaseException:
+            if created and not any(cdir.root.iterdir()):      # nothing written: nothing left
+                shutil.rmtree(cdir.root, ignore_errors=True)
+            raise
+    finally:
+        os.close(fd)
+
+
+def _prepare(cdir: CampaignDir, campaign, runs, resume: bool) -> None:
+    """Make the directory; a new campaign's campaign.toml and points.parquet first of all (a resumed
+    one's points where its start could not write them)."""
+    from dacdr.campaigns.results import write_points
     if not resume:
         write_text(cdir.campaign, campaign.to_toml())
+    if not resume or not cdir.points.is_file():
         write_points(cdir.points, campaign, runs)
+    try:
+        for d in (cdir.runs, cdir.failed, cdir.attempts):
+            d.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StorageError(f"cannot create the campaign directory {shown(cdir.root)}: "
+                           f"{why_not_written(exc, cdir.root)}") from None
 
 
 def _warm_up(campaign, runs) -> None:
@@ -205,7 +259,7 @@ def _client(workers: int, scheduler: str | None):
     import distributed
     if scheduler:
         try:
-            return distributed.Client(scheduler, timeout="5s"), None
+            return distributed.Client(scheduler, timeout="5s"), _quiet_distributed()
         except (OSError, TimeoutError) as exc:
             raise RunError(f"--scheduler {scheduler}: cannot reach the scheduler ({type(exc).__name__}: "
                            f"{str(exc).splitlines()[0] if str(exc) else 'no answer'})") from None
@@ -221,13 +275,31 @@ def _client(workers: int, scheduler: str | None):
     return client, (cluster, scratch)
 
 
+class _quiet_distributed:
+    """distributed's loggers silenced in the driver while its client talks to a cluster given by
+    ``--scheduler`` (a lost scheduler is one line of ours, not the client's reconnection
+    tracebacks); ``close()`` gives them back their levels."""
+
+    def __init__(self):
+        import logging
+        self._levels = {}
+        for name in ("distributed", "distributed.client", "distributed.utils", "distributed.core"):
+            lg = logging.getLogger(name)
+            self._levels[name] = lg.level
+            lg.setLevel(logging.CRITICAL + 1)
+
+    def close(self):
+        import logging
+        for name, level in self._levels.items():
+            logging.getLogger(name).setLevel(level)
+
+
 def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str | None = None, keep: str = "logs",
                  resume: bool = False, progress: bool = True) -> tuple[Path, dict]:
     """Run the campaign file ``path`` into ``out``; returns (the directory, counts by status).
 
     ``workers``: processes of a LocalCluster (default: as many as cores), 0: serially in this
     process; ``scheduler``: the address of an existing cluster instead."""
-    from dacdr.campaigns.results import write_results
     from dacdr.campaigns.spec import load_campaign_file
     campaign = load_campaign_file(path)
     if keep not in ("logs", "summaries"):
@@ -238,39 +310,75 @@ def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str |
     unique = {}
     for r in runs:
         unique.setdefault(r.run_id, r)
-    records = {rid: rec for rid in unique if (rec := read_record(cdir, rid)) is not None} if resume else {}
-    pending = [r for rid, r in unique.items() if rid not in records]
-    n_workers = (os.cpu_count() or 1) if workers is None else workers
-    distributed = bool(pending) and (n_workers > 0 or scheduler)
-    client, local = _client(n_workers, scheduler) if distributed else (None, None)   # an unreachable one: before writing
-    tasks = [{"dir": str(cdir.root), "run_id": r.run_id, "toml": r.toml, "source": str(campaign.experiment_path),
-              "keep": keep, "timeout": campaign.timeout} for r in pending]
+    records: dict = {}
+    client = local = None
+    try:
+        with _driver_lock(cdir, lambda: _check_dir(campaign, out, resume)):
+            if resume:
+                records = {rid: rec for rid in unique if (rec := read_record(cdir, rid)) is not None}
+            pending = [r for rid, r in unique.items() if rid not in records]
+            n_workers = (os.cpu_count() or 1) if workers is None else workers
+            tasks = [{"dir": str(cdir.root), "run_id": r.run_id, "toml": r.toml,
+                      "source": str(campaign.experiment_path), "keep": keep, "timeout": campaign.timeout}
+                     for r in pending]
+            try:
+                if pending and (n_workers > 0 or scheduler):  # an unreachable scheduler: before writing
+                    client, local = _client(n_workers, scheduler)
+                _drive(cdir, campaign, runs, unique, records, tasks, resume, client, progress)
+            finally:
+                if client is not None:
+                    client.close()
+                if isinstance(local, _quiet_distributed):
+                    local.close()
+                elif local is not None:
+                    local[0].close()
+                    shutil.rmtree(local[1], ignore_errors=True)
+    except StorageError as exc:
+        if not cdir.campaign.is_file():
+            raise
+        raise StorageError(f"{exc}; the campaign stopped with {len(records)} of {len(unique)} runs done: make room, "
+                           f"then dacdr sweep {shown(path)} --resume {shown(cdir.root)}") from None
+    except ClusterLost as exc:
+        again = " --scheduler ADDRESS (a new one)" if scheduler else ""
+        raise ClusterLost(f"{exc}; the campaign stopped with {len(records)} of {len(unique)} runs done: start "
+                          f"a cluster, then dacdr sweep {shown(path)} --resume {shown(cdir.root)}{again}") from None
+    counts = {}
+    for rec in records.values():
+        counts[rec["status"]] = counts.get(rec["status"], 0) + 1
+    return cdir.root, counts
+
+
+def _drive(cdir: CampaignDir, campaign, runs, unique, records, tasks, resume, client, progress) -> None:
+    """The campaign's pending ``tasks`` run (serially without a client), ``records`` filled and
+    the table rewritten as they finish, under the driver's lock."""
+    from dacdr.campaigns.results import write_results
     bar = None
+    done = False
     try:
         _prepare(cdir, campaign, runs, resume)
         write_results(cdir.results, campaign, runs, records)
         bar = _Bar(len(unique), len(records), enabled=progress)
-        if pending:
-            _warm_up(campaign, pending)
-        if pending and not distributed:
+        if tasks:
+            _warm_up(campaign, [unique[t["run_id"]] for t in tasks])
+        if tasks and client is None:
             for task in tasks:
                 bar.running(1)
                 rec = execute_run(task)
                 records[rec["run_id"]] = rec
                 bar.finished(rec)
                 write_results(cdir.results, campaign, runs, records)
-        elif pending:
+        elif tasks:
             _distributed(client, tasks, cdir, campaign, runs, records, bar)
+        done = True
     finally:
         if bar is not None:
             bar.close()
-        if client is not None:
-            client.close()
-        if local is not None:
-            local[0].close()
-            shutil.rmtree(local[1], ignore_errors=True)
-        if cdir.root.is_dir():
-            write_results(cdir.results, campaign, runs, records)
+        if cdir.runs.is_dir():
+            try:
+                write_results(cdir.results, campaign, runs, records)
+            except StorageError:
+                if done:                                     # else the error on its way is the one to tell
+                    raise
     shutil.rmtree(cdir.tmp, ignore_errors=True)
     for stale in cdir.root.glob(PARTIAL):                  # a table a killed driver was writing
         if stale.is_file():
@@ -281,11 +389,21 @@ def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str |
     attempts = sum(len(list(d.iterdir())) for d in cdir.attempts.iterdir())
     write_text(cdir.root / "campaign.json", json.dumps({"runs": len(runs), "unique_runs": len(unique),
                                                             "attempts": attempts, "status": counts}, indent=2) + "\n")
-    return cdir.root, counts
+
+
+class ClusterLost(RunError):
+    """The driver lost its scheduler mid-campaign (killed, its machine gone): the runs not done are
+    not failed rows; the campaign stops and ``--resume`` on a new cluster completes it."""
 
 
 def _distributed(client, tasks, cdir, campaign, runs, records, bar) -> None:
+    """The tasks on the cluster, each record kept and the table rewritten as it returns.  A run
+    that raised or was killed too often is a failed row; a full disk (StorageError) or a lost
+    scheduler (:class:`ClusterLost`) stops the campaign."""
+    from concurrent.futures import CancelledError
+
     from distributed import as_completed
+    from distributed.comm.core import CommClosedError
     from distributed.scheduler import KilledWorker
 
     from dacdr.campaigns.results import write_results
@@ -300,10 +418,16 @@ def _distributed(client, tasks, cdir, campaign, runs, records, bar) -> None:
         t = by_key[fut.key]
         try:
             rec = fut.result()
+        except StorageError:                                  # a full disk: every other run would meet it too
+            client.cancel([f for f in futures if not f.done()])
+            raise
         except KilledWorker:
             rec = read_record(cdir, t["run_id"]) or _fail(
                 cdir, t["run_id"], "failed", f"the run killed its worker {ALLOWED_FAILURES + 1} times "
                                              f"(attempts: {len(list((cdir.attempts / t['run_id']).iterdir()))})", "-", 0.0)
+        except (CancelledError, CommClosedError, OSError) as exc:      # the cluster lost: not the run's failure
+            why = f"{type(exc).__name__}: {exc}".splitlines()[0]
+            raise ClusterLost(f"the scheduler {client.scheduler.address} went away ({why})") from None
         except Exception as exc:
             rec = _fail(cdir, t["run_id"], "failed", f"{type(exc).__name__}: {exc}".splitlines()[0], "-", 0.0)
         records[rec["run_id"]] = rec
