@@ -16,7 +16,7 @@ Prints
 * the workers' memory over a campaign of ``--memory-runs`` short runs on 2 workers: their
   resident sizes sampled as it goes, printed at each tenth of the campaign (it should stay flat).
 
-    python benchmarks/bench_campaign.py [--runs 8] [--duration 10] [--memory-runs 500]
+    python benchmarks/bench_campaign.py [--runs 8] [--duration 10] [--memory-runs 500] [--memory-only]
 """
 
 from __future__ import annotations
@@ -67,12 +67,16 @@ def timed_campaign(path: Path, out: Path, workers: int, keep: str = "logs") -> f
     return time.perf_counter() - t0
 
 
-def memory_run(path: Path, out: Path) -> list[tuple[float, list[float]]]:
-    """A campaign on a 2-worker cluster of our own, the workers' resident sizes (MB) sampled."""
+def memory_run(path: Path, out: Path, profiler: bool = True) -> list[tuple[float, list[float], int]]:
+    """A campaign on a 2-worker cluster (Dask's statistical profiler on, as in a default
+    ``dask worker``, or off, as in dacdr's own cluster), the workers' resident sizes (MB) and the
+    results they hold sampled."""
     import distributed
     import psutil
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                       silence_logs=50, env={"NUMBA_NUM_THREADS": "1"})
+    import dask
+    with dask.config.set({"distributed.worker.profile.enabled": profiler}):    # the nannies pass it on
+        cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                           silence_logs=50, env={"NUMBA_NUM_THREADS": "1"})
     client = distributed.Client(cluster)
     samples, stop = [], threading.Event()
     t0 = time.perf_counter()
@@ -81,7 +85,8 @@ def memory_run(path: Path, out: Path) -> list[tuple[float, list[float]]]:
         while not stop.is_set():
             try:
                 rss = client.run(lambda: psutil.Process().memory_info().rss / 2**20)
-                samples.append((time.perf_counter() - t0, sorted(rss.values())))
+                held = client.run(lambda dask_worker: len(dask_worker.data))
+                samples.append((time.perf_counter() - t0, sorted(rss.values()), sum(held.values())))
             except Exception:                                  # a worker restarting
                 pass
             stop.wait(2.0)
@@ -97,14 +102,36 @@ def memory_run(path: Path, out: Path) -> list[tuple[float, list[float]]]:
     return samples
 
 
+def _memory(folder: Path, n: int) -> None:
+    """The memory line: the workers' resident MB at each tenth of a campaign of ``n`` short runs,
+    with the results the workers hold (a task's result stays on its worker while a future of it
+    is held)."""
+    for profiler in (False, True):
+        samples = memory_run(campaign_file(folder, n, 0.2), folder / f"memory-{profiler}", profiler=profiler)
+        if not samples:
+            continue
+        picks = [samples[round(k * (len(samples) - 1) / 10)] for k in range(11)]
+        trail = ", ".join(f"{t:.0f} s: {[round(v, 1) for v in rss]} ({held} held)" for t, rss, held in picks)
+        busy = [s for s in samples if max(s[1]) > samples[0][1][0] + 30]          # the runs under way
+        a, b = busy[len(busy) // 5], busy[-1]                                     # from a fifth of them on
+        grew = (sum(b[1]) - sum(a[1])) * 1024 / (n * (b[0] - a[0]) / (b[0] - busy[0][0] + 1e-9))
+        print(f"{n} runs of 0.2 s on 2 workers, Dask's profiler {'on (a default dask worker)' if profiler else 'off (dacdr' + chr(39) + 's own cluster)'}: "
+              f"the workers' resident MB (results they hold): {trail}; {grew:+.1f} kB a run (both workers, from a fifth of "
+              "the campaign on, its runs counted in proportion to the time)")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=8)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--memory-runs", type=int, default=500)
+    ap.add_argument("--memory-only", action="store_true", help="only the workers' memory")
     args = ap.parse_args()
     folder = Path(tempfile.mkdtemp(prefix="dacdr-bench-campaign-"))
     try:
+        if args.memory_only:
+            _memory(folder, args.memory_runs)
+            return
         sizes = (args.runs, 3 * args.runs)
         paths = [campaign_file(folder, n, args.duration) for n in sizes]
         c = load_campaign_file(paths[0])
@@ -129,14 +156,7 @@ def main():
         one, two = rows["campaign, 1 worker"][1], rows["campaign, 2 workers"][1]
         print(f"  parallel efficiency at 2 workers: {100 * one / (2 * two):.1f} % ({3600 / two:.0f} runs an hour; "
               f"with what is paid once, {sizes[1]} runs: {100 * rows['campaign, 1 worker'][0][1] / (2 * rows['campaign, 2 workers'][0][1]):.1f} %)")
-        mem = campaign_file(folder, args.memory_runs, 0.2)
-        samples = memory_run(mem, folder / "memory")
-        if samples:
-            peak = max(max(s[1]) for s in samples)
-            picks = [samples[round(k * (len(samples) - 1) / 10)] for k in range(11)]
-            trail = ", ".join(f"{t:.0f} s: {[round(v) for v in rss]}" for t, rss in picks)
-            print(f"{args.memory_runs} runs of 0.2 s on 2 workers, the workers' resident MB: {trail} "
-                  f"(peak {peak:.0f} MB, {len(samples)} samples)")
+        _memory(folder, args.memory_runs)
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 

@@ -135,6 +135,21 @@ def _cmd_run(args) -> int:
     return 130 if summary.get("interrupted") else 0
 
 
+def _check_campaign(args) -> int:
+    """``dacdr sweep --check``: the campaign parsed, every run expanded and checked as a run would
+    be (as before a campaign starts), and counted; nothing runs and nothing is written."""
+    from dacdr.campaigns.spec import load_campaign_file
+    if args.resume:
+        raise ConfigError("--check runs nothing: give it without --resume")
+    campaign = load_campaign_file(args.file)
+    runs = campaign.runs()
+    unique = len({r.run_id for r in runs})
+    keys = ", ".join(campaign.keys) or "none"
+    print(f"{shown(args.file)}  runs={len(runs)}  unique={unique}  points={len(campaign.points())}"
+          f"  sampler={campaign.sampler}  swept={keys}  (checked; nothing run)")
+    return 0
+
+
 def _cmd_render(args) -> int:
     from dacdr.render import render_run
     from dacdr.runlog import load_run
@@ -168,6 +183,8 @@ def _cmd_sweep(args) -> int:
 
     if args.resume and args.out and Path(args.out) != Path(args.resume):
         raise ConfigError("give --out or --resume, not both: --resume DIR goes on in DIR")
+    if args.check:
+        return _check_campaign(args)
     out = args.resume or args.out
     root, counts = run_campaign(args.file, out, workers=args.workers, scheduler=args.scheduler, keep=args.keep,
                                 resume=args.resume is not None)
@@ -393,6 +410,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--keep", choices=("logs", "summaries"), default="logs",
                     help="what each run keeps: its whole directory, or only summary.json and config.resolved.toml")
     sw.add_argument("--resume", metavar="DIR", help="run what a campaign directory is missing")
+    sw.add_argument("--check", action="store_true",
+                    help="check every run of the campaign and count them; nothing runs, nothing is written")
     sw.set_defaults(func=_cmd_sweep)
     lo = sub.add_parser("layout", help="a Foxglove layout for a run or an experiment file: the 3D panel, "
                                        "plots of ||xi_i|| and alpha_i of every follower, the log")

@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import logging
 import re
+import threading
 import time
 from contextlib import contextmanager
 import tomllib
@@ -146,6 +147,30 @@ class _SinkErrors(logging.Filter):
 
 _SINK_ERRORS = _SinkErrors()
 
+#: this thread's SDK context and its JSON channels, for the logs written without a live view
+_PER_THREAD = threading.local()
+
+
+def _thread_context(foxglove) -> tuple:
+    """(the SDK context, {(topic, schema name, schema): channel}) the logs of this thread share.
+
+    The SDK's Python ``Channel`` keeps every channel it made, closed or not, for the life of the
+    process, with its context: a context and JSON channels of their own for each run grew a
+    campaign's worker by some 20 kB a run (``benchmarks/bench_campaign.py --memory-only``).  The
+    logs of one thread are written one after the other, so they share one context and reuse a
+    channel of the same topic and schema; an MCAP file holds only the channels logged to while it
+    is open, so a log holds its own run's channels alone (``tests/test_foxglove.py``).  A thread
+    of its own per concurrent log (a Dask worker's threads) keeps them apart; a second log opened
+    in a thread while its first is open gets a context of its own (``None`` for the channels: its
+    own, closed with it).  :meth:`RunWriter.close` gives the shared one back."""
+    state = getattr(_PER_THREAD, "state", None)
+    if state is None:
+        state = _PER_THREAD.state = (foxglove.Context(), {})
+    if getattr(_PER_THREAD, "busy", False):
+        return foxglove.Context(), None
+    _PER_THREAD.busy = True
+    return state
+
 
 class RunWriter:
     """Writes ``run.mcap`` as the run goes.
@@ -191,13 +216,21 @@ class RunWriter:
 
         self._foxglove = foxglove
         self.path = Path(path)
-        self._ctx = context if context is not None else foxglove.Context()
+        # a live view's context (its clients see this run's channels come and go), or this thread's
+        self._ctx, self._shared = (context, None) if context is not None else _thread_context(foxglove)
         self._closed = False
         self.sink_error = None             # what the SDK's sink could not write (_SinkErrors)
         _SINK_ERRORS.add(self)
-        with self._storage():
-            self._mcap = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx, writer_options=MCAPWriteOptions(
-                compression=MCAPCompression.Zstd, compression_level=ZSTD_LEVEL, compression_threads=0, profile=""))
+        try:
+            with self._storage():
+                self._mcap = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx,
+                                                writer_options=MCAPWriteOptions(compression=MCAPCompression.Zstd,
+                                                                                compression_level=ZSTD_LEVEL,
+                                                                                compression_threads=0, profile=""))
+        except BaseException:
+            if self._shared is not None:                 # the thread's context is free again
+                _PER_THREAD.busy = False
+            raise
         self._channels: dict = {}           # topic -> the SDK's JSON channel
         self._tf_channel = FrameTransformsChannel("/tf", context=self._ctx)
         self._scene_channel = SceneUpdateChannel("/scene", context=self._ctx)
@@ -268,9 +301,14 @@ class RunWriter:
         if ch is None:
             fg = self._foxglove
             unit = self.layout.get("units", {}).get(name) or _UNITS.get(name, "")
-            ch = self._channels[topic] = fg.Channel(
-                topic, message_encoding="json", context=self._ctx,
-                schema=fg.Schema(name=f"dacdr.{name}", encoding="jsonschema", data=_schema(name, ndim, unit)))
+            key = (topic, f"dacdr.{name}", _schema(name, ndim, unit))
+            ch = self._shared.get(key) if self._shared is not None else None
+            if ch is None:
+                ch = fg.Channel(topic, message_encoding="json", context=self._ctx,
+                                schema=fg.Schema(name=key[1], encoding="jsonschema", data=key[2]))
+                if self._shared is not None:
+                    self._shared[key] = ch
+            self._channels[topic] = ch
         return ch
 
     def _series(self, sample: dict) -> list:
@@ -351,6 +389,15 @@ class RunWriter:
             self._last_flush_t = t
             self.flushed_until = t
 
+    def _close_channels(self) -> None:
+        """The run's channels closed (a live view's clients see them go); the JSON channels this
+        thread's logs share stay open for the next log, and the shared context is given back."""
+        own = self._channels.values() if self._shared is None else ()
+        for ch in (*own, self._tf_channel, self._scene_channel, self._log_channel):
+            ch.close()
+        if self._shared is not None:
+            _PER_THREAD.busy = False
+
     def close(self) -> None:
         """Finish the file (summary, footer) and close the run's channels (a live view's
         clients see them go)."""
@@ -363,16 +410,14 @@ class RunWriter:
                 self._mcap.close()
             except RuntimeError:
                 pass
-            for ch in (*self._channels.values(), self._tf_channel, self._scene_channel, self._log_channel):
-                ch.close()
+            self._close_channels()
             return
         try:
             with self._storage():
                 self._mcap.close()
         finally:
             _SINK_ERRORS.remove(self)
-            for ch in (*self._channels.values(), self._tf_channel, self._scene_channel, self._log_channel):
-                ch.close()
+            self._close_channels()
 
 
 @dataclass

@@ -91,3 +91,50 @@ def test_a_uniform_draw_between_zero_and_minus_zero_is_zero(tmp_path):
     doc["initial"]["b"] = {"uniform": [0.0, -0.0]}
     exp = parse_experiment(doc).resolve()
     assert exp.doc["initial"]["b"] == [0.0] * 5
+
+
+@settings(max_examples=15, deadline=None, database=None, derandomize=True, suppress_health_check=list(HealthCheck))
+@given(case=fuzz.protocol_documents())
+def test_generated_protocol_declarations_design_or_are_refused_in_one_line(tmp_path_factory, case, monkeypatch):
+    """A protocol of one's own generated from the description's vocabulary (states of any size and
+    name, parameters of any default, bounds and shape, what it sends, outputs, equations of the
+    wrong shape, of unknown names or that raise), named by case 2's file: designed, or refused
+    with exit 2 and one line, nothing written."""
+    monkeypatch.setattr(fuzz, "HANG_S", 120.0)     # a protocol's first compile is no hang
+    source, doc = case
+    problem = fuzz.check_protocol(source, doc, tmp_path_factory.mktemp("fuzzproto"))
+    assert problem is None, (problem, source, doc["protocol"])
+
+
+@settings(max_examples=40, deadline=None, database=None, derandomize=True, suppress_health_check=list(HealthCheck))
+@given(case=fuzz.campaign_documents())
+def test_generated_campaign_files_check_or_are_refused_in_one_line(tmp_path_factory, case, monkeypatch):
+    """A shipped campaign with its [sweep] keys, sets, grids and ranges generated (out of range,
+    of the wrong type, unknown keys, grids of up to 10^3 values), given to ``dacdr sweep
+    --check``: every run checked, or one line and exit 2; nothing written either way."""
+    monkeypatch.setattr(fuzz, "HANG_S", 120.0)     # checking 10^4 runs takes some seconds: work, no hang
+    name, doc, muts = case
+    problem = fuzz.check_campaign(doc, tmp_path_factory.mktemp("fuzzcamp"))
+    assert problem is None, (problem, name, muts)
+
+
+def test_a_campaign_of_too_many_runs_is_refused_before_expanding(tmp_path, capsys):
+    """seeds = 10^9 (or a grid whose product is as large): refused at once, naming the count and
+    the limit, instead of expanding a billion runs; --check of a fair one counts its runs."""
+    import time
+
+    from dacdr.campaigns.spec import MAX_RUNS
+    from dacdr.cli import main
+    path = tmp_path / "c.toml"
+    path.write_text('[sweep]\nexperiment = "paper/case2"\nseeds = 1000000000\n[sweep.grid]\n"protocol.sigma" = [0.0, 0.5]\n')
+    t0 = time.monotonic()
+    assert main(["sweep", str(path), "--check"]) == 2
+    assert time.monotonic() - t0 < 5
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"the campaign has 2000000000 runs (2 points x 1000000000 replicates): at most {MAX_RUNS}" \
+        in err[0], err
+    path.write_text('[sweep]\nexperiment = "paper/case2"\nseeds = 3\n[sweep.grid]\n"protocol.sigma" = [0.0, 0.5]\n')
+    assert main(["sweep", str(path), "--check", "--out", str(tmp_path / "camp")]) == 0
+    out = capsys.readouterr().out
+    assert "runs=6  unique=6  points=2  sampler=grid  swept=protocol.sigma  (checked; nothing run)" in out, out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.toml"]

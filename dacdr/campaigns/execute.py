@@ -265,12 +265,16 @@ def _client(workers: int, scheduler: str | None):
                            f"{str(exc).splitlines()[0] if str(exc) else 'no answer'})") from None
     dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES})
     scratch = tempfile.mkdtemp(prefix="dacdr-dask-")
-    cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                       dashboard_address=":0", silence_logs=50, local_directory=scratch,
-                                       env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "passive",
-                                            "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-                                            # no statistical profiler taking the GIL 100 times a second
-                                            "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False"})
+    # no statistical profiler taking the GIL 100 times a second, and keeping an hour of profiles
+    # (a worker's memory grew by some 30 kB a run with it: benchmarks/bench_campaign.py
+    # --memory-only).  The nannies give their workers this process's configuration; an
+    # environment variable would be read too late (the worker's dask is configured on import).
+    with dask.config.set({"distributed.worker.profile.enabled": False}):
+        cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                           dashboard_address=":0", silence_logs=50, local_directory=scratch,
+                                           env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+                                                "OMP_WAIT_POLICY": "passive", "OPENBLAS_NUM_THREADS": "1",
+                                                "MKL_NUM_THREADS": "1"})
     client = distributed.Client(cluster)
     return client, (cluster, scratch)
 
@@ -410,16 +414,21 @@ def _distributed(client, tasks, cdir, campaign, runs, records, bar) -> None:
     n_w = max(1, len(client.scheduler_info()["workers"]))
     bar.say(f"dacdr: {len(tasks)} runs on {n_w} workers" + (f"; dashboard {client.dashboard_link}"
                                                            if client.dashboard_link else ""))
-    futures = [client.submit(execute_run, t, key=f"dacdr-run-{t['run_id']}", pure=False, retries=0) for t in tasks]
-    by_key = {f.key: t for f, t in zip(futures, tasks)}
+    # A task's result stays in its worker's memory while a future of it is held: each future is
+    # dropped once its record is read (held, 500 runs' records took 12 MB a worker).
+    pending = {}
+    for t in tasks:
+        fut = client.submit(execute_run, t, key=f"dacdr-run-{t['run_id']}", pure=False, retries=0)
+        pending[fut.key] = (fut, t)
+    done = as_completed([f for f, _ in pending.values()])
     left = len(tasks)
     bar.running(min(left, n_w))
-    for fut in as_completed(futures):
-        t = by_key[fut.key]
+    for fut in done:
+        t = pending.pop(fut.key)[1]
         try:
             rec = fut.result()
         except StorageError:                                  # a full disk: every other run would meet it too
-            client.cancel([f for f in futures if not f.done()])
+            client.cancel([f for f, _ in pending.values()])
             raise
         except KilledWorker:
             rec = read_record(cdir, t["run_id"]) or _fail(
@@ -430,6 +439,8 @@ def _distributed(client, tasks, cdir, campaign, runs, records, bar) -> None:
             raise ClusterLost(f"the scheduler {client.scheduler.address} went away ({why})") from None
         except Exception as exc:
             rec = _fail(cdir, t["run_id"], "failed", f"{type(exc).__name__}: {exc}".splitlines()[0], "-", 0.0)
+        fut.release()
+        del fut
         records[rec["run_id"]] = rec
         left -= 1
         bar.running(min(left, n_w))

@@ -47,9 +47,11 @@ from dacdr.overrides import apply_overrides, check_key
 from dacdr.readers import check_keys, is_integer, is_number, integer, number, string, type_name
 from dacdr.tomlio import dumps_toml, load_toml
 
-__all__ = ["Campaign", "RunSpec", "load_campaign_file", "SAMPLERS", "SamplerWarning", "canonical_hash"]
+__all__ = ["Campaign", "RunSpec", "load_campaign_file", "SAMPLERS", "MAX_RUNS", "SamplerWarning", "canonical_hash"]
 
 SAMPLERS = ("grid", "random", "lhs", "sobol")
+#: the most runs one campaign may have (its runs are expanded and checked before anything runs)
+MAX_RUNS = 100_000
 _KEYS = {"experiment", "seed", "seeds", "sampler", "n", "timeout", "set", "grid", "ranges"}
 
 
@@ -264,5 +266,11 @@ def load_campaign_file(path) -> Campaign:
     if both:
         raise ConfigError(f"sweep.set.\"{both[0]}\" is also swept; give a key in one of the tables")
     timeout = number(t, "timeout", "sweep", None, positive=True)
+    n_points = math.prod(len(v) for v in grid.values()) if sampler == "grid" else n
+    reps = len(seeds) if isinstance(seeds, tuple) else seeds
+    if n_points * reps > MAX_RUNS:
+        raise ConfigError(f"the campaign has {n_points * reps} runs ({n_points} points x {reps} replicates): at most "
+                          f"{MAX_RUNS} in one campaign (each is checked before anything runs); split it into campaigns "
+                          "of fewer (sweep.seed apart)")
     return Campaign(path=path, experiment_path=Path(exp_path).resolve(), base=base, seed=seed, seeds=seeds,
                     sampler=sampler, n=n, set=sets, grid=grid, ranges=ranges, timeout=timeout)
