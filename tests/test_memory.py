@@ -50,10 +50,8 @@ def test_our_own_clusters_workers_run_no_profiler():
     An environment variable for it reached the workers too late to act (their dask is
     configured on import); the nannies pass the driver's configuration on."""
     from dacdr.campaigns.execute import _client
-    client, (cluster, scratch) = _client(1, None)
+    client, end = _client(1, None)
     try:
         assert set(client.run(_profiler).values()) == {(False, False)}
     finally:
-        client.close()
-        cluster.close()
-        shutil.rmtree(scratch, ignore_errors=True)
+        end()

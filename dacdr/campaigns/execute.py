@@ -255,14 +255,23 @@ def _warm_up(campaign, runs) -> None:
 
 
 def _client(workers: int, scheduler: str | None):
+    """(a client, what ends it): of the cluster at ``scheduler`` (distributed's loggers quiet while
+    it is used: :class:`_quiet_distributed`), or of a LocalCluster of ``workers`` one-thread
+    processes of our own (closed, its scratch directory removed)."""
     import dask
     import distributed
     if scheduler:
         try:
-            return distributed.Client(scheduler, timeout="5s"), _quiet_distributed()
+            client = distributed.Client(scheduler, timeout="5s")
         except (OSError, TimeoutError) as exc:
             raise RunError(f"--scheduler {scheduler}: cannot reach the scheduler ({type(exc).__name__}: "
                            f"{str(exc).splitlines()[0] if str(exc) else 'no answer'})") from None
+        quiet = _quiet_distributed()
+
+        def end():
+            client.close()
+            quiet.close()
+        return client, end
     dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES})
     scratch = tempfile.mkdtemp(prefix="dacdr-dask-")
     # no statistical profiler taking the GIL 100 times a second, and keeping an hour of profiles
@@ -276,7 +285,12 @@ def _client(workers: int, scheduler: str | None):
                                                 "OMP_WAIT_POLICY": "passive", "OPENBLAS_NUM_THREADS": "1",
                                                 "MKL_NUM_THREADS": "1"})
     client = distributed.Client(cluster)
-    return client, (cluster, scratch)
+
+    def end_local():
+        client.close()
+        cluster.close()
+        shutil.rmtree(scratch, ignore_errors=True)
+    return client, end_local
 
 
 class _quiet_distributed:
@@ -315,7 +329,7 @@ def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str |
     for r in runs:
         unique.setdefault(r.run_id, r)
     records: dict = {}
-    client = local = None
+    client = end = None
     try:
         with _driver_lock(cdir, lambda: _check_dir(campaign, out, resume)):
             if resume:
@@ -327,16 +341,11 @@ def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str |
                      for r in pending]
             try:
                 if pending and (n_workers > 0 or scheduler):  # an unreachable scheduler: before writing
-                    client, local = _client(n_workers, scheduler)
+                    client, end = _client(n_workers, scheduler)
                 _drive(cdir, campaign, runs, unique, records, tasks, resume, client, progress)
             finally:
-                if client is not None:
-                    client.close()
-                if isinstance(local, _quiet_distributed):
-                    local.close()
-                elif local is not None:
-                    local[0].close()
-                    shutil.rmtree(local[1], ignore_errors=True)
+                if end is not None:
+                    end()
     except StorageError as exc:
         if not cdir.campaign.is_file():
             raise
