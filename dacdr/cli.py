@@ -145,7 +145,7 @@ def _check_campaign(args) -> int:
     runs = campaign.runs()
     unique = len({r.run_id for r in runs})
     keys = ", ".join(campaign.keys) or "none"
-    print(f"{shown(args.file)}  runs={len(runs)}  unique={unique}  points={len(campaign.points())}"
+    print(f"{shown(args.file)}  runs={len(runs)}  unique={unique}  points={len({r.point for r in runs})}"
           f"  sampler={campaign.sampler}  swept={keys}  (checked; nothing run)")
     return 0
 
@@ -482,6 +482,11 @@ def _protocol_notices(on: bool):
     from controllers.custom import log
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("dacdr: %(message)s"))
+
+    def as_shown(record):                # the file as a path you can use (a shipped one by its name)
+        record.args = tuple(shown(a) if isinstance(a, (str, Path)) else a for a in (record.args or ()))
+        return True
+    handler.addFilter(as_shown)
     level, propagate = log.level, log.propagate
     log.addHandler(handler)
     log.setLevel(logging.INFO)

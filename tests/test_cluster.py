@@ -13,6 +13,7 @@ installed on them; the driver fills numba's cache before it fans out.
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -199,6 +200,7 @@ def test_the_scheduler_killed_then_resumed_on_a_new_one(cluster, tmp_path, refer
     drv = _driver(path, "--out", root, "--scheduler", cluster.address)
     _wait(lambda: len(_finished(root)) >= 2 or drv.poll() is not None, 300, "two runs")
     assert drv.poll() is None, drv.communicate()
+    before = len(_finished(root))
     cluster.kill_scheduler()
     t0 = time.monotonic()
     out, err = drv.communicate(timeout=120)
@@ -209,6 +211,8 @@ def test_the_scheduler_killed_then_resumed_on_a_new_one(cluster, tmp_path, refer
     assert waited < 60, waited
     done = {n: (root / "runs" / n).stat().st_mtime_ns for n in _finished(root)}
     assert 2 <= len(done) < 8
+    said = int(re.search(r"the campaign stopped with (\d+) of 8 runs done", lines[0]).group(1))
+    assert before <= said <= len(done), (before, said, len(done))      # counted on disk, as a resume finds them
     for w in cluster.workers:                                # the old cluster's workers go too
         os.killpg(w.pid, signal.SIGKILL)
     cluster.start_scheduler()

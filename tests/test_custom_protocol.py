@@ -262,8 +262,9 @@ NOTICE = "dacdr: running protocol code from {} (named by the experiment; it runs
 
 def test_run_and_sweep_say_which_protocol_file_they_run(tmp_path):
     """A protocol named by a file is code that runs: `dacdr run` and `dacdr sweep` (fresh
-    processes, as a user runs them) print the file's absolute path on stderr, once, before the
-    run; a built-in protocol prints nothing of the kind."""
+    processes, as a user runs them) print the file on stderr, once, before the run, as every
+    path is printed (a shipped file by its name, one elsewhere by its path: the bad protocols'
+    test below); a built-in protocol prints nothing of the kind."""
     import subprocess
     import sys
     root = Path(__file__).resolve().parents[1]
@@ -272,14 +273,14 @@ def test_run_and_sweep_say_which_protocol_file_they_run(tmp_path):
                         "--duration", "0.1", "--out", str(tmp_path / "run")], capture_output=True, text=True, cwd=root,
                        timeout=600)
     assert r.returncode == 0, r.stderr
-    assert r.stderr.splitlines().count(NOTICE.format(lit / "li2015.py")) == 1, r.stderr
+    assert r.stderr.splitlines().count(NOTICE.format("literature/li2015.py")) == 1, r.stderr   # a shipped file: its name
     camp = tmp_path / "c.toml"
     camp.write_text(f'[sweep]\nexperiment = "{lit / "li2015.toml"}"\nseeds = 2\n[sweep.set]\n'
                     '"experiment.duration" = 0.1\n"experiment.plant" = "linear"\n')
     r = subprocess.run([sys.executable, "-m", "dacdr.cli", "sweep", str(camp), "--out", str(tmp_path / "camp"),
                         "--workers", "0"], capture_output=True, text=True, cwd=root, timeout=600)
     assert r.returncode == 0, r.stderr
-    assert r.stderr.splitlines().count(NOTICE.format(lit / "li2015.py")) == 1, r.stderr
+    assert r.stderr.splitlines().count(NOTICE.format("literature/li2015.py")) == 1, r.stderr
     r = subprocess.run([sys.executable, "-m", "dacdr.cli", "run", "paper/case2", "--plant", "linear-sampled",
                         "--duration", "0.1", "--out", str(tmp_path / "builtin")], capture_output=True, text=True,
                        cwd=root, timeout=600)

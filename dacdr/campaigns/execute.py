@@ -349,16 +349,22 @@ def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str |
     except StorageError as exc:
         if not cdir.campaign.is_file():
             raise
-        raise StorageError(f"{exc}; the campaign stopped with {len(records)} of {len(unique)} runs done: make room, "
-                           f"then dacdr sweep {shown(path)} --resume {shown(cdir.root)}") from None
+        raise StorageError(f"{exc}; the campaign stopped with {_done(cdir, unique)} of {len(unique)} runs done: make "
+                           f"room, then dacdr sweep {shown(path)} --resume {shown(cdir.root)}") from None
     except ClusterLost as exc:
         again = " --scheduler ADDRESS (a new one)" if scheduler else ""
-        raise ClusterLost(f"{exc}; the campaign stopped with {len(records)} of {len(unique)} runs done: start "
+        raise ClusterLost(f"{exc}; the campaign stopped with {_done(cdir, unique)} of {len(unique)} runs done: start "
                           f"a cluster, then dacdr sweep {shown(path)} --resume {shown(cdir.root)}{again}") from None
     counts = {}
     for rec in records.values():
         counts[rec["status"]] = counts.get(rec["status"], 0) + 1
     return cdir.root, counts
+
+
+def _done(cdir: CampaignDir, unique) -> int:
+    """How many of the runs are done on disk (a run can finish after the driver stopped waiting
+    for it: a resume takes it as it is)."""
+    return sum(cdir.done(rid) for rid in unique)
 
 
 def _drive(cdir: CampaignDir, campaign, runs, unique, records, tasks, resume, client, progress) -> None:
