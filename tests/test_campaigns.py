@@ -306,6 +306,9 @@ BAD = [
     ("grid keys under random", {"sampler": "random", "n": 4, "grid": {"protocol.sigma": "[0.0, 1.0]"}},
      r"sweep.grid \(protocol.sigma\) is for sampler = 'grid'"),
     ("bad value", {"grid": {"protocol.sigma": "[0.0, -1.0]"}}, r"point 1 \(protocol.sigma = -1.0\) .*protocol.sigma should be >= 0"),
+    # a mistake of sweep.set breaks every point: it is blamed on sweep.set, not on point 0's values
+    ("bad set key", {"grid": {"protocol.sigma": "[0.0, 1.0]"}, "sets": {"experiment.duraton": 1.0}},
+     r"^dacdr: error: sweep.set makes no valid experiment \(at every point\): unknown key experiment.duraton"),
 ]
 
 

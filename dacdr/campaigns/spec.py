@@ -146,13 +146,30 @@ class Campaign:
             try:
                 exp = parse_experiment(doc, source=source)
             except ConfigError as exc:
-                at = ", ".join(f"{k} = {v!r}" for k, v in values.items())
-                raise ConfigError(f"sweep: point {p} ({at}) is no valid experiment: {exc}") from None
+                raise ConfigError(self._why_not(p, values, exc)) from None
             for r, seed in enumerate(self.run_seeds(p)):
                 resolved = exp.resolve(seed=seed)
                 out.append(RunSpec(canonical_hash(resolved.doc), p, r, seed, dict(values),
                                    resolved.to_toml(header=f"campaign {self.path.name}: point {p}, replicate {r}")))
         return out
+
+    def _why_not(self, p: int, values: dict, exc: ConfigError) -> str:
+        """Why point ``p`` is no valid experiment, blamed where the fault is: the experiment file
+        itself, or ``sweep.set`` (every point fails alike), or else the point's values."""
+        from dacdr.config import parse_experiment
+
+        def fails(doc) -> bool:
+            try:
+                parse_experiment(doc, source=str(self.experiment_path))
+            except ConfigError as other:
+                return str(other) == str(exc)
+            return False
+        if fails(self.base):
+            return f"sweep.experiment: {shown(self.experiment_path)} is no valid experiment: {exc}"
+        if self.set and fails(apply_overrides(self.base, list(self.set.items()), "sweep.set", base=self.path.parent)):
+            return f"sweep.set makes no valid experiment (at every point): {exc}"
+        at = ", ".join(f"{k} = {v!r}" for k, v in values.items())
+        return f"sweep: point {p} ({at}) is no valid experiment: {exc}"
 
     # ------------------------------------------------------------------ identity
     def resolved(self) -> dict:
