@@ -20,7 +20,7 @@ from pathlib import Path
 from dacdr.assets import shown
 from dacdr.errors import StorageError
 
-__all__ = ["replacing", "write_text", "why_not_written", "PARTIAL"]
+__all__ = ["replacing", "write_text", "writing", "not_written", "why_not_written", "PARTIAL"]
 
 #: glob of the temporary names of :func:`replacing` (what a killed writer leaves)
 PARTIAL = ".*.partial*"
@@ -42,10 +42,25 @@ def replacing(path, *, what: str = "", suffix: str | None = None):
         yield tmp
         os.replace(tmp, path)
     except OSError as exc:
-        raise StorageError(f"cannot write {what + ' ' if what else ''}{shown(path)}: {why_not_written(exc, path)}") from None
+        raise not_written(exc, path, what) from None
     finally:
         with contextlib.suppress(OSError):
             tmp.unlink(missing_ok=True)
+
+
+def not_written(exc: BaseException | None, path, what: str = "", *, verb: str = "write") -> StorageError:
+    """The StorageError of ``path`` that could not be written (or made: ``verb``), ``cannot
+    <verb> <what> <path>: <reason>`` (:func:`why_not_written`)."""
+    return StorageError(f"cannot {verb} {what + ' ' if what else ''}{shown(path)}: {why_not_written(exc, path)}")
+
+
+@contextlib.contextmanager
+def writing(path, what: str = "", *, verb: str = "write"):
+    """An OSError inside the block, writing ``path``, raised as :func:`not_written`'s StorageError."""
+    try:
+        yield
+    except OSError as exc:
+        raise not_written(exc, path, what, verb=verb) from None
 
 
 def why_not_written(exc: BaseException | None, path) -> str:

@@ -42,8 +42,8 @@ import numpy as np
 import orjson
 
 from dacdr.assets import shown, shown_class
-from dacdr.errors import RunError, StorageError
-from dacdr.files import why_not_written
+from dacdr.errors import RunError
+from dacdr.files import not_written
 from dacdr.readers import is_integer
 
 __all__ = ["TOPICS", "RunWriter", "Run", "AgentSeries", "load_run", "read_layout", "run_metadata", "TornLogWarning",
@@ -277,19 +277,17 @@ class RunWriter:
     @contextmanager
     def _storage(self):
         """The SDK's failure to write the file (it says ``I/O error`` and not why) as a
-        :class:`~dacdr.errors.StorageError` that says why (:func:`dacdr.files.why_not_written`)."""
+        :class:`~dacdr.errors.StorageError` that says why (:func:`dacdr.files.not_written`)."""
         try:
             yield
         except OSError as exc:
-            raise StorageError(f"cannot write the log {shown(self.path)}: {why_not_written(exc, self.path)}") from None
+            raise not_written(exc, self.path, "the log") from None
         except RuntimeError as exc:
             if isinstance(exc, RunError) or "MCAP error" not in str(exc):
                 raise
-            raise StorageError(f"cannot write the log {shown(self.path)}: "
-                               f"{why_not_written(self._sink_oserror(), self.path)}") from None
+            raise not_written(self._sink_oserror(), self.path, "the log") from None
         if self.sink_error is not None:
-            raise StorageError(f"cannot write the log {shown(self.path)}: "
-                               f"{why_not_written(self._sink_oserror(), self.path)}")
+            raise not_written(self._sink_oserror(), self.path, "the log")
 
     def _sink_oserror(self):
         """The sink's failure as an OSError where its warning said why (None where not)."""

@@ -17,7 +17,6 @@ import re
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -25,7 +24,7 @@ import pytest
 
 from dacdr.campaigns.execute import run_campaign
 from dacdr.campaigns.results import load_campaign
-from tables import same_table
+from tables import same_table, sigma_campaign
 
 ROOT = Path(__file__).resolve().parents[1]
 DASK_CLI = str(Path(sys.executable).with_name("dask"))      # the command line of dask's own package
@@ -111,19 +110,7 @@ def cluster(tmp_path):
 
 
 def _campaign(tmp_path, *, sigmas=(0.0, 0.5, 1.0, 1.5), seeds=2, duration=3.0) -> Path:
-    path = tmp_path / "c.toml"
-    path.write_text(textwrap.dedent(f"""\
-        [sweep]
-        experiment = "paper/case2"
-        seed = 0
-        seeds = {seeds}
-        [sweep.set]
-        "experiment.duration" = {duration}
-        "experiment.plant" = "linear-sampled"
-        [sweep.grid]
-        "protocol.sigma" = [{", ".join(map(str, sigmas))}]
-        """))
-    return path
+    return sigma_campaign(tmp_path, sigmas=sigmas, seeds=seeds, duration=duration)
 
 
 def _driver(path, *args) -> subprocess.Popen:

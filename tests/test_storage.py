@@ -22,7 +22,7 @@ import pytest
 
 from dacdr.campaigns.execute import run_campaign
 from dacdr.campaigns.results import load_campaign
-from tables import same_table
+from tables import same_table, sigma_campaign
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = shlex.quote(sys.executable)
@@ -63,23 +63,6 @@ def _one_error_line(stderr: str) -> str:
     assert len(lines) == 1 and lines[0].startswith("dacdr: error: "), stderr
     assert "Traceback" not in stderr
     return lines[0]
-
-
-def _campaign(tmp_path, n_sigma=3) -> Path:
-    sigmas = ", ".join(str(0.5 * k) for k in range(n_sigma))
-    path = tmp_path / "c.toml"
-    path.write_text(textwrap.dedent(f"""\
-        [sweep]
-        experiment = "paper/case2"
-        seed = 0
-        seeds = 2
-        [sweep.set]
-        "experiment.duration" = 1.0
-        "experiment.plant" = "linear-sampled"
-        [sweep.grid]
-        "protocol.sigma" = [{sigmas}]
-        """))
-    return path
 
 
 def test_a_run_whose_disk_fills_stops_in_one_line_and_leaves_nothing(small_fs, tmp_path):
@@ -125,7 +108,7 @@ def test_a_campaign_whose_disk_fills_stops_and_resumes_once_there_is_room(small_
     left is whole (every kept run reads back, its record and summary parse, the table reads, no
     failed row, no half-written file); with the disk made larger, ``--resume`` runs the rest and
     the table is that of a campaign that ran uninterrupted."""
-    path = _campaign(tmp_path)
+    path = sigma_campaign(tmp_path)
     first, final = tmp_path / "first", tmp_path / "final"
     r = small_fs(f"""
         {PY} -m dacdr.cli sweep {shlex.quote(str(path))} --out "$DISK/camp" --workers 2
@@ -165,7 +148,7 @@ def test_a_campaign_past_the_file_size_limit_stops_and_resumes(tmp_path, capsys)
     """The same with ``ulimit -f`` (every process has it): serially, the first run's log passes the
     limit, the campaign stops (exit 2, one line, no failed row, nothing half-written), and the
     campaign run again with --resume without the limit completes as an uninterrupted one."""
-    path = _campaign(tmp_path, n_sigma=2)
+    path = sigma_campaign(tmp_path, sigmas=(0.0, 0.5))
     root = tmp_path / "camp"
     r = subprocess.run([sys.executable, "-m", "dacdr.cli", "sweep", str(path), "--out", str(root), "--workers", "0"],
                        cwd=ROOT, capture_output=True, text=True, preexec_fn=_limited(150), timeout=600)
@@ -184,7 +167,7 @@ def test_a_campaign_past_the_file_size_limit_stops_and_resumes(tmp_path, capsys)
 def test_an_unwritable_campaign_directory_is_one_line(tmp_path, capsys):
     """A campaign directory that cannot be made (its parent is a file): one line, exit 2."""
     from dacdr.cli import main
-    path = _campaign(tmp_path, n_sigma=1)
+    path = sigma_campaign(tmp_path, sigmas=(0.0,))
     (tmp_path / "afile").write_text("x")
     assert main(["sweep", str(path), "--out", str(tmp_path / "afile" / "camp"), "--workers", "0"]) == 2
     line = _one_error_line(capsys.readouterr().err)

@@ -40,7 +40,7 @@ from pathlib import Path
 
 from dacdr.assets import shown
 from dacdr.errors import ConfigError, DacdrError, RunError, RunTimeout, StorageError
-from dacdr.files import PARTIAL, why_not_written, write_text
+from dacdr.files import PARTIAL, not_written, writing, write_text
 from dacdr.threads import pinned
 
 __all__ = ["execute_run", "run_campaign", "CampaignDir", "ClusterLost", "ALLOWED_FAILURES"]
@@ -116,7 +116,7 @@ def execute_run(task: dict) -> dict:
     cdir, run_id = CampaignDir(task["dir"]), task["run_id"]
     worker = _worker_name()
     attempt = uuid.uuid4().hex[:12]
-    with _storage(cdir.attempts / run_id / attempt, "the attempt's record"):
+    with writing(cdir.attempts / run_id / attempt, "the attempt's record"):
         (cdir.attempts / run_id).mkdir(parents=True, exist_ok=True)
         (cdir.attempts / run_id / attempt).write_text(worker + "\n")
     done = read_record(cdir, run_id)
@@ -145,27 +145,17 @@ def execute_run(task: dict) -> dict:
     rec = {"run_id": run_id, "status": "diverged" if summary.get("diverged") else "ok", "error": summary.get("diverged"),
            "worker": worker, "threads": summary.get("threads"), "task_wall_s": time.perf_counter() - t0}
     try:
-        with _storage(out / "campaign.json", "the run's record"):
+        with writing(out / "campaign.json", "the run's record"):
             (out / "campaign.json").write_text(json.dumps(rec, indent=2) + "\n")
         try:
             os.rename(out, cdir.runs / run_id)               # complete, or not there at all
         except OSError as exc:
             if not (cdir.runs / run_id).is_dir():           # not a second attempt that lost the race
-                raise StorageError(f"cannot move the run into {shown(cdir.runs / run_id)}: "
-                                   f"{why_not_written(exc, cdir.runs)}") from None
+                raise not_written(exc, cdir.runs / run_id, "the run into", verb="move") from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     rec["summary"] = summary
     return rec
-
-
-@contextmanager
-def _storage(path: Path, what: str):
-    """An OSError writing ``path`` as a :class:`~dacdr.errors.StorageError` naming ``what``."""
-    try:
-        yield
-    except OSError as exc:
-        raise StorageError(f"cannot write {what} {shown(path)}: {why_not_written(exc, path)}") from None
 
 
 # ----------------------------------------------------------------------------- the driver
@@ -195,12 +185,9 @@ def _driver_lock(cdir: CampaignDir, check):
     into it."""
     import fcntl
     created = not cdir.root.exists()
-    try:
+    with writing(cdir.root, "the campaign directory", verb="create"):
         cdir.root.mkdir(parents=True, exist_ok=True)
         fd = os.open(cdir.root, os.O_RDONLY | os.O_DIRECTORY)
-    except OSError as exc:
-        raise StorageError(f"cannot create the campaign directory {shown(cdir.root)}: "
-                           f"{why_not_written(exc, cdir.root)}") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -226,12 +213,9 @@ def _prepare(cdir: CampaignDir, campaign, runs, resume: bool) -> None:
         write_text(cdir.campaign, campaign.to_toml())
     if not resume or not cdir.points.is_file():
         write_points(cdir.points, campaign, runs)
-    try:
+    with writing(cdir.root, "the campaign directory", verb="create"):
         for d in (cdir.runs, cdir.failed, cdir.attempts):
             d.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise StorageError(f"cannot create the campaign directory {shown(cdir.root)}: "
-                           f"{why_not_written(exc, cdir.root)}") from None
 
 
 def _warm_up(campaign, runs) -> None:
@@ -455,7 +439,6 @@ def _distributed(client, tasks, cdir, campaign, runs, records, bar) -> None:
         except Exception as exc:
             rec = _fail(cdir, t["run_id"], "failed", f"{type(exc).__name__}: {exc}".splitlines()[0], "-", 0.0)
         fut.release()
-        del fut
         records[rec["run_id"]] = rec
         left -= 1
         bar.running(min(left, n_w))
