@@ -259,3 +259,26 @@ def test_orbit_page_names_every_key_of_the_orbit():
         assert f"\n{key} = " in page or f"{{ {key} = " in page or f", {key} = " in page, key
     for key in ("drag_area", "drag_coefficient", "attitude_hold", "initial.offset"):
         assert key in page, key
+
+
+def test_the_protocols_walkthrough_is_the_shipped_example():
+    """docs/protocols.md's li2015.py and li2015.toml, copied from the page alone, are the shipped
+    experiments/literature files: the Python block is li2015.py's code (its module docstring
+    aside), and its two TOML blocks together are li2015.toml's document (comments aside)."""
+    import tomllib
+    page = (ROOT / "docs" / "protocols.md").read_text()
+    walk = page[page.index("## A protocol from nothing"):page.index("### 3. Check it")]
+    python = re.findall(r"```python\n(.*?)```", walk, re.S)
+    toml = re.findall(r"```toml\n(.*?)```", walk, re.S)
+    lit = ROOT / "experiments" / "literature"
+    assert len(python) == 1 and _code(python[0]) == _code((lit / "li2015.py").read_text())
+    assert len(toml) == 2 and tomllib.loads("".join(toml)) == tomllib.loads((lit / "li2015.toml").read_text())
+
+
+def _code(source: str) -> str:
+    """A module's code as its syntax tree, without its module docstring."""
+    import ast
+    body = ast.parse(source).body
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+        body = body[1:]
+    return ast.dump(ast.Module(body=body, type_ignores=[]))
