@@ -1,4 +1,6 @@
+import fcntl
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -51,20 +53,61 @@ def big_experiment(duration: float) -> tuple[dict, object]:
             "protocol": {"kind": "adaptive", "c": 14 / 17}}, g
 
 
+#: the pytest-xdist worker this process is ("gw0", ...), None in a suite run in one process
+WORKER = os.environ.get("PYTEST_XDIST_WORKER")
+
+
+def shared_dir(tmp_path_factory) -> Path:
+    """A folder every process of this test session shares: the session's base temporary folder,
+    above each pytest-xdist worker's own."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if WORKER else base
+
+
+@contextmanager
+def held(lock: Path):
+    """An exclusive ``flock`` of the file ``lock`` (made where missing) across the session's processes."""
+    with open(lock, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def _run_cached(tmp_path_factory, name, plant="linear", **kw):
+    """The run of experiments/paper/``name``.toml, made once per session by whichever process
+    asks first (the others wait for it and read its directory)."""
     from dacdr.config import load_experiment
     from dacdr.runlog import load_run
     from dacdr.runner import run_experiment
 
     key = (name, plant, tuple(sorted(kw.items())))
     if key not in _CACHE:
-        out = tmp_path_factory.mktemp(f"{name}-{plant}") / "run"
-        run_experiment(load_experiment(PAPER / f"{name}.toml"), out, plant=plant, figures=False, **kw)
+        slug = "-".join([name, plant, *(f"{k}={v}" for k, v in key[2])])
+        out = shared_dir(tmp_path_factory) / "paper-runs" / slug
+        out.parent.mkdir(exist_ok=True)
+        with held(out.parent / f"{slug}.lock"):
+            if not out.exists():
+                run_experiment(load_experiment(PAPER / f"{name}.toml"), out, plant=plant, figures=False, **kw)
         _CACHE[key] = load_run(out)
     return _CACHE[key]
 
 
 _CACHE: dict = {}
+
+
+@pytest.fixture(autouse=True)
+def one_thread_on_a_worker(request):
+    """On the suite's pytest-xdist workers (one per core) a run takes one thread, as a campaign's
+    worker's does (``dacdr.threads.pinned``): a second thread would wait at every period for a
+    core the other worker holds.  Tests marked ``threads`` choose their own."""
+    if WORKER is None or request.node.get_closest_marker("threads"):
+        yield
+        return
+    from dacdr import threads
+    with threads.pinned(1):
+        yield
 
 
 @pytest.fixture(scope="session")
@@ -77,9 +120,12 @@ def paper_run(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def mujoco_run(tmp_path_factory, paper_dir):
-    """``dacdr run`` of case 2 on mujoco for 2 s (100 Hz log): its run directory, shared."""
+    """``dacdr run`` of case 2 on mujoco for 2 s (100 Hz log): its run directory, shared by the
+    session's processes (read, never written)."""
     pytest.importorskip("mujoco")
     from dacdr.cli import main
-    out = tmp_path_factory.mktemp("fox") / "run"
-    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(out), "--duration", "2"]) == 0
+    out = shared_dir(tmp_path_factory) / "case2-mujoco-2s"
+    with held(out.with_suffix(".lock")):
+        if not out.exists():
+            assert main(["run", str(paper_dir / "case2.toml"), "--out", str(out), "--duration", "2"]) == 0
     return out

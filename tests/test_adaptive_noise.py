@@ -25,6 +25,8 @@ from dacdr.config import parse_experiment
 from dacdr.runner import simulate
 from dacdr.assembly import build_setup
 
+pytestmark = pytest.mark.xdist_group("adaptive_noise")   # its module fixtures made once (on one pytest-xdist worker)
+
 ROOT = Path(__file__).resolve().parents[1]
 NOISE = (0.05, 0.005)
 

@@ -27,6 +27,8 @@ from dacdr.campaigns.results import load_campaign
 from dacdr.campaigns.stats import wilson
 from dacdr.cli import main
 
+pytestmark = pytest.mark.xdist_group("campaign_tour")   # its module fixtures made once (on one pytest-xdist worker)
+
 ROOT = Path(__file__).resolve().parents[1]
 
 #: the metrics the report draws, with the unit each y label must carry

@@ -21,6 +21,8 @@ from tables import same_table
 from dacdr.campaigns.spec import SamplerWarning, load_campaign_file
 from dacdr.cli import main
 
+pytestmark = pytest.mark.xdist_group("campaigns")   # its module fixtures made once (on one pytest-xdist worker)
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

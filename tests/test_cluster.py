@@ -26,6 +26,8 @@ from dacdr.campaigns.execute import run_campaign
 from dacdr.campaigns.results import load_campaign
 from tables import same_table, sigma_campaign
 
+pytestmark = pytest.mark.xdist_group("cluster")   # its module fixtures made once (on one pytest-xdist worker)
+
 ROOT = Path(__file__).resolve().parents[1]
 DASK_CLI = str(Path(sys.executable).with_name("dask"))      # the command line of dask's own package
 DASK = [DASK_CLI, "scheduler"]

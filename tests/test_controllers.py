@@ -102,6 +102,8 @@ def test_the_backend_is_named(paper_dir):
         AgentController(setup.protocol, initial_q(setup), setup.graph.in_degree, backend="fortran")
 
 
+@pytest.mark.threads
+@pytest.mark.xdist_group("threads")
 @pytest.mark.parametrize("periods", [0, 50])
 def test_shared_step_equals_the_serial_step(paper_dir, periods):
     """The step shared by numba's threads in chunks of agents, alone and with a C function run

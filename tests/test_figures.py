@@ -12,6 +12,8 @@ from dacdr import figures
 from dacdr.cli import main
 from dacdr.runlog import load_run
 
+pytestmark = pytest.mark.xdist_group("figures")   # its module fixtures made once (on one pytest-xdist worker)
+
 UNIT = re.compile(r"\(([^()]|\([^()]*\))+\)\s*$")      # ends with "(unit)"
 
 

@@ -34,6 +34,8 @@ from dacdr.config import parse_experiment
 from dacdr.runner import simulate
 from dacdr.assembly import build_setup
 
+pytestmark = pytest.mark.xdist_group("lifted_model")   # its module fixtures made once (on one pytest-xdist worker)
+
 ROOT = Path(__file__).resolve().parents[1]
 RATE = 25.0                      # Hz: the critical delays are a few periods, with clear margins either side
 DMAX = 12

@@ -17,8 +17,9 @@ import pytest
 from dacdr.cli import main
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no headless Chromium on this machine (Debian's chromium "
-                                "package, which .ci/run installs): the report's layout in a browser is not checked")
+pytestmark = [pytest.mark.skipif(CHROMIUM is None, reason="no headless Chromium on this machine (Debian's chromium "
+                                "package, which .ci/run installs): the report's layout in a browser is not checked"),
+              pytest.mark.xdist_group("report_browser")]   # its module fixture made once (on one pytest-xdist worker)
 
 MEASURE = """<script>
 window.addEventListener('load', function () {

@@ -28,6 +28,8 @@ from dacdr.models import hill
 from dacdr.runlog import load_run
 from dacdr.tomlio import dumps_toml
 
+pytestmark = pytest.mark.xdist_group("runs_api")   # its module fixtures made once (on one pytest-xdist worker)
+
 ROOT = Path(__file__).resolve().parents[1]
 #: case 2's ids renamed so that the leader (0 -> 3) is the third agent in ascending id
 RENAME = {0: 3, 1: 5, 2: 1, 3: 4, 4: 2, 5: 6}

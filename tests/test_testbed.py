@@ -214,6 +214,8 @@ def test_callbacks_are_scoped(paper_dir):
         a.advance(0.001)
 
 
+@pytest.mark.threads
+@pytest.mark.xdist_group("threads")
 @pytest.mark.parametrize("case", ["case2", "baseline_lv"])
 def test_c_callback_and_stepping_beside_the_controllers_match_the_python_callback(paper_dir, case):
     """The C force callback, with the plant stepped by the caller before the controllers, with

@@ -17,6 +17,9 @@ from dacdr.runner import simulate
 from dacdr.assembly import build_setup
 from dacdr.tomlio import load_toml
 
+pytestmark = [pytest.mark.threads,      # these choose the threads of their runs themselves
+              pytest.mark.xdist_group("threads")]   # the shared step compiled on one worker
+
 
 def _spinners(n):
     procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
