@@ -150,7 +150,16 @@ class State:
     def describe(self) -> str:
         size = "scalar" if self.size is None else f"size {self.size}"
         extra = ", linear" if self.linear else ""
-        return f"{self.name} ({size}{extra}; initial {self.initial})" + (f": {self.doc}" if self.doc else "")
+        text = f"{self.name} ({size}{extra}; initial {_initial_text(self.initial)})"
+        return text + (f": {self.doc}" if self.doc else "")
+
+
+def _initial_text(initial) -> str:
+    """A state's default initial value as a user reads it: ``1.0``, ``uniform in [-10.0, 10.0]``."""
+    if isinstance(initial, dict) and set(initial) == {"uniform"}:
+        lo, hi = initial["uniform"]
+        return f"uniform in [{lo!r}, {hi!r}]"
+    return repr(initial)
 
 
 class Param:

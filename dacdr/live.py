@@ -13,6 +13,7 @@ In Foxglove: *Open connection* -> *Foxglove WebSocket* -> ``ws://localhost:8765`
 
 from __future__ import annotations
 
+import errno
 import time
 
 from dacdr.errors import ConfigError
@@ -64,6 +65,7 @@ class LiveView:
             raise ConfigError(f"--realtime should be a positive number (times the wall clock): got {realtime!r}")
         if not (0 <= int(port) <= 65535):
             raise ConfigError(f"--port should be a TCP port, 0 to 65535: got {port!r}")
+        _can_listen(host, int(port))
         self.context = foxglove.Context()
         self.realtime = realtime
         self._subscriptions = _Subscriptions()
@@ -105,3 +107,22 @@ class LiveView:
     def __exit__(self, *exc):
         self.close()
         return False
+
+
+def _can_listen(host: str, port: int) -> None:
+    """ConfigError saying why, unless a server can listen on ``host:port`` (port 0: any is free).
+    The SDK's server says only "Timed out" of a port in use, after seconds of retrying."""
+    import socket
+    if port == 0:
+        return
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+        family, _, _, _, address = infos[0]
+        with socket.socket(family, socket.SOCK_STREAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)      # as a server's socket is
+            s.bind(address)
+    except OSError as exc:
+        why, other = exc.strerror or str(exc), "--host (an address of this machine)"
+        if exc.errno == errno.EADDRINUSE:
+            why, other = "the port is in use (another server listens on it)", "--port"
+        raise ConfigError(f"--live cannot listen on {host}:{port}: {why}; choose another {other}") from None

@@ -191,7 +191,7 @@ def test_a_worker_killed_mid_campaign_loses_nothing(tmp_path):
     assert {json.loads((d / "campaign.json").read_text())["threads"] for d in (root / "runs").iterdir()} == {1}
 
 
-def test_the_driver_killed_then_resumed(tmp_path):
+def test_the_driver_killed_then_resumed(tmp_path, capsys):
     """The driver (with its cluster) killed by SIGKILL after a few runs: `dacdr sweep --resume DIR`
     runs only what is missing (the finished runs' directories untouched), and the table is that of
     an uninterrupted campaign (all but wall times and workers)."""
@@ -217,6 +217,15 @@ def test_the_driver_killed_then_resumed(tmp_path):
     ref, _ = run_campaign(path, tmp_path / "uninterrupted", workers=0, progress=False)
     same_table(load_campaign(root), load_campaign(ref))
     assert not (root / "runs" / ".tmp").exists() and not list(root.glob(".*"))
+    # a complete campaign resumed again runs nothing, and says so
+    tries = {d.name: sorted(a.name for a in d.iterdir()) for d in (root / "attempts").iterdir()}
+    capsys.readouterr()
+    assert main(["sweep", str(path), "--resume", str(root), "--workers", "2"]) == 0
+    out, err = capsys.readouterr()
+    assert err.strip().splitlines() == [f"dacdr: --resume {root}: all 8 runs are done already; nothing to run"], err
+    assert out.split() == [str(root), "runs=8", "ok=8"], out
+    assert {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (root / "runs").iterdir()} == after
+    assert {d.name: sorted(a.name for a in d.iterdir()) for d in (root / "attempts").iterdir()} == tries
     # a changed campaign is refused
     path.write_text(path.read_text().replace("seeds = 2", "seeds = 3"))
     assert main(["sweep", str(path), "--resume", str(root)]) == 2

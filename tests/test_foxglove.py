@@ -425,8 +425,18 @@ def test_live_view_on_a_port_in_use_exits_2_before_the_run(tmp_path, paper_dir, 
         assert main(["run", str(paper_dir / "case2.toml"), "--plant", "linear", "--out", str(out), "--live",
                      "--port", str(port)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith(f"dacdr: error: --live cannot listen on 127.0.0.1:{port}: "), err
-    assert "choose another --port" in err[0]
+    assert err == [f"dacdr: error: --live cannot listen on 127.0.0.1:{port}: the port is in use (another server "
+                   "listens on it); choose another --port"], err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_live_view_on_a_host_that_is_not_here_exits_2_saying_why(tmp_path, paper_dir, capsys):
+    out = tmp_path / "run"
+    assert main(["run", str(paper_dir / "case2.toml"), "--plant", "linear", "--out", str(out), "--live",
+                 "--host", "192.0.2.1", "--port", "8765"]) == 2          # TEST-NET-1: no address of this machine
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["dacdr: error: --live cannot listen on 192.0.2.1:8765: Cannot assign requested address; "
+                   "choose another --host (an address of this machine)"], err
     assert list(tmp_path.iterdir()) == []
 
 

@@ -102,6 +102,10 @@ def test_design_prints_the_shipped_name(tmp_path, monkeypatch, capsys, name, pro
     _no_installed_path(out)
     assert f"  ({name})\n" in out.splitlines(keepends=True)[0]
     assert f"protocol     {protocol}\n" in out
+    if name == "paper/case2":          # the protocol's states' initial values as the file writes them
+        states = [ln.split("(", 1)[1].split(")")[0] for ln in out.splitlines() if ln.startswith("  state ")]
+        assert states == ["size n; initial uniform in [-10.0, 10.0]", "scalar; initial uniform in [3.0, 10.0]",
+                          "scalar; initial uniform in [0.0, 2.0]", "size s, linear; initial uniform in [-10.0, 10.0]"]
     assert main(["design", "--json", name]) == 0
     text = capsys.readouterr().out
     _no_installed_path(text)

@@ -319,6 +319,9 @@ def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str |
             if resume:
                 records = {rid: rec for rid in unique if (rec := read_record(cdir, rid)) is not None}
             pending = [r for rid, r in unique.items() if rid not in records]
+            if resume and not pending and progress:
+                print(f"dacdr: --resume {shown(cdir.root)}: all {len(unique)} runs are done already; nothing to run",
+                      file=sys.stderr)
             n_workers = (os.cpu_count() or 1) if workers is None else workers
             tasks = [{"dir": str(cdir.root), "run_id": r.run_id, "toml": r.toml,
                       "source": str(campaign.experiment_path), "keep": keep, "timeout": campaign.timeout}
