@@ -11,8 +11,8 @@ import pytest
 from dacdr.cli import main
 from dacdr.tomlio import dumps_toml
 
-
 pytestmark = pytest.mark.xdist_group("bad_input")   # its module fixtures made once (on one pytest-xdist worker)
+
 
 @pytest.fixture(scope="module")
 def case1(paper_dir):

@@ -14,10 +14,10 @@ import pytest
 from dacdr.cli import main
 from dacdr.tomlio import dumps_toml
 
-#: the built-in adaptive protocol (controllers/paper.py) written again as a user would, from
-#: docs/protocols.md: the same equations, so the same numbers
 pytestmark = pytest.mark.xdist_group("custom_protocol")   # its module fixtures made once (on one pytest-xdist worker)
 
+#: the built-in adaptive protocol (controllers/paper.py) written again as a user would, from
+#: docs/protocols.md: the same equations, so the same numbers
 MINE = (Path(__file__).parent / "my_adaptive.py").read_text()
 
 
