@@ -169,12 +169,12 @@ class BoundProtocol:
                          self.m)
 
     def outputs(self, Q, XI, E, t: float = 0.0) -> dict:
-        """The declared outputs by name, each (k, size) (NaN where switched off)."""
+        """The declared outputs by name, each (k, size), (k,) for a scalar one (NaN where switched off)."""
         if not self.layout.outputs:
             return {}
         out = self._run(abi.OUTPUTS, t, self._rows(Q, self.p), self._rows(XI, self.n), self._rows(E, self.P),
                         self.layout.n_out)
-        return {name: out[:, o:o + d] for name, o, d, when in self.layout.outputs}
+        return {name: (out[:, o] if sc else out[:, o:o + d]) for name, o, d, sc, when in self.layout.outputs}
 
     def sends(self, Q, SENT, E, t: float) -> np.ndarray:
         """Whether each agent sends now (its ``send_when``), (k,) bool; every agent without one."""

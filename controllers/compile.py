@@ -61,7 +61,7 @@ class Layout:
     states: tuple          # (name, offset, entries, scalar, linear)
     p: int
     P: int                 # message entries (0: nothing sent)
-    outputs: tuple         # (name, offset, entries, when)
+    outputs: tuple         # (name, offset, entries, scalar, when)
     n_out: int
     slots: dict            # name -> Slot (design, parameters, constants)
     n_shared: int
@@ -113,7 +113,7 @@ def layout(protocol: type, dims: dict, params: dict, constants: dict) -> Layout:
     outputs, o_off = [], 0
     for name, o in protocol.outputs.items():
         d = o.dim(dims)
-        outputs.append((name, o_off, d, o.when))
+        outputs.append((name, o_off, d, o.size is None, o.when))
         o_off += d
     slots, shared, per = {}, 0, 0
     entries = [(k, tuple(dims[x] for x in shp), k == "S", False) for k, shp in DESIGN_SHAPES.items()]
@@ -271,12 +271,12 @@ def _source(lay: Layout, eqs: dict, token: str, label: str, stamp: str) -> str:
         }
         if not cplx:
             outs = given_e + [f"{ind}o = carray(out, ({max(no, 1)},), {T})"]
-            for name, o, d, when in lay.outputs:
+            for name, o, d, sc, when in lay.outputs:
                 call = _call(f"output:{name}", eqs[f"output:{name}"], _Binder(lay, "output", ("t", "xi", "e")), cplx)
                 if when is None:
-                    outs += _store(call, o, d, False, ind)
+                    outs += _store(call, o, d, sc, ind)
                 else:
-                    outs += ([f"{ind}if {_Binder(lay, 'when').expr(when, cplx)}:"] + _store(call, o, d, False, ind + "    ")
+                    outs += ([f"{ind}if {_Binder(lay, 'when').expr(when, cplx)}:"] + _store(call, o, d, sc, ind + "    ")
                              + [f"{ind}else:", f"{ind}    for j in range({d}):", f"{ind}        o[{o} + j] = np.nan"])
             body[(abi.OUTPUTS,)] = outs
             if "send_when" in eqs:
@@ -538,12 +538,12 @@ class PythonEquations:
     def outputs(self, q, xi, e, t, i):
         lay = self.lay
         out = np.full(lay.n_out, np.nan)
-        for name, o, d, when in lay.outputs:
+        for name, o, d, sc, when in lay.outputs:
             if when is not None and not _Binder(lay, "when").value(when, q, {}, self._row(i), self.buf):
                 continue
             v = self._apply(f"output:{name}", _Binder(lay, "output", ("t", "xi", "e")), q,
                             {"t": t, "xi": xi, "e": e}, i)
-            out[o:o + d] = self._shaped(v, (d,), f"the output {name}", f"the output {name}")
+            out[o:o + d] = self._shaped(v, () if sc else (d,), f"the output {name}", f"the output {name}")
         return out
 
     def send_when(self, q, sent, e, t, i):

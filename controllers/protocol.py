@@ -299,8 +299,9 @@ class Message:
 
 
 class Output:
-    """A quantity logged beside the states (a vector of ``size`` per follower), computed by an
-    equation at each log sample; ``when``: the boolean parameter without which it is NaN."""
+    """A quantity logged beside the states (per follower a number for ``size`` None, as a scalar
+    state, else a vector of ``size``), computed by an equation at each log sample; ``when``: the
+    boolean parameter without which it is NaN."""
 
     def __init__(self, size, fn, *, when: str | None = None, unit: str = "", doc: str = ""):
         self.size = _size(size, "Output")

@@ -71,6 +71,10 @@ def _cmd_design(args) -> int:
         print(f"  parameter  {name} = {p.params[name]!r}   ({prm.describe()})")
     print(f"  sends      {d['protocol']['sends'] or 'nothing'}" + ("  (when send_when says so)" if protocol.triggered
                                                                    else ""))
+    for name, out in decl.outputs.items():
+        size = "a number" if out.size is None else f"size {out.size}"
+        when = f", where {out.when} is true" if out.when else ""
+        print(f"  output     {name} ({size} per follower, logged{when})" + (f": {out.doc}" if out.doc else ""))
     print(f"c            {des.c:.6g}")
     print(f"g            {np.round(des.g, 6).tolist()}")
     print(f"lambda0      {des.lambda0:.6g}")

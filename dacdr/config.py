@@ -647,9 +647,9 @@ def _protocol_section(doc: dict, source: str, graph) -> tuple[ProtocolSection, d
         raise ConfigError(f"protocol.class = {shown_class(cls)!r}: {str(exc).replace(file, shown(file))}") from None
     if "class" not in raw and _LEGACY_PROTOCOL <= set(raw):
         doc = _legacy(copy.deepcopy(doc), decl)
+    has = f"has the parameters {', '.join(decl.params)}, beside" if decl.params else "has no parameters but"
     t = _table(doc, "protocol", extra=decl.params,
-               owner=f" (protocol {decl.name!r} has the parameters {', '.join(decl.params) or 'none'}, beside the "
-                     "design's c, mu, P and lmi_margin)")
+               owner=f" (protocol {decl.name!r} {has} the design's c, mu, P and lmi_margin)")
     ids = (tuple(sorted(graph.leaders)), tuple(sorted(graph.followers if graph.followers is not None else
                                                      {k for e in graph.edges for k in e} - set(graph.leaders))))
     dims = _dims(doc)

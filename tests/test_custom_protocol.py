@@ -313,3 +313,52 @@ def test_bad_protocols_are_refused_with_one_line_and_nothing_written(paper_dir, 
     assert len(lines) == 1 and lines[0].startswith("dacdr: error: ") and "Traceback" not in err, err
     assert re.search(match, lines[0]), lines[0]
     assert not (tmp_path / "runs").exists() and captured.out == ""
+
+
+OUTPUTS = '''
+from controllers import Output, Protocol, State, mv, quad
+
+
+def energy(xi, Pinv):
+    return quad(xi, Pinv)
+
+
+def half(xi):
+    return 0.5 * xi
+
+
+class Watched(Protocol):
+    """Case 1's static coupling, with what it logs beside its state."""
+
+    w = State(initial=0.0, rate=lambda w: -w)
+    V = Output(None, energy, doc="xi^T P^-1 xi")
+    h = Output("n", half)
+
+    def control(xi, K):
+        return 40.0 * mv(K, xi)
+'''
+
+
+@pytest.mark.parametrize("plant", ["linear", "linear-sampled"])
+def test_a_scalar_output_is_a_number_per_follower_as_a_scalar_state_is(paper_dir, tmp_path, plant):
+    """An Output of size None is logged as a scalar state is, (samples, followers), and a vector
+    one as (samples, followers, size): both the equations' values at the logged xi, computed here
+    from the design's P^-1."""
+    (tmp_path / "watched.py").write_text(OUTPUTS)
+    doc = _case2(paper_dir, **{"class": "watched.py:Watched"})
+    doc["protocol"] = {k: v for k, v in doc["protocol"].items() if k in ("class", "c")}
+    doc["initial"] = {k: v for k, v in doc["initial"].items() if k in ("x", "d")}
+    doc["experiment"]["duration"] = 0.3
+    out, info, setup = _run(doc, tmp_path, plant)
+    xi = out["xi"]
+    assert out["V"].shape == xi.shape[:2] and out["h"].shape == xi.shape
+    np.testing.assert_allclose(out["V"], np.einsum("tin,nm,tim->ti", xi, setup.design.Pinv, xi), rtol=1e-12)
+    np.testing.assert_array_equal(out["h"], 0.5 * xi)
+    # a key it does not declare, of a protocol of no parameters
+    from dacdr.config import load_experiment
+    from dacdr.errors import ConfigError
+    doc["protocol"]["power"] = 2.0
+    (tmp_path / "bad.toml").write_text(dumps_toml(doc))
+    with pytest.raises(ConfigError, match=r"^unknown key protocol.power \(protocol 'Watched' has no parameters but "
+                                          r"the design's c, mu, P and lmi_margin\)"):
+        load_experiment(tmp_path / "bad.toml")
