@@ -5,7 +5,10 @@ on the fault layers' loop), runs ``dacdr run`` in a fresh process with an empty 
 (a new ``NUMBA_CACHE_DIR``: what a new machine or a cluster's new node has), then again in a
 fresh process on the cache the first one filled, and prints for each the simulation's wall
 time (``summary.json``'s ``wall_time_s``: what ``dacdr run`` prints as ``wall``) and the
-whole process's.  ``--vs DIR`` runs the same in another checkout (``PYTHONPATH=DIR``, e.g.
+whole process's.  The first run is measured twice, on two empty caches: as ``dacdr run`` makes it
+(its loop compiled beside it by ``dacdr warm`` in a second process, :mod:`dacdr.warm`, where a
+second core is free) and with that turned off (``DACDR_WARM=0``: everything compiled in the run's
+own process, one thing after the other).  ``--vs DIR`` runs the same in another checkout (``PYTHONPATH=DIR``, e.g.
 ``git worktree add /tmp/before <commit>``) beside each, so that the cached runs are compared
 on the same machine at the same time; ``--threads N`` sets ``NUMBA_NUM_THREADS`` for all.
 
@@ -28,9 +31,10 @@ EXPERIMENTS = {"case2": "paper/case2", "loss": "robustness/loss"}
 _CLI = "import sys; from dacdr.cli import main; sys.exit(main(sys.argv[1:]))"
 
 
-def run(tree: Path, experiment: str, cache: str, out: Path, threads: int | None) -> tuple[float, float]:
-    """(simulation wall, process wall) of ``dacdr run experiment`` from ``tree`` on ``cache``."""
-    env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=cache)
+def run(tree: Path, experiment: str, cache: str, out: Path, threads: int | None, warm: bool = True) -> tuple[float, float]:
+    """(simulation wall, process wall) of ``dacdr run experiment`` from ``tree`` on ``cache``
+    (``warm=False``: with ``DACDR_WARM=0``)."""
+    env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=cache, DACDR_WARM="1" if warm else "0")
     if threads is not None:
         env["NUMBA_NUM_THREADS"] = str(threads)
     t0 = time.perf_counter()
@@ -53,10 +57,14 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench-first-") as tmp:
         for key in a.only or EXPERIMENTS:
             for label, tree in trees:
+                out = Path(tmp) / f"{key}-{id(tree)}"
+                alone = run(tree, EXPERIMENTS[key], tempfile.mkdtemp(dir=tmp, prefix="numba-"), out.with_name(
+                    out.name + "-alone"), a.threads, warm=False)
                 cache = tempfile.mkdtemp(dir=tmp, prefix="numba-")
-                first = run(tree, EXPERIMENTS[key], cache, Path(tmp) / f"{key}-{id(tree)}-first", a.threads)
-                cached = run(tree, EXPERIMENTS[key], cache, Path(tmp) / f"{key}-{id(tree)}-cached", a.threads)
+                first = run(tree, EXPERIMENTS[key], cache, out.with_name(out.name + "-first"), a.threads)
+                cached = run(tree, EXPERIMENTS[key], cache, out.with_name(out.name + "-cached"), a.threads)
                 print(f"{EXPERIMENTS[key]:16s} {label:10s} first {first[0]:6.2f} ({first[1]:6.2f})   "
+                      f"first, DACDR_WARM=0 {alone[0]:6.2f} ({alone[1]:6.2f})   "
                       f"cached {cached[0]:6.2f} ({cached[1]:6.2f})", flush=True)
 
 

@@ -34,7 +34,7 @@ import numpy as np
 
 from controllers import abi, kernels
 
-__all__ = ["AgentController", "StepFailed", "RADAU_A", "FINEST_SUBSTEP"]
+__all__ = ["AgentController", "LoopTypes", "StepFailed", "RADAU_A", "FINEST_SUBSTEP"]
 
 #: agents a thread takes at a time from a shared compiled step
 _CHUNK = 8
@@ -54,6 +54,18 @@ class StepFailed(FloatingPointError):
     def __init__(self, message: str, row: int | None = None):
         super().__init__(message)
         self.row = row
+
+
+def _kernel(protocol, compiled: bool = True) -> dict:
+    """What the compiled step keeps of the controllers of ``protocol`` (:meth:`AgentController.stepper`)."""
+    k = protocol.k
+    return {
+        "protocol": protocol.kernel_params(compiled=compiled), "splits": np.zeros(k, np.int64),
+        "iters": np.zeros(k, np.int64), "store": kernels.store(k, len(protocol.core), len(protocol.linear)),
+        # threads sharing a step without a job beside it: none but the caller's under
+        # 16 agents a thread (waking one costs more)
+        "threads": max(1, min(kernels.threads(), k // 16)),
+    }
 
 
 class AgentController:
@@ -93,15 +105,7 @@ class AgentController:
         self.newton_tol, self.max_newton, self.max_split = newton_tol, max_newton, max_split
         self.backend = backend
         self.splits = 0            # periods that needed substeps (diagnostics)
-        self.kernel = None
-        if backend == "compiled" and protocol.has_dynamics:
-            self.kernel = {
-                "protocol": protocol.kernel_params(), "splits": np.zeros(k, np.int64), "iters": np.zeros(k, np.int64),
-                "store": kernels.store(k, len(protocol.core), len(protocol.linear)),
-                # threads sharing a step without a job beside it: none but the caller's under
-                # 16 agents a thread (waking one costs more)
-                "threads": max(1, min(kernels.threads(), k // 16)),
-            }
+        self.kernel = _kernel(protocol) if backend == "compiled" and protocol.has_dynamics else None
         self._entries = {}           # the compiled step's functions, typed at their first call (abi.Typed)
         self._Z_prev = None          # last converged stage increments and their step: Newton's first guess
         self._newton = None          # (h, inverse Newton matrix) reused across periods
@@ -317,3 +321,21 @@ class AgentController:
             prev = err
         self._Z_prev = None
         return None
+
+
+class LoopTypes:
+    """The controllers of ``protocol`` as a compiled loop of whole periods sees them
+    (:func:`dacdr.testbed.loop.periods_runner`: :meth:`stepper`, :attr:`q`, :attr:`deg`), of
+    the same types as :class:`AgentController`'s, with nothing of the protocol compiled (its
+    functions' addresses are 0): a compile ahead (:mod:`dacdr.warm`) types the loop with them
+    while the protocol compiles elsewhere.  A loop given them must never run."""
+
+    def __init__(self, protocol, *, newton_tol: float = 1e-11, max_newton: int = 8, max_split: int | None = None):
+        self.protocol = protocol
+        self.q = np.zeros((protocol.k, protocol.p))
+        self.deg = np.zeros(protocol.k)
+        self.newton_tol, self.max_newton, self.max_split = newton_tol, max_newton, max_split
+        self.kernel = _kernel(protocol, compiled=False) if protocol.has_dynamics else None
+
+    levels = AgentController.levels
+    stepper = AgentController.stepper

@@ -115,11 +115,15 @@ class BoundProtocol:
             self._Jz = Jz
         return self._Jz
 
-    def kernel_params(self) -> abi.Kernel:
-        """What the compiled step needs (:class:`controllers.abi.Kernel`)."""
-        fr, fc = self.functions
+    def kernel_params(self, *, compiled: bool = True) -> abi.Kernel:
+        """What the compiled step needs (:class:`controllers.abi.Kernel`).  ``compiled=False``:
+        the same types with nothing compiled (the functions' addresses 0, the linear states'
+        matrices zero), for a compile ahead that types the loop and never runs it
+        (:class:`controllers.agent.LoopTypes`)."""
+        fr, fc = self.functions if compiled else (0, 0)
+        Jz = self.linear_matrices() if compiled else np.zeros((self.k, len(self.linear), len(self.linear)))
         return abi.Kernel(fr, fc, self.buf, self.cbuf, np.ascontiguousarray(self.core),
-                          np.ascontiguousarray(self.linear), np.ascontiguousarray(self.linear_matrices()), self.sent)
+                          np.ascontiguousarray(self.linear), np.ascontiguousarray(Jz), self.sent)
 
     @property
     def sent(self) -> np.ndarray:

@@ -9,6 +9,11 @@ at ``<base>/<hash of every source file of dacdr and controllers>``: any edit mak
 folder and a fresh compile.  ``<base>`` is ``$NUMBA_CACHE_DIR`` where set, else
 ``$XDG_CACHE_HOME/dacdr/numba`` (``~/.cache/dacdr/numba``).  It must run before the first
 compiled function is defined: both packages call it first thing.
+
+Another process may be compiling into the same folder ahead of this one (``dacdr run`` starts
+``dacdr warm`` beside itself: :mod:`dacdr.warm`).  :func:`compiling_ahead` records it, and
+:func:`wait_ahead`, called where this process would compile what that one compiles, waits for it
+to end, so that numba then reads its work from the cache instead of compiling it a second time.
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ import hashlib
 import os
 from pathlib import Path
 
-__all__ = ["configure", "source_hash"]
+__all__ = ["configure", "source_hash", "compiling_ahead", "wait_ahead"]
 
 _ROOT = Path(__file__).resolve().parents[1]
 
@@ -46,3 +51,25 @@ def configure() -> str | None:
     numba.config.CACHE_DIR = folder
     configure.done = folder
     return folder
+
+
+_ahead: list = []          # processes compiling into this cache ahead of this one (subprocess.Popen)
+
+
+def compiling_ahead(process) -> None:
+    """Record ``process`` (a :class:`subprocess.Popen`) as compiling into this cache ahead of
+    this process: :func:`wait_ahead` waits for it."""
+    _ahead.append(process)
+
+
+def wait_ahead(timeout: float = 600.0) -> None:
+    """Wait for the processes compiling ahead (:func:`compiling_ahead`) to end, each at most
+    ``timeout`` s (then it is stopped, and this process compiles what it needs itself)."""
+    import subprocess
+    while _ahead:
+        process = _ahead.pop()
+        try:
+            process.wait(timeout)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()

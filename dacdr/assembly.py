@@ -177,11 +177,13 @@ def initial_q_of(protocol: BoundProtocol, exp: Experiment) -> np.ndarray:
     return protocol.pack({k: np.asarray(exp.initial[k], float) for k in protocol.state_names})
 
 
-def build_setup(exp: Experiment, *, check_equations_too: bool | None = None) -> Setup:
+def build_setup(exp: Experiment, *, check_equations_too: bool | None = None, compile_protocol: bool = True) -> Setup:
     """Build and check everything; the experiment must be resolved (no uniform draws left).
 
     A protocol of your own has its equations run and checked here (``check_equations_too``;
-    the built-in ones are checked by the tests), every protocol its own checks."""
+    the built-in ones are checked by the tests), every protocol its own checks.  Its equations
+    are compiled here too, before anything is written, unless ``compile_protocol=False`` (a
+    compile ahead of what does not depend on them: :mod:`dacdr.warm`)."""
     if not exp.resolved:
         raise ConfigError("the experiment has unresolved uniform initial values; call Experiment.resolve() first")
     schedule = build_schedule(exp)
@@ -192,7 +194,8 @@ def build_setup(exp: Experiment, *, check_equations_too: bool | None = None) -> 
         check_equations_too = exp.protocol.protocol not in BUILT_IN.values()
     checks = protocol_checks(exp, graph, des, schedule, protocol if check_equations_too else None)
     try:
-        protocol.functions                       # compiled (or read from the cache) before anything is written
+        if compile_protocol:
+            protocol.functions                   # compiled (or read from the cache) before anything is written
     except ProtocolError as exc:
         raise ConfigError(_where(exp.protocol) + str(exc)) from None
     truth = plant_truth(exp, graph, model, S, np.asarray(exp.initial["d"], float))

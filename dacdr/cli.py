@@ -121,9 +121,12 @@ def _cmd_run(args) -> int:
                         realtime=args.realtime, name=f"dacdr {Path(args.file).stem}")
         print(f"dacdr: live view at {live.url} (Foxglove: Open connection -> Foxglove WebSocket)", file=sys.stderr,
               flush=True)
+    from dacdr.assets import find_experiment
+    from dacdr.warm import ahead
     try:
-        out = run_experiment(exp, Path(args.out) if args.out else None, seed=args.seed, duration=args.duration,
-                             plant=args.plant, quiet=False, video=args.video, video_options=video, live=live)
+        with ahead(find_experiment(args.file), sets, args.plant, exp):     # the loop compiled beside, on a cold cache
+            out = run_experiment(exp, Path(args.out) if args.out else None, seed=args.seed, duration=args.duration,
+                                 plant=args.plant, quiet=False, video=args.video, video_options=video, live=live)
     finally:
         if live is not None:
             live.close()
@@ -137,6 +140,27 @@ def _cmd_run(args) -> int:
         print(f"dacdr: the run diverged: {summary['diverged']} (its log is kept in {shown(out)})", file=sys.stderr)
         return 1
     return 130 if summary.get("interrupted") else 0
+
+
+def _cmd_warm(args) -> int:
+    import time
+
+    from dacdr.assets import find_experiment
+    from dacdr.threads import choose, pinned
+    from dacdr.warm import marker, warm
+
+    sets = list(args.set or ())
+    t0 = time.perf_counter()
+    exp = _load(args.file, sets + ([f"experiment.threads={args.threads}"] if args.threads is not None else []))
+    threads = choose(exp.experiment.threads)
+    with pinned(threads):
+        made = warm(exp, plant=args.plant, only_loop=args.only_loop)
+    done = marker(find_experiment(args.file), sets, args.plant, threads)   # the key dacdr run looks for
+    done.parent.mkdir(parents=True, exist_ok=True)
+    done.touch()
+    print(f"{shown(args.file)}  ready in {time.perf_counter() - t0:.1f} s: {', '.join(made) or 'nothing to compile ahead'}"
+          " (the protocol's equations compile at its first run)")
+    return 0
 
 
 def _check_campaign(args) -> int:
@@ -382,6 +406,16 @@ def build_parser() -> argparse.ArgumentParser:
     _set_arg(r)
     _video_args(r)
     r.set_defaults(func=_cmd_run)
+    w = sub.add_parser("warm", help="compile ahead what a run of an experiment file compiles but its protocol's "
+                                    "equations (into numba's cache: a new machine, a cluster's node)")
+    w.add_argument("file")
+    w.add_argument("--plant", choices=plant_names())
+    w.add_argument("--threads", type=int, help="the threads the runs will take (default: as dacdr run chooses)")
+    w.add_argument("--only-loop", action="store_true",
+                   help="only the loop of whole periods, not the plant's force callback (dacdr run beside it "
+                        "compiles that itself)")
+    _set_arg(w)
+    w.set_defaults(func=_cmd_warm)
     v = sub.add_parser("render", help="render a finished run to MP4 from its log")
     v.add_argument("run")
     v.add_argument("--out")

@@ -51,19 +51,37 @@ def _running(loadavg: str = "/proc/loadavg") -> int | None:
         return None
 
 
+def _running_here(tasks: str = "/proc/self/task") -> int:
+    """The threads of this process running now (state R: the one asking among them), at least 1."""
+    n = 0
+    try:
+        names = os.listdir(tasks)
+    except OSError:                                     # pragma: no cover - not Linux
+        return 1
+    for name in names:
+        try:
+            with open(os.path.join(tasks, name, "stat")) as f:
+                n += f.read().rsplit(")", 1)[1].split()[0] == "R"
+        except (OSError, IndexError):                   # a thread that ended meanwhile
+            pass
+    return max(1, n)
+
+
 def free_cores(samples: int = 5, every: float = 0.01, loadavg: str = "/proc/loadavg") -> int:
     """The cores of this process's affinity that no other runnable task holds now: the cores
-    less the median of ``samples`` counts of running tasks (this one among them), at least 0.
-    Where the count cannot be read (not Linux), every core."""
+    less the median of ``samples`` counts of running tasks of other processes (this process's own
+    threads, which a run's compiled step does not compete with, are not counted: a log's writer,
+    a library's thread that starts at import), at least 0.  Where the count cannot be read (not
+    Linux), every core."""
     counts = []
     for i in range(samples):
         n = _running(loadavg)
         if n is None:
             return _cores()
-        counts.append(n)
+        counts.append(n - _running_here())
         if i + 1 < samples:
             time.sleep(every)
-    others = sorted(counts)[len(counts) // 2] - 1
+    others = sorted(counts)[len(counts) // 2]
     return max(0, _cores() - max(0, others))
 
 

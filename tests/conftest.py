@@ -9,6 +9,9 @@ ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "experiments" / "paper"
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# dacdr run compiles its loop in a second process on a cold cache (dacdr/warm.py): in the suite, whose
+# workers hold every core, each in-process run would start one; tests/test_warm.py turns it on
+os.environ.setdefault("DACDR_WARM", "0")
 
 # MuJoCo reads MUJOCO_GL when first imported, and test modules import it at collection
 from dacdr.gl import select_gl  # noqa: E402

@@ -125,8 +125,9 @@ def thrust(k, mag, TH, f_body, tau_body):
             T = lev if on >= h else lev * on / h          # the period-average thrust
             applied[a, j] = T
             _push(T, axis[a, j], rxa[a, j], acc)
-        f_body[a, :] = acc[:3]
-        tau_body[a, :] = acc[3:]
+        for c in range(3):                            # entry by entry: a slice assignment's shape check
+            f_body[a, c] = acc[c]                     # compiles numba's error formatting (seconds)
+            tau_body[a, c] = acc[3 + c]
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -146,8 +147,9 @@ def pwm_step_thrust(i, dt, h, on_time, level, axis, rxa, f_body, tau_body):
             ov = min(hi, 0.5 * (h + on)) - max(lo, 0.5 * (h - on))
             if ov > 0.0:
                 _push(level[a, j] * ov / dt, axis[a, j], rxa[a, j], acc)
-        f_body[a, :] = acc[:3]
-        tau_body[a, :] = acc[3:]
+        for c in range(3):                            # entry by entry: a slice assignment's shape check
+            f_body[a, c] = acc[c]                     # compiles numba's error formatting (seconds)
+            tau_body[a, c] = acc[3 + c]
 
 
 def _tilt(a: np.ndarray, angle: float, phi: float) -> np.ndarray:

@@ -76,6 +76,15 @@ def _mode(k, mode_start):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
+def _put(ring, slot, x):
+    """ring[slot] = x, entry by entry (a slice assignment's shape check would compile numba's
+    error formatting: seconds of a first run)."""
+    for r in range(x.shape[0]):
+        for c in range(x.shape[1]):
+            ring[slot, r, c] = x[r, c]
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
 def sense(k, xF, xL, S, XI, DROP):
     """The controllers' xi (N, n) of control period ``k`` into XI, from the measured states xF
     (N, n) and xL (M, n); S: the layer's arrays (:attr:`Sensing.compiled`); DROP (edges,): the
@@ -92,8 +101,8 @@ def sense(k, xF, xL, S, XI, DROP):
     if delayed:
         ringF, ringL = S.ring_followers, S.ring_leaders
         D = ringF.shape[0] - 1
-        ringF[k % (D + 1)] = xF
-        ringL[k % (D + 1)] = xL
+        _put(ringF, k % (D + 1), xF)
+        _put(ringL, k % (D + 1), xL)
         if k < D:                                 # nothing measured has arrived yet
             XI[:, :] = 0.0
             return

@@ -297,7 +297,7 @@ class MujocoPlant:
         None where the C callback is not installed or the controllers have nothing to integrate.
         After a ``run`` that says MuJoCo's time stalled, call :meth:`stepped`, which says why."""
         from dacdr.testbed.forces import time_offset
-        from dacdr.testbed.loop import Actuation, Physics, periods_runner
+        from dacdr.testbed.loop import Physics, periods_runner
 
         toff = time_offset()
         job = self._physics_job()
@@ -305,16 +305,35 @@ class MujocoPlant:
             return None
         d = self.d
         phys = Physics(Job(*job, self.timing.physics_per_control), self._addresses[1] + toff, d.qpos, d.qvel)
-        act = Actuation(np.ascontiguousarray(self.foll_rows, np.int64), np.ascontiguousarray(self.lead_rows, np.int64),
-                        float(self.mass), self._f_world, self._axis, np.ascontiguousarray(self._r_x_axis, float),
-                        float(self.max_thrust), self.thrust_command, self._f_thr, self._tau_thr)
-        thrusters = self.thrusters.arrays() if self.thrusters is not None else None
 
         def still() -> bool:                                   # the C callback was not replaced meanwhile
             return c_mj_step() is not None and self._physics_job() == job
 
-        return periods_runner(phys, act, thrusters, ctrl, layers, self.timing.control_dt, still=still,
+        return periods_runner(phys, *self._loop_actuation(), ctrl, layers, self.timing.control_dt, still=still,
                               took=self._took_periods)
+
+    def compile_periods(self, ctrl, layers) -> bool:
+        """Compile (or read from numba's cache) the loop :meth:`periods_runner` runs with the
+        controllers ``ctrl`` and the ``layers``, without the C callback installed and without
+        running anything (a compile ahead: :mod:`dacdr.warm`; the loop's types do not depend on
+        the addresses it is given, here 0).  Returns True."""
+        from dacdr.testbed.loop import Physics, periods_runner
+
+        d = self.d
+        phys = Physics(Job(0, 0, 0, self.timing.physics_per_control), 0, d.qpos, d.qvel)
+        periods_runner(phys, *self._loop_actuation(), ctrl, layers, self.timing.control_dt, still=lambda: False,
+                       took=None)
+        return True
+
+    def _loop_actuation(self) -> tuple:
+        """The loop's :class:`~dacdr.testbed.loop.Actuation` of this plant, and its thrusters'
+        arrays (None where ideal)."""
+        from dacdr.testbed.loop import Actuation
+
+        act = Actuation(np.ascontiguousarray(self.foll_rows, np.int64), np.ascontiguousarray(self.lead_rows, np.int64),
+                        float(self.mass), self._f_world, self._axis, np.ascontiguousarray(self._r_x_axis, float),
+                        float(self.max_thrust), self.thrust_command, self._f_thr, self._tau_thr)
+        return act, (self.thrusters.arrays() if self.thrusters is not None else None)
 
     def _took_periods(self, periods: int, stalled: bool, saturated: int, worst: float) -> None:
         """Bookkeeping after periods run whole by :meth:`periods_runner`'s loop."""

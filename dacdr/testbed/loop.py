@@ -39,7 +39,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from controllers import abi, kernels
+from controllers import abi, kernels, numba_cache
 from dacdr.csr import csr_product
 from dacdr.faults.actuation import cut_dead, thrust
 from dacdr.faults.network import deliver, route
@@ -270,7 +270,9 @@ def periods_runner(phys: Physics, act: Actuation, thrusters, ctrl, layers, dt: f
     w = work_arrays(pr.k, pr.n, pr.m, pr.P, ctrl.deg)
     report = np.zeros(6, np.int64)
     dt = float(dt)
-    # typed once: the structures are the same at every call (abi.entry)
+    # typed once: the structures are the same at every call (abi.entry); where another process
+    # compiles it ahead (dacdr warm), read from the cache once that one is done
+    numba_cache.wait_ahead()
     loop = abi.entry(run_periods, 1, 0, phys, act, graph, faults, thrusters, st, ctrl.q.copy(), dt, w, report)
 
     def run(n: int, k: int, given):

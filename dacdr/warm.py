@@ -1,0 +1,114 @@
+"""Compiling ahead: what a run compiles that its protocol's equations do not change.
+
+On a new machine (or after an edit of dacdr, which makes numba's cache a new folder:
+:mod:`controllers.numba_cache`) a run on the ``mujoco`` plant compiles two things one after
+the other on one core: its protocol's equations (when the experiment is checked) and then the
+compiled loop of whole periods with the plant's force callback (when the simulation starts,
+the larger part).  The loop takes the protocol as addresses (:mod:`dacdr.testbed.loop`), so its
+types, and its compiled code, do not depend on the protocol: :func:`warm` compiles it without
+compiling the protocol at all, typing it with :class:`controllers.agent.LoopTypes`.
+
+``dacdr warm FILE`` does that alone: a cluster's node or a CI image filled ahead of its runs.
+``dacdr run`` does it beside itself (:func:`ahead`): where the loop of this experiment was not
+made ahead in this cache yet and a second core is free, it starts ``dacdr warm`` in another
+process and goes on with its own work (the protocol's equations, the design, the scene); it waits
+for that process where it would compile the loop itself (:func:`controllers.numba_cache.wait_ahead`),
+then reads the loop from the cache.  Both type the same loop: the run's thread count is chosen
+before the other process starts, and both take it.  ``DACDR_WARM=0`` turns it off.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+
+__all__ = ["warm", "ahead", "marker"]
+
+_CLI = "import sys; from dacdr.cli import main; sys.exit(main(sys.argv[1:]))"
+
+
+def warm(exp, *, plant: str | None = None, only_loop: bool = False) -> list[str]:
+    """Compile (or read from numba's cache) what a run of the experiment ``exp`` on its plant
+    (``plant``: another) compiles that its protocol's equations do not change: the loop of whole
+    periods of this run's kind (its fault layers, its thrusters, and the threads it would take
+    now, :func:`dacdr.threads.choose`), then the plant's force callback (not with ``only_loop``:
+    a run beside compiles that itself meanwhile).  Nothing is run and the protocol's equations
+    are not compiled.  Returns what it made ready, one line each."""
+    from controllers.agent import LoopTypes
+    from dacdr.assembly import build_setup
+    from dacdr.plants import plant as plant_kind
+    from dacdr.runner import check_plant
+    from dacdr.sampled import build_layers
+    from dacdr.threads import for_run
+
+    setup = build_setup(exp.resolve(plant=plant), check_equations_too=False, compile_protocol=False)
+    timing = check_plant(setup)
+    e = setup.experiment.experiment
+    if timing is None:
+        return []                              # a continuous-time plant: nothing of a sampled loop
+    made = []
+    kind = plant_kind(e.plant)
+    with for_run(e.threads) as threads:
+        p = kind.load()(setup, timing)
+        compile_periods = getattr(p, "compile_periods", None)
+        if compile_periods is not None and setup.protocol.has_dynamics:
+            compile_periods(LoopTypes(setup.protocol), build_layers(setup, timing))
+            made.append(f"the loop of whole periods on {threads} thread{'s' if threads > 1 else ''}")
+        if not only_loop:
+            with kind.open(setup, timing):
+                made.append(f"the {e.plant} plant's force callback")
+    return made
+
+
+def marker(path, sets=(), plant: str | None = None, threads: int | None = None) -> Path:
+    """The file that says the experiment file ``path`` (with ``--set`` ``sets``, on ``plant``,
+    on ``threads``) was made ready by :func:`warm` in this numba cache; it need not exist."""
+    from controllers.numba_cache import configure
+    h = hashlib.sha1(Path(path).read_bytes())
+    sets = sorted(s for s in sets if not s.replace(" ", "").startswith("experiment.threads="))   # in ``threads``
+    h.update(repr((sets, plant, threads)).encode())
+    return Path(configure() or ".") / "warm" / h.hexdigest()[:20]
+
+
+def _worth(path, sets, plant, exp, threads: int) -> bool:
+    """Whether a run of ``exp`` should have its loop made ahead by another process."""
+    from dacdr.plants import plant as plant_kind
+    from dacdr.threads import free_cores
+    if os.environ.get("DACDR_WARM", "1") == "0" or not plant_kind(plant or exp.experiment.plant).sampled:
+        return False
+    return not marker(path, sets, plant, threads).exists() and free_cores() >= 2
+
+
+@contextmanager
+def ahead(path, sets, plant: str | None, exp):
+    """For ``dacdr run`` of the experiment file ``path`` (``exp`` as loaded from it with
+    ``sets``, on ``plant``): where it is worth it (a sampled plant, this experiment not made
+    ready in this cache before, a second core free), start ``dacdr warm`` for it in another
+    process, recorded with :func:`controllers.numba_cache.compiling_ahead`, and hold the run's
+    threads at the count chosen now (:func:`dacdr.threads.pinned`), which that process takes too.
+    That process is stopped at the end where it still runs.  Yields it, or None."""
+    from controllers.numba_cache import compiling_ahead
+    from dacdr.threads import choose, pinned
+
+    threads = choose(exp.experiment.threads)
+    if not _worth(path, sets, plant, exp, threads):
+        yield None
+        return
+    done = marker(path, sets, plant, threads)
+    done.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, "-c", _CLI, "warm", str(path), "--threads", str(threads), "--only-loop"]
+    cmd += [a for s in sets for a in ("--set", s)] + (["--plant", plant] if plant else [])
+    with open(done.with_suffix(".log"), "w") as log:
+        process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+    compiling_ahead(process)
+    try:
+        with pinned(threads):
+            yield process
+    finally:
+        if process.poll() is None:
+            process.kill()
+        process.wait()

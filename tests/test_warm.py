@@ -1,0 +1,109 @@
+"""Compiling ahead (dacdr/warm.py): the loop typed without the protocol is the loop a run takes,
+``dacdr warm`` makes it ready, and a run on a cold cache reads what the process beside it compiled
+instead of compiling it again, with the same results."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from numba import typeof
+
+from conftest import ROOT
+from controllers import AgentController
+from controllers.agent import LoopTypes
+from dacdr.assembly import build_setup
+from dacdr.cli import main
+from dacdr.config import load_experiment
+
+pytestmark = pytest.mark.xdist_group("warm")
+
+
+def _setup(name):
+    return build_setup(load_experiment(ROOT / "experiments" / name).resolve())
+
+
+@pytest.mark.threads
+@pytest.mark.parametrize("name", ["paper/case1.toml", "paper/case2.toml", "literature/li2015.toml"])
+def test_the_loop_types_are_the_controllers_types(name):
+    """What a compile ahead types the loop with (LoopTypes) has the types of the controllers a run
+    builds (AgentController), on one thread and on two, for a protocol without linear states
+    (static), one with them (adaptive, its filter z) and a protocol of your own; and nothing of
+    the protocol is behind it."""
+    from dacdr import threads
+    setup = _setup(name)
+    pr = setup.protocol
+    real = AgentController(pr, np.zeros((pr.k, pr.p)), setup.graph.in_degree)
+    ahead = LoopTypes(pr)
+    for n, field in ((1, None), (2, 2)):                     # one thread: the serial step (threads None)
+        with threads.pinned(n):
+            assert typeof(ahead.stepper(0.01)) == typeof(real.stepper(0.01))
+            assert ahead.stepper(0.01).threads == field and real.stepper(0.01).threads == field
+    assert typeof(ahead.q) == typeof(real.q) and typeof(ahead.deg) == typeof(real.deg)
+    assert ahead.stepper(0.01).kernel.fn_r == 0 and ahead.stepper(0.01).kernel.fn_c == 0
+    assert real.stepper(0.01).kernel.fn_r != 0
+
+
+_RUN = r"""
+import json, sys
+import dacdr.threads
+dacdr.threads.free_cores = lambda *a, **k: 2       # a second core free, whatever the suite's other worker does
+from dacdr.cli import main
+code = main(sys.argv[1:])
+from dacdr.testbed.loop import run_periods
+st = run_periods.stats
+print(json.dumps({"code": code, "hits": sum(st.cache_hits.values()), "misses": sum(st.cache_misses.values())}))
+"""
+
+
+def test_a_cold_run_reads_the_loop_compiled_beside_it(tmp_path):
+    """``dacdr run`` on an empty numba cache starts ``dacdr warm`` beside itself, waits for it where
+    it would compile the loop, and reads the loop from the cache (no compile of its own: numba's
+    cache misses 0); the marker says the experiment is ready, so the next run starts nothing; and
+    the run's numbers are those of a run that compiled everything itself."""
+    cache = tmp_path / "numba"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), DACDR_WARM="1")
+    args = ["run", "paper/case1", "--duration", "0.2", "--threads", "1"]
+    done = subprocess.run([sys.executable, "-c", _RUN, *args, "--out", str(tmp_path / "beside")], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    stats = json.loads(done.stdout.strip().splitlines()[-1])
+    assert stats == {"code": 0, "hits": 1, "misses": 0}, stats
+    logs = list(cache.glob("*/warm/*.log"))
+    assert len(logs) == 1 and "ready in" in logs[0].read_text(), [p.read_text() for p in logs]
+    assert logs[0].with_suffix("").exists()                   # the marker: the next run starts nothing
+
+    assert main([*args, "--out", str(tmp_path / "alone")]) == 0           # this process, compiling itself
+    a, b = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("beside", "alone"))
+    for key in ("final_error", "peak_control", "convergence_time", "converged"):
+        assert a[key] == b[key], key
+
+
+def test_dacdr_warm_marks_the_experiment_ready(tmp_path, capsys, monkeypatch):
+    """``dacdr warm`` says what it made ready and marks the experiment, after which a run starts
+    no process beside itself; DACDR_WARM=0 starts none either; a file that is not there is refused
+    with exit code 2, in one line."""
+    from dacdr import threads
+    from dacdr.assets import find_experiment
+    from dacdr.warm import ahead, marker
+    path, exp = find_experiment("paper/case1"), load_experiment(find_experiment("paper/case1"))
+    monkeypatch.setattr(threads, "free_cores", lambda *a, **k: 2)
+    monkeypatch.setenv("DACDR_WARM", "1")
+    ready = marker(path, [], None, threads.choose())
+    if ready.exists():
+        ready.unlink()
+    assert main(["warm", "paper/case1"]) == 0
+    out = capsys.readouterr().out
+    assert "ready in" in out and "the mujoco plant's force callback" in out and "the loop of whole periods" in out, out
+    assert ready.exists()
+    with ahead(path, [], None, exp) as process:
+        assert process is None
+    ready.unlink()
+    monkeypatch.setenv("DACDR_WARM", "0")
+    with ahead(path, [], None, exp) as process:
+        assert process is None
+    assert main(["warm", str(tmp_path / "nothing.toml")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("dacdr: error: ") and "nothing.toml" in err[0], err
