@@ -70,8 +70,8 @@ def _running_here(tasks: str = "/proc/self/task") -> int:
 def free_cores(samples: int = 5, every: float = 0.01, loadavg: str = "/proc/loadavg") -> int:
     """The cores of this process's affinity that no other runnable task holds now: the cores
     less the median of ``samples`` counts of running tasks of other processes (this process's own
-    threads, which a run's compiled step does not compete with, are not counted: a log's writer,
-    a library's thread that starts at import), at least 0.  Where the count cannot be read (not
+    threads are not counted: a thread of this process that started at import, running at that
+    moment, made a run on an idle machine take one thread), at least 0.  Where the count cannot be read (not
     Linux), every core."""
     counts = []
     for i in range(samples):

@@ -40,6 +40,31 @@ def test_busy_cores_are_not_free_and_a_run_then_takes_one_thread():
             p.wait()
 
 
+def test_this_processs_own_running_threads_are_not_other_work(tmp_path):
+    """A second thread of this process that computes (hashing, the GIL released) is running, but it
+    is not another task: free_cores counts only what /proc/loadavg runs beyond this process's own
+    running threads.  The loadavg given says two tasks run (these two threads), so every core is
+    free; the same file with the thread stopped says one other task runs."""
+    import hashlib
+    import threading
+    fake = tmp_path / "loadavg"
+    fake.write_text("0.50 0.40 0.30 2/300 12345\n")
+    data, stop = bytes(32 << 20), threading.Event()
+
+    def spin():
+        while not stop.is_set():
+            hashlib.sha256(data).digest()
+    worker = threading.Thread(target=spin)
+    worker.start()
+    time.sleep(0.1)
+    try:
+        assert threads.free_cores(loadavg=str(fake)) == len(os.sched_getaffinity(0))
+    finally:
+        stop.set()
+        worker.join()
+    assert threads.free_cores(loadavg=str(fake)) == len(os.sched_getaffinity(0)) - 1
+
+
 def test_a_campaigns_pin_wins_over_the_file_and_is_undone():
     import numba
     before = numba.get_num_threads()
