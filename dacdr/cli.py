@@ -158,8 +158,9 @@ def _cmd_warm(args) -> int:
     done = marker(find_experiment(args.file), sets, args.plant, threads)   # the key dacdr run looks for
     done.parent.mkdir(parents=True, exist_ok=True)
     done.touch()
-    print(f"{shown(args.file)}  ready in {time.perf_counter() - t0:.1f} s: {', '.join(made) or 'nothing to compile ahead'}"
-          " (the protocol's equations compile at its first run)")
+    print(f"{shown(args.file)}  ready in {time.perf_counter() - t0:.1f} s: "
+          + (f"{', '.join(made)} (the protocol's equations compile at its first run)" if made else
+             f"nothing to compile ahead on the {exp.experiment.plant if args.plant is None else args.plant} plant"))
     return 0
 
 
@@ -511,7 +512,7 @@ def one_line(text: str) -> str:
 
 @contextlib.contextmanager
 def _protocol_notices(on: bool):
-    """``dacdr run`` and ``dacdr sweep`` say on stderr which file of protocol code they run
+    """``dacdr run``, ``dacdr sweep`` and ``dacdr warm`` say on stderr which file of protocol code they run
     (:data:`controllers.custom.log`), before it runs."""
     if not on:
         yield
@@ -546,7 +547,7 @@ def _main(argv) -> int:
         print(f"dacdr: error: --seed should be >= 0: got {args.seed}", file=sys.stderr)
         return 2
     try:
-        with _protocol_notices(args.func in (_cmd_run, _cmd_sweep)):
+        with _protocol_notices(args.func in (_cmd_run, _cmd_sweep, _cmd_warm)):
             return args.func(args)
     except DacdrError as exc:
         print(f"dacdr: error: {one_line(str(exc))}", file=sys.stderr)

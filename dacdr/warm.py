@@ -50,18 +50,24 @@ def warm(exp, *, plant: str | None = None, only_loop: bool = False) -> list[str]
     e = setup.experiment.experiment
     if timing is None:
         return []                              # a continuous-time plant: nothing of a sampled loop
-    made = []
     kind = plant_kind(e.plant)
+    if not _compiles_periods(kind):
+        return []                              # a plant stepped from Python: its run compiles as it goes
+    made = []
     with for_run(e.threads) as threads:
-        p = kind.load()(setup, timing)
-        compile_periods = getattr(p, "compile_periods", None)
-        if compile_periods is not None and setup.protocol.has_dynamics:
-            compile_periods(LoopTypes(setup.protocol), build_layers(setup, timing))
+        if setup.protocol.has_dynamics:
+            kind.load()(setup, timing).compile_periods(LoopTypes(setup.protocol), build_layers(setup, timing))
             made.append(f"the loop of whole periods on {threads} thread{'s' if threads > 1 else ''}")
         if not only_loop:
             with kind.open(setup, timing):
                 made.append(f"the {e.plant} plant's force callback")
     return made
+
+
+def _compiles_periods(kind) -> bool:
+    """Whether the plant ``kind`` (:class:`dacdr.plants.Plant`) runs whole periods compiled (it
+    offers ``compile_periods``): the only kind there is something to compile ahead for."""
+    return kind.sampled and hasattr(kind.load(), "compile_periods")
 
 
 def marker(path, sets=(), plant: str | None = None, threads: int | None = None) -> Path:
@@ -78,7 +84,7 @@ def _worth(path, sets, plant, exp, threads: int) -> bool:
     """Whether a run of ``exp`` should have its loop made ahead by another process."""
     from dacdr.plants import plant as plant_kind
     from dacdr.threads import free_cores
-    if os.environ.get("DACDR_WARM", "1") == "0" or not plant_kind(plant or exp.experiment.plant).sampled:
+    if os.environ.get("DACDR_WARM", "1") == "0" or not _compiles_periods(plant_kind(plant or exp.experiment.plant)):
         return False
     return not marker(path, sets, plant, threads).exists() and free_cores() >= 2
 

@@ -83,8 +83,9 @@ def test_a_cold_run_reads_the_loop_compiled_beside_it(tmp_path):
 
 def test_dacdr_warm_marks_the_experiment_ready(tmp_path, capsys, monkeypatch):
     """``dacdr warm`` says what it made ready and marks the experiment, after which a run starts
-    no process beside itself; DACDR_WARM=0 starts none either; a file that is not there is refused
-    with exit code 2, in one line."""
+    no process beside itself; a plant stepped from Python has nothing to compile ahead, and a run
+    on it starts none; DACDR_WARM=0 starts none either; a file that is not there is refused with
+    exit code 2, in one line."""
     from dacdr import threads
     from dacdr.assets import find_experiment
     from dacdr.warm import ahead, marker
@@ -101,6 +102,10 @@ def test_dacdr_warm_marks_the_experiment_ready(tmp_path, capsys, monkeypatch):
     with ahead(path, [], None, exp) as process:
         assert process is None
     ready.unlink()
+    assert main(["warm", "paper/case1", "--plant", "linear-sampled"]) == 0      # stepped from Python
+    assert "nothing to compile ahead on the linear-sampled plant" in capsys.readouterr().out
+    with ahead(path, [], "linear-sampled", exp) as process:
+        assert process is None
     monkeypatch.setenv("DACDR_WARM", "0")
     with ahead(path, [], None, exp) as process:
         assert process is None
