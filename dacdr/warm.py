@@ -28,7 +28,11 @@ from pathlib import Path
 
 __all__ = ["warm", "ahead", "marker"]
 
-_CLI = "import sys; from dacdr.cli import main; sys.exit(main(sys.argv[1:]))"
+#: ``dacdr`` in another process, importing this very copy of it (the folder above this package, first
+#: argument): numba keys its cache by the source files' paths, and ``python -c`` would put the
+#: current folder first (a clone's sources beside an installed copy are other files to numba)
+_CLI = "import sys; sys.path.insert(0, sys.argv.pop(1)); from dacdr.cli import main; sys.exit(main(sys.argv[1:]))"
+_HERE = str(Path(__file__).resolve().parents[1])
 
 
 def warm(exp, *, plant: str | None = None, only_loop: bool = False) -> list[str]:
@@ -106,7 +110,7 @@ def ahead(path, sets, plant: str | None, exp):
         return
     done = marker(path, sets, plant, threads)
     done.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-c", _CLI, "warm", str(path), "--threads", str(threads), "--only-loop"]
+    cmd = [sys.executable, "-c", _CLI, _HERE, "warm", str(path), "--threads", str(threads), "--only-loop"]
     cmd += [a for s in sets for a in ("--set", s)] + (["--plant", plant] if plant else [])
     with open(done.with_suffix(".log"), "w") as log:
         process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)

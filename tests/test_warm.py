@@ -66,7 +66,9 @@ def test_a_cold_run_reads_the_loop_compiled_beside_it(tmp_path):
     cache = tmp_path / "numba"
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), DACDR_WARM="1")
     args = ["run", "paper/case1", "--duration", "0.2", "--threads", "1"]
-    done = subprocess.run([sys.executable, "-c", _RUN, *args, "--out", str(tmp_path / "beside")], cwd=ROOT, env=env,
+    here = tmp_path / "elsewhere"                  # a user's folder, not the checkout
+    here.mkdir()
+    done = subprocess.run([sys.executable, "-c", _RUN, *args, "--out", str(tmp_path / "beside")], cwd=here, env=env,
                           capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     stats = json.loads(done.stdout.strip().splitlines()[-1])
