@@ -109,11 +109,16 @@ def ahead(path, sets, plant: str | None, exp):
         yield None
         return
     done = marker(path, sets, plant, threads)
-    done.parent.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-c", _CLI, _HERE, "warm", str(path), "--threads", str(threads), "--only-loop"]
     cmd += [a for s in sets for a in ("--set", s)] + (["--plant", plant] if plant else [])
-    with open(done.with_suffix(".log"), "w") as log:
-        process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        done.parent.mkdir(parents=True, exist_ok=True)
+        with open(done.with_suffix(".log"), "w") as log:
+            process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+    except OSError:                  # a cache folder this user cannot write: the run compiles alone, as numba can
+        with pinned(threads):
+            yield None
+        return
     compiling_ahead(process)
     try:
         with pinned(threads):

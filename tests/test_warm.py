@@ -90,6 +90,7 @@ def test_dacdr_warm_marks_the_experiment_ready(tmp_path, capsys, monkeypatch):
     exit code 2, in one line."""
     from dacdr import threads
     from dacdr.assets import find_experiment
+    from dacdr import warm
     from dacdr.warm import ahead, marker
     path, exp = find_experiment("paper/case1"), load_experiment(find_experiment("paper/case1"))
     monkeypatch.setattr(threads, "free_cores", lambda *a, **k: 2)
@@ -107,6 +108,10 @@ def test_dacdr_warm_marks_the_experiment_ready(tmp_path, capsys, monkeypatch):
     assert main(["warm", "paper/case1", "--plant", "linear-sampled"]) == 0      # stepped from Python
     assert "nothing to compile ahead on the linear-sampled plant" in capsys.readouterr().out
     with ahead(path, [], "linear-sampled", exp) as process:
+        assert process is None
+    (tmp_path / "file").write_text("")                  # a cache folder that cannot be made: no process, no error
+    monkeypatch.setattr(warm, "marker", lambda *a: tmp_path / "file" / "warm" / "key")
+    with ahead(path, [], None, exp) as process:
         assert process is None
     monkeypatch.setenv("DACDR_WARM", "0")
     with ahead(path, [], None, exp) as process:
