@@ -57,12 +57,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench-first-") as tmp:
         for key in a.only or EXPERIMENTS:
             for label, tree in trees:
-                out = Path(tmp) / f"{key}-{id(tree)}"
-                alone = run(tree, EXPERIMENTS[key], tempfile.mkdtemp(dir=tmp, prefix="numba-"), out.with_name(
-                    out.name + "-alone"), a.threads, warm=False)
+                out = f"{tmp}/{key}-{id(tree)}"
+                alone = run(tree, EXPERIMENTS[key], tempfile.mkdtemp(dir=tmp, prefix="numba-"), Path(f"{out}-alone"),
+                            a.threads, warm=False)
                 cache = tempfile.mkdtemp(dir=tmp, prefix="numba-")
-                first = run(tree, EXPERIMENTS[key], cache, out.with_name(out.name + "-first"), a.threads)
-                cached = run(tree, EXPERIMENTS[key], cache, out.with_name(out.name + "-cached"), a.threads)
+                first = run(tree, EXPERIMENTS[key], cache, Path(f"{out}-first"), a.threads)
+                cached = run(tree, EXPERIMENTS[key], cache, Path(f"{out}-cached"), a.threads)
                 print(f"{EXPERIMENTS[key]:16s} {label:10s} first {first[0]:6.2f} ({first[1]:6.2f})   "
                       f"first, DACDR_WARM=0 {alone[0]:6.2f} ({alone[1]:6.2f})   "
                       f"cached {cached[0]:6.2f} ({cached[1]:6.2f})", flush=True)

@@ -147,7 +147,7 @@ def _cmd_warm(args) -> int:
 
     from dacdr.assets import find_experiment
     from dacdr.threads import choose, pinned
-    from dacdr.warm import marker, warm
+    from dacdr.warm import mark_ready, warm
 
     sets = list(args.set or ())
     t0 = time.perf_counter()
@@ -155,9 +155,7 @@ def _cmd_warm(args) -> int:
     threads = choose(exp.experiment.threads)
     with pinned(threads):
         made = warm(exp, plant=args.plant, only_loop=args.only_loop)
-    done = marker(find_experiment(args.file), sets, args.plant, threads)   # the key dacdr run looks for
-    done.parent.mkdir(parents=True, exist_ok=True)
-    done.touch()
+    mark_ready(find_experiment(args.file), sets, args.plant, threads)      # what dacdr run looks for
     print(f"{shown(args.file)}  ready in {time.perf_counter() - t0:.1f} s: "
           + (f"{', '.join(made)} (the protocol's equations compile at its first run)" if made else
              f"nothing to compile ahead on the {exp.experiment.plant if args.plant is None else args.plant} plant"))

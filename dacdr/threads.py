@@ -94,9 +94,10 @@ def check(n: int, key: str = "threads") -> int:
     return int(n)
 
 
-def choose(requested: int | None = None) -> int:
+def choose(requested: int | None = None, free: int | None = None) -> int:
     """The threads a run takes: the count a campaign's task pinned (:func:`pinned`), else
-    ``requested`` where given (:func:`check`), else the free cores, 1 to :func:`maximum`."""
+    ``requested`` where given (:func:`check`), else the free cores (``free``: as counted already
+    by :func:`free_cores`), 1 to :func:`maximum`."""
     if requested is not None:
         check(requested)
     pin = getattr(_local, "pinned", None)
@@ -104,7 +105,7 @@ def choose(requested: int | None = None) -> int:
         return pin
     if requested is not None:
         return int(requested)
-    return max(1, min(maximum(), free_cores()))
+    return max(1, min(maximum(), free_cores() if free is None else free))
 
 
 @contextmanager

@@ -26,7 +26,7 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["warm", "ahead", "marker"]
+__all__ = ["warm", "ahead", "marker", "mark_ready"]
 
 #: ``dacdr`` in another process, importing this very copy of it (the folder above this package, first
 #: argument): numba keys its cache by the source files' paths, and ``python -c`` would put the
@@ -50,13 +50,11 @@ def warm(exp, *, plant: str | None = None, only_loop: bool = False) -> list[str]
     from dacdr.threads import for_run
 
     setup = build_setup(exp.resolve(plant=plant), check_equations_too=False, compile_protocol=False)
-    timing = check_plant(setup)
     e = setup.experiment.experiment
-    if timing is None:
-        return []                              # a continuous-time plant: nothing of a sampled loop
     kind = plant_kind(e.plant)
     if not _compiles_periods(kind):
-        return []                              # a plant stepped from Python: its run compiles as it goes
+        return []                              # continuous time, or stepped from Python: compiled as it goes
+    timing = check_plant(setup)
     made = []
     with for_run(e.threads) as threads:
         if setup.protocol.has_dynamics:
@@ -74,6 +72,13 @@ def _compiles_periods(kind) -> bool:
     return kind.sampled and hasattr(kind.load(), "compile_periods")
 
 
+def mark_ready(path, sets=(), plant: str | None = None, threads: int | None = None) -> None:
+    """Write the :func:`marker` of the experiment file ``path`` (after :func:`warm` made it ready)."""
+    done = marker(path, sets, plant, threads)
+    done.parent.mkdir(parents=True, exist_ok=True)
+    done.touch()
+
+
 def marker(path, sets=(), plant: str | None = None, threads: int | None = None) -> Path:
     """The file that says the experiment file ``path`` (with ``--set`` ``sets``, on ``plant``,
     on ``threads``) was made ready by :func:`warm` in this numba cache; it need not exist."""
@@ -82,15 +87,6 @@ def marker(path, sets=(), plant: str | None = None, threads: int | None = None) 
     sets = sorted(s for s in sets if not s.replace(" ", "").startswith("experiment.threads="))   # in ``threads``
     h.update(repr((sets, plant, threads)).encode())
     return Path(configure() or ".") / "warm" / h.hexdigest()[:20]
-
-
-def _worth(path, sets, plant, exp, threads: int) -> bool:
-    """Whether a run of ``exp`` should have its loop made ahead by another process."""
-    from dacdr.plants import plant as plant_kind
-    from dacdr.threads import free_cores
-    if os.environ.get("DACDR_WARM", "1") == "0" or not _compiles_periods(plant_kind(plant or exp.experiment.plant)):
-        return False
-    return not marker(path, sets, plant, threads).exists() and free_cores() >= 2
 
 
 @contextmanager
@@ -102,13 +98,18 @@ def ahead(path, sets, plant: str | None, exp):
     threads at the count chosen now (:func:`dacdr.threads.pinned`), which that process takes too.
     That process is stopped at the end where it still runs.  Yields it, or None."""
     from controllers.numba_cache import compiling_ahead
-    from dacdr.threads import choose, pinned
+    from dacdr.plants import plant as plant_kind
+    from dacdr.threads import choose, free_cores, pinned
 
-    threads = choose(exp.experiment.threads)
-    if not _worth(path, sets, plant, exp, threads):
+    if os.environ.get("DACDR_WARM", "1") == "0" or not _compiles_periods(plant_kind(plant or exp.experiment.plant)):
         yield None
         return
+    free = free_cores()
+    threads = choose(exp.experiment.threads, free=free)
     done = marker(path, sets, plant, threads)
+    if free < 2 or done.exists():
+        yield None
+        return
     cmd = [sys.executable, "-c", _CLI, _HERE, "warm", str(path), "--threads", str(threads), "--only-loop"]
     cmd += [a for s in sets for a in ("--set", s)] + (["--plant", plant] if plant else [])
     try:
@@ -116,8 +117,7 @@ def ahead(path, sets, plant: str | None, exp):
         with open(done.with_suffix(".log"), "w") as log:
             process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
     except OSError:                  # a cache folder this user cannot write: the run compiles alone, as numba can
-        with pinned(threads):
-            yield None
+        yield None
         return
     compiling_ahead(process)
     try:

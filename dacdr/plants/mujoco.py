@@ -312,18 +312,17 @@ class MujocoPlant:
         return periods_runner(phys, *self._loop_actuation(), ctrl, layers, self.timing.control_dt, still=still,
                               took=self._took_periods)
 
-    def compile_periods(self, ctrl, layers) -> bool:
+    def compile_periods(self, ctrl, layers) -> None:
         """Compile (or read from numba's cache) the loop :meth:`periods_runner` runs with the
         controllers ``ctrl`` and the ``layers``, without the C callback installed and without
         running anything (a compile ahead: :mod:`dacdr.warm`; the loop's types do not depend on
-        the addresses it is given, here 0).  Returns True."""
+        the addresses it is given, here 0)."""
         from dacdr.testbed.loop import Physics, periods_runner
 
         d = self.d
         phys = Physics(Job(0, 0, 0, self.timing.physics_per_control), 0, d.qpos, d.qvel)
         periods_runner(phys, *self._loop_actuation(), ctrl, layers, self.timing.control_dt, still=lambda: False,
                        took=None)
-        return True
 
     def _loop_actuation(self) -> tuple:
         """The loop's :class:`~dacdr.testbed.loop.Actuation` of this plant, and its thrusters'
