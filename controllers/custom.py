@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.protocol import (DESIGN, DESIGN_KEYS, DESIGN_SHAPES, DIMS, INPUTS, RESERVED, EquationRaised, Message,
-                                  Protocol, ProtocolError, equation_names, hook_name)
+from controllers.protocol import (DESIGN, DESIGN_KEYS, DESIGN_SHAPES, DIMS, EQUATIONS, INPUTS, RESERVED, EquationRaised,
+                                  Message, Protocol, ProtocolError, equation_names, hook_name)
 
 __all__ = ["load_class", "load_protocol", "check_declaration", "check_equations", "JacobianMismatch", "ProtocolError",
            "sample_points"]
@@ -209,10 +209,20 @@ def check_declaration(protocol: type) -> None:
                     f"protocol (states: {', '.join(protocol.states) or 'none'}; parameters: "
                     f"{', '.join(protocol.params) or 'none'}; inputs: t, xi, e; the design's "
                     f"{', '.join(DESIGN)}; sizes n, m, s" + (f"; constants {', '.join(sorted(consts))}" if consts else "")
-                    + ")")
+                    + ")" + _beside_the_class(protocol))
     for name, st in protocol.states.items():
         if st.linear and isinstance(sends, str) and sends == name:
             raise ProtocolError(f"{label}: state {name} is declared linear and sent")
+
+
+def _beside_the_class(protocol) -> str:
+    """``; NAME() is defined beside the class ...`` for each equation of :data:`EQUATIONS` the
+    class lacks but its module defines at the top level (a ``constants`` written beside the
+    class is not the protocol's: its names are then unknown), else ''."""
+    module = sys.modules.get(protocol.__module__)
+    loose = [k for k in EQUATIONS if protocol.equation(k) is None and inspect.isfunction(getattr(module, k, None))]
+    return "".join(f"; {k}() is defined beside the class {protocol.__name__}, not in it: an equation of the protocol "
+                   f"is a function of the class's body, as control() is" for k in loose)
 
 
 def _constant_names(protocol) -> set:

@@ -223,6 +223,26 @@ def test_a_relative_class_resolves_against_the_file_that_names_it(lab, monkeypat
     assert exp.protocol.cls == f"{(lab / 'mine.py').resolve()}:MyAdaptive" and exp.protocol.name == "MyAdaptive"
 
 
+#: a protocol whose constants() is written beside its class, where it is not the protocol's
+LOOSE_CONSTANTS = '''from controllers import Protocol, State, mv
+
+
+def constants(K):
+    return {"GK": 2.0 * K}
+
+
+def follow(theta, xi):
+    return xi - theta
+
+
+class Gained(Protocol):
+    theta = State("n", rate=follow)
+
+    def control(theta, GK):
+        return mv(GK, theta)
+'''
+
+
 BAD = {
     "syntax error": ("def control(:\n    pass\n", "Broken", r"importing .*broken.py failed: SyntaxError: .*line 1"),
     "an exception in a rate": (MINE.replace("    return filter_rate * (alpha - b)",
@@ -237,6 +257,10 @@ BAD = {
                                                    "def b_rate(alpha, b, filter_rate, gamma_hat):"),
                                       "MyAdaptive", r"protocol 'MyAdaptive' \(broken.py\): the rate of b \(b_rate\(\)\) "
                                                     r"takes 'gamma_hat', which is no state, parameter or input"),
+    "constants beside the class": (LOOSE_CONSTANTS, "Gained", r"protocol 'Gained' \(broken.py\): control\(\) takes 'GK', "
+                                                              r"which is no state, parameter or input .*; constants\(\) is "
+                                                              r"defined beside the class Gained, not in it: an equation of "
+                                                              r"the protocol is a function of the class's body"),
     "a Jacobian that disagrees": (MINE + '''
 import numpy as np
 
