@@ -37,12 +37,12 @@ try:
 except ImportError:                                        # pragma: no cover - numba is a dependency
     numba = None
 
-from controllers import abi
+from controllers import abi, native
 from controllers.derive import core_jacobian, rates_from_inbox
 
 __all__ = ["available", "threads", "advance", "advance_shared", "advance_serial", "advance_rows", "run_c", "call_c",
            "newton_verdict", "CONVERGED", "ITERATE", "DIVERGED", "workspace", "store", "Store", "Stepper", "Job",
-           "NO_JOB"]
+           "NO_JOB", "rows_of"]
 
 #: what each agent keeps across periods (:func:`store`): the linear stages' LU, pivots and step
 #: length, the core Newton matrix's, the substep level it ended its last period on, its last core
@@ -53,8 +53,10 @@ Store = namedtuple("Store", "LUz pivz luz_h LUc pivc luc_h level Zp zp_h")
 #: counters of periods split and Newton iterations (k,) each, and the threads that share a step
 #: (taking chunks of ``chunk`` agents in turn: :func:`advance_shared`), None where the calling
 #: thread steps alone (:func:`advance_serial`).  :func:`advance` chooses between the two by that
-#: field's type, so a loop compiles only the one its run takes.
-Stepper = namedtuple("Stepper", "kernel store tol max_newton max_split splits iters threads chunk")
+#: field's type, so a loop compiles only the one its run takes.  ``rows``: :func:`advance_rows`
+#: compiled for this structure's types (:func:`rows_of`), called through its address
+#: (:mod:`controllers.native`), so that neither step nor the loop above them compiles it again.
+Stepper = namedtuple("Stepper", "kernel store tol max_newton max_split splits iters threads chunk rows")
 #: a C function ``void fn(void *a, void *b)`` (addresses) called n times beside the step (a plant's
 #: physics for the period); fn = 0: none
 Job = namedtuple("Job", "fn a b n")
@@ -434,7 +436,7 @@ if numba is not None:
         if job.fn != 0:
             for _ in range(job.n):
                 call_c(job.fn, job.a, job.b)
-        return advance_rows(st, Q, t, dt, XI, INB, DEG, 0, Q.shape[0])
+        return native.call(st.rows, (st, Q, t, dt, XI, INB, DEG, 0, Q.shape[0]))
 
     @njit(cache=True, error_model="numpy", parallel=True, nogil=True)
     def advance_shared(job, st, Q, t, dt, XI, INB, DEG):
@@ -454,6 +456,7 @@ if numba is not None:
         LUz, pivz, luz_h, LUc, pivc, luc_h = sto.LUz, sto.pivz, sto.luz_h, sto.LUc, sto.pivc, sto.luc_h
         level, Zp, zp_h, splits, iters = sto.level, sto.Zp, sto.zp_h, st.splits, st.iters
         fn, job_a, job_b, job_n = job.fn, job.a, job.b, job.n
+        rows_fn, rows_key = st.rows.fn, st.rows.key
         counter = np.zeros(1, np.int64)
         failed = np.full(n_threads, -1, np.int64)     # -1: none
         for th in numba.prange(n_threads):
@@ -462,18 +465,28 @@ if numba is not None:
                     call_c(fn, job_a, job_b)
             mine = Stepper(abi.Kernel(fn_r, fn_c, P, PC, core, lin, Jz, sent),
                            Store(LUz, pivz, luz_h, LUc, pivc, luc_h, level, Zp, zp_h), tol, max_newton, max_split,
-                           splits, iters, n_threads, chunk)
+                           splits, iters, n_threads, chunk, native.Native(rows_fn, rows_key))
             while True:
                 lo = _fetch_add(counter, chunk)
                 if lo >= k:
                     break
-                f = advance_rows(mine, Q, t, dt, XI, INB, DEG, lo, min(k, lo + chunk))
+                f = native.call(mine.rows, (mine, Q, t, dt, XI, INB, DEG, lo, min(k, lo + chunk)))
                 if f != -1:
                     failed[th] = f
         for th in range(n_threads):
             if failed[th] != -1:
                 return failed[th]
         return -1
+
+
+def rows_of(st) -> "native.Native":
+    """:func:`advance_rows` compiled (or read from numba's cache) for the types of ``st``
+    (:class:`Stepper`, its ``rows`` any :class:`controllers.native.Native`) and of the arrays the
+    steps take (C-contiguous float64: Q, XI, INB (k, .), DEG (k,)): the ``rows`` of ``st``."""
+    from numba import typeof
+    a2, a1 = types.float64[:, ::1], types.float64[::1]
+    return native.native(advance_rows, (typeof(st), a2, types.float64, types.float64, a2, a2, a1, types.int64,
+                                        types.int64))
 
 
 def advance(job, st, Q, t, dt, XI, INB, DEG):

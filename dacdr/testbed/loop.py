@@ -262,6 +262,9 @@ def periods_runner(phys: Physics, act: Actuation, thrusters, ctrl, layers, dt: f
     periods completed; ``failed``: the row of an agent whose step failed in the next period (its
     physics stepped), else -1; ``stalled``: MuJoCo's time did not advance in the next period
     (stepped whole).  An equation of the protocol that raises raises here, as it does in Python."""
+    # where another process compiles the loop and the row step ahead (dacdr warm), they are read
+    # from the cache once that one is done
+    numba_cache.wait_ahead()
     st = ctrl.stepper(dt)
     if st is None:
         return None
@@ -270,9 +273,7 @@ def periods_runner(phys: Physics, act: Actuation, thrusters, ctrl, layers, dt: f
     w = work_arrays(pr.k, pr.n, pr.m, pr.P, ctrl.deg)
     report = np.zeros(6, np.int64)
     dt = float(dt)
-    # typed once: the structures are the same at every call (abi.entry); where another process
-    # compiles it ahead (dacdr warm), read from the cache once that one is done
-    numba_cache.wait_ahead()
+    # typed once: the structures are the same at every call (abi.entry)
     loop = abi.entry(run_periods, 1, 0, phys, act, graph, faults, thrusters, st, ctrl.q.copy(), dt, w, report)
 
     def run(n: int, k: int, given):
