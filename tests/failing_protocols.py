@@ -7,7 +7,7 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from controllers import AdaptiveObserver, State, uniform
+from controllers import AdaptiveObserver, Param, State, uniform
 from controllers.paper import adaptive_theta_rate
 
 
@@ -30,25 +30,19 @@ def largest(v):
     return top
 
 
-class Fine(AdaptiveObserver):
-    """The built-in law, from a file of one's own."""
-
-
-def gives_up(theta, alpha, xi, e, Acl, BK, Pinv):
+def may_fail(theta, alpha, xi, e, Acl, BK, Pinv, fail):
+    """The adaptive theta rate; at large errors, with ``fail`` 1 it raises, with 2 it kills the
+    process that runs it."""
     if largest(xi) > 5.0:
-        raise RuntimeError("this protocol gives up at large errors")
+        if fail == 1.0:
+            raise RuntimeError("this protocol gives up at large errors")
+        if fail == 2.0:
+            _exit(3)
     return adaptive_theta_rate(theta, alpha, xi, e, Acl, BK, Pinv)
 
 
-class Raises(AdaptiveObserver):
-    theta = State("n", initial=uniform(-10.0, 10.0), rate=gives_up)
-
-
-def exits(theta, alpha, xi, e, Acl, BK, Pinv):
-    if largest(xi) > 5.0:
-        _exit(3)                                          # kills the process that runs it
-    return adaptive_theta_rate(theta, alpha, xi, e, Acl, BK, Pinv)
-
-
-class Exits(AdaptiveObserver):
-    theta = State("n", initial=uniform(-10.0, 10.0), rate=exits)
+class MayFail(AdaptiveObserver):
+    """The built-in law from a file of one's own (``fail = 0``), or one that raises (1) or kills
+    its process (2) a while into its run: one protocol, compiled once, three ways to end."""
+    fail = Param(0.0, doc="0: never; 1: raise at large errors; 2: kill the process there")
+    theta = State("n", initial=uniform(-10.0, 10.0), rate=may_fail)

@@ -232,23 +232,24 @@ def test_the_driver_killed_then_resumed(tmp_path, capsys):
 
 
 def test_runs_that_raise_or_kill_their_worker_are_failed_rows(tmp_path, capsys):
-    """Three protocols of one's own: one runs, one raises a while into its run, one kills its process
-    (os._exit) there.  The campaign finishes with a failed row for each of the last two (its one-line
-    error; the second after 3 attempts, its worker killed each time) and a non-zero exit code."""
+    """A protocol of one's own run three ways: it runs, it raises a while into its run, it kills its
+    process (the C library's _exit) there.  The campaign finishes with a failed row for each of the
+    last two (its one-line error; the second after 3 attempts, its worker killed each time) and a
+    non-zero exit code."""
     protos = ROOT / "tests" / "failing_protocols.py"
-    classes = ", ".join(f'"{protos}:{c}"' for c in ("Fine", "Raises", "Exits"))
-    path = _campaign(tmp_path, grid={"protocol.class": f"[{classes}]"}, seeds=1, sets={"experiment.duration": 0.05})
+    path = _campaign(tmp_path, grid={"protocol.fail": "[0.0, 1.0, 2.0]"}, seeds=1,
+                     sets={"experiment.duration": 0.05, "protocol.class": f'"{protos}:MayFail"'})
     root = tmp_path / "camp"
     assert main(["sweep", str(path), "--out", str(root), "--workers", "2"]) == 1
     err = capsys.readouterr().err
     assert "2 run(s) failed or timed out" in err
-    frame = load_campaign(root).set_index("protocol.class")
-    assert frame.loc[f"{protos}:Fine", "status"] == "ok"
-    assert frame.loc[f"{protos}:Raises", "status"] == "failed"
-    assert frame.loc[f"{protos}:Raises", "error"] == "RuntimeError: this protocol gives up at large errors"
-    assert frame.loc[f"{protos}:Exits", "status"] == "failed"
-    assert frame.loc[f"{protos}:Exits", "error"].startswith("the run killed its worker 3 times")
-    exits = frame.loc[f"{protos}:Exits", "run_id"]
+    frame = load_campaign(root).set_index("protocol.fail")
+    assert frame.loc[0.0, "status"] == "ok"
+    assert frame.loc[1.0, "status"] == "failed"
+    assert frame.loc[1.0, "error"] == "RuntimeError: this protocol gives up at large errors"
+    assert frame.loc[2.0, "status"] == "failed"
+    assert frame.loc[2.0, "error"].startswith("the run killed its worker 3 times")
+    exits = frame.loc[2.0, "run_id"]
     assert len(list((root / "attempts" / exits).iterdir())) == 3
     # the report lists them with the command that reruns each
     from dacdr.campaigns.report import write_campaign_report
