@@ -5,12 +5,14 @@ in the file, on the command line and in a campaign; bad protocols refused before
 
 import json
 import re
+import sys
 import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import held, shared_dir
 from dacdr.cli import main
 from dacdr.tomlio import dumps_toml
 
@@ -315,15 +317,23 @@ def test_run_and_sweep_say_which_protocol_file_they_run(tmp_path):
 
 @pytest.mark.parametrize("command", ["design", "run"])
 @pytest.mark.parametrize("label", list(BAD), ids=list(BAD))
-def test_bad_protocols_are_refused_with_one_line_and_nothing_written(paper_dir, tmp_path, capsys, label, command):
+def test_bad_protocols_are_refused_with_one_line_and_nothing_written(paper_dir, tmp_path, tmp_path_factory, capsys,
+                                                                    label, command):
     source, cls, match = BAD[label]
-    d = tmp_path / "lab"
-    d.mkdir()
-    (d / "broken.py").write_text(source)
-    doc = _case2(paper_dir, **{"class": f"broken.py:{cls}"})
+    # the protocol's file at one path for the session, written once: what design compiled of it
+    # (a Jacobian checked against the derived one), run reads from numba's cache
+    d = shared_dir(tmp_path_factory) / "bad-protocols" / re.sub(r"\W+", "-", label)
+    with held(shared_dir(tmp_path_factory) / "bad-protocols.lock"):
+        d.mkdir(parents=True, exist_ok=True)
+        if not (d / "broken.py").is_file():
+            (d / "broken.py").write_text(source)
+    for name, module in list(sys.modules.items()):
+        if getattr(module, "__file__", None) == str(d / "broken.py"):
+            del sys.modules[name]            # as in a fresh process: the file is loaded (and named) again
+    doc = _case2(paper_dir, **{"class": f"{d / 'broken.py'}:{cls}"})
     if label == "an unknown parameter":
         doc["protocol"]["power"] = 1.0
-    f = d / "exp.toml"
+    f = tmp_path / "exp.toml"
     f.write_text(dumps_toml(doc))
     out = tmp_path / "runs" / "run"
     code = main([command, str(f)] + (["--out", str(out)] if command == "run" else []))
