@@ -107,7 +107,7 @@ class AgentController:
         self.splits = 0            # periods that needed substeps (diagnostics)
         self.kernel = _kernel(protocol) if backend == "compiled" and protocol.has_dynamics else None
         self._entries = {}           # the compiled step's functions, typed at their first call (abi.Typed)
-        self._rows = {}              # the row step's compiled function, per kind of stepper (stepper)
+        self._rows = None            # the row step's compiled function (stepper)
         self._Z_prev = None          # last converged stage increments and their step: Newton's first guess
         self._newton = None          # (h, inverse Newton matrix) reused across periods
         self._level = 0              # the substep level the last period ended on
@@ -210,11 +210,10 @@ class AgentController:
             return None
         n = kernels.threads() if threads is None else int(threads)
         fields = (kn["protocol"], kn["store"], float(self.newton_tol), int(self.max_newton), self.levels(dt),
-                  kn["splits"], kn["iters"], None if n == 1 else n, _CHUNK)
-        # the row step compiled for these types once per controller (one type for one thread, one for more)
-        if (n == 1) not in self._rows:
-            self._rows[n == 1] = kernels.rows_of(kernels.Stepper(*fields, native.NONE))
-        return kernels.Stepper(*fields, self._rows[n == 1])
+                  kn["splits"], kn["iters"])
+        if self._rows is None:       # the row step, once per controller: one for every thread count
+            self._rows = kernels.rows_of(kernels.Stepper(*fields, None, _CHUNK, native.NONE))
+        return kernels.Stepper(*fields, None if n == 1 else n, _CHUNK, self._rows)
 
     def _advance_compiled(self, dt, xi, inbox, beside=None, deg=None, t=0.0):
         kn = self.kernel
@@ -341,7 +340,7 @@ class LoopTypes:
         self.deg = np.zeros(protocol.k)
         self.newton_tol, self.max_newton, self.max_split = newton_tol, max_newton, max_split
         self.kernel = _kernel(protocol, compiled=False) if protocol.has_dynamics else None
-        self._rows = {}
+        self._rows = None
 
     levels = AgentController.levels
     stepper = AgentController.stepper

@@ -54,7 +54,7 @@ Store = namedtuple("Store", "LUz pivz luz_h LUc pivc luc_h level Zp zp_h")
 #: (taking chunks of ``chunk`` agents in turn: :func:`advance_shared`), None where the calling
 #: thread steps alone (:func:`advance_serial`).  :func:`advance` chooses between the two by that
 #: field's type, so a loop compiles only the one its run takes.  ``rows``: :func:`advance_rows`
-#: compiled for this structure's types (:func:`rows_of`), called through its address
+#: compiled for this structure's types with ``threads`` None (:func:`rows_of`), called through its address
 #: (:mod:`controllers.native`), so that neither step nor the loop above them compiles it again.
 Stepper = namedtuple("Stepper", "kernel store tol max_newton max_split splits iters threads chunk rows")
 #: a C function ``void fn(void *a, void *b)`` (addresses) called n times beside the step (a plant's
@@ -463,9 +463,10 @@ if numba is not None:
             if th == 0 and fn != 0:
                 for _ in range(job_n):
                     call_c(fn, job_a, job_b)
+            # the serial step's type (threads None): one row step compiled for both
             mine = Stepper(abi.Kernel(fn_r, fn_c, P, PC, core, lin, Jz, sent),
                            Store(LUz, pivz, luz_h, LUc, pivc, luc_h, level, Zp, zp_h), tol, max_newton, max_split,
-                           splits, iters, n_threads, chunk, native.Native(rows_fn, rows_key))
+                           splits, iters, None, chunk, native.Native(rows_fn, rows_key))
             while True:
                 lo = _fetch_add(counter, chunk)
                 if lo >= k:
@@ -481,8 +482,10 @@ if numba is not None:
 
 def rows_of(st) -> "native.Native":
     """:func:`advance_rows` compiled (or read from numba's cache) for the types of ``st``
-    (:class:`Stepper`, its ``rows`` any :class:`controllers.native.Native`) and of the arrays the
-    steps take (C-contiguous float64: Q, XI, INB (k, .), DEG (k,)): the ``rows`` of ``st``."""
+    (:class:`Stepper` of one thread, ``threads`` None, its ``rows`` any
+    :class:`controllers.native.Native`) and of the arrays the steps take (C-contiguous float64:
+    Q, XI, INB (k, .), DEG (k,)): the ``rows`` of ``st`` and of its steppers of more threads (the
+    shared step calls it with a stepper of one thread: one row step for every thread count)."""
     from numba import typeof
     a2, a1 = types.float64[:, ::1], types.float64[::1]
     return native.native(advance_rows, (typeof(st), a2, types.float64, types.float64, a2, a2, a1, types.int64,
