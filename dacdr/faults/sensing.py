@@ -72,7 +72,14 @@ def _mode(k, mode_start):
     two modes starting in the same period: the later one)."""
     if mode_start.shape[0] == 1:
         return 0
-    return max(np.searchsorted(mode_start, k, side="right") - 1, 0)
+    lo, hi = 0, mode_start.shape[0]             # the first index whose start is > k (np.searchsorted's "right")
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if mode_start[mid] <= k:
+            lo = mid + 1
+        else:
+            hi = mid
+    return max(lo - 1, 0)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -82,6 +89,14 @@ def _put(ring, slot, x):
     for r in range(x.shape[0]):
         for c in range(x.shape[1]):
             ring[slot, r, c] = x[r, c]
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _zero(X):
+    """X[:, :] = 0, entry by entry (as :func:`_put`)."""
+    for r in range(X.shape[0]):
+        for c in range(X.shape[1]):
+            X[r, c] = 0.0
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -104,7 +119,7 @@ def sense(k, xF, xL, S, XI, DROP):
         _put(ringF, k % (D + 1), xF)
         _put(ringL, k % (D + 1), xL)
         if k < D:                                 # nothing measured has arrived yet
-            XI[:, :] = 0.0
+            _zero(XI)
             return
         km = k - D
         xF = ringF[km % (D + 1)]
@@ -119,7 +134,7 @@ def sense(k, xF, xL, S, XI, DROP):
                     for c in range(n):
                         XI[i, c] -= e_w[m, e] * (xF[i, c] - (xL[j, c] if e_lead[e] else xF[j, c]))
     else:
-        XI[:, :] = 0.0
+        _zero(XI)
         if not quant:                              # the graph of the period, edge by edge
             for e in range(e_recv.shape[0]):
                 a_e = e_w[m, e]

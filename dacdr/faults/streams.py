@@ -107,7 +107,7 @@ _U8, _U11 = np.uint64(8), np.uint64(11)
 _TO_DOUBLE = 1.0 / 9007199254740992.0          # 2^-53
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _fill(w, blk, period, k0, k1):
     """Block ``blk`` (1, 2, ...) of the period's stream into its half of the buffer w (8,)."""
     a, b, c, d = philox(np.uint64(blk), np.uint64(period), _ZERO, _ZERO, k0, k1)
@@ -166,7 +166,7 @@ _KI, _WI, _FI, _R = ZIGGURAT
 _INV_R = 1.0 / _R
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def normal(w, used, period, k0, k1):
     """A standard normal (the ziggurat, numpy's bit layout) and the words used after it."""
     while True:
