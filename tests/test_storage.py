@@ -179,3 +179,30 @@ def test_an_unwritable_campaign_directory_is_one_line(tmp_path, capsys):
         assert main(["sweep", str(path), "--out", str(ro / "camp"), "--workers", "0"]) == 2
         assert "Permission denied" in _one_error_line(capsys.readouterr().err)
         assert not any(ro.iterdir())
+
+
+def test_a_run_another_worker_finished_before_the_stop_is_in_the_table(tmp_path, monkeypatch):
+    """A run finished (renamed into runs/, whole) whose result the driver has not read when a full
+    disk stops it (on two workers: one finished its run while the other met the full disk): the
+    table the driver leaves has that run's row, as a resume reads it from the disk."""
+    from dacdr.campaigns import execute
+    from dacdr.campaigns.spec import load_campaign_file
+    from dacdr.errors import StorageError
+    path = sigma_campaign(tmp_path, sigmas=(0.0, 0.5), seeds=1, duration=0.1)
+    ids = sorted({r.run_id for r in load_campaign_file(path).runs()})
+    real, calls = execute.execute_run, []
+
+    def finished_then_the_disk_filled(task):
+        calls.append(task["run_id"])
+        record = real(task)
+        if len(calls) == 2:                   # done on the disk; what reaches the driver is the full disk
+            raise StorageError("[Errno 28] No space left on device")
+        return record
+
+    monkeypatch.setattr(execute, "execute_run", finished_then_the_disk_filled)
+    root = tmp_path / "camp"
+    with pytest.raises(StorageError, match=r"the campaign stopped with 2 of 2 runs done"):
+        run_campaign(path, root, workers=0, progress=False)
+    assert sorted(calls) == ids and all((root / "runs" / rid / "summary.json").is_file() for rid in ids)
+    table = pd.read_parquet(root / "results.parquet")
+    assert sorted(table.loc[table["status"] == "ok", "run_id"]) == ids
