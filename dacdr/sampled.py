@@ -41,7 +41,7 @@ from dacdr.faults.sensing import Sensing
 from dacdr.assembly import Setup, initial_q, log_sample, stack_samples
 
 __all__ = ["Timing", "check_rates", "Layers", "build_layers", "run_sampled", "SampledRun", "WHOLE_PERIODS",
-           "LoopGraph", "FaultArrays"]
+           "LoopGraph", "FaultArrays", "LayerFns"]
 
 #: the run's graph as the compiled loop's ideal world takes it: L1, L2 and the followers'
 #: adjacency A (:class:`dacdr.csr.CSR` each)
@@ -49,8 +49,14 @@ LoopGraph = namedtuple("LoopGraph", "L1 L2 A")
 #: the fault layers as the compiled loop takes them: the sensing and communication layers' arrays
 #: (:class:`~dacdr.faults.sensing.SensingArrays`, :class:`~dacdr.faults.network.NetworkArrays`),
 #: the edges left out this period, each follower's first dead period, whether the protocol decides
-#: when it sends, and what each follower last sent and the e of its last period (N, P)
-FaultArrays = namedtuple("FaultArrays", "sensing network drop dead_from triggered sent e_last")
+#: when it sends, and what each follower last sent and the e of its last period (N, P); ``fns``:
+#: the layers' compiled functions of the period (:class:`LayerFns`)
+FaultArrays = namedtuple("FaultArrays", "sensing network drop dead_from triggered sent e_last fns")
+#: the fault layers' functions of a period (:func:`~dacdr.faults.sensing.sense`,
+#: :func:`~dacdr.faults.network.route`, :func:`~dacdr.faults.network.deliver`), each compiled once
+#: for these layers' types and called by the compiled loop through its address
+#: (:class:`controllers.native.Native`): no variant of the loop compiles them again
+LayerFns = namedtuple("LayerFns", "sense route deliver")
 
 
 @dataclass(frozen=True)
@@ -156,8 +162,23 @@ class Layers:
             return graph, None
         none = np.zeros((net.N, self.P))
         faults = FaultArrays(s.compiled, net.compiled, net.drop, self.dead_from, bool(self.triggered),
-                             none if self.sent is None else self.sent, none if self.e_last is None else self.e_last)
+                             none if self.sent is None else self.sent, none if self.e_last is None else self.e_last,
+                             self._layer_fns())
         return graph, faults
+
+    def _layer_fns(self) -> LayerFns:
+        """The layers' functions compiled for their arrays' types and the loop's (C-contiguous
+        float64: the measured states, xi, the messages and inboxes (N, .), the degrees (N,))."""
+        from numba import typeof, types
+
+        from controllers import native
+        from dacdr.faults.network import deliver, route
+        from dacdr.faults.sensing import sense
+        s, net = self.sensing, self.network
+        a2, a1, k = types.float64[:, ::1], types.float64[::1], types.int64
+        drop, arrays = typeof(net.drop), typeof(net.compiled)
+        return LayerFns(native.native(sense, (k, a2, a2, typeof(s.compiled), a2, drop)),
+                        native.native(route, (k, arrays, drop)), native.native(deliver, (k, a2, arrays, a2, a1)))
 
 
 def build_layers(setup: Setup, timing: Timing) -> Layers:

@@ -88,9 +88,9 @@ def route(k, NET, DROP):
     or due in some period), the messages due in period k are taken in order, and each link's
     term is decided: used (a usable message) or left out, in which case its edge is marked in
     DROP (the sensing layer's edges) so that the follower's xi leaves it out too.  Called once
-    per period, in order, before :func:`deliver` (the messages' contents are not needed yet)."""
+    per period, in order, before :func:`deliver` (the messages' contents are not needed yet).  Returns 0."""
     if not NET.general:
-        return
+        return np.int64(0)
     l_send, W, stats, kind, prm = NET.l_send, NET.W, NET.stats, NET.kind, NET.loss
     slot_arr, slot_send, held_send, fresh, use = NET.slot_arrival, NET.slot_sent, NET.held_sent, NET.fresh, NET.use
     NET.last[0] = k
@@ -161,19 +161,21 @@ def route(k, NET, DROP):
         usable = active and held_send[l] >= 0 and (NET.hold[l] or got)
         use[l] = usable
         DROP[NET.l_edge[l]] = active and not usable
+    return np.int64(0)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def deliver(k, PAY, NET, INB, DEG):
     """Period k's messages: every follower's payload PAY (N, P) (theta_j, or u_nom_j) goes out,
     and what each follower uses (as :func:`route` decided) is summed with its weights into INB
-    (N, P), the weight of its e_i into DEG (N,).  NET: the layer's arrays (:attr:`Network.compiled`)."""
+    (N, P), the weight of its e_i into DEG (N,).  NET: the layer's arrays (:attr:`Network.compiled`).
+    Returns 0."""
     N, P = PAY.shape
     if not NET.general:
         csr_product(NET.A.indptr, NET.A.indices, NET.A.data, PAY, INB, False)
         for i in range(N):
             DEG[i] = NET.deg_mode[0, i]
-        return
+        return np.int64(0)
     m = _mode(k, NET.mode_start)
     hist, indptr, W, held_val, held_send, stats = NET.hist, NET.indptr, NET.W, NET.held_val, NET.held_sent, NET.stats
     H = hist.shape[0]
@@ -205,6 +207,7 @@ def deliver(k, PAY, NET, INB, DEG):
             if age > stats[l, _AGE_MAX]:
                 stats[l, _AGE_MAX] = age
         DEG[i] = NET.deg_mode[m, i] if whole else acc_w
+    return np.int64(0)
 
 
 class Network:

@@ -104,7 +104,8 @@ def sense(k, xF, xL, S, XI, DROP):
     """The controllers' xi (N, n) of control period ``k`` into XI, from the measured states xF
     (N, n) and xL (M, n); S: the layer's arrays (:attr:`Sensing.compiled`); DROP (edges,): the
     edges the communication layer leaves out this period (no usable message on the link).
-    Called once per period, in order (the walk and the delay line are states)."""
+    Called once per period, in order (the walk and the delay line are states).  Returns 0 (a
+    function of an int64 result: the compiled loop calls it through its address)."""
     mode_start, e_recv, e_send, e_lead, e_w = S.mode_start, S.e_recv, S.e_send, S.e_lead, S.e_w
     std, bias, walk, phi, drive, quantum = S.std, S.bias, S.walk, S.phi, S.drive, S.quantum
     noisy, walking, quant, delayed, biased = S.noisy, S.walking, S.quant, S.delayed, S.biased
@@ -120,7 +121,7 @@ def sense(k, xF, xL, S, XI, DROP):
         _put(ringL, k % (D + 1), xL)
         if k < D:                                 # nothing measured has arrived yet
             _zero(XI)
-            return
+            return np.int64(0)
         km = k - D
         xF = ringF[km % (D + 1)]
         xL = ringL[km % (D + 1)]
@@ -175,6 +176,7 @@ def sense(k, xF, xL, S, XI, DROP):
                     if quantum[c] > 0.0:
                         v = quantum[c] * np.round(v / quantum[c])
                 XI[i, c] += a_e * v
+    return np.int64(0)
 
 
 class Sensing:

@@ -39,11 +39,9 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from controllers import abi, kernels, numba_cache
+from controllers import abi, kernels, native, numba_cache
 from dacdr.csr import csr_product
 from dacdr.faults.actuation import cut_dead, thrust
-from dacdr.faults.network import deliver, route
-from dacdr.faults.sensing import sense
 from dacdr.testbed.forces import command_thrust, gather_states, max_tilt, read_f64
 
 __all__ = ["run_periods", "periods_runner", "Physics", "Actuation", "Work", "work_arrays", "OK", "FAILED", "STALLED",
@@ -141,8 +139,9 @@ def _start_with_faults(k, phys, act, faults, kn, Q, w, t, report):
             return False
         for i in range(U.shape[0]):
             fired[i] = U[i, 0] != 0.0
-    route(k, NET, faults.drop)
-    sense(k, xF, xL, faults.sensing, w.xi, faults.drop)
+    fns = faults.fns                                   # through their addresses (dacdr.sampled.LayerFns)
+    native.call(fns.route, (k, NET, faults.drop))
+    native.call(fns.sense, (k, xF, xL, faults.sensing, w.xi, faults.drop))
     if not _messages(kn, Q, w, t, report):
         return False
     if M.shape[1] > 0:
@@ -151,7 +150,7 @@ def _start_with_faults(k, phys, act, faults, kn, Q, w, t, report):
                 if fired[i]:
                     for a in range(M.shape[1]):
                         faults.sent[i, a] = M[i, a]
-        deliver(k, M, NET, w.inbox, w.deg)
+        native.call(fns.deliver, (k, M, NET, w.inbox, w.deg))
     if not _control(kn, Q, w, t, report):
         return False
     if faults.triggered:
