@@ -23,7 +23,9 @@ on an argument that is None out of the code it compiles for that call.  So the i
 compiled code holds none of the fault layers (numba compiles every function a loop calls on
 its first call, and the fault layers' would more than double the first run's compile time of a
 run that uses none of them).  It is compiled once for every protocol: the protocol comes as
-addresses.
+addresses.  So do the controllers' row step (``Stepper.rows``) and the fault layers' functions of a
+period (:class:`dacdr.sampled.LayerFns`): each is compiled once, on its own, and called through its
+address (:mod:`controllers.native`), so that no variant of the loop compiles it again.
 
 The arguments are named structures (namedtuples, which numba compiles): :class:`Physics` and
 :class:`Actuation` from the plant, :class:`dacdr.sampled.LoopGraph` and
