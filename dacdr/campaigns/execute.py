@@ -379,21 +379,19 @@ def _drive(cdir: CampaignDir, campaign, runs, unique, records, tasks, resume, cl
     finally:
         if bar is not None:
             bar.close()
+        shutil.rmtree(cdir.tmp, ignore_errors=True)          # attempts left halfway: room for the table
         if cdir.runs.is_dir():
             # a stop (a full disk, a lost cluster) while other workers finished: the runs done on
             # disk whose results the driver had not read yet are in the table too, as a resume
-            # reads them; the attempts left halfway go first, to make room for the table
+            # reads them
             for rid in unique:
                 if rid not in records and (rec := read_record(cdir, rid)) is not None:
                     records[rid] = rec
-            if not done:
-                shutil.rmtree(cdir.tmp, ignore_errors=True)
             try:
                 write_results(cdir.results, campaign, runs, records)
             except StorageError:
                 if done:                                     # else the error on its way is the one to tell
                     raise
-    shutil.rmtree(cdir.tmp, ignore_errors=True)
     for stale in cdir.root.glob(PARTIAL):                  # a table a killed driver was writing
         if stale.is_file():
             stale.unlink(missing_ok=True)
