@@ -372,18 +372,23 @@ def test_attitude_controller_recovers_from_an_error(paper_dir):
 _SAMPLED: dict = {}
 
 
-def _sampled_vs_continuous(paper_dir, ref):
-    """Case 2 on mujoco at 1 kHz and 10 kHz against the continuous reference (run once)."""
+def _sampled_vs_continuous(paper_dir, ref, paper_run):
+    """Case 2 on mujoco at 1 kHz (the experiment's own rates: the session's run of it) and 10 kHz
+    against the continuous reference (run once)."""
+    from dacdr.metrics import convergence_time, stacked_error
     if _SAMPLED:
         return _SAMPLED["errs"], _SAMPLED["conv"]
     errs, conv = {}, {}
     for rate in (1000.0, 10000.0):
         doc = _doc(paper_dir, "case2")
-        doc["experiment"].update(physics_rate=rate, control_rate=rate)
-        out, _ = simulate(_setup(doc, plant="mujoco"))
+        if rate == doc["experiment"].get("physics_rate", 1000.0) == doc["experiment"].get("control_rate", rate):
+            run = paper_run("case2", "mujoco")
+            out = {"t": run.t, "x": run.x, "xi": run.xi}
+        else:
+            doc["experiment"].update(physics_rate=rate, control_rate=rate)
+            out, _ = simulate(_setup(doc, plant="mujoco"))
         np.testing.assert_array_equal(out["x"][0], ref.x[0])      # started from the same state
         errs[rate] = _pos_rel(out["x"], ref.x)
-        from dacdr.metrics import convergence_time, stacked_error
         conv[rate] = convergence_time(out["t"], stacked_error(out["xi"]), 1e-3)
     _SAMPLED.update(errs=errs, conv=conv)
     return errs, conv
@@ -393,7 +398,7 @@ def test_sampled_data_approaches_continuous_time(paper_dir, paper_run):
     """mujoco at 1 kHz within 3e-2 of the continuous reference, at 10 kHz within 5e-3, the error
     decreasing with the period; convergence times within 2 %."""
     ref = paper_run("case2", "linear")
-    errs, conv = _sampled_vs_continuous(paper_dir, ref)
+    errs, conv = _sampled_vs_continuous(paper_dir, ref, paper_run)
     assert errs[1000.0] < 3e-2                                   # measured 9.5e-5
     assert errs[10000.0] < 5e-3                                  # measured 2.2e-5
     assert errs[10000.0] < errs[1000.0]

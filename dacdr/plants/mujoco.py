@@ -395,5 +395,17 @@ class MujocoPlant:
 def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """R(q) v for quaternions (k, 4) w, x, y, z and vectors (k, 3): body to world."""
     w, r = q[:, :1], q[:, 1:]
-    t = 2.0 * np.cross(r, v)
-    return v + w * t + np.cross(r, t)
+    t = 2.0 * _cross(r, v)
+    return v + w * t + _cross(r, t)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The rows' cross products of two (k, 3) arrays: ``np.cross``'s products and differences, without
+    its axis handling (some 30 us a call, twice at every log sample)."""
+    a0, a1, a2 = a.T
+    b0, b1, b2 = b.T
+    out = np.empty(a.shape)
+    out[:, 0] = a1 * b2 - a2 * b1
+    out[:, 1] = a2 * b0 - a0 * b2
+    out[:, 2] = a0 * b1 - a1 * b0
+    return out
