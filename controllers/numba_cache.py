@@ -22,7 +22,7 @@ import hashlib
 import os
 from pathlib import Path
 
-__all__ = ["configure", "source_hash", "compiling_ahead", "wait_ahead"]
+__all__ = ["OPT_LEVEL", "configure", "source_hash", "compiling_ahead", "wait_ahead"]
 
 _ROOT = Path(__file__).resolve().parents[1]
 
@@ -37,8 +37,19 @@ def source_hash() -> str:
     return h.hexdigest()[:16]
 
 
+#: LLVM's optimisation level for what dacdr compiles where ``NUMBA_OPT`` is not set (numba's default
+#: is 3): docs/performance.md measures it, the same speed and less compiling
+OPT_LEVEL = "1"
+
+
 def configure() -> str | None:
-    """Point numba's cache at the folder of these sources; returns it (None without numba)."""
+    """Point numba's cache at the folder of these sources, and numba's optimisation level at
+    :data:`OPT_LEVEL` where ``NUMBA_OPT`` is not set; returns the folder (None without numba).
+
+    The level is set in the environment, where numba reads it at every compile (and the
+    processes this one starts read it too): a program that imports dacdr compiles its own numba
+    functions at that level from then on, unless it sets ``NUMBA_OPT`` itself."""
+    os.environ.setdefault("NUMBA_OPT", OPT_LEVEL)
     try:
         import numba
     except ImportError:                                   # pragma: no cover - numba is a dependency

@@ -114,3 +114,24 @@ def test_the_row_step_is_compiled_once_and_the_steps_above_it_hold_no_copy():
     # a stepper without its row step is refused, not called
     with pytest.raises(RuntimeError, match="other types"):
         kernels.advance_serial(kernels.NO_JOB, kernels.Stepper(*st[:-1], native.NONE), Q, 0.0, 0.01, XI, INB, DEG)
+
+
+@pytest.mark.parametrize("given, level", [(None, 1), ("3", 3), ("0", 0)])
+def test_dacdr_compiles_at_its_optimisation_level_unless_numba_opt_is_set(given, level):
+    """Importing dacdr sets numba's LLVM optimisation level to 1 where NUMBA_OPT is not set (in
+    the environment, which numba reads at every compile and the processes dacdr starts
+    inherit); a level the user set is kept."""
+    import os
+    import subprocess
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_OPT"}
+    if given is not None:
+        env["NUMBA_OPT"] = given
+    code = ("import numba, os, dacdr, subprocess, sys\n"
+            "from numba import njit\n"
+            "njit(lambda x: x + 1)(1)\n"
+            "child = subprocess.run([sys.executable, '-c', 'import os; print(os.environ[\"NUMBA_OPT\"])'],"
+            " capture_output=True, text=True).stdout.strip()\n"
+            "print(int(numba.config.OPT), child)")
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == [str(level), str(level)]
