@@ -99,6 +99,15 @@ def read_record(cdir: CampaignDir, run_id: str) -> dict | None:
     return None
 
 
+def read_done(cdir: CampaignDir, run_ids, records: dict) -> dict:
+    """``records`` with the record of every run of ``run_ids`` finished on the disk that it has not
+    (:func:`read_record`): what a resume starts from, and what a stopped driver's table holds."""
+    for rid in run_ids:
+        if rid not in records and (rec := read_record(cdir, rid)) is not None:
+            records[rid] = rec
+    return records
+
+
 def _fail(cdir: CampaignDir, run_id: str, status: str, error: str, worker: str, wall: float) -> dict:
     rec = {"run_id": run_id, "status": status, "error": error, "worker": worker, "task_wall_s": wall}
     write_text(cdir.failed / f"{run_id}.json", json.dumps(rec, indent=2) + "\n")
@@ -317,7 +326,7 @@ def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str |
     try:
         with _driver_lock(cdir, lambda: _check_dir(campaign, out, resume)):
             if resume:
-                records = {rid: rec for rid in unique if (rec := read_record(cdir, rid)) is not None}
+                records = read_done(cdir, unique, {})
             pending = [r for rid, r in unique.items() if rid not in records]
             if resume and not pending and progress:
                 print(f"dacdr: --resume {shown(cdir.root)}: all {len(unique)} runs are done already; nothing to run",
@@ -384,9 +393,7 @@ def _drive(cdir: CampaignDir, campaign, runs, unique, records, tasks, resume, cl
             # a stop (a full disk, a lost cluster) while other workers finished: the runs done on
             # disk whose results the driver had not read yet are in the table too, as a resume
             # reads them
-            for rid in unique:
-                if rid not in records and (rec := read_record(cdir, rid)) is not None:
-                    records[rid] = rec
+            read_done(cdir, unique, records)
             try:
                 write_results(cdir.results, campaign, runs, records)
             except StorageError:
