@@ -332,15 +332,19 @@ class LoopTypes:
     (:func:`dacdr.testbed.loop.periods_runner`: :meth:`stepper`, :attr:`q`, :attr:`deg`), of
     the same types as :class:`AgentController`'s, with nothing of the protocol compiled (its
     functions' addresses are 0): a compile ahead (:mod:`dacdr.warm`) types the loop with them
-    while the protocol compiles elsewhere.  A loop given them must never run."""
+    while the protocol compiles elsewhere.  A loop given them must never run.
 
-    def __init__(self, protocol, *, newton_tol: float = 1e-11, max_newton: int = 8, max_split: int | None = None):
+    ``row_step=False``: the row step is not compiled either (its address 0, the same type): the
+    loop compiles while another process compiles the row step."""
+
+    def __init__(self, protocol, *, newton_tol: float = 1e-11, max_newton: int = 8, max_split: int | None = None,
+                 row_step: bool = True):
         self.protocol = protocol
         self.q = np.zeros((protocol.k, protocol.p))
         self.deg = np.zeros(protocol.k)
         self.newton_tol, self.max_newton, self.max_split = newton_tol, max_newton, max_split
         self.kernel = _kernel(protocol, compiled=False) if protocol.has_dynamics else None
-        self._rows = None
+        self._rows = None if row_step else native.NONE
 
     levels = AgentController.levels
     stepper = AgentController.stepper

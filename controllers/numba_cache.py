@@ -22,7 +22,7 @@ import hashlib
 import os
 from pathlib import Path
 
-__all__ = ["OPT_LEVEL", "configure", "source_hash", "compiling_ahead", "wait_ahead"]
+__all__ = ["OPT_LEVEL", "configure", "source_hash", "compiling_ahead", "ahead_of_this", "wait_ahead"]
 
 _ROOT = Path(__file__).resolve().parents[1]
 
@@ -71,6 +71,11 @@ def compiling_ahead(process) -> None:
     """Record ``process`` (a :class:`subprocess.Popen`) as compiling into this cache ahead of
     this process: :func:`wait_ahead` waits for it."""
     _ahead.append(process)
+
+
+def ahead_of_this() -> bool:
+    """Whether a process recorded with :func:`compiling_ahead` may still be compiling."""
+    return bool(_ahead)
 
 
 def wait_ahead(timeout: float = 600.0) -> None:

@@ -154,7 +154,7 @@ def _cmd_warm(args) -> int:
     exp = _load(args.file, sets + ([f"experiment.threads={args.threads}"] if args.threads is not None else []))
     threads = choose(exp.experiment.threads)
     with pinned(threads):
-        made = warm(exp, plant=args.plant, only_loop=args.only_loop)
+        made = warm(exp, plant=args.plant, only_loop=args.only_loop, beside=args.beside)
     mark_ready(find_experiment(args.file), sets, args.plant, threads)      # what dacdr run looks for
     print(f"{shown(args.file)}  ready in {time.perf_counter() - t0:.1f} s: "
           + (f"{', '.join(made)} (the protocol's equations compile at its first run)" if made else
@@ -413,6 +413,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--only-loop", action="store_true",
                    help="only the loop of whole periods, not the plant's force callback (dacdr run beside it "
                         "compiles that itself)")
+    w.add_argument("--beside", action="store_true",
+                   help="all but the loop itself (the row step, the fault layers' functions, the force callback): "
+                        "what dacdr run on a cold cache starts beside itself while it compiles the loop")
     _set_arg(w)
     w.set_defaults(func=_cmd_warm)
     v = sub.add_parser("render", help="render a finished run to MP4 from its log")

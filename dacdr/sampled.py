@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers import AgentController, StepFailed
+from controllers import AgentController, StepFailed, native
 from dacdr.errors import ConfigError, DivergedError
 from dacdr.faults.actuation import NEVER, cut_dead
 from dacdr.faults.spec import agent_fault_periods
@@ -152,10 +152,12 @@ class Layers:
         if self.triggered:
             self.e_last[:] = e
 
-    def loop_parts(self) -> tuple:
+    def loop_parts(self, fns: bool = True) -> tuple:
         """What the compiled loop of whole periods (:mod:`dacdr.testbed.loop`) takes of these
         layers: (the run's graph, :class:`LoopGraph`; the fault layers, :class:`FaultArrays`, or
-        None where the layers are ideal: the loop then leaves them out of its compiled code)."""
+        None where the layers are ideal: the loop then leaves them out of its compiled code).
+        ``fns=False``: the layers' functions are not compiled (their addresses 0, the same types:
+        for a loop compiled while another process compiles them; it must never run)."""
         s, net = self.sensing, self.network
         graph = LoopGraph(s.L1_csr, s.L2_csr, net.A_csr)
         if self.ideal:
@@ -163,7 +165,7 @@ class Layers:
         none = np.zeros((net.N, self.P))
         faults = FaultArrays(s.compiled, net.compiled, net.drop, self.dead_from, bool(self.triggered),
                              none if self.sent is None else self.sent, none if self.e_last is None else self.e_last,
-                             self._layer_fns())
+                             self._layer_fns() if fns else LayerFns(native.NONE, native.NONE, native.NONE))
         return graph, faults
 
     def _layer_fns(self) -> LayerFns:
@@ -171,7 +173,6 @@ class Layers:
         float64: the measured states, xi, the messages and inboxes (N, .), the degrees (N,))."""
         from numba import typeof, types
 
-        from controllers import native
         from dacdr.faults.network import deliver, route
         from dacdr.faults.sensing import sense
         s, net = self.sensing, self.network

@@ -9,12 +9,17 @@ types, and its compiled code, do not depend on the protocol: :func:`warm` compil
 compiling the protocol at all, typing it with :class:`controllers.agent.LoopTypes`.
 
 ``dacdr warm FILE`` does that alone: a cluster's node or a CI image filled ahead of its runs.
-``dacdr run`` does it beside itself (:func:`ahead`): where the loop of this experiment was not
-made ahead in this cache yet and a second core is free, it starts ``dacdr warm`` in another
-process and goes on with its own work (the protocol's equations, the design, the scene); it waits
-for that process where it would compile the loop itself (:func:`controllers.numba_cache.wait_ahead`),
-then reads the loop from the cache.  Both type the same loop: the run's thread count is chosen
-before the other process starts, and both take it.  ``DACDR_WARM=0`` turns it off.
+``dacdr run`` shares it with a process beside itself (:func:`ahead`): where this experiment was
+not made ahead in this cache yet and a second core is free, it starts ``dacdr warm --beside`` in
+another process, which compiles what the loop calls through addresses (the controllers' row
+step, the fault layers' functions) and the plant's force callback, while the run compiles its
+protocol's equations, designs, builds the scene and then compiles the loop itself
+(:func:`run_share`, typed without what the other process compiles: the same types).  The run
+waits for that process where it would compile what that one compiles
+(:func:`controllers.numba_cache.wait_ahead`: before the force callback is installed), then reads
+it from the cache.  The two shares are of some equal size on this project's machine
+(``docs/performance.md``).  Both type the same loop: the run's thread count is chosen before the
+other process starts, and both take it.  ``DACDR_WARM=0`` turns it off.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["warm", "ahead", "marker", "mark_ready"]
+__all__ = ["warm", "run_share", "ahead", "marker", "mark_ready"]
 
 #: ``dacdr`` in another process, importing this very copy of it (the folder above this package, first
 #: argument): numba keys its cache by the source files' paths, and ``python -c`` would put the
@@ -35,13 +40,15 @@ _CLI = "import sys; sys.path.insert(0, sys.argv.pop(1)); from dacdr.cli import m
 _HERE = str(Path(__file__).resolve().parents[1])
 
 
-def warm(exp, *, plant: str | None = None, only_loop: bool = False) -> list[str]:
+def warm(exp, *, plant: str | None = None, only_loop: bool = False, beside: bool = False) -> list[str]:
     """Compile (or read from numba's cache) what a run of the experiment ``exp`` on its plant
     (``plant``: another) compiles that its protocol's equations do not change: the loop of whole
     periods of this run's kind (its fault layers, its thrusters, and the threads it would take
-    now, :func:`dacdr.threads.choose`), then the plant's force callback (not with ``only_loop``:
-    a run beside compiles that itself meanwhile).  Nothing is run and the protocol's equations
-    are not compiled.  Returns what it made ready, one line each."""
+    now, :func:`dacdr.threads.choose`) with the controllers' row step and the fault layers'
+    functions it calls, then the plant's force callback (not with ``only_loop``).  ``beside``:
+    all but the loop itself, which a run beside this process compiles meanwhile
+    (:func:`run_share`).  Nothing is run and the protocol's equations are not compiled.  Returns
+    what it made ready, one line each."""
     from controllers.agent import LoopTypes
     from dacdr.assembly import build_setup
     from dacdr.plants import plant as plant_kind
@@ -58,12 +65,33 @@ def warm(exp, *, plant: str | None = None, only_loop: bool = False) -> list[str]
     made = []
     with for_run(e.threads) as threads:
         if setup.protocol.has_dynamics:
-            kind.load()(setup, timing).compile_periods(LoopTypes(setup.protocol), build_layers(setup, timing))
-            made.append(f"the loop of whole periods on {threads} thread{'s' if threads > 1 else ''}")
+            layers = build_layers(setup, timing)
+            if beside:                         # what the loop calls through addresses
+                LoopTypes(setup.protocol).stepper(timing.control_dt)
+                layers.loop_parts()
+                made.append("the controllers' row step" + ("" if layers.ideal else " and the fault layers' functions"))
+            else:
+                kind.load()(setup, timing).compile_periods(LoopTypes(setup.protocol), layers)
+                made.append(f"the loop of whole periods on {threads} thread{'s' if threads > 1 else ''}")
         if not only_loop:
             with kind.open(setup, timing):
                 made.append(f"the {e.plant} plant's force callback")
     return made
+
+
+def run_share(setup, timing, plant) -> None:
+    """A run's own share of a compile ahead: where a process beside this one compiles ahead into
+    the cache (:func:`ahead`: ``dacdr warm --beside``, the row step, the fault layers' functions
+    and the force callback), compile the loop of whole periods that ``plant`` (just made, its
+    force callback not installed yet) runs, typed with :class:`controllers.agent.LoopTypes`
+    without what that process compiles (the same types), so that the two processes compile at
+    the same time.  Called by :meth:`dacdr.plants.Plant.open`; nothing where no process is ahead."""
+    from controllers.agent import LoopTypes
+    from controllers.numba_cache import ahead_of_this
+    from dacdr.sampled import build_layers
+
+    if ahead_of_this() and hasattr(plant, "compile_periods") and setup.protocol.has_dynamics:
+        plant.compile_periods(LoopTypes(setup.protocol, row_step=False), build_layers(setup, timing), fns=False)
 
 
 def _compiles_periods(kind) -> bool:
@@ -110,7 +138,7 @@ def ahead(path, sets, plant: str | None, exp):
     if free < 2 or done.exists():
         yield None
         return
-    cmd = [sys.executable, "-c", _CLI, _HERE, "warm", str(path), "--threads", str(threads), "--only-loop"]
+    cmd = [sys.executable, "-c", _CLI, _HERE, "warm", str(path), "--threads", str(threads), "--beside"]
     cmd += [a for s in sets for a in ("--set", s)] + (["--plant", plant] if plant else [])
     try:
         done.parent.mkdir(parents=True, exist_ok=True)

@@ -44,6 +44,22 @@ def test_the_loop_types_are_the_controllers_types(name):
     assert typeof(ahead.q) == typeof(real.q) and typeof(ahead.deg) == typeof(real.deg)
     assert ahead.stepper(0.01).kernel.fn_r == 0 and ahead.stepper(0.01).kernel.fn_c == 0
     assert real.stepper(0.01).kernel.fn_r != 0
+    bare = LoopTypes(pr, row_step=False)                     # a run's own share: the row step compiled beside
+    assert typeof(bare.stepper(0.01)) == typeof(real.stepper(0.01)) and bare.stepper(0.01).rows.fn == 0
+    assert real.stepper(0.01).rows.fn != 0
+
+
+def test_the_layers_parts_without_their_functions_are_of_the_same_types():
+    """The fault layers as a run's own share of a compile ahead types the loop with them (their
+    functions not compiled: compiled beside) are of the types of the layers a run builds."""
+    from dacdr.runner import check_plant
+    from dacdr.sampled import build_layers
+    setup = _setup("robustness/loss.toml")
+    layers = build_layers(setup, check_plant(setup))
+    assert not layers.ideal
+    (g1, bare), (g2, real) = layers.loop_parts(fns=False), layers.loop_parts()
+    assert typeof(bare) == typeof(real) and typeof(g1) == typeof(g2)
+    assert set(bare.fns.sense) == {0} and real.fns.sense.fn != 0
 
 
 _RUN = r"""
@@ -52,17 +68,21 @@ import dacdr.threads
 dacdr.threads.free_cores = lambda *a, **k: 2       # a second core free, whatever the suite's other worker does
 from dacdr.cli import main
 code = main(sys.argv[1:])
+from controllers.kernels import advance_rows
+from dacdr.testbed.forces import _apply_linear
 from dacdr.testbed.loop import run_periods
-st = run_periods.stats
-print(json.dumps({"code": code, "hits": sum(st.cache_hits.values()), "misses": sum(st.cache_misses.values())}))
+print(json.dumps({"code": code, **{f.__name__: [sum(f.stats.cache_hits.values()), sum(f.stats.cache_misses.values())]
+                                   for f in (advance_rows, _apply_linear, run_periods)}}))
 """
 
 
-def test_a_cold_run_reads_the_loop_compiled_beside_it(tmp_path):
-    """``dacdr run`` on an empty numba cache starts ``dacdr warm`` beside itself, waits for it where
-    it would compile the loop, and reads the loop from the cache (no compile of its own: numba's
-    cache misses 0); the marker says the experiment is ready, so the next run starts nothing; and
-    the run's numbers are those of a run that compiled everything itself."""
+def test_a_cold_run_shares_its_compile_with_the_process_beside_it(tmp_path):
+    """``dacdr run`` on an empty numba cache starts ``dacdr warm --beside`` beside itself, which
+    compiles the controllers' row step and the force callback while the run compiles its protocol
+    and the loop; the run waits for it before it installs the force callback and reads both from
+    the cache (numba's cache: a hit each, no miss), the loop its own compile (one miss); the marker
+    says the experiment is ready, so the next run starts nothing; and the run's numbers are those
+    of a run that compiled everything itself."""
     cache = tmp_path / "numba"
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), DACDR_WARM="1")
     args = ["run", "paper/case1", "--duration", "0.2", "--threads", "1"]
@@ -72,9 +92,11 @@ def test_a_cold_run_reads_the_loop_compiled_beside_it(tmp_path):
                           capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     stats = json.loads(done.stdout.strip().splitlines()[-1])
-    assert stats == {"code": 0, "hits": 1, "misses": 0}, stats
+    assert stats == {"code": 0, "advance_rows": [1, 0], "_apply_linear": [1, 0], "run_periods": [0, 1]}, stats
     logs = list(cache.glob("*/warm/*.log"))
-    assert len(logs) == 1 and "ready in" in logs[0].read_text(), [p.read_text() for p in logs]
+    assert len(logs) == 1, logs
+    said = logs[0].read_text()
+    assert "ready in" in said and "row step" in said and "force callback" in said and "loop" not in said, said
     assert logs[0].with_suffix("").exists()                   # the marker: the next run starts nothing
 
     assert main([*args, "--out", str(tmp_path / "alone")]) == 0           # this process, compiling itself

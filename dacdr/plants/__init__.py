@@ -84,7 +84,10 @@ class Plant:
         """A sampled plant made for ``setup`` as a context manager (the plant itself where it is
         one: its ``__exit__`` frees what it holds)."""
         import contextlib
+
+        from dacdr.warm import run_share
         p = self.load()(setup, timing)
+        run_share(setup, timing, p)            # where a process beside compiles ahead: this run's share
         return p if hasattr(p, "__enter__") else contextlib.nullcontext(p)
 
 

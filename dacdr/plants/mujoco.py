@@ -41,6 +41,7 @@ select_gl(required=False)              # MUJOCO_GL before mujoco is imported (no
 import mujoco  # noqa: E402
 
 from dacdr.errors import ConfigError, DivergedError
+from controllers import numba_cache
 from controllers.abi import Typed
 from controllers.kernels import Job
 from dacdr.faults.actuation import Thrusters
@@ -205,6 +206,9 @@ class MujocoPlant:
 
     # ------------------------------------------------------------ context
     def __enter__(self):
+        # where another process compiles ahead (dacdr warm beside a run: the force callback among
+        # what it compiles), it is read from the cache once that one is done
+        numba_cache.wait_ahead()
         self._ctx = control_callback(self.d, self._forces, native=self._native if self._use_native else None)
         self._ctx.__enter__()
         self._native_in = native_active()
@@ -299,6 +303,7 @@ class MujocoPlant:
         from dacdr.testbed.forces import time_offset
         from dacdr.testbed.loop import Physics, periods_runner
 
+        numba_cache.wait_ahead()               # the row step, the layers' functions: compiled ahead beside
         toff = time_offset()
         job = self._physics_job()
         if toff is None or job is None or self.native_step(self.timing.control_dt) is None:
@@ -312,17 +317,18 @@ class MujocoPlant:
         return periods_runner(phys, *self._loop_actuation(), ctrl, layers, self.timing.control_dt, still=still,
                               took=self._took_periods)
 
-    def compile_periods(self, ctrl, layers) -> None:
+    def compile_periods(self, ctrl, layers, *, fns: bool = True) -> None:
         """Compile (or read from numba's cache) the loop :meth:`periods_runner` runs with the
         controllers ``ctrl`` and the ``layers``, without the C callback installed and without
         running anything (a compile ahead: :mod:`dacdr.warm`; the loop's types do not depend on
-        the addresses it is given, here 0)."""
+        the addresses it is given, here 0; ``fns=False``: the layers' functions are not compiled,
+        :meth:`dacdr.sampled.Layers.loop_parts`)."""
         from dacdr.testbed.loop import Physics, periods_runner
 
         d = self.d
         phys = Physics(Job(0, 0, 0, self.timing.physics_per_control), 0, d.qpos, d.qvel)
         periods_runner(phys, *self._loop_actuation(), ctrl, layers, self.timing.control_dt, still=lambda: False,
-                       took=None)
+                       took=None, fns=fns)
 
     def _loop_actuation(self) -> tuple:
         """The loop's :class:`~dacdr.testbed.loop.Actuation` of this plant, and its thrusters'
