@@ -52,16 +52,21 @@ def configure() -> str | None:
     os.environ.setdefault("NUMBA_OPT", OPT_LEVEL)
     try:
         import numba
+        from numba.core.config import reload_config
     except ImportError:                                   # pragma: no cover - numba is a dependency
         return None
-    if getattr(configure, "done", None):
-        return configure.done
-    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "dacdr", "numba")
-    folder = os.path.join(base, source_hash())
-    numba.config.CACHE_DIR = folder
-    configure.done = folder
-    return folder
+    if not getattr(configure, "done", None):
+        base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+            os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "dacdr", "numba")
+        configure.done = os.path.join(base, source_hash())
+    # numba reads its environment again at every compile and, where it changed since numba last
+    # read it, resets every setting to it, the cache folder too: where numba was imported before
+    # the level above was set, the first compile would put the folder back to the environment's
+    # (and the functions made after it would cache there, beside stale copies).  So numba reads
+    # the environment now, and the folder is set after that.
+    reload_config()
+    numba.config.CACHE_DIR = configure.done
+    return configure.done
 
 
 _ahead: list = []          # processes compiling into this cache ahead of this one (subprocess.Popen)

@@ -117,10 +117,12 @@ def test_the_row_step_is_compiled_once_and_the_steps_above_it_hold_no_copy():
 
 
 @pytest.mark.parametrize("given, level", [(None, 1), ("3", 3), ("0", 0)])
-def test_dacdr_compiles_at_its_optimisation_level_unless_numba_opt_is_set(given, level):
+def test_dacdr_compiles_at_its_optimisation_level_unless_numba_opt_is_set(given, level, tmp_path):
     """Importing dacdr sets numba's LLVM optimisation level to 1 where NUMBA_OPT is not set (in
     the environment, which numba reads at every compile and the processes dacdr starts
-    inherit); a level the user set is kept."""
+    inherit); a level the user set is kept.  numba imported first, its cache folder stays the
+    one of these sources after a compile (which reads the environment again), for what is
+    imported after it too."""
     import os
     import subprocess
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_OPT"}
@@ -131,7 +133,12 @@ def test_dacdr_compiles_at_its_optimisation_level_unless_numba_opt_is_set(given,
             "njit(lambda x: x + 1)(1)\n"
             "child = subprocess.run([sys.executable, '-c', 'import os; print(os.environ[\"NUMBA_OPT\"])'],"
             " capture_output=True, text=True).stdout.strip()\n"
-            "print(int(numba.config.OPT), child)")
+            "from controllers.numba_cache import configure\n"
+            "from dacdr.testbed import loop\n"
+            "folder = os.path.join(os.environ['NUMBA_CACHE_DIR'], configure().rpartition(os.sep)[2])\n"
+            "print(int(numba.config.OPT), child, numba.config.CACHE_DIR == folder,"
+            " loop.run_periods._cache._cache_path.startswith(folder + os.sep))")
+    env["NUMBA_CACHE_DIR"] = str(tmp_path)
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.split() == [str(level), str(level)]
+    assert done.stdout.split() == [str(level), str(level), "True", "True"]
