@@ -155,7 +155,8 @@ def _cmd_warm(args) -> int:
     threads = choose(exp.experiment.threads)
     with pinned(threads):
         made = warm(exp, plant=args.plant, only_loop=args.only_loop, beside=args.beside)
-    mark_ready(find_experiment(args.file), sets, args.plant, threads)      # what dacdr run looks for
+    if not args.beside:                          # (beside a run, the run marks it once its own share is done)
+        mark_ready(find_experiment(args.file), sets, args.plant, threads)      # what dacdr run looks for
     print(f"{shown(args.file)}  ready in {time.perf_counter() - t0:.1f} s: "
           + (f"{', '.join(made)} (the protocol's equations compile at its first run)" if made else
              f"nothing to compile ahead on the {exp.experiment.plant if args.plant is None else args.plant} plant"))

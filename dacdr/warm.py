@@ -90,8 +90,15 @@ def run_share(setup, timing, plant) -> None:
     from controllers.numba_cache import ahead_of_this
     from dacdr.sampled import build_layers
 
-    if ahead_of_this() and hasattr(plant, "compile_periods") and setup.protocol.has_dynamics:
+    if not ahead_of_this():
+        return
+    if hasattr(plant, "compile_periods") and setup.protocol.has_dynamics:
         plant.compile_periods(LoopTypes(setup.protocol, row_step=False), build_layers(setup, timing), fns=False)
+    _shared["loop"] = True
+
+
+#: whether this run's share of the compile ahead (:func:`run_share`) is done
+_shared = {"loop": False}
 
 
 def _compiles_periods(kind) -> bool:
@@ -101,7 +108,8 @@ def _compiles_periods(kind) -> bool:
 
 
 def mark_ready(path, sets=(), plant: str | None = None, threads: int | None = None) -> None:
-    """Write the :func:`marker` of the experiment file ``path`` (after :func:`warm` made it ready)."""
+    """Write the :func:`marker` of the experiment file ``path`` (after :func:`warm` made all of it
+    ready; :func:`ahead` writes it after both shares of a compile beside a run)."""
     done = marker(path, sets, plant, threads)
     done.parent.mkdir(parents=True, exist_ok=True)
     done.touch()
@@ -124,7 +132,9 @@ def ahead(path, sets, plant: str | None, exp):
     ready in this cache before, a second core free), start ``dacdr warm`` for it in another
     process, recorded with :func:`controllers.numba_cache.compiling_ahead`, and hold the run's
     threads at the count chosen now (:func:`dacdr.threads.pinned`), which that process takes too.
-    That process is stopped at the end where it still runs.  Yields it, or None."""
+    That process is stopped at the end where it still runs; where it ended well and the run
+    compiled its own share (:func:`run_share`), the experiment's :func:`marker` is written.
+    Yields it, or None."""
     from controllers.numba_cache import compiling_ahead
     from dacdr.plants import plant as plant_kind
     from dacdr.threads import choose, free_cores, pinned
@@ -148,10 +158,12 @@ def ahead(path, sets, plant: str | None, exp):
         yield None
         return
     compiling_ahead(process)
+    _shared["loop"] = False
     try:
         with pinned(threads):
             yield process
     finally:
         if process.poll() is None:
             process.kill()
-        process.wait()
+        if process.wait() == 0 and _shared["loop"]:     # both shares in the cache: later runs start nothing
+            done.touch()

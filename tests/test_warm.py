@@ -107,7 +107,7 @@ def test_a_cold_run_shares_its_compile_with_the_process_beside_it(tmp_path):
 
 def test_dacdr_warm_marks_the_experiment_ready(tmp_path, capsys, monkeypatch):
     """``dacdr warm`` says what it made ready and marks the experiment, after which a run starts
-    no process beside itself; a plant stepped from Python has nothing to compile ahead, and a run
+    no process beside itself (``--beside``, a run's other share, does not mark it); a plant stepped from Python has nothing to compile ahead, and a run
     on it starts none; DACDR_WARM=0 starts none either; a file that is not there is refused with
     exit code 2, in one line."""
     from dacdr import threads
@@ -127,6 +127,8 @@ def test_dacdr_warm_marks_the_experiment_ready(tmp_path, capsys, monkeypatch):
     with ahead(path, [], None, exp) as process:
         assert process is None
     ready.unlink()
+    assert main(["warm", "paper/case1", "--beside"]) == 0       # a share: the run beside it marks the experiment
+    assert "row step" in capsys.readouterr().out and not ready.exists()
     assert main(["warm", "paper/case1", "--plant", "linear-sampled"]) == 0      # stepped from Python
     assert "nothing to compile ahead on the linear-sampled plant" in capsys.readouterr().out
     with ahead(path, [], "linear-sampled", exp) as process:
