@@ -41,7 +41,7 @@ from dacdr.faults.sensing import Sensing
 from dacdr.assembly import Setup, initial_q, log_sample, stack_samples
 
 __all__ = ["Timing", "check_rates", "Layers", "build_layers", "run_sampled", "SampledRun", "WHOLE_PERIODS",
-           "LoopGraph", "FaultArrays", "LayerFns"]
+           "LoopGraph", "FaultArrays", "LayerFns", "LAYER_FNS"]
 
 #: the run's graph as the compiled loop's ideal world takes it: L1, L2 and the followers'
 #: adjacency A (:class:`dacdr.csr.CSR` each)
@@ -56,7 +56,9 @@ FaultArrays = namedtuple("FaultArrays", "sensing network drop dead_from triggere
 #: :func:`~dacdr.faults.network.route`, :func:`~dacdr.faults.network.deliver`), each compiled once
 #: for these layers' types and called by the compiled loop through its address
 #: (:class:`controllers.native.Native`): no variant of the loop compiles them again
-LayerFns = namedtuple("LayerFns", "sense route deliver")
+#: the names of the layers' functions, in :class:`LayerFns`'s order
+LAYER_FNS = ("sense", "route", "deliver")
+LayerFns = namedtuple("LayerFns", LAYER_FNS)
 
 
 @dataclass(frozen=True)
@@ -152,12 +154,13 @@ class Layers:
         if self.triggered:
             self.e_last[:] = e
 
-    def loop_parts(self, fns: bool = True) -> tuple:
+    def loop_parts(self, fns=True) -> tuple:
         """What the compiled loop of whole periods (:mod:`dacdr.testbed.loop`) takes of these
         layers: (the run's graph, :class:`LoopGraph`; the fault layers, :class:`FaultArrays`, or
         None where the layers are ideal: the loop then leaves them out of its compiled code).
-        ``fns=False``: the layers' functions are not compiled (their addresses 0, the same types:
-        for a loop compiled while another process compiles them; it must never run)."""
+        ``fns``: which of the layers' functions (:class:`LayerFns` field names; True: all) are
+        compiled; the others' addresses are 0, of the same types (for a loop compiled while another
+        process compiles them; it must not run)."""
         s, net = self.sensing, self.network
         graph = LoopGraph(s.L1_csr, s.L2_csr, net.A_csr)
         if self.ideal:
@@ -165,12 +168,13 @@ class Layers:
         none = np.zeros((net.N, self.P))
         faults = FaultArrays(s.compiled, net.compiled, net.drop, self.dead_from, bool(self.triggered),
                              none if self.sent is None else self.sent, none if self.e_last is None else self.e_last,
-                             self._layer_fns() if fns else LayerFns(native.NONE, native.NONE, native.NONE))
+                             self._layer_fns(LAYER_FNS if fns is True else fns or ()))
         return graph, faults
 
-    def _layer_fns(self) -> LayerFns:
-        """The layers' functions compiled for their arrays' types and the loop's (C-contiguous
-        float64: the measured states, xi, the messages and inboxes (N, .), the degrees (N,))."""
+    def _layer_fns(self, which) -> LayerFns:
+        """The layers' functions named in ``which`` compiled for their arrays' types and the loop's
+        (C-contiguous float64: the measured states, xi, the messages and inboxes (N, .), the degrees
+        (N,)), the others :data:`controllers.native.NONE`."""
         from numba import typeof, types
 
         from dacdr.faults.network import deliver, route
@@ -178,8 +182,10 @@ class Layers:
         s, net = self.sensing, self.network
         a2, a1, k = types.float64[:, ::1], types.float64[::1], types.int64
         drop, arrays = typeof(net.drop), typeof(net.compiled)
-        return LayerFns(native.native(sense, (k, a2, a2, typeof(s.compiled), a2, drop)),
-                        native.native(route, (k, arrays, drop)), native.native(deliver, (k, a2, arrays, a2, a1)))
+        made = {"sense": lambda: native.native(sense, (k, a2, a2, typeof(s.compiled), a2, drop)),
+                "route": lambda: native.native(route, (k, arrays, drop)),
+                "deliver": lambda: native.native(deliver, (k, a2, arrays, a2, a1))}
+        return LayerFns(*(made[f]() if f in which else native.NONE for f in LAYER_FNS))
 
 
 def build_layers(setup: Setup, timing: Timing) -> Layers:

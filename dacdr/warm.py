@@ -46,14 +46,14 @@ def warm(exp, *, plant: str | None = None, only_loop: bool = False, beside: bool
     periods of this run's kind (its fault layers, its thrusters, and the threads it would take
     now, :func:`dacdr.threads.choose`) with the controllers' row step and the fault layers'
     functions it calls, then the plant's force callback (not with ``only_loop``).  ``beside``:
-    all but the loop itself, which a run beside this process compiles meanwhile
-    (:func:`run_share`).  Nothing is run and the protocol's equations are not compiled.  Returns
-    what it made ready, one line each."""
+    all but the loop itself and the fault layers' :data:`RUN_LAYER_FNS`, which a run beside this
+    process compiles meanwhile (:func:`run_share`).  Nothing is run and the protocol's equations
+    are not compiled.  Returns what it made ready, one line each."""
     from controllers.agent import LoopTypes
     from dacdr.assembly import build_setup
     from dacdr.plants import plant as plant_kind
     from dacdr.runner import check_plant
-    from dacdr.sampled import build_layers
+    from dacdr.sampled import LAYER_FNS, build_layers
     from dacdr.threads import for_run
 
     setup = build_setup(exp.resolve(plant=plant), check_equations_too=False, compile_protocol=False)
@@ -66,10 +66,10 @@ def warm(exp, *, plant: str | None = None, only_loop: bool = False, beside: bool
     with for_run(e.threads) as threads:
         if setup.protocol.has_dynamics:
             layers = build_layers(setup, timing)
-            if beside:                         # what the loop calls through addresses
+            if beside:                         # what the loop calls through addresses, less the run's share
                 LoopTypes(setup.protocol).stepper(timing.control_dt)
-                layers.loop_parts()
-                made.append("the controllers' row step" + ("" if layers.ideal else " and the fault layers' functions"))
+                layers.loop_parts(tuple(f for f in LAYER_FNS if f not in RUN_LAYER_FNS))
+                made.append("the controllers' row step" + ("" if layers.ideal else " and the fault layers' sense"))
             else:
                 kind.load()(setup, timing).compile_periods(LoopTypes(setup.protocol), layers)
                 made.append(f"the loop of whole periods on {threads} thread{'s' if threads > 1 else ''}")
@@ -81,11 +81,12 @@ def warm(exp, *, plant: str | None = None, only_loop: bool = False, beside: bool
 
 def run_share(setup, timing, plant) -> None:
     """A run's own share of a compile ahead: where a process beside this one compiles ahead into
-    the cache (:func:`ahead`: ``dacdr warm --beside``, the row step, the fault layers' functions
+    the cache (:func:`ahead`: ``dacdr warm --beside``, the row step, the fault layers' ``sense``
     and the force callback), compile the loop of whole periods that ``plant`` (just made, its
     force callback not installed yet) runs, typed with :class:`controllers.agent.LoopTypes`
-    without what that process compiles (the same types), so that the two processes compile at
-    the same time.  Called by :meth:`dacdr.plants.Plant.open`; nothing where no process is ahead."""
+    without what that process compiles (the same types), then the fault layers'
+    :data:`RUN_LAYER_FNS`, so that the two processes compile at the same time.  Called by
+    :meth:`dacdr.plants.Plant.open`; nothing where no process is ahead."""
     from controllers.agent import LoopTypes
     from controllers.numba_cache import ahead_of_this
     from dacdr.sampled import build_layers
@@ -93,8 +94,16 @@ def run_share(setup, timing, plant) -> None:
     if not ahead_of_this():
         return
     if hasattr(plant, "compile_periods") and setup.protocol.has_dynamics:
-        plant.compile_periods(LoopTypes(setup.protocol, row_step=False), build_layers(setup, timing), fns=False)
+        layers = build_layers(setup, timing)
+        plant.compile_periods(LoopTypes(setup.protocol, row_step=False), layers, fns=False)
+        layers.loop_parts(RUN_LAYER_FNS)
     _shared["loop"] = True
+
+
+#: the fault layers' functions (:class:`dacdr.sampled.LayerFns`) a run compiles itself after its
+#: loop, beside ``dacdr warm --beside``, which compiles the other (``sense``): so the two shares
+#: are of some equal size (measured, ``docs/performance.md``)
+RUN_LAYER_FNS = ("route", "deliver")
 
 
 #: whether this run's share of the compile ahead (:func:`run_share`) is done

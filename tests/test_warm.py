@@ -58,8 +58,10 @@ def test_the_layers_parts_without_their_functions_are_of_the_same_types():
     layers = build_layers(setup, check_plant(setup))
     assert not layers.ideal
     (g1, bare), (g2, real) = layers.loop_parts(fns=False), layers.loop_parts()
-    assert typeof(bare) == typeof(real) and typeof(g1) == typeof(g2)
-    assert set(bare.fns.sense) == {0} and real.fns.sense.fn != 0
+    (_, part) = layers.loop_parts(("route", "deliver"))
+    assert typeof(bare) == typeof(real) == typeof(part) and typeof(g1) == typeof(g2)
+    assert set(bare.fns.sense) == set(bare.fns.route) == set(part.fns.sense) == {0} and real.fns.sense.fn != 0
+    assert part.fns.route == real.fns.route and part.fns.deliver == real.fns.deliver != (0, 0)
 
 
 _RUN = r"""
