@@ -85,7 +85,8 @@ def run_share(setup, timing, plant) -> None:
     and the force callback), compile the loop of whole periods that ``plant`` (just made, its
     force callback not installed yet) runs, typed with :class:`controllers.agent.LoopTypes`
     without what that process compiles (the same types), then the fault layers'
-    :data:`RUN_LAYER_FNS`, so that the two processes compile at the same time.  Called by
+    :data:`RUN_LAYER_FNS` and the protocol's linear states' matrices, so that the two processes
+    compile at the same time.  Called by
     :meth:`dacdr.plants.Plant.open`; nothing where no process is ahead."""
     from controllers.agent import LoopTypes
     from controllers.numba_cache import ahead_of_this
@@ -97,6 +98,7 @@ def run_share(setup, timing, plant) -> None:
         layers = build_layers(setup, timing)
         plant.compile_periods(LoopTypes(setup.protocol, row_step=False), layers, fns=False)
         layers.loop_parts(RUN_LAYER_FNS)
+        setup.protocol.linear_matrices()       # (the controllers' own, kept: made now, while that one compiles)
     _shared["loop"] = True
 
 
