@@ -26,6 +26,8 @@ def _norms(a: np.ndarray) -> np.ndarray:
     a = np.asarray(a, float)
     with np.errstate(over="ignore"):
         n = np.sqrt(np.sum(a * a, axis=-1))
+        if np.isfinite(n.sum()):         # no norm is infinite (the usual case, one call: a log sample's)
+            return n
     redo = np.isinf(n) & np.all(np.isfinite(a), axis=-1)
     if redo.any():
         b = a[redo]

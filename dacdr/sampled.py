@@ -115,14 +115,18 @@ class Layers:
     sent: np.ndarray | None = None
     e_last: np.ndarray | None = None
 
+    def __post_init__(self):
+        #: whether any follower dies in the run (``dead_from`` is fixed when the layers are made)
+        self.someone_dies = bool(np.any(self.dead_from != NEVER))
+
     @property
     def ideal(self) -> bool:
         """Exact measurements, every message at once on one graph, nobody failing."""
-        return self.sensing.ideal and not self.network.general and bool(np.all(self.dead_from == NEVER))
+        return self.sensing.ideal and not self.network.general and not self.someone_dies
 
     def cut_dead(self, k: int, u) -> None:
         """Period k's input of the dead followers set to 0 (u (N, m) in place)."""
-        if not np.all(self.dead_from == NEVER):
+        if self.someone_dies:
             cut_dead(k, u, self.dead_from)
 
     def measure(self, k: int, xF, xL, ctrl: AgentController | None = None, t: float = 0.0) -> np.ndarray:
