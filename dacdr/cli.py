@@ -415,8 +415,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="only the loop of whole periods, not the plant's force callback (dacdr run beside it "
                         "compiles that itself)")
     w.add_argument("--beside", action="store_true",
-                   help="all but the loop itself (the row step, the fault layers' functions, the force callback): "
-                        "what dacdr run on a cold cache starts beside itself while it compiles the loop")
+                   help="what dacdr run on a cold cache starts beside itself while it compiles the loop (the row "
+                        "step, the fault layers' sense, the force callback)")
     _set_arg(w)
     w.set_defaults(func=_cmd_warm)
     v = sub.add_parser("render", help="render a finished run to MP4 from its log")

@@ -12,9 +12,10 @@ compiling the protocol at all, typing it with :class:`controllers.agent.LoopType
 ``dacdr run`` shares it with a process beside itself (:func:`ahead`): where this experiment was
 not made ahead in this cache yet and a second core is free, it starts ``dacdr warm --beside`` in
 another process, which compiles what the loop calls through addresses (the controllers' row
-step, the fault layers' functions) and the plant's force callback, while the run compiles its
+step, the fault layers' ``sense``) and the plant's force callback, while the run compiles its
 protocol's equations, designs, builds the scene and then compiles the loop itself
-(:func:`run_share`, typed without what the other process compiles: the same types).  The run
+(:func:`run_share`, typed without what the other process compiles: the same types) and the
+fault layers' other functions.  The run
 waits for that process where it would compile what that one compiles
 (:func:`controllers.numba_cache.wait_ahead`: before the force callback is installed), then reads
 it from the cache.  The two shares are of some equal size on this project's machine

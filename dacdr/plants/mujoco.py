@@ -317,11 +317,11 @@ class MujocoPlant:
         return periods_runner(phys, *self._loop_actuation(), ctrl, layers, self.timing.control_dt, still=still,
                               took=self._took_periods)
 
-    def compile_periods(self, ctrl, layers, *, fns: bool = True) -> None:
+    def compile_periods(self, ctrl, layers, *, fns=True) -> None:
         """Compile (or read from numba's cache) the loop :meth:`periods_runner` runs with the
         controllers ``ctrl`` and the ``layers``, without the C callback installed and without
         running anything (a compile ahead: :mod:`dacdr.warm`; the loop's types do not depend on
-        the addresses it is given, here 0; ``fns=False``: the layers' functions are not compiled,
+        the addresses it is given, here 0; ``fns``: which of the layers' functions are compiled,
         :meth:`dacdr.sampled.Layers.loop_parts`)."""
         from dacdr.testbed.loop import Physics, periods_runner
 

@@ -248,8 +248,7 @@ def run_periods(n, k0, phys, act, graph, faults, thrusters, st, Q, dt, w, report
     return worst
 
 
-def periods_runner(phys: Physics, act: Actuation, thrusters, ctrl, layers, dt: float, *, still, took,
-                   fns: bool = True):
+def periods_runner(phys: Physics, act: Actuation, thrusters, ctrl, layers, dt: float, *, still, took, fns=True):
     """A function ``run(n, k, given) -> (done, failed, stalled)`` that runs ``n`` whole control
     periods of ``dt`` from period ``k`` of the sampled loop in one compiled call (:func:`run_periods`),
     with the plant's ``phys``, ``act`` and ``thrusters`` (None where ideal), the controllers
@@ -264,8 +263,8 @@ def periods_runner(phys: Physics, act: Actuation, thrusters, ctrl, layers, dt: f
     periods completed; ``failed``: the row of an agent whose step failed in the next period (its
     physics stepped), else -1; ``stalled``: MuJoCo's time did not advance in the next period
     (stepped whole).  An equation of the protocol that raises raises here, as it does in Python.
-    ``fns=False``: the layers' functions are not compiled (:meth:`dacdr.sampled.Layers.loop_parts`;
-    a loop compiled ahead, never run).  Where another process compiles ahead into numba's cache
+    ``fns``: which of the layers' functions are compiled (:meth:`dacdr.sampled.Layers.loop_parts`;
+    the others' addresses 0: a loop compiled ahead, never run).  Where another process compiles ahead into numba's cache
     (:mod:`dacdr.warm`), the caller waits for it first (:func:`controllers.numba_cache.wait_ahead`)."""
     st = ctrl.stepper(dt)
     if st is None:
