@@ -126,7 +126,8 @@ def _cmd_run(args) -> int:
     try:
         with ahead(find_experiment(args.file), sets, args.plant, exp):     # the loop compiled beside, on a cold cache
             out = run_experiment(exp, Path(args.out) if args.out else None, seed=args.seed, duration=args.duration,
-                                 plant=args.plant, quiet=False, video=args.video, video_options=video, live=live)
+                                 plant=args.plant, figures=not args.no_figures, quiet=False, video=args.video,
+                                 video_options=video, live=live)
     finally:
         if live is not None:
             live.close()
@@ -397,6 +398,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--threads", type=int, help="threads of the compiled step (default: the cores free when the run "
                                                "starts; as [experiment] threads)")
     r.add_argument("--video", action="store_true", help="also render video.mp4 (offscreen, EGL)")
+    r.add_argument("--no-figures", action="store_true",
+                   help="write no figures/ (a second a run: many runs from a script; dacdr plot RUN draws them later)")
     r.add_argument("--live", action="store_true",
                    help="serve the run's channels over Foxglove's WebSocket protocol while it runs")
     r.add_argument("--host", help="interface the live view listens on (default 127.0.0.1; 0.0.0.0 for all)")

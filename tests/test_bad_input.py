@@ -126,7 +126,7 @@ def test_allow_below_bound_runs_the_static_protocol(tmp_path, case1):
     d = edit(edit(case1, "protocol", "rho", 20.0), "protocol", "allow_below_bound", True)
     f = tmp_path / "below.toml"
     f.write_text(dumps_toml(edit(d, "experiment", "duration", 0.5)))
-    assert main(["run", str(f), "--out", str(tmp_path / "run"), "--plant", "linear"]) == 0
+    assert main(["run", "--no-figures", str(f), "--out", str(tmp_path / "run"), "--plant", "linear"]) == 0
     assert (tmp_path / "run" / "summary.json").is_file()
 
 

@@ -152,7 +152,7 @@ def test_a_protocol_of_your_own_from_the_command_line(paper_dir, lab, tmp_path):
     f = lab / "cli.toml"
     f.write_text(dumps_toml(doc))
     out = tmp_path / "run"
-    assert main(["run", str(f), "--out", str(out)]) == 0
+    assert main(["run", "--no-figures", str(f), "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["protocol_class"] == f"{(lab / 'mine.py').resolve()}:MyAdaptive"
     assert summary["protocol"] == "MyAdaptive" and summary["protocol_params"]["sigma"] == [0.5, 0.4, 0.3, 0.2, 0.1]
@@ -169,7 +169,7 @@ def test_a_protocol_of_your_own_from_the_command_line(paper_dir, lab, tmp_path):
     np.testing.assert_allclose(run.dhat, run.z + np.einsum("sn,tin->tis", np.asarray(run.design["L"]), run.xi),
                                rtol=1e-12, atol=1e-12)
     again = tmp_path / "again"
-    assert main(["run", str(out / "config.resolved.toml"), "--out", str(again)]) == 0
+    assert main(["run", "--no-figures", str(out / "config.resolved.toml"), "--out", str(again)]) == 0
     np.testing.assert_array_equal(load_run(again).x, run.x)
 
 
@@ -196,7 +196,7 @@ def test_a_declared_parameter_is_validated_overridden_and_swept(paper_dir, lab, 
     base["experiment"].update(duration=0.05, plant="linear-sampled")
     f.write_text(dumps_toml(base))
     out = tmp_path / "set"
-    assert main(["run", str(f), "--out", str(out), "--set", "protocol.filter_rate=2.5"]) == 0
+    assert main(["run", "--no-figures", str(f), "--out", str(out), "--set", "protocol.filter_rate=2.5"]) == 0
     assert tomllib.loads((out / "config.resolved.toml").read_text())["protocol"]["filter_rate"] == 2.5
     camp = tmp_path / "camp.toml"
     camp.write_text(f'[sweep]\nexperiment = "{f.name}"\nseeds = 1\n[sweep.grid]\n"protocol.filter_rate" = [0.5, 2.0]\n')
@@ -297,7 +297,7 @@ def test_run_and_sweep_say_which_protocol_file_they_run(tmp_path):
     import sys
     root = Path(__file__).resolve().parents[1]
     lit = root / "experiments" / "literature"
-    r = subprocess.run([sys.executable, "-m", "dacdr.cli", "run", str(lit / "li2015.toml"), "--plant", "linear",
+    r = subprocess.run([sys.executable, "-m", "dacdr.cli", "run", "--no-figures", str(lit / "li2015.toml"), "--plant", "linear",
                         "--duration", "0.1", "--out", str(tmp_path / "run")], capture_output=True, text=True, cwd=root,
                        timeout=600)
     assert r.returncode == 0, r.stderr
@@ -309,7 +309,7 @@ def test_run_and_sweep_say_which_protocol_file_they_run(tmp_path):
                         "--workers", "0"], capture_output=True, text=True, cwd=root, timeout=600)
     assert r.returncode == 0, r.stderr
     assert r.stderr.splitlines().count(NOTICE.format("literature/li2015.py")) == 1, r.stderr
-    r = subprocess.run([sys.executable, "-m", "dacdr.cli", "run", "paper/case2", "--plant", "linear-sampled",
+    r = subprocess.run([sys.executable, "-m", "dacdr.cli", "run", "--no-figures", "paper/case2", "--plant", "linear-sampled",
                         "--duration", "0.1", "--out", str(tmp_path / "builtin")], capture_output=True, text=True,
                        cwd=root, timeout=600)
     assert r.returncode == 0 and "protocol code" not in r.stderr, r.stderr

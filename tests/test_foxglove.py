@@ -507,7 +507,7 @@ def test_a_1000_follower_run_conforms(tmp_path):
     doc, g = big_experiment(0.05)
     (tmp_path / "big.toml").write_text(dumps_toml(doc))
     out = tmp_path / "run"
-    assert main(["run", str(tmp_path / "big.toml"), "--out", str(out)]) == 0
+    assert main(["run", "--no-figures", str(tmp_path / "big.toml"), "--out", str(out)]) == 0
     msgs = _check_every_foxglove_message(out / "run.mcap")
     run = load_run(out)
     tfs = [m for _, tp, m in msgs if tp == "/tf"]

@@ -103,7 +103,7 @@ def test_li2015_on_mujoco_saturates_its_thrusters_and_still_heads_for_consensus(
     pytest.importorskip("mujoco")
     from dacdr.runlog import load_run
     out = tmp_path / "run"
-    assert main(["run", str(LIT / "li2015.toml"), "--out", str(out), "--duration", "40"]) == 0
+    assert main(["run", "--no-figures", str(LIT / "li2015.toml"), "--out", str(out), "--duration", "40"]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["plant"] == "mujoco" and s["compiled_periods"] > 0.99 * 40_000 and s["diverged"] is None
     assert s["saturated_control_periods"] > 0 and s["peak_control"] > 1e4

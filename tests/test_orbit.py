@@ -468,7 +468,7 @@ def test_orbit_on_a_linear_plant_is_one_warning_and_in_the_summary(tmp_path, pap
     f.write_text(dumps_toml(doc))
     with warnings.catch_warnings(record=True) as said:
         warnings.simplefilter("always")
-        assert main(["run", str(f), "--out", str(tmp_path / "run")]) == 0
+        assert main(["run", "--no-figures", str(f), "--out", str(tmp_path / "run")]) == 0
     lines = [str(w.message) for w in said if "[orbit]" in str(w.message)]
     assert lines == ["[orbit] gravity = 'two-body-j2' applies to the mujoco plant; linear-sampled runs the linear "
                      "Hill model of dynamics.eta0 = 0.001 rad/s"], [str(w.message) for w in said]

@@ -16,12 +16,12 @@ FIELDS = ("x", "u", "xi", "theta", "d", "dhat", "alpha", "b")
 
 def test_resolved_config_reproduces_the_run_bit_for_bit(tmp_path, paper_dir, capsys):
     first = tmp_path / "first"
-    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(first), "--duration", "6", "--plant", "linear"]) == 0
+    assert main(["run", "--no-figures", str(paper_dir / "case2.toml"), "--out", str(first), "--duration", "6", "--plant", "linear"]) == 0
     resolved = first / "config.resolved.toml"
     text = resolved.read_text()
     assert "uniform" not in text and "seed = 1" in text and "duration = 6.0" in text and 'plant = "linear"' in text
     second = tmp_path / "second"
-    assert main(["run", str(resolved), "--out", str(second)]) == 0
+    assert main(["run", "--no-figures", str(resolved), "--out", str(second)]) == 0
     a, b = load_run(first), load_run(second)
     np.testing.assert_array_equal(a.t, b.t)
     for f in FIELDS:
@@ -32,7 +32,7 @@ def test_resolved_config_reproduces_the_run_bit_for_bit(tmp_path, paper_dir, cap
         assert sa[key] == sb[key]
     # a different seed draws different states
     third = tmp_path / "third"
-    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(third), "--duration", "1", "--seed", "2",
+    assert main(["run", "--no-figures", str(paper_dir / "case2.toml"), "--out", str(third), "--duration", "1", "--seed", "2",
                  "--plant", "linear"]) == 0
     assert not np.array_equal(load_run(third).x[0], a.x[0])
 
@@ -41,8 +41,8 @@ def test_resolved_config_reproduces_the_run_bit_for_bit(tmp_path, paper_dir, cap
 def test_sampled_runs_reproduce_bit_for_bit(tmp_path, paper_dir, plant):
     pytest.importorskip("mujoco")
     first, second = tmp_path / "a", tmp_path / "b"
-    assert main(["run", str(paper_dir / "case2.toml"), "--out", str(first), "--duration", "1", "--plant", plant]) == 0
-    assert main(["run", str(first / "config.resolved.toml"), "--out", str(second)]) == 0
+    assert main(["run", "--no-figures", str(paper_dir / "case2.toml"), "--out", str(first), "--duration", "1", "--plant", plant]) == 0
+    assert main(["run", "--no-figures", str(first / "config.resolved.toml"), "--out", str(second)]) == 0
     a, b = load_run(first), load_run(second)
     assert a.summary["plant"] == b.summary["plant"] == plant
     for f in FIELDS:
@@ -95,6 +95,23 @@ def test_figures_written_and_compare(tmp_path, paper_dir, capsys):
     import matplotlib.image as mpimg
     img = mpimg.imread(a / "figures" / "error_norms.png")
     assert img.shape[0] > 300 and img.std() > 0.05                      # a real picture, not blank
+
+
+def test_a_run_without_figures_has_everything_else_and_dacdr_plot_draws_them_later(tmp_path, paper_dir, capsys):
+    """``dacdr run --no-figures`` writes the run directory without ``figures/`` (the same summary as
+    a run with them), and ``dacdr plot`` draws them from it afterwards, byte for byte the PNGs a
+    run with figures writes (matplotlib's Agg writes no date into a PNG)."""
+    a, b = tmp_path / "bare", tmp_path / "with"
+    args = ["run", str(paper_dir / "case2.toml"), "--duration", "1", "--plant", "linear"]
+    assert main([*args, "--no-figures", "--out", str(a)]) == 0 and main([*args, "--out", str(b)]) == 0
+    assert sorted(p.name for p in a.iterdir()) == ["config.resolved.toml", "run.mcap", "summary.json"]
+    same = ("converged", "convergence_time", "final_error", "max_error", "peak_control", "final_alpha")
+    sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
+    assert all(sa[k] == sb[k] for k in same)
+    assert main(["plot", str(a)]) == 0
+    for name in ("error_norms.png", "alpha_b.png"):
+        assert (a / "figures" / name).read_bytes() == (b / "figures" / name).read_bytes(), name
+    capsys.readouterr()
 
 
 def test_design_json_cli(capsys, paper_dir):

@@ -89,7 +89,7 @@ def test_threads_out_of_range_or_of_the_wrong_type_are_refused(tmp_path, capsys,
 
 def test_the_cli_takes_threads_and_refuses_too_many(tmp_path):
     from dacdr.cli import main
-    assert main(["run", str(PAPER / "case2.toml"), "--threads", str(threads.maximum() + 1),
+    assert main(["run", "--no-figures", str(PAPER / "case2.toml"), "--threads", str(threads.maximum() + 1),
                  "--out", str(tmp_path / "r")]) == 2
     assert not (tmp_path / "r").exists()
 

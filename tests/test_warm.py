@@ -87,7 +87,7 @@ def test_a_cold_run_shares_its_compile_with_the_process_beside_it(tmp_path):
     of a run that compiled everything itself."""
     cache = tmp_path / "numba"
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), DACDR_WARM="1")
-    args = ["run", "paper/case1", "--duration", "0.2", "--threads", "1"]
+    args = ["run", "--no-figures", "paper/case1", "--duration", "0.2", "--threads", "1"]
     here = tmp_path / "elsewhere"                  # a user's folder, not the checkout
     here.mkdir()
     done = subprocess.run([sys.executable, "-c", _RUN, *args, "--out", str(tmp_path / "beside")], cwd=here, env=env,
