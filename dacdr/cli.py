@@ -399,7 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                "starts; as [experiment] threads)")
     r.add_argument("--video", action="store_true", help="also render video.mp4 (offscreen, EGL)")
     r.add_argument("--no-figures", action="store_true",
-                   help="write no figures/ (a second a run: many runs from a script; dacdr plot RUN draws them later)")
+                   help="write no figures/ (they take a second or so: many short runs from a script; dacdr plot RUN "
+                        "draws them later)")
     r.add_argument("--live", action="store_true",
                    help="serve the run's channels over Foxglove's WebSocket protocol while it runs")
     r.add_argument("--host", help="interface the live view listens on (default 127.0.0.1; 0.0.0.0 for all)")
