@@ -155,7 +155,7 @@ def _cmd_warm(args) -> int:
     exp = _load(args.file, sets + ([f"experiment.threads={args.threads}"] if args.threads is not None else []))
     threads = choose(exp.experiment.threads)
     with pinned(threads):
-        made = warm(exp, plant=args.plant, only_loop=args.only_loop, beside=args.beside)
+        made = warm(exp, plant=args.plant, beside=args.beside)
     if not args.beside:                          # (beside a run, the run marks it once its own share is done)
         mark_ready(find_experiment(args.file), sets, args.plant, threads)      # what dacdr run looks for
     print(f"{shown(args.file)}  ready in {time.perf_counter() - t0:.1f} s: "
@@ -415,9 +415,6 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("file")
     w.add_argument("--plant", choices=plant_names())
     w.add_argument("--threads", type=int, help="the threads the runs will take (default: as dacdr run chooses)")
-    w.add_argument("--only-loop", action="store_true",
-                   help="only the loop of whole periods, not the plant's force callback (dacdr run beside it "
-                        "compiles that itself)")
     w.add_argument("--beside", action="store_true",
                    help="what dacdr run on a cold cache starts beside itself while it compiles the loop (the row "
                         "step, the fault layers' sense, the force callback)")

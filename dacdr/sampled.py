@@ -186,10 +186,9 @@ class Layers:
         s, net = self.sensing, self.network
         a2, a1, k = types.float64[:, ::1], types.float64[::1], types.int64
         drop, arrays = typeof(net.drop), typeof(net.compiled)
-        made = {"sense": lambda: native.native(sense, (k, a2, a2, typeof(s.compiled), a2, drop)),
-                "route": lambda: native.native(route, (k, arrays, drop)),
-                "deliver": lambda: native.native(deliver, (k, a2, arrays, a2, a1))}
-        return LayerFns(*(made[f]() if f in which else native.NONE for f in LAYER_FNS))
+        typed = {"sense": (sense, (k, a2, a2, typeof(s.compiled), a2, drop)), "route": (route, (k, arrays, drop)),
+                 "deliver": (deliver, (k, a2, arrays, a2, a1))}
+        return LayerFns(*(native.native(*typed[f]) if f in which else native.NONE for f in LAYER_FNS))
 
 
 def build_layers(setup: Setup, timing: Timing) -> Layers:

@@ -41,12 +41,12 @@ _CLI = "import sys; sys.path.insert(0, sys.argv.pop(1)); from dacdr.cli import m
 _HERE = str(Path(__file__).resolve().parents[1])
 
 
-def warm(exp, *, plant: str | None = None, only_loop: bool = False, beside: bool = False) -> list[str]:
+def warm(exp, *, plant: str | None = None, beside: bool = False) -> list[str]:
     """Compile (or read from numba's cache) what a run of the experiment ``exp`` on its plant
     (``plant``: another) compiles that its protocol's equations do not change: the loop of whole
     periods of this run's kind (its fault layers, its thrusters, and the threads it would take
     now, :func:`dacdr.threads.choose`) with the controllers' row step and the fault layers'
-    functions it calls, then the plant's force callback (not with ``only_loop``).  ``beside``:
+    functions it calls, then the plant's force callback.  ``beside``:
     all but the loop itself and the fault layers' :data:`RUN_LAYER_FNS`, which a run beside this
     process compiles meanwhile (:func:`run_share`).  Nothing is run and the protocol's equations
     are not compiled.  Returns what it made ready, one line each."""
@@ -69,14 +69,15 @@ def warm(exp, *, plant: str | None = None, only_loop: bool = False, beside: bool
             layers = build_layers(setup, timing)
             if beside:                         # what the loop calls through addresses, less the run's share
                 LoopTypes(setup.protocol).stepper(timing.control_dt)
-                layers.loop_parts(tuple(f for f in LAYER_FNS if f not in RUN_LAYER_FNS))
-                made.append("the controllers' row step" + ("" if layers.ideal else " and the fault layers' sense"))
+                own = tuple(f for f in LAYER_FNS if f not in RUN_LAYER_FNS)
+                layers.loop_parts(own)
+                made.append("the controllers' row step"
+                            + ("" if layers.ideal else f" and the fault layers' {', '.join(own)}"))
             else:
                 kind.load()(setup, timing).compile_periods(LoopTypes(setup.protocol), layers)
                 made.append(f"the loop of whole periods on {threads} thread{'s' if threads > 1 else ''}")
-        if not only_loop:
-            with kind.open(setup, timing):
-                made.append(f"the {e.plant} plant's force callback")
+        with kind.open(setup, timing):
+            made.append(f"the {e.plant} plant's force callback")
     return made
 
 

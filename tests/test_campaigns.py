@@ -75,8 +75,9 @@ def test_a_2x3_campaign_gives_the_runs_of_dacdr_run(two_by_three, tmp_path, caps
         if row["network.delay"] > 0:
             assert all(ln["max_age_s"] == pytest.approx(0.04) for ln in logged.summary["links"])
         out = tmp_path / f"run-{row['run_id']}"
-        assert main(["run", "--no-figures", "paper/case2", "--set", "experiment.duration=1.0", "--set", 'experiment.plant="linear-sampled"',
-                     "--set", f"network.delay={row['network.delay']!r}", "--seed", str(row["seed"]), "--out", str(out)]) == 0
+        assert main(["run", "--no-figures", "paper/case2", "--set", "experiment.duration=1.0",
+                     "--set", 'experiment.plant="linear-sampled"', "--set", f"network.delay={row['network.delay']!r}",
+                     "--seed", str(row["seed"]), "--out", str(out)]) == 0
         own = json.loads((out / "summary.json").read_text())
         for key in ("converged", "convergence_time", "final_error", "max_error", "peak_control", "peak_control_time"):
             ref = own[key]

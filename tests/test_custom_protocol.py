@@ -297,9 +297,9 @@ def test_run_and_sweep_say_which_protocol_file_they_run(tmp_path):
     import sys
     root = Path(__file__).resolve().parents[1]
     lit = root / "experiments" / "literature"
-    r = subprocess.run([sys.executable, "-m", "dacdr.cli", "run", "--no-figures", str(lit / "li2015.toml"), "--plant", "linear",
-                        "--duration", "0.1", "--out", str(tmp_path / "run")], capture_output=True, text=True, cwd=root,
-                       timeout=600)
+    r = subprocess.run([sys.executable, "-m", "dacdr.cli", "run", "--no-figures", str(lit / "li2015.toml"),
+                        "--plant", "linear", "--duration", "0.1", "--out", str(tmp_path / "run")], capture_output=True,
+                       text=True, cwd=root, timeout=600)
     assert r.returncode == 0, r.stderr
     assert r.stderr.splitlines().count(NOTICE.format("literature/li2015.py")) == 1, r.stderr   # a shipped file: its name
     camp = tmp_path / "c.toml"
@@ -309,9 +309,9 @@ def test_run_and_sweep_say_which_protocol_file_they_run(tmp_path):
                         "--workers", "0"], capture_output=True, text=True, cwd=root, timeout=600)
     assert r.returncode == 0, r.stderr
     assert r.stderr.splitlines().count(NOTICE.format("literature/li2015.py")) == 1, r.stderr
-    r = subprocess.run([sys.executable, "-m", "dacdr.cli", "run", "--no-figures", "paper/case2", "--plant", "linear-sampled",
-                        "--duration", "0.1", "--out", str(tmp_path / "builtin")], capture_output=True, text=True,
-                       cwd=root, timeout=600)
+    r = subprocess.run([sys.executable, "-m", "dacdr.cli", "run", "--no-figures", "paper/case2",
+                        "--plant", "linear-sampled", "--duration", "0.1", "--out", str(tmp_path / "builtin")],
+                       capture_output=True, text=True, cwd=root, timeout=600)
     assert r.returncode == 0 and "protocol code" not in r.stderr, r.stderr
 
 

@@ -16,7 +16,8 @@ FIELDS = ("x", "u", "xi", "theta", "d", "dhat", "alpha", "b")
 
 def test_resolved_config_reproduces_the_run_bit_for_bit(tmp_path, paper_dir, capsys):
     first = tmp_path / "first"
-    assert main(["run", "--no-figures", str(paper_dir / "case2.toml"), "--out", str(first), "--duration", "6", "--plant", "linear"]) == 0
+    assert main(["run", "--no-figures", str(paper_dir / "case2.toml"), "--out", str(first), "--duration", "6",
+                 "--plant", "linear"]) == 0
     resolved = first / "config.resolved.toml"
     text = resolved.read_text()
     assert "uniform" not in text and "seed = 1" in text and "duration = 6.0" in text and 'plant = "linear"' in text
@@ -32,8 +33,8 @@ def test_resolved_config_reproduces_the_run_bit_for_bit(tmp_path, paper_dir, cap
         assert sa[key] == sb[key]
     # a different seed draws different states
     third = tmp_path / "third"
-    assert main(["run", "--no-figures", str(paper_dir / "case2.toml"), "--out", str(third), "--duration", "1", "--seed", "2",
-                 "--plant", "linear"]) == 0
+    assert main(["run", "--no-figures", str(paper_dir / "case2.toml"), "--out", str(third), "--duration", "1",
+                 "--seed", "2", "--plant", "linear"]) == 0
     assert not np.array_equal(load_run(third).x[0], a.x[0])
 
 
@@ -41,7 +42,8 @@ def test_resolved_config_reproduces_the_run_bit_for_bit(tmp_path, paper_dir, cap
 def test_sampled_runs_reproduce_bit_for_bit(tmp_path, paper_dir, plant):
     pytest.importorskip("mujoco")
     first, second = tmp_path / "a", tmp_path / "b"
-    assert main(["run", "--no-figures", str(paper_dir / "case2.toml"), "--out", str(first), "--duration", "1", "--plant", plant]) == 0
+    assert main(["run", "--no-figures", str(paper_dir / "case2.toml"), "--out", str(first), "--duration", "1",
+                 "--plant", plant]) == 0
     assert main(["run", "--no-figures", str(first / "config.resolved.toml"), "--out", str(second)]) == 0
     a, b = load_run(first), load_run(second)
     assert a.summary["plant"] == b.summary["plant"] == plant

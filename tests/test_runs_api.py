@@ -113,7 +113,8 @@ def test_repr_is_short_and_names_the_plant_and_series(renamed_run):
 def test_repr_says_which_series_the_protocol_has_not(tmp_path, capsys):
     """The static protocol has no alpha or b: read back as NaN, and the repr says so."""
     out = tmp_path / "run"
-    assert main(["run", "--no-figures", "paper/case1", "--out", str(out), "--plant", "linear", "--duration", "0.1"]) == 0
+    assert main(["run", "--no-figures", "paper/case1", "--out", str(out), "--plant", "linear",
+                 "--duration", "0.1"]) == 0
     capsys.readouterr()
     run = load_run(out)
     text = repr(run)

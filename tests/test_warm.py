@@ -109,8 +109,8 @@ def test_a_cold_run_shares_its_compile_with_the_process_beside_it(tmp_path):
 
 def test_dacdr_warm_marks_the_experiment_ready(tmp_path, capsys, monkeypatch):
     """``dacdr warm`` says what it made ready and marks the experiment, after which a run starts
-    no process beside itself (``--beside``, a run's other share, does not mark it); a plant stepped from Python has nothing to compile ahead, and a run
-    on it starts none; DACDR_WARM=0 starts none either; a file that is not there is refused with
+    no process beside itself (``--beside``, a run's other share, does not mark it); a plant
+    stepped from Python has nothing to compile ahead, and a run on it starts none; DACDR_WARM=0 starts none either; a file that is not there is refused with
     exit code 2, in one line."""
     from dacdr import threads
     from dacdr.assets import find_experiment

@@ -206,8 +206,9 @@ class MujocoPlant:
 
     # ------------------------------------------------------------ context
     def __enter__(self):
-        # where another process compiles ahead (dacdr warm beside a run: the force callback among
-        # what it compiles), it is read from the cache once that one is done
+        # where another process compiles ahead (dacdr warm beside a run: the force callback, the row
+        # step and the layers' functions), what it compiles is read from the cache once that one is
+        # done; periods_runner, which needs the C callback installed here, comes after
         numba_cache.wait_ahead()
         self._ctx = control_callback(self.d, self._forces, native=self._native if self._use_native else None)
         self._ctx.__enter__()
@@ -303,7 +304,6 @@ class MujocoPlant:
         from dacdr.testbed.forces import time_offset
         from dacdr.testbed.loop import Physics, periods_runner
 
-        numba_cache.wait_ahead()               # the row step, the layers' functions: compiled ahead beside
         toff = time_offset()
         job = self._physics_job()
         if toff is None or job is None or self.native_step(self.timing.control_dt) is None:
