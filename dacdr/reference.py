@@ -18,13 +18,16 @@ graph, sparse, so the stiff solver (Radau by default, docs/conventions.md, stiff
 from __future__ import annotations
 
 import time
+from collections import namedtuple
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 from scipy.integrate import solve_ivp
 
-from controllers import BoundProtocol
+from controllers import BoundProtocol, abi
+from dacdr.csr import csr_arrays, csr_product
 from dacdr.disturbance import HarmonicDisturbance
 from dacdr.errors import RunError
 from dacdr.graphs import Digraph
@@ -59,6 +62,72 @@ class ReferenceResult:
     njev: int
     nlu: int
     wall_time_s: float
+
+
+#: the closed loop as its compiled right-hand side takes it: the graph's two CSR matrices, the
+#: model's A, B, E, the disturbance's modes (V, lambda, c: d(t) = Re(V (exp(lambda t) c))), the
+#: protocol's real C function and parameter buffers, and work arrays: the followers' xF and q and
+#: the leaders' xL (copied out of y), xi and a product's scratch, the messages m and their
+#: combination e, the input u, the disturbance d and the rates dq
+Arrays = namedtuple("Arrays", "L1 L2 A B E V lam c fn P PC xF xL q xi xi2 m e u d dq")
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _matmul_t(X, W, out, accumulate):
+    """out (+)= X @ W.T, summed over W's columns in order."""
+    for i in range(X.shape[0]):
+        for r in range(W.shape[0]):
+            acc = out[i, r] if accumulate else 0.0
+            for c in range(W.shape[1]):
+                acc += X[i, c] * W[r, c]
+            out[i, r] = acc
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _rhs(t, y, out, R):
+    """``out = f(t, y)``, the closed loop's right-hand side (:meth:`ClosedLoop.rhs_numpy` in
+    numpy): returns -1, or the op (``abi.MESSAGE``, ``CONTROL`` or ``RATES``) whose equations
+    raised for some agent (the caller finds which, and the error, by running them in Python)."""
+    N, n = R.xF.shape
+    M, p = R.xL.shape[0], R.q.shape[1]
+    oL, oq = N * n, N * n + M * n
+    for i in range(N):
+        for j in range(n):
+            R.xF[i, j] = y[i * n + j]
+        for j in range(p):
+            R.q[i, j] = y[oq + i * p + j]
+    for i in range(M):
+        for j in range(n):
+            R.xL[i, j] = y[oL + i * n + j]
+    csr_product(R.L1.indptr, R.L1.indices, R.L1.data, R.xF, R.xi, False)      # xi = L1 xF + L2 xL
+    csr_product(R.L2.indptr, R.L2.indices, R.L2.data, R.xL, R.xi2, False)
+    for i in range(N):
+        for j in range(n):
+            R.xi[i, j] += R.xi2[i, j]
+    if R.m.shape[1]:                                                         # e = L1 m(q, xi)
+        if abi.batch(R.fn, abi.MESSAGE, R.P, R.PC, t, R.q, R.xi, R.xi, R.m) >= 0:
+            return abi.MESSAGE
+        csr_product(R.L1.indptr, R.L1.indices, R.L1.data, R.m, R.e, False)
+    if abi.batch(R.fn, abi.CONTROL, R.P, R.PC, t, R.q, R.xi, R.e, R.u) >= 0:
+        return abi.CONTROL
+    for i in range(N):                                                       # d(t), exactly
+        for r in range(R.d.shape[1]):
+            acc = 0.0 + 0.0j
+            for c in range(R.d.shape[1]):
+                acc += R.V[i, r, c] * (np.exp(R.lam[i, c] * t) * R.c[i, c])
+            R.d[i, r] = acc.real
+    dxF = out[:oL].reshape((N, n))
+    _matmul_t(R.xF, R.A, dxF, False)                                         # A x + B u + E d
+    _matmul_t(R.u, R.B, dxF, True)
+    _matmul_t(R.d, R.E, dxF, True)
+    _matmul_t(R.xL, R.A, out[oL:oq].reshape((M, n)), False)
+    if p:
+        if abi.batch(R.fn, abi.RATES, R.P, R.PC, t, R.q, R.xi, R.e, R.dq) >= 0:
+            return abi.RATES
+        for i in range(N):
+            for j in range(p):
+                out[oq + i * p + j] = R.dq[i, j]
+    return -1
 
 
 class ClosedLoop:
@@ -96,6 +165,7 @@ class ClosedLoop:
         self._IA_L = sp.hstack([Z(M * n, N * n), sp.kron(sp.identity(M), model.A, format="csr"), Z(M * n, N * p)],
                                format="csr")
         self._IB = sp.kron(sp.identity(N), model.B, format="csr")
+        self._arrays, self._rhs = None, abi.Typed(_rhs)
 
     # ------------------------------------------------------------------ packing
     def pack(self, xF, xL, q) -> np.ndarray:
@@ -119,6 +189,27 @@ class ClosedLoop:
 
     # --------------------------------------------------------------- dynamics
     def rhs(self, t, y):
+        """f(t, y), compiled (:func:`_rhs`); where an equation raises, the error it raises in Python
+        (:func:`simulate_reference` keeps numba's own report of it quiet)."""
+        out = np.empty(self.ny)
+        if self._arrays is None:
+            self._arrays = self._compiled_arrays()
+        op = self._rhs(float(t), np.ascontiguousarray(y, float), out, self._arrays)
+        return out if op < 0 else self.rhs_numpy(t, y)
+
+    def _compiled_arrays(self) -> Arrays:
+        pr, N, n = self.protocol, self.N, self.n
+        V, lam, c = self.disturbance.modes()
+        fr, _ = pr.functions
+        z = lambda *shape: np.zeros(shape)  # noqa: E731
+        return Arrays(csr_arrays(self.L1), csr_arrays(self.L2), *(np.ascontiguousarray(a, float) for a in
+                      (self.model.A, self.model.B, self.model.E)), np.ascontiguousarray(V, complex),
+                      np.ascontiguousarray(lam, complex), np.ascontiguousarray(c, complex), fr, pr.buf, pr.cbuf,
+                      z(N, n), z(self.M, n), z(N, self.p), z(N, n), z(N, n), z(N, pr.P), z(N, pr.P), z(N, self.m),
+                      z(N, self.disturbance.d0.shape[1]), z(N, self.p))
+
+    def rhs_numpy(self, t, y):
+        """f(t, y) in numpy: what :meth:`rhs` computes compiled."""
         xF, xL, q = self.unpack(y)
         xi, e = self.signals(xF, xL, q, t)
         pr = self.protocol
@@ -174,8 +265,9 @@ def simulate_reference(loop: ClosedLoop, y0, t_eval, *, rtol: float = 1e-8, atol
             progress(t)
             return _f(t, y)
     t0 = time.perf_counter()
-    sol = solve_ivp(fun, (float(t_eval[0]), float(t_eval[-1])), np.asarray(y0, float), method=method,
-                    t_eval=t_eval, jac=loop.jac, rtol=rtol, atol=atol)
+    with abi.quiet():
+        sol = solve_ivp(fun, (float(t_eval[0]), float(t_eval[-1])), np.asarray(y0, float), method=method,
+                        t_eval=t_eval, jac=loop.jac, rtol=rtol, atol=atol)
     wall = time.perf_counter() - t0
     if not sol.success:
         raise RunError(f"the continuous-time reference failed at t = {sol.t[-1] if len(sol.t) else 0:.6g} s: "

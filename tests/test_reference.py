@@ -1,8 +1,12 @@
 """The continuous-time reference against independent solutions."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.linalg import expm
+
+from controllers import abi
 
 from dacdr.config import load_experiment
 from dacdr.disturbance import HarmonicDisturbance
@@ -57,6 +61,43 @@ def test_analytic_jacobian_matches_finite_differences(paper_dir, name):
         e = np.zeros_like(y); e[k] = h
         Jfd[:, k] = (loop.rhs(0.7, y + e) - loop.rhs(0.7, y - e)) / (2 * h)
     assert np.max(np.abs(J - Jfd)) <= 1e-6 * np.max(np.abs(J))
+
+
+@pytest.mark.parametrize("name", ["case1", "case2", "baseline_lv", "containment"])
+def test_the_compiled_right_hand_side_is_the_numpy_one(paper_dir, name):
+    """The closed loop's right-hand side, compiled (what the solver calls), against the same
+    equations in numpy and scipy's sparse products, at random states and times: equal to the last
+    few bits (the disturbance's complex sum and the model's products are summed in another
+    order); the paper's four protocols: static, adaptive, ref. [30]'s, two leaders."""
+    exp = load_experiment(paper_dir / f"{name}.toml").resolve()
+    loop, y0 = closed_loop(build_setup(exp))
+    rng = np.random.default_rng(3)
+    for k in range(8):
+        y, t = y0 + rng.normal(0, 1.0, y0.shape) * (k > 0), float(rng.uniform(0, 40))
+        want = loop.rhs_numpy(t, y)
+        np.testing.assert_allclose(loop.rhs(t, y), want, rtol=4e-15, atol=4e-15 * np.max(np.abs(want)))
+
+
+def test_an_equation_that_raises_in_the_compiled_right_hand_side_is_told(paper_dir):
+    """A protocol of one's own whose theta rate raises at large errors: the compiled right-hand
+    side finds it raised, and the error is the equation's own with the protocol, the equation,
+    the agent and the time noted, as numpy's gives it; at small errors the two agree."""
+    protos = Path(__file__).parent / "failing_protocols.py"
+    exp = load_experiment(paper_dir / "case2.toml", [("protocol.class", f"{protos}:MayFail"),
+                                                     ("protocol.fail", 1.0)]).resolve()
+    loop, y0 = closed_loop(build_setup(exp))
+    xF, xL, q = (a.copy() for a in loop.unpack(y0))
+    xF[:] = xL[0]                                                    # every follower on the leader
+    small = loop.pack(xF, xL, q)
+    np.testing.assert_allclose(loop.rhs(0.5, small), loop.rhs_numpy(0.5, small), rtol=4e-15, atol=1e-13)
+    xF[3] += 20.0                                                    # follower 4's xi beyond 5
+    big = loop.pack(xF, xL, q)
+    said = []
+    for f in (loop.rhs, loop.rhs_numpy):
+        with pytest.raises(RuntimeError, match="this protocol gives up at large errors") as raised, abi.quiet():
+            f(1.25, big)                                     # quiet: as simulate_reference calls it
+        said.append(raised.value.__notes__)
+    assert said[0] == said[1] and "t = 1.25 s" in said[0][-1] and "agent row" in said[0][-1], said
 
 
 def test_free_leader_follows_expm(paper_run):

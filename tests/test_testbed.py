@@ -373,8 +373,9 @@ _SAMPLED: dict = {}
 
 
 def _sampled_vs_continuous(paper_dir, ref, paper_run):
-    """Case 2 on mujoco at 1 kHz (the experiment's own rates: the session's run of it) and 10 kHz
-    against the continuous reference (run once)."""
+    """Case 2 on mujoco at 1 kHz (the experiment's own rates: the session's run of it) and at 10 kHz
+    (run once, until 2 s past the reference's convergence time: ten times the steps of the 1 kHz
+    run a second, and the error only decays from there) against the continuous reference."""
     from dacdr.metrics import convergence_time, stacked_error
     if _SAMPLED:
         return _SAMPLED["errs"], _SAMPLED["conv"]
@@ -385,10 +386,13 @@ def _sampled_vs_continuous(paper_dir, ref, paper_run):
             run = paper_run("case2", "mujoco")
             out = {"t": run.t, "x": run.x, "xi": run.xi}
         else:
-            doc["experiment"].update(physics_rate=rate, control_rate=rate)
+            doc["experiment"].update(physics_rate=rate, control_rate=rate,
+                                     duration=float(np.ceil(ref.summary["convergence_time"])) + 2.0)
             out, _ = simulate(_setup(doc, plant="mujoco"))
+        T = len(out["t"])
+        np.testing.assert_allclose(out["t"], ref.t[:T], rtol=0, atol=1e-9)   # the same sample times
         np.testing.assert_array_equal(out["x"][0], ref.x[0])      # started from the same state
-        errs[rate] = _pos_rel(out["x"], ref.x)
+        errs[rate] = _pos_rel(out["x"], ref.x[:T])
         conv[rate] = convergence_time(out["t"], stacked_error(out["xi"]), 1e-3)
     _SAMPLED.update(errs=errs, conv=conv)
     return errs, conv
@@ -396,11 +400,12 @@ def _sampled_vs_continuous(paper_dir, ref, paper_run):
 
 def test_sampled_data_approaches_continuous_time(paper_dir, paper_run):
     """mujoco at 1 kHz within 3e-2 of the continuous reference, at 10 kHz within 5e-3, the error
-    decreasing with the period; convergence times within 2 %."""
+    decreasing with the period; convergence times within 2 % (measured 24.63 s and 24.66 s
+    against 24.66 s)."""
     ref = paper_run("case2", "linear")
     errs, conv = _sampled_vs_continuous(paper_dir, ref, paper_run)
-    assert errs[1000.0] < 3e-2                                   # measured 9.5e-5
-    assert errs[10000.0] < 5e-3                                  # measured 2.2e-5
+    assert errs[1000.0] < 3e-2                                   # measured 9.4e-5
+    assert errs[10000.0] < 5e-3                                  # measured 3.2e-5 (over its 26 s)
     assert errs[10000.0] < errs[1000.0]
     for rate in conv:
         assert abs(conv[rate] - ref.summary["convergence_time"]) < 0.02 * ref.summary["convergence_time"]
