@@ -28,12 +28,15 @@ from __future__ import annotations
 
 import json
 import logging
+import mmap
 import re
+import struct
 import threading
 import time
 from contextlib import contextmanager
 import tomllib
 import warnings
+import zlib
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -678,32 +681,114 @@ def _ids(ids) -> str:
     return ", ".join(map(str, ids[:3])) + ", ..., " + ", ".join(map(str, ids[-2:]))
 
 
-def _read_records(fh):
-    """Stream every record; returns (metadata, series, times, torn)."""
-    from mcap.records import Channel, Footer, Message, Metadata
-    from mcap.stream_reader import StreamReader
+_MAGIC = b"\x89MCAP0\r\n"
+#: MCAP's opcodes of the records a run's log is read for (the others are stepped over)
+_FOOTER, _CHANNEL, _MESSAGE, _CHUNK, _METADATA, _DATA_END = 0x02, 0x04, 0x05, 0x06, 0x0C, 0x0F
+_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+_RECORD_LIMIT = 4 * 2 ** 30                     # the mcap package's StreamReader's limit of a record
 
-    meta, series, times, channels = {}, {}, {}, {}
+
+class _Torn(Exception):
+    """The log ends, or is damaged, inside a record."""
+
+
+def _string(buf, pos: int) -> tuple[str, int]:
+    (n,) = _U32.unpack_from(buf, pos)
+    if pos + 4 + n > len(buf):
+        raise _Torn
+    return str(buf[pos + 4:pos + 4 + n], "utf-8"), pos + 4 + n
+
+
+def _string_map(buf, pos: int) -> dict:
+    (size,) = _U32.unpack_from(buf, pos)
+    pos, end, out = pos + 4, pos + 4 + size, {}
+    while pos < end:
+        k, pos = _string(buf, pos)
+        out[k], pos = _string(buf, pos)
+    return out
+
+
+def _chunk_data(buf, body: int) -> bytes:
+    """A Chunk record's records, decompressed, their CRC checked where the chunk has one."""
+    size, crc = _U64.unpack_from(buf, body + 16)[0], _U32.unpack_from(buf, body + 24)[0]
+    compression, pos = _string(buf, body + 28)
+    (n,) = _U64.unpack_from(buf, pos)
+    data = buf[pos + 8:pos + 8 + n]
+    if compression == "zstd":
+        import zstandard
+        data = zstandard.decompress(data, size)
+    elif compression == "lz4":
+        import lz4.frame
+        data = lz4.frame.decompress(data)
+    elif compression:
+        raise _Torn
+    else:
+        data = bytes(data)
+    if crc and zlib.crc32(data) != crc:
+        raise _Torn
+    return data
+
+
+def _read_records(fh):
+    """Every record of the MCAP file ``fh``; returns (metadata, series, times, torn).
+
+    The records are read here, with :mod:`struct` over the file's bytes (mapped, not read into
+    memory), as the mcap package's ``StreamReader(validate_crcs=True)`` reads them (the magic at
+    both ends, every chunk's and the data section's CRC; a log that ends or is damaged inside a
+    record is torn, and what came before it is kept), less its Python object for every record:
+    some 3x faster on a run's log, whose messages are most of its records
+    (``tests/test_logging_video.py`` holds the two readers against each other on whole, torn and
+    damaged logs)."""
+    meta, series, times, names = {}, {}, {}, {}
     torn = True
-    try:
-        for rec in StreamReader(fh, validate_crcs=True).records:
-            if isinstance(rec, Metadata):
-                meta[rec.name] = dict(rec.metadata)
-            elif isinstance(rec, Channel):
-                channels[rec.id] = rec.topic
-            elif isinstance(rec, Message):
-                topic = channels.get(rec.channel_id)
-                name = _series_name(topic)
+
+    def records(buf, start: int, stop: int, top: bool) -> bool:
+        """The records of buf[start:stop]; True once the footer is read."""
+        nonlocal torn
+        pos = start
+        while pos < stop:
+            if pos + 9 > stop:
+                raise _Torn
+            op, (length,) = buf[pos], _U64.unpack_from(buf, pos + 1)
+            body, end = pos + 9, pos + 9 + length
+            if length > _RECORD_LIMIT or end > stop:
+                raise _Torn
+            if op == _MESSAGE:
+                name = names.get(_U16.unpack_from(buf, body)[0])
                 if name is not None:
+                    data = buf[body + 22:end]
                     try:
-                        obj = orjson.loads(rec.data)
-                    except orjson.JSONDecodeError:              # logs written before orjson: Infinity
-                        obj = json.loads(rec.data)
+                        obj = orjson.loads(data)
+                    except orjson.JSONDecodeError:          # logs written before orjson: Infinity
+                        obj = json.loads(bytes(data))
                     series.setdefault(name, []).append(obj[name])
                     times.setdefault(name, []).append(obj["t"])
-            elif isinstance(rec, Footer):
+            elif op == _CHANNEL:
+                topic, _ = _string(buf, body + 4)
+                names[_U16.unpack_from(buf, body)[0]] = _series_name(topic)
+            elif top and op == _CHUNK:
+                data = _chunk_data(buf, body)
+                records(data, 0, len(data), False)
+            elif top and op == _METADATA:
+                name, at = _string(buf, body)
+                meta[name] = _string_map(buf, at)
+            elif top and op == _DATA_END:
+                (crc,) = _U32.unpack_from(buf, body)
+                if crc and zlib.crc32(buf[:pos]) != crc:
+                    raise _Torn
+            elif top and op == _FOOTER:
                 torn = False
-    except Exception:  # a truncated record: keep everything before it
+                if buf[end:end + 8] != _MAGIC:
+                    torn = True
+                return True
+            pos = end
+        return False
+
+    try:
+        with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm, memoryview(mm) as buf:
+            if buf[:8] == _MAGIC:
+                records(buf, 8, len(buf), True)
+    except Exception:  # a truncated or damaged record (an empty file too): keep everything before it
         torn = True
     return meta, series, times, torn
 
@@ -793,10 +878,17 @@ def load_run(path) -> Run:
 
 def run_metadata(plant: str, source: str) -> dict:
     """Package versions and the git revision, for the log's metadata."""
+    return {"plant": plant, "source": source, **_versions()}
+
+
+@lru_cache(maxsize=1)
+def _versions() -> dict:
+    """The versions of the packages a run uses and the git revision of this source, read once a
+    process, at its first run (a campaign's worker runs many)."""
     import importlib.metadata as md
     import subprocess
 
-    meta = {"plant": plant, "source": source}
+    meta = {}
     for pkg in ("dacdr", "numpy", "scipy", "cvxpy", "clarabel", "mcap", "mujoco", "dm-control", "matplotlib"):
         try:
             meta[f"version.{pkg}"] = md.version(pkg)

@@ -190,7 +190,7 @@ def test_a_diverging_run_stops_says_where_and_keeps_its_log(tmp_path, paper_dir,
     out = tmp_path / "run"
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)          # the one line says it: no numpy warning before it
-        assert main(["run", str(f), "--out", str(out)]) == 1
+        assert main(["run", "--no-figures", str(f), "--out", str(out)]) == 1
     err = capsys.readouterr().err
     assert "Traceback" not in err
     assert re.search(r"dacdr: the run diverged: unstable in the control period from t = 0\.00\d s: " + who, err), err

@@ -17,6 +17,59 @@ from dacdr.runlog import TornLogWarning, load_run
 FIELDS = ("x", "u", "xi", "theta", "d", "dhat", "alpha", "b")
 
 
+def _read_with_mcap(path):
+    """(metadata, series, times, torn) of an MCAP file as the mcap package's own reader gives
+    them (``StreamReader(validate_crcs=True)``, its records one by one): the reader
+    :func:`dacdr.runlog.load_run` is held against."""
+    import orjson
+    from mcap.records import Channel, Footer, Message, Metadata
+    from mcap.stream_reader import StreamReader
+    from dacdr.runlog import _series_name
+    meta, series, times, channels = {}, {}, {}, {}
+    torn = True
+    with open(path, "rb") as fh:
+        try:
+            for rec in StreamReader(fh, validate_crcs=True).records:
+                if isinstance(rec, Metadata):
+                    meta[rec.name] = dict(rec.metadata)
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec.topic
+                elif isinstance(rec, Message) and _series_name(channels.get(rec.channel_id)) is not None:
+                    name, obj = _series_name(channels[rec.channel_id]), orjson.loads(rec.data)
+                    series.setdefault(name, []).append(obj[name])
+                    times.setdefault(name, []).append(obj["t"])
+                elif isinstance(rec, Footer):
+                    torn = False
+        except Exception:
+            torn = True
+    return meta, series, times, torn
+
+
+def test_the_logs_reader_reads_what_the_mcap_package_reads(tmp_path, mujoco_run):
+    """dacdr's reader of a run's log against the mcap package's own, on a run's whole log (case 2
+    on mujoco, 2 s), cut at 24 places (a killed run's log, within a chunk, a record or the magic)
+    and with a byte changed at 24 (a damaged chunk fails its CRC): the same metadata, series,
+    times and torn flag each time."""
+    from dacdr.runlog import _read_records
+    data = (mujoco_run / "run.mcap").read_bytes()
+    rng = np.random.default_rng(7)
+    variants = [data] + [data[:int(c)] for c in [0, 7, 8, 9, len(data) - 8, len(data) - 1,
+                                                 *rng.integers(9, len(data), 18)]]
+    for k in rng.integers(8, len(data), 24):
+        damaged = bytearray(data)
+        damaged[k] ^= 0x5A
+        variants.append(bytes(damaged))
+    torn = []
+    for d in variants:
+        f = tmp_path / "v.mcap"
+        f.write_bytes(d)
+        with open(f, "rb") as fh:
+            ours = _read_records(fh)
+        assert ours == _read_with_mcap(f)
+        torn.append(ours[3])
+    assert torn[0] is False and all(torn[1:25]) and sum(torn[25:]) >= 12, torn      # most damage is in chunks
+
+
 def test_sigkill_leaves_a_readable_prefix(tmp_path, paper_dir):
     """Kill a running `dacdr run` with SIGKILL; the torn log equals an uninterrupted run on its prefix."""
     pytest.importorskip("mujoco")
@@ -53,8 +106,8 @@ def test_sigkill_leaves_a_readable_prefix(tmp_path, paper_dir):
     np.testing.assert_array_equal(torn.t[:len(before.t)], before.t)
     # every sample up to the last flush interval before the kill: flushes are <= 1 s wall apart
     full = tmp_path / "full"
-    assert main(["run", str(out.parent / ".killed.partial" / "config.resolved.toml"), "--out", str(full),
-                 "--duration", f"{torn.t[-1] + 0.5:.2f}"]) == 0
+    assert main(["run", "--no-figures", str(out.parent / ".killed.partial" / "config.resolved.toml"),
+                 "--out", str(full), "--duration", f"{torn.t[-1] + 0.5:.2f}"]) == 0
     ref = load_run(full)
     T = len(torn.t)
     np.testing.assert_array_equal(torn.t, ref.t[:T])
