@@ -338,7 +338,8 @@ def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str |
             try:
                 if pending and (n_workers > 0 or scheduler):  # an unreachable scheduler: before writing
                     client, end = _client(n_workers, scheduler)
-                _drive(cdir, campaign, runs, unique, records, tasks, resume, client, progress)
+                    end = _once(end)
+                _drive(cdir, campaign, runs, unique, records, tasks, resume, client, progress, end)
             finally:
                 if end is not None:
                     end()
@@ -363,9 +364,21 @@ def _done(cdir: CampaignDir, unique) -> int:
     return sum(cdir.done(rid) for rid in unique)
 
 
-def _drive(cdir: CampaignDir, campaign, runs, unique, records, tasks, resume, client, progress) -> None:
+def _once(fn):
+    """``fn``, called the first time only."""
+    called = []
+
+    def once():
+        if not called:
+            called.append(True)
+            fn()
+    return once
+
+
+def _drive(cdir: CampaignDir, campaign, runs, unique, records, tasks, resume, client, progress, end=None) -> None:
     """The campaign's pending ``tasks`` run (serially without a client), ``records`` filled and
-    the table rewritten as they finish, under the driver's lock."""
+    the table rewritten as they finish, under the driver's lock; ``end`` (ends the client and its
+    cluster) is called before the last table is written."""
     from dacdr.campaigns.results import write_results
     bar = None
     done = False
@@ -388,6 +401,8 @@ def _drive(cdir: CampaignDir, campaign, runs, unique, records, tasks, resume, cl
     finally:
         if bar is not None:
             bar.close()
+        if end is not None:
+            end()                          # the cluster's own workers gone: a run still writing would hold the disk
         shutil.rmtree(cdir.tmp, ignore_errors=True)          # attempts left halfway: room for the table
         if cdir.runs.is_dir():
             # a stop (a full disk, a lost cluster) while other workers finished: the runs done on

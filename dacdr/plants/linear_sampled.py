@@ -6,13 +6,64 @@ with the same controllers, layers and timing, so that the two differ only in the
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
+from numba import njit
 from scipy.linalg import expm
 
+from controllers.abi import Typed
 from dacdr.assembly import Setup, split_initial_x
 from dacdr.errors import DivergedError
 
 __all__ = ["LinearSampledPlant"]
+
+#: what the compiled period of :class:`LinearSampledPlant` takes: Phi (n, n), the followers' Gd
+#: (N, n, s) and input matrices Gu (N, n, m) (each one's, or the one of all as (1, n, m)), the
+#: disturbance's modes (V, lambda, c: d(t) = Re(V (exp(lambda t) c))), and work arrays
+Period = namedtuple("Period", "Phi Gd Gu V lam c d a b")
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _step(xF, xL, u, t, K):
+    """One period from t: xF <- xF Phi^T + Gd d(t) + Gu u, xL <- xL Phi^T, in place; returns the
+    first follower row whose state is no longer finite, or -1."""
+    N, n = xF.shape
+    s, m = K.Gd.shape[2], u.shape[1]
+    one = K.Gu.shape[0] == 1
+    for i in range(N):
+        for r in range(s):                                  # d_i(t), exactly
+            acc = 0.0 + 0.0j
+            for j in range(s):
+                acc += K.V[i, r, j] * (np.exp(K.lam[i, j] * t) * K.c[i, j])
+            K.d[i, r] = acc.real
+        g = 0 if one else i
+        for r in range(n):
+            a = 0.0
+            for j in range(n):
+                a += xF[i, j] * K.Phi[r, j]
+            b = 0.0
+            for j in range(s):
+                b += K.Gd[i, r, j] * K.d[i, j]
+            bu = 0.0
+            for j in range(m):
+                bu += K.Gu[g, r, j] * u[i, j]
+            K.a[i, r] = a + b + bu
+    bad = -1
+    for i in range(N):
+        for r in range(n):
+            xF[i, r] = K.a[i, r]
+            if bad < 0 and not np.isfinite(xF[i, r]):
+                bad = i
+    for i in range(xL.shape[0]):
+        for r in range(n):
+            a = 0.0
+            for j in range(n):
+                a += xL[i, j] * K.Phi[r, j]
+            K.b[0, r] = a
+        for r in range(n):
+            xL[i, r] = K.b[0, r]
+    return bad
 
 
 class LinearSampledPlant:
@@ -52,37 +103,34 @@ class LinearSampledPlant:
             Gd[i] = Ex[:n, n:n + s]
             Gu[i] = Ex[:n, n + s:] * gain[i]
             if i == 0:
-                self.Phi = Ex[:n, :n].copy()
-                Gu0 = Ex[:n, n + s:].copy()
-        self.Gd = Gd
+                Phi, Gu0 = Ex[:n, :n].copy(), Ex[:n, n + s:].copy()
         # one input matrix for all where every mass is the nominal one (bit for bit the plant without [mismatch])
-        self.Gu = Gu0 if np.all(gain == 1.0) else None
-        self._Gu_each = Gu
-        self.xF, self.xL = (a.copy() for a in split_initial_x(setup))
+        if np.all(gain == 1.0):
+            Gu = Gu0[None]
+        self.xF, self.xL = (np.array(a, dtype=float, order="C") for a in split_initial_x(setup))
         self.followers = setup.graph.followers
         self.t = 0.0
         self.k = 0
-
         self.u = np.zeros((N, m))
+        V, lam, c = self.dist.modes()
+        self._period = Period(np.ascontiguousarray(Phi), np.ascontiguousarray(Gd), np.ascontiguousarray(Gu),
+                              *(np.ascontiguousarray(a, complex) for a in (V, lam, c)), np.zeros((N, s)),
+                              np.zeros((N, n)), np.zeros((1, n)))
+        self._step = Typed(_step)
 
     def measure(self):
         return self.xF.copy(), self.xL.copy()
 
     def apply(self, uF: np.ndarray, *, period: int | None = None) -> None:
-        self.u = np.array(uF, dtype=float)
+        self.u = np.array(uF, dtype=float, order="C")
 
     def advance(self, dt: float) -> None:
         if abs(dt - self.h) > 1e-12 * self.h:
             raise ValueError(f"this plant was discretised for steps of {self.h} s: got {dt}")
-        d = self.dist.at(self.t)
-        with np.errstate(over="ignore", invalid="ignore"):      # a state no longer finite is told just below
-            Bu = self.u @ self.Gu.T if self.Gu is not None else np.matmul(self._Gu_each, self.u[:, :, None])[:, :, 0]
-            self.xF = self.xF @ self.Phi.T + np.matmul(self.Gd, d[:, :, None])[:, :, 0] + Bu
-        self.xL = self.xL @ self.Phi.T
+        bad = self._step(self.xF, self.xL, self.u, self.t, self._period)      # compiled: _step
         self.k += 1
         self.t = self.k * self.h
-        if not np.all(np.isfinite(self.xF)):
-            bad = int(np.flatnonzero(~np.all(np.isfinite(self.xF), axis=1))[0])
+        if bad >= 0:
             raise DivergedError(f"follower {self.followers[bad]}'s state is no longer finite")
 
     def extras(self) -> dict:
