@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import sys
 from collections import namedtuple
-from contextlib import contextmanager
 
 from llvmlite import ir
 from numba import njit, types
@@ -94,22 +93,27 @@ class Typed:
         return self._fn(*args)
 
 
-@contextmanager
-def quiet():
+class quiet:
     """Within it, numba's report of an equation that raised inside a C function (written to
     ``sys.unraisablehook``, with a traceback) is not printed: the caller raises the equation's
     own error instead, found by running it in Python.  Everything else goes to the hook that was
-    there; it is put back on the way out."""
-    previous = sys.unraisablehook
+    there; it is put back on the way out.  (A class, not a generator: a run enters it a few times
+    a control period.)"""
 
-    def hook(args):
+    __slots__ = ("previous",)
+
+    def __enter__(self):
+        self.previous = sys.unraisablehook
+        sys.unraisablehook = self.hook
+        return self
+
+    def __exit__(self, *exc):
+        sys.unraisablehook = self.previous
+        return False
+
+    def hook(self, args):
         if not str(args.object).startswith("<numba.core.cpu.CPUContext"):
-            previous(args)
-    sys.unraisablehook = hook
-    try:
-        yield
-    finally:
-        sys.unraisablehook = previous
+            self.previous(args)
 
 
 @intrinsic

@@ -108,6 +108,7 @@ class AgentController:
         self.kernel = _kernel(protocol) if backend == "compiled" and protocol.has_dynamics else None
         self._entries = {}           # the compiled step's functions, typed at their first call (abi.Typed)
         self._rows = None            # the row step's compiled function (stepper)
+        self._steppers = {}          # the steps made (stepper), by period, threads and Newton's settings
         self._Z_prev = None          # last converged stage increments and their step: Newton's first guess
         self._newton = None          # (h, inverse Newton matrix) reused across periods
         self._level = 0              # the substep level the last period ended on
@@ -209,11 +210,15 @@ class AgentController:
         if kn is None:
             return None
         n = kernels.threads() if threads is None else int(threads)
+        key = (float(dt), n, self.newton_tol, self.max_newton, self.max_split)
+        if key in self._steppers:    # made once: a run asks for it every period
+            return self._steppers[key]
         fields = (kn["protocol"], kn["store"], float(self.newton_tol), int(self.max_newton), self.levels(dt),
                   kn["splits"], kn["iters"])
         if self._rows is None:       # the row step, once per controller: one for every thread count
             self._rows = kernels.rows_of(kernels.Stepper(*fields, None, _CHUNK, native.NONE))
-        return kernels.Stepper(*fields, None if n == 1 else n, _CHUNK, self._rows)
+        self._steppers[key] = kernels.Stepper(*fields, None if n == 1 else n, _CHUNK, self._rows)
+        return self._steppers[key]
 
     def _advance_compiled(self, dt, xi, inbox, beside=None, deg=None, t=0.0):
         kn = self.kernel
@@ -345,6 +350,7 @@ class LoopTypes:
         self.newton_tol, self.max_newton, self.max_split = newton_tol, max_newton, max_split
         self.kernel = _kernel(protocol, compiled=False) if protocol.has_dynamics else None
         self._rows = None if row_step else native.NONE
+        self._steppers = {}
 
     levels = AgentController.levels
     stepper = AgentController.stepper
