@@ -100,63 +100,6 @@ def _run_cached(tmp_path_factory, name, plant="linear", **kw):
 _CACHE: dict = {}
 
 
-def _compile_half(worker: str) -> None:
-    """The half of :func:`compiled_once` of the worker ``worker``: on gw0 the controllers' row
-    step and the linear Hill force callback (``dacdr warm --beside``'s share of case 2), on gw1
-    case 2's loop of whole periods (a run's own share, typed by ``LoopTypes(row_step=False)``) and
-    the exact orbit's force callback; on one thread, as the workers' runs take."""
-    from controllers.agent import LoopTypes
-    from dacdr import threads
-    from dacdr.assembly import build_setup
-    from dacdr.config import load_experiment
-    from dacdr.plants import plant as plant_kind
-    from dacdr.runner import check_plant
-    from dacdr.sampled import build_layers
-    from dacdr.warm import warm
-
-    case2 = load_experiment(PAPER / "case2.toml")
-    with threads.pinned(1):
-        if worker == "gw0":
-            warm(case2, beside=True)
-            return
-        mujoco = plant_kind("mujoco")
-        setup = build_setup(case2.resolve(plant="mujoco"), check_equations_too=False, compile_protocol=False)
-        timing = check_plant(setup)
-        mujoco.load()(setup, timing).compile_periods(LoopTypes(setup.protocol, row_step=False),
-                                                      build_layers(setup, timing), fns=False)
-        orbit = load_experiment(PAPER / "case2.toml", [("orbit.gravity", "two-body")]).resolve(plant="mujoco")
-        setup = build_setup(orbit, check_equations_too=False, compile_protocol=False)
-        with mujoco.open(setup, check_plant(setup)):
-            pass
-
-
-@pytest.fixture(scope="session", autouse=True)
-def compiled_once(tmp_path_factory):
-    """What most of the suite compiles, made ready in numba's cache before the first test, half on
-    each of the first two pytest-xdist workers (:func:`_compile_half`); every worker waits for both
-    halves, then reads them from the cache.  On an empty cache (a fresh clone) the two workers
-    otherwise compiled the row step at the same moment, their first tests needing it, and the orbit's
-    force callback and a loop again later, whenever two tests that need them ran at once: 49 s of
-    the 157 s of compiling in the two workers, twice (numba's compile events, 2026-12-24).  Nothing
-    in a suite of one process or one worker: there a test compiles what it needs first."""
-    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
-    if WORKER is None or count < 2:
-        yield
-        return
-    import time
-    done = shared_dir(tmp_path_factory) / "compiled-once"
-    done.mkdir(exist_ok=True)
-    if WORKER in ("gw0", "gw1"):
-        try:
-            _compile_half(WORKER)
-        finally:
-            (done / WORKER).touch()
-    deadline = time.monotonic() + 600
-    while not all((done / w).exists() for w in ("gw0", "gw1")) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    yield
-
-
 @pytest.fixture(autouse=True)
 def one_thread_on_a_worker(request):
     """On the suite's pytest-xdist workers (one per core) a run takes one thread, as a campaign's
