@@ -375,6 +375,22 @@ def _once(fn):
     return once
 
 
+def _last_table(cdir: CampaignDir, campaign, runs, unique, records, done: bool) -> None:
+    """The table once the driver stops, finished (``done``) or not: the attempts left halfway
+    removed (room for it), and the runs done on disk whose results the driver had not read yet (a
+    stop, a full disk or a lost cluster, while other workers finished) in it too, as a resume
+    reads them; a full disk is told here only where nothing else is on its way."""
+    from dacdr.campaigns.results import write_results
+    shutil.rmtree(cdir.tmp, ignore_errors=True)
+    if cdir.runs.is_dir():
+        read_done(cdir, unique, records)
+        try:
+            write_results(cdir.results, campaign, runs, records)
+        except StorageError:
+            if done:
+                raise
+
+
 def _drive(cdir: CampaignDir, campaign, runs, unique, records, tasks, resume, client, progress, end=None) -> None:
     """The campaign's pending ``tasks`` run (serially without a client), ``records`` filled and
     the table rewritten as they finish, under the driver's lock; ``end`` (ends the client and its
@@ -401,19 +417,11 @@ def _drive(cdir: CampaignDir, campaign, runs, unique, records, tasks, resume, cl
     finally:
         if bar is not None:
             bar.close()
-        if end is not None:
-            end()                          # the cluster's own workers gone: a run still writing would hold the disk
-        shutil.rmtree(cdir.tmp, ignore_errors=True)          # attempts left halfway: room for the table
-        if cdir.runs.is_dir():
-            # a stop (a full disk, a lost cluster) while other workers finished: the runs done on
-            # disk whose results the driver had not read yet are in the table too, as a resume
-            # reads them
-            read_done(cdir, unique, records)
-            try:
-                write_results(cdir.results, campaign, runs, records)
-            except StorageError:
-                if done:                                     # else the error on its way is the one to tell
-                    raise
+        try:
+            if end is not None:
+                end()                      # the cluster's own workers gone: a run still writing would hold the disk
+        finally:
+            _last_table(cdir, campaign, runs, unique, records, done)
     for stale in cdir.root.glob(PARTIAL):                  # a table a killed driver was writing
         if stale.is_file():
             stale.unlink(missing_ok=True)
