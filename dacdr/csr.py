@@ -1,8 +1,10 @@
-"""Sparse products over a graph's CSR rows, compiled (numba).
+"""Sparse products over a graph's CSR rows, compiled (numba), and the small dense product of
+the model's matrices on every agent's state.
 
 scipy's sparse product costs some 10 us a call whatever the size, more than the rest of a
-period's sensing at 100 agents; these loops are what the sensing and communication layers and
-the compiled loop of whole periods share.
+period's sensing at 100 agents; these loops are what the sensing and communication layers, the
+compiled loop of whole periods, the reference's right-hand side and the linear-sampled period
+share.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit
 
-__all__ = ["csr_product", "csr_arrays", "CSR"]
+__all__ = ["csr_product", "csr_arrays", "CSR", "matmul_t"]
 
 #: a sparse matrix's CSR arrays (int64, int64, float64), as the compiled code takes them
 CSR = namedtuple("CSR", "indptr indices data")
@@ -29,6 +31,18 @@ def csr_product(indptr, indices, data, X, out, accumulate):
             for k in range(indptr[i], indptr[i + 1]):
                 acc += data[k] * X[indices[k], c]
             out[i, c] = acc
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def matmul_t(X, W, out, accumulate):
+    """out (+)= X @ W.T for small dense X (k, c) and W (r, c), summed over W's columns in order
+    (out must not be X): the model's matrices on every agent's state."""
+    for i in range(X.shape[0]):
+        for r in range(W.shape[0]):
+            acc = out[i, r] if accumulate else 0.0
+            for c in range(W.shape[1]):
+                acc += X[i, c] * W[r, c]
+            out[i, r] = acc
 
 
 def csr_arrays(A) -> CSR:

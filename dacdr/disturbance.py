@@ -13,8 +13,22 @@ which costs one complex exponential per mode: no ODE, no step-size error.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-__all__ = ["HarmonicDisturbance"]
+__all__ = ["HarmonicDisturbance", "modes_at"]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def modes_at(V, lam, c, t, out):
+    """``out = d(t)`` (N, s) from the modes of :meth:`HarmonicDisturbance.modes`, compiled: what
+    :meth:`HarmonicDisturbance.at` computes, summed over the modes in order (the compiled
+    right-hand side of the reference and the linear-sampled plant's period call it)."""
+    for i in range(out.shape[0]):
+        for r in range(out.shape[1]):
+            acc = 0.0 + 0.0j
+            for j in range(out.shape[1]):
+                acc += V[i, r, j] * (np.exp(lam[i, j] * t) * c[i, j])
+            out[i, r] = acc.real
 
 
 class HarmonicDisturbance:

@@ -27,8 +27,8 @@ from numba import njit
 from scipy.integrate import solve_ivp
 
 from controllers import BoundProtocol, abi
-from dacdr.csr import csr_arrays, csr_product
-from dacdr.disturbance import HarmonicDisturbance
+from dacdr.csr import csr_arrays, csr_product, matmul_t
+from dacdr.disturbance import HarmonicDisturbance, modes_at
 from dacdr.errors import RunError
 from dacdr.graphs import Digraph
 from dacdr.models import LinearModel
@@ -73,17 +73,6 @@ Arrays = namedtuple("Arrays", "L1 L2 A B E V lam c fn P PC xF xL q xi xi2 m e u 
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _matmul_t(X, W, out, accumulate):
-    """out (+)= X @ W.T, summed over W's columns in order."""
-    for i in range(X.shape[0]):
-        for r in range(W.shape[0]):
-            acc = out[i, r] if accumulate else 0.0
-            for c in range(W.shape[1]):
-                acc += X[i, c] * W[r, c]
-            out[i, r] = acc
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
 def _rhs(t, y, out, R):
     """``out = f(t, y)``, the closed loop's right-hand side (:meth:`ClosedLoop.rhs_numpy` in
     numpy): returns -1, or the op (``abi.MESSAGE``, ``CONTROL`` or ``RATES``) whose equations
@@ -110,17 +99,12 @@ def _rhs(t, y, out, R):
         csr_product(R.L1.indptr, R.L1.indices, R.L1.data, R.m, R.e, False)
     if abi.batch(R.fn, abi.CONTROL, R.P, R.PC, t, R.q, R.xi, R.e, R.u) >= 0:
         return abi.CONTROL
-    for i in range(N):                                                       # d(t), exactly
-        for r in range(R.d.shape[1]):
-            acc = 0.0 + 0.0j
-            for c in range(R.d.shape[1]):
-                acc += R.V[i, r, c] * (np.exp(R.lam[i, c] * t) * R.c[i, c])
-            R.d[i, r] = acc.real
+    modes_at(R.V, R.lam, R.c, t, R.d)                                        # d(t), exactly
     dxF = out[:oL].reshape((N, n))
-    _matmul_t(R.xF, R.A, dxF, False)                                         # A x + B u + E d
-    _matmul_t(R.u, R.B, dxF, True)
-    _matmul_t(R.d, R.E, dxF, True)
-    _matmul_t(R.xL, R.A, out[oL:oq].reshape((M, n)), False)
+    matmul_t(R.xF, R.A, dxF, False)                                         # A x + B u + E d
+    matmul_t(R.u, R.B, dxF, True)
+    matmul_t(R.d, R.E, dxF, True)
+    matmul_t(R.xL, R.A, out[oL:oq].reshape((M, n)), False)
     if p:
         if abi.batch(R.fn, abi.RATES, R.P, R.PC, t, R.q, R.xi, R.e, R.dq) >= 0:
             return abi.RATES

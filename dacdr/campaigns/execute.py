@@ -335,14 +335,9 @@ def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str |
             tasks = [{"dir": str(cdir.root), "run_id": r.run_id, "toml": r.toml,
                       "source": str(campaign.experiment_path), "keep": keep, "timeout": campaign.timeout}
                      for r in pending]
-            try:
-                if pending and (n_workers > 0 or scheduler):  # an unreachable scheduler: before writing
-                    client, end = _client(n_workers, scheduler)
-                    end = _once(end)
-                _drive(cdir, campaign, runs, unique, records, tasks, resume, client, progress, end)
-            finally:
-                if end is not None:
-                    end()
+            if pending and (n_workers > 0 or scheduler):      # an unreachable scheduler: before writing
+                client, end = _client(n_workers, scheduler)
+            _drive(cdir, campaign, runs, unique, records, tasks, resume, client, progress, end)   # it ends the client
     except StorageError as exc:
         if not cdir.campaign.is_file():
             raise
@@ -364,17 +359,6 @@ def _done(cdir: CampaignDir, unique) -> int:
     return sum(cdir.done(rid) for rid in unique)
 
 
-def _once(fn):
-    """``fn``, called the first time only."""
-    called = []
-
-    def once():
-        if not called:
-            called.append(True)
-            fn()
-    return once
-
-
 def _last_table(cdir: CampaignDir, campaign, runs, unique, records, done: bool) -> None:
     """The table once the driver stops, finished (``done``) or not: the attempts left halfway
     removed (room for it), and the runs done on disk whose results the driver had not read yet (a
@@ -394,7 +378,7 @@ def _last_table(cdir: CampaignDir, campaign, runs, unique, records, done: bool) 
 def _drive(cdir: CampaignDir, campaign, runs, unique, records, tasks, resume, client, progress, end=None) -> None:
     """The campaign's pending ``tasks`` run (serially without a client), ``records`` filled and
     the table rewritten as they finish, under the driver's lock; ``end`` (ends the client and its
-    cluster) is called before the last table is written."""
+    cluster) is called however it ends, before the last table is written."""
     from dacdr.campaigns.results import write_results
     bar = None
     done = False

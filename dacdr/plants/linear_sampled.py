@@ -14,13 +14,16 @@ from scipy.linalg import expm
 
 from controllers.abi import Typed
 from dacdr.assembly import Setup, split_initial_x
+from dacdr.csr import matmul_t
+from dacdr.disturbance import modes_at
 from dacdr.errors import DivergedError
 
 __all__ = ["LinearSampledPlant"]
 
 #: what the compiled period of :class:`LinearSampledPlant` takes: Phi (n, n), the followers' Gd
 #: (N, n, s) and input matrices Gu (N, n, m) (each one's, or the one of all as (1, n, m)), the
-#: disturbance's modes (V, lambda, c: d(t) = Re(V (exp(lambda t) c))), and work arrays
+#: disturbance's modes (V, lambda, c: d(t) = Re(V (exp(lambda t) c))), and work arrays: d (N, s),
+#: the followers' next states a (N, n) and the leaders' b (M, n)
 Period = namedtuple("Period", "Phi Gd Gu V lam c d a b")
 
 
@@ -31,12 +34,8 @@ def _step(xF, xL, u, t, K):
     N, n = xF.shape
     s, m = K.Gd.shape[2], u.shape[1]
     one = K.Gu.shape[0] == 1
+    modes_at(K.V, K.lam, K.c, t, K.d)                       # d(t_k), exactly
     for i in range(N):
-        for r in range(s):                                  # d_i(t), exactly
-            acc = 0.0 + 0.0j
-            for j in range(s):
-                acc += K.V[i, r, j] * (np.exp(K.lam[i, j] * t) * K.c[i, j])
-            K.d[i, r] = acc.real
         g = 0 if one else i
         for r in range(n):
             a = 0.0
@@ -55,14 +54,10 @@ def _step(xF, xL, u, t, K):
             xF[i, r] = K.a[i, r]
             if bad < 0 and not np.isfinite(xF[i, r]):
                 bad = i
+    matmul_t(xL, K.Phi, K.b, False)                        # the leaders: xL Phi^T
     for i in range(xL.shape[0]):
         for r in range(n):
-            a = 0.0
-            for j in range(n):
-                a += xL[i, j] * K.Phi[r, j]
-            K.b[0, r] = a
-        for r in range(n):
-            xL[i, r] = K.b[0, r]
+            xL[i, r] = K.b[i, r]
     return bad
 
 
@@ -115,7 +110,7 @@ class LinearSampledPlant:
         V, lam, c = self.dist.modes()
         self._period = Period(np.ascontiguousarray(Phi), np.ascontiguousarray(Gd), np.ascontiguousarray(Gu),
                               *(np.ascontiguousarray(a, complex) for a in (V, lam, c)), np.zeros((N, s)),
-                              np.zeros((N, n)), np.zeros((1, n)))
+                              np.zeros((N, n)), np.zeros_like(self.xL))
         self._step = Typed(_step)
 
     def measure(self):
