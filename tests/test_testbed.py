@@ -1,6 +1,10 @@
 """The MuJoCo testbed against closed-form solutions and the linear plants."""
 
 import copy
+import json
+import os
+import subprocess
+import sys
 import tomllib
 
 import numpy as np
@@ -212,6 +216,56 @@ def test_callbacks_are_scoped(paper_dir):
     assert mujoco.get_mjcb_control() is None                    # restored
     with pytest.raises(RuntimeError, match="context manager"):
         a.advance(0.001)
+
+
+_CALLBACKS = r"""
+import json, sys
+import numpy as np
+from dacdr.assembly import build_setup
+from dacdr.assets import find_experiment
+from dacdr.config import load_experiment
+from dacdr.plants.mujoco import MujocoPlant
+from dacdr.sampled import check_rates
+from dacdr.testbed import forces
+setup = build_setup(load_experiment(find_experiment("paper/case2")).resolve(plant="mujoco", duration=0.05),
+                    check_equations_too=False, compile_protocol=False)        # the plant alone: no protocol compiled
+timing = check_rates(physics_rate=1000.0, control_rate=1000.0, log_rate=100.0, duration=0.05)
+runs = []
+for native in (True, False):
+    with MujocoPlant(setup, timing, native_callback=native) as plant:
+        xs = []
+        for k in range(50):                       # the plant alone, the followers' input held (no controllers)
+            plant.apply(np.full((5, 3), 0.1 * k), period=k)
+            plant.advance(timing.control_dt)
+            xs.append(np.concatenate(plant.measure()))
+        runs.append((np.array(xs), plant.info()["force_callback"]))
+(a, how_a), (b, how_b) = runs
+same = np.array_equal(a, b)
+made = [forces.native_stage_callback() is not None, forces.pwm_step_function()]
+print(json.dumps({"same": same, "moved": bool(np.abs(a[-1] - a[0]).max() > 0), "how": [how_a, how_b],
+                  "hits": {k: f.cache_hits for k, f in [*forces._native.items(), *forces._pwm.items()]
+                           if hasattr(f, "cache_hits")}}))
+"""
+
+
+def test_the_c_force_callbacks_are_read_from_numbas_cache_and_act_on_this_process_table(tmp_path):
+    """The C callbacks MuJoCo calls (the one that finds the mjData's row of the native table, a
+    row's own for the Hill terms, the PWM step; the exact orbit's is made the same way) are
+    compiled once per numba cache, not in every process: a second process reads each from the
+    cache (a hit each), and the dispatcher read from it finds this process's own table (its
+    address is a symbol resolved when the code is loaded): 50 periods of case 2's plant under a
+    held input with the C callback are the Python callback's bit for bit, in the process that
+    compiled them and in the one that read them."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    said = []
+    for _ in range(2):
+        done = subprocess.run([sys.executable, "-c", _CALLBACKS], env=env, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-3000:]
+        said.append(json.loads(done.stdout.strip().splitlines()[-1]))
+    for s in said:
+        assert s["same"] and s["moved"] and s["how"][1] == "Python" and s["how"][0].startswith("C (numba cfunc)"), s
+    assert said[0]["hits"] == {"callback": 0, "linear": 0, "fn": 0}, said[0]
+    assert said[1]["hits"] == {"callback": 1, "linear": 1, "fn": 1}, said[1]
 
 
 @pytest.mark.threads

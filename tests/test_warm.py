@@ -71,10 +71,11 @@ dacdr.threads.free_cores = lambda *a, **k: 2       # a second core free, whateve
 from dacdr.cli import main
 code = main(sys.argv[1:])
 from controllers.kernels import advance_rows
-from dacdr.testbed.forces import _apply_linear
+from dacdr.testbed import forces
 from dacdr.testbed.loop import run_periods
 print(json.dumps({"code": code, **{f.__name__: [sum(f.stats.cache_hits.values()), sum(f.stats.cache_misses.values())]
-                                   for f in (advance_rows, _apply_linear, run_periods)}}))
+                                   for f in (advance_rows, run_periods)},
+                  "force callback": forces._native["linear"].cache_hits}))
 """
 
 
@@ -82,7 +83,8 @@ def test_a_cold_run_shares_its_compile_with_the_process_beside_it(tmp_path):
     """``dacdr run`` on an empty numba cache starts ``dacdr warm --beside`` beside itself, which
     compiles the controllers' row step and the force callback while the run compiles its protocol
     and the loop; the run waits for it before it installs the force callback and reads both from
-    the cache (numba's cache: a hit each, no miss), the loop its own compile (one miss); the marker
+    the cache (numba's cache: a hit each, no miss; the force callback's C function whole, with
+    what it calls), the loop its own compile (one miss); the marker
     says the experiment is ready, so the next run starts nothing; and the run's numbers are those
     of a run that compiled everything itself."""
     cache = tmp_path / "numba"
@@ -94,7 +96,7 @@ def test_a_cold_run_shares_its_compile_with_the_process_beside_it(tmp_path):
                           capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     stats = json.loads(done.stdout.strip().splitlines()[-1])
-    assert stats == {"code": 0, "advance_rows": [1, 0], "_apply_linear": [1, 0], "run_periods": [0, 1]}, stats
+    assert stats == {"code": 0, "advance_rows": [1, 0], "run_periods": [0, 1], "force callback": 1}, stats
     logs = list(cache.glob("*/warm/*.log"))
     assert len(logs) == 1, logs
     said = logs[0].read_text()

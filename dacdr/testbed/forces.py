@@ -37,6 +37,8 @@ import numpy as np
 from numba import carray, cfunc, njit, types
 from numba.core.extending import intrinsic
 
+from controllers.kernels import call_c
+from dacdr.faults.actuation import pwm_step_thrust
 from dacdr.orbit import (N_PARAMS, P_GG, P_MU, P_SCALE, chief_derivatives, hill_frame, relative_acceleration,
                          rotation_torque)
 
@@ -331,23 +333,62 @@ def time_offset():
     return _native.get("toff") if native_stage_callback() is not None else None
 
 
+#: the symbol under which the native table's address is known to compiled code (registered with
+#: LLVM's symbol table in each process, :func:`_table_symbol`): the callbacks' machine code holds a
+#: reference to it, not the address, so numba's cache keeps them across processes
+_TABLE_SYMBOL = "dacdr_native_force_table"
+_SIG = types.void(types.voidptr, types.voidptr)
+
+
+@intrinsic
+def _table_address(typingctx):
+    """The native table's address, as the symbol :data:`_TABLE_SYMBOL` resolves when the code is
+    loaded (in this process: ``_TABLE``'s)."""
+    def codegen(context, builder, signature, args):
+        from llvmlite import ir
+        gv = builder.module.globals.get(_TABLE_SYMBOL)
+        if gv is None:
+            gv = ir.GlobalVariable(builder.module, ir.IntType(8), name=_TABLE_SYMBOL)
+            gv.linkage = "external"
+        return builder.ptrtoint(gv, context.get_value_type(types.int64))
+    return types.int64(), codegen
+
+
+def _table_symbol() -> None:
+    """Tell LLVM where this process's native table is, before a callback is compiled or loaded."""
+    import llvmlite.binding as ll
+    ll.add_symbol(_TABLE_SYMBOL, _TABLE.ctypes.data)
+
+
+def _cached_cfunc(fn):
+    """``fn`` as a C function ``void (void *, void *)``, compiled once per cache: numba keeps the
+    machine code with everything it calls (a callback made in every process compiled all of
+    :func:`stage_forces` again, some 0.5-1 s of each run)."""
+    _table_symbol()
+    return cfunc(_SIG, cache=True, error_model="numpy")(fn)
+
+
+_NSLOTS, _NCOLS, _FN, _TOFF = _MAX_SLOTS, len(_COLS), _COLS.index("fn"), _COLS.index("toff")
+
+
+def _dispatch(m_, d_):
+    """MuJoCo's force callback: the row of the mjData ``d_`` in the table calls its own function."""
+    taddr = _table_address()
+    tab = carray(_as_ptr(taddr), (_NSLOTS, _NCOLS), np.int64)
+    da = _as_int(d_)
+    for slot in range(_NSLOTS):
+        if tab[slot, 0] == da:
+            call_c(tab[slot, _FN], taddr + 8 * _NCOLS * slot, da)
+            return
+
+
 def _compile_native():
-    from controllers.kernels import call_c
     toff = _time_offset()
     if toff is None:
         return None
     _native["toff"] = toff
-    taddr, nslots, ncols, FN = _TABLE.ctypes.data, _MAX_SLOTS, len(_COLS), _COLS.index("fn")
-
-    @cfunc(types.void(types.voidptr, types.voidptr), error_model="numpy")
-    def callback(m_, d_):
-        tab = carray(_as_ptr(taddr), (nslots, ncols), np.int64)
-        da = _as_int(d_)
-        for slot in range(nslots):
-            if tab[slot, 0] == da:
-                call_c(tab[slot, FN], taddr + 8 * ncols * slot, da)
-                return
-
+    callback = _cached_cfunc(_dispatch)
+    _native["callback"] = callback
     return ctypes.cast(callback.address, ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p))
 
 
@@ -381,21 +422,26 @@ def _apply_orbit(r, t):
                                                      carray(_as_ptr(r[21]), (k, 3), np.float64)))
 
 
+def _row_linear(row_, d_):
+    """A table row's forces, the linear Hill terms (the row's ``fn``)."""
+    r = carray(_as_ptr(_as_int(row_)), (_NCOLS,), np.int64)
+    _apply_linear(r, read_f64(_as_int(d_) + r[_TOFF]))
+
+
+def _row_orbit(row_, d_):
+    """A table row's forces, the exact orbit (the row's ``fn``)."""
+    r = carray(_as_ptr(_as_int(row_)), (_NCOLS,), np.int64)
+    _apply_orbit(r, read_f64(_as_int(d_) + r[_TOFF]))
+
+
 def _row_function(orbit: bool) -> int:
     """The address of the C function ``void fn(int64 *row, mjData *d)`` that applies
     :func:`stage_forces` for one row of the table, the exact orbit's or the linear Hill terms'
-    (made on first use, once per process; its body is cached on disk as any compiled function)."""
+    (made on first use, once per process, from numba's cache where it is there)."""
     key = "orbit" if orbit else "linear"
     with _lock:
         if key not in _native:
-            apply, ncols, TOFF = (_apply_orbit if orbit else _apply_linear), len(_COLS), _COLS.index("toff")
-
-            @cfunc(types.void(types.voidptr, types.voidptr), error_model="numpy")
-            def row_forces(row_, d_):
-                r = carray(_as_ptr(_as_int(row_)), (ncols,), np.int64)
-                apply(r, read_f64(_as_int(d_) + r[TOFF]))
-
-            _native[key] = row_forces
+            _native[key] = _cached_cfunc(_row_orbit if orbit else _row_linear)
         return _native[key].address
 
 
@@ -456,26 +502,24 @@ def pwm_step_function():
     :func:`dacdr.faults.actuation.thrust`.  Compiled once per process."""
     with _lock:
         if "fn" not in _pwm:
-            from controllers.kernels import call_c
-            from dacdr.faults.actuation import pwm_step_thrust
-
-            @cfunc(types.void(types.voidptr, types.voidptr), error_model="numpy")
-            def step(row_, unused):
-                r = carray(_as_ptr(_as_int(row_)), (13,), np.int64)
-                n, nt = r[3], r[4]
-                st = carray(_as_ptr(r[11]), (1,), np.int64)
-                dt = carray(_as_ptr(r[12]), (2,), np.float64)          # physics step, control period
-                i = st[0]
-                pwm_step_thrust(i, dt[0], dt[1],
-                                carray(_as_ptr(r[5]), (n, nt), np.float64), carray(_as_ptr(r[6]), (n, nt), np.float64),
-                                carray(_as_ptr(r[7]), (n, nt, 3), np.float64),
-                                carray(_as_ptr(r[8]), (n, nt, 3), np.float64),
-                                carray(_as_ptr(r[9]), (n, 3), np.float64), carray(_as_ptr(r[10]), (n, 3), np.float64))
-                st[0] = i + 1
-                call_c(r[0], r[1], r[2])
-
-            _pwm["fn"] = step
+            _pwm["fn"] = _cached_cfunc(_pwm_step)
         return _pwm["fn"].address
+
+
+def _pwm_step(row_, unused):
+    """:func:`pwm_step_function`'s body."""
+    r = carray(_as_ptr(_as_int(row_)), (13,), np.int64)
+    n, nt = r[3], r[4]
+    st = carray(_as_ptr(r[11]), (1,), np.int64)
+    dt = carray(_as_ptr(r[12]), (2,), np.float64)          # physics step, control period
+    i = st[0]
+    pwm_step_thrust(i, dt[0], dt[1],
+                    carray(_as_ptr(r[5]), (n, nt), np.float64), carray(_as_ptr(r[6]), (n, nt), np.float64),
+                    carray(_as_ptr(r[7]), (n, nt, 3), np.float64),
+                    carray(_as_ptr(r[8]), (n, nt, 3), np.float64),
+                    carray(_as_ptr(r[9]), (n, 3), np.float64), carray(_as_ptr(r[10]), (n, 3), np.float64))
+    st[0] = i + 1
+    call_c(r[0], r[1], r[2])
 
 
 def pwm_row(mj_step, model_addr, data_addr, th, f_thr, tau_thr, dt) -> np.ndarray:
