@@ -230,9 +230,10 @@ def hill_frame(rc, vc, ac, jc):
     en = h / hn
     ea = np.array([en[1] * er[2] - en[2] * er[1], en[2] * er[0] - en[0] * er[2], en[0] * er[1] - en[1] * er[0]])
     C = np.empty((3, 3))
-    C[0] = -ea
-    C[1] = er
-    C[2] = en
+    for b in range(3):                     # entry by entry: a row's slice assignment compiles numba's shape error
+        C[0, b] = -ea[b]
+        C[1, b] = er[b]
+        C[2, b] = en[b]
     a_n = ac[0] * en[0] + ac[1] * en[1] + ac[2] * en[2]
     a_a = ac[0] * ea[0] + ac[1] * ea[1] + ac[2] * ea[2]
     rdot = vc[0] * er[0] + vc[1] * er[1] + vc[2] * er[2]
