@@ -115,9 +115,11 @@ _shared = {"loop": False}
 
 
 def _compiles_periods(kind) -> bool:
-    """Whether the plant ``kind`` (:class:`dacdr.plants.Plant`) runs whole periods compiled (it
-    offers ``compile_periods``): the only kind there is something to compile ahead for."""
-    return kind.sampled and hasattr(kind.load(), "compile_periods")
+    """Whether the plant ``kind`` (:class:`dacdr.plants.Plant`) runs whole periods compiled (its
+    registration's ``whole_periods``: known without importing its module, which for ``mujoco``
+    takes some 0.6 s that the process beside a run need not wait for): the only kind there is
+    something to compile ahead for."""
+    return kind.sampled and kind.whole_periods
 
 
 def mark_ready(path, sets=(), plant: str | None = None, threads: int | None = None) -> None:

@@ -94,6 +94,15 @@ def test_a_plant_of_your_own_runs_from_an_experiment_file(toy, paper_dir):
     np.testing.assert_allclose(mine.alpha, ref.alpha, rtol=1e-8)
 
 
+def test_a_plant_says_whether_it_runs_whole_periods_compiled():
+    """The registry's ``whole_periods`` (what ``dacdr run`` decides to compile ahead on, before the
+    plant's module is imported) is what the plant's class offers: ``compile_periods``."""
+    for kind in REGISTRY.values():
+        offers = kind.sampled and hasattr(kind.load(), "compile_periods")
+        assert kind.whole_periods == offers, kind.name
+    assert [k.name for k in REGISTRY.values() if k.whole_periods] == ["mujoco"]
+
+
 def test_an_unregistered_plant_is_refused_with_the_known_ones(tmp_path, paper_dir):
     from dacdr.errors import ConfigError
     with pytest.raises(ConfigError, match=r"experiment.plant should be one of 'linear', 'linear-sampled', 'mujoco'"):

@@ -48,6 +48,10 @@ class Plant:
         ``{name: (media type, bytes)}`` (the mujoco plant's MJCF).
     conditions : bool
         Whether the plant takes real conditions (``[sensing]``, ``[network]``, ...).
+    whole_periods : bool
+        It runs whole control periods compiled (its class offers ``compile_periods``): on an empty
+        numba cache ``dacdr run`` compiles them ahead in a process beside itself
+        (:mod:`dacdr.warm`), decided from this flag before the plant's module is imported.
     applies : frozenset
         Which of ``"thrusters"``, ``"inertia"`` (mismatch of the inertia), ``"orbit"`` (the exact
         orbit) it applies; a run says in one warning line what it ignores.
@@ -61,6 +65,7 @@ class Plant:
     check: str | None = None
     attachments: str | None = None
     conditions: bool = True
+    whole_periods: bool = False
     applies: frozenset = frozenset()
     doc: str = ""
 
@@ -119,7 +124,7 @@ register("linear", "dacdr.plants.linear:run_linear", sampled=False, conditions=F
 register("linear-sampled", "dacdr.plants.linear_sampled:LinearSampledPlant",
          doc="the linear model, discretised exactly under held input")
 register("mujoco", "dacdr.plants.mujoco:MujocoPlant", check="dacdr.plants.mujoco:check_model",
-         attachments="dacdr.plants.mujoco:attachments",
+         attachments="dacdr.plants.mujoco:attachments", whole_periods=True,
          applies=frozenset({"thrusters", "inertia", "orbit"}),
          doc="rigid spacecraft in MuJoCo moved by thrusters")
 
