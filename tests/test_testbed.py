@@ -243,8 +243,8 @@ for native in (True, False):
 same = np.array_equal(a, b)
 made = [forces.native_stage_callback() is not None, forces.pwm_step_function()]
 print(json.dumps({"same": same, "moved": bool(np.abs(a[-1] - a[0]).max() > 0), "how": [how_a, how_b],
-                  "hits": {k: f.cache_hits for k, f in [*forces._native.items(), *forces._pwm.items()]
-                           if hasattr(f, "cache_hits")}}))
+                  "hits": {"callback": forces._native["callback"].cache_hits,
+                           "linear": forces._native["linear"].cache_hits, "pwm": forces._pwm["fn"].cache_hits}}))
 """
 
 
@@ -264,8 +264,8 @@ def test_the_c_force_callbacks_are_read_from_numbas_cache_and_act_on_this_proces
         said.append(json.loads(done.stdout.strip().splitlines()[-1]))
     for s in said:
         assert s["same"] and s["moved"] and s["how"][1] == "Python" and s["how"][0].startswith("C (numba cfunc)"), s
-    assert said[0]["hits"] == {"callback": 0, "linear": 0, "fn": 0}, said[0]
-    assert said[1]["hits"] == {"callback": 1, "linear": 1, "fn": 1}, said[1]
+    assert said[0]["hits"] == {"callback": 0, "linear": 0, "pwm": 0}, said[0]
+    assert said[1]["hits"] == {"callback": 1, "linear": 1, "pwm": 1}, said[1]
 
 
 @pytest.mark.threads

@@ -260,7 +260,7 @@ _COLS = ("data", "k", "s", "nf", "qpos", "qvel", "qfrc", "mass", "A1", "A2", "Ea
 _MAX_SLOTS = 64
 _TABLE = np.zeros((_MAX_SLOTS, len(_COLS)), np.int64)       # row 0 of a free slot: data = 0
 _lock = threading.Lock()
-_native = {}                                                # the compiled callback, made once per process
+_native = {}                                                # the C callbacks, read or compiled once per process
 
 
 @intrinsic
@@ -318,9 +318,10 @@ def _time_offset():
 def native_stage_callback():
     """The C function pointer (ctypes) that applies :func:`stage_forces` for every simulation
     in the table, or None where this MuJoCo's mjData layout could not be checked.
-    Compiled on first use, once per process: a small function that finds the row of the mjData
-    being stepped and calls the row's own function (:func:`_row_function`), the linear Hill
-    terms' or the exact orbit's, each compiled only when a simulation of its kind registers."""
+    Made on first use, once per process (compiled once per numba cache): a small function that
+    finds the row of the mjData being stepped and calls the row's own function
+    (:func:`_row_function`), the linear Hill terms' or the exact orbit's, each made only when a
+    simulation of its kind registers."""
     with _lock:
         if "fn" not in _native:
             _native["fn"] = _compile_native()
@@ -499,7 +500,7 @@ def pwm_step_function():
     step of a PWM period (:mod:`dacdr.faults.actuation`): it writes the step's average thrust
     force and torque into the arrays the force callback reads, then calls C ``mj_step``.  ``row``
     (:func:`pwm_row`) holds the addresses; the step counter in it is reset by the period's
-    :func:`dacdr.faults.actuation.thrust`.  Compiled once per process."""
+    :func:`dacdr.faults.actuation.thrust`.  Made once per process, compiled once per numba cache."""
     with _lock:
         if "fn" not in _pwm:
             _pwm["fn"] = _cached_cfunc(_pwm_step)
