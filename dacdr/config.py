@@ -109,6 +109,9 @@ class ExperimentSection:
     physics_rate: float
     control_rate: float
     threads: int | None = None       # the compiled step's threads; None: the free cores (dacdr.threads)
+    #: a plant of your own as the file named it: "/abs/path/FILE.py:NAME" or "module:NAME" (the module
+    #: that registers the plant NAME, imported when the file is read); None for a plant registered already
+    plant_source: str | None = None
 
 
 @dataclass(frozen=True)
@@ -241,7 +244,7 @@ class Experiment:
                       if v is not None})
         e = base.experiment
         # write every default explicitly so the resolved file stands on its own
-        doc["experiment"] = {"name": e.name, "duration": e.duration, "seed": e.seed, "plant": e.plant,
+        doc["experiment"] = {"name": e.name, "duration": e.duration, "seed": e.seed, "plant": e.plant_source or e.plant,
                              "log_rate": e.log_rate, "tolerance": e.tolerance, "rtol": e.rtol, "atol": e.atol,
                              "method": e.method, "physics_rate": e.physics_rate, "control_rate": e.control_rate}
         if e.threads is not None:
@@ -293,14 +296,19 @@ def _protocol_class(t: dict, source: str) -> str | None:
     if not where or not name.isidentifier():
         raise ConfigError(f"protocol.class should be 'FILE.py:ClassName' or 'package.module:ClassName': got {v!r:.80}")
     if where.endswith(".py"):
-        path = Path(where).expanduser()
-        if not path.is_absolute() and source not in ("<string>", ""):
-            path = Path(source).parent / path
-        if not path.is_file():
-            raise ConfigError(f"protocol.class: no file {shown(path)} (a relative path is taken from the experiment "
-                              f"file's folder)")
-        where = str(path.resolve())
+        where = _file_beside(where, source, "protocol.class")
     return f"{where}:{name}"
+
+
+def _file_beside(where: str, source: str, key: str) -> str:
+    """The file ``where`` that ``key`` names (relative to the experiment file ``source``'s folder),
+    made absolute; a ConfigError where it is not there."""
+    path = Path(where).expanduser()
+    if not path.is_absolute() and source not in ("<string>", ""):
+        path = Path(source).parent / path
+    if not path.is_file():
+        raise ConfigError(f"{key}: no file {shown(path)} (a relative path is taken from the experiment file's folder)")
+    return str(path.resolve())
 
 
 
@@ -386,15 +394,75 @@ def _check_sections(doc: dict, source: str) -> None:
 
 
 
+def _plant(t: dict, source: str) -> tuple[str, str | None]:
+    """``experiment.plant``: a registered plant's name, or a plant of your own as "FILE.py:NAME"
+    (relative to the experiment file) or "package.module:NAME": the module that registers it
+    (:func:`dacdr.plants.register`), imported here.  Returns (its name, the source made absolute or
+    None)."""
+    v = _string(t, "plant", "experiment", "mujoco")
+    if ":" not in v:
+        if v not in plant_names():
+            raise ConfigError(f"experiment.plant should be one of {', '.join(repr(c) for c in plant_names())}, or "
+                              f"'FILE.py:NAME' / 'package.module:NAME' for a plant of your own that the module "
+                              f"registers: got {v!r}")
+        return v, None
+    where, _, name = v.rpartition(":")
+    if where.endswith(".py"):
+        where = _file_beside(where, source, "experiment.plant")
+    before = set(plant_names())
+    try:
+        _import_plant_module(where)
+    except ConfigError:
+        raise
+    except Exception as exc:                             # the user's module: what it raised, in one line
+        raise ConfigError(f"experiment.plant = {v!r}: importing {shown(where)} raised "
+                          f"{type(exc).__name__}: {exc}") from None
+    if name not in plant_names():
+        new = sorted(set(plant_names()) - before)
+        raise ConfigError(f"experiment.plant = {v!r}: {shown(where)} registers no plant {name!r} "
+                          f"({'it registers ' + ', '.join(map(repr, new)) if new else 'it registers none'}; "
+                          "dacdr.plants.register(NAME, 'module:Class'))")
+    return name, f"{where}:{name}"
+
+
+_PLANT_MODULES: set = set()          # the plant modules this process was told about (said once each)
+
+
+def _import_plant_module(where: str) -> None:
+    """Import the module that registers a plant of your own: a file (under its own name, its folder
+    first on the path, so that its registration's ``"module:Class"`` finds it) or a module name."""
+    import importlib
+    import sys
+
+    from controllers.custom import log
+    if where not in sys.modules and str(where) not in _PLANT_MODULES:
+        log.info("running plant code from %s (named by the experiment; it runs as Python with your permissions)",
+                 where)
+        _PLANT_MODULES.add(str(where))
+    if not where.endswith(".py"):
+        importlib.import_module(where)
+        return
+    path = Path(where)
+    folder = str(path.parent)
+    if folder not in sys.path:
+        sys.path.insert(0, folder)
+    loaded = sys.modules.get(path.stem)
+    if loaded is not None and Path(getattr(loaded, "__file__", "") or "").resolve() != path:
+        raise ConfigError(f"experiment.plant: a module {path.stem!r} from another file is imported already "
+                          f"({shown(getattr(loaded, '__file__', '?'))}): name the file differently")
+    importlib.import_module(path.stem)
+
+
 def _experiment_section(t: dict, source: str) -> ExperimentSection:
     """``[experiment]``: name (the file's stem by default), duration, seed, plant, rates, tolerances."""
     default_name = Path(source).stem if source not in ("<string>", "") else "experiment"
     physics_rate = _number(t, "physics_rate", "experiment", 1000.0, positive=True)
+    plant, plant_source = _plant(t, source)
     experiment = ExperimentSection(
         name=_string(t, "name", "experiment", default_name),
         duration=_number(t, "duration", "experiment", 40.0, positive=True),
         seed=_integer(t, "seed", "experiment", 0, nonneg=True),
-        plant=_string(t, "plant", "experiment", "mujoco", choices=plant_names()),
+        plant=plant, plant_source=plant_source,
         log_rate=_number(t, "log_rate", "experiment", 100.0, positive=True),
         tolerance=_number(t, "tolerance", "experiment", 1e-3, positive=True),
         rtol=_number(t, "rtol", "experiment", 1e-8, positive=True),

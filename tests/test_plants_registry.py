@@ -94,6 +94,43 @@ def test_a_plant_of_your_own_runs_from_an_experiment_file(toy, paper_dir):
     np.testing.assert_allclose(mine.alpha, ref.alpha, rtol=1e-8)
 
 
+def test_a_plant_of_your_own_named_by_its_file_runs_from_the_command_line(tmp_path, paper_dir):
+    """``experiment.plant = "toy_plant.py:toy"`` (a file beside the experiment file, which registers
+    the plant): ``dacdr run`` in a fresh process imports it and runs case 2 on it; the resolved
+    file names the file by its absolute path and reruns the same from another folder; a file that
+    registers no such plant, or is not there, is refused in one line with exit code 2."""
+    import json
+    import subprocess
+    import sys
+    (tmp_path / "toy_plant.py").write_text(textwrap.dedent(TOY))
+    text = (paper_dir / "case2.toml").read_text().replace("[experiment]\n", '[experiment]\nplant = "toy_plant.py:toy"\n', 1)
+    (tmp_path / "case2_toy.toml").write_text(text)
+    cli = [sys.executable, "-m", "dacdr.cli", "run", "--no-figures", "--duration", "0.05"]
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    done = subprocess.run([*cli, str(tmp_path / "case2_toy.toml"), "--out", str(tmp_path / "run")], cwd=elsewhere,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert f"dacdr: running plant code from {(tmp_path / 'toy_plant.py').resolve()}" in done.stderr, done.stderr
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["plant"] == "toy" and summary["toy_periods"] == 50
+    resolved = (tmp_path / "run" / "config.resolved.toml").read_text()
+    assert f'plant = "{(tmp_path / "toy_plant.py").resolve()}:toy"' in resolved
+    again = subprocess.run([*cli, str(tmp_path / "run" / "config.resolved.toml"), "--out", str(tmp_path / "again")],
+                           cwd=elsewhere, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    a, b = load_run(tmp_path / "run"), load_run(tmp_path / "again")
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u)
+    for plant, said in [("toy_plant.py:other", "toy_plant.py registers no plant 'other'"),
+                        ("missing.py:toy", "experiment.plant: no file")]:
+        (tmp_path / "bad.toml").write_text(text.replace("toy_plant.py:toy", plant))
+        bad = subprocess.run([*cli, str(tmp_path / "bad.toml"), "--out", str(tmp_path / "bad")], cwd=elsewhere,
+                             capture_output=True, text=True, timeout=600)
+        errors = [ln for ln in bad.stderr.strip().splitlines() if not ln.startswith("dacdr: running plant code")]
+        assert bad.returncode == 2 and len(errors) == 1 and said in errors[0], bad.stderr
+        assert not (tmp_path / "bad").exists()
+
+
 def test_a_plant_says_whether_it_runs_whole_periods_compiled():
     """The registry's ``whole_periods`` (what ``dacdr run`` decides to compile ahead on, before the
     plant's module is imported) is what the plant's class offers: ``compile_periods``."""
