@@ -415,8 +415,10 @@ def _plant(t: dict, source: str) -> tuple[str, str | None]:
     except ConfigError:
         raise
     except Exception as exc:                             # the user's module: what it raised, in one line
+        hint = (f" (a file is named with its .py: '{where}.py:{name}', relative to the experiment file)"
+                if isinstance(exc, ModuleNotFoundError) and exc.name == where else "")
         raise ConfigError(f"experiment.plant = {v!r}: importing {shown(where)} raised "
-                          f"{type(exc).__name__}: {exc}") from None
+                          f"{type(exc).__name__}: {exc}{hint}") from None
     if name not in plant_names():
         new = sorted(set(plant_names()) - before)
         raise ConfigError(f"experiment.plant = {v!r}: {shown(where)} registers no plant {name!r} "

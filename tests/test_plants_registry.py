@@ -98,7 +98,8 @@ def test_a_plant_of_your_own_named_by_its_file_runs_from_the_command_line(tmp_pa
     """``experiment.plant = "toy_plant.py:toy"`` (a file beside the experiment file, which registers
     the plant): ``dacdr run`` in a fresh process imports it and runs case 2 on it; the resolved
     file names the file by its absolute path and reruns the same from another folder; a file that
-    registers no such plant, or is not there, is refused in one line with exit code 2."""
+    registers no such plant, or is not there, and a module that is not there (with the file's form
+    as a hint) are refused in one line with exit code 2."""
     import json
     import subprocess
     import sys
@@ -122,7 +123,8 @@ def test_a_plant_of_your_own_named_by_its_file_runs_from_the_command_line(tmp_pa
     a, b = load_run(tmp_path / "run"), load_run(tmp_path / "again")
     assert np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u)
     for plant, said in [("toy_plant.py:other", "toy_plant.py registers no plant 'other'"),
-                        ("missing.py:toy", "experiment.plant: no file")]:
+                        ("missing.py:toy", "experiment.plant: no file"),
+                        ("no_such_module:toy", "a file is named with its .py: 'no_such_module.py:toy'")]:
         (tmp_path / "bad.toml").write_text(text.replace("toy_plant.py:toy", plant))
         bad = subprocess.run([*cli, str(tmp_path / "bad.toml"), "--out", str(tmp_path / "bad")], cwd=elsewhere,
                              capture_output=True, text=True, timeout=600)
