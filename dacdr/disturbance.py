@@ -15,7 +15,18 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["HarmonicDisturbance", "modes_at"]
+__all__ = ["HarmonicDisturbance", "modes_at", "row_at"]
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def row_at(V, lam, c, t, i, out):
+    """``out = d_i(t)`` (s,), row ``i`` of :func:`modes_at` (the MuJoCo plant's stage forces call it
+    for each follower)."""
+    for r in range(out.shape[0]):
+        acc = 0.0 + 0.0j
+        for j in range(out.shape[0]):
+            acc += V[i, r, j] * (np.exp(lam[i, j] * t) * c[i, j])
+        out[r] = acc.real
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -24,11 +35,7 @@ def modes_at(V, lam, c, t, out):
     :meth:`HarmonicDisturbance.at` computes, summed over the modes in order (the compiled
     right-hand side of the reference and the linear-sampled plant's period call it)."""
     for i in range(out.shape[0]):
-        for r in range(out.shape[1]):
-            acc = 0.0 + 0.0j
-            for j in range(out.shape[1]):
-                acc += V[i, r, j] * (np.exp(lam[i, j] * t) * c[i, j])
-            out[i, r] = acc.real
+        row_at(V, lam, c, t, i, out[i])
 
 
 class HarmonicDisturbance:

@@ -38,6 +38,7 @@ from numba import carray, cfunc, njit, types
 from numba.core.extending import intrinsic
 
 from controllers.kernels import call_c
+from dacdr.disturbance import row_at
 from dacdr.faults.actuation import pwm_step_thrust
 from dacdr.orbit import (N_PARAMS, P_GG, P_MU, P_SCALE, chief_derivatives, hill_frame, relative_acceleration,
                          rotation_torque)
@@ -83,18 +84,6 @@ def _rotation(w, x, y, z, R):
     R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
     R[1, 0], R[1, 1], R[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
     R[2, 0], R[2, 1], R[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _harmonic(d, r, t, V, lam, c):
-    """The exact harmonic disturbance state of disturbance row r at time t, into d (s,)."""
-    s = d.shape[0]
-    for a in range(s):
-        d[a] = 0.0
-    for j in range(s):
-        ph = np.exp(lam[r, j] * t) * c[r, j]
-        for a in range(s):
-            d[a] += (V[r, a, j] * ph).real
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -145,7 +134,7 @@ def stage_forces(qpos, qvel, qfrc, t, F, orbit):
                 Fv[a] = acc
             # exact harmonic disturbance at the stage time
             if rr >= 0:
-                _harmonic(d, rr, t, F.V, F.lam, F.c)
+                row_at(F.V, F.lam, F.c, t, rr, d)
                 for a in range(3):
                     acc = 0.0
                     for j in range(s):
@@ -157,7 +146,7 @@ def stage_forces(qpos, qvel, qfrc, t, F, orbit):
                                                    qvel[v0 + 2], rc, vc, C, w, wd, P, orbit.ball[i], pc)
             F0, F1, F2 = m * a0, m * a1, m * a2
             if rr >= 0:
-                _harmonic(d, rr, t, F.V, F.lam, F.c)
+                row_at(F.V, F.lam, F.c, t, rr, d)
                 for j in range(s):
                     F0 += (m * Ea[0, j]) * d[j]
                     F1 += (m * Ea[1, j]) * d[j]
