@@ -437,10 +437,10 @@ def _import_plant_module(where: str) -> None:
     import sys
 
     from controllers.custom import log
-    if where not in sys.modules and str(where) not in _PLANT_MODULES:
+    if where not in sys.modules and where not in _PLANT_MODULES:
         log.info("running plant code from %s (named by the experiment; it runs as Python with your permissions)",
                  where)
-        _PLANT_MODULES.add(str(where))
+        _PLANT_MODULES.add(where)
     if not where.endswith(".py"):
         importlib.import_module(where)
         return
