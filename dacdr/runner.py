@@ -15,7 +15,7 @@ import signal
 import sys
 import threading
 import time
-from contextlib import contextmanager, nullcontext
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -186,7 +186,7 @@ def _log_events(writer: RunWriter, summary: dict, info: dict, t) -> None:
 @contextmanager
 def _whole_samples(write):
     """``write`` wrapped so that Ctrl-C never lands inside it: while a sample (and the chunk it
-    may flush) is being written, SIGINT is held and raised as KeyboardInterrupt once the write
+    may flush) is being written and counted, SIGINT is held and raised as KeyboardInterrupt once the write
     is done.  Elsewhere Ctrl-C acts at once, as usual.  Only in the main thread (where Python
     delivers signals) and where SIGINT is not ignored; otherwise ``write`` is returned as it is."""
     if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) in (
@@ -447,17 +447,21 @@ def _simulate_logged(writer: RunWriter | None, setup: Setup, *, quiet: bool, tim
     metrics = RunningSummary(tolerance=e.tolerance, containment=setup.containment, agents=setup.graph.agents,
                              leaders=setup.graph.leaders, W=setup.graph.containment_weights if setup.containment else None,
                              states=setup.protocol.state_names)
-    t0 = time.perf_counter()
-    with _whole_samples(writer.write_sample) if writer is not None else nullcontext(None) as write:
+
+    def record(t, sample):
+        """A sample into the log and the running metrics, as one: Ctrl-C is held until both are done
+        (:func:`_whole_samples`), so the summary counts every sample the log holds whole."""
         if writer is None:
-            sink = metrics.add
-        else:
-            def sink(t, sample, _write=write):
-                try:
-                    _write(t, sample)
-                finally:                 # Ctrl-C held until the write is done: the sample is whole in the log
-                    if writer.samples > metrics.n:
-                        metrics.add(t, sample)
+            metrics.add(t, sample)
+            return
+        try:
+            writer.write_sample(t, sample)
+        finally:                         # a write that failed halfway: the sample is counted if it is logged
+            if writer.samples > metrics.n:
+                metrics.add(t, sample)
+
+    t0 = time.perf_counter()
+    with _whole_samples(record) as sink:
         if live is not None:             # the pace is kept outside the write: Ctrl-C acts at once there
             def sink(t, sample, _write=sink, _pace=live.pace):
                 _write(t, sample)

@@ -256,6 +256,47 @@ def _interrupt_inside_a_write(write, done):
     assert signal.getsignal(signal.SIGINT) is before
 
 
+@pytest.mark.parametrize("log", [True, False])
+def test_ctrl_c_between_a_samples_write_and_its_count_keeps_summary_and_log_equal(tmp_path, paper_dir,
+                                                                                   monkeypatch, log):
+    """Ctrl-C that lands after a sample is written but before the running metrics have counted it
+    (a race a CI run hit: a log of 206 samples, a summary of 205) is held until both are done: the
+    summary counts the samples the log holds, and its metrics are those of exactly those samples."""
+    from dacdr.config import load_experiment
+    from dacdr.metrics import RunningSummary
+    from dacdr.runner import run_experiment
+    add, calls = RunningSummary.add, []
+
+    def add_then_interrupted(self, t, sample):
+        calls.append(t)
+        if len(calls) == 40:                            # the 40th sample: written, not yet counted
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)
+        add(self, t, sample)
+
+    monkeypatch.setattr(RunningSummary, "add", add_then_interrupted)
+    outer = signal.signal(signal.SIGINT, signal.default_int_handler)   # as in a terminal (see above)
+    try:
+        out = run_experiment(load_experiment(paper_dir / "case2.toml"), tmp_path / "run", plant="linear-sampled",
+                             duration=2.0, quiet=True, figures=False, log=log)
+    finally:
+        signal.signal(signal.SIGINT, outer)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True and summary["samples"] == 40 == len(calls)
+    assert summary["simulated_until"] == pytest.approx(0.39)
+    if log:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            run = load_run(out)
+        assert len(run.t) == 40 and run.t[-1] == pytest.approx(0.39)
+        from dacdr.metrics import summarize
+        tolerance = load_experiment(paper_dir / "case2.toml").experiment.tolerance
+        again = summarize(run.t, {"x": run.x, "u": run.u, "xi": run.xi, "alpha": run.alpha, "b": run.b},
+                          tolerance=tolerance, containment=False, agents=run.agents, leaders=run.leaders)
+        for key in ("final_error", "peak_control", "convergence_time"):
+            assert summary[key] == again[key], key
+
+
 def test_video_at_1080p_keeps_its_size(tmp_path, mujoco_run):
     """A frame size beyond the scene's 1280x720 offscreen buffer, and one that is no multiple of 16
     (1080), is rendered at the size asked: the decoded video is 1920x1080, not padded to 1088."""
