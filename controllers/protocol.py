@@ -147,18 +147,30 @@ class State:
     def shape(self, dims: dict) -> tuple:
         return () if self.size is None else (_dim(self.size, dims),)
 
-    def describe(self) -> str:
+    def describe(self, initial=None) -> str:
+        """The state as ``dacdr protocols`` and ``dacdr design`` say it; ``initial``: the value an
+        experiment gives it (its ``[initial] NAME``, drawn or not), said instead of the default."""
         size = "scalar" if self.size is None else f"size {self.size}"
         extra = ", linear" if self.linear else ""
-        text = f"{self.name} ({size}{extra}; initial {_initial_text(self.initial)})"
+        text = f"{self.name} ({size}{extra}; initial {_initial_text(self.initial if initial is None else initial)})"
         return text + (f": {self.doc}" if self.doc else "")
 
 
 def _initial_text(initial) -> str:
-    """A state's default initial value as a user reads it: ``1.0``, ``uniform in [-10.0, 10.0]``."""
+    """An initial value as a user reads it: ``1.0``, ``uniform in [-10.0, 10.0]``, ``[1.0, 2.0, 3.0]``
+    (given per follower: 12 numbers at most shown, else how many)."""
     if isinstance(initial, dict) and set(initial) == {"uniform"}:
         lo, hi = initial["uniform"]
         return f"uniform in [{lo!r}, {hi!r}]"
+    if hasattr(initial, "lo") and hasattr(initial, "hi"):          # the experiment's parsed { uniform = [lo, hi] }
+        return f"uniform in [{initial.lo!r}, {initial.hi!r}]"
+    if isinstance(initial, (list, tuple)) or hasattr(initial, "shape"):
+        values = np.asarray(initial, float)
+        if values.size and np.all(values == values.flat[0]):
+            return repr(float(values.flat[0]))
+        if values.size <= 12:
+            return repr(values.tolist())
+        return f"given per follower ({values.size} numbers)"
     return repr(initial)
 
 

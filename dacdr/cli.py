@@ -42,7 +42,8 @@ def _load(file, sets=()):
 def _cmd_design(args) -> int:
     from dacdr.assembly import build_design, build_protocol, protocol_checks
 
-    exp = _load(args.file, args.set).resolve()            # the protocol's checks see its initial states
+    given = _load(args.file, args.set)
+    exp = given.resolve()                                 # the protocol's checks see its initial states
     schedule = None
     from dacdr.assembly import build_schedule
     schedule = build_schedule(exp)
@@ -55,7 +56,7 @@ def _cmd_design(args) -> int:
     p = exp.protocol
     decl = p.protocol
     d["protocol"] = {"name": decl.name, "class": shown_class(p.cls), "params": p.params,
-                     "states": {name: st.describe() for name, st in decl.states.items()},
+                     "states": {name: st.describe(given.initial.get(name)) for name, st in decl.states.items()},
                      "sends": decl.describe()["sends"], "trigger": protocol.triggered,
                      "outputs": list(decl.outputs)}
     if args.json:
@@ -65,8 +66,8 @@ def _cmd_design(args) -> int:
     print(f"experiment   {exp.experiment.name}  ({shown(exp.source)})")
     print(f"followers    {list(graph.followers)}   leaders {list(graph.leaders)}")
     print(f"protocol     {decl.name}" + (f"  ({shown_class(p.cls)})" if p.cls else "  (built in)"))
-    for name, st in decl.states.items():
-        print(f"  state      {st.describe()}")
+    for name in decl.states:
+        print(f"  state      {d['protocol']['states'][name]}")      # initial as the experiment gives it
     for name, prm in decl.params.items():
         print(f"  parameter  {name} = {p.params[name]!r}   ({prm.describe()})")
     print(f"  sends      {d['protocol']['sends'] or 'nothing'}" + ("  (when send_when says so)" if protocol.triggered

@@ -113,6 +113,27 @@ def test_design_prints_the_shipped_name(tmp_path, monkeypatch, capsys, name, pro
     assert json.loads(text)["protocol"]["class"] == (None if "built in" in protocol else "literature/li2015.py:Li2015")
 
 
+def test_design_says_the_initial_values_the_experiment_gives_not_the_protocols_defaults(capsys):
+    """``[initial]`` values set by the experiment (here by --set: a number, a uniform range other
+    than the declared one, one value per follower) are what ``dacdr design`` says of the states,
+    in the text and the JSON; a state the file leaves alone keeps its declared default."""
+    import json
+    from controllers import BUILT_IN
+    declared = BUILT_IN["adaptive"].states
+    sets = ["--set", "initial.alpha=2.5", "--set", "initial.theta={uniform=[-1,1]}",
+            "--set", "initial.b=[0.1,0.2,0.3,0.4,0.5]"]
+    assert main(["design", "paper/case2", *sets]) == 0
+    out = capsys.readouterr().out
+    states = {ln.split()[1]: ln.split("(", 1)[1].split(")")[0] for ln in out.splitlines() if ln.startswith("  state ")}
+    assert states == {"theta": "size n; initial uniform in [-1.0, 1.0]", "alpha": "scalar; initial 2.5",
+                      "b": "scalar; initial [0.1, 0.2, 0.3, 0.4, 0.5]",
+                      "z": "size s, linear; initial uniform in [-10.0, 10.0]"}
+    assert declared["alpha"].initial != 2.5 and "initial 2.5" not in declared["alpha"].describe()
+    assert main(["design", "--json", "paper/case2", *sets]) == 0
+    said = json.loads(capsys.readouterr().out)["protocol"]["states"]
+    assert said["alpha"].startswith("alpha (scalar; initial 2.5)") and "[0.1, 0.2, 0.3, 0.4, 0.5]" in said["b"]
+
+
 def _one_line(capsys) -> str:
     cap = capsys.readouterr()
     lines = cap.err.strip().splitlines()
