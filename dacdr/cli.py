@@ -113,6 +113,7 @@ def _cmd_run(args) -> int:
     sets = list(args.set or ())
     if args.threads is not None:                 # --threads N is [experiment] threads = N
         sets.append(f"experiment.threads={args.threads}")
+    args.plant = _plant_given(args.plant, sets)
     exp = _load(args.file, sets)
     video = {"width": args.width, "height": args.height, "fps": args.fps} if args.video else None
     live = None
@@ -152,6 +153,7 @@ def _cmd_warm(args) -> int:
     from dacdr.warm import mark_ready, warm
 
     sets = list(args.set or ())
+    args.plant = _plant_given(args.plant, sets)
     t0 = time.perf_counter()
     exp = _load(args.file, sets + ([f"experiment.threads={args.threads}"] if args.threads is not None else []))
     threads = choose(exp.experiment.threads)
@@ -360,6 +362,40 @@ def _positive_float(text):
     return v
 
 
+def _plant_arg(text):
+    """``--plant``: a registered plant's name, or a plant of your own as ``FILE.py:NAME`` (relative to
+    this folder: the file made absolute here) or ``package.module:NAME``, as ``experiment.plant``."""
+    if ":" not in text:
+        if text not in plant_names():
+            raise argparse.ArgumentTypeError(
+                f"should be one of {', '.join(map(repr, plant_names()))}, or FILE.py:NAME / package.module:NAME for "
+                f"a plant of your own that the module registers: got {text!r}")
+        return text
+    where, _, name = text.rpartition(":")
+    if where.endswith(".py"):
+        path = Path(where).expanduser()
+        if not path.is_file():
+            raise argparse.ArgumentTypeError(f"no file {where} (a relative path is taken from this folder): "
+                                             f"got {text!r}")
+        return f"{path.resolve()}:{name}"
+    return text
+
+
+def _plant_help() -> str:
+    return (f"the plant instead of the file's: {', '.join(plant_names())}, or FILE.py:NAME (relative to this "
+            "folder) / package.module:NAME for a plant of your own")
+
+
+def _plant_given(plant: str | None, sets: list) -> str | None:
+    """What ``--plant`` hands the run: a registered plant's name as it is; a plant of your own
+    appended to ``sets`` as ``experiment.plant`` (so loading the file imports its module, and the
+    marker of a compile ahead is keyed by it) and None returned."""
+    if plant is None or ":" not in plant:
+        return plant
+    sets.append(f"experiment.plant={json.dumps(plant)}")
+    return None
+
+
 def _port(text):
     try:
         v = int(text)
@@ -393,7 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run an experiment file and write a run directory")
     r.add_argument("file")
     r.add_argument("--out", help="run directory (default runs/<name>-<UTC time>/)")
-    r.add_argument("--plant", choices=plant_names())
+    r.add_argument("--plant", type=_plant_arg, metavar="PLANT", help=_plant_help())
     r.add_argument("--seed", type=int)
     r.add_argument("--duration", type=float)
     r.add_argument("--threads", type=int, help="threads of the compiled step (default: the cores free when the run "
@@ -414,7 +450,7 @@ def build_parser() -> argparse.ArgumentParser:
     w = sub.add_parser("warm", help="compile ahead what a run of an experiment file compiles but its protocol's "
                                     "equations (into numba's cache: a new machine, a cluster's node)")
     w.add_argument("file")
-    w.add_argument("--plant", choices=plant_names())
+    w.add_argument("--plant", type=_plant_arg, metavar="PLANT", help=_plant_help())
     w.add_argument("--threads", type=int, help="the threads the runs will take (default: as dacdr run chooses)")
     w.add_argument("--beside", action="store_true",
                    help="what dacdr run on a cold cache starts beside itself while it compiles the loop (the row "

@@ -156,7 +156,8 @@ def test_bad_arguments_exit_2(capsys, paper_dir):
         main(["run", str(paper_dir / "case1.toml"), "--plant", "analog"])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and "invalid choice: 'analog'" in err
+    assert len(err.strip().splitlines()) == 1 and "got 'analog'" in err
+    assert "argument --plant: should be one of 'linear', 'linear-sampled', 'mujoco'" in err
 
 
 def test_console_script_prints_one_line_no_traceback(tmp_path, case1):

@@ -99,7 +99,8 @@ def test_a_plant_of_your_own_named_by_its_file_runs_from_the_command_line(tmp_pa
     the plant): ``dacdr run`` in a fresh process imports it and runs case 2 on it; the resolved
     file names the file by its absolute path and reruns the same from another folder; a file that
     registers no such plant, or is not there, and a module that is not there (with the file's form
-    as a hint) are refused in one line with exit code 2."""
+    as a hint) are refused in one line with exit code 2.  ``--plant toy_plant.py:toy`` (relative to
+    the folder the command runs in) runs the shipped case 2 on it, the same numbers."""
     import json
     import subprocess
     import sys
@@ -130,6 +131,20 @@ def test_a_plant_of_your_own_named_by_its_file_runs_from_the_command_line(tmp_pa
                              capture_output=True, text=True, timeout=600)
         errors = [ln for ln in bad.stderr.strip().splitlines() if not ln.startswith("dacdr: running plant code")]
         assert bad.returncode == 2 and len(errors) == 1 and said in errors[0], bad.stderr
+        assert not (tmp_path / "bad").exists()
+    # --plant FILE.py:NAME on the shipped case 2, the file taken from the folder the command runs in
+    flag = subprocess.run([*cli, str(paper_dir / "case2.toml"), "--plant", "toy_plant.py:toy", "--out",
+                           str(tmp_path / "flag")], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert flag.returncode == 0, flag.stderr[-2000:]
+    c = load_run(tmp_path / "flag")
+    assert json.loads((tmp_path / "flag" / "summary.json").read_text())["plant"] == "toy"
+    assert np.array_equal(a.x, c.x) and np.array_equal(a.u, c.u)
+    for plant, said in [("toy", "argument --plant: should be one of 'linear', 'linear-sampled', 'mujoco', or FILE.py"),
+                        ("missing.py:toy", "argument --plant: no file missing.py (a relative path is taken from this "
+                                           "folder)")]:
+        bad = subprocess.run([*cli, str(paper_dir / "case2.toml"), "--plant", plant, "--out", str(tmp_path / "bad")],
+                             cwd=tmp_path, capture_output=True, text=True, timeout=600)
+        assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and said in bad.stderr, bad.stderr
         assert not (tmp_path / "bad").exists()
 
 
