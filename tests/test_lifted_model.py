@@ -165,12 +165,18 @@ def _radius(kind: str, d: int) -> float:
 
 @pytest.fixture(scope="module")
 def critical():
-    """d* for each kind of delay from the lifted model (None where every delay up to DMAX is stable)."""
+    """d* for each kind of delay from the lifted model (None where every delay up to DMAX is stable),
+    and the radii from no delay up to d* + 1 (all DMAX + 1 where none is unstable)."""
     out = {}
     for kind in ("message", "measurement"):
-        radii = [_radius(kind, d) for d in range(DMAX + 1)]
-        unstable = [d for d, r in enumerate(radii) if r >= 1.0]
-        out[kind] = (unstable[0] if unstable else None, radii)
+        radii, d_star = [], None
+        for d in range(DMAX + 1):
+            radii.append(_radius(kind, d))
+            if d_star is None and radii[-1] >= 1.0:
+                d_star = d
+            if d_star is not None and d == d_star + 1:      # what the tests read: past it, larger models only
+                break
+        out[kind] = (d_star, radii)
     return out
 
 
