@@ -162,7 +162,8 @@ def _cmd_warm(args) -> int:
     if not args.beside:                          # (beside a run, the run marks it once its own share is done)
         mark_ready(find_experiment(args.file), sets, args.plant, threads)      # what dacdr run looks for
     print(f"{shown(args.file)}  ready in {time.perf_counter() - t0:.1f} s: "
-          + (f"{', '.join(made)} (the protocol's equations compile at its first run)" if made else
+          + (f"{', '.join(made)}" + ("" if any("protocol's equations" in m for m in made) else
+                                     " (the protocol's equations compile at its first run)") if made else
              f"nothing to compile ahead on the {exp.experiment.plant if args.plant is None else args.plant} plant"))
     return 0
 
@@ -378,6 +379,15 @@ def _plant_arg(text):
             raise argparse.ArgumentTypeError(f"no file {where} (a relative path is taken from this folder): "
                                              f"got {text!r}")
         return f"{path.resolve()}:{name}"
+    import importlib.util
+    try:
+        found = importlib.util.find_spec(where) is not None
+    except (ImportError, ValueError):             # a dotted name whose package is not there
+        found = False
+    if not found:
+        hint = (f"the file is named with its .py: --plant {where}.py:{name}" if Path(f"{where}.py").is_file()
+                else "a file is named FILE.py:NAME, relative to this folder")
+        raise argparse.ArgumentTypeError(f"no module named {where!r} ({hint}): got {text!r}")
     return text
 
 

@@ -438,7 +438,7 @@ def _import_plant_module(where: str) -> None:
 
     from controllers.custom import log
     if where not in sys.modules and where not in _PLANT_MODULES:
-        log.info("running plant code from %s (named by the experiment; it runs as Python with your permissions)",
+        log.info("running plant code from %s (it runs as Python with your permissions)",
                  where)
         _PLANT_MODULES.add(where)
     if not where.endswith(".py"):

@@ -62,6 +62,7 @@ def check_plant(setup: Setup):
     """Plant-specific checks, made before anything is written; returns the sampled timing or None."""
     e = setup.experiment.experiment
     kind = plant_kind(e.plant)
+    kind.load()                          # a registration that cannot be loaded: said here, before any write
     if not kind.sampled:
         kind.check_experiment(setup.experiment)
         return None
@@ -240,13 +241,13 @@ def _deadline(progress, t0: float, timeout: float | None):
     return check
 
 
-def warm_up(exp: Experiment) -> None:
+def warm_up(exp: Experiment, *, plant: str | None = None) -> None:
     """Compile (and cache) every compiled function a run of ``exp`` uses, in this process, writing
     nothing: its protocol's own (its setup is built) and, by running the first few control periods
     (sampled plants), the generic ones.  A protocol of your own is not run here (it might take the
     process with it): the periods run the built-in adaptive protocol in its place, which compiles
-    the same generic code."""
-    setup = build_setup(exp.resolve())
+    the same generic code.  ``plant``: another plant than the file's."""
+    setup = build_setup(exp.resolve(plant=plant))
     e = setup.experiment.experiment
     if not plant_kind(e.plant).sampled:
         return
@@ -257,7 +258,7 @@ def warm_up(exp: Experiment) -> None:
         p = doc["protocol"]
         doc["protocol"] = {"kind": "adaptive", **{k: p[k] for k in ("c", "mu", "P", "lmi_margin") if k in p}}
         doc["initial"] = {k: v for k, v in doc.get("initial", {}).items() if k in ("x", "d", "offset")}
-        setup = build_setup(parse_experiment(doc, source=exp.source).resolve())
+        setup = build_setup(parse_experiment(doc, source=exp.source).resolve(plant=plant))
     from dacdr.sampled import check_rates, run_sampled
     timing = check_rates(physics_rate=e.physics_rate, control_rate=e.control_rate, log_rate=e.control_rate,
                          duration=3.0 / e.control_rate)

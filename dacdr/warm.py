@@ -49,7 +49,10 @@ def warm(exp, *, plant: str | None = None, beside: bool = False) -> list[str]:
     functions it calls, then the plant's force callback.  ``beside``:
     all but the loop itself and the fault layers' :data:`RUN_LAYER_FNS`, which a run beside this
     process compiles meanwhile (:func:`run_share`).  Nothing is run and the protocol's equations
-    are not compiled.  Returns what it made ready, one line each."""
+    are not compiled.  A sampled plant stepped from Python (``linear-sampled``, most of your own)
+    has no loop of whole periods: its first few control periods are run instead
+    (:func:`dacdr.runner.warm_up`, nothing written), which compiles the protocol's equations too.
+    Returns what it made ready, one line each."""
     from controllers.agent import LoopTypes
     from dacdr.assembly import build_setup
     from dacdr.plants import plant as plant_kind
@@ -60,8 +63,17 @@ def warm(exp, *, plant: str | None = None, beside: bool = False) -> list[str]:
     setup = build_setup(exp.resolve(plant=plant), check_equations_too=False, compile_protocol=False)
     e = setup.experiment.experiment
     kind = plant_kind(e.plant)
-    if not _compiles_periods(kind):
-        return []                              # continuous time, or stepped from Python: compiled as it goes
+    if not kind.sampled:
+        return []                              # solved whole: compiled as it goes
+    if not _compiles_periods(kind):            # stepped from Python: a few control periods run, nothing written
+        if beside:
+            return []
+        from dacdr.runner import warm_up
+        kind.load()
+        with for_run(e.threads):
+            warm_up(exp, plant=plant)
+        return [f"the protocol's equations, the controllers' row step and what the {e.plant} plant compiles "
+                "(a few control periods run)"]
     timing = check_plant(setup)
     made = []
     with for_run(e.threads) as threads:

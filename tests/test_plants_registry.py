@@ -161,3 +161,45 @@ def test_an_unregistered_plant_is_refused_with_the_known_ones(tmp_path, paper_di
     from dacdr.errors import ConfigError
     with pytest.raises(ConfigError, match=r"experiment.plant should be one of 'linear', 'linear-sampled', 'mujoco'"):
         load_experiment(paper_dir / "case2.toml", [("experiment.plant", "toy")])
+
+
+class _NoExtras:
+    """A sampled plant's class that forgot ``extras``."""
+
+    def __init__(self, setup, timing):
+        pass
+
+    def measure(self):
+        pass
+
+    def apply(self, uF, *, period=0):
+        pass
+
+    def advance(self, dt):
+        pass
+
+    def info(self):
+        return {}
+
+
+@pytest.mark.parametrize("target, said", [
+    ("no_such_module_xyz:ToyPlant", "plant 'broken' is registered as 'no_such_module_xyz:ToyPlant', which cannot be "
+                                    "loaded: ModuleNotFoundError: No module named 'no_such_module_xyz' "
+                                    "(register(NAME, 'module:Class') names the module as it is imported"),
+    ("test_plants_registry:ToyPlnt", "which cannot be loaded: AttributeError: module 'test_plants_registry' has no "
+                                     "attribute 'ToyPlnt'"),
+    ("test_plants_registry:_NoExtras", "plant 'broken' (test_plants_registry:_NoExtras) has no extras: a sampled "
+                                       "plant's class has measure, apply, advance, extras, info")])
+def test_a_registration_that_cannot_be_loaded_is_refused_before_anything_is_written(tmp_path, capsys, paper_dir,
+                                                                                    monkeypatch, target, said):
+    """A registration whose module is not there, whose class is misspelt, or whose class lacks a
+    method the sampled-data loop calls: ``dacdr run`` says so in one line, exit code 2, before the
+    run directory is made (no traceback from inside the run)."""
+    from dacdr.cli import main
+    from dacdr.plants import Plant
+    monkeypatch.setitem(REGISTRY, "broken", Plant("broken", target))
+    code = main(["run", str(paper_dir / "case2.toml"), "--set", 'experiment.plant="broken"', "--out",
+                 str(tmp_path / "run")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("dacdr: error: ") and said in err[0], err
+    assert list(tmp_path.iterdir()) == []

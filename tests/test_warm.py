@@ -109,10 +109,50 @@ def test_a_cold_run_shares_its_compile_with_the_process_beside_it(tmp_path):
         assert a[key] == b[key], key
 
 
+_COUNTED = r"""
+import json, sys
+from numba.core import event
+compiled = []
+class Counted(event.Listener):
+    def on_start(self, ev):
+        d = ev.data.get("dispatcher")
+        compiled.append(d.py_func.__qualname__ if d else "?")
+    def on_end(self, ev):
+        pass
+event.register("numba:compile", Counted())
+from dacdr.cli import main
+code = main(sys.argv[1:])
+print(json.dumps({"code": code, "compiled": compiled}))
+"""
+
+
+def test_dacdr_warm_on_a_plant_stepped_from_python_leaves_nothing_for_the_run_to_compile(tmp_path):
+    """``dacdr warm paper/case2 --plant linear-sampled`` on an empty numba cache (a new machine)
+    runs a few control periods, writing nothing, after which a run of it in a new process compiles
+    nothing at all (numba's compile events counted): the protocol's equations, the row step and
+    the plant's step all come from the cache."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"), DACDR_WARM="1")
+    here = tmp_path / "elsewhere"
+    here.mkdir()
+    warmed = subprocess.run([sys.executable, "-m", "dacdr.cli", "warm", "paper/case2", "--plant", "linear-sampled"],
+                            cwd=here, env=env, capture_output=True, text=True, timeout=600)
+    assert warmed.returncode == 0, warmed.stderr[-3000:]
+    assert "the protocol's equations, the controllers' row step and what the linear-sampled plant compiles" in \
+        warmed.stdout, warmed.stdout
+    assert list(here.iterdir()) == []                                    # nothing written where it ran
+    run = subprocess.run([sys.executable, "-c", _COUNTED, "run", "paper/case2", "--plant", "linear-sampled",
+                          "--duration", "0.5", "--no-figures", "--out", str(tmp_path / "run")], cwd=here, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    said = json.loads(run.stdout.strip().splitlines()[-1])
+    assert said == {"code": 0, "compiled": []}, said
+
+
 def test_dacdr_warm_marks_the_experiment_ready(tmp_path, capsys, monkeypatch):
     """``dacdr warm`` says what it made ready and marks the experiment, after which a run starts
-    no process beside itself (``--beside``, a run's other share, does not mark it); a plant
-    stepped from Python has nothing to compile ahead, and a run on it starts none; DACDR_WARM=0 starts none either; a file that is not there is refused with
+    no process beside itself (``--beside``, a run's other share, does not mark it); on a plant
+    stepped from Python it runs a few periods, and a run on it starts no process beside; on one
+    solved whole it has nothing to compile; DACDR_WARM=0 starts none either; a file that is not there is refused with
     exit code 2, in one line."""
     from dacdr import threads
     from dacdr.assets import find_experiment
@@ -133,8 +173,10 @@ def test_dacdr_warm_marks_the_experiment_ready(tmp_path, capsys, monkeypatch):
     ready.unlink()
     assert main(["warm", "paper/case1", "--beside"]) == 0       # a share: the run beside it marks the experiment
     assert "row step" in capsys.readouterr().out and not ready.exists()
-    assert main(["warm", "paper/case1", "--plant", "linear-sampled"]) == 0      # stepped from Python
-    assert "nothing to compile ahead on the linear-sampled plant" in capsys.readouterr().out
+    assert main(["warm", "paper/case1", "--plant", "linear-sampled"]) == 0      # stepped from Python: periods run
+    assert "what the linear-sampled plant compiles (a few control periods run)" in capsys.readouterr().out
+    assert main(["warm", "paper/case1", "--plant", "linear"]) == 0              # solved whole
+    assert "nothing to compile ahead on the linear plant" in capsys.readouterr().out
     with ahead(path, [], "linear-sampled", exp) as process:
         assert process is None
     (tmp_path / "file").write_text("")                  # a cache folder that cannot be made: no process, no error

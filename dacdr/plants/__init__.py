@@ -75,8 +75,27 @@ class Plant:
         return getattr(importlib.import_module(module), attr)
 
     def load(self):
-        """The plant's class (sampled) or ``run`` function."""
-        return self._load(self.target)
+        """The plant's class (sampled) or ``run`` function; a ConfigError in one line where its
+        registration's target cannot be imported, or is not what the runner calls (a sampled
+        plant's class without a method of :class:`SampledPlant`, a continuous plant's ``run`` that
+        is not callable)."""
+        from dacdr.errors import ConfigError
+        try:
+            obj = self._load(self.target)
+        except Exception as exc:                 # a registration's typo, a module that is not there or raises
+            hint = (" (register(NAME, 'module:Class') names the module as it is imported: a file my_plants.py "
+                    "is 'my_plants')" if isinstance(exc, (ImportError, AttributeError)) else "")
+            raise ConfigError(f"plant {self.name!r} is registered as {self.target!r}, which cannot be loaded: "
+                              f"{type(exc).__name__}: {exc}{hint}") from None
+        if self.sampled:
+            missing = [m for m in _SAMPLED_METHODS if not callable(getattr(obj, m, None))]
+            if missing:
+                raise ConfigError(f"plant {self.name!r} ({self.target}) has no {', '.join(missing)}: a sampled "
+                                  f"plant's class has {', '.join(_SAMPLED_METHODS)} (dacdr.plants.SampledPlant)")
+        elif not callable(obj):
+            raise ConfigError(f"plant {self.name!r} ({self.target}) is not callable: a plant solved whole "
+                              "(sampled=False) is a function run(setup, times, progress=None) -> (outputs, info)")
+        return obj
 
     def check_experiment(self, experiment) -> None:
         if self.check is not None:
@@ -94,6 +113,10 @@ class Plant:
         p = self.load()(setup, timing)
         run_share(setup, timing, p)            # where a process beside compiles ahead: this run's share
         return p if hasattr(p, "__enter__") else contextlib.nullcontext(p)
+
+
+#: what the sampled-data loop calls on a sampled plant (:class:`SampledPlant`)
+_SAMPLED_METHODS = ("measure", "apply", "advance", "extras", "info")
 
 
 #: the plants by name, in the order they were registered
