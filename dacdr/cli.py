@@ -457,8 +457,8 @@ def build_parser() -> argparse.ArgumentParser:
     _set_arg(r)
     _video_args(r)
     r.set_defaults(func=_cmd_run)
-    w = sub.add_parser("warm", help="compile ahead what a run of an experiment file compiles but its protocol's "
-                                    "equations (into numba's cache: a new machine, a cluster's node)")
+    w = sub.add_parser("warm", help="compile ahead what a run of an experiment file compiles (on mujoco all but its "
+                                    "protocol's equations) into numba's cache: a new machine, a cluster's node")
     w.add_argument("file")
     w.add_argument("--plant", type=_plant_arg, metavar="PLANT", help=_plant_help())
     w.add_argument("--threads", type=int, help="the threads the runs will take (default: as dacdr run chooses)")
