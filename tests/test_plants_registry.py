@@ -54,7 +54,8 @@ class ToyPlant:
         return {}
 
     def info(self):
-        return {"toy_periods": self.periods}
+        import os
+        return {"toy_periods": self.periods, "toy_pid": os.getpid()}
 
 
 register("toy", "toy_plant:ToyPlant", doc="the linear model by solve_ivp, period by period")
@@ -146,6 +147,42 @@ def test_a_plant_of_your_own_named_by_its_file_runs_from_the_command_line(tmp_pa
                              cwd=tmp_path, capture_output=True, text=True, timeout=600)
         assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and said in bad.stderr, bad.stderr
         assert not (tmp_path / "bad").exists()
+
+
+def test_a_campaign_on_a_plant_of_your_own_runs_it_in_its_worker_processes(tmp_path, paper_dir):
+    """A campaign (2 points, on 2 worker processes of a local Dask cluster) of an experiment file
+    whose ``experiment.plant`` names a file of its own: each worker, a fresh process, imports the
+    module from the run's resolved file and runs the plant (its process id is not the driver's),
+    and each row has the numbers of ``dacdr run`` of the same point and seed."""
+    import json
+    import os
+    from dacdr.campaigns.execute import run_campaign
+    from dacdr.campaigns.results import load_campaign
+    (tmp_path / "toy_plant.py").write_text(textwrap.dedent(TOY))
+    text = (paper_dir / "case2.toml").read_text().replace("[experiment]\n", '[experiment]\nplant = "toy_plant.py:toy"\n', 1)
+    (tmp_path / "case2_toy.toml").write_text(text)
+    (tmp_path / "sweep.toml").write_text('[sweep]\nexperiment = "case2_toy.toml"\nseeds = 1\n'
+                                         '[sweep.set]\n"experiment.duration" = 0.05\n'
+                                         '[sweep.grid]\n"protocol.sigma" = [0.0, 1.0]\n')
+    before = dict(REGISTRY)
+    try:
+        root, counts = run_campaign(tmp_path / "sweep.toml", tmp_path / "camp", workers=2, progress=False)
+        assert counts == {"ok": 2}, counts
+        frame = load_campaign(root)
+        for _, row in frame.iterrows():
+            said = json.loads((root / "runs" / row["run_id"] / "summary.json").read_text())
+            assert said["plant"] == "toy" and said["toy_periods"] == 50 and said["toy_pid"] != os.getpid()
+            alone = run_experiment(load_experiment(tmp_path / "case2_toy.toml", [
+                ("experiment.duration", 0.05), ("protocol.sigma", float(row["protocol.sigma"])),
+                ("experiment.seed", int(row["seed"]))]), tmp_path / f"alone-{row['run_id']}", figures=False)
+            ref = json.loads((alone / "summary.json").read_text())
+            assert said["toy_pid"] != ref["toy_pid"]
+            for key in ("final_error", "peak_control", "final_alpha"):
+                assert said[key] == ref[key], key
+    finally:
+        REGISTRY.clear()
+        REGISTRY.update(before)
+        sys.modules.pop("toy_plant", None)
 
 
 def test_a_plant_says_whether_it_runs_whole_periods_compiled():
