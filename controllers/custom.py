@@ -268,14 +268,18 @@ def sample_points(bound, initial_q, xi_scale: float = 1.0, *, points: int = 3, s
     return rows, out
 
 
-def check_equations(bound, initial_q, *, xi_scale: float = 1.0, rtol_fd: float = 1e-6) -> list:
+def check_equations(bound, initial_q, *, xi_scale: float = 1.0, rtol_fd: float = 1e-6, followers=None) -> list:
     """Run and check a bound protocol's equations at states near ``initial_q`` (k, p): Python
     first, then compiled; derived Jacobians against central differences (``rtol_fd`` of each
     block's scale); a given ``rates_jacobian`` against the derived; the linear states.  Returns
     the checks made, as (name, detail); raises ProtocolError (or JacobianMismatch) naming the
-    protocol and the state."""
+    protocol and the state, and the follower by its id (``followers``: the ids of the rows of
+    ``initial_q``; without them, by its row)."""
     label = bound.label()
     rows, pts = sample_points(bound, initial_q, xi_scale)
+    agents = (f"followers {[int(followers[r]) for r in rows]}" if followers is not None
+              else f"agent rows {[int(r) for r in rows]}")
+    who = [f"follower {int(followers[r])}" if followers is not None else f"agent row {int(r)}" for r in rows]
     sub = bound.subset(rows)
     py = sub.python
     done = []
@@ -284,15 +288,15 @@ def check_equations(bound, initial_q, *, xi_scale: float = 1.0, rtol_fd: float =
     for q, xi, e in pts:
         res = {"rates": [], "control": [], "message": [], "outputs": []}
         for r in range(len(rows)):
-            res["message"].append(_py(label, "message()", lambda: py.message(q[r], xi[r], 0.0, r), r, rows))
-            res["rates"].append(_py(label, "rates", lambda: py.rates(q[r], xi[r], e[r], 0.0, r), r, rows)
+            res["message"].append(_py(label, "message()", lambda: py.message(q[r], xi[r], 0.0, r), r, who))
+            res["rates"].append(_py(label, "rates", lambda: py.rates(q[r], xi[r], e[r], 0.0, r), r, who)
                                 if sub.p else np.zeros(0))
-            res["control"].append(_py(label, "control()", lambda: py.control(q[r], xi[r], e[r], 0.0, r), r, rows))
-            res["outputs"].append(_py(label, "the outputs", lambda: py.outputs(q[r], xi[r], e[r], 0.0, r), r, rows))
+            res["control"].append(_py(label, "control()", lambda: py.control(q[r], xi[r], e[r], 0.0, r), r, who))
+            res["outputs"].append(_py(label, "the outputs", lambda: py.outputs(q[r], xi[r], e[r], 0.0, r), r, who))
             if bound.triggered:
-                _py(label, "send_when()", lambda: py.send_when(q[r], e[r], e[r], 0.0, r), r, rows)
+                _py(label, "send_when()", lambda: py.send_when(q[r], e[r], e[r], 0.0, r), r, who)
         results.append({k_: np.array(v) for k_, v in res.items()})
-    done.append(("equations", f"run in Python at {len(pts)} states of agents {[int(r) for r in rows]}: no error, "
+    done.append(("equations", f"run in Python at {len(pts)} states of {agents}: no error, "
                               "every shape as declared"))
     # 2. compiled: the same numbers
     for (q, xi, e), res in zip(pts, results):
@@ -302,20 +306,20 @@ def check_equations(bound, initial_q, *, xi_scale: float = 1.0, rtol_fd: float =
             if want.size and not np.allclose(got, want, rtol=1e-10, atol=1e-10 * (1.0 + np.max(np.abs(want)))):
                 a, j = np.unravel_index(np.argmax(np.abs(got - want)), got.shape)
                 name = bound.layout.entry_names()[j] if what == "rates" else f"{what}[{j}]"
-                raise ProtocolError(f"{label}: compiled, its {what} differ from Python's: {name} of agent row "
-                                    f"{rows[a]} is {got[a, j]:.10g} compiled, {want[a, j]:.10g} in Python (numba "
+                raise ProtocolError(f"{label}: compiled, its {what} differ from Python's: {name} of "
+                                    f"{who[a]} is {got[a, j]:.10g} compiled, {want[a, j]:.10g} in Python (numba "
                                     "and Python read the code differently: integer division, or an array changed "
                                     "in place?)")
     done.append(("compiled", "the compiled equations give Python's numbers"))
     # 3. derivatives
     for q, xi, e in pts:
-        _check_jacobians(sub, q, xi, e, rtol_fd, rows)
+        _check_jacobians(sub, q, xi, e, rtol_fd, who)
     done.append(("jacobians", f"derived (complex step) = central differences to {rtol_fd:g}"
                               + ("; rates_jacobian() = derived" if "rates_jacobian" in equation_names(bound.protocol)
                                  else "")))
     # 4. linear states
     if len(bound.linear):
-        _check_linear(sub, pts, rows)
+        _check_linear(sub, pts, who)
         done.append(("linear_states", "affine with a constant matrix; no other rate nor the message depends on them"))
     return done
 
@@ -334,7 +338,7 @@ def _py(label, hook, fn, r, rows):
             if not f.endswith(("controllers/compile.py", "controllers/custom.py")):
                 line = f" ({Path(f).name}, line {tb.tb_lineno})"
             tb = tb.tb_next
-        raise ProtocolError(f"{label}: {raised.hook} raised {type(exc).__name__}: {exc}{line} at a state of agent row "
+        raise ProtocolError(f"{label}: {raised.hook} raised {type(exc).__name__}: {exc}{line} at a state of "
                             f"{rows[r]}") from None
 
 
@@ -370,7 +374,7 @@ def _check_jacobians(sub, q, xi, e, rtol, rows):
                                                                      _names_of(sub, "e"))
                 raise JacobianMismatch(
                     f"{label}: the derived d {out_names[i]}/d {_names_of(sub, vname)[j]} of {fname} "
-                    f"({J[key][a, i, j]:.6g}) disagrees with central differences ({fd[a, i, j]:.6g}) at agent row "
+                    f"({J[key][a, i, j]:.6g}) disagrees with central differences ({fd[a, i, j]:.6g}) at "
                     f"{rows[a]}: {fname} is not complex-differentiable there (abs, comparisons, min or max of a "
                     "state? write x * x, compare x.real)")
     if "rates_jacobian" in equation_names(sub.protocol):
@@ -383,7 +387,7 @@ def _check_jacobians(sub, q, xi, e, rtol, rows):
                     i, j = np.argwhere(bad)[0]
                     raise JacobianMismatch(
                         f"{label}: rates_jacobian() gives d {_names_of(sub, 'q')[i]}/d {_names_of(sub, vname)[j]} = "
-                        f"{G[i, j]:.6g}, the derived one is {D[i, j]:.6g} (agent row {rows[r]}): look at "
+                        f"{G[i, j]:.6g}, the derived one is {D[i, j]:.6g} ({rows[r]}): look at "
                         f"rates_jacobian()'s {blk}")
 
 

@@ -165,7 +165,7 @@ def protocol_checks(exp: Experiment, graph: Digraph, des: Design, schedule: Sche
             out.append((c.name, True, c.detail))
     if protocol is not None:
         try:                                          # at measurements within [-1, 1] about its initial states
-            for name, detail in check_equations(protocol, initial_q_of(protocol, exp)):
+            for name, detail in check_equations(protocol, initial_q_of(protocol, exp), followers=graph.followers):
                 out.append((name, True, detail))
         except ProtocolError as exc:
             raise ConfigError(_where(p) + str(exc)) from None

@@ -552,7 +552,8 @@ def _disturbance_section(t: dict) -> DisturbanceSection:
                               f"{om[bad[0]]}")
         disturbance = DisturbanceSection(tuple(float(x) for x in om), None)
     elif "S" in t:
-        disturbance = DisturbanceSection(None, _array(t["S"], "disturbance.S", ndim=3))
+        disturbance = DisturbanceSection(None, _array(t["S"], "disturbance.S", ndim=3,
+                                                      what="one s x s exosystem matrix per follower: (N, s, s)"))
     else:
         raise ConfigError("[disturbance] needs omega (one frequency per follower) or S (one matrix per follower)")
     return disturbance

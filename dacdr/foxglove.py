@@ -23,6 +23,8 @@ from foxglove.messages import (ArrowPrimitive, Color, CubePrimitive, FrameTransf
                                KeyValuePair, LinePrimitive, LinePrimitiveLineType, Log, LogLevel, Point3, Pose,
                                Quaternion, SceneEntity, SceneUpdate, TextPrimitive, Timestamp, Vector3)
 
+from dacdr.models import drawn_positions
+
 __all__ = ["LOG_LEVELS", "stamp", "FrameTransformsBuilder", "SceneBuilder", "log_message", "thrust_arrows", "layout"]
 
 LOG_LEVELS = {"debug": LogLevel.Debug, "info": LogLevel.Info, "warning": LogLevel.Warning, "error": LogLevel.Error,
@@ -52,7 +54,8 @@ class FrameTransformsBuilder:
     """``/tf`` for a fixed list of agents: world -> ``agent_<id>``, and world -> ``formation``
     (the centre of the agents' bounding box, not turned), last.
 
-    ``__call__(t, x, quat)``: ``x`` (n_agents, >= 3) positions in m (Hill frame), ``quat``
+    ``__call__(t, x, quat)``: ``x`` (n_agents, n) states, drawn at :func:`dacdr.models.drawn_positions`
+    (the positions in m in Hill's frame), ``quat``
     (n_agents, 4) attitudes w, x, y, z, or None for identity (the linear plants)."""
 
     def __init__(self, agents):
@@ -60,12 +63,12 @@ class FrameTransformsBuilder:
 
     def __call__(self, t: float, x: np.ndarray, quat: np.ndarray | None) -> FrameTransforms:
         ts = stamp(t)
-        pos = np.asarray(x, float)[:, :3].tolist()
+        p = drawn_positions(x)
+        pos = p.tolist()
         if quat is None:
             rots = [Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)] * len(self.frames)
         else:
             rots = [Quaternion(x=qx, y=qy, z=qz, w=qw) for qw, qx, qy, qz in np.asarray(quat, float).tolist()]
-        p = np.asarray(x, float)[:, :3]
         cx, cy, cz = (0.5 * (p.min(axis=0) + p.max(axis=0))).tolist()
         return FrameTransforms(transforms=[
             FrameTransform(timestamp=ts, parent_frame_id="world", child_frame_id=c,
@@ -118,7 +121,7 @@ class SceneBuilder:
         Thrust arrows are ``arrow_scale * |a|`` long (m per m/s^2), ``a`` the net thrust per mass
         in the Hill frame.
 
-    ``__call__(t, x, quat, accel)``: positions ``x`` (n_agents, >= 3), attitudes (or None),
+    ``__call__(t, x, quat, accel)``: states ``x`` (n_agents, n), drawn as the transforms are, attitudes (or None),
     net thrust per mass (n_agents, 3) or None (no arrows).  Everything that does not change
     (cubes, labels, colours, the edges' indices) is made once."""
 
@@ -157,7 +160,7 @@ class SceneBuilder:
                 for f, i, m, c, tx, ar in zip(self._frames, self._ids, self._meta, self._cubes, self._texts, arrows)]
         lines = []
         if self._indices:             # (empty indices would mean "every point, in pairs")
-            pts = [Point3(x=p[0], y=p[1], z=p[2]) for p in np.asarray(x, float)[:, :3].tolist()]
+            pts = [Point3(x=p[0], y=p[1], z=p[2]) for p in drawn_positions(x).tolist()]
             lines = [LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_identity(), thickness=2.0,
                                    scale_invariant=True, points=pts, color=EDGE, indices=self._indices)]
         ents.append(SceneEntity(timestamp=ts, frame_id="world", id="graph", frame_locked=False, lines=lines))

@@ -13,7 +13,8 @@ import numpy as np
 
 from dacdr.errors import ConfigError, DesignError
 
-__all__ = ["LinearModel", "hill", "matching_F", "check_exosystems", "check_stabilizable", "harmonic_S"]
+__all__ = ["LinearModel", "hill", "matching_F", "check_exosystems", "check_stabilizable", "harmonic_S",
+           "drawn_positions"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,18 @@ class LinearModel:
     @property
     def s(self) -> int:
         return self.E.shape[1]
+
+
+def drawn_positions(x) -> np.ndarray:
+    """Where a scene (Foxglove's, the video's) draws each agent: the first three entries of its
+    state ``x`` (..., n), the position in m in Hill's model; a state of fewer entries (a model of
+    your own) zero-padded, so that a 1-D double integrator is drawn on the x axis, at (p, v, 0)."""
+    x = np.asarray(x, float)
+    if x.shape[-1] >= 3:
+        return x[..., :3]
+    out = np.zeros(x.shape[:-1] + (3,))
+    out[..., :x.shape[-1]] = x
+    return out
 
 
 def _as_matrix(value, key: str) -> np.ndarray:

@@ -108,20 +108,31 @@ def boolean(tbl, key, where, default):
     return v
 
 
-def array(v, key, *, shape=None, ndim=None):
-    """Numeric array from nested lists, with the shape checked (None entries = any)."""
-    def bad_leaf(x):
+def array(v, key, *, shape=None, ndim=None, what: str = ""):
+    """Numeric array from nested lists, with the shape checked (None entries = any); ``what``: what
+    the array is, said where its number of dimensions is wrong."""
+    def bad_leaf(x, at):
+        """The index path of the first entry that is not a number, or None."""
         if isinstance(x, list):
-            return any(bad_leaf(y) for y in x)
-        return not is_number(x)
-    if not isinstance(v, list) or bad_leaf(v):
+            for i, y in enumerate(x):
+                found = bad_leaf(y, at + (i,))
+                if found is not None:
+                    return found
+            return None
+        return None if is_number(x) else (at, x)
+    if not isinstance(v, list):
         raise ConfigError(f"{key} should be a list of numbers (nested lists for matrices): got {v!r:.80}")
+    bad = bad_leaf(v, ())
+    if bad is not None:
+        at, x = bad
+        raise ConfigError(f"{key}{''.join(f'[{i}]' for i in at)} should be a number: got {x!r:.60}")
     try:
         a = np.array(v, dtype=float)
     except ValueError:
         raise ConfigError(f"{key} has rows of unequal length") from None
     if ndim is not None and a.ndim != ndim:
-        raise ConfigError(f"{key} should be {ndim}-dimensional; got an array of shape {a.shape}")
+        raise ConfigError(f"{key} should be {ndim}-dimensional{f' ({what})' if what else ''}; got an array of shape "
+                          f"{a.shape}")
     if shape is not None:
         if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
             want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"

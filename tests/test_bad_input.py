@@ -49,6 +49,12 @@ CASES = [
      r"disturbance.omega has the wrong length; expected 5 .*got 2"),
     ("S count", lambda d: edit(edit(d, "disturbance", "omega", DELETE), "disturbance", "S", [[[0.0, 1.0], [-1.0, 0.0]]]),
      r"disturbance.S has the wrong number of matrices; expected 5 .*got 1"),
+    ("S one matrix for all", lambda d: edit(edit(d, "disturbance", "omega", DELETE), "disturbance", "S",
+                                            [[0.0, 1.0], [-1.0, 0.0]]),
+     r"disturbance.S should be 3-dimensional \(one s x s exosystem matrix per follower: \(N, s, s\)\); got an array "
+     r"of shape \(2, 2\)"),
+    ("a string in A", lambda d: edit_matrices(d, A=[[0.0] * 6] * 5 + [[0.0, 0.0, 0.0, 0.0, "1e-3", 0.0]]),
+     r"dynamics.A\[5\]\[4\] should be a number: got '1e-3'"),
     ("S off axis", lambda d: edit(edit(d, "disturbance", "omega", DELETE), "disturbance", "S",
                                   [[[0.0, 1.0], [-1.0, 0.0]]] * 3 + [[[-0.5, 1.0], [-1.0, 0.0]]] + [[[0.0, 2.0], [-2.0, 0.0]]]),
      r"Assumption 2 fails: S_i has eigenvalues off the imaginary axis for followers 4"),

@@ -250,7 +250,7 @@ BAD = {
     "an exception in a rate": (MINE.replace("    return filter_rate * (alpha - b)",
                                             "    raise ValueError('b is not written yet')"),
                                "MyAdaptive", r"protocol 'MyAdaptive' \(broken.py\): the rate of b \(b_rate\(\)\) raised "
-                                             r"ValueError: b is not written yet \(broken.py, line \d+\)"),
+                                             r"ValueError: b is not written yet \(broken.py, line \d+\) at a state of follower 1$"),
     "a rate of the wrong shape": (MINE.replace("    return mv(Acl, theta) + (alpha + quad(r, Pinv)) * mv(BK, r)",
                                                "    return (mv(Acl, theta) + (alpha + quad(r, Pinv)) * mv(BK, r))[:3]"),
                                   "MyAdaptive", r"protocol 'MyAdaptive' \(broken.py\): the rate of theta \(theta_rate\(\)\) "

@@ -518,3 +518,39 @@ def test_a_1000_follower_run_conforms(tmp_path):
     graph = next(e for e in scene.entities if e.id == "graph")
     assert len(graph.lines[0].indices) == 2 * 2757 == 2 * len(g.edges)
     assert sum(len(e.texts) for e in scene.entities) == 1001
+
+
+def test_a_model_of_your_own_with_fewer_than_three_states_is_logged_drawn_and_rendered(tmp_path, paper_dir):
+    """A 1-D double integrator (``model = "matrices"``, n = 2, m = s = 1, a constant disturbance)
+    on case 2's graph: the run logs, its /tf (Foxglove's decoder) places each agent at
+    (p, v, 0), its /scene's edges at the same points, and its video renders and decodes (before,
+    the log's writer took three position columns and the run ended in a traceback)."""
+    pytest.importorskip("mujoco")
+    import imageio_ffmpeg
+    import tomllib
+    from dacdr.tomlio import dumps_toml
+    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
+    N = 5
+    doc["experiment"].update(plant="linear-sampled", duration=0.3, log_rate=10.0)
+    doc["dynamics"] = {"model": "matrices", "A": [[0.0, 1.0], [0.0, 0.0]], "B": [[0.0], [1.0]], "E": [[0.0], [1.0]]}
+    doc["disturbance"] = {"S": [[[0.0]]] * N}
+    doc["protocol"].pop("P", None)                      # the paper's P is case 2's 6 x 6: designed again here
+    doc["initial"] = {k: v for k, v in doc["initial"].items() if k in ("x", "d", "alpha", "b", "theta", "z")}
+    f = tmp_path / "di1.toml"
+    f.write_text(dumps_toml(doc))
+    out = tmp_path / "run"
+    assert main(["run", str(f), "--out", str(out), "--no-figures"]) == 0
+    run = load_run(out)
+    assert run.x.shape == (len(run.t), N + 1, 2)
+    msgs = _check_every_foxglove_message(out / "run.mcap")
+    tfs = [m for _, topic, m in msgs if topic == "/tf"]
+    assert len(tfs) == len(run.t)
+    for k in (0, len(tfs) - 1):
+        got = np.array([[tr.translation.x, tr.translation.y, tr.translation.z] for tr in tfs[k].transforms[:-1]])
+        np.testing.assert_array_equal(got, np.column_stack([run.x[k], np.zeros(N + 1)]))
+    scene = next(m for _, topic, m in msgs if topic == "/scene")
+    pts = next(e for e in scene.entities if e.id == "graph").lines[0].points
+    np.testing.assert_array_equal([[p.x, p.y, p.z] for p in pts], np.column_stack([run.x[0], np.zeros(N + 1)]))
+    assert main(["render", str(out), "--out", str(tmp_path / "v.mp4"), "--fps", "10", "--speed", "1"]) == 0
+    frames = list(imageio_ffmpeg.read_frames(str(tmp_path / "v.mp4")))[1:]
+    assert len(frames) == 4 and all(np.frombuffer(fr, np.uint8).std() > 5 for fr in frames)   # t = 0, 0.1, 0.2, 0.3 s

@@ -107,6 +107,7 @@ def test_design_prints_the_shipped_name(tmp_path, monkeypatch, capsys, name, pro
         assert states == ["size n; initial uniform in [-10.0, 10.0]", "scalar; initial uniform in [3.0, 10.0]",
                           "scalar; initial uniform in [0.0, 2.0]", "size s, linear; initial uniform in [-10.0, 10.0]"]
         assert "  output     dhat (size s per follower, logged, where observer is true): (7)'s estimate dhat_i\n" in out
+        assert "equations: run in Python at 3 states of followers [1, 3, 5]: " in out   # by id, not row
     assert main(["design", "--json", name]) == 0
     text = capsys.readouterr().out
     _no_installed_path(text)
