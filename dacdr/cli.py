@@ -51,6 +51,9 @@ def _cmd_design(args) -> int:
     protocol = build_protocol(exp, graph, model, S, des)
     checks = protocol_checks(exp, graph, des, schedule, protocol)
     d = des.to_dict()
+    if graph.n_leaders > 1:                           # Theorem 3: where each follower goes
+        d["containment"] = {"followers": list(graph.followers), "leaders": list(graph.leaders),
+                            "W": graph.containment_weights.tolist()}
     for name, passed, detail in checks:
         d["checks"][name] = {"passed": bool(passed), "detail": detail}
     p = exp.protocol
@@ -65,6 +68,9 @@ def _cmd_design(args) -> int:
     np.set_printoptions(precision=4, suppress=True, linewidth=120)
     print(f"experiment   {exp.experiment.name}  ({shown(exp.source)})")
     print(f"followers    {list(graph.followers)}   leaders {list(graph.leaders)}")
+    if "containment" in d:
+        print(f"containment  the followers go to x_F* = (W (x) I) x_L, W = -(L1)^-1 L2 (Lemma 5), a row per "
+              f"follower, a column per leader:\n{np.asarray(d['containment']['W'])}")
     print(f"protocol     {decl.name}" + (f"  ({shown_class(p.cls)})" if p.cls else "  (built in)"))
     for name in decl.states:
         print(f"  state      {d['protocol']['states'][name]}")      # initial as the experiment gives it

@@ -221,3 +221,31 @@ def test_a_closed_pipe_ends_quietly(tmp_path, argv, reader):
     first = {"design": "{", "experiments": "experiments (dacdr run NAME, dacdr design NAME):",
              "protocols": "static  (built in: kind = 'static')"}[argv[0]]
     assert shown_lines == ([first] if reader == "head -1" else [])
+
+
+def test_design_of_a_containment_says_where_each_follower_goes(capsys, paper_dir):
+    """With several leaders ``dacdr design`` prints W (Lemma 5), and its JSON holds it: the
+    Laplacian of the file's edges built here by hand, W = -(L1)^-1 L2, nonnegative with unit rows;
+    with one leader there is no W."""
+    import json
+
+    import numpy as np
+    g = tomllib.loads((paper_dir / "containment.toml").read_text())["graph"]
+    leaders = sorted(g["leaders"])
+    followers = sorted({k for e in g["edges"] for k in e} - set(leaders))
+    agents = followers + leaders
+    L = np.zeros((len(agents), len(agents)))
+    for i, j in g["edges"]:                                  # [receiver, sender], unit weights
+        L[agents.index(i), agents.index(j)] -= 1.0
+        L[agents.index(i), agents.index(i)] += 1.0
+    N = len(followers)
+    W = -np.linalg.solve(L[:N, :N], L[:N, N:])
+    assert main(["design", "--json", "paper/containment"]) == 0
+    said = json.loads(capsys.readouterr().out)["containment"]
+    assert said["followers"] == followers and said["leaders"] == leaders
+    np.testing.assert_allclose(said["W"], W, rtol=1e-12, atol=1e-15)
+    assert np.all(W >= 0) and np.allclose(W.sum(axis=1), 1.0)
+    assert main(["design", "paper/containment"]) == 0
+    assert "containment  the followers go to x_F* = (W (x) I) x_L" in capsys.readouterr().out
+    assert main(["design", "--json", "paper/case2"]) == 0
+    assert "containment" not in json.loads(capsys.readouterr().out)
