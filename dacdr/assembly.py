@@ -21,7 +21,7 @@ from dacdr.errors import ConfigError, DesignError
 from dacdr.faults.mismatch import PlantTruth, plant_truth
 from dacdr.faults.switching import Schedule, SwitchingWarning, schedule_warnings
 from dacdr.faults.switching import build_schedule as _build_schedule
-from dacdr.graphs import Digraph, lemma2
+from dacdr.graphs import Digraph, GraphWarning, lemma2
 from dacdr.metrics import error_norms
 from dacdr.plants import REGISTRY as PLANTS, plant as plant_kind
 from dacdr.models import LinearModel, check_exosystems, harmonic_S, hill
@@ -110,6 +110,10 @@ def exosystems(exp: Experiment, graph: Digraph, model: LinearModel) -> np.ndarra
 def build_design(exp: Experiment, schedule: Schedule | None = None) -> tuple[Digraph, LinearModel, np.ndarray, Design]:
     """Graph, model, exosystems and the checked design of an experiment."""
     graph = build_graph(exp, schedule)
+    unheard = graph.unheard_leaders()
+    if unheard:
+        warnings.warn(f"leaders {', '.join(map(str, unheard))} are heard by no follower (no edge [follower, leader]): "
+                      "they take no part in the run (their columns of W are zero)", GraphWarning, stacklevel=2)
     model = build_model(exp)
     S = exosystems(exp, graph, model)
     p = exp.protocol

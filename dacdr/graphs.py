@@ -19,7 +19,11 @@ import scipy.sparse as sp
 
 from dacdr.errors import GraphError
 
-__all__ = ["Digraph", "lemma2", "random_digraph"]
+__all__ = ["Digraph", "lemma2", "random_digraph", "GraphWarning"]
+
+
+class GraphWarning(UserWarning):
+    """A graph that runs but is likely not what was meant (a leader no follower hears)."""
 
 
 def _fmt(ids) -> str:
@@ -182,6 +186,11 @@ class Digraph:
                     stack.append(r)
         order = self.leaders + self.followers
         return [order[k] for k in range(self.n_leaders, n) if not seen[k]]
+
+    def unheard_leaders(self) -> list[int]:
+        """Leaders no follower hears (no edge from them): they take no part in the run."""
+        senders = {j for _, j in self.edges}
+        return [a for a in self.leaders if a not in senders]
 
     def _check_reachable(self) -> None:
         # Assumption 1 / 4: every follower is reachable from some leader along j -> i.

@@ -210,3 +210,21 @@ def test_a_diverging_run_stops_says_where_and_keeps_its_log(tmp_path, paper_dir,
     from foxglove_official import log_entries
     logs = log_entries(out / "run.mcap")
     assert any(level == 4 and m.startswith("diverged: unstable in the control period") for _, level, m in logs)
+
+
+def test_a_leader_no_follower_hears_is_one_warning_line(tmp_path):
+    """A leader named in ``graph.leaders`` that no edge leaves (a typo, an edge forgotten) runs, as
+    it takes no part, but is said in one warning line by ``dacdr design`` (and a run); W's column of
+    it is zero; the shipped containment, whose leaders are all heard, says nothing."""
+    import json
+    cmd = [sys.executable, "-m", "dacdr.cli", "design", "--json", "paper/containment"]
+    done = subprocess.run(cmd + ["--set", "graph.leaders=[0, 1, 2, 9]"], capture_output=True, text=True,
+                          cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stderr.strip().splitlines() == [
+        "dacdr: warning: leaders 9 are heard by no follower (no edge [follower, leader]): they take no part in the "
+        "run (their columns of W are zero)"], done.stderr
+    W = np.array(json.loads(done.stdout)["containment"]["W"])
+    assert W.shape == (6, 4) and np.all(W[:, 3] == 0.0)
+    plain = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path)
+    assert plain.returncode == 0 and plain.stderr == "", plain.stderr
