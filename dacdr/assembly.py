@@ -17,7 +17,7 @@ from controllers.custom import check_equations
 from dacdr.config import Experiment
 from dacdr.design import Design, design, theorem1_bound
 from dacdr.disturbance import HarmonicDisturbance
-from dacdr.errors import ConfigError, DesignError
+from dacdr.errors import ConfigError, DesignError, UnreachableError
 from dacdr.faults.mismatch import PlantTruth, plant_truth
 from dacdr.faults.switching import Schedule, SwitchingWarning, schedule_warnings
 from dacdr.faults.switching import build_schedule as _build_schedule
@@ -68,7 +68,19 @@ def build_schedule(exp: Experiment) -> Schedule:
     """The switching schedule of ``[graph]`` and ``[[graph.switch]]`` (:mod:`dacdr.faults.switching`),
     checked; one mode without switches."""
     g, c = exp.graph, exp.conditions
-    return _build_schedule(g.leaders, g.followers, g.edges, g.weights, c.switches, c.dwell, exp.experiment.duration)
+    try:
+        return _build_schedule(g.leaders, g.followers, g.edges, g.weights, c.switches, c.dwell, exp.experiment.duration)
+    except UnreachableError as exc:
+        raise UnreachableError(f"{exc}{_inferred(exp)}") from None
+
+
+def _inferred(exp: Experiment) -> str:
+    """Where ``[graph]`` lists no followers (they are every agent an edge names that is no leader),
+    the hint that a mistyped id in an edge adds one; else nothing."""
+    if exp.graph.followers is not None:
+        return ""
+    return ("; the followers are the agents the edges name, so a mistyped id in an edge adds one: "
+            "graph.followers = [...] lists them, and an edge naming another agent is then refused")
 
 
 def build_graph(exp: Experiment, schedule: Schedule | None = None) -> Digraph:
@@ -91,7 +103,7 @@ def exosystems(exp: Experiment, graph: Digraph, model: LinearModel) -> np.ndarra
     if d.omega is not None:
         if len(d.omega) != N:
             raise ConfigError(f"disturbance.omega has the wrong length; expected {N} (one per follower "
-                              f"{list(graph.followers)}), got {len(d.omega)}")
+                              f"{list(graph.followers)}), got {len(d.omega)}{_inferred(exp)}")
         if s != 2:
             raise ConfigError(f"disturbance.omega builds 2x2 S_i, but E has {s} columns; give disturbance.S")
         S = np.array([harmonic_S(w) for w in d.omega])
@@ -99,7 +111,7 @@ def exosystems(exp: Experiment, graph: Digraph, model: LinearModel) -> np.ndarra
         S = d.S
         if S.shape[0] != N:
             raise ConfigError(f"disturbance.S has the wrong number of matrices; expected {N} (one per follower "
-                              f"{list(graph.followers)}), got {S.shape[0]}")
+                              f"{list(graph.followers)}), got {S.shape[0]}{_inferred(exp)}")
         if S.shape[1:] != (s, s):
             raise ConfigError(f"disturbance.S has the wrong shape; expected ({N}, {s}, {s}) (s = columns of E), "
                               f"got {S.shape}")

@@ -21,6 +21,10 @@ class GraphError(DacdrError, ValueError):
     """The communication graph violates an assumption: names the agents involved."""
 
 
+class UnreachableError(GraphError):
+    """Followers no leader reaches (Assumption 1, or 4 with several leaders): names them."""
+
+
 class DesignError(DacdrError, ValueError):
     """The gain design cannot be done (matching, stabilizability, LMI, bounds)."""
 

@@ -17,7 +17,7 @@ from functools import cached_property
 import numpy as np
 import scipy.sparse as sp
 
-from dacdr.errors import GraphError
+from dacdr.errors import GraphError, UnreachableError
 
 __all__ = ["Digraph", "lemma2", "random_digraph", "GraphWarning"]
 
@@ -197,7 +197,7 @@ class Digraph:
         lost = self.unreached()
         if lost:
             which = "the leader" if self.n_leaders == 1 else "any leader"
-            raise GraphError(
+            raise UnreachableError(
                 f"followers {_fmt(lost)} are not reachable from {which} "
                 f"(no directed spanning tree rooted at the leaders: Assumption {'1' if self.n_leaders == 1 else '4'})")
 

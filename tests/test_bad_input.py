@@ -34,6 +34,12 @@ A_NOSTAB = [[1.0, 0.0], [0.0, -1.0]]
 CASES = [
     ("no spanning tree", lambda d: edit(d, "graph", "edges", [[1, 0], [3, 1], [2, 5], [4, 2], [5, 4]]),
      r"followers 2, 4, 5 are not reachable from the leader"),
+    ("a mistyped id in an edge", lambda d: edit(d, "graph", "edges", d["graph"]["edges"] + [[5, 12]]),
+     r"followers 12 are not reachable from the leader \(.*\); the followers are the agents the edges name, so a "
+     r"mistyped id in an edge adds one: graph.followers = \[\.\.\.\] lists them"),
+    ("a mistyped receiver", lambda d: edit(d, "graph", "edges", d["graph"]["edges"] + [[12, 5]]),
+     r"disturbance.omega has the wrong length; expected 6 \(one per follower \[1, 2, 3, 4, 5, 12\]\), got 5; the "
+     r"followers are the agents the edges name"),
     ("edge into a leader", lambda d: edit(d, "graph", "edges", d["graph"]["edges"] + [[0, 3]]),
      r"leaders 0 have in-edges \[\[0, 3\]\]"),
     ("self-loop", lambda d: edit(d, "graph", "edges", d["graph"]["edges"] + [[2, 2]]),
