@@ -181,13 +181,21 @@ def check_stabilizable(model: LinearModel, *, tol: float = 1e-9) -> None:
     """PBH test: rank [A - lambda I, B] = n for every eigenvalue with Re(lambda) >= 0."""
     A, B = model.A, model.B
     n = A.shape[0]
-    bad = []
+    bad = []                           # (eigenvalue, rank of [A - lambda I, B]), each eigenvalue once
     for lam in np.linalg.eigvals(A):
-        if lam.real >= -tol:
+        if lam.real >= -tol and not any(abs(lam - b) <= 1e-6 * max(1.0, abs(b)) for b, _ in bad):
             M = np.hstack([A - lam * np.eye(n), B])
-            if np.linalg.matrix_rank(M, tol=1e-8 * max(1.0, np.linalg.norm(M))) < n:
-                bad.append(lam)
+            r = int(np.linalg.matrix_rank(M, tol=1e-8 * max(1.0, np.linalg.norm(M))))
+            if r < n:
+                bad.append((lam, r))
     if bad:
+        said = ", ".join(f"lambda = {_eigenvalue(lam)} (rank {r} < n = {n})" for lam, r in bad)
         raise DesignError(
-            f"(A, B) is not stabilizable: the modes {np.round(np.array(bad), 6).tolist()} cannot be "
-            "moved by B (PBH test), so the LMI (6) has no solution (Remark 3)")
+            f"(A, B) is not stabilizable: the modes at {said} cannot be moved by B (PBH test: rank [A - lambda I, B]), "
+            "so the LMI (6) has no solution (Remark 3)")
+
+
+def _eigenvalue(lam) -> str:
+    """An eigenvalue as a user reads it: 1.0, or 0.0+2.0j."""
+    lam = complex(np.round(lam, 6))
+    return repr(lam.real + 0.0) if lam.imag == 0 else f"{lam.real + 0.0:g}{lam.imag:+g}j"

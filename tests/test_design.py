@@ -70,7 +70,16 @@ def test_E_outside_range_of_B_refused():
 def test_not_stabilizable_refused():
     A = np.array([[1.0, 0.0], [0.0, -1.0]])
     B = np.array([[0.0], [1.0]])
-    with pytest.raises(DesignError, match=r"not stabilizable: the modes \[\(1\+0j\)\]|not stabilizable: the modes \[1"):
+    with pytest.raises(DesignError, match=r"not stabilizable: the modes at lambda = 1.0 \(rank 1 < n = 2\) cannot "
+                                          r"be moved by B \(PBH test: rank \[A - lambda I, B\]\)"):
+        design(LinearModel(A, B, B.copy()), Digraph.from_edges([0], [[1, 0]]), c=1.0)
+    # a planar double integrator moved along x alone: its eigenvalue 0 (four times) said once, with the
+    # rank of [A, B]: 3 (A's two rows of velocities, and B)
+    Z, I2 = np.zeros((2, 2)), np.eye(2)
+    A = np.block([[Z, I2], [Z, Z]])
+    B = np.array([[0.0], [0.0], [1.0], [0.0]])
+    assert np.linalg.matrix_rank(np.hstack([A, B])) == 3
+    with pytest.raises(DesignError, match=r"the modes at lambda = 0.0 \(rank 3 < n = 4\) cannot be moved by B"):
         design(LinearModel(A, B, B.copy()), Digraph.from_edges([0], [[1, 0]]), c=1.0)
 
 
