@@ -108,6 +108,10 @@ def test_design_prints_the_shipped_name(tmp_path, monkeypatch, capsys, name, pro
                           "scalar; initial uniform in [0.0, 2.0]", "size s, linear; initial uniform in [-10.0, 10.0]"]
         assert "  output     dhat (size s per follower, logged, where observer is true): (7)'s estimate dhat_i\n" in out
         assert "equations: run in Python at 3 states of followers [1, 3, 5]: " in out   # by id, not row
+        omega = tomllib.loads((experiments_dir() / "paper" / "case2.toml").read_text())["disturbance"]["omega"]
+        by = "; ".join(f"{f}: {w:g}" for f, w in zip(range(1, 6), omega))
+        assert ("  [ok] exosystems: Assumption 2: every follower's S_i has distinct eigenvalues on the imaginary axis "
+                f"(frequencies, rad/s, by follower: {by})\n") in out
     assert main(["design", "--json", name]) == 0
     text = capsys.readouterr().out
     _no_installed_path(text)
