@@ -21,7 +21,7 @@ import numpy as np
 
 from dacdr.assets import shown, shown_class
 from dacdr.errors import ConfigError, DacdrError, RunError
-from dacdr.plants import plant_names
+from dacdr.plants import forms as plant_forms, plant_names
 
 __all__ = ["main"]
 
@@ -186,8 +186,7 @@ def _cmd_warm(args) -> int:
     if not args.beside:                          # (beside a run, the run marks it once its own share is done)
         mark_ready(find_experiment(args.file), sets, args.plant, threads)      # what dacdr run looks for
     print(f"{shown(args.file)}  ready in {time.perf_counter() - t0:.1f} s: "
-          + (f"{', '.join(made)}" + ("" if any("protocol's equations" in m for m in made) else
-                                     " (the protocol's equations compile at its first run)") if made else
+          + (", ".join(made) if made else
              f"nothing to compile ahead on the {exp.experiment.plant if args.plant is None else args.plant} plant"))
     return 0
 
@@ -392,9 +391,7 @@ def _plant_arg(text):
     this folder: the file made absolute here) or ``package.module:NAME``, as ``experiment.plant``."""
     if ":" not in text:
         if text not in plant_names():
-            raise argparse.ArgumentTypeError(
-                f"should be one of {', '.join(map(repr, plant_names()))}, or FILE.py:NAME / package.module:NAME for "
-                f"a plant of your own that the module registers: got {text!r}")
+            raise argparse.ArgumentTypeError(f"should be {plant_forms()}: got {text!r}")
         return text
     where, _, name = text.rpartition(":")
     if where.endswith(".py"):

@@ -24,7 +24,7 @@ from dacdr.assets import is_campaign, shown, shown_class
 from dacdr.errors import ConfigError
 from dacdr.orbit import GRAVITY, J2_EARTH, MU_EARTH, R_EARTH, OrbitSection
 from dacdr.faults.spec import SCHEDULE_KEYS, SECTIONS, Conditions, parse_conditions
-from dacdr.plants import REGISTRY as _PLANTS, plant_names
+from dacdr.plants import REGISTRY as _PLANTS, forms as plant_forms, plant_names
 from dacdr.readers import check_keys, check_sizes, is_integer, is_number, array as _array, boolean as _boolean, integer as _integer
 from dacdr.readers import number as _number, string as _string, type_name as _type_name
 from dacdr.tomlio import dumps_toml, load_toml, loads_toml
@@ -402,9 +402,7 @@ def _plant(t: dict, source: str) -> tuple[str, str | None]:
     v = _string(t, "plant", "experiment", "mujoco")
     if ":" not in v:
         if v not in plant_names():
-            raise ConfigError(f"experiment.plant should be one of {', '.join(repr(c) for c in plant_names())}, or "
-                              f"'FILE.py:NAME' / 'package.module:NAME' for a plant of your own that the module "
-                              f"registers: got {v!r}")
+            raise ConfigError(f"experiment.plant should be {plant_forms()}: got {v!r}")
         return v, None
     where, _, name = v.rpartition(":")
     if where.endswith(".py"):
@@ -438,8 +436,7 @@ def _import_plant_module(where: str) -> None:
 
     from controllers.custom import log
     if where not in sys.modules and where not in _PLANT_MODULES:
-        log.info("running plant code from %s (it runs as Python with your permissions)",
-                 where)
+        log.info("running plant code from %s (it runs as Python with your permissions)", where)
         _PLANT_MODULES.add(where)
     if not where.endswith(".py"):
         importlib.import_module(where)

@@ -64,7 +64,7 @@ class LinearModel:
 def drawn_positions(x) -> np.ndarray:
     """Where a scene (Foxglove's, the video's) draws each agent: the first three entries of its
     state ``x`` (..., n), the position in m in Hill's model; a state of fewer entries (a model of
-    your own) zero-padded, so that a 1-D double integrator is drawn on the x axis, at (p, v, 0)."""
+    your own) zero-padded, so that a 1-D double integrator (p, v) is drawn in the x-y plane at (p, v, 0)."""
     x = np.asarray(x, float)
     if x.shape[-1] >= 3:
         return x[..., :3]

@@ -90,6 +90,7 @@ def warm(exp, *, plant: str | None = None, beside: bool = False) -> list[str]:
                 made.append(f"the loop of whole periods on {threads} thread{'s' if threads > 1 else ''}")
         with kind.open(setup, timing):
             made.append(f"the {e.plant} plant's force callback")
+    made[-1] += " (the protocol's equations compile at its first run)"
     return made
 
 

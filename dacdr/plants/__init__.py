@@ -24,7 +24,7 @@ from typing import Protocol
 
 import numpy as np
 
-__all__ = ["Plant", "REGISTRY", "register", "plant", "plant_names", "SampledPlant"]
+__all__ = ["Plant", "REGISTRY", "register", "plant", "plant_names", "forms", "SampledPlant"]
 
 
 @dataclass(frozen=True)
@@ -132,6 +132,12 @@ def register(name: str, target: str, **kw) -> Plant:
 
 def plant_names() -> tuple[str, ...]:
     return tuple(REGISTRY)
+
+
+def forms() -> str:
+    """What ``experiment.plant`` (and ``dacdr run --plant``) takes, as its refusals say it."""
+    return (f"one of {', '.join(map(repr, plant_names()))}, or FILE.py:NAME / package.module:NAME for a plant of your "
+            "own that the module registers")
 
 
 def plant(name: str) -> Plant:
