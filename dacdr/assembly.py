@@ -8,7 +8,7 @@ never leaves anything half-written.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -130,7 +130,24 @@ def build_design(exp: Experiment, schedule: Schedule | None = None) -> tuple[Dig
     S = exosystems(exp, graph, model)
     p = exp.protocol
     des = design(model, graph, c=p.c, mu=p.mu, P=p.P, lmi_margin=p.lmi_margin)
-    return graph, model, S, des
+    return graph, model, S, replace(des, checks=_with_exosystems(des.checks, S, graph.followers))
+
+
+def _with_exosystems(checks: dict, S, followers) -> dict:
+    """The design's checks with Assumption 2's (checked as the exosystems were built) after the
+    model's own: each follower's S_i, its frequencies (rad/s, the eigenvalues' imaginary parts)."""
+    freqs = [sorted({round(abs(float(v.imag)), 6) for v in np.linalg.eigvals(Si)}) for Si in S[:8]]   # those said
+    said = [f"{f}: {', '.join(f'{w:g}' for w in ws)}" for f, ws in zip(followers, freqs)]
+    shown = "; ".join(said) + (f"; ... ({len(S)} followers)" if len(S) > 8 else "")
+    entry = {"passed": True, "detail": "Assumption 2: every follower's S_i has distinct eigenvalues on the imaginary "
+                                       f"axis (frequencies, rad/s, by follower: {shown})"}
+    out = {}
+    for name, chk in checks.items():
+        out[name] = chk
+        if name == "stabilizable":
+            out["exosystems"] = entry
+    out.setdefault("exosystems", entry)
+    return out
 
 
 def build_protocol(exp: Experiment, graph: Digraph, model: LinearModel, S: np.ndarray, des: Design) -> BoundProtocol:

@@ -51,7 +51,6 @@ def _cmd_design(args) -> int:
     protocol = build_protocol(exp, graph, model, S, des)
     checks = protocol_checks(exp, graph, des, schedule, protocol)
     d = des.to_dict()
-    d["checks"] = _with_exosystems(d["checks"], S, graph.followers)
     if graph.n_leaders > 1:                           # Theorem 3: where each follower goes
         d["containment"] = {"followers": list(graph.followers), "leaders": list(graph.leaders),
                             "W": graph.containment_weights.tolist()}
@@ -93,23 +92,6 @@ def _cmd_design(args) -> int:
     for name, chk in d["checks"].items():
         print(f"  [{'ok' if chk['passed'] else 'FAIL'}] {name}: {chk['detail']}")
     return 0
-
-
-def _with_exosystems(checks: dict, S, followers) -> dict:
-    """The design's checks with Assumption 2's (checked as the exosystems were built) after the
-    model's own: each follower's S_i, its frequencies (rad/s, the eigenvalues' imaginary parts)."""
-    freqs = [sorted({round(abs(float(v.imag)), 6) for v in np.linalg.eigvals(Si)}) for Si in S]
-    said = [f"{f}: {', '.join(f'{w:g}' for w in ws)}" for f, ws in zip(followers, freqs)]
-    shown = "; ".join(said[:8]) + (f"; ... ({len(said)} followers)" if len(said) > 8 else "")
-    entry = {"passed": True, "detail": "Assumption 2: every follower's S_i has distinct eigenvalues on the imaginary "
-                                       f"axis (frequencies, rad/s, by follower: {shown})"}
-    out = {}
-    for name, chk in checks.items():
-        out[name] = chk
-        if name == "stabilizable":
-            out["exosystems"] = entry
-    out.setdefault("exosystems", entry)
-    return out
 
 
 def _cmd_protocols(args) -> int:
