@@ -372,10 +372,11 @@ def _check_jacobians(sub, q, xi, e, rtol, rows):
                 a, i, j = np.argwhere(bad)[0]
                 out_names = _names_of(sub, "q") if fkey == "F" else (_names_of(sub, "u") if fkey == "U" else
                                                                      _names_of(sub, "e"))
+                eq = _equation_of(sub.protocol, fkey, out_names[i])
                 raise JacobianMismatch(
-                    f"{label}: the derived d {out_names[i]}/d {_names_of(sub, vname)[j]} of {fname} "
+                    f"{label}: the derived d {out_names[i]}/d {_names_of(sub, vname)[j]} of {eq} "
                     f"({J[key][a, i, j]:.6g}) disagrees with central differences ({fd[a, i, j]:.6g}) at "
-                    f"{rows[a]}: {fname} is not complex-differentiable there (abs, comparisons, min or max of a "
+                    f"{rows[a]}: {eq} is not complex-differentiable there (abs, comparisons, min or max of a "
                     "state? write x * x, compare x.real)")
     if "rates_jacobian" in equation_names(sub.protocol):
         for r in range(len(rows)):
@@ -389,6 +390,17 @@ def _check_jacobians(sub, q, xi, e, rtol, rows):
                         f"{label}: rates_jacobian() gives d {_names_of(sub, 'q')[i]}/d {_names_of(sub, vname)[j]} = "
                         f"{G[i, j]:.6g}, the derived one is {D[i, j]:.6g} ({rows[r]}): look at "
                         f"rates_jacobian()'s {blk}")
+
+
+def _equation_of(protocol, fkey, entry: str) -> str:
+    """The equation that gives ``entry`` (``theta[3]``, ``u[0]``) of the rates (``fkey`` F), the
+    control (U) or the message (M), as messages name it: ``the rate of b (b_rate())``."""
+    eqs = equation_names(protocol)
+    key = {"U": "control", "M": "message"}.get(fkey)
+    if key is None:
+        own = f"rate:{entry.split('[')[0]}"
+        key = own if own in eqs else "rates"
+    return hook_name(key, eqs[key]) if key in eqs else {"F": "the rates", "U": "the control"}.get(fkey, "the message")
 
 
 def _central(f, args, vname, x0):

@@ -14,6 +14,7 @@ import numpy as np
 
 from controllers import BUILT_IN, BoundProtocol, CheckContext, ProtocolError, bind
 from controllers.custom import check_equations
+from dacdr.assets import shown_class
 from dacdr.config import Experiment
 from dacdr.design import Design, design, theorem1_bound
 from dacdr.disturbance import HarmonicDisturbance
@@ -158,11 +159,16 @@ def build_protocol(exp: Experiment, graph: Digraph, model: LinearModel, S: np.nd
     try:
         return bind(p.protocol, design=design, S=S, params=p.params, dims=exp.dims())
     except ProtocolError as exc:
-        raise ConfigError(_where(p) + str(exc)) from None
+        raise ConfigError(_located(p, str(exc))) from None
 
 
-def _where(p) -> str:
-    return f"protocol.class = {p.cls!r}: " if p.cls is not None else ""
+def _located(p, msg: str) -> str:
+    """``msg`` of the experiment's protocol ``p``, where it is said once: a message that begins
+    with the protocol's label (its name and file) as it is, any other after the key naming a
+    protocol of your own (its file shown as paths are, :func:`dacdr.assets.shown_class`)."""
+    if p.cls is None or msg.startswith(p.protocol.label()):
+        return msg
+    return f"protocol.class = {shown_class(p.cls)!r}: {msg}"
 
 
 def protocol_checks(exp: Experiment, graph: Digraph, des: Design, schedule: Schedule | None = None,
@@ -191,17 +197,17 @@ def protocol_checks(exp: Experiment, graph: Digraph, des: Design, schedule: Sche
         try:
             results = list(check(ctx) or ())
         except Exception as exc:
-            raise ConfigError(f"{_where(p)}{decl.label()}: check() raised {type(exc).__name__}: {exc}") from None
+            raise ConfigError(f"{decl.label()}: check() raised {type(exc).__name__}: {exc}") from None
         for c in results:
             if not c.passed:
-                raise DesignError(_where(p) + c.detail)
+                raise DesignError(_located(p, c.detail))
             out.append((c.name, True, c.detail))
     if protocol is not None:
         try:                                          # at measurements within [-1, 1] about its initial states
             for name, detail in check_equations(protocol, initial_q_of(protocol, exp), followers=graph.followers):
                 out.append((name, True, detail))
         except ProtocolError as exc:
-            raise ConfigError(_where(p) + str(exc)) from None
+            raise ConfigError(_located(p, str(exc))) from None
     return out
 
 
@@ -230,7 +236,7 @@ def build_setup(exp: Experiment, *, check_equations_too: bool | None = None, com
         if compile_protocol:
             protocol.functions                   # compiled (or read from the cache) before anything is written
     except ProtocolError as exc:
-        raise ConfigError(_where(exp.protocol) + str(exc)) from None
+        raise ConfigError(_located(exp.protocol, str(exc))) from None
     truth = plant_truth(exp, graph, model, S, np.asarray(exp.initial["d"], float))
     return Setup(experiment=exp, graph=graph, model=model, design=des, S=S, protocol=protocol,
                  disturbance=truth.disturbance, schedule=schedule, plant=truth, not_applied=not_applied,

@@ -558,8 +558,10 @@ def _disturbance_section(t: dict) -> DisturbanceSection:
 
 def _initial_section(doc: dict, decl) -> tuple:
     """(every agent's initial value by key: the plant's and the protocol's states, ``initial.offset``)."""
-    t = _table(doc, "initial", extra=decl.states, owner=f" (protocol {decl.name!r} has the states "
-                                                      f"{', '.join(decl.states) or 'none'})")
+    states = (f", and the states of protocol {decl.name!r}: {', '.join(decl.states)}" if decl.states else
+              f"; protocol {decl.name!r} has no states")
+    t = _table(doc, "initial", extra=decl.states, owner=f" (known keys of [initial]: the plant's "
+                                                      f"{', '.join(INITIAL_KEYS)} and offset{states})")
     initial = {}
     for key in INITIAL_KEYS + tuple(decl.states):
         default = _DEFAULT_INITIAL[key] if key in _DEFAULT_INITIAL else decl.states[key].initial

@@ -19,7 +19,7 @@ import scipy.sparse as sp
 
 from dacdr.errors import GraphError, UnreachableError
 
-__all__ = ["Digraph", "lemma2", "random_digraph", "GraphWarning"]
+__all__ = ["Digraph", "lemma2", "random_digraph", "GraphWarning", "followers_are"]
 
 
 class GraphWarning(UserWarning):
@@ -29,6 +29,12 @@ class GraphWarning(UserWarning):
 def _fmt(ids) -> str:
     ids = [int(i) for i in ids]
     return ", ".join(str(i) for i in ids)
+
+
+def followers_are(ids) -> str:
+    """``follower 12 is`` or ``followers 2, 4, 5 are``: the start of a sentence about them."""
+    ids = list(ids)
+    return f"follower {_fmt(ids)} is" if len(ids) == 1 else f"followers {_fmt(ids)} are"
 
 
 @dataclass(frozen=True)
@@ -198,7 +204,7 @@ class Digraph:
         if lost:
             which = "the leader" if self.n_leaders == 1 else "any leader"
             raise UnreachableError(
-                f"followers {_fmt(lost)} are not reachable from {which} "
+                f"{followers_are(lost)} not reachable from {which} "
                 f"(no directed spanning tree rooted at the leaders: Assumption {'1' if self.n_leaders == 1 else '4'})")
 
     @cached_property

@@ -14,13 +14,15 @@ __all__ = ["type_name", "check_sizes", "check_keys", "is_number", "is_integer", 
 
 def check_keys(table: dict, known, where: str, *, owner: str = "", header: bool = True) -> None:
     """ConfigError ``unknown key WHERE.KEY (known keys of [WHERE]: ...)`` for the first key of
-    ``table`` (in sorted order) that is not in ``known``; ``owner`` is said after the key (the
-    protocol that does not declare it), ``header=False`` for a table that is no ``[section]`` of
-    the file (an inline or array table): ``(known keys: ...)``."""
+    ``table`` (in sorted order) that is not in ``known``; ``owner``, said after the key instead of
+    that list, says what the table takes (the protocol that does not declare the key, and what it
+    declares), ``header=False`` for a table that is no ``[section]`` of the file (an inline or
+    array table): ``(known keys: ...)``."""
     unknown = sorted(set(table) - set(known))
     if unknown:
         of = f" of [{where}]" if header else ""
-        raise ConfigError(f"unknown key {where}.{unknown[0]}{owner} (known keys{of}: {', '.join(sorted(known))})")
+        raise ConfigError(f"unknown key {where}.{unknown[0]}"
+                          + (owner or f" (known keys{of}: {', '.join(sorted(known))})"))
 
 
 #: the largest integer a file may give (TOML's are 64-bit; a --set value's are not)

@@ -35,7 +35,7 @@ CASES = [
     ("no spanning tree", lambda d: edit(d, "graph", "edges", [[1, 0], [3, 1], [2, 5], [4, 2], [5, 4]]),
      r"followers 2, 4, 5 are not reachable from the leader"),
     ("a mistyped id in an edge", lambda d: edit(d, "graph", "edges", d["graph"]["edges"] + [[5, 12]]),
-     r"followers 12 are not reachable from the leader \(.*\); the followers are the agents the edges name, so a "
+     r"follower 12 is not reachable from the leader \(.*\); the followers are the agents the edges name, so a "
      r"mistyped id in an edge adds one: graph.followers = \[\.\.\.\] lists them"),
     ("a mistyped receiver", lambda d: edit(d, "graph", "edges", d["graph"]["edges"] + [[12, 5]]),
      r"disturbance.omega has the wrong length; expected 6 \(one per follower \[1, 2, 3, 4, 5, 12\]\), got 5; the "
@@ -82,7 +82,12 @@ CASES = [
     ("duration <= 0", lambda d: edit(d, "experiment", "duration", -4.0), r"experiment.duration should be > 0: got -4.0"),
     ("lo > hi", lambda d: edit(d, "initial", "x", {"uniform": [10.0, -10.0]}),
      r"initial.x.uniform has lo > hi: got \[10.0, -10.0\]"),
-    ("unknown key", lambda d: edit(d, "protocol", "gamma", 1.0), r"unknown key protocol.gamma"),
+    ("unknown key", lambda d: edit(d, "protocol", "gamma", 1.0),
+     r"unknown key protocol.gamma \(protocol 'static' has the parameters rho, observer, allow_below_bound, beside "
+     r"the design's c, mu, P and lmi_margin\)$"),
+    ("unknown initial key", lambda d: edit(d, "initial", "gamma", 1.0),
+     r"unknown key initial.gamma \(known keys of \[initial\]: the plant's x, d and offset, and the states of "
+     r"protocol 'static': theta, z\)$"),
     ("unknown section", lambda d: d | {"solver": {"x": 1}}, r"unknown section \[solver\]"),
     ("unknown protocol kind", lambda d: edit(d, "protocol", "kind", "pid"),
      r"protocol.kind should be one of 'static', 'adaptive', 'lv', 'none': got 'pid'"),

@@ -396,3 +396,21 @@ def test_a_scalar_output_is_a_number_per_follower_as_a_scalar_state_is(paper_dir
     with pytest.raises(ConfigError, match=r"^unknown key protocol.power \(protocol 'Watched' has no parameters but "
                                           r"the design's c, mu, P and lmi_margin\)"):
         load_experiment(tmp_path / "bad.toml")
+
+
+def test_an_equation_that_complex_step_cannot_differentiate_is_named_before_anything_runs(paper_dir, tmp_path, capsys):
+    """abs() of a state in a rate: its complex step gives no derivative (Im |x + ih| = 0), so the
+    derived Jacobian disagrees with central differences, and dacdr design refuses the protocol in
+    one line naming the entry, the equation that gives it and what to write instead."""
+    (tmp_path / "absolute.py").write_text(MINE.replace("    return filter_rate * (alpha - b)",
+                                                       "    return filter_rate * abs(alpha - b)"))
+    doc = _case2(paper_dir, **{"class": f"{tmp_path / 'absolute.py'}:MyAdaptive"})
+    f = tmp_path / "exp.toml"
+    f.write_text(dumps_toml(doc))
+    assert main(["design", str(f)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.fullmatch(
+        r"dacdr: error: protocol 'MyAdaptive' \(absolute.py\): the derived d b/d (alpha|b) of the rate of b "
+        r"\(b_rate\(\)\) \(0\) disagrees with central differences \(-?[\d.e+-]+\) at follower \d+: the rate of b "
+        r"\(b_rate\(\)\) is not complex-differentiable there \(abs, comparisons, min or max of a state\? write "
+        r"x \* x, compare x.real\)", err[0]), err

@@ -31,7 +31,7 @@ from scipy.sparse import csgraph
 
 from dacdr.errors import GraphError
 from dacdr.faults.spec import period_at
-from dacdr.graphs import Digraph
+from dacdr.graphs import Digraph, followers_are
 
 __all__ = ["Mode", "Schedule", "build_schedule", "schedule_warnings", "SwitchingWarning"]
 
@@ -171,12 +171,12 @@ def build_schedule(leaders, followers, edges, weights, switches, dwell, duration
         if alone:
             m = alone[0]
             raise GraphError(f"mode {m.index} of the switching schedule (from t = {m.start:g} s) has no directed spanning "
-                             f"tree: followers {_fmt(m.unreached)} are not reachable from a leader; give [graph] dwell = T "
+                             f"tree: {followers_are(m.unreached)} not reachable from a leader; give [graph] dwell = T "
                              "so that the union of the graphs over every window of T s has one (Ren & Beard 2005)")
     else:
         _check_windows(sched, duration)
     if union.unreached():                                  # a dwell longer than the run
-        raise GraphError(f"followers {_fmt(union.unreached())} are not reachable from a leader in any graph of the "
+        raise GraphError(f"{followers_are(union.unreached())} not reachable from a leader in any graph of the "
                          "switching schedule (not even in the union of all of them)")
     return sched
 
@@ -191,7 +191,7 @@ def schedule_warnings(sched: Schedule) -> list[str]:
     which = (f"mode {m.index} of the switching schedule (from t = {m.start:g} s) has" if len(alone) == 1 else
              f"{len(alone)} of the {len(sched.modes)} modes of the switching schedule (modes "
              f"{_fmt(a.index for a in alone[:8])}{', ...' if len(alone) > 8 else ''}) have")
-    return [f"{which} no spanning tree by itself (in mode {m.index} followers {_fmt(m.unreached)} are not reachable "
+    return [f"{which} no spanning tree by itself (in mode {m.index} {followers_are(m.unreached)} not reachable "
             f"from a leader); the union over every {sched.dwell:g} s window has one"]
 
 
@@ -221,6 +221,6 @@ def _check_windows(sched: Schedule, duration: float) -> None:
         if lost:
             raise GraphError(
                 f"graph.dwell = {T:g}: in the window [{t0:g}, {t1:g}) s the union of the graphs active in it "
-                f"(modes {_fmt(active)}) leaves followers {_fmt(lost)} without a path from a leader; every window of "
+                f"(modes {_fmt(active)}) leaves follower{'s' if len(lost) > 1 else ''} {_fmt(lost)} without a path from a leader; every window of "
                 f"the dwell must have a directed spanning tree in its union (Ren & Beard 2005): shorten the dwell, "
                 "add edges, or switch more often")
