@@ -58,7 +58,7 @@ _STREAM = {"x": 0, "theta": 1, "z": 2, "d": 3, "alpha": 4, "b": 5}
 _SCHEMA = {
     "experiment": {"name", "duration", "seed", "plant", "log_rate", "tolerance", "rtol", "atol", "method",
                    "physics_rate", "control_rate", "threads"},
-    "dynamics": {"model", "eta0", "A", "B", "E"},
+    "dynamics": {"model", "eta0", "A", "B", "E", "positions"},
     "graph": {"leaders", "followers", "edges", "weights"} | SCHEDULE_KEYS,
     "disturbance": {"omega", "S"},
     "protocol": set(DESIGN_KEYS),            # and the parameters the protocol declares
@@ -121,6 +121,9 @@ class DynamicsSection:
     A: np.ndarray | None
     B: np.ndarray | None
     E: np.ndarray | None
+    #: the entries of an agent's state x that a scene (Foxglove's, the video's) draws as its
+    #: position, 1 to 3 of them (fewer: the rest at 0); Hill's model: its position, x[0:3]
+    positions: tuple = (0, 1, 2)
 
 
 @dataclass(frozen=True)
@@ -492,6 +495,9 @@ def _dynamics_section(t: dict) -> DynamicsSection:
         extra = sorted({"A", "B", "E"} & set(t))
         if extra:
             raise ConfigError(f"dynamics.{extra[0]} is only used with model = \"matrices\"; the hill model builds A, B, E")
+        if "positions" in t:
+            raise ConfigError("dynamics.positions is only used with model = \"matrices\"; in the hill model an "
+                              "agent's position is x[0:3]")
         eta0 = _number(t, "eta0", "dynamics", 0.001, positive=True)
         if eta0 > MAX_ETA0:
             raise ConfigError(f"dynamics.eta0 should be a mean motion of at most {MAX_ETA0:g} rad/s (an orbit of "
@@ -505,8 +511,24 @@ def _dynamics_section(t: dict) -> DynamicsSection:
             if key not in t:
                 raise ConfigError(f"dynamics.{key} is missing (model = \"matrices\" needs A, B and E)")
             mats[key] = _array(t[key], f"dynamics.{key}", ndim=2)
-        dynamics = DynamicsSection(model, None, mats["A"], mats["B"], mats["E"])
+        n = mats["A"].shape[0]
+        dynamics = DynamicsSection(model, None, mats["A"], mats["B"], mats["E"],
+                                   _positions(t["positions"], n) if "positions" in t else tuple(range(min(3, n))))
     return dynamics
+
+
+def _positions(v, n: int) -> tuple:
+    """``dynamics.positions``: 1 to 3 distinct entries of a state of n."""
+    if not isinstance(v, list) or not 1 <= len(v) <= 3 or any(not is_integer(j) for j in v):
+        raise ConfigError(f"dynamics.positions should be a list of 1 to 3 entries of the state x (integers from 0, "
+                          f"the entries drawn as an agent's x, y, z): got {v!r:.80}")
+    bad = [j for j in v if not 0 <= j < n]
+    if bad:
+        raise ConfigError(f"dynamics.positions names entry {bad[0]} of a state of {n} (A is {n} x {n}: entries 0 "
+                          f"to {n - 1})")
+    if len(set(v)) < len(v):
+        raise ConfigError(f"dynamics.positions names an entry twice: got {v}")
+    return tuple(int(j) for j in v)
 
 
 def _graph_section(t: dict) -> GraphSection:

@@ -55,15 +55,16 @@ class FrameTransformsBuilder:
     (the centre of the agents' bounding box, not turned), last.
 
     ``__call__(t, x, quat)``: ``x`` (n_agents, n) states, drawn at :func:`dacdr.models.drawn_positions`
-    (the positions in m in Hill's frame), ``quat``
+    of their entries ``positions`` (the positions in m in Hill's frame), ``quat``
     (n_agents, 4) attitudes w, x, y, z, or None for identity (the linear plants)."""
 
-    def __init__(self, agents):
+    def __init__(self, agents, positions=None):
         self.frames = [f"agent_{a}" for a in agents]
+        self.positions = positions
 
     def __call__(self, t: float, x: np.ndarray, quat: np.ndarray | None) -> FrameTransforms:
         ts = stamp(t)
-        p = drawn_positions(x)
+        p = drawn_positions(x, self.positions)
         pos = p.tolist()
         if quat is None:
             rots = [Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)] * len(self.frames)
@@ -120,13 +121,17 @@ class SceneBuilder:
     arrow_scale : float
         Thrust arrows are ``arrow_scale * |a|`` long (m per m/s^2), ``a`` the net thrust per mass
         in the Hill frame.
+    positions : list of int, optional
+        The entries of a state drawn as the position (``[dynamics] positions``,
+        :func:`dacdr.models.drawn_positions`); None: the first three.
 
     ``__call__(t, x, quat, accel)``: states ``x`` (n_agents, n), drawn as the transforms are, attitudes (or None),
     net thrust per mass (n_agents, 3) or None (no arrows).  Everything that does not change
     (cubes, labels, colours, the edges' indices) is made once."""
 
-    def __init__(self, agents, leaders, edges, *, size: float = 0.3, arrow_scale: float = 0.1):
+    def __init__(self, agents, leaders, edges, *, size: float = 0.3, arrow_scale: float = 0.1, positions=None):
         agents = list(agents)
+        self.positions = positions
         lead = set(leaders)
         self.size, self.arrow_scale = float(size), float(arrow_scale)
         row = {a: k for k, a in enumerate(agents)}
@@ -160,7 +165,7 @@ class SceneBuilder:
                 for f, i, m, c, tx, ar in zip(self._frames, self._ids, self._meta, self._cubes, self._texts, arrows)]
         lines = []
         if self._indices:             # (empty indices would mean "every point, in pairs")
-            pts = [Point3(x=p[0], y=p[1], z=p[2]) for p in drawn_positions(x).tolist()]
+            pts = [Point3(x=p[0], y=p[1], z=p[2]) for p in drawn_positions(x, self.positions).tolist()]
             lines = [LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_identity(), thickness=2.0,
                                    scale_invariant=True, points=pts, color=EDGE, indices=self._indices)]
         ents.append(SceneEntity(timestamp=ts, frame_id="world", id="graph", frame_locked=False, lines=lines))

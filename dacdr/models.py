@@ -61,15 +61,17 @@ class LinearModel:
         return self.E.shape[1]
 
 
-def drawn_positions(x) -> np.ndarray:
-    """Where a scene (Foxglove's, the video's) draws each agent: the first three entries of its
-    state ``x`` (..., n), the position in m in Hill's model; a state of fewer entries (a model of
-    your own) zero-padded, so that a 1-D double integrator (p, v) is drawn in the x-y plane at (p, v, 0)."""
+def drawn_positions(x, positions=None) -> np.ndarray:
+    """Where a scene (Foxglove's, the video's) draws each agent: the entries ``positions`` of its
+    state ``x`` (..., n) (``[dynamics] positions``, 1 to 3 of them) as x, y, z, the rest at 0;
+    None: the first three (the position in m in Hill's model), zero-padded where n < 3, so that a
+    1-D double integrator (p, v) is drawn in the x-y plane at (p, v, 0)."""
     x = np.asarray(x, float)
-    if x.shape[-1] >= 3:
+    cols = list(positions) if positions is not None else list(range(min(3, x.shape[-1])))
+    if cols == [0, 1, 2]:
         return x[..., :3]
     out = np.zeros(x.shape[:-1] + (3,))
-    out[..., :x.shape[-1]] = x
+    out[..., :len(cols)] = x[..., cols]
     return out
 
 

@@ -409,7 +409,8 @@ def _draw(renderer, run, look, k: int, width: int, height: int, trail_s: float, 
 
     m, d, cam = look["model"], look["data"], look["cam"]
     n_agents = len(run.agents)
-    pos = drawn_positions(run.x[k])
+    drawn = run.layout.get("positions")              # (None, a log without it: the first three)
+    pos = drawn_positions(run.x[k], drawn)
     d.qpos.reshape(n_agents, 7)[:, :3] = pos
     d.qpos.reshape(n_agents, 7)[:, 3:] = look["quat"][k] if look["quat"] is not None else [1.0, 0.0, 0.0, 0.0]
     mujoco.mj_kinematics(m, d)
@@ -431,7 +432,7 @@ def _draw(renderer, run, look, k: int, width: int, height: int, trail_s: float, 
     room = scn.maxgeom - scn.ngeom - (n_agents if r > 0.1 else 0) - len(E)
     segments = min(20, max(0, room) // n_agents)
     lo = max(0, k - int(trail_s / max(run.t[1] - run.t[0], 1e-9)))
-    hist = drawn_positions(run.x[lo:k + 1:max(1, -(-(k + 1 - lo) // max(segments, 1)))])
+    hist = drawn_positions(run.x[lo:k + 1:max(1, -(-(k + 1 - lo) // max(segments, 1)))], drawn)
     if decor is not None:
         if r > 0.1:                                  # markers once a hull is a few pixels
             decor.spheres(pos, r, look["colours"])

@@ -254,13 +254,14 @@ class RunWriter:
                 pass
             raise
         self.layout = layout
-        self._tf = fox.FrameTransformsBuilder(layout["agents"])
+        self._tf = fox.FrameTransformsBuilder(layout["agents"], layout.get("positions"))
         builders: dict = {}                 # one per distinct graph (a schedule may alternate a few)
         self._scenes = []
         for t0, edges in graphs or [(0.0, layout["edges"])]:
             key = tuple(map(tuple, edges))
             if key not in builders:
-                builders[key] = fox.SceneBuilder(layout["agents"], layout["leaders"], edges, arrow_scale=arrow_scale)
+                builders[key] = fox.SceneBuilder(layout["agents"], layout["leaders"], edges, arrow_scale=arrow_scale,
+                                                 positions=layout.get("positions"))
             self._scenes.append((float(t0), builders[key]))
         self._log_message = fox.log_message
         self._graph = 0                     # the graph of the last /scene

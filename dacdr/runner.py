@@ -422,7 +422,7 @@ def _open_log(tmp: Path, exp: Experiment, resolved: Experiment, setup: Setup, co
     decl = pr.protocol
     layout = {"agents": list(setup.graph.agents), "leaders": list(setup.graph.leaders),
               "followers": list(setup.graph.followers), "edges": [list(ed) for ed in setup.graph.edges],
-              "states": pr.state_names, "outputs": pr.output_names,
+              "states": pr.state_names, "outputs": pr.output_names, "positions": list(resolved.dynamics.positions),
               "units": {**{k: v.unit for k, v in decl.states.items() if v.unit},
                         **{k: v.unit for k, v in decl.outputs.items() if v.unit}}}
     attachments = {"experiment.toml": ("application/toml", _source_bytes(exp, config_toml)),

@@ -89,6 +89,14 @@ CASES = [
      r"unknown key initial.gamma \(known keys of \[initial\]: the plant's x, d and offset, and the states of "
      r"protocol 'static': theta, z\)$"),
     ("unknown section", lambda d: d | {"solver": {"x": 1}}, r"unknown section \[solver\]"),
+    ("positions in the hill model", lambda d: edit(d, "dynamics", "positions", [0, 1]),
+     r"dynamics.positions is only used with model = \"matrices\"; in the hill model an agent's position is x\[0:3\]$"),
+    ("positions beyond the state", lambda d: edit_matrices(d, positions=[0, 6]),
+     r"dynamics.positions names entry 6 of a state of 6 \(A is 6 x 6: entries 0 to 5\)$"),
+    ("positions twice", lambda d: edit_matrices(d, positions=[1, 1]), r"dynamics.positions names an entry twice: got \[1, 1\]$"),
+    ("four positions", lambda d: edit_matrices(d, positions=[0, 1, 2, 3]),
+     r"dynamics.positions should be a list of 1 to 3 entries of the state x \(integers from 0, the entries drawn as an "
+     r"agent's x, y, z\): got \[0, 1, 2, 3\]$"),
     ("unknown protocol kind", lambda d: edit(d, "protocol", "kind", "pid"),
      r"protocol.kind should be one of 'static', 'adaptive', 'lv', 'none': got 'pid'"),
     ("string for number", lambda d: edit(d, "protocol", "rho", "32"), r"protocol.rho should be a number: got a string"),

@@ -554,3 +554,45 @@ def test_a_model_of_your_own_with_fewer_than_three_states_is_logged_drawn_and_re
     assert main(["render", str(out), "--out", str(tmp_path / "v.mp4"), "--fps", "10", "--speed", "1"]) == 0
     frames = list(imageio_ffmpeg.read_frames(str(tmp_path / "v.mp4")))[1:]
     assert len(frames) == 4 and all(np.frombuffer(fr, np.uint8).std() > 5 for fr in frames)   # t = 0, 0.1, 0.2, 0.3 s
+
+
+def test_the_entries_dynamics_positions_names_are_what_the_log_and_the_video_draw(tmp_path, paper_dir):
+    """A planar double integrator, x = (p_x, p_y, v_x, v_y), with ``[dynamics] positions = [0, 1]``:
+    /tf (Foxglove's decoder) and the /scene's edges place each agent at (p_x, p_y, 0), not at the
+    first three entries (p_x, p_y, v_x), and the video frames every agent at those same points
+    (each frame's camera aims at :func:`dacdr.render.frame_formation` of them)."""
+    pytest.importorskip("mujoco")
+    import tomllib
+    from dacdr.render import frame_formation
+    from dacdr.tomlio import dumps_toml
+    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
+    N = 5
+    doc["experiment"].update(plant="linear-sampled", duration=0.3, log_rate=10.0)
+    B = [[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]
+    doc["dynamics"] = {"model": "matrices", "A": [[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0] * 4, [0.0] * 4],
+                       "B": B, "E": B, "positions": [0, 1]}
+    doc["protocol"].pop("P", None)                      # the paper's P is case 2's 6 x 6: designed again here
+    doc["initial"] = {k: v for k, v in doc["initial"].items() if k in ("x", "d", "alpha", "b", "theta", "z")}
+    f = tmp_path / "planar.toml"
+    f.write_text(dumps_toml(doc))
+    out = tmp_path / "run"
+    assert main(["run", str(f), "--out", str(out), "--no-figures"]) == 0
+    run = load_run(out)
+    assert run.x.shape == (len(run.t), N + 1, 4) and run.layout["positions"] == [0, 1]
+
+    def drawn(k):
+        return np.column_stack([run.x[k][:, 0], run.x[k][:, 1], np.zeros(N + 1)])
+    msgs = _check_every_foxglove_message(out / "run.mcap")
+    tfs = [m for _, topic, m in msgs if topic == "/tf"]
+    assert len(tfs) == len(run.t)
+    for k in (0, len(tfs) - 1):
+        got = np.array([[tr.translation.x, tr.translation.y, tr.translation.z] for tr in tfs[k].transforms[:-1]])
+        np.testing.assert_array_equal(got, drawn(k))
+    scene = next(m for _, topic, m in msgs if topic == "/scene")
+    pts = next(e for e in scene.entities if e.id == "graph").lines[0].points
+    np.testing.assert_array_equal([[p.x, p.y, p.z] for p in pts], drawn(0))
+    from dacdr.render import render_run
+    info = render_run(run, tmp_path / "v.mp4", width=320, height=240, fps=10.0, speed=1.0)
+    for frame, k in enumerate(info["samples"]):
+        at, dist = frame_formation(drawn(k), fovy=45.0, aspect=320 / 240)
+        np.testing.assert_allclose(info["lookat"][frame], at, rtol=1e-12, atol=1e-12)
