@@ -520,27 +520,34 @@ def test_a_1000_follower_run_conforms(tmp_path):
     assert sum(len(e.texts) for e in scene.entities) == 1001
 
 
-def test_a_model_of_your_own_with_fewer_than_three_states_is_logged_drawn_and_rendered(tmp_path, paper_dir):
-    """A 1-D double integrator (``model = "matrices"``, n = 2, m = s = 1, a constant disturbance)
-    on case 2's graph: the run logs, its /tf (Foxglove's decoder) places each agent at
-    (p, v, 0), its /scene's edges at the same points, and its video renders and decodes (before,
-    the log's writer took three position columns and the run ended in a traceback)."""
-    pytest.importorskip("mujoco")
-    import imageio_ffmpeg
+def _run_own_model(paper_dir, tmp_path, dynamics: dict, disturbance: dict | None = None):
+    """``dacdr run`` of case 2's graph and protocol on ``dynamics`` (0.3 s on linear-sampled, its
+    P designed again); (the run read back, its folder)."""
     import tomllib
     from dacdr.tomlio import dumps_toml
     doc = tomllib.loads((paper_dir / "case2.toml").read_text())
-    N = 5
     doc["experiment"].update(plant="linear-sampled", duration=0.3, log_rate=10.0)
-    doc["dynamics"] = {"model": "matrices", "A": [[0.0, 1.0], [0.0, 0.0]], "B": [[0.0], [1.0]], "E": [[0.0], [1.0]]}
-    doc["disturbance"] = {"S": [[[0.0]]] * N}
+    doc["dynamics"] = dynamics
+    if disturbance is not None:
+        doc["disturbance"] = disturbance
     doc["protocol"].pop("P", None)                      # the paper's P is case 2's 6 x 6: designed again here
     doc["initial"] = {k: v for k, v in doc["initial"].items() if k in ("x", "d", "alpha", "b", "theta", "z")}
-    f = tmp_path / "di1.toml"
+    f = tmp_path / "own.toml"
     f.write_text(dumps_toml(doc))
     out = tmp_path / "run"
     assert main(["run", str(f), "--out", str(out), "--no-figures"]) == 0
-    run = load_run(out)
+    return load_run(out), out
+
+
+def test_a_model_of_your_own_with_fewer_than_three_states_is_logged_drawn_and_rendered(tmp_path, paper_dir):
+    """A 1-D double integrator (``model = "matrices"``, n = 2, m = s = 1, a constant disturbance)
+    on case 2's graph: the run logs, its /tf (Foxglove's decoder) places each agent at
+    (p, v, 0), its /scene's edges at the same points, and its video renders and decodes."""
+    pytest.importorskip("mujoco")
+    import imageio_ffmpeg
+    N = 5
+    run, out = _run_own_model(paper_dir, tmp_path, {"model": "matrices", "A": [[0.0, 1.0], [0.0, 0.0]], "B": [[0.0], [1.0]],
+                                                    "E": [[0.0], [1.0]]}, disturbance={"S": [[[0.0]]] * N})
     assert run.x.shape == (len(run.t), N + 1, 2)
     msgs = _check_every_foxglove_message(out / "run.mcap")
     tfs = [m for _, topic, m in msgs if topic == "/tf"]
@@ -562,22 +569,12 @@ def test_the_entries_dynamics_positions_names_are_what_the_log_and_the_video_dra
     first three entries (p_x, p_y, v_x), and the video frames every agent at those same points
     (each frame's camera aims at :func:`dacdr.render.frame_formation` of them)."""
     pytest.importorskip("mujoco")
-    import tomllib
     from dacdr.render import frame_formation
-    from dacdr.tomlio import dumps_toml
-    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
     N = 5
-    doc["experiment"].update(plant="linear-sampled", duration=0.3, log_rate=10.0)
     B = [[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]
-    doc["dynamics"] = {"model": "matrices", "A": [[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0] * 4, [0.0] * 4],
-                       "B": B, "E": B, "positions": [0, 1]}
-    doc["protocol"].pop("P", None)                      # the paper's P is case 2's 6 x 6: designed again here
-    doc["initial"] = {k: v for k, v in doc["initial"].items() if k in ("x", "d", "alpha", "b", "theta", "z")}
-    f = tmp_path / "planar.toml"
-    f.write_text(dumps_toml(doc))
-    out = tmp_path / "run"
-    assert main(["run", str(f), "--out", str(out), "--no-figures"]) == 0
-    run = load_run(out)
+    run, out = _run_own_model(paper_dir, tmp_path, {"model": "matrices", "A": [[0.0, 0.0, 1.0, 0.0],
+                                                                               [0.0, 0.0, 0.0, 1.0], [0.0] * 4, [0.0] * 4],
+                                                    "B": B, "E": B, "positions": [0, 1]})
     assert run.x.shape == (len(run.t), N + 1, 4) and run.layout["positions"] == [0, 1]
 
     def drawn(k):
