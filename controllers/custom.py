@@ -374,10 +374,10 @@ def _check_jacobians(sub, q, xi, e, rtol, rows):
                                                                      _names_of(sub, "e"))
                 eq = _equation_of(sub.protocol, fkey, out_names[i])
                 raise JacobianMismatch(
-                    f"{label}: the derived d {out_names[i]}/d {_names_of(sub, vname)[j]} of {eq} "
-                    f"({J[key][a, i, j]:.6g}) disagrees with central differences ({fd[a, i, j]:.6g}) at "
-                    f"{rows[a]}: {eq} is not complex-differentiable there (abs, comparisons, min or max of a "
-                    "state? write x * x, compare x.real)")
+                    f"{label}: the derived d {out_names[i]}/d {_names_of(sub, vname)[j]} of {eq} is "
+                    f"{J[key][a, i, j]:.6g} where central differences give {fd[a, i, j]:.6g}, at {rows[a]}: "
+                    f"{eq} is not complex-differentiable there (abs, comparisons, min or max of a state, xi or "
+                    "e? write x * x, compare x.real)")
     if "rates_jacobian" in equation_names(sub.protocol):
         for r in range(len(rows)):
             given = sub.python.rates_jacobian(q[r], xi[r], e[r], 0.0, r)

@@ -116,11 +116,11 @@ class StaticCoupling(Protocol):
     name = "static"
     sends = "theta"
 
-    theta = State("n", initial=uniform(-10.0, 10.0), rate=static_theta_rate, unit="m, m/s",
+    theta = State("n", initial=uniform(-10.0, 10.0), rate=static_theta_rate, unit="x",
                   doc="the observer state theta_i of (4)")
-    z = State("s", initial=uniform(-10.0, 10.0), linear=True, rate=theta_disturbance_observer, unit="m/s^2",
+    z = State("s", initial=uniform(-10.0, 10.0), linear=True, rate=theta_disturbance_observer, unit="d",
               doc="the disturbance observer's z_i of (7)")
-    dhat = Output("s", disturbance_estimate, when="observer", unit="m/s^2", doc="(7)'s estimate dhat_i")
+    dhat = Output("s", disturbance_estimate, when="observer", unit="d", doc="(7)'s estimate dhat_i")
 
     rho = Param(gt=0.0, doc="the static coupling of (4); Theorem 1 needs rho >= 4 c g_max / lambda_0")
     observer = Param(True, doc="the disturbance observer (7)")
@@ -160,13 +160,13 @@ class AdaptiveObserver(Protocol):
     name = "adaptive"
     sends = "theta"
 
-    theta = State("n", initial=uniform(-10.0, 10.0), rate=adaptive_theta_rate, unit="m, m/s",
+    theta = State("n", initial=uniform(-10.0, 10.0), rate=adaptive_theta_rate, unit="x",
                   doc="the observer state theta_i of (18)")
     alpha = State(initial=uniform(3.0, 10.0), rate=adaptive_coupling, doc="the adaptive coupling alpha_i of (19)")
     b = State(initial=uniform(0.0, 2.0), rate=low_pass, doc="the low-pass filtered b_i of (21)")
     z = State("s", initial=uniform(-10.0, 10.0), linear=True, rate=theta_disturbance_observer,
-              unit="m/s^2", doc="the disturbance observer's z_i of (7)")
-    dhat = Output("s", disturbance_estimate, when="observer", unit="m/s^2", doc="(7)'s estimate dhat_i")
+              unit="d", doc="the disturbance observer's z_i of (7)")
+    dhat = Output("s", disturbance_estimate, when="observer", unit="d", doc="(7)'s estimate dhat_i")
 
     k = Param(1.0, per_agent=True, gt=0.0, doc="the learning rate k_i of (19)")
     sigma = Param(0.5, per_agent=True, ge=0.0, doc="the damping sigma_i of (19); 0 is without the filter")
@@ -219,9 +219,9 @@ class LvBaseline(Protocol):
     sends = Message("m", lv_nominal, when="observer")
 
     alpha = State(initial=uniform(3.0, 10.0), rate=lv_gain_rate, doc="the adaptive gain (d_i of [30]), > 0")
-    z = State("s", initial=uniform(-10.0, 10.0), linear=True, rate=lv_disturbance_observer, unit="m/s^2",
+    z = State("s", initial=uniform(-10.0, 10.0), linear=True, rate=lv_disturbance_observer, unit="d",
               doc="the disturbance observer's z_i of (7)")
-    dhat = Output("s", disturbance_estimate, when="observer", unit="m/s^2", doc="(7)'s estimate dhat_i")
+    dhat = Output("s", disturbance_estimate, when="observer", unit="d", doc="(7)'s estimate dhat_i")
 
     tau = Param(1.0, per_agent=True, gt=0.0, doc="the adaptation rate tau_i")
     observer = Param(True, doc="the disturbance observer (7)")

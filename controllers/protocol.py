@@ -126,7 +126,8 @@ class State:
     rate : callable, optional
         This state's rate alone (an equation), instead of a ``rates`` of the whole protocol.
     unit, doc : str
-        For the log and ``dacdr protocols``.
+        For the log and ``dacdr protocols``; a ``unit`` of ``"x"``, ``"u"`` or ``"d"`` is that
+        quantity's in the run's model (:func:`dacdr.models.units`: m, m/s and m/s^2 in Hill's).
     """
 
     def __init__(self, size=None, *, initial=0.0, linear=False, rate=None, unit: str = "", doc: str = ""):
@@ -187,7 +188,8 @@ class Param:
         of one value per follower (ascending id).  An equation gets the agent's own value.
     shape : tuple, optional
         A matrix (or vector) parameter: its shape, each entry a number or ``"n"``, ``"m"``,
-        ``"s"``.
+        ``"s"``; the key (and the default) may be one number, for every entry.  With
+        ``per_agent``, a value of that shape for every follower or one per follower, (N,) + shape.
     gt, ge, lt, le : float, optional
         The allowed range (every entry): > gt, >= ge, < lt, <= le.
     unit, doc : str
@@ -253,9 +255,12 @@ class Param:
             arr = np.array(value, dtype=float)
         except (TypeError, ValueError):
             raise ProtocolError(f"{key} should be an array of numbers of shape {shape}: got {value!r:.60}") from None
+        if arr.shape == () and shape != ():             # one number: every entry
+            arr = np.full(shape, float(arr))
         if arr.shape not in want:
             exp = f"{shape}" + (f" or {(N,) + shape} (one per follower {list(followers)})" if self.per_agent else "")
-            raise ProtocolError(f"{key} has the wrong shape; expected {exp}, got {arr.shape}")
+            raise ProtocolError(f"{key} has the wrong shape; expected {exp} or one number (every entry), got "
+                                f"{arr.shape}")
         if not np.all(np.isfinite(arr)):
             raise ProtocolError(f"{key} should be finite: got {value!r:.60}")
         for v in arr.ravel():

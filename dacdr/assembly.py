@@ -106,7 +106,8 @@ def exosystems(exp: Experiment, graph: Digraph, model: LinearModel) -> np.ndarra
             raise ConfigError(f"disturbance.omega has the wrong length; expected {N} (one per follower "
                               f"{list(graph.followers)}), got {len(d.omega)}{_inferred(exp)}")
         if s != 2:
-            raise ConfigError(f"disturbance.omega builds 2x2 S_i, but E has {s} columns; give disturbance.S")
+            raise ConfigError(f"disturbance.omega builds 2x2 S_i, but E has {s} column{'s' if s > 1 else ''}; "
+                              "give disturbance.S")
         S = np.array([harmonic_S(w) for w in d.omega])
     else:
         S = d.S

@@ -24,6 +24,7 @@ import numpy as np
 from dacdr.errors import ConfigError
 from dacdr.files import replacing
 from dacdr.metrics import error_norms
+from dacdr.models import units
 from dacdr.readers import is_number
 
 __all__ = ["FORMATS", "STYLE", "check_formats", "styled", "describe", "figure_names", "errors_figure", "adaptive_figure",
@@ -106,7 +107,7 @@ def _title(ax, run, what: str, width: int = 80):
 
 def _xi_unit(run) -> str:
     """The unit of ||xi_i||: positions and velocities together on the Hill model."""
-    return "m and m/s together" if run.config.get("dynamics", {}).get("model", "hill") == "hill" else "units of x"
+    return units(run.config.get("dynamics", {}).get("model", "hill"))["error"]
 
 
 def _save(fig, stem: Path, formats, dpi) -> list[Path]:

@@ -97,15 +97,20 @@ class Digraph:
         known = set(leaders) | set(followers)
         self_loops = [i for i, j in edges if i == j]
         if self_loops:
-            raise GraphError(f"self-loops are not allowed: edges into themselves at agents {_fmt(sorted(set(self_loops)))}")
+            raise GraphError(f"self-loops are not allowed: edges into themselves at agent{'s' if len(set(self_loops)) > 1 else ''} "
+                             f"{_fmt(sorted(set(self_loops)))}")
         unknown = sorted({k for e in edges for k in e} - known)
         if unknown:
-            raise GraphError(f"edges name agents {_fmt(unknown)}, which are neither leaders nor followers")
+            raise GraphError(f"an edge names agent {_fmt(unknown)}, which is neither a leader nor a follower"
+                             if len(unknown) == 1 else
+                             f"edges name agents {_fmt(unknown)}, which are neither leaders nor followers")
         into_leaders = sorted({i for i, _ in edges if i in set(leaders)})
         if into_leaders:
             bad_e = [list(e) for e in edges if e[0] in set(leaders)]
             raise GraphError(
-                f"leaders {_fmt(into_leaders)} have in-edges {bad_e}: leaders must not receive (Assumptions 1/4)")
+                f"{'leader' if len(into_leaders) == 1 else 'leaders'} {_fmt(into_leaders)} "
+                f"{'has' if len(into_leaders) == 1 else 'have'} in-edges {bad_e}: leaders must not receive "
+                "(Assumptions 1/4)")
         seen, dup = set(), []
         for e in edges:
             if e in seen:

@@ -14,7 +14,7 @@ import numpy as np
 from dacdr.errors import ConfigError, DesignError
 
 __all__ = ["LinearModel", "hill", "matching_F", "check_exosystems", "check_stabilizable", "harmonic_S",
-           "drawn_positions"]
+           "drawn_positions", "HILL_UNITS", "units"]
 
 
 @dataclass(frozen=True)
@@ -59,6 +59,20 @@ class LinearModel:
     @property
     def s(self) -> int:
         return self.E.shape[1]
+
+
+#: the units of the plant's quantities in Hill's model: x (position and velocity), u (force per
+#: mass) and d (a disturbance entering as u does); a model of your own's are those of its A, B, E
+HILL_UNITS = {"x": "m, m/s", "u": "m/s^2", "d": "m/s^2"}
+
+
+def units(model: str) -> dict:
+    """``x``, ``u`` and ``d``'s unit in ``[dynamics] model`` (``hill``: :data:`HILL_UNITS`;
+    ``matrices``: "units of x", ...), and ``error``, the unit of ||xi_i|| (the errors of
+    ``summary.json``): positions and velocities together on the Hill model."""
+    if model == "hill":
+        return {**HILL_UNITS, "error": "m and m/s together"}
+    return {"x": "units of x", "u": "units of u", "d": "units of d", "error": "units of x"}
 
 
 def drawn_positions(x, positions=None) -> np.ndarray:

@@ -25,16 +25,27 @@ import numpy as np
 from dacdr.assets import shown
 from dacdr.errors import RunError
 from dacdr.figures import figure_names, plot_run
+from dacdr.models import units
 from dacdr.files import write_text
 from dacdr.runlog import load_run
 
 __all__ = ["write_report"]
 
+#: the metrics' rows: key, label ({error} and {u}: the units of the runs' models, :func:`_units`)
 _METRICS = (("plant", "plant"), ("protocol", "protocol"), ("observer", "observer"), ("converged", "converged"),
-            ("convergence_time", "convergence time (s)"), ("final_error", "final error (m and m/s together)"),
-            ("max_error", "largest error (m and m/s together)"), ("peak_control", "peak ||u|| (m/s^2)"),
+            ("convergence_time", "convergence time (s)"), ("final_error", "final error ({error})"),
+            ("max_error", "largest error ({error})"), ("peak_control", "peak ||u|| ({u})"),
             ("peak_control_time", "peak ||u|| at (s)"), ("final_alpha", "final alpha_i (dimensionless)"),
             ("duration", "duration (s)"), ("wall_time_s", "wall time (s)"), ("interrupted", "interrupted"))
+
+
+def _units(runs) -> dict:
+    """The units the metrics are in (:func:`dacdr.models.units`): the runs' model's, or each
+    model's named where the runs are of several."""
+    models = sorted({r.config.get("dynamics", {}).get("model", "hill") for r in runs})
+    per = {m: units(m) for m in models}
+    return {key: per[models[0]][key] if len(models) == 1 else
+            "; ".join(f"{per[m][key]} in {m}" for m in models) for key in ("error", "u")}
 
 _CSS = ("body{font-family:sans-serif;max-width:1100px;margin:1.5em auto;padding:0 1em;color:#222}"
         "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #bbb;padding:3px 8px;font-size:13px;"
@@ -178,7 +189,9 @@ def write_report(runs, out) -> Path:
             parts.append("<p>Their resolved configurations are the same.</p>")
     parts.append("<h2>Metrics</h2><div class='scroll'><table id='metrics'><tr><th>metric</th>" + "".join(
         f"<th>run {k + 1}: {n}</th>" for k, n in enumerate(names)) + "</tr>")
+    unit = _units(loaded)
     for key, label in _METRICS:
+        label = label.format(**unit)
         values = [(r.summary or {}).get(key) for r in loaded]
         cls = " class='diff'" if len(loaded) > 1 and len({json.dumps(v) for v in values}) > 1 else ""
         parts.append(f"<tr{cls}><td>{label}</td>" + "".join(f"<td>{_fmt(v)}</td>" for v in values) + "</tr>")

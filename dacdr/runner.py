@@ -25,6 +25,7 @@ from dacdr.config import Experiment
 from dacdr.errors import RunError, RunTimeout, StorageError
 from dacdr.files import why_not_written
 from dacdr.metrics import RunningSummary
+from dacdr.models import units
 from dacdr.plants import plant as plant_kind
 from dacdr.runlog import RunWriter, load_run, run_metadata
 from dacdr.assembly import Setup, build_setup
@@ -413,6 +414,19 @@ def _write_config(tmp: Path, exp: Experiment, resolved: Experiment) -> str:
     return config_toml
 
 
+def _units(model: str, decl) -> dict:
+    """The log's units: the protocol's states' and outputs', where it declares one (``"x"``,
+    ``"u"``, ``"d"``: that quantity's in the model, :func:`dacdr.models.units`), and on a model of
+    your own the plant's quantities' (Hill's are the log's own)."""
+    mu = units(model)
+    out = {} if model == "hill" else {"x": mu["x"], "u": mu["u"], "d": mu["d"], "xi": f"{mu['x']} (exact)",
+                                      "xi_measured": f"{mu['x']} (as the controllers measured it)"}
+    for k, v in [*decl.states.items(), *decl.outputs.items()]:
+        if v.unit:
+            out[k] = mu[v.unit] if v.unit in ("x", "u", "d") else v.unit
+    return out
+
+
 def _open_log(tmp: Path, exp: Experiment, resolved: Experiment, setup: Setup, config_toml: str, live) -> RunWriter:
     """The run's log opened with what it carries before the first sample: the configuration, the
     design, the layout, the metadata, the attachments (the experiment file, a protocol of your
@@ -423,8 +437,7 @@ def _open_log(tmp: Path, exp: Experiment, resolved: Experiment, setup: Setup, co
     layout = {"agents": list(setup.graph.agents), "leaders": list(setup.graph.leaders),
               "followers": list(setup.graph.followers), "edges": [list(ed) for ed in setup.graph.edges],
               "states": pr.state_names, "outputs": pr.output_names, "positions": list(resolved.dynamics.positions),
-              "units": {**{k: v.unit for k, v in decl.states.items() if v.unit},
-                        **{k: v.unit for k, v in decl.outputs.items() if v.unit}}}
+              "units": _units(resolved.dynamics.model, decl)}
     attachments = {"experiment.toml": ("application/toml", _source_bytes(exp, config_toml)),
                    "config.resolved.toml": ("application/toml", config_toml.encode())}
     where = (resolved.protocol.cls or "").rpartition(":")[0]

@@ -411,6 +411,30 @@ def test_an_equation_that_complex_step_cannot_differentiate_is_named_before_anyt
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and re.fullmatch(
         r"dacdr: error: protocol 'MyAdaptive' \(absolute.py\): the derived d b/d (alpha|b) of the rate of b "
-        r"\(b_rate\(\)\) \(0\) disagrees with central differences \(-?[\d.e+-]+\) at follower \d+: the rate of b "
-        r"\(b_rate\(\)\) is not complex-differentiable there \(abs, comparisons, min or max of a state\? write "
-        r"x \* x, compare x.real\)", err[0]), err
+        r"\(b_rate\(\)\) is 0 where central differences give -?[\d.e+-]+, at follower \d+: the rate of b "
+        r"\(b_rate\(\)\) is not complex-differentiable there \(abs, comparisons, min or max of a state, xi or e\? "
+        r"write x \* x, compare x.real\)", err[0]), err
+
+
+def test_a_matrix_parameter_takes_its_shape_one_number_or_one_per_follower():
+    """Param(shape=...): the key takes an array of that shape, or one number for every entry (so
+    that a default of 0.0 is a zero vector); with per_agent, also one array per follower
+    (N,) + shape; any other shape is refused naming the key, the shapes it takes and the one got.
+    The array an equation reads is (N,) + shape for a per-agent parameter."""
+    from controllers import Param, ProtocolError
+    dims, ids = {"n": 4, "m": 2, "s": 2}, (1, 2, 3)
+    offset = Param(0.0, shape=("n",))
+    assert offset.parse(0.0, "protocol.h", followers=ids, dims=dims) == [0.0, 0.0, 0.0, 0.0]
+    assert offset.parse([1, 2, 3, 4], "protocol.h", followers=ids, dims=dims) == [1.0, 2.0, 3.0, 4.0]
+    with pytest.raises(ProtocolError, match=r"^protocol.h has the wrong shape; expected \(4,\) or one number \(every "
+                                            r"entry\), got \(2,\)$"):
+        offset.parse([1.0, 2.0], "protocol.h", followers=ids, dims=dims)
+    each = Param(0.0, shape=("n",), per_agent=True)
+    rows = [[float(i)] * 4 for i in ids]
+    np.testing.assert_array_equal(each.array(each.parse(rows, "protocol.h", followers=ids, dims=dims), 3, dims),
+                                  np.array(rows))
+    np.testing.assert_array_equal(each.array(each.parse(2.5, "protocol.h", followers=ids, dims=dims), 3, dims),
+                                  np.full((3, 4), 2.5))
+    with pytest.raises(ProtocolError, match=r"^protocol.h has the wrong shape; expected \(4,\) or \(3, 4\) \(one per "
+                                            r"follower \[1, 2, 3\]\) or one number \(every entry\), got \(2, 4\)$"):
+        each.parse(rows[:2], "protocol.h", followers=ids, dims=dims)

@@ -576,6 +576,15 @@ def test_the_entries_dynamics_positions_names_are_what_the_log_and_the_video_dra
                                                                                [0.0, 0.0, 0.0, 1.0], [0.0] * 4, [0.0] * 4],
                                                     "B": B, "E": B, "positions": [0, 1]})
     assert run.x.shape == (len(run.t), N + 1, 4) and run.layout["positions"] == [0, 1]
+    # the units: those of the model's x and d, not Hill's m, m/s and m/s^2 (the adaptive protocol's
+    # theta is in x's units, its z and dhat in d's)
+    units = run.layout["units"]
+    assert (units["x"], units["theta"], units["z"], units["dhat"], units["u"]) == \
+        ("units of x", "units of x", "units of d", "units of d", "units of u"), units
+    from dacdr.runner import _units
+    from controllers.paper import AdaptiveObserver
+    assert {k: _units("hill", AdaptiveObserver)[k] for k in ("theta", "z", "dhat")} == \
+        {"theta": "m, m/s", "z": "m/s^2", "dhat": "m/s^2"}
 
     def drawn(k):
         return np.column_stack([run.x[k][:, 0], run.x[k][:, 1], np.zeros(N + 1)])

@@ -50,9 +50,9 @@ def test_random_digraph_satisfies_assumption1():
 
 @pytest.mark.parametrize("kw, match", [
     (dict(leaders=[0], edges=[[1, 0], [2, 3], [3, 2]]), r"followers 2, 3 are not reachable from the leader"),
-    (dict(leaders=[0], edges=[[1, 0], [0, 1]]), r"leaders 0 have in-edges \[\[0, 1\]\]"),
-    (dict(leaders=[0], edges=[[1, 0], [1, 1]]), r"self-loops .* agents 1"),
-    (dict(leaders=[0], edges=[[1, 0], [2, 7]], followers=[1, 2]), r"agents 7, which are neither leaders nor followers"),
+    (dict(leaders=[0], edges=[[1, 0], [0, 1]]), r"leader 0 has in-edges \[\[0, 1\]\]"),
+    (dict(leaders=[0], edges=[[1, 0], [1, 1]]), r"self-loops are not allowed: edges into themselves at agent 1$"),
+    (dict(leaders=[0], edges=[[1, 0], [2, 7]], followers=[1, 2]), r"agent 7, which is neither a leader nor a follower"),
     (dict(leaders=[0], edges=[[1, 0], [2, 1]], weights=[1.0]), r"graph.weights has the wrong length; expected 2 .* got 1"),
     (dict(leaders=[0], edges=[[1, 0], [2, 1]], weights=[1.0, 0.0]), r"graph.weights must be > 0; got 0.0 for edge \[2, 1\]"),
     (dict(leaders=[0], edges=[[1, 0], [1, 0]]), r"edges are repeated"),
