@@ -126,12 +126,20 @@ def build_design(exp: Experiment, schedule: Schedule | None = None) -> tuple[Dig
     graph = build_graph(exp, schedule)
     unheard = graph.unheard_leaders()
     if unheard:
-        warnings.warn(f"leaders {', '.join(map(str, unheard))} are heard by no follower (no edge [follower, leader]): "
-                      "they take no part in the run (their columns of W are zero)", GraphWarning, stacklevel=2)
+        one = len(unheard) == 1
+        warnings.warn(f"{'leader' if one else 'leaders'} {', '.join(map(str, unheard))} {'is' if one else 'are'} heard "
+                      f"by no follower (no edge [follower, leader]): {'it takes' if one else 'they take'} no part in "
+                      f"the run ({'its column' if one else 'their columns'} of W {'is' if one else 'are'} zero)",
+                      GraphWarning, stacklevel=2)
     model = build_model(exp)
     S = exosystems(exp, graph, model)
     p = exp.protocol
-    des = design(model, graph, c=p.c, mu=p.mu, P=p.P, lmi_margin=p.lmi_margin)
+    try:
+        des = design(model, graph, c=p.c, mu=p.mu, P=p.P, lmi_margin=p.lmi_margin)
+    except DesignError as exc:                 # a model of your own: said as the file's section
+        if exp.dynamics.model == "hill" or not str(exc).startswith(("E ", "(A, B)")):
+            raise
+        raise DesignError(f"[dynamics] {exc}") from None
     return graph, model, S, replace(des, checks=_with_exosystems(des.checks, S, graph.followers))
 
 

@@ -151,9 +151,9 @@ def design(model: LinearModel, graph: Digraph, *, c: float, mu: float = 1.0, P=N
         raise DesignError(f"protocol.c must be > 0; got {c}")
     if not mu > 0:
         raise DesignError(f"protocol.mu must be > 0; got {mu}")
+    check_stabilizable(model)                  # first: a B that cannot steer A is what to say, not E outside it
     F = matching_F(model)
     checks["matching"] = {"passed": True, "detail": f"E = B F with ||B F - E|| = {np.linalg.norm(model.B @ F - model.E):.2e}"}
-    check_stabilizable(model)
     checks["stabilizable"] = {"passed": True, "detail": "PBH rank test on every eigenvalue with Re >= 0"}
     n = model.n
     if P is None:

@@ -67,14 +67,16 @@ CASES = [
     ("S repeated", lambda d: edit(d, "disturbance", "omega", [1.0, 2.0, 0.0, 0.5, 2.5]),
      r"Assumption 2 fails: S_i has repeated eigenvalues for followers 3"),
     ("E outside range", lambda d: edit_matrices(d, E=[[1.0, 0], [0, 0], [0, 0], [0, 0], [0, 1.0], [0, 0]]),
-     r"E is not in the range of B"),
+     r"error: \[dynamics\] E is not in the range of B"),
+    ("B that steers nothing", lambda d: edit_matrices(d, B=[[0.0] * 3] * 6),
+     r"error: \[dynamics\] \(A, B\) is not stabilizable"),
     ("B rows", lambda d: edit_matrices(d, B=[[0.0, 0, 0]] * 2 + [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]),
      r"dynamics.B has the wrong number of rows; expected 6 \(rows of A\), got 5"),
     ("A not square", lambda d: edit_matrices(d, A=[[0.0] * 6] * 5),
      r"dynamics.A must be square; got shape \(5, 6\)"),
     ("not stabilizable", lambda d: edit(edit_matrices(d, A=A_NOSTAB, B=[[0.0], [1.0]], E=[[0.0], [1.0]]),
                                         "disturbance", "omega", [1.0] * 5) | {"disturbance": {"S": [[[0.0]]] * 5}},
-     r"\(A, B\) is not stabilizable"),
+     r"error: \[dynamics\] \(A, B\) is not stabilizable"),
     ("LMI fails for the given P", lambda d: edit(d, "protocol", "P", [[1.0 if i == j else 0.0 for j in range(6)] for i in range(6)]),
      r"P does not satisfy the LMI \(6\)"),
     ("c <= 0", lambda d: edit(d, "protocol", "c", 0.0), r"protocol.c should be > 0: got 0.0"),
@@ -241,8 +243,8 @@ def test_a_leader_no_follower_hears_is_one_warning_line(tmp_path):
                           cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     assert done.stderr.strip().splitlines() == [
-        "dacdr: warning: leaders 9 are heard by no follower (no edge [follower, leader]): they take no part in the "
-        "run (their columns of W are zero)"], done.stderr
+        "dacdr: warning: leader 9 is heard by no follower (no edge [follower, leader]): it takes no part in the "
+        "run (its column of W is zero)"], done.stderr
     W = np.array(json.loads(done.stdout)["containment"]["W"])
     assert W.shape == (6, 4) and np.all(W[:, 3] == 0.0)
     plain = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path)
