@@ -43,8 +43,16 @@ _CHUNK = 8
 RADAU_A = np.array([[5.0 / 12.0, -1.0 / 12.0], [3.0 / 4.0, 1.0 / 4.0]])
 _RADAU_C = np.array([1.0 / 3.0, 1.0])
 
-#: the finest substep a period is split into by default (s): 1 ms / 4096
-FINEST_SUBSTEP = 1e-3 / 4096
+#: the finest substep a period is split into by default (s): 1 ms / 2**26 (15 ps), deep enough that
+#: the splitting, not this floor, decides: the static protocol of case 1 at t = 0 needs some 1 ms /
+#: 4096 at rho = 32 and finer from rho = 50 (docs/testbed.md); a period only splits where Newton
+#: fails, so a floor deeper than needed costs nothing
+FINEST_SUBSTEP = 1e-3 / 2 ** 26
+
+
+def substeps_said(dt: float, levels: int) -> str:
+    """``2^30 substeps (9.31e-12 s each) of a 0.01 s period``: a period split ``levels`` times."""
+    return f"2^{levels} substeps ({dt / 2 ** levels:.3g} s each) of a {dt:g} s period"
 
 
 class StepFailed(FloatingPointError):
@@ -84,9 +92,7 @@ class AgentController:
     max_split : int, optional
         A period is split into at most ``2**max_split`` substeps where Newton does not
         contract.  By default it follows the period (:meth:`levels`): at least 12 levels, and
-        enough for substeps of :data:`FINEST_SUBSTEP` (1 ms / 4096, what 1 kHz control needs
-        at the stiff start of the paper's cases): 16 at 10 ms, where 12 would stop the static
-        protocol (rho = 32) of case 1 at t = 0.
+        enough for substeps of :data:`FINEST_SUBSTEP` (1 ms / 2**26): 26 at 1 ms, 30 at 10 ms.
     backend : "compiled" or "numpy"
     """
 
@@ -186,8 +192,8 @@ class AgentController:
             elif lev < levels:
                 lev += 1
             else:
-                raise StepFailed(f"the controllers' implicit step did not converge even with {2 ** levels} "
-                                 f"substeps of a {dt:g} s period")
+                raise StepFailed(f"the controllers' implicit step did not converge even with "
+                                 f"{substeps_said(dt, levels)}")
         self._level = lev
         if split:
             self.splits += 1
@@ -242,7 +248,7 @@ class AgentController:
             self.equations_raised(-2 - failed, xi, inbox, deg, t)
         if failed >= 0:
             raise StepFailed(f"agent row {failed}: the controller's implicit step did not converge even "
-                             f"with {2 ** self.levels(dt)} substeps of a {dt:g} s period", int(failed))
+                             f"with {substeps_said(dt, self.levels(dt))}", int(failed))
         self.q = q
         if int(kn["splits"].sum()) > before:
             self.splits += 1

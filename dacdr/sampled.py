@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers import AgentController, StepFailed, native
+from controllers.agent import substeps_said
 from dacdr.errors import ConfigError, DivergedError
 from dacdr.faults.actuation import NEVER, cut_dead
 from dacdr.faults.spec import agent_fault_periods
@@ -376,6 +377,6 @@ class _Loop:
         who = ""
         if isinstance(exc, StepFailed):
             who = "" if exc.row is None else f"follower {self.setup.graph.followers[exc.row]}: "
-            exc = (f"the controllers' implicit step did not converge even with "
-                   f"{2 ** self.ctrl.levels(self.timing.control_dt)} substeps")
+            dt = self.timing.control_dt
+            exc = f"the controllers' implicit step did not converge even with {substeps_said(dt, self.ctrl.levels(dt))}"
         return f"unstable in the control period from t = {t:.6g} s: {who}{exc}; the run stops at its last sample before it"

@@ -227,3 +227,27 @@ def test_own_integration_error_is_small_against_the_sampled_data_error(paper_dir
         sampling = np.max(np.abs(converged - ref["x"][..., :3])) / scale
         assert np.max(np.abs(x[fine[0]] - converged)) / scale < 0.01 * sampling, rate     # converged
         assert np.max(np.abs(x[1] - converged)) / scale < 0.15 * sampling, rate
+
+
+def test_a_coupling_gain_twice_the_papers_still_follows_the_continuous_reference(paper_dir, monkeypatch):
+    """Case 1's static protocol at rho = 60 (the paper's 32; a campaign's seed whose errors at t = 0
+    make beta some 2000): the stiff start needs substeps finer than 1 ms / 4096 (with that floor
+    the run stops at t = 0), and with the default floor the 1 kHz linear-sampled run follows the
+    continuous reference to 1 % of x's largest entry over 5 s (measured 0.64 %; 0.61 % at the
+    paper's rho)."""
+    import controllers.agent as agent
+    from dacdr.runner import simulate
+    doc = tomllib.loads((paper_dir / "case1.toml").read_text())
+    doc["experiment"].update(duration=5.0, log_rate=100.0)
+    doc["protocol"]["rho"] = 60.0
+    seed = 8597659618385908031
+
+    def run(plant):
+        return simulate(build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant=plant, seed=seed)))
+    ref, _ = run("linear")
+    out, info = run("linear-sampled")
+    assert info["diverged"] is None and info["controller_split_periods"] > 0
+    assert np.max(np.abs(out["x"] - ref["x"])) / np.max(np.abs(ref["x"])) < 0.01
+    monkeypatch.setattr(agent, "FINEST_SUBSTEP", 1e-3 / 4096)
+    _, shallow = run("linear-sampled")
+    assert shallow["diverged"].startswith("unstable in the control period from t = 0 s: follower "), shallow["diverged"]

@@ -368,8 +368,8 @@ def test_a_fault_in_a_compiled_period_stops_the_run_there_as_the_python_loop_doe
                 AgentController.__init__ = real_init
             assert (plant.compiled_periods > 0) == whole
     who = ("MuJoCo found an acceleration that is not finite or is huge (spacecraft 2) and reset its state"
-           if fault == "disturbance" else "follower 3: the controllers' implicit step did not converge even with 4096 "
-                                       "substeps")
+           if fault == "disturbance" else "follower 3: the controllers' implicit step did not converge even with 2^26 "
+                                       "substeps (1.49e-11 s each) of a 0.001 s period")
     assert outs[True].diverged == outs[False].diverged == (
         f"unstable in the control period from t = 0.02 s: {who}; the run stops at its last sample before it")
     for whole in (False, True):
