@@ -176,15 +176,15 @@ def _cmd_warm(args) -> int:
 def _check_campaign(args) -> int:
     """``dacdr sweep --check``: the campaign parsed, every run expanded and checked as a run would
     be (as before a campaign starts), and counted; nothing runs and nothing is written."""
-    from dacdr.campaigns.spec import load_campaign_file
+    from dacdr.campaigns.spec import designed_runs, load_campaign_file
     if args.resume:
         raise ConfigError("--check runs nothing: give it without --resume")
     campaign = load_campaign_file(args.file)
-    runs = campaign.runs()
+    runs, designs = designed_runs(campaign)
     unique = len({r.run_id for r in runs})
     keys = ", ".join(campaign.keys) or "none"
     print(f"{shown(args.file)}  runs={len(runs)}  unique={unique}  points={len({r.point for r in runs})}"
-          f"  sampler={campaign.sampler}  swept={keys}  (checked; nothing run)")
+          f"  designs={designs}  sampler={campaign.sampler}  swept={keys}  (checked and designed; nothing run)")
     return 0
 
 

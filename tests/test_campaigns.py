@@ -336,6 +336,25 @@ def test_bad_campaign_files_exit_2_one_line_nothing_written(tmp_path, capsys, la
     assert not out.exists()
 
 
+def test_check_designs_every_run_as_the_run_would_before_it_starts(tmp_path, capsys):
+    """``dacdr sweep --check`` makes each run's design and its protocol's checks, as ``dacdr
+    design`` and the run itself do: a point of case 1 below Theorem 1's bound (rho = 10 < 31.25)
+    is refused in one line naming the point and the bound, exit 2, nothing written; a campaign of
+    valid points says how many designs it made (one for six runs that differ in rho and the seed:
+    rho is no design key)."""
+    bad = _campaign(tmp_path, "bad.toml", experiment="paper/case1", grid={"protocol.rho": "[40.0, 10.0]"}, seeds=2)
+    assert main(["sweep", str(bad), "--check"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["dacdr: error: sweep: point 1 (protocol.rho = 10.0), replicate 0: protocol.rho = 10.0 is below "
+                   "Theorem 1's bound 4 c g_max / lambda_0 = 31.2517; raise rho or set protocol.allow_below_bound = "
+                   "true"], err
+    good = _campaign(tmp_path, "good.toml", experiment="paper/case1", grid={"protocol.rho": "[32.0, 40.0, 60.0]"},
+                     seeds=2)
+    assert main(["sweep", str(good), "--check"]) == 0
+    assert "runs=6  unique=6  points=3  designs=1  sampler=grid" in capsys.readouterr().out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml", "good.toml"]
+
+
 def test_an_unreachable_scheduler_is_one_line_within_seconds(tmp_path, capsys):
     path = _campaign(tmp_path, grid={"protocol.sigma": "[0.5]"}, seeds=1)
     t0 = time.monotonic()

@@ -136,5 +136,6 @@ def test_a_campaign_of_too_many_runs_is_refused_before_expanding(tmp_path, capsy
     path.write_text('[sweep]\nexperiment = "paper/case2"\nseeds = 3\n[sweep.grid]\n"protocol.sigma" = [0.0, 0.5]\n')
     assert main(["sweep", str(path), "--check", "--out", str(tmp_path / "camp")]) == 0
     out = capsys.readouterr().out
-    assert "runs=6  unique=6  points=2  sampler=grid  swept=protocol.sigma  (checked; nothing run)" in out, out
+    assert "runs=6  unique=6  points=2  designs=1  sampler=grid  swept=protocol.sigma  (checked and designed; nothing " \
+        "run)" in out, out
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.toml"]

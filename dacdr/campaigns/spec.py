@@ -47,7 +47,8 @@ from dacdr.overrides import apply_overrides, check_key
 from dacdr.readers import check_keys, is_integer, is_number, integer, number, string, type_name
 from dacdr.tomlio import dumps_toml, load_toml
 
-__all__ = ["Campaign", "RunSpec", "load_campaign_file", "SAMPLERS", "MAX_RUNS", "SamplerWarning", "canonical_hash"]
+__all__ = ["Campaign", "RunSpec", "load_campaign_file", "SAMPLERS", "MAX_RUNS", "SamplerWarning", "canonical_hash",
+           "designed_runs"]
 
 SAMPLERS = ("grid", "random", "lhs", "sobol")
 #: the most runs one campaign may have (its runs are expanded and checked before anything runs)
@@ -132,9 +133,10 @@ class Campaign:
         return [int(np.random.SeedSequence([self.seed, point, r]).generate_state(1, np.uint64)[0] >> np.uint64(1))
                 for r in range(self.seeds)]
 
-    def runs(self) -> list[RunSpec]:
+    def runs(self, each=None) -> list[RunSpec]:
         """Every run, each checked as an experiment file would be (naming the key of a bad
-        override) and resolved; in (point, replicate) order."""
+        override) and resolved; in (point, replicate) order.  ``each(resolved, run)``: called with
+        every run's resolved :class:`~dacdr.config.Experiment` as it is made."""
         from dacdr.config import parse_experiment
         base_set = list(self.set.items())
         out = []
@@ -151,6 +153,8 @@ class Campaign:
                 resolved = exp.resolve(seed=seed)
                 out.append(RunSpec(canonical_hash(resolved.doc), p, r, seed, dict(values),
                                    resolved.to_toml(header=f"campaign {self.path.name}: point {p}, replicate {r}")))
+                if each is not None:
+                    each(resolved, out[-1])
         return out
 
     def _why_not(self, p: int, values: dict, exc: ConfigError) -> str:
@@ -195,6 +199,36 @@ class Campaign:
         import tomli_w
         return (f"# the resolved campaign of {shown(self.path)}\n# hash = {self.hash}\n\n"
                 + tomli_w.dumps(self.resolved()))
+
+
+def designed_runs(campaign: Campaign) -> tuple[list[RunSpec], int]:
+    """:meth:`Campaign.runs`, every run's design and its protocol's own checks made too (Theorem 1's
+    bound, Lemma 4, ...), as the run makes them before it starts (:func:`dacdr.assembly.build_design`,
+    :func:`~dacdr.assembly.protocol_checks`; the protocol's equations are not compiled): one design
+    for each distinct model, graph, disturbance, duration and design keys of ``[protocol]``.
+    Raises ConfigError naming the first run that fails, its point's values and why; returns the
+    runs and the count of designs made."""
+    from controllers.protocol import DESIGN_KEYS
+    from dacdr.assembly import build_design, build_schedule, protocol_checks
+    from dacdr.errors import DacdrError
+    made: dict = {}
+
+    def check(exp, run):
+        doc = exp.doc
+        key = canonical_hash({**{k: doc.get(k) for k in ("dynamics", "graph", "disturbance")},
+                              "duration": doc["experiment"].get("duration"),      # (a switching schedule's)
+                              "protocol": {k: doc["protocol"].get(k) for k in sorted(DESIGN_KEYS)}})
+        try:
+            if key not in made:
+                schedule = build_schedule(exp)
+                made[key] = (schedule, build_design(exp, schedule))
+            schedule, (graph, _, _, des) = made[key]
+            protocol_checks(exp, graph, des, schedule)
+        except DacdrError as exc:
+            at = ", ".join(f"{k} = {v!r}" for k, v in run.values.items())
+            raise ConfigError(f"sweep: point {run.point}{f' ({at})' if at else ''}, replicate {run.replicate}: "
+                              f"{exc}") from None
+    return campaign.runs(each=check), len(made)
 
 
 # ----------------------------------------------------------------------------- parsing
