@@ -611,8 +611,8 @@ def _main(argv) -> int:
         where = f": {shown(exc.filename)}" if exc.filename else ""
         print(f"dacdr: error: {one_line(str(exc.strerror or exc))}{one_line(where)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("dacdr: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:                # (a campaign's says how to go on)
+        print("dacdr: interrupted" + (f"; {one_line(str(exc))}" if str(exc) else ""), file=sys.stderr)
         return 130
     except Exception as exc:          # an equation of a protocol of your own raised while the run went
         notes = [n for n in getattr(exc, "__notes__", ()) if n.startswith("raised by protocol")]

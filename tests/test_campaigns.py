@@ -1,6 +1,7 @@
 """Campaigns on Dask distributed: deterministic, at least once, losing nothing (dacdr.campaigns)."""
 
 import json
+import re
 import os
 import signal
 import subprocess
@@ -230,6 +231,30 @@ def test_the_driver_killed_then_resumed(tmp_path, capsys):
     # a changed campaign is refused
     path.write_text(path.read_text().replace("seeds = 2", "seeds = 3"))
     assert main(["sweep", str(path), "--resume", str(root)]) == 2
+
+
+def test_ctrl_c_at_the_terminal_stops_the_campaign_in_one_line_that_says_how_to_go_on(tmp_path, capsys):
+    """Ctrl-C at a terminal reaches every process of the command (SIGINT to its process group):
+    the driver, and its cluster's workers.  The workers leave it to the driver, which closes the
+    cluster: exit 130, no traceback, the last line says how many runs are done and the command
+    that goes on; that command finishes the campaign."""
+    path = _campaign(tmp_path, grid={"protocol.sigma": "[0.0, 0.5, 1.0]"}, seeds=2, sets={"experiment.duration": 3.0})
+    root = tmp_path / "camp"
+    proc = subprocess.Popen([sys.executable, "-m", "dacdr.cli", "sweep", str(path), "--out", str(root), "--workers", "2"],
+                            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait(lambda: (root / "runs").is_dir() and len([p for p in (root / "runs").iterdir() if p.name != ".tmp"]) >= 1)
+        os.killpg(proc.pid, signal.SIGINT)
+        err = proc.communicate(timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130 and "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    last = err.strip().splitlines()[-1]
+    assert re.fullmatch(rf"dacdr: interrupted; the campaign stopped with [1-5] of 6 runs done: dacdr sweep {path} "
+                        rf"--resume {root} goes on", last), err
+    assert main(["sweep", str(path), "--resume", str(root), "--workers", "2"]) == 0
+    assert capsys.readouterr().out.split() == [str(root), "runs=6", "ok=6"]
 
 
 def test_runs_that_raise_or_kill_their_worker_are_failed_rows(tmp_path, capsys):

@@ -274,6 +274,7 @@ def _client(workers: int, scheduler: str | None):
     with dask.config.set({"distributed.worker.profile.enabled": False}):
         cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                            dashboard_address=":0", silence_logs=50, local_directory=scratch,
+                                           preload=[__name__],              # dask_setup: Ctrl-C left to us
                                            env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
                                                 "OMP_WAIT_POLICY": "passive", "OPENBLAS_NUM_THREADS": "1",
                                                 "MKL_NUM_THREADS": "1"})
@@ -284,6 +285,16 @@ def _client(workers: int, scheduler: str | None):
         cluster.close()
         shutil.rmtree(scratch, ignore_errors=True)
     return client, end_local
+
+
+def dask_setup(worker) -> None:
+    """Run by each worker process of the campaign's own cluster as it starts (a preload): Ctrl-C at
+    the terminal reaches every process of the command, the workers too, and the driver ends them
+    itself (it closes the cluster), so a worker ignores it instead of printing its traceback."""
+    import signal
+    import threading
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 class _quiet_distributed:
@@ -343,6 +354,11 @@ def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str |
             raise
         raise StorageError(f"{exc}; the campaign stopped with {_done(cdir, unique)} of {len(unique)} runs done: make "
                            f"room, then dacdr sweep {shown(path)} --resume {shown(cdir.root)}") from None
+    except KeyboardInterrupt:
+        if not cdir.campaign.is_file():
+            raise
+        raise KeyboardInterrupt(f"the campaign stopped with {_done(cdir, unique)} of {len(unique)} runs done: dacdr "
+                                f"sweep {shown(path)} --resume {shown(cdir.root)} goes on") from None
     except ClusterLost as exc:
         again = " --scheduler ADDRESS (a new one)" if scheduler else ""
         raise ClusterLost(f"{exc}; the campaign stopped with {_done(cdir, unique)} of {len(unique)} runs done: start "
