@@ -152,9 +152,9 @@ def design(model: LinearModel, graph: Digraph, *, c: float, mu: float = 1.0, P=N
     if not mu > 0:
         raise DesignError(f"protocol.mu must be > 0; got {mu}")
     check_stabilizable(model)                  # first: a B that cannot steer A is what to say, not E outside it
+    checks["stabilizable"] = {"passed": True, "detail": "PBH rank test on every eigenvalue with Re >= 0"}
     F = matching_F(model)
     checks["matching"] = {"passed": True, "detail": f"E = B F with ||B F - E|| = {np.linalg.norm(model.B @ F - model.E):.2e}"}
-    checks["stabilizable"] = {"passed": True, "detail": "PBH rank test on every eigenvalue with Re >= 0"}
     n = model.n
     if P is None:
         P = solve_lmi(model, c, margin=lmi_margin)

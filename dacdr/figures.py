@@ -232,11 +232,11 @@ def plot_compare(run, other, outdir, *, formats=("png",), dpi=None) -> list[Path
     if not (_has_alpha(run) and _has_alpha(other)):
         from dacdr.errors import RunError
         which = run if not _has_alpha(run) else other
-        raise RunError(f"--compare draws alpha_i of both runs: {which.config['experiment']['name']} has none "
+        raise RunError(f"the comparison figure draws alpha_i of both runs: {which.config['experiment']['name']} has none "
                        f"(protocol {(which.summary or {}).get('protocol', '?')})")
     if len(other.followers) != len(run.followers):
         from dacdr.errors import RunError
-        raise RunError(f"--compare needs runs of the same followers: {len(run.followers)} against "
+        raise RunError(f"the comparison figure needs runs of the same followers: {len(run.followers)} against "
                        f"{len(other.followers)}")
     name = other.config["experiment"]["name"]
     return plot_adaptive(run, Path(outdir) / compare_name(other), compare=other, compare_label=name, formats=formats,

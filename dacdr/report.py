@@ -53,6 +53,7 @@ _CSS = ("body{font-family:sans-serif;max-width:1100px;margin:1.5em auto;padding:
         "white-space:nowrap}.scroll{overflow-x:auto;max-width:100%}code{overflow-wrap:anywhere}"
         "tr.diff td,tr.diff th{background:#fff3c4}img{max-width:49%;height:auto}img.wide{max-width:100%}"
         "video{max-width:100%;height:auto}h2{border-bottom:1px solid #ccc}"
+        ".mats{display:flex;flex-wrap:wrap;gap:0.5em 2em;margin:0.5em 0}.mats>div{max-width:100%}"
         "@media (max-width:900px){img{max-width:100%}}")
 
 
@@ -69,7 +70,8 @@ def _fmt(v) -> str:
 
 
 def _matrix(M) -> str:
-    rows = "".join("<tr>" + "".join(f"<td>{x: .4g}</td>" for x in row) + "</tr>" for row in np.atleast_2d(M))
+    rows = "".join("<tr>" + "".join(f"<td>{x + 0.0: .4g}</td>" for x in row) + "</tr>"     # (+ 0.0: no "-0")
+                   for row in np.atleast_2d(np.asarray(M, float)))
     return f"<div class='scroll'><table class='m'>{rows}</table></div>"
 
 
@@ -109,8 +111,8 @@ def _design(d: dict) -> list[str]:
                      + (f"; P from {html.escape(str(d['P_source']))}" if "P_source" in d else "") + "</p>")
     mats = [k for k in ("P", "K", "Gamma") if d.get(k) is not None]
     if mats:
-        parts.append("<div class='scroll'><table><tr>" + "".join(f"<th>{k}</th>" for k in mats) + "</tr><tr>"
-                     + "".join(f"<td>{_matrix(d[k])}</td>" for k in mats) + "</tr></table></div>")
+        parts.append("<div class='mats'>" + "".join(f"<div><b>{k}</b>{_matrix(d[k])}</div>" for k in mats)
+                     + "</div>")                # side by side where they fit, else one under the other
     if d.get("checks"):
         parts.append("<table><tr><th>check</th><th>passed</th><th>detail</th></tr>" + "".join(
             f"<tr><td>{html.escape(k)}</td><td>{_fmt(v['passed'])}</td><td>{html.escape(v['detail'])}</td></tr>"
@@ -202,7 +204,7 @@ def write_report(runs, out) -> Path:
             try:
                 compared += [(k, p) for p in plot_compare(loaded[0], other, Path(scratch) / f"compare{k}")]
             except RunError as exc:                # no alpha in one of them, or other followers
-                parts.append(f"<p>run 1 against run {k}: no comparison figure ({html.escape(str(exc))})</p>")
+                parts.append(f"<p>run 1 against run {k}: no figure of both ({html.escape(str(exc))})</p>")
         if compared:
             parts.append("<h2>Compared</h2>")
             for k, png in compared:

@@ -335,6 +335,12 @@ BAD = [
     ("unknown dotted key", {"grid": {"protocol.sigmaa": "[0.0, 1.0]"}}, r"unknown key protocol.sigmaa"),
     ("empty ranges", {"sampler": "lhs", "n": 4, "ranges": {}}, r"sweep.ranges is empty: sampler = 'lhs' needs"),
     ("empty grid list", {"grid": {"protocol.sigma": "[]"}}, r'sweep.grid."protocol.sigma" should be a non-empty list'),
+    ("an unquoted dotted key", {"grid": {"protocol.sigma": "[0.5, 1.0]"}, "unquoted": True},
+     r'sweep.grid: protocol.sigma = ... is read by TOML as a table of tables; a swept key is one quoted key: '
+     r'"protocol.sigma" = ...$'),
+    ("a grid value twice", {"grid": {"protocol.sigma": "[0.5, 1.0, 0.5]"}},
+     r'sweep.grid."protocol.sigma" lists 0.5 twice: each value is a point of its own, with its own seeds; more runs '
+     r'of a point are sweep.seeds$'),
     ("range lo >= hi", {"sampler": "random", "n": 4, "ranges": {"network.delay": "[0.05, 0.05]"}},
      r'sweep.ranges."network.delay" should have lo < hi: got \[0.05, 0.05\]'),
     ("unknown sampler", {"sampler": "halton", "grid": {"protocol.sigma": "[0.0]"}},
@@ -353,7 +359,9 @@ BAD = [
 @pytest.mark.parametrize("label, spec, match", BAD, ids=[b[0] for b in BAD])
 def test_bad_campaign_files_exit_2_one_line_nothing_written(tmp_path, capsys, label, spec, match):
     import re
-    path = _campaign(tmp_path, **{k: v for k, v in spec.items() if k != "grid"}, grid=spec.get("grid"))
+    path = _campaign(tmp_path, **{k: v for k, v in spec.items() if k not in ("grid", "unquoted")}, grid=spec.get("grid"))
+    if spec.get("unquoted"):                      # as TOML reads protocol.sigma = [...]: [sweep.grid.protocol]
+        path.write_text(path.read_text().replace('"protocol.sigma" =', "protocol.sigma ="))
     out = tmp_path / "camp"
     assert main(["sweep", str(path), "--out", str(out), "--workers", "0"]) == 2
     lines = capsys.readouterr().err.strip().splitlines()

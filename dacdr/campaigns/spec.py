@@ -235,7 +235,14 @@ def designed_runs(campaign: Campaign) -> tuple[list[RunSpec], int]:
 def _values_table(t, where) -> dict:
     if not isinstance(t, dict):
         raise ConfigError(f"[{where}] should be a table of \"dotted.key\" = value: got {type_name(t)}")
-    for k in t:
+    for k, v in t.items():
+        if isinstance(v, dict) and v and "." not in k:   # protocol.rho = [...] unquoted: TOML's nested tables
+            dotted = k
+            while isinstance(v, dict) and v:
+                first = next(iter(v))
+                dotted, v = f"{dotted}.{first}", v[first]
+            raise ConfigError(f"{where}: {dotted} = ... is read by TOML as a table of tables; a swept key is one "
+                              f"quoted key: \"{dotted}\" = ...")
         check_key(k, where)
     return dict(t)
 
@@ -291,6 +298,11 @@ def load_campaign_file(path) -> Campaign:
         for k, v in grid.items():
             if not isinstance(v, list) or not v:
                 raise ConfigError(f"sweep.grid.\"{k}\" should be a non-empty list of values: got {v!r:.60}")
+            said = [json.dumps(x, sort_keys=True, default=str) for x in v]
+            twice = next((x for x, w in zip(v, said) if said.count(w) > 1), None)
+            if twice is not None:
+                raise ConfigError(f"sweep.grid.\"{k}\" lists {twice!r:.40} twice: each value is a point of its own, "
+                                  "with its own seeds; more runs of a point are sweep.seeds")
     else:
         if grid:
             raise ConfigError(f"sweep.grid ({next(iter(grid))}) is for sampler = 'grid'; sampler = '{sampler}' draws "
