@@ -6,6 +6,7 @@ has no TOML writer); floats read back bit for bit.
 
 from __future__ import annotations
 
+import re
 import tomllib
 
 import tomli_w
@@ -20,7 +21,10 @@ def loads_toml(text: str, *, source: str = "<string>") -> dict:
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{shown(source)} is not valid TOML: {exc}") from None
+        at = re.search(r"\(at line (\d+), column \d+\)", str(exc))
+        lines = text.splitlines()
+        line = lines[int(at.group(1)) - 1].strip() if at and 0 < int(at.group(1)) <= len(lines) else ""
+        raise ConfigError(f"{shown(source)} is not valid TOML: {exc}" + (f": {line[:80]}" if line else "")) from None
 
 
 def load_toml(path) -> dict:

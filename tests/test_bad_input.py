@@ -163,6 +163,11 @@ def test_invalid_toml_and_missing_file(tmp_path, capsys):
     assert main(["design", str(f)]) == 2
     err = capsys.readouterr().err
     assert f"{f} is not valid TOML" in err and len(err.strip().splitlines()) == 1
+    f.write_text('[protocol]\nrho = 32.0\nrho = 40.0\n')          # a key twice: the line TOML stops at is said
+    assert main(["design", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().splitlines() == [f"dacdr: error: {f} is not valid TOML: Cannot overwrite a value (at line 3, "
+                                        "column 11): rho = 40.0"], err
     assert main(["run", str(tmp_path / "nope.toml")]) == 2
     assert "cannot read experiment file" in capsys.readouterr().err
 

@@ -338,6 +338,9 @@ BAD = [
     ("an unquoted dotted key", {"grid": {"protocol.sigma": "[0.5, 1.0]"}, "unquoted": True},
      r'sweep.grid: protocol.sigma = ... is read by TOML as a table of tables; a swept key is one quoted key: '
      r'"protocol.sigma" = ...$'),
+    ("a run's key under [sweep]", {"grid": {"protocol.sigma": "[0.5]"}, "under_sweep": True},
+     r'\[sweep\] has the key "experiment.duration", which is none of its own: a key set for every run goes under '
+     r'\[sweep.set\], a swept one under \[sweep.grid\] or \[sweep.ranges\]$'),
     ("a grid value twice", {"grid": {"protocol.sigma": "[0.5, 1.0, 0.5]"}},
      r'sweep.grid."protocol.sigma" lists 0.5 twice: each value is a point of its own, with its own seeds; more runs '
      r'of a point are sweep.seeds$'),
@@ -359,9 +362,12 @@ BAD = [
 @pytest.mark.parametrize("label, spec, match", BAD, ids=[b[0] for b in BAD])
 def test_bad_campaign_files_exit_2_one_line_nothing_written(tmp_path, capsys, label, spec, match):
     import re
-    path = _campaign(tmp_path, **{k: v for k, v in spec.items() if k not in ("grid", "unquoted")}, grid=spec.get("grid"))
+    path = _campaign(tmp_path, **{k: v for k, v in spec.items() if k not in ("grid", "unquoted", "under_sweep")},
+                     grid=spec.get("grid"))
     if spec.get("unquoted"):                      # as TOML reads protocol.sigma = [...]: [sweep.grid.protocol]
         path.write_text(path.read_text().replace('"protocol.sigma" =', "protocol.sigma ="))
+    if spec.get("under_sweep"):
+        path.write_text(path.read_text().replace("[sweep]\n", '[sweep]\n"experiment.duration" = 5.0\n'))
     out = tmp_path / "camp"
     assert main(["sweep", str(path), "--out", str(out), "--workers", "0"]) == 2
     lines = capsys.readouterr().err.strip().splitlines()

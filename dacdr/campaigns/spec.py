@@ -260,6 +260,10 @@ def load_campaign_file(path) -> Campaign:
     if unknown:
         raise ConfigError(f"unknown section [{unknown[0]}] in a campaign file (it holds [sweep] and its tables)")
     t = doc["sweep"]
+    dotted = sorted(k for k in t if k not in _KEYS and "." in k)
+    if dotted:                                   # "experiment.duration" = 5.0 written under [sweep] itself
+        raise ConfigError(f"[sweep] has the key \"{dotted[0]}\", which is none of its own: a key set for every run "
+                          "goes under [sweep.set], a swept one under [sweep.grid] or [sweep.ranges]")
     check_keys(t, _KEYS, "sweep")
     name = string(t, "experiment", "sweep")
     if name is None:
