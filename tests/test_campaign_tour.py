@@ -103,7 +103,8 @@ def test_the_readmes_campaign_shows_something(readme_campaign):
         s, n = int(g["converged"].sum()), len(g)
         rates[v] = s / n
         lo, hi = wilson(s, n)
-        assert f"<tr><td>{v}</td><td>{n}</td><td>{s}</td><td>{s / n:.3f}</td><td>[{lo:.3f}, {hi:.3f}]</td>" in page
+        assert (f"<tr><td>{v}</td><td>{n}</td><td>0</td><td>0</td><td>{n}</td><td>{s}</td><td>{s / n:.3f}</td>"
+                f"<td>[{lo:.3f}, {hi:.3f}]</td>") in page
     assert max(rates.values()) > 0.0, rates
     assert min(rates.values()) < max(rates.values()), f"the success rate does not move with {key}: {rates}"
     varying = _varying(frame)
@@ -144,7 +145,8 @@ def test_a_campaign_of_seeds_alone(tmp_path, capsys):
     s = int(frame["converged"].sum())
     lo, hi = wilson(s, 4)
     assert "(no swept key: one point)" in page
-    assert f"<tr><td>4</td><td>{s}</td><td>{s / 4:.3f}</td><td>[{lo:.3f}, {hi:.3f}]</td>" in page
+    assert f"<tr><td>4</td><td>0</td><td>0</td><td>4</td><td>{s}</td><td>{s / 4:.3f}</td><td>[{lo:.3f}, {hi:.3f}]</td>" \
+        in page
     img = re.search(r"<img alt='([^']*)' id='distributions'[^>]*src='data:image/png;base64,([^']+)'", page)
     assert img and html.unescape(img.group(1)) == "over the seeds: " + ", ".join(_varying(frame))
     assert base64.b64decode(img.group(2)).startswith(b"\x89PNG")

@@ -281,6 +281,9 @@ def test_runs_that_raise_or_kill_their_worker_are_failed_rows(tmp_path, capsys):
     from dacdr.campaigns.report import write_campaign_report
     page = write_campaign_report(root, tmp_path / "report.html").read_text()
     assert "Failed runs (2)" in page and "dacdr run " in page and "--seed" in page
+    # and counts them by value: a row for each (runs, failed or timed out, diverged, finished, converged)
+    for value, failed in ((0.0, 0), (1.0, 1), (2.0, 1)):
+        assert f"<tr><td>{value}</td><td>1</td><td>{failed}</td><td>0</td><td>{1 - failed}</td>" in page, value
 
 
 def test_a_run_past_its_timeout_is_a_timeout_row(tmp_path):

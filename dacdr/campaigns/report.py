@@ -57,13 +57,23 @@ def _rate_cells(r) -> str:
             if r.n else "<td>0</td><td>0</td><td>-</td><td>-</td>")
 
 
-_HEAD = ("<th>runs</th><th>converged</th><th>rate</th><th>Wilson 95 %</th><th>median convergence time (s)</th>"
-         "<th>median final error (m, m/s)</th><th>median peak control (m/s²)</th>")
+_HEAD = ("<th>runs</th><th>failed or timed out</th><th>diverged</th><th>finished</th><th>converged</th><th>rate</th>"
+         "<th>Wilson 95 %</th><th>median convergence time (s)</th><th>median final error (m, m/s)</th>"
+         "<th>median peak control (m/s²)</th>")
 
 
 def _medians(rows) -> str:
     return (f"<td>{_median(rows, 'convergence_time')}</td><td>{_median(rows, 'final_error', '.3e')}</td>"
             f"<td>{_median(rows, 'peak_control', '.4g')}</td>")
+
+
+def _row_cells(rows) -> str:
+    """A table row's cells for the runs ``rows`` (every status): how many, how many failed or timed
+    out and diverged, then the success rate and the medians of the finished ones (ok or diverged)."""
+    status = rows["status"]
+    done = finished(rows)
+    return (f"<td>{len(rows)}</td><td>{int(status.isin(['failed', 'timeout']).sum())}</td>"
+            f"<td>{int((status == 'diverged').sum())}</td>{_rate_cells(success_rate(done))}{_medians(done)}")
 
 
 def _caption(metrics, *, against: bool = True) -> str:
@@ -146,11 +156,11 @@ def _metric_section(done, key, keys, continuous) -> list[str]:
     return [_png(fig, alt=alt, ident=f"metrics-{key}", wide=True), _caption(metrics)]
 
 
-def _seeds_section(done) -> list[str]:
+def _seeds_section(frame, done) -> list[str]:
     """A campaign of one point: the success rate over its runs and each metric's distribution."""
     from dacdr.campaigns.plots import distribution_figure, varying_metrics
     parts = [f"<h2>Over the seeds ({len(done)} finished runs)</h2><table><tr>{_HEAD}</tr>",
-             f"<tr>{_rate_cells(success_rate(done))}{_medians(done)}</tr></table>"]
+             f"<tr>{_row_cells(frame)}</tr></table>"]
     metrics = varying_metrics(done)
     fig = distribution_figure(done)
     if fig is not None:
@@ -186,19 +196,20 @@ def write_campaign_report(root, out) -> Path:
         parts.append("<p>for every run: " + ", ".join(f"<code>{html.escape(k)} = {html.escape(_toml_value(v))}</code>"
                                                      for k, v in sw["set"].items()) + "</p>")
     done = finished(frame)
-    for key in keys:
-        grouped = groups(done, key, continuous) if len(done) else []
+    ran = frame[frame["status"].notna()]
+    for key in keys:                  # a row for every value, its failed runs counted (a value where all failed too)
+        grouped = groups(ran, key, continuous) if len(ran) else []
         parts.append(f"<h2>{html.escape(key)}</h2><table><tr><th>{html.escape(key)}</th>{_HEAD}</tr>")
         for label, g in grouped:
-            parts.append(f"<tr><td>{html.escape(label)}</td>{_rate_cells(success_rate(g))}{_medians(g)}</tr>")
+            parts.append(f"<tr><td>{html.escape(label)}</td>{_row_cells(g)}</tr>")
         parts.append("</table>")
-        if len(grouped) >= 2:
+        if len(groups(done, key, continuous) if len(done) else []) >= 2:
             parts += _metric_section(done, key, keys, continuous)
     if len(keys) >= 2 and len(done):
         parts.append(f"<h2>{html.escape(keys[0])} x {html.escape(keys[1])}</h2>")
         parts.append(_heat_figure(done, keys[:2], continuous))
     if frame["point"].nunique() == 1 and len(done):
-        parts += _seeds_section(done)
+        parts += _seeds_section(ran, done)
     bad = frame[frame["status"].isin(["failed", "timeout"])]
     parts.append(f"<h2>Failed runs ({len(bad)})</h2>")
     if len(bad):
