@@ -238,12 +238,14 @@ def test_ctrl_c_at_the_terminal_stops_the_campaign_in_one_line_that_says_how_to_
     the driver, and its cluster's workers.  The workers leave it to the driver, which closes the
     cluster: exit 130, no traceback, the last line says how many runs are done and the command
     that goes on; that command finishes the campaign."""
-    path = _campaign(tmp_path, grid={"protocol.sigma": "[0.0, 0.5, 1.0]"}, seeds=2, sets={"experiment.duration": 3.0})
+    # runs of some seconds each (30 s of case 2), so that four of the six are still to come at the first one's end
+    path = _campaign(tmp_path, grid={"protocol.sigma": "[0.0, 0.5, 1.0]"}, seeds=2, sets={"experiment.duration": 30.0})
     root = tmp_path / "camp"
     proc = subprocess.Popen([sys.executable, "-m", "dacdr.cli", "sweep", str(path), "--out", str(root), "--workers", "2"],
                             start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         _wait(lambda: (root / "runs").is_dir() and len([p for p in (root / "runs").iterdir() if p.name != ".tmp"]) >= 1)
+        assert proc.poll() is None                 # the campaign still going
         os.killpg(proc.pid, signal.SIGINT)
         err = proc.communicate(timeout=60)[1]
     finally:
