@@ -175,7 +175,8 @@ def _cmd_warm(args) -> int:
 
 def _check_campaign(args) -> int:
     """``dacdr sweep --check``: the campaign parsed, every run expanded and checked as a run would
-    be (as before a campaign starts), and counted; nothing runs and nothing is written."""
+    be (as before a campaign starts), designed with its protocol's checks (as the run makes them
+    before it starts), and counted; nothing runs and nothing is written."""
     from dacdr.campaigns.spec import designed_runs, load_campaign_file
     if args.resume:
         raise ConfigError("--check runs nothing: give it without --resume")

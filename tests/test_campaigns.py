@@ -241,8 +241,11 @@ def test_ctrl_c_at_the_terminal_stops_the_campaign_in_one_line_that_says_how_to_
     # runs of some seconds each (30 s of case 2), so that four of the six are still to come at the first one's end
     path = _campaign(tmp_path, grid={"protocol.sigma": "[0.0, 0.5, 1.0]"}, seeds=2, sets={"experiment.duration": 30.0})
     root = tmp_path / "camp"
+    # a child of a background job (a non-interactive shell's &) inherits SIGINT ignored: give it the
+    # terminal's default, so that Python maps it to KeyboardInterrupt
     proc = subprocess.Popen([sys.executable, "-m", "dacdr.cli", "sweep", str(path), "--out", str(root), "--workers", "2"],
-                            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         _wait(lambda: (root / "runs").is_dir() and len([p for p in (root / "runs").iterdir() if p.name != ".tmp"]) >= 1)
         assert proc.poll() is None                 # the campaign still going
