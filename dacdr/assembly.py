@@ -18,11 +18,11 @@ from dacdr.assets import shown_class
 from dacdr.config import Experiment
 from dacdr.design import Design, design, theorem1_bound
 from dacdr.disturbance import HarmonicDisturbance
-from dacdr.errors import ConfigError, DesignError, UnreachableError
+from dacdr.errors import ConfigError, DesignError, ModelError, UnreachableError
 from dacdr.faults.mismatch import PlantTruth, plant_truth
 from dacdr.faults.switching import Schedule, SwitchingWarning, schedule_warnings
 from dacdr.faults.switching import build_schedule as _build_schedule
-from dacdr.graphs import Digraph, GraphWarning, lemma2
+from dacdr.graphs import Digraph, GraphWarning, lemma2, named
 from dacdr.metrics import error_norms
 from dacdr.plants import REGISTRY as PLANTS, plant as plant_kind
 from dacdr.models import LinearModel, check_exosystems, harmonic_S, hill
@@ -127,7 +127,7 @@ def build_design(exp: Experiment, schedule: Schedule | None = None) -> tuple[Dig
     unheard = graph.unheard_leaders()
     if unheard:
         one = len(unheard) == 1
-        warnings.warn(f"{'leader' if one else 'leaders'} {', '.join(map(str, unheard))} {'is' if one else 'are'} heard "
+        warnings.warn(f"{named('leader', unheard)} {'is' if one else 'are'} heard "
                       f"by no follower (no edge [follower, leader]): {'it takes' if one else 'they take'} no part in "
                       f"the run ({'its column' if one else 'their columns'} of W {'is' if one else 'are'} zero)",
                       GraphWarning, stacklevel=2)
@@ -136,10 +136,10 @@ def build_design(exp: Experiment, schedule: Schedule | None = None) -> tuple[Dig
     p = exp.protocol
     try:
         des = design(model, graph, c=p.c, mu=p.mu, P=p.P, lmi_margin=p.lmi_margin)
-    except DesignError as exc:                 # a model of your own: said as the file's section
-        if exp.dynamics.model == "hill" or not str(exc).startswith(("E ", "(A, B)")):
+    except ModelError as exc:                  # a model of your own: said as the file's section
+        if exp.dynamics.model == "hill":
             raise
-        raise DesignError(f"[dynamics] {exc}") from None
+        raise ModelError(f"[dynamics] {exc}") from None
     return graph, model, S, replace(des, checks=_with_exosystems(des.checks, S, graph.followers))
 
 

@@ -5,8 +5,8 @@ They subclass Python's built-ins (as python-control does) so callers can catch
 line on stderr and exit code 2.
 """
 
-__all__ = ["DacdrError", "ConfigError", "GraphError", "DesignError", "RunError", "StorageError", "DivergedError",
-           "RunTimeout"]
+__all__ = ["DacdrError", "ConfigError", "GraphError", "DesignError", "ModelError", "RunError", "StorageError",
+           "DivergedError", "RunTimeout"]
 
 
 class DacdrError(Exception):
@@ -27,6 +27,11 @@ class UnreachableError(GraphError):
 
 class DesignError(DacdrError, ValueError):
     """The gain design cannot be done (matching, stabilizability, LMI, bounds)."""
+
+
+class ModelError(DesignError):
+    """The model (A, B, E) fails an assumption of the design: (A, B) stabilizable (Remark 3), E = B F
+    (Assumption 3), E of full column rank (Lemma 3)."""
 
 
 class RunError(DacdrError, RuntimeError):

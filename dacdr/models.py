@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dacdr.errors import ConfigError, DesignError
+from dacdr.errors import ConfigError, DesignError, ModelError
 
 __all__ = ["LinearModel", "hill", "matching_F", "check_exosystems", "check_stabilizable", "harmonic_S",
            "drawn_positions", "HILL_UNITS", "units"]
@@ -149,11 +149,11 @@ def matching_F(model: LinearModel, *, rtol: float = 1e-9) -> np.ndarray:
     F, *_ = np.linalg.lstsq(B, E, rcond=None)
     resid = np.linalg.norm(B @ F - E)
     if resid > rtol * max(1.0, np.linalg.norm(E)):
-        raise DesignError(
+        raise ModelError(
             f"E is not in the range of B (matching condition E = B F, Assumption 3, fails: "
             f"||B F - E|| = {resid:.3g}); the disturbance must enter through the input channels")
     if np.linalg.matrix_rank(E) < E.shape[1]:
-        raise DesignError(f"E must have full column rank (Lemma 3); rank {np.linalg.matrix_rank(E)} < {E.shape[1]} columns")
+        raise ModelError(f"E must have full column rank (Lemma 3); rank {np.linalg.matrix_rank(E)} < {E.shape[1]} columns")
     return F
 
 
@@ -206,7 +206,7 @@ def check_stabilizable(model: LinearModel, *, tol: float = 1e-9) -> None:
                 bad.append((lam, r))
     if bad:
         said = ", ".join(f"lambda = {_eigenvalue(lam)} (rank {r} < n = {n})" for lam, r in bad)
-        raise DesignError(
+        raise ModelError(
             f"(A, B) is not stabilizable: the modes at {said} cannot be moved by B (PBH test: rank [A - lambda I, B]), "
             "so the LMI (6) has no solution (Remark 3)")
 
