@@ -50,9 +50,11 @@ _RADAU_C = np.array([1.0 / 3.0, 1.0])
 FINEST_SUBSTEP = 1e-3 / 2 ** 26
 
 
-def substeps_said(dt: float, levels: int) -> str:
-    """``2^30 substeps (9.31e-12 s each) of a 0.01 s period``: a period split ``levels`` times."""
-    return f"2^{levels} substeps ({dt / 2 ** levels:.3g} s each) of a {dt:g} s period"
+def not_converged(dt: float, levels: int) -> str:
+    """Why a step failed, a period ``dt`` split ``levels`` times: ``the controllers' implicit step did
+    not converge even with 2^30 substeps (9.31e-12 s each) of a 0.01 s period``."""
+    return (f"the controllers' implicit step did not converge even with 2^{levels} substeps "
+            f"({dt / 2 ** levels:.3g} s each) of a {dt:g} s period")
 
 
 class StepFailed(FloatingPointError):
@@ -192,8 +194,7 @@ class AgentController:
             elif lev < levels:
                 lev += 1
             else:
-                raise StepFailed(f"the controllers' implicit step did not converge even with "
-                                 f"{substeps_said(dt, levels)}")
+                raise StepFailed(not_converged(dt, levels))
         self._level = lev
         if split:
             self.splits += 1
@@ -247,8 +248,7 @@ class AgentController:
         if failed <= -2:
             self.equations_raised(-2 - failed, xi, inbox, deg, t)
         if failed >= 0:
-            raise StepFailed(f"agent row {failed}: the controller's implicit step did not converge even "
-                             f"with {substeps_said(dt, self.levels(dt))}", int(failed))
+            raise StepFailed(f"agent row {failed}: {not_converged(dt, self.levels(dt))}", int(failed))
         self.q = q
         if int(kn["splits"].sum()) > before:
             self.splits += 1

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers import AgentController, StepFailed, native
-from controllers.agent import substeps_said
+from controllers.agent import not_converged
 from dacdr.errors import ConfigError, DivergedError
 from dacdr.faults.actuation import NEVER, cut_dead
 from dacdr.faults.spec import agent_fault_periods
@@ -377,6 +377,5 @@ class _Loop:
         who = ""
         if isinstance(exc, StepFailed):
             who = "" if exc.row is None else f"follower {self.setup.graph.followers[exc.row]}: "
-            dt = self.timing.control_dt
-            exc = f"the controllers' implicit step did not converge even with {substeps_said(dt, self.ctrl.levels(dt))}"
+            exc = not_converged(self.timing.control_dt, self.ctrl.levels(self.timing.control_dt))
         return f"unstable in the control period from t = {t:.6g} s: {who}{exc}; the run stops at its last sample before it"
