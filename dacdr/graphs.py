@@ -19,7 +19,7 @@ import scipy.sparse as sp
 
 from dacdr.errors import GraphError, UnreachableError
 
-__all__ = ["Digraph", "lemma2", "random_digraph", "GraphWarning", "followers_are"]
+__all__ = ["Digraph", "lemma2", "random_digraph", "GraphWarning", "named", "followers_are"]
 
 
 class GraphWarning(UserWarning):
@@ -31,10 +31,16 @@ def _fmt(ids) -> str:
     return ", ".join(str(i) for i in ids)
 
 
+def named(noun: str, ids) -> str:
+    """``follower 12`` or ``followers 2, 4, 5`` (``noun`` singular): agents named in a message."""
+    ids = list(ids)
+    return f"{noun}{'' if len(ids) == 1 else 's'} {_fmt(ids)}"
+
+
 def followers_are(ids) -> str:
     """``follower 12 is`` or ``followers 2, 4, 5 are``: the start of a sentence about them."""
     ids = list(ids)
-    return f"follower {_fmt(ids)} is" if len(ids) == 1 else f"followers {_fmt(ids)} are"
+    return f"{named('follower', ids)} {'is' if len(ids) == 1 else 'are'}"
 
 
 @dataclass(frozen=True)
@@ -97,8 +103,8 @@ class Digraph:
         known = set(leaders) | set(followers)
         self_loops = [i for i, j in edges if i == j]
         if self_loops:
-            raise GraphError(f"self-loops are not allowed: edges into themselves at agent{'s' if len(set(self_loops)) > 1 else ''} "
-                             f"{_fmt(sorted(set(self_loops)))}")
+            raise GraphError("self-loops are not allowed: edges into themselves at "
+                             f"{named('agent', sorted(set(self_loops)))}")
         unknown = sorted({k for e in edges for k in e} - known)
         if unknown:
             raise GraphError(f"an edge names agent {_fmt(unknown)}, which is neither a leader nor a follower"
@@ -108,9 +114,8 @@ class Digraph:
         if into_leaders:
             bad_e = [list(e) for e in edges if e[0] in set(leaders)]
             raise GraphError(
-                f"{'leader' if len(into_leaders) == 1 else 'leaders'} {_fmt(into_leaders)} "
-                f"{'has' if len(into_leaders) == 1 else 'have'} in-edges {bad_e}: leaders must not receive "
-                "(Assumptions 1/4)")
+                f"{named('leader', into_leaders)} {'has' if len(into_leaders) == 1 else 'have'} in-edges {bad_e}: "
+                "leaders must not receive (Assumptions 1/4)")
         seen, dup = set(), []
         for e in edges:
             if e in seen:

@@ -31,7 +31,7 @@ from scipy.sparse import csgraph
 
 from dacdr.errors import GraphError
 from dacdr.faults.spec import period_at
-from dacdr.graphs import Digraph, followers_are
+from dacdr.graphs import Digraph, followers_are, named
 
 __all__ = ["Mode", "Schedule", "build_schedule", "schedule_warnings", "SwitchingWarning"]
 
@@ -221,6 +221,6 @@ def _check_windows(sched: Schedule, duration: float) -> None:
         if lost:
             raise GraphError(
                 f"graph.dwell = {T:g}: in the window [{t0:g}, {t1:g}) s the union of the graphs active in it "
-                f"(modes {_fmt(active)}) leaves follower{'s' if len(lost) > 1 else ''} {_fmt(lost)} without a path from a leader; every window of "
-                f"the dwell must have a directed spanning tree in its union (Ren & Beard 2005): shorten the dwell, "
+                f"(modes {_fmt(active)}) leaves {named('follower', lost)} without a path from a leader; every "
+                f"window of the dwell must have a directed spanning tree in its union (Ren & Beard 2005): shorten the dwell, "
                 "add edges, or switch more often")
