@@ -145,6 +145,21 @@ def reference(tmp_path_factory):
     return load_campaign(root)
 
 
+def _kill_mid_run(root: Path, addr: str, pid: int, drv: subprocess.Popen) -> None:
+    """SIGKILL the worker process ``pid`` (at ``addr``) while a run of it is unfinished: stopped
+    (SIGSTOP) first, killed only if the run it was seen in is still without its result, else let
+    go on (SIGCONT) to the next run, so a run that ends between the look and the kill is no miss."""
+    while True:
+        mine = _wait(lambda: [r for r, w in _running(root, _finished(root)) if w == addr] or drv.poll() is not None,
+                     300, "a run on the first worker")
+        assert drv.poll() is None, drv.communicate()
+        os.kill(pid, signal.SIGSTOP)
+        if not (root / "runs" / mine[0]).is_dir():
+            os.kill(pid, signal.SIGKILL)
+            return
+        os.kill(pid, signal.SIGCONT)
+
+
 def test_a_worker_joins_and_a_worker_is_killed_mid_campaign(cluster, tmp_path, reference):
     """One worker at the start; a second started by its own command line once the first run is
     done takes runs; the first worker's process (not its nanny) killed with SIGKILL in the middle
@@ -162,9 +177,7 @@ def test_a_worker_joins_and_a_worker_is_killed_mid_campaign(cluster, tmp_path, r
     both = cluster.wait_workers(2)
     joined = next(a for a, (name, _) in both.items() if name == "joined")
     first_addr, (_, first_pid) = next(iter(first.items()))
-    _wait(lambda: any(w == first_addr for _, w in _running(root, _finished(root))) or drv.poll() is not None,
-          300, "a run on the first worker")
-    os.kill(first_pid, signal.SIGKILL)                     # a run takes about a second: it is mid-run
+    _kill_mid_run(root, first_addr, first_pid, drv)
     out, err = drv.communicate(timeout=600)
     assert drv.returncode == 0, err
     frame = load_campaign(root)
