@@ -83,6 +83,12 @@ class Cluster:
             names = {a: w["name"] for a, w in c.scheduler_info()["workers"].items()}
         return {a: (names.get(a), pid) for a, pid in pids.items()}
 
+    def names(self) -> dict:
+        """{worker address: name} as the scheduler knows them (asks no worker)."""
+        import distributed
+        with distributed.Client(self.address, timeout="10s") as c:
+            return {a: w["name"] for a, w in c.scheduler_info()["workers"].items()}
+
     def wait_workers(self, n: int) -> dict:
         def enough():
             info = self.info()
@@ -145,26 +151,26 @@ def reference(tmp_path_factory):
     return load_campaign(root)
 
 
-def _kill_mid_run(root: Path, addr: str, pid: int, drv: subprocess.Popen) -> None:
-    """SIGKILL the worker process ``pid`` (at ``addr``) while a run of it is unfinished: stopped
-    (SIGSTOP) first, killed only if the run it was seen in is still without its result, else let
-    go on (SIGCONT) to the next run, so a run that ends between the look and the kill is no miss."""
+def _stop_mid_run(root: Path, addr: str, pid: int, drv: subprocess.Popen) -> str:
+    """Stop (SIGSTOP) the worker process ``pid`` (at ``addr``) in the middle of a run of it and
+    return that run's id: a run seen unfinished is still unfinished once the worker is stopped,
+    else the worker goes on (SIGCONT) to its next run, so a run that ends between the look and the
+    stop is no miss."""
     while True:
         mine = _wait(lambda: [r for r, w in _running(root, _finished(root)) if w == addr] or drv.poll() is not None,
                      300, "a run on the first worker")
         assert drv.poll() is None, drv.communicate()
         os.kill(pid, signal.SIGSTOP)
         if not (root / "runs" / mine[0]).is_dir():
-            os.kill(pid, signal.SIGKILL)
-            return
+            return mine[0]
         os.kill(pid, signal.SIGCONT)
 
 
 def test_a_worker_joins_and_a_worker_is_killed_mid_campaign(cluster, tmp_path, reference):
     """One worker at the start; a second started by its own command line once the first run is
-    done takes runs; the first worker's process (not its nanny) killed with SIGKILL in the middle
-    of a run: its nanny restarts it, the run runs again, every row is there once, ok, and equal to
-    the uninterrupted campaign's."""
+    done takes runs while the first worker's process (not its nanny) is stopped in the middle of a
+    run, and is then killed there with SIGKILL: its nanny restarts it, the run runs again, every
+    row is there once, ok, and equal to the uninterrupted campaign's."""
     cluster.start_scheduler()
     cluster.add_worker("first")
     first = cluster.wait_workers(1)
@@ -173,11 +179,16 @@ def test_a_worker_joins_and_a_worker_is_killed_mid_campaign(cluster, tmp_path, r
     drv = _driver(path, "--out", root, "--scheduler", cluster.address)
     _wait(lambda: len(_finished(root)) >= 1 or drv.poll() is not None, 300, "the first run")
     assert drv.poll() is None, drv.communicate()
-    cluster.add_worker("joined")
-    both = cluster.wait_workers(2)
-    joined = next(a for a, (name, _) in both.items() if name == "joined")
     first_addr, (_, first_pid) = next(iter(first.items()))
-    _kill_mid_run(root, first_addr, first_pid, drv)
+    # the first worker frozen mid-run while the second starts: the campaign cannot end before
+    # it joins, and the kill below is in the middle of that run whatever the machine's speed
+    stopped = _stop_mid_run(root, first_addr, first_pid, drv)
+    cluster.add_worker("joined")
+    joined = _wait(lambda: next((a for a, n in cluster.names().items() if n == "joined"), None), 60, "the second worker")
+    _wait(lambda: any(json.loads((root / "runs" / r / "campaign.json").read_text())["worker"] == joined
+                      for r in _finished(root)) or drv.poll() is not None, 300, "a run of the second worker")
+    assert not (root / "runs" / stopped).is_dir()
+    os.kill(first_pid, signal.SIGKILL)                     # in the middle of the run it was stopped in
     out, err = drv.communicate(timeout=600)
     assert drv.returncode == 0, err
     frame = load_campaign(root)
