@@ -14,9 +14,16 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("DACDR_WARM", "0")
 
 # MuJoCo reads MUJOCO_GL when first imported, and test modules import it at collection
+import dacdr  # noqa: E402
 from dacdr.gl import select_gl  # noqa: E402
 
 select_gl(required=False)
+
+# every process a test starts imports the dacdr this suite imports (the checkout, from the suite's
+# working directory, even beside an installed copy): numba's cache is kept per source folder, so a
+# process that imported the other copy would compile every kernel again into a cache of its own
+os.environ["PYTHONPATH"] = os.pathsep.join(
+    [str(Path(dacdr.__file__).resolve().parents[1]), *filter(None, [os.environ.get("PYTHONPATH")])])
 
 
 def assert_run_refused(tmp_path, capsys, doc, match):

@@ -7,8 +7,8 @@ work; the scheduler killed mid-campaign ends the driver with one line and exit 2
 ``--resume`` on a new scheduler completes the table as an uninterrupted campaign's; a second
 driver on the same campaign directory is refused in one line while the first runs.
 
-The workers run this checkout's code (``PYTHONPATH``), as a cluster's workers run the dacdr
-installed on them; the driver fills numba's cache before it fans out.
+The workers run the dacdr this suite imports (``PYTHONPATH``), as a cluster's workers run the
+dacdr installed on them; the driver fills numba's cache before it fans out.
 """
 
 import json
@@ -32,7 +32,6 @@ ROOT = Path(__file__).resolve().parents[1]
 DASK_CLI = str(Path(sys.executable).with_name("dask"))      # the command line of dask's own package
 DASK = [DASK_CLI, "scheduler"]
 WORKER = [DASK_CLI, "worker"]
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
 
 
 def _wait(cond, timeout=120.0, what="the condition"):
@@ -56,7 +55,7 @@ class Cluster:
 
     def _start(self, argv, log: str) -> subprocess.Popen:
         fh = open(self.tmp / log, "ab")
-        p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=ENV, cwd=self.tmp, start_new_session=True)
+        p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, cwd=self.tmp, start_new_session=True)
         fh.close()
         self.procs.append(p)
         return p
@@ -122,7 +121,7 @@ def _campaign(tmp_path, *, sigmas=(0.0, 0.5, 1.0, 1.5), seeds=2, duration=3.0) -
 
 
 def _driver(path, *args) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "dacdr.cli", "sweep", str(path), *map(str, args)], env=ENV, cwd=ROOT,
+    return subprocess.Popen([sys.executable, "-m", "dacdr.cli", "sweep", str(path), *map(str, args)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
 
 
