@@ -238,8 +238,8 @@ def test_ctrl_c_at_the_terminal_stops_the_campaign_in_one_line_that_says_how_to_
     the driver, and its cluster's workers.  The workers leave it to the driver, which closes the
     cluster: exit 130, no traceback, the last line says how many runs are done and the command
     that goes on; that command finishes the campaign."""
-    # runs of some seconds each (30 s of case 2), so that four of the six are still to come at the first one's end
-    path = _campaign(tmp_path, grid={"protocol.sigma": "[0.0, 0.5, 1.0]"}, seeds=2, sets={"experiment.duration": 30.0})
+    # runs of most of a second each (10 s of case 2): four of the six are still to come at the first one's end
+    path = _campaign(tmp_path, grid={"protocol.sigma": "[0.0, 0.5, 1.0]"}, seeds=2, sets={"experiment.duration": 10.0})
     root = tmp_path / "camp"
     # a child of a background job (a non-interactive shell's &) inherits SIGINT ignored: give it the
     # terminal's default, so that Python maps it to KeyboardInterrupt
