@@ -7,6 +7,7 @@
   ``dacdr run``, and a report of each metric's distribution.
 * :func:`dacdr.campaigns.plots.metric_figure` on a results table: one axes per varying quantity,
   units on the y labels, the swept key on the x labels, numeric or categorical as the key is.
+* A campaign of a model of your own: its report and figures in that model's units.
 """
 
 from __future__ import annotations
@@ -195,3 +196,48 @@ def test_the_metric_figure_on_a_results_table(tmp_path):
     import matplotlib.pyplot as plt
     plt.close(fig)
     plt.close(fig2)
+
+
+def test_a_campaign_of_a_model_of_your_own_is_reported_in_its_units(tmp_path, paper_dir):
+    """A campaign of a 1-D double integrator (``model = "matrices"``): the report's table heads,
+    captions and figure labels say the units of x and of u, not Hill's m, m/s and m/s²; the model
+    is the one set for every run, else the one swept, else the experiment's."""
+    import tomllib
+
+    from dacdr.campaigns.plots import metric_figure, varying_metrics
+    from dacdr.campaigns.report import campaign_model
+    from dacdr.campaigns.stats import finished
+    from dacdr.tomlio import dumps_toml
+    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
+    doc["dynamics"] = {"model": "matrices", "A": [[0.0, 1.0], [0.0, 0.0]], "B": [[0.0], [1.0]], "E": [[0.0], [1.0]]}
+    doc["disturbance"] = {"S": [[[0.0]]] * 5}
+    doc["protocol"].pop("P", None)
+    doc["initial"] = {k: v for k, v in doc["initial"].items() if k in ("x", "d", "alpha", "b", "theta", "z")}
+    (tmp_path / "own.toml").write_text(dumps_toml(doc))
+    path = tmp_path / "c.toml"
+    path.write_text(f'[sweep]\nexperiment = "{tmp_path / "own.toml"}"\nseeds = 1\n[sweep.set]\n'
+                    '"experiment.duration" = 0.3\n"experiment.plant" = "linear-sampled"\n'
+                    '[sweep.grid]\n"protocol.sigma" = [0.0, 1.0]\n')
+    root, counts = run_campaign(path, tmp_path / "camp", workers=0, keep="summaries", progress=False)
+    assert counts == {"ok": 2}
+    campaign = tomllib.loads((root / "campaign.toml").read_text())
+    assert campaign_model(campaign) == "matrices"
+    from dacdr.campaigns.report import write_campaign_report
+    page = re.sub(r"src='data:image/png;base64,[^']+'", "", write_campaign_report(root, root / "r.html").read_text())
+    page = html.unescape(page)
+    assert "<th>median final error (units of x)</th><th>median peak control (units of u)</th>" in page
+    assert "every entry of x together (units of x)" in page and "m/s" not in page, page
+    frame = load_campaign(root)
+    fig = metric_figure(finished(frame), "protocol.sigma", keys=["protocol.sigma"], model="matrices")
+    labels = [ax.get_ylabel() for ax in fig.axes[1:]]
+    assert len(labels) == len(varying_metrics(finished(frame))) and labels, labels
+    for label, m in zip(labels, varying_metrics(finished(frame))):
+        assert label.endswith({"s": "(s)", "error": "(units of x)", "u": "(units of u)",
+                               "dimensionless": "(dimensionless)"}[m.unit]), label
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+    # the model of every run, set, swept or the experiment's
+    base = {"experiment": {"dynamics": {"model": "hill"}}}
+    assert campaign_model({**base, "sweep": {"set": {"dynamics.model": "matrices"}}}) == "matrices"
+    assert campaign_model({**base, "sweep": {"grid": {"dynamics.model": ["hill", "matrices"]}}}) == "matrices"
+    assert campaign_model({**base, "sweep": {"grid": {"protocol.c": [1.0]}}}) == "hill"

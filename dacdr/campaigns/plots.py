@@ -24,17 +24,31 @@ import numpy as np
 from dacdr.campaigns.stats import finished, groups, is_numeric, success_rate
 from dacdr.figures import styled
 
-__all__ = ["Metric", "METRICS", "MAX_SERIES", "ERROR_NOTE", "SUCCESS_LABEL", "varying_metrics", "metric_figure",
-           "distribution_figure"]
+__all__ = ["Metric", "METRICS", "MAX_SERIES", "error_note", "metric_units", "SUCCESS_LABEL", "varying_metrics",
+           "metric_figure", "distribution_figure"]
 
 #: more combinations of the other swept keys than this, and a panel pools them
 MAX_SERIES = 6
 
 SUCCESS_LABEL = "success rate (converged; Wilson 95 %)"
 
-#: what the error metrics are, for a caption
-ERROR_NOTE = ("final error and max error: the 2-norm of every follower's error stacked, positions (m) and "
-              "velocities (m/s) together: of xi_i = x_i - x_0 when tracking, of x_F - (W (x) I) x_L for containment")
+
+def metric_units(model: str = "hill") -> dict:
+    """The units of the error metrics (``error``) and of the peak control (``u``) of runs of
+    ``[dynamics] model`` (:func:`dacdr.models.units`; ``hill``: m and m/s, m/s²)."""
+    from dacdr.models import units
+    if model == "hill":
+        return {"error": "m and m/s", "u": "m/s²"}
+    u = units(model)
+    return {"error": u["error"], "u": u["u"]}
+
+
+def error_note(model: str = "hill") -> str:
+    """What the error metrics of runs of ``[dynamics] model`` are, for a caption."""
+    parts = ("positions (m) and velocities (m/s) together" if model == "hill" else
+             f"every entry of x together ({metric_units(model)['error']})")
+    return (f"final error and max error: the 2-norm of every follower's error stacked, {parts}: of xi_i = x_i - x_0 "
+            "when tracking, of x_F - (W (x) I) x_L for containment")
 
 
 @dataclass(frozen=True)
@@ -43,24 +57,25 @@ class Metric:
 
     column: str
     name: str           # "{err}" stands for the error's symbol (||ξ||, or the containment error)
-    unit: str
+    unit: str           # "error" and "u" stand for the model's units (:func:`metric_units`)
     log: bool           # a log scale where every value is > 0 and they span a decade
 
-    def label(self, frame=None) -> str:
-        """The axis label, with the error's symbol of ``frame``'s runs."""
+    def label(self, frame=None, model: str = "hill") -> str:
+        """The axis label, with the error's symbol of ``frame``'s runs and the units of
+        ``[dynamics] model``."""
         err = "||ξ||"
         if frame is not None and "error_kind" in frame and len(frame):
             kinds = set(frame["error_kind"].dropna().astype(str))
             if kinds and all(k.startswith("containment") for k in kinds):
                 err = "||x_F - (W⊗I) x_L||"
-        return f"{self.name.format(err=err)} ({self.unit})"
+        return f"{self.name.format(err=err)} ({metric_units(model).get(self.unit, self.unit)})"
 
 
 METRICS = (
     Metric("convergence_time", "convergence time", "s", False),
-    Metric("final_error", "final error {err}", "m and m/s", True),
-    Metric("max_error", "max error {err}", "m and m/s", True),
-    Metric("peak_control", "peak control ||u||", "m/s²", False),
+    Metric("final_error", "final error {err}", "error", True),
+    Metric("max_error", "max error {err}", "error", True),
+    Metric("peak_control", "peak control ||u||", "u", False),
     Metric("final_alpha_max", "final alpha, largest", "dimensionless", False),
 )
 
@@ -169,7 +184,7 @@ def _by_x(rows, key: str, axis: _XAxis, continuous: bool):
 
 
 @styled
-def metric_figure(frame, key: str, *, keys=None, continuous: bool = False):
+def metric_figure(frame, key: str, *, keys=None, continuous: bool = False, model: str = "hill"):
     """The success rate and every varying metric of the finished runs of ``frame`` against ``key``.
 
     Parameters
@@ -182,6 +197,8 @@ def metric_figure(frame, key: str, *, keys=None, continuous: bool = False):
         Every swept key of the campaign: a grid's other keys are series.
     continuous : bool
         The values came from a random, lhs or sobol sampler (bins, not values).
+    model : str
+        The runs' ``[dynamics] model``: the units of the labels (:func:`metric_units`).
 
     Returns
     -------
@@ -242,7 +259,7 @@ def metric_figure(frame, key: str, *, keys=None, continuous: bool = False):
             if med:
                 ax.plot(xs_med, med, "o-", color=c, lw=1.2, ms=4, label=label or None)
         _finish_y(ax, done, metric)
-        ax.set_ylabel(metric.label(done))
+        ax.set_ylabel(metric.label(done, model))
     for ax in axes.flat[:n]:
         axis.setup(ax, key)
         ax.grid(True, alpha=0.3)
@@ -265,8 +282,9 @@ def _finish_y(ax, done, metric: Metric, *, vertical: bool = False) -> None:
 
 
 @styled
-def distribution_figure(frame):
-    """Each varying metric of the finished runs of ``frame`` over its runs (a campaign of one point).
+def distribution_figure(frame, model: str = "hill"):
+    """Each varying metric of the finished runs of ``frame`` over its runs (a campaign of one point),
+    labelled in the units of ``[dynamics] model``.
 
     Returns
     -------
@@ -294,7 +312,7 @@ def distribution_figure(frame):
         ax.hist(vals, bins=bins, color="tab:blue", alpha=0.6)
         ax.plot(vals, np.zeros(len(vals)), "|", color="k", ms=10, alpha=0.7, clip_on=False)
         _finish_y(ax, done, metric, vertical=True)
-        ax.set_xlabel(metric.label(done))
+        ax.set_xlabel(metric.label(done, model))
         ax.set_ylabel("runs")
         ax.yaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(True, alpha=0.3)

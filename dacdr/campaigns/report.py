@@ -28,7 +28,7 @@ from dacdr.figures import styled
 from dacdr.files import write_text
 from dacdr.readers import is_integer
 
-__all__ = ["write_campaign_report", "wilson", "groups"]
+__all__ = ["write_campaign_report", "campaign_model", "wilson", "groups"]
 
 
 @styled
@@ -57,9 +57,26 @@ def _rate_cells(r) -> str:
             if r.n else "<td>0</td><td>0</td><td>-</td><td>-</td>")
 
 
-_HEAD = ("<th>runs</th><th>failed or timed out</th><th>diverged</th><th>finished</th><th>converged</th><th>rate</th>"
-         "<th>Wilson 95 %</th><th>median convergence time (s)</th><th>median final error (m, m/s)</th>"
-         "<th>median peak control (m/s²)</th>")
+def _head(model: str) -> str:
+    """A table's head cells after the key's, in the units of ``[dynamics] model``."""
+    from dacdr.campaigns.plots import metric_units
+    u = metric_units(model)
+    return ("<th>runs</th><th>failed or timed out</th><th>diverged</th><th>finished</th><th>converged</th><th>rate</th>"
+            f"<th>Wilson 95 %</th><th>median convergence time (s)</th><th>median final error ({html.escape(u['error'])})"
+            f"</th><th>median peak control ({html.escape(u['u'])})</th>")
+
+
+def campaign_model(campaign: dict) -> str:
+    """The ``[dynamics] model`` of a resolved campaign's runs (``campaign.toml``): a value set for
+    every run, else the experiment's; where a grid sweeps it, ``hill`` if every value is, else the
+    first other (its units name x, u, d, whatever the model)."""
+    sw = campaign["sweep"]
+    swept = [*sw.get("grid", {}).get("dynamics.model", []), *sw.get("ranges", {}).get("dynamics.model", [])]
+    if "dynamics.model" in sw.get("set", {}):
+        return str(sw["set"]["dynamics.model"])
+    if swept:
+        return next((str(m) for m in swept if m != "hill"), "hill")
+    return str(campaign.get("experiment", {}).get("dynamics", {}).get("model", "hill"))
 
 
 def _medians(rows) -> str:
@@ -76,8 +93,9 @@ def _row_cells(rows) -> str:
             f"<td>{int((status == 'diverged').sum())}</td>{_rate_cells(success_rate(done))}{_medians(done)}")
 
 
-def _caption(metrics, *, against: bool = True) -> str:
-    from dacdr.campaigns.plots import ERROR_NOTE
+def _caption(metrics, model: str, *, against: bool = True) -> str:
+    from dacdr.campaigns.plots import error_note, metric_units
+    note = error_note(model)
     words = ["Each dot a run, the line the median per value. Success rate: the converged among the finished (ok or "
              "diverged) runs, bars its Wilson 95 % interval." if against else
              "Success rate (in the title): the converged among the finished (ok or diverged) runs, with its Wilson "
@@ -85,10 +103,11 @@ def _caption(metrics, *, against: bool = True) -> str:
     if any(m.column == "convergence_time" for m in metrics):
         words.append("Convergence time: of the runs that converged.")
     if any(m.column in ("final_error", "max_error") for m in metrics):
-        words.append(ERROR_NOTE[0].upper() + ERROR_NOTE[1:] + "; a dotted line marks the tolerance (where it fits "
+        words.append(note[0].upper() + note[1:] + "; a dotted line marks the tolerance (where it fits "
                      "the axis).")
     if any(m.column == "peak_control" for m in metrics):
-        words.append("Peak control: the largest ||u_i|| of any follower (m/s², an acceleration).")
+        words.append("Peak control: the largest ||u_i|| of any follower ("
+                     + ("m/s², an acceleration" if model == "hill" else metric_units(model)["u"]) + ").")
     return "<p class='note'>" + html.escape(" ".join(words)) + "</p>"
 
 
@@ -147,25 +166,25 @@ def _toml_value(v) -> str:
     return tomli_w.dumps({"x": v}).split("=", 1)[1].strip()
 
 
-def _metric_section(done, key, keys, continuous) -> list[str]:
+def _metric_section(done, key, keys, continuous, model: str) -> list[str]:
     """The figure of the success rate and every varying metric against ``key``, and its caption."""
     from dacdr.campaigns.plots import metric_figure, varying_metrics
     metrics = varying_metrics(done)
     alt = f"against {key}: success rate" + "".join(f", {m.column}" for m in metrics)
-    fig = metric_figure(done, key, keys=keys, continuous=continuous)
-    return [_png(fig, alt=alt, ident=f"metrics-{key}", wide=True), _caption(metrics)]
+    fig = metric_figure(done, key, keys=keys, continuous=continuous, model=model)
+    return [_png(fig, alt=alt, ident=f"metrics-{key}", wide=True), _caption(metrics, model)]
 
 
-def _seeds_section(frame, done) -> list[str]:
+def _seeds_section(frame, done, model: str) -> list[str]:
     """A campaign of one point: the success rate over its runs and each metric's distribution."""
     from dacdr.campaigns.plots import distribution_figure, varying_metrics
-    parts = [f"<h2>Over the seeds ({len(done)} finished runs)</h2><table><tr>{_HEAD}</tr>",
+    parts = [f"<h2>Over the seeds ({len(done)} finished runs)</h2><table><tr>{_head(model)}</tr>",
              f"<tr>{_row_cells(frame)}</tr></table>"]
     metrics = varying_metrics(done)
-    fig = distribution_figure(done)
+    fig = distribution_figure(done, model)
     if fig is not None:
         alt = "over the seeds: " + ", ".join(m.column for m in metrics)
-        parts += [_png(fig, alt=alt, ident="distributions", wide=True), _caption(metrics, against=False)]
+        parts += [_png(fig, alt=alt, ident="distributions", wide=True), _caption(metrics, model, against=False)]
     return parts
 
 
@@ -181,6 +200,7 @@ def write_campaign_report(root, out) -> Path:
     sw = campaign["sweep"]
     continuous = sw["sampler"] != "grid"
     keys = sorted(sw["grid"] if not continuous else sw["ranges"])
+    model = campaign_model(campaign)
     counts = frame["status"].fillna("pending").value_counts().to_dict()
     parts = ["<!doctype html><html><head><meta charset='utf-8'><title>dacdr campaign report</title><style>",
              "body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
@@ -199,17 +219,17 @@ def write_campaign_report(root, out) -> Path:
     ran = frame[frame["status"].notna()]
     for key in keys:                  # a row for every value, its failed runs counted (a value where all failed too)
         grouped = groups(ran, key, continuous) if len(ran) else []
-        parts.append(f"<h2>{html.escape(key)}</h2><table><tr><th>{html.escape(key)}</th>{_HEAD}</tr>")
+        parts.append(f"<h2>{html.escape(key)}</h2><table><tr><th>{html.escape(key)}</th>{_head(model)}</tr>")
         for label, g in grouped:
             parts.append(f"<tr><td>{html.escape(label)}</td>{_row_cells(g)}</tr>")
         parts.append("</table>")
         if len(groups(done, key, continuous) if len(done) else []) >= 2:
-            parts += _metric_section(done, key, keys, continuous)
+            parts += _metric_section(done, key, keys, continuous, model)
     if len(keys) >= 2 and len(done):
         parts.append(f"<h2>{html.escape(keys[0])} x {html.escape(keys[1])}</h2>")
         parts.append(_heat_figure(done, keys[:2], continuous))
     if frame["point"].nunique() == 1 and len(done):
-        parts += _seeds_section(ran, done)
+        parts += _seeds_section(ran, done, model)
     bad = frame[frame["status"].isin(["failed", "timeout"])]
     parts.append(f"<h2>Failed runs ({len(bad)})</h2>")
     if len(bad):
