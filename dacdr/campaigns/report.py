@@ -71,7 +71,7 @@ def campaign_model(campaign: dict) -> str:
     every run, else the experiment's; where a grid sweeps it, ``hill`` if every value is, else the
     first other (its units name x, u, d, whatever the model)."""
     sw = campaign["sweep"]
-    swept = [*sw.get("grid", {}).get("dynamics.model", []), *sw.get("ranges", {}).get("dynamics.model", [])]
+    swept = sw.get("grid", {}).get("dynamics.model", [])            # a name: a grid's, never a range's
     if "dynamics.model" in sw.get("set", {}):
         return str(sw["set"]["dynamics.model"])
     if swept:
