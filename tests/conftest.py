@@ -63,6 +63,20 @@ def big_experiment(duration: float) -> tuple[dict, object]:
             "protocol": {"kind": "adaptive", "c": 14 / 17}}, g
 
 
+def own_model_experiment(dynamics: dict, disturbance: dict | None = None) -> dict:
+    """Case 2's graph and protocol on the ``[dynamics]`` of a model of your own, as a TOML
+    document: its P designed again (the paper's is case 2's 6 x 6) and its initial states drawn
+    (the paper's fixed ones are of Hill's 6 states); ``disturbance`` replaces case 2's."""
+    import tomllib
+    doc = tomllib.loads((PAPER / "case2.toml").read_text())
+    doc["dynamics"] = dynamics
+    if disturbance is not None:
+        doc["disturbance"] = disturbance
+    doc["protocol"].pop("P", None)
+    doc["initial"] = {k: v for k, v in doc["initial"].items() if k in ("x", "d", "alpha", "b", "theta", "z")}
+    return doc
+
+
 #: the pytest-xdist worker this process is ("gw0", ...), None in a suite run in one process
 WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 

@@ -198,21 +198,19 @@ def test_the_metric_figure_on_a_results_table(tmp_path):
     plt.close(fig2)
 
 
-def test_a_campaign_of_a_model_of_your_own_is_reported_in_its_units(tmp_path, paper_dir):
+def test_a_campaign_of_a_model_of_your_own_is_reported_in_its_units(tmp_path):
     """A campaign of a 1-D double integrator (``model = "matrices"``): the report's table heads,
     captions and figure labels say the units of x and of u, not Hill's m, m/s and m/s²; the model
     is the one set for every run, else the one swept, else the experiment's."""
     import tomllib
 
+    from conftest import own_model_experiment
     from dacdr.campaigns.plots import metric_figure, varying_metrics
     from dacdr.campaigns.report import campaign_model
     from dacdr.campaigns.stats import finished
     from dacdr.tomlio import dumps_toml
-    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
-    doc["dynamics"] = {"model": "matrices", "A": [[0.0, 1.0], [0.0, 0.0]], "B": [[0.0], [1.0]], "E": [[0.0], [1.0]]}
-    doc["disturbance"] = {"S": [[[0.0]]] * 5}
-    doc["protocol"].pop("P", None)
-    doc["initial"] = {k: v for k, v in doc["initial"].items() if k in ("x", "d", "alpha", "b", "theta", "z")}
+    doc = own_model_experiment({"model": "matrices", "A": [[0.0, 1.0], [0.0, 0.0]], "B": [[0.0], [1.0]],
+                                "E": [[0.0], [1.0]]}, disturbance={"S": [[[0.0]]] * 5})
     (tmp_path / "own.toml").write_text(dumps_toml(doc))
     path = tmp_path / "c.toml"
     path.write_text(f'[sweep]\nexperiment = "{tmp_path / "own.toml"}"\nseeds = 1\n[sweep.set]\n'

@@ -520,18 +520,13 @@ def test_a_1000_follower_run_conforms(tmp_path):
     assert sum(len(e.texts) for e in scene.entities) == 1001
 
 
-def _run_own_model(paper_dir, tmp_path, dynamics: dict, disturbance: dict | None = None):
+def _run_own_model(tmp_path, dynamics: dict, disturbance: dict | None = None):
     """``dacdr run`` of case 2's graph and protocol on ``dynamics`` (0.3 s on linear-sampled, its
     P designed again); (the run read back, its folder)."""
-    import tomllib
+    from conftest import own_model_experiment
     from dacdr.tomlio import dumps_toml
-    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
+    doc = own_model_experiment(dynamics, disturbance)
     doc["experiment"].update(plant="linear-sampled", duration=0.3, log_rate=10.0)
-    doc["dynamics"] = dynamics
-    if disturbance is not None:
-        doc["disturbance"] = disturbance
-    doc["protocol"].pop("P", None)                      # the paper's P is case 2's 6 x 6: designed again here
-    doc["initial"] = {k: v for k, v in doc["initial"].items() if k in ("x", "d", "alpha", "b", "theta", "z")}
     f = tmp_path / "own.toml"
     f.write_text(dumps_toml(doc))
     out = tmp_path / "run"
@@ -539,14 +534,14 @@ def _run_own_model(paper_dir, tmp_path, dynamics: dict, disturbance: dict | None
     return load_run(out), out
 
 
-def test_a_model_of_your_own_with_fewer_than_three_states_is_logged_drawn_and_rendered(tmp_path, paper_dir):
+def test_a_model_of_your_own_with_fewer_than_three_states_is_logged_drawn_and_rendered(tmp_path):
     """A 1-D double integrator (``model = "matrices"``, n = 2, m = s = 1, a constant disturbance)
     on case 2's graph: the run logs, its /tf (Foxglove's decoder) places each agent at
     (p, v, 0), its /scene's edges at the same points, and its video renders and decodes."""
     pytest.importorskip("mujoco")
     import imageio_ffmpeg
     N = 5
-    run, out = _run_own_model(paper_dir, tmp_path, {"model": "matrices", "A": [[0.0, 1.0], [0.0, 0.0]], "B": [[0.0], [1.0]],
+    run, out = _run_own_model(tmp_path, {"model": "matrices", "A": [[0.0, 1.0], [0.0, 0.0]], "B": [[0.0], [1.0]],
                                                     "E": [[0.0], [1.0]]}, disturbance={"S": [[[0.0]]] * N})
     assert run.x.shape == (len(run.t), N + 1, 2)
     msgs = _check_every_foxglove_message(out / "run.mcap")
@@ -563,7 +558,7 @@ def test_a_model_of_your_own_with_fewer_than_three_states_is_logged_drawn_and_re
     assert len(frames) == 4 and all(np.frombuffer(fr, np.uint8).std() > 5 for fr in frames)   # t = 0, 0.1, 0.2, 0.3 s
 
 
-def test_the_entries_dynamics_positions_names_are_what_the_log_and_the_video_draw(tmp_path, paper_dir):
+def test_the_entries_dynamics_positions_names_are_what_the_log_and_the_video_draw(tmp_path):
     """A planar double integrator, x = (p_x, p_y, v_x, v_y), with ``[dynamics] positions = [0, 1]``:
     /tf (Foxglove's decoder) and the /scene's edges place each agent at (p_x, p_y, 0), not at the
     first three entries (p_x, p_y, v_x), and the video frames every agent at those same points
@@ -572,7 +567,7 @@ def test_the_entries_dynamics_positions_names_are_what_the_log_and_the_video_dra
     from dacdr.render import frame_formation
     N = 5
     B = [[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]
-    run, out = _run_own_model(paper_dir, tmp_path, {"model": "matrices", "A": [[0.0, 0.0, 1.0, 0.0],
+    run, out = _run_own_model(tmp_path, {"model": "matrices", "A": [[0.0, 0.0, 1.0, 0.0],
                                                                                [0.0, 0.0, 0.0, 1.0], [0.0] * 4, [0.0] * 4],
                                                     "B": B, "E": B, "positions": [0, 1]})
     assert run.x.shape == (len(run.t), N + 1, 4) and run.layout["positions"] == [0, 1]
