@@ -409,7 +409,14 @@ def test_an_unreachable_scheduler_is_one_line_within_seconds(tmp_path, capsys):
     assert time.monotonic() - t0 < 15.0
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and "--scheduler tcp://127.0.0.1:9: cannot reach the scheduler" in lines[0]
+    assert "nothing listens on 127.0.0.1:9" in lines[0]                 # refused: said at once, no retries
     assert not (tmp_path / "camp").exists()
+    for address, said in [("nosuchhost.invalid:8786", "no host nosuchhost.invalid"),
+                          ("tls://127.0.0.1:9", "TLS expects"), ("foo://127.0.0.1:9", "unknown address scheme 'foo'")]:
+        assert main(["sweep", str(path), "--out", str(tmp_path / "camp"), "--scheduler", address]) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and f"--scheduler {address}: cannot reach the scheduler" in lines[0] and said in lines[0]
+        assert not (tmp_path / "camp").exists()
 
 
 SHIPPED = sorted(p for d in ("studies", "orbit") for p in (ROOT / "experiments" / d).glob("*.toml"))

@@ -254,9 +254,10 @@ def _client(workers: int, scheduler: str | None):
     import dask
     import distributed
     if scheduler:
+        _refused(scheduler)
         try:
             client = distributed.Client(scheduler, timeout="5s")
-        except (OSError, TimeoutError) as exc:
+        except (OSError, TimeoutError, TypeError, ValueError) as exc:     # (TypeError: tls:// without TLS set up)
             raise RunError(f"--scheduler {scheduler}: cannot reach the scheduler ({type(exc).__name__}: "
                            f"{str(exc).splitlines()[0] if str(exc) else 'no answer'})") from None
         quiet = _quiet_distributed()
@@ -285,6 +286,31 @@ def _client(workers: int, scheduler: str | None):
         cluster.close()
         shutil.rmtree(scratch, ignore_errors=True)
     return client, end_local
+
+
+def _refused(scheduler: str) -> None:
+    """RunError at once where the TCP address ``scheduler`` (``tcp://HOST:PORT`` or ``HOST:PORT``)
+    refuses a connection or names no host: nothing listens there, so the client's retries until
+    its timeout would only make the user wait for the same answer.  Other addresses, and a host
+    that does not answer at all, are left to the client and its timeout."""
+    import socket
+    from urllib.parse import urlsplit
+    if "://" in scheduler and not scheduler.startswith("tcp://"):
+        return
+    try:
+        where = urlsplit(scheduler if "://" in scheduler else f"tcp://{scheduler}")
+        host, port = where.hostname, where.port
+    except ValueError:
+        return
+    if not host or port is None:
+        return
+    try:
+        socket.create_connection((host, port), timeout=1.0).close()
+    except (ConnectionRefusedError, socket.gaierror) as exc:
+        why = f"nothing listens on {host}:{port}" if isinstance(exc, ConnectionRefusedError) else f"no host {host}"
+        raise RunError(f"--scheduler {scheduler}: cannot reach the scheduler ({type(exc).__name__}: {why})") from None
+    except OSError:
+        return
 
 
 def dask_setup(worker) -> None:
