@@ -147,6 +147,57 @@ def _wait(cond, timeout=120.0):
         time.sleep(0.05)
 
 
+_WORKERS_SEEN = r"""
+import json, os, sys
+from dacdr.campaigns import execute
+
+
+def look():
+    import numba
+    parent = open(f"/proc/{os.getppid()}/cmdline", "rb").read().replace(b"\0", b" ").decode()
+    return {"forked": "multiprocessing.forkserver" in parent, "numba": numba.config.NUMBA_NUM_THREADS,
+            "env": {k: os.environ.get(k) for k in [*execute.WORKER_ENV, "DACDR_SEEN"]}, "hash": hash("dacdr")}
+
+
+if __name__ == "__main__":
+    seen = []
+    for changed in (False, False, True):
+        if changed:
+            os.environ["DACDR_SEEN"] = "changed"
+        client, end = execute._client(2, None)
+        try:
+            seen.append(list(client.run(look).values()))
+        finally:
+            end()
+    print(json.dumps(seen))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_campaigns_own_workers_are_forked_from_one_server_with_one_thread(tmp_path):
+    """The workers of a campaign's own cluster are forked from one server process (which imported
+    what a run needs once), a second cluster's too, and start with one thread for numba (read
+    as numba is imported: in that server), OpenMP and BLAS, and distributed's one hash seed;
+    once this process's environment has changed, its workers are started afresh (spawned) and see
+    the change (their numba was imported with this script, before the nanny's environment: a
+    campaign's runs take one thread all the same, ``tests/test_threads.py``)."""
+    script = tmp_path / "seen.py"
+    script.write_text(_WORKERS_SEEN)
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    first, second, changed = json.loads(done.stdout.strip().splitlines()[-1])
+    # every worker hashes strings alike, as distributed's spawned workers do (PYTHONHASHSEED=6640)
+    seeded = subprocess.run([sys.executable, "-c", "print(hash('dacdr'))"], env=dict(os.environ, PYTHONHASHSEED="6640"),
+                            capture_output=True, text=True).stdout.strip()
+    one = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "passive",
+           "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    for cluster, forked, seen in ((first, True, None), (second, True, None), (changed, False, "changed")):
+        assert len(cluster) == 2
+        for w in cluster:
+            assert w == {"forked": forked, "numba": 1 if forked else w["numba"], "env": {**one, "DACDR_SEEN": seen},
+                         "hash": int(seeded)}, (cluster, forked)
+
+
 def test_a_worker_killed_mid_campaign_loses_nothing(tmp_path):
     """SIGKILL to a worker process (its pid from the cluster) while it runs: its nanny restarts it,
     the run runs again elsewhere, every row is there once, no temporary directory is left, and the

@@ -272,13 +272,12 @@ def _client(workers: int, scheduler: str | None):
     # (a worker's memory grew by some 30 kB a run with it: benchmarks/bench_campaign.py
     # --memory-only).  The nannies give their workers this process's configuration; an
     # environment variable would be read too late (the worker's dask is configured on import).
-    with dask.config.set({"distributed.worker.profile.enabled": False}):
+    with dask.config.set({"distributed.worker.profile.enabled": False,
+                          "distributed.worker.multiprocessing-method": _start_method()}):
         cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                            dashboard_address=":0", silence_logs=50, local_directory=scratch,
                                            preload=[__name__],              # dask_setup: Ctrl-C left to us
-                                           env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
-                                                "OMP_WAIT_POLICY": "passive", "OPENBLAS_NUM_THREADS": "1",
-                                                "MKL_NUM_THREADS": "1"})
+                                           env=WORKER_ENV)
     client = distributed.Client(cluster)
 
     def end_local():
@@ -311,6 +310,58 @@ def _refused(scheduler: str) -> None:
         raise RunError(f"--scheduler {scheduler}: cannot reach the scheduler ({type(exc).__name__}: {why})") from None
     except OSError:
         return
+
+
+#: what a campaign's own worker process has in its environment from its start: one thread for the
+#: compiled step (numba reads it as it is imported), for OpenMP (not spinning) and for BLAS
+WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "passive",
+              "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+#: imported once by the fork server (:func:`_start_method`), which each worker of a campaign's own
+#: cluster is forked from: what a run needs, so that no worker imports it again
+FORKSERVER_PRELOAD = ["dacdr.campaigns.serve", "distributed", __name__, "dacdr.runner"]
+
+_served = {}          # the environment the fork server was started in ("env"), where it was
+
+
+def _start_method() -> str:
+    """How the workers of a campaign's own cluster start: forked from one server process that has
+    imported what a run needs once (``forkserver``, :data:`FORKSERVER_PRELOAD`, started here the
+    first time with :data:`WORKER_ENV` in its environment), instead of each a new interpreter that
+    imports all of it itself (``spawn``: some 1 s of CPU a worker, and again for every worker
+    restarted after a run killed it; ``benchmarks/bench_campaign.py``).  ``spawn`` where there is
+    no fork server (not POSIX), or where this process's environment changed since the server
+    started (a worker has the environment of the moment it starts, as a spawned one would)."""
+    import multiprocessing
+    from multiprocessing import forkserver
+
+    import dask
+    import distributed                                          # noqa: F401 - its configuration, read below
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return "spawn"                                          # pragma: no cover - not POSIX
+    # and what a nanny sets in its own process before it starts a worker (distributed's
+    # ``distributed.nanny.pre-spawn-environ``, and the one hash seed of every worker: in this
+    # process, for a cluster of our own), which a forked worker has from the server's start
+    env = {k: str(v) for k, v in (dask.config.get("distributed.nanny.pre-spawn-environ") or {}).items()}
+    if env.get("PYTHONHASHSEED") in (None, "0"):
+        env["PYTHONHASHSEED"] = "6640"                          # distributed's own choice
+    env.update(WORKER_ENV)
+    now = {k: v for k, v in os.environ.items() if k not in env and k != "__DASK_PARENT_PID"}
+    if "env" in _served:
+        return "forkserver" if _served["env"] == now else "spawn"
+    multiprocessing.get_context("forkserver").set_forkserver_preload(FORKSERVER_PRELOAD)
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        forkserver.ensure_running()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    _served["env"] = now
+    return "forkserver"
 
 
 def dask_setup(worker) -> None:
