@@ -95,7 +95,7 @@ def test_a_plant_of_your_own_runs_from_an_experiment_file(toy, paper_dir):
     np.testing.assert_allclose(mine.alpha, ref.alpha, rtol=1e-8)
 
 
-def test_a_plant_of_your_own_named_by_its_file_runs_from_the_command_line(tmp_path, paper_dir):
+def test_a_plant_of_your_own_named_by_its_file_runs_from_the_command_line(tmp_path, paper_dir, capsys, monkeypatch):
     """``experiment.plant = "toy_plant.py:toy"`` (a file beside the experiment file, which registers
     the plant): ``dacdr run`` in a fresh process imports it and runs case 2 on it; the resolved
     file names the file by its absolute path and reruns the same from another folder; a file that
@@ -124,14 +124,24 @@ def test_a_plant_of_your_own_named_by_its_file_runs_from_the_command_line(tmp_pa
     assert again.returncode == 0, again.stderr[-2000:]
     a, b = load_run(tmp_path / "run"), load_run(tmp_path / "again")
     assert np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u)
-    for plant, said in [("toy_plant.py:other", "toy_plant.py registers no plant 'other'"),
-                        ("missing.py:toy", "experiment.plant: no file"),
+    # the refusals: of a file that is imported and registers no such plant in a fresh process (the
+    # import would register its plant in this one), of the others here, as `dacdr run` refuses them
+    (tmp_path / "bad.toml").write_text(text.replace("toy_plant.py:toy", "toy_plant.py:other"))
+    bad = subprocess.run([*cli, str(tmp_path / "bad.toml"), "--out", str(tmp_path / "bad")], cwd=elsewhere,
+                         capture_output=True, text=True, timeout=600)
+    errors = [ln for ln in bad.stderr.strip().splitlines() if not ln.startswith("dacdr: running plant code")]
+    assert bad.returncode == 2 and len(errors) == 1 and "toy_plant.py registers no plant 'other'" in errors[0], bad.stderr
+    assert not (tmp_path / "bad").exists()
+    from dacdr.cli import main
+    args = ["run", "--no-figures", "--duration", "0.05"]
+    monkeypatch.chdir(elsewhere)
+    for plant, said in [("missing.py:toy", "experiment.plant: no file"),
                         ("no_such_module:toy", "a file is named with its .py: 'no_such_module.py:toy'")]:
         (tmp_path / "bad.toml").write_text(text.replace("toy_plant.py:toy", plant))
-        bad = subprocess.run([*cli, str(tmp_path / "bad.toml"), "--out", str(tmp_path / "bad")], cwd=elsewhere,
-                             capture_output=True, text=True, timeout=600)
-        errors = [ln for ln in bad.stderr.strip().splitlines() if not ln.startswith("dacdr: running plant code")]
-        assert bad.returncode == 2 and len(errors) == 1 and said in errors[0], bad.stderr
+        capsys.readouterr()
+        assert main([*args, str(tmp_path / "bad.toml"), "--out", str(tmp_path / "bad")]) == 2
+        errors = [ln for ln in capsys.readouterr().err.strip().splitlines() if not ln.startswith("dacdr: running plant code")]
+        assert len(errors) == 1 and errors[0].startswith("dacdr: error: ") and said in errors[0], errors
         assert not (tmp_path / "bad").exists()
     # --plant FILE.py:NAME on the shipped case 2, the file taken from the folder the command runs in
     flag = subprocess.run([*cli, str(paper_dir / "case2.toml"), "--plant", "toy_plant.py:toy", "--out",
@@ -140,12 +150,15 @@ def test_a_plant_of_your_own_named_by_its_file_runs_from_the_command_line(tmp_pa
     c = load_run(tmp_path / "flag")
     assert json.loads((tmp_path / "flag" / "summary.json").read_text())["plant"] == "toy"
     assert np.array_equal(a.x, c.x) and np.array_equal(a.u, c.u)
+    monkeypatch.chdir(tmp_path)
     for plant, said in [("toy", "argument --plant: should be one of 'linear', 'linear-sampled', 'mujoco', or FILE.py"),
                         ("missing.py:toy", "argument --plant: no file missing.py (a relative path is taken from this "
                                            "folder)")]:
-        bad = subprocess.run([*cli, str(paper_dir / "case2.toml"), "--plant", plant, "--out", str(tmp_path / "bad")],
-                             cwd=tmp_path, capture_output=True, text=True, timeout=600)
-        assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and said in bad.stderr, bad.stderr
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as stop:           # argparse's refusal: exit 2 after its one line
+            main([*args, str(paper_dir / "case2.toml"), "--plant", plant, "--out", str(tmp_path / "bad")])
+        err = capsys.readouterr().err
+        assert stop.value.code == 2 and len(err.strip().splitlines()) == 1 and said in err, err
         assert not (tmp_path / "bad").exists()
 
 
