@@ -14,7 +14,7 @@ import numpy as np
 from dacdr.errors import ConfigError, DesignError, ModelError
 
 __all__ = ["LinearModel", "hill", "matching_F", "check_exosystems", "check_stabilizable", "harmonic_S",
-           "drawn_positions", "HILL_UNITS", "units"]
+           "drawn_positions", "HILL_UNITS", "units", "model_names", "metric_units"]
 
 
 @dataclass(frozen=True)
@@ -73,6 +73,21 @@ def units(model: str) -> dict:
     if model == "hill":
         return {**HILL_UNITS, "error": "m and m/s together"}
     return {"x": "units of x", "u": "units of u", "d": "units of d", "error": "units of x"}
+
+
+def model_names(models) -> tuple[str, ...]:
+    """The ``[dynamics] model`` names ``models`` (a name, or several), each once, sorted."""
+    return tuple(sorted({models} if isinstance(models, str) else {str(m) for m in models})) or ("hill",)
+
+
+def metric_units(models) -> dict:
+    """``error`` (the unit of ||xi_i||) and ``u`` of runs of the ``[dynamics] model`` ``models`` (a
+    name, or the names of several runs' models): that model's (:func:`units`), or where they are
+    several, each model's named ("m and m/s together in hill; units of x in matrices")."""
+    names = model_names(models)
+    per = {m: units(m) for m in names}
+    return {key: per[names[0]][key] if len(names) == 1 else "; ".join(f"{per[m][key]} in {m}" for m in names)
+            for key in ("error", "u")}
 
 
 def drawn_positions(x, positions=None) -> np.ndarray:

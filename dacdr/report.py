@@ -25,7 +25,7 @@ import numpy as np
 from dacdr.assets import shown
 from dacdr.errors import RunError
 from dacdr.figures import figure_names, plot_run
-from dacdr.models import units
+from dacdr.models import metric_units
 from dacdr.files import write_text
 from dacdr.runlog import load_run
 
@@ -40,12 +40,9 @@ _METRICS = (("plant", "plant"), ("protocol", "protocol"), ("observer", "observer
 
 
 def _units(runs) -> dict:
-    """The units the metrics are in (:func:`dacdr.models.units`): the runs' model's, or each
+    """The units the metrics are in (:func:`dacdr.models.metric_units`): the runs' model's, or each
     model's named where the runs are of several."""
-    models = sorted({r.config.get("dynamics", {}).get("model", "hill") for r in runs})
-    per = {m: units(m) for m in models}
-    return {key: per[models[0]][key] if len(models) == 1 else
-            "; ".join(f"{per[m][key]} in {m}" for m in models) for key in ("error", "u")}
+    return metric_units(r.config.get("dynamics", {}).get("model", "hill") for r in runs)
 
 _CSS = ("body{font-family:sans-serif;max-width:1100px;margin:1.5em auto;padding:0 1em;color:#222}"
         "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #bbb;padding:3px 8px;font-size:13px;"

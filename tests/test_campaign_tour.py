@@ -33,8 +33,8 @@ pytestmark = pytest.mark.xdist_group("campaign_tour")   # its module fixtures ma
 ROOT = Path(__file__).resolve().parents[1]
 
 #: the metrics the report draws, with the unit each y label must carry
-UNITS = {"convergence_time": "(s)", "final_error": "(m and m/s)", "max_error": "(m and m/s)",
-         "peak_control": "(m/s²)", "final_alpha_max": "(dimensionless)"}
+UNITS = {"convergence_time": "(s)", "final_error": "(m and m/s together)", "max_error": "(m and m/s together)",
+         "peak_control": "(m/s^2)", "final_alpha_max": "(dimensionless)"}
 
 
 def _varying(frame) -> list[str]:
@@ -200,13 +200,14 @@ def test_the_metric_figure_on_a_results_table(tmp_path):
 
 def test_a_campaign_of_a_model_of_your_own_is_reported_in_its_units(tmp_path):
     """A campaign of a 1-D double integrator (``model = "matrices"``): the report's table heads,
-    captions and figure labels say the units of x and of u, not Hill's m, m/s and m/s²; the model
-    is the one set for every run, else the one swept, else the experiment's."""
+    captions and figure labels say the units of x and of u, not Hill's m, m/s and m/s^2; the models
+    are the one set for every run, else those swept (each unit then named with its model, as the
+    report of runs names them), else the experiment's."""
     import tomllib
 
     from conftest import own_model_experiment
     from dacdr.campaigns.plots import metric_figure, varying_metrics
-    from dacdr.campaigns.report import campaign_model
+    from dacdr.campaigns.report import campaign_models
     from dacdr.campaigns.stats import finished
     from dacdr.tomlio import dumps_toml
     doc = own_model_experiment({"model": "matrices", "A": [[0.0, 1.0], [0.0, 0.0]], "B": [[0.0], [1.0]],
@@ -219,7 +220,7 @@ def test_a_campaign_of_a_model_of_your_own_is_reported_in_its_units(tmp_path):
     root, counts = run_campaign(path, tmp_path / "camp", workers=0, keep="summaries", progress=False)
     assert counts == {"ok": 2}
     campaign = tomllib.loads((root / "campaign.toml").read_text())
-    assert campaign_model(campaign) == "matrices"
+    assert campaign_models(campaign) == ("matrices",)
     from dacdr.campaigns.report import write_campaign_report
     page = re.sub(r"src='data:image/png;base64,[^']+'", "", write_campaign_report(root, root / "r.html").read_text())
     page = html.unescape(page)
@@ -236,6 +237,19 @@ def test_a_campaign_of_a_model_of_your_own_is_reported_in_its_units(tmp_path):
     plt.close(fig)
     # the model of every run, set, swept or the experiment's
     base = {"experiment": {"dynamics": {"model": "hill"}}}
-    assert campaign_model({**base, "sweep": {"set": {"dynamics.model": "matrices"}}}) == "matrices"
-    assert campaign_model({**base, "sweep": {"grid": {"dynamics.model": ["hill", "matrices"]}}}) == "matrices"
-    assert campaign_model({**base, "sweep": {"grid": {"protocol.c": [1.0]}}}) == "hill"
+    assert campaign_models({**base, "sweep": {"set": {"dynamics.model": "matrices"}}}) == ("matrices",)
+    both = campaign_models({**base, "sweep": {"grid": {"dynamics.model": ["matrices", "hill"]}}})
+    assert both == ("hill", "matrices")
+    assert campaign_models({**base, "sweep": {"grid": {"protocol.c": [1.0]}}}) == ("hill",)
+    # several models: each unit named with its model, in the table heads, the labels and the captions
+    from dacdr.campaigns.plots import METRICS, error_note
+    from dacdr.campaigns.report import _head
+    from dacdr.report import _units
+    assert "<th>median final error (m and m/s together in hill; units of x in matrices)</th>" in _head(both)
+    assert "<th>median peak control (m/s^2 in hill; units of u in matrices)</th>" in _head(both)
+    peak = next(m for m in METRICS if m.column == "peak_control")
+    assert peak.label(None, both) == "peak control ||u|| (m/s^2 in hill; units of u in matrices)", peak.label(None, both)
+    assert "every entry of x together (m and m/s together in hill; units of x in matrices)" in error_note(both)
+    runs = [type("Run", (), {"config": {"dynamics": {"model": m}}})() for m in ("matrices", "hill")]
+    assert _units(runs) == {"error": "m and m/s together in hill; units of x in matrices",
+                            "u": "m/s^2 in hill; units of u in matrices"}     # the report of runs says the same

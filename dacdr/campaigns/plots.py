@@ -24,7 +24,7 @@ import numpy as np
 from dacdr.campaigns.stats import finished, groups, is_numeric, success_rate
 from dacdr.figures import styled
 
-__all__ = ["Metric", "METRICS", "MAX_SERIES", "error_note", "metric_units", "SUCCESS_LABEL", "varying_metrics",
+__all__ = ["Metric", "METRICS", "MAX_SERIES", "error_note", "SUCCESS_LABEL", "varying_metrics",
            "metric_figure", "distribution_figure"]
 
 #: more combinations of the other swept keys than this, and a panel pools them
@@ -33,19 +33,10 @@ MAX_SERIES = 6
 SUCCESS_LABEL = "success rate (converged; Wilson 95 %)"
 
 
-def metric_units(model: str = "hill") -> dict:
-    """The units of the error metrics (``error``) and of the peak control (``u``) of runs of
-    ``[dynamics] model`` (:func:`dacdr.models.units`; ``hill``: m and m/s, m/s²)."""
-    from dacdr.models import units
-    if model == "hill":
-        return {"error": "m and m/s", "u": "m/s²"}
-    u = units(model)
-    return {"error": u["error"], "u": u["u"]}
-
-
-def error_note(model: str = "hill") -> str:
-    """What the error metrics of runs of ``[dynamics] model`` are, for a caption."""
-    parts = ("positions (m) and velocities (m/s) together" if model == "hill" else
+def error_note(model="hill") -> str:
+    """What the error metrics of runs of ``[dynamics] model`` (a name, or several) are, for a caption."""
+    from dacdr.models import metric_units, model_names
+    parts = ("positions (m) and velocities (m/s) together" if model_names(model) == ("hill",) else
              f"every entry of x together ({metric_units(model)['error']})")
     return (f"final error and max error: the 2-norm of every follower's error stacked, {parts}: of xi_i = x_i - x_0 "
             "when tracking, of x_F - (W (x) I) x_L for containment")
@@ -57,12 +48,13 @@ class Metric:
 
     column: str
     name: str           # "{err}" stands for the error's symbol (||ξ||, or the containment error)
-    unit: str           # "error" and "u" stand for the model's units (:func:`metric_units`)
+    unit: str           # "error" and "u" stand for the model's units (:func:`dacdr.models.metric_units`)
     log: bool           # a log scale where every value is > 0 and they span a decade
 
-    def label(self, frame=None, model: str = "hill") -> str:
+    def label(self, frame=None, model="hill") -> str:
         """The axis label, with the error's symbol of ``frame``'s runs and the units of
-        ``[dynamics] model``."""
+        ``[dynamics] model`` (a name, or several: :func:`dacdr.models.metric_units`)."""
+        from dacdr.models import metric_units
         err = "||ξ||"
         if frame is not None and "error_kind" in frame and len(frame):
             kinds = set(frame["error_kind"].dropna().astype(str))
@@ -184,7 +176,7 @@ def _by_x(rows, key: str, axis: _XAxis, continuous: bool):
 
 
 @styled
-def metric_figure(frame, key: str, *, keys=None, continuous: bool = False, model: str = "hill"):
+def metric_figure(frame, key: str, *, keys=None, continuous: bool = False, model="hill"):
     """The success rate and every varying metric of the finished runs of ``frame`` against ``key``.
 
     Parameters
@@ -197,8 +189,9 @@ def metric_figure(frame, key: str, *, keys=None, continuous: bool = False, model
         Every swept key of the campaign: a grid's other keys are series.
     continuous : bool
         The values came from a random, lhs or sobol sampler (bins, not values).
-    model : str
-        The runs' ``[dynamics] model``: the units of the labels (:func:`metric_units`).
+    model : str or sequence of str
+        The runs' ``[dynamics] model`` (or models): the units of the labels
+        (:func:`dacdr.models.metric_units`).
 
     Returns
     -------
@@ -282,7 +275,7 @@ def _finish_y(ax, done, metric: Metric, *, vertical: bool = False) -> None:
 
 
 @styled
-def distribution_figure(frame, model: str = "hill"):
+def distribution_figure(frame, model="hill"):
     """Each varying metric of the finished runs of ``frame`` over its runs (a campaign of one point),
     labelled in the units of ``[dynamics] model``.
 

@@ -28,7 +28,7 @@ from dacdr.figures import styled
 from dacdr.files import write_text
 from dacdr.readers import is_integer
 
-__all__ = ["write_campaign_report", "campaign_model", "wilson", "groups"]
+__all__ = ["write_campaign_report", "campaign_models", "wilson", "groups"]
 
 
 @styled
@@ -57,26 +57,26 @@ def _rate_cells(r) -> str:
             if r.n else "<td>0</td><td>0</td><td>-</td><td>-</td>")
 
 
-def _head(model: str) -> str:
-    """A table's head cells after the key's, in the units of ``[dynamics] model``."""
-    from dacdr.campaigns.plots import metric_units
+def _head(model) -> str:
+    """A table's head cells after the key's, in the units of ``[dynamics] model`` (or models)."""
+    from dacdr.models import metric_units
     u = metric_units(model)
     return ("<th>runs</th><th>failed or timed out</th><th>diverged</th><th>finished</th><th>converged</th><th>rate</th>"
             f"<th>Wilson 95 %</th><th>median convergence time (s)</th><th>median final error ({html.escape(u['error'])})"
             f"</th><th>median peak control ({html.escape(u['u'])})</th>")
 
 
-def campaign_model(campaign: dict) -> str:
-    """The ``[dynamics] model`` of a resolved campaign's runs (``campaign.toml``): a value set for
-    every run, else the experiment's; where a grid sweeps it, ``hill`` if every value is, else the
-    first other (its units name x, u, d, whatever the model)."""
+def campaign_models(campaign: dict) -> tuple[str, ...]:
+    """The ``[dynamics] model`` names of a resolved campaign's runs (``campaign.toml``), sorted: the
+    value set for every run, else those a grid sweeps, else the experiment's."""
+    from dacdr.models import model_names
     sw = campaign["sweep"]
-    swept = sw.get("grid", {}).get("dynamics.model", [])            # a name: a grid's, never a range's
     if "dynamics.model" in sw.get("set", {}):
-        return str(sw["set"]["dynamics.model"])
+        return model_names(str(sw["set"]["dynamics.model"]))
+    swept = sw.get("grid", {}).get("dynamics.model", [])            # a name: a grid's, never a range's
     if swept:
-        return next((str(m) for m in swept if m != "hill"), "hill")
-    return str(campaign.get("experiment", {}).get("dynamics", {}).get("model", "hill"))
+        return model_names(swept)
+    return model_names(str(campaign.get("experiment", {}).get("dynamics", {}).get("model", "hill")))
 
 
 def _medians(rows) -> str:
@@ -93,8 +93,9 @@ def _row_cells(rows) -> str:
             f"<td>{int((status == 'diverged').sum())}</td>{_rate_cells(success_rate(done))}{_medians(done)}")
 
 
-def _caption(metrics, model: str, *, against: bool = True) -> str:
-    from dacdr.campaigns.plots import error_note, metric_units
+def _caption(metrics, model, *, against: bool = True) -> str:
+    from dacdr.campaigns.plots import error_note
+    from dacdr.models import metric_units, model_names
     note = error_note(model)
     words = ["Each dot a run, the line the median per value. Success rate: the converged among the finished (ok or "
              "diverged) runs, bars its Wilson 95 % interval." if against else
@@ -107,7 +108,8 @@ def _caption(metrics, model: str, *, against: bool = True) -> str:
                      "the axis).")
     if any(m.column == "peak_control" for m in metrics):
         words.append("Peak control: the largest ||u_i|| of any follower ("
-                     + ("m/s², an acceleration" if model == "hill" else metric_units(model)["u"]) + ").")
+                     + metric_units(model)["u"] + (", an acceleration" if model_names(model) == ("hill",) else "")
+                     + ").")
     return "<p class='note'>" + html.escape(" ".join(words)) + "</p>"
 
 
@@ -166,7 +168,7 @@ def _toml_value(v) -> str:
     return tomli_w.dumps({"x": v}).split("=", 1)[1].strip()
 
 
-def _metric_section(done, key, keys, continuous, model: str) -> list[str]:
+def _metric_section(done, key, keys, continuous, model) -> list[str]:
     """The figure of the success rate and every varying metric against ``key``, and its caption."""
     from dacdr.campaigns.plots import metric_figure, varying_metrics
     metrics = varying_metrics(done)
@@ -175,7 +177,7 @@ def _metric_section(done, key, keys, continuous, model: str) -> list[str]:
     return [_png(fig, alt=alt, ident=f"metrics-{key}", wide=True), _caption(metrics, model)]
 
 
-def _seeds_section(frame, done, model: str) -> list[str]:
+def _seeds_section(frame, done, model) -> list[str]:
     """A campaign of one point: the success rate over its runs and each metric's distribution."""
     from dacdr.campaigns.plots import distribution_figure, varying_metrics
     parts = [f"<h2>Over the seeds ({len(done)} finished runs)</h2><table><tr>{_head(model)}</tr>",
@@ -200,7 +202,7 @@ def write_campaign_report(root, out) -> Path:
     sw = campaign["sweep"]
     continuous = sw["sampler"] != "grid"
     keys = sorted(sw["grid"] if not continuous else sw["ranges"])
-    model = campaign_model(campaign)
+    model = campaign_models(campaign)
     counts = frame["status"].fillna("pending").value_counts().to_dict()
     parts = ["<!doctype html><html><head><meta charset='utf-8'><title>dacdr campaign report</title><style>",
              "body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
