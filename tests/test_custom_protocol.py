@@ -288,11 +288,11 @@ MyAdaptive.rates_jacobian = staticmethod(wrong_jacobian)
 NOTICE = "dacdr: running protocol code from {} (named by the experiment; it runs as Python with your permissions)"
 
 
-def test_run_and_sweep_say_which_protocol_file_they_run(tmp_path):
+def test_run_and_sweep_say_which_protocol_file_they_run(tmp_path, capsys):
     """A protocol named by a file is code that runs: `dacdr run` and `dacdr sweep` (fresh
     processes, as a user runs them) print the file on stderr, once, before the run, as every
     path is printed (a shipped file by its name, one elsewhere by its path: the bad protocols'
-    test below); a built-in protocol prints nothing of the kind."""
+    test below); a built-in protocol prints nothing of the kind (`dacdr run` in this process)."""
     import subprocess
     import sys
     root = Path(__file__).resolve().parents[1]
@@ -309,10 +309,12 @@ def test_run_and_sweep_say_which_protocol_file_they_run(tmp_path):
                         "--workers", "0"], capture_output=True, text=True, cwd=root, timeout=600)
     assert r.returncode == 0, r.stderr
     assert r.stderr.splitlines().count(NOTICE.format("literature/li2015.py")) == 1, r.stderr
-    r = subprocess.run([sys.executable, "-m", "dacdr.cli", "run", "--no-figures", "paper/case2",
-                        "--plant", "linear-sampled", "--duration", "0.1", "--out", str(tmp_path / "builtin")],
-                       capture_output=True, text=True, cwd=root, timeout=600)
-    assert r.returncode == 0 and "protocol code" not in r.stderr, r.stderr
+    from dacdr.cli import main
+    capsys.readouterr()
+    assert main(["run", "--no-figures", "paper/case2", "--plant", "linear-sampled", "--duration", "0.1",
+                 "--out", str(tmp_path / "builtin")]) == 0
+    err = capsys.readouterr().err
+    assert "protocol code" not in err, err
 
 
 @pytest.mark.parametrize("command", ["design", "run"])
