@@ -329,7 +329,7 @@ def _start_method() -> str:
     imported what a run needs once (``forkserver``, :data:`FORKSERVER_PRELOAD`, started here the
     first time with :data:`WORKER_ENV` in its environment), instead of each a new interpreter that
     imports all of it itself (``spawn``: some 1 s of CPU a worker, and again for every worker
-    restarted after a run killed it; ``benchmarks/bench_campaign.py``).  ``spawn`` where there is
+    restarted after a run killed it; docs/performance.md, Campaigns).  ``spawn`` where there is
     no fork server (not POSIX), or where this process's environment changed since the server
     started (a worker has the environment of the moment it starts, as a spawned one would)."""
     import multiprocessing
