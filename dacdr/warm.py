@@ -118,9 +118,9 @@ def run_share(setup, timing, plant) -> None:
 
 
 #: the fault layers' functions (:class:`dacdr.sampled.LayerFns`) a run compiles itself after its
-#: loop, beside ``dacdr warm --beside``, which compiles the other (``sense``): so the two shares
-#: are of some equal size (measured, ``docs/performance.md``)
-RUN_LAYER_FNS = ("route", "deliver")
+#: loop, beside ``dacdr warm --beside``, which compiles the others (``sense``, ``deliver``): so the
+#: two shares are of some equal size (measured, ``docs/performance.md``)
+RUN_LAYER_FNS = ("route",)
 
 
 #: whether this run's share of the compile ahead (:func:`run_share`) is done
