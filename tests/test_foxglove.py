@@ -542,7 +542,7 @@ def test_a_model_of_your_own_with_fewer_than_three_states_is_logged_drawn_and_re
     import imageio_ffmpeg
     N = 5
     run, out = _run_own_model(tmp_path, {"model": "matrices", "A": [[0.0, 1.0], [0.0, 0.0]], "B": [[0.0], [1.0]],
-                                                    "E": [[0.0], [1.0]]}, disturbance={"S": [[[0.0]]] * N})
+                                         "E": [[0.0], [1.0]]}, disturbance={"S": [[[0.0]]] * N})
     assert run.x.shape == (len(run.t), N + 1, 2)
     msgs = _check_every_foxglove_message(out / "run.mcap")
     tfs = [m for _, topic, m in msgs if topic == "/tf"]
@@ -568,8 +568,8 @@ def test_the_entries_dynamics_positions_names_are_what_the_log_and_the_video_dra
     N = 5
     B = [[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]
     run, out = _run_own_model(tmp_path, {"model": "matrices", "A": [[0.0, 0.0, 1.0, 0.0],
-                                                                               [0.0, 0.0, 0.0, 1.0], [0.0] * 4, [0.0] * 4],
-                                                    "B": B, "E": B, "positions": [0, 1]})
+                                                                    [0.0, 0.0, 0.0, 1.0], [0.0] * 4, [0.0] * 4],
+                                         "B": B, "E": B, "positions": [0, 1]})
     assert run.x.shape == (len(run.t), N + 1, 4) and run.layout["positions"] == [0, 1]
     # the units: those of the model's x and d, not Hill's m, m/s and m/s^2 (the adaptive protocol's
     # theta is in x's units, its z and dhat in d's)

@@ -347,20 +347,19 @@ def _start_method() -> str:
         env["PYTHONHASHSEED"] = "6640"                          # distributed's own choice
     env.update(WORKER_ENV)
     now = {k: v for k, v in os.environ.items() if k not in env and k != "__DASK_PARENT_PID"}
-    if "env" in _served:
-        return "forkserver" if _served["env"] == now else "spawn"
+    if _served.setdefault("env", now) != now:
+        return "spawn"
     multiprocessing.get_context("forkserver").set_forkserver_preload(FORKSERVER_PRELOAD)
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
     try:
-        forkserver.ensure_running()
+        forkserver.ensure_running()     # started the first time (and again were it gone), else nothing
     finally:
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
-    _served["env"] = now
     return "forkserver"
 
 
