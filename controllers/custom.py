@@ -34,8 +34,8 @@ __all__ = ["load_class", "load_protocol", "check_declaration", "check_equations"
            "sample_points"]
 
 
-#: where :func:`load_class` says which file of code it is about to run (INFO): ``dacdr run`` and
-#: ``dacdr sweep`` print it on stderr (a protocol named by a file is code that runs as you)
+#: where :func:`load_class` says which file of code it is about to run (INFO): every ``dacdr``
+#: command prints it on stderr (a protocol named by a file is code that runs as you)
 log = logging.getLogger("dacdr.protocols")
 
 

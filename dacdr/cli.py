@@ -565,12 +565,10 @@ def one_line(text: str) -> str:
 
 
 @contextlib.contextmanager
-def _protocol_notices(on: bool):
-    """``dacdr run``, ``dacdr sweep`` and ``dacdr warm`` say on stderr which file of protocol code they run
-    (:data:`controllers.custom.log`), before it runs."""
-    if not on:
-        yield
-        return
+def _protocol_notices():
+    """Every command that loads a file of protocol code (``dacdr design``, ``run``, ``sweep``,
+    ``warm``, ``render`` of such a run, ...) says on stderr which file it runs
+    (:data:`controllers.custom.log`), before it runs it."""
     import logging
     from controllers.custom import log
     handler = logging.StreamHandler(sys.stderr)
@@ -601,7 +599,7 @@ def _main(argv) -> int:
         print(f"dacdr: error: --seed should be >= 0: got {args.seed}", file=sys.stderr)
         return 2
     try:
-        with _protocol_notices(args.func in (_cmd_run, _cmd_sweep, _cmd_warm)):
+        with _protocol_notices():
             return args.func(args)
     except DacdrError as exc:
         print(f"dacdr: error: {one_line(str(exc))}", file=sys.stderr)

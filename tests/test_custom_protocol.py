@@ -343,9 +343,8 @@ def test_bad_protocols_are_refused_with_one_line_and_nothing_written(paper_dir, 
     err = captured.err
     assert code == 2
     lines = err.strip().splitlines()
-    if command == "run":                # dacdr run says which file of code it runs, before it runs it
-        assert lines[0] == NOTICE.format(d / "broken.py"), err
-        lines = lines[1:]
+    assert lines[0] == NOTICE.format(d / "broken.py"), err    # which file of code it runs, before it runs it
+    lines = lines[1:]
     assert len(lines) == 1 and lines[0].startswith("dacdr: error: ") and "Traceback" not in err, err
     assert re.search(match, lines[0]), lines[0]
     assert not (tmp_path / "runs").exists() and captured.out == ""
