@@ -83,11 +83,18 @@ def model_names(models) -> tuple[str, ...]:
 def metric_units(models) -> dict:
     """``error`` (the unit of ||xi_i||) and ``u`` of runs of the ``[dynamics] model`` ``models`` (a
     name, or the names of several runs' models): that model's (:func:`units`), or where they are
-    several, each model's named ("m and m/s together in hill; units of x in matrices")."""
+    several, each model's named ("m and m/s together in hill; units of x in matrices"); and
+    ``error_words`` and ``u_words``, the same in the words of a caption."""
     names = model_names(models)
     per = {m: units(m) for m in names}
-    return {key: per[names[0]][key] if len(names) == 1 else "; ".join(f"{per[m][key]} in {m}" for m in names)
-            for key in ("error", "u")}
+    out = {key: per[names[0]][key] if len(names) == 1 else "; ".join(f"{per[m][key]} in {m}" for m in names)
+           for key in ("error", "u")}
+    hill = names == ("hill",)
+    # the same in words, for a caption: what the error stacks, and what u is
+    out["error_words"] = ("positions (m) and velocities (m/s) together" if hill else
+                          f"every entry of x together ({out['error']})")
+    out["u_words"] = out["u"] + (", an acceleration" if hill else "")
+    return out
 
 
 def drawn_positions(x, positions=None) -> np.ndarray:

@@ -244,6 +244,7 @@ def test_a_campaign_of_a_model_of_your_own_is_reported_in_its_units(tmp_path):
     # several models: each unit named with its model, in the table heads, the labels and the captions
     from dacdr.campaigns.plots import METRICS, error_note
     from dacdr.campaigns.report import _head
+    from dacdr.models import metric_units
     from dacdr.report import _units
     assert "<th>median final error (m and m/s together in hill; units of x in matrices)</th>" in _head(both)
     assert "<th>median peak control (m/s^2 in hill; units of u in matrices)</th>" in _head(both)
@@ -251,5 +252,9 @@ def test_a_campaign_of_a_model_of_your_own_is_reported_in_its_units(tmp_path):
     assert peak.label(None, both) == "peak control ||u|| (m/s^2 in hill; units of u in matrices)", peak.label(None, both)
     assert "every entry of x together (m and m/s together in hill; units of x in matrices)" in error_note(both)
     runs = [type("Run", (), {"config": {"dynamics": {"model": m}}})() for m in ("matrices", "hill")]
-    assert _units(runs) == {"error": "m and m/s together in hill; units of x in matrices",
-                            "u": "m/s^2 in hill; units of u in matrices"}     # the report of runs says the same
+    said = _units(runs)                                                   # the report of runs says the same
+    assert (said["error"], said["u"]) == ("m and m/s together in hill; units of x in matrices",
+                                          "m/s^2 in hill; units of u in matrices"), said
+    # in a caption's words: Hill's positions and velocities and its acceleration where every run is of it
+    assert "positions (m) and velocities (m/s) together" in error_note("hill")
+    assert (metric_units("hill")["u_words"], metric_units(both)["u_words"]) == ("m/s^2, an acceleration", said["u"])

@@ -35,9 +35,8 @@ SUCCESS_LABEL = "success rate (converged; Wilson 95 %)"
 
 def error_note(model="hill") -> str:
     """What the error metrics of runs of ``[dynamics] model`` (a name, or several) are, for a caption."""
-    from dacdr.models import metric_units, model_names
-    parts = ("positions (m) and velocities (m/s) together" if model_names(model) == ("hill",) else
-             f"every entry of x together ({metric_units(model)['error']})")
+    from dacdr.models import metric_units
+    parts = metric_units(model)["error_words"]
     return (f"final error and max error: the 2-norm of every follower's error stacked, {parts}: of xi_i = x_i - x_0 "
             "when tracking, of x_F - (W (x) I) x_L for containment")
 

@@ -95,7 +95,7 @@ def _row_cells(rows) -> str:
 
 def _caption(metrics, model, *, against: bool = True) -> str:
     from dacdr.campaigns.plots import error_note
-    from dacdr.models import metric_units, model_names
+    from dacdr.models import metric_units
     note = error_note(model)
     words = ["Each dot a run, the line the median per value. Success rate: the converged among the finished (ok or "
              "diverged) runs, bars its Wilson 95 % interval." if against else
@@ -107,9 +107,7 @@ def _caption(metrics, model, *, against: bool = True) -> str:
         words.append(note[0].upper() + note[1:] + "; a dotted line marks the tolerance (where it fits "
                      "the axis).")
     if any(m.column == "peak_control" for m in metrics):
-        words.append("Peak control: the largest ||u_i|| of any follower ("
-                     + metric_units(model)["u"] + (", an acceleration" if model_names(model) == ("hill",) else "")
-                     + ").")
+        words.append("Peak control: the largest ||u_i|| of any follower (" + metric_units(model)["u_words"] + ").")
     return "<p class='note'>" + html.escape(" ".join(words)) + "</p>"
 
 
