@@ -21,7 +21,7 @@ Prints, from one run:
 * offscreen rendering throughput at 640x480 in frames/s (render + H.264), overlapped and one
   frame at a time (aim: at least 100 overlapped).
 
-    python benchmarks/bench_logging.py [--horizon-1000 0.3] [--repeats 5]
+    python benchmarks/bench_logging.py [--horizon-1000 0.3] [--repeats 5] [--video-only]
 """
 
 from __future__ import annotations
@@ -260,17 +260,24 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--horizon-1000", type=float, default=0.3)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--video-only", action="store_true", help="only the rendering rate")
     args = ap.parse_args()
     case2 = load_experiment(find_experiment("paper/case2")).resolve(plant="mujoco")
+    if not args.video_only:
+        logging_costs(case2, args)
+    with tempfile.TemporaryDirectory() as tmp:
+        from dacdr.runner import run_experiment
+        # 40 s at the video's default 4x: 300 frames, so that the rate is the frames' own, not the start's
+        out = run_experiment(case2, Path(tmp) / "r", duration=40.0, figures=False)
+        rendering(out)
+
+
+def logging_costs(case2, args):
     overhead("paper case 2 on mujoco, 5 followers, 40 s", build_setup(case2), args.repeats)
     parts(build_setup(case2), 2)
     overhead(f"random digraph, 1000 followers, {args.horizon_1000:g} s", big_setup(1000, args.horizon_1000), 2)
     live_cost(build_setup(case2), args.repeats)
     messages()
-    with tempfile.TemporaryDirectory() as tmp:
-        from dacdr.runner import run_experiment
-        out = run_experiment(case2, Path(tmp) / "r", duration=8.0, figures=False)
-        rendering(out)
 
 
 if __name__ == "__main__":
