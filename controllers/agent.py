@@ -33,6 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from controllers import abi, kernels, native
+from controllers.bound import ProtocolFailed
 
 __all__ = ["AgentController", "LoopTypes", "StepFailed", "RADAU_A", "FINEST_SUBSTEP"]
 
@@ -246,7 +247,7 @@ class AgentController:
         with abi.quiet():
             failed = self._call(fn, *args)
         if failed <= -2:
-            self.equations_raised(-2 - failed, xi, inbox, deg, t)
+            self.equations_raised(-2 - failed, xi, inbox, deg, t, dt)
         if failed >= 0:
             raise StepFailed(f"agent row {failed}: {not_converged(dt, self.levels(dt))}", int(failed))
         self.q = q
@@ -260,14 +261,32 @@ class AgentController:
             self._entries[fn] = abi.Typed(fn)
         return self._entries[fn](*args)
 
-    def equations_raised(self, row: int, XI, INB, DEG, t: float):
-        """The compiled step of agent ``row`` met an equation that raised: raise what the same
-        equations raise in Python at its state of the period's start (the exception itself; or
-        :class:`controllers.ProtocolFailed` where Python does not reproduce it)."""
+    def equations_raised(self, row: int, XI, INB, DEG, t: float, dt: float | None = None):
+        """The compiled step of agent ``row`` over the period [t, t + dt] met an equation that
+        raised: raise what the same equations raise in Python, the exception itself.  First at
+        the agent's state of the period's start; where they do not raise there (an equation that
+        raised at a stage of the step, at another time or state), the period again for this agent
+        alone on the numpy backend, whose every call of an equation is run again in Python where
+        it raises (:meth:`BoundProtocol.explain`).  :class:`controllers.ProtocolFailed` where
+        Python does not reproduce it."""
         sub = self.protocol.subset([row])
         q, xi = self.q[[row]], np.asarray(XI)[[row]]
-        e = sub.combination(q, xi, np.asarray(INB)[[row]], np.asarray(DEG)[[row]], t)
-        sub.explain("rates", 0, q[0], xi[0], e[0], t, row=row)
+        inbox, deg = np.asarray(INB)[[row]], np.asarray(DEG, float)[[row]]
+        e = sub.combination(q, xi, inbox, deg, t)
+        try:
+            sub.explain("rates", 0, q[0], xi[0], e[0], t, row=row)
+        except ProtocolFailed:
+            if dt is None:
+                raise
+            again = AgentController(sub, q, self.deg[[row]], newton_tol=self.newton_tol, max_newton=self.max_newton,
+                                    max_split=self.max_split, backend="numpy")
+            again._level = int(self.kernel["store"].level[row]) if self.kernel is not None else self._level
+            try:
+                with np.errstate(all="ignore"):
+                    again.advance(dt, xi, inbox, deg=deg, t=t)
+            except StepFailed:
+                pass
+            raise
 
     def took_periods(self, q: np.ndarray, split_periods: int) -> None:
         """The states a compiled loop advanced (see :meth:`stepper`), and how many of its

@@ -16,10 +16,11 @@ from controllers.protocol import DESIGN, Protocol, ProtocolError
 __all__ = ["BoundProtocol", "bind"]
 
 
-def bind(protocol: type, *, design: dict, S, params: dict, dims: dict) -> "BoundProtocol":
+def bind(protocol: type, *, design: dict, S, params: dict, dims: dict, ids=None) -> "BoundProtocol":
     """``protocol`` (a :class:`~controllers.protocol.Protocol` subclass) for the agents of ``S``
     (k, s, s): ``design`` has A, B, E, K, P, Pinv, Gamma, L, F, c; ``params`` every declared
-    parameter's value (as parsed: number, bool, list)."""
+    parameter's value (as parsed: number, bool, list); ``ids``: the followers' ids of the rows, by
+    which an error names an agent (else by its row)."""
     S = np.asarray(S, float)
     if S.ndim == 2:
         S = S[None]
@@ -36,8 +37,11 @@ def bind(protocol: type, *, design: dict, S, params: dict, dims: dict) -> "Bound
         shared[name] = params[name] if prm is not None and prm.boolean else (float(v) if v.ndim == 0 else v)
     consts = constants_of(protocol, shared, dims)
     lay = layout(protocol, dims, params, consts)
-    return BoundProtocol(protocol, lay, parameter_buffer(lay, {**values, **consts}, k), k, dict(params),
-                         {**values, **consts})
+    bound = BoundProtocol(protocol, lay, parameter_buffer(lay, {**values, **consts}, k), k, dict(params),
+                          {**values, **consts})
+    if ids is not None:
+        bound.ids = [int(i) for i in ids]
+    return bound
 
 
 class BoundProtocol:
@@ -68,6 +72,8 @@ class BoundProtocol:
         self.p, self.P = lay.p, lay.P
         self.core, self.linear = lay.core, lay.linear
         self.python = PythonEquations(lay, buf)
+        self.origin = None           # the rows these agents are of (a subset's), None: these
+        self.ids = None              # the followers' ids of the rows (of the whole protocol's), None: unknown
         self._fns = None
         self._Jz = None
 
@@ -91,6 +97,10 @@ class BoundProtocol:
 
     def label(self) -> str:
         return self.protocol.label()
+
+    def who(self, row: int) -> str:
+        """Agent ``row`` (of the whole protocol) as an error names it: its follower's id where known."""
+        return f"follower {self.ids[row]}" if self.ids is not None else f"agent row {row}"
 
     # --------------------------------------------------------------- compiled
     @property
@@ -223,27 +233,34 @@ class BoundProtocol:
         noted with the protocol, equation and agent), or :class:`ProtocolFailed` where Python does
         not reproduce it."""
         py = self.python
-        row = i if row is None else row
+        if row is None:
+            row = i if self.origin is None else int(self.origin[i])
         a, b, c = np.asarray(a), np.asarray(b), np.asarray(c)
         e = c
         try:
-            if what == "rates":
-                py.rates(a, b, e, t, i)
-            elif what == "control":
-                py.control(a, b, e, t, i)
-            elif what == "message":
-                py.message(a, b, t, i)
-            elif what == "outputs":
-                py.outputs(a, b, e, t, i)
-            elif what == "send_when":
-                py.send_when(a, b, c, t, i)
-            else:
-                py.rates_jacobian(a, b, e, t, i)
+            with np.errstate(all="ignore"):             # a value that is not finite is said below
+                if what == "rates":
+                    got = py.rates(a, b, e, t, i)
+                elif what == "control":
+                    got = py.control(a, b, e, t, i)
+                elif what == "message":
+                    got = py.message(a, b, t, i)
+                elif what == "outputs":
+                    got = py.outputs(a, b, e, t, i)
+                elif what == "send_when":
+                    got = py.send_when(a, b, c, t, i)
+                else:
+                    got = py.rates_jacobian(a, b, e, t, i)
         except EquationRaised as raised:
             exc = raised.error
-            exc.add_note(f"raised by {self.label()}: {raised.hook}, agent row {row}, t = {t:.6g} s")
+            exc.add_note(f"raised by {self.label()}: {raised.hook}, {self.who(row)}, t = {t:.6g} s")
             raise exc from None
-        raise ProtocolFailed(self.label(), what, row, None)
+        try:
+            finite = all(np.all(np.isfinite(np.asarray(v, complex))) for v in
+                         (got.values() if isinstance(got, dict) else got if isinstance(got, tuple) else [got]))
+        except (TypeError, ValueError):
+            finite = True
+        raise ProtocolFailed(self.label(), what, row, None, t=t, finite=finite, who=self.who(row))
 
     # ---------------------------------------------------------------- packing
     def pack(self, values: dict) -> np.ndarray:
@@ -270,6 +287,7 @@ class BoundProtocol:
         new.buf = np.concatenate([shared, rows.ravel()])
         new.cbuf = new.buf.astype(np.complex128)
         new.k = len(idx)
+        new.origin = idx if self.origin is None else self.origin[idx]
         new.python = PythonEquations(lay, new.buf)
         new._Jz = None if self._Jz is None else self._Jz[idx]
         return new
@@ -282,11 +300,15 @@ _WHAT = {abi.RATES: "rates", abi.CORE: "rates", abi.LINEAR: "rates", abi.CONTROL
 class ProtocolFailed(ProtocolError):
     """An equation raised while a run was under way (agent ``row``); ``error`` the Python exception."""
 
-    def __init__(self, label, what, row, error):
+    def __init__(self, label, what, row, error, *, t=None, finite=True, who=None):
         self.row, self.error, self.what = row, error, what
         if error is None:
-            msg = (f"{label}: its compiled {what} failed for agent row {row}, but the same equations in Python do not "
-                   "(a difference between numba and Python at these values)")
+            at = "" if t is None else f" at t = {t:.6g} s"
+            msg = (f"{label}: its compiled {what} failed for {who or f'agent row {row}'}{at}, but the same equations in "
+                   "Python do not "
+                   + ("(a difference between numba and Python at these values)" if finite else
+                      "raise there: they give a value that is not finite (inf or nan: a division by zero? numba's "
+                      "complex arithmetic of the derivatives raises where numpy gives inf)"))
         else:
             msg = f"{type(error).__name__}: {error}"
         super().__init__(msg)

@@ -166,7 +166,7 @@ def build_protocol(exp: Experiment, graph: Digraph, model: LinearModel, S: np.nd
               "Gamma": des.Gamma, "L": des.L, "F": des.F, "c": des.c}
     p = exp.protocol
     try:
-        return bind(p.protocol, design=design, S=S, params=p.params, dims=exp.dims())
+        return bind(p.protocol, design=design, S=S, params=p.params, dims=exp.dims(), ids=graph.followers)
     except ProtocolError as exc:
         raise ConfigError(_located(p, str(exc))) from None
 

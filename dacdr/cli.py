@@ -565,10 +565,14 @@ def one_line(text: str) -> str:
 
 
 @contextlib.contextmanager
-def _protocol_notices():
-    """Every command that loads a file of protocol code (``dacdr design``, ``run``, ``sweep``,
-    ``warm``, ``render`` of such a run, ...) says on stderr which file it runs
-    (:data:`controllers.custom.log`), before it runs it."""
+def _protocol_notices(on: bool = True):
+    """Every command that loads a file of protocol code an experiment names (``dacdr design``,
+    ``run``, ``sweep``, ``warm``, ``render`` of such a run, ...) says on stderr which file it runs
+    (:data:`controllers.custom.log`), before it runs it; not ``dacdr protocols``, the listing of
+    the shipped ones."""
+    if not on:
+        yield
+        return
     import logging
     from controllers.custom import log
     handler = logging.StreamHandler(sys.stderr)
@@ -599,7 +603,7 @@ def _main(argv) -> int:
         print(f"dacdr: error: --seed should be >= 0: got {args.seed}", file=sys.stderr)
         return 2
     try:
-        with _protocol_notices():
+        with _protocol_notices(args.func is not _cmd_protocols):
             return args.func(args)
     except DacdrError as exc:
         print(f"dacdr: error: {one_line(str(exc))}", file=sys.stderr)
@@ -614,6 +618,10 @@ def _main(argv) -> int:
         print("dacdr: interrupted" + (f"; {one_line(str(exc))}" if str(exc) else ""), file=sys.stderr)
         return 130
     except Exception as exc:          # an equation of a protocol of your own raised while the run went
+        from controllers import ProtocolFailed
+        if isinstance(exc, ProtocolFailed):          # ... where Python does not raise the same
+            print(f"dacdr: error: {one_line(str(exc))}; nothing of the run is kept", file=sys.stderr)
+            return 2
         notes = [n for n in getattr(exc, "__notes__", ()) if n.startswith("raised by protocol")]
         if not notes:
             raise

@@ -34,7 +34,7 @@ import numpy as np
 
 from controllers import AgentController, StepFailed, native
 from controllers.agent import not_converged
-from dacdr.errors import ConfigError, DivergedError
+from dacdr.errors import ConfigError, DivergedError, RunError
 from dacdr.faults.actuation import NEVER, cut_dead
 from dacdr.faults.spec import agent_fault_periods
 from dacdr.faults.network import Network
@@ -296,6 +296,7 @@ class _Loop:
         self.progress, self.sink = progress, sink
         self.ctrl = AgentController(setup.protocol, initial_q(setup), setup.graph.in_degree)
         self.measured = not layers.sensing.ideal       # log what the controllers measured beside the exact xi
+        self.measured_once = False                     # the plant's measurement checked (its first)
         self.native = getattr(plant, "native_step", None)
         runner = getattr(plant, "periods_runner", None)
         self.runner = runner(self.ctrl, layers) if runner is not None and whole_periods else None
@@ -303,12 +304,29 @@ class _Loop:
         self.keep = keep
         self.times = array("d")                     # the samples' times (keep=False: all that is kept)
 
+    def _check_measured(self, xF, xL) -> None:
+        """The plant's first measurement is of the formation's shapes, (N, n) and (M, n): a
+        RunError that names the plant's class and what it gave, else (a plant of one's own) the
+        controllers would raise somewhere below it."""
+        g, n = self.setup.graph, self.setup.model.n
+        want = ((len(g.followers), n), (len(g.leaders), n))
+        got = tuple(np.shape(a) for a in (xF, xL))
+        for who, w, gv in zip(("followers'", "leaders'"), want, got):
+            if gv != w:
+                cls = type(self.plant)
+                raise RunError(f"the plant {self.setup.experiment.experiment.plant!r} ({cls.__module__}.{cls.__qualname__}): "
+                               f"measure() gave the {who} states of shape {gv}; expected {w} (one row for every "
+                               f"{who[:-2]}, n = {n} states)")
+        self.measured_once = True
+
     def start(self, k: int) -> tuple:
         """Period k up to the held input, and its log sample where one falls: returns what the
         controllers' step takes, (xi, inbox, deg)."""
         setup, plant, layers, ctrl, pr = self.setup, self.plant, self.layers, self.ctrl, self.setup.protocol
         t = k * self.timing.control_dt
         xF, xL = plant.measure()
+        if not self.measured_once:
+            self._check_measured(xF, xL)
         xi = layers.measure(k, xF, xL, ctrl, t)
         m, inbox, deg = layers.exchange(k, ctrl, xi, t)
         e = (ctrl.deg if deg is None else deg)[:, None] * m - inbox          # e_i = deg_i m_i - inbox_i

@@ -46,3 +46,22 @@ class MayFail(AdaptiveObserver):
     its process (2) a while into its run: one protocol, compiled once, three ways to end."""
     fail = Param(0.0, doc="0: never; 1: raise at large errors; 2: kill the process there")
     theta = State("n", initial=uniform(-10.0, 10.0), rate=may_fail)
+
+
+def late(theta, alpha, xi, e, Acl, BK, Pinv, t, at, how):
+    """The adaptive theta rate up to t = ``at``; past it, with ``how`` 1 it raises, with 2 (from
+    it on) it divides by zero (numpy: inf; numba's complex arithmetic, the derivatives': raises)."""
+    rate = adaptive_theta_rate(theta, alpha, xi, e, Acl, BK, Pinv)
+    if how == 1.0 and t > at:
+        raise RuntimeError("this protocol gives up past its time")
+    if how == 2.0 and t >= at:
+        return rate / (at - at)
+    return rate
+
+
+class LateFail(AdaptiveObserver):
+    """The built-in law until t = ``at`` (inside a control period: at a stage of its implicit step,
+    not at the period's start), then it raises (``how`` 1) or divides by zero (2)."""
+    at = Param(0.0505, doc="the time past which it fails (s)")
+    how = Param(1.0, doc="1: raise; 2: divide by zero")
+    theta = State("n", initial=uniform(-10.0, 10.0), rate=late)

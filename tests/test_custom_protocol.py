@@ -350,6 +350,36 @@ def test_bad_protocols_are_refused_with_one_line_and_nothing_written(paper_dir, 
     assert not (tmp_path / "runs").exists() and captured.out == ""
 
 
+@pytest.mark.parametrize("plant, how", [("linear-sampled", 1.0), ("mujoco", 1.0), ("linear-sampled", 2.0)],
+                         ids=["raises-linear-sampled", "raises-mujoco", "divides-by-zero"])
+def test_an_equation_that_fails_inside_a_control_period_is_named(paper_dir, tmp_path, capsys, plant, how):
+    """An equation that raises past a time inside a control period (at the second stage of the
+    implicit step, t = 0.051 s of the period from 0.050 s, not at the period's start where Python
+    would first look) stops the run in one line with the Python error, its equation, the follower
+    by its id and the stage's time, exit code 2, nothing written; on the sampled plants as on the
+    mujoco plant's compiled loop.  One that divides by zero there (numpy gives inf, numba's complex
+    arithmetic of the derivatives raises) is said to give a value that is not finite."""
+    protos = Path(__file__).parent / "failing_protocols.py"
+    doc = _case2(paper_dir, **{"class": f"{protos}:LateFail", "how": how})
+    doc["experiment"]["duration"] = 0.1
+    f = tmp_path / "exp.toml"
+    f.write_text(dumps_toml(doc))
+    capsys.readouterr()
+    assert main(["run", str(f), "--plant", plant, "--no-figures", "--out", str(tmp_path / "run")]) == 2
+    captured = capsys.readouterr()
+    lines = [ln for ln in captured.err.strip().splitlines() if "running protocol code" not in ln]
+    assert len(lines) == 1 and "Traceback" not in captured.err, captured.err
+    if how == 1.0:
+        assert re.fullmatch(r"dacdr: error: RuntimeError: this protocol gives up past its time \(raised by protocol "
+                            r"'LateFail' \(failing_protocols\.py\): the rate of theta \(late\(\)\), follower 1, "
+                            r"t = 0\.051 s\); nothing of the run is kept", lines[0]), lines[0]
+    else:
+        assert re.fullmatch(r"dacdr: error: protocol 'LateFail' \(failing_protocols\.py\): its compiled rates failed "
+                            r"for follower 1 at t = 0\.05\d* s, .* not finite .*; nothing of the run is kept",
+                            lines[0]), lines[0]
+    assert not (tmp_path / "run").exists()
+
+
 OUTPUTS = '''
 from controllers import Output, Protocol, State, mv, quad
 
@@ -410,6 +440,8 @@ def test_an_equation_that_complex_step_cannot_differentiate_is_named_before_anyt
     f.write_text(dumps_toml(doc))
     assert main(["design", str(f)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
+    assert err[0] == NOTICE.format(f.parent / "absolute.py"), err           # the file named first
+    err = err[1:]
     assert len(err) == 1 and re.fullmatch(
         r"dacdr: error: protocol 'MyAdaptive' \(absolute.py\): the derived d b/d (alpha|b) of the rate of b "
         r"\(b_rate\(\)\) is 0 where central differences give -?[\d.e+-]+, at follower \d+: the rate of b "

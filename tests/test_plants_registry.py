@@ -162,6 +162,35 @@ def test_a_plant_of_your_own_named_by_its_file_runs_from_the_command_line(tmp_pa
         assert not (tmp_path / "bad").exists()
 
 
+@pytest.mark.parametrize("wrong", ["followers", "leaders"])
+def test_a_plant_that_measures_the_wrong_shape_is_one_line(tmp_path, paper_dir, capsys, monkeypatch, wrong):
+    """A plant of your own whose ``measure()`` gives the followers' states of the wrong shape (three
+    columns, not the model's six) or the leaders' of one too many rows: ``dacdr run`` stops at its
+    first measurement with one line that names the plant, its class and the shapes given and
+    expected, exit code 2, nothing written."""
+    bad = {"followers": "return self.xF[:, :3].copy(), self.xL.copy()",
+           "leaders": "return self.xF.copy(), np.vstack([self.xL, self.xL])"}[wrong]
+    (tmp_path / "toy_plant.py").write_text(textwrap.dedent(TOY).replace(
+        "return self.xF.copy(), self.xL.copy()", bad))
+    monkeypatch.chdir(tmp_path)
+    from dacdr.cli import main
+    capsys.readouterr()
+    before = dict(REGISTRY)
+    try:
+        code = main(["run", "--no-figures", "--duration", "0.05", str(paper_dir / "case2.toml"), "--plant",
+                     "toy_plant.py:toy", "--out", str(tmp_path / "run")])
+    finally:                                   # the file's import registered "toy" in this process
+        REGISTRY.clear()
+        REGISTRY.update(before)
+        sys.modules.pop("toy_plant", None)
+    errors = [ln for ln in capsys.readouterr().err.strip().splitlines() if not ln.startswith("dacdr: running")]
+    given, expected = {"followers": ("(5, 3)", "(5, 6)"), "leaders": ("(2, 6)", "(1, 6)")}[wrong]
+    assert code == 2 and errors == [
+        f"dacdr: error: the plant 'toy' (toy_plant.ToyPlant): measure() gave the {wrong}' states of shape {given}; "
+        f"expected {expected} (one row for every {wrong[:-1]}, n = 6 states)"], errors
+    assert not (tmp_path / "run").exists()
+
+
 def test_a_campaign_on_a_plant_of_your_own_runs_it_in_its_worker_processes(tmp_path, paper_dir):
     """A campaign (2 points, on 2 worker processes of a local Dask cluster) of an experiment file
     whose ``experiment.plant`` names a file of its own: each worker, a fresh process, imports the

@@ -97,7 +97,7 @@ def test_an_equation_that_raises_in_the_compiled_right_hand_side_is_told(paper_d
         with pytest.raises(RuntimeError, match="this protocol gives up at large errors") as raised, abi.quiet():
             f(1.25, big)                                     # quiet: as simulate_reference calls it
         said.append(raised.value.__notes__)
-    assert said[0] == said[1] and "t = 1.25 s" in said[0][-1] and "agent row" in said[0][-1], said
+    assert said[0] == said[1] and "t = 1.25 s" in said[0][-1] and "follower 4," in said[0][-1], said
 
 
 def test_free_leader_follows_expm(paper_run):

@@ -291,16 +291,17 @@ def periods_runner(phys: Physics, act: Actuation, thrusters, ctrl, layers, dt: f
         took(done + (status == STALLED), status == STALLED, int(report[SATURATED]), float(worst))
         ctrl.took_periods(Q, int(report[SPLIT]))
         if status == RAISED:
-            _explain(ctrl, int(report[OP]), row, Q, w, faults, (k + done) * dt)
+            _explain(ctrl, int(report[OP]), row, Q, w, faults, (k + done) * dt, dt)
         return done, row, status == STALLED
 
     return run
 
 
-def _explain(ctrl, op: int, row: int, Q, w: Work, faults, t: float):
-    """Raise what the protocol's equation ``op`` that raised in the loop raises in Python."""
+def _explain(ctrl, op: int, row: int, Q, w: Work, faults, t: float, dt: float):
+    """Raise what the protocol's equation ``op`` that raised in the loop's period [t, t + dt]
+    raises in Python."""
     if op == abi.CORE:
-        ctrl.equations_raised(row, w.xi, w.inbox, w.deg, t)
+        ctrl.equations_raised(row, w.xi, w.inbox, w.deg, t, dt)
     what = {abi.CONTROL: "control", abi.MESSAGE: "message", abi.TRIGGER: "send_when"}[op]
     b, c = (faults.sent, faults.e_last) if op == abi.TRIGGER else (w.xi, w.e)
     ctrl.protocol.subset([row]).explain(what, 0, Q[row], b[row], c[row], t, row=row)
