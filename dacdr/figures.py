@@ -6,7 +6,8 @@ two columns, text kept as text in SVG, TrueType in PDF) and written in each form
 every kind of curve is in a legend; a title names the experiment, the plant and every key set
 over the file (``--set``, ``--plant``, ``--duration``, ``--seed``).
 
-* ``error_norms``: ||xi_i(t)|| per follower, log scale, with the tolerance (Fig. 2a, 2b),
+* ``error_norms``: ||xi_i(t)|| per follower, log scale, with the tolerance (Fig. 2a, 2b), and
+  the stacked ||xi|| the run's convergence is judged on, with its convergence time,
 * ``alpha_b``: alpha_i thick, b_i thin, and another run's alpha_i dashed (Fig. 2c),
 * :func:`plot_fig2`: the three panels of Fig. 2, (a) case 1's errors, (b) case 2's, (c) case 2's
   alpha_i and b_i with the no-filter run's alpha_i dashed, captioned as in the paper.
@@ -23,7 +24,7 @@ import numpy as np
 
 from dacdr.errors import ConfigError
 from dacdr.files import replacing
-from dacdr.metrics import error_norms
+from dacdr.metrics import error_norms, stacked_error
 from dacdr.models import units
 from dacdr.readers import is_number
 
@@ -126,7 +127,10 @@ def _save(fig, stem: Path, formats, dpi) -> list[Path]:
     return out
 
 
-def _errors_axes(ax, run, *, legend: bool = True):
+def _errors_axes(ax, run, *, legend: bool = True, metric: bool = False):
+    """||xi_i(t)|| per follower and the tolerance (the paper's Fig. 2a, 2b); ``metric``: with what
+    the run's convergence is judged on beside them, the stacked ||xi|| (tracking: the containment
+    error of a run of several leaders is of x, not drawn here) and the convergence time."""
     err = error_norms(run.xi)
     many = err.shape[1] > MANY
     for i, (fid, c) in enumerate(zip(run.followers, _colors(len(run.followers)))):
@@ -134,8 +138,17 @@ def _errors_axes(ax, run, *, legend: bool = True):
                     label=None if many else rf"$\|\xi_{{{fid}}}\|$")
     if many:
         ax.plot([], [], color="0.4", lw=0.8, label=rf"$\|\xi_i\|$, each of {err.shape[1]} followers")
+    summary = (run.summary or {}) if metric else {}
+    tracking = str(summary.get("error_kind", "tracking")).startswith("tracking")
+    if metric and tracking:
+        ax.semilogy(run.t, np.maximum(stacked_error(run.xi), 1e-16), color="k", lw=1.6,
+                    label=r"$\|\xi\|$, every follower stacked")
     tol = run.config["experiment"]["tolerance"]
     ax.axhline(tol, color="k", ls=":", lw=0.8, label=f"tolerance {tol:g}")
+    ct = summary.get("convergence_time")
+    if ct is not None:
+        ax.axvline(ct, color="k", ls="--", lw=0.8,
+                   label=f"converged, t = {ct:g} s" + ("" if tracking else " (the containment error)"))
     ax.set_xlabel("t (s)")
     ax.set_ylabel(rf"$\|\xi_i\|$ ({_xi_unit(run)})")
     if legend:
@@ -172,10 +185,11 @@ def _adaptive_axes(ax, run, *, compare=None, compare_label="no filter", legend: 
 
 
 def errors_figure(run, *, title=None):
-    """Fig. 2a/2b as a matplotlib Figure: ||xi_i(t)|| per follower, log scale, the tolerance."""
+    """Fig. 2a/2b as a matplotlib Figure: ||xi_i(t)|| per follower, log scale, the tolerance, with
+    the stacked ||xi|| the run's convergence is judged on and its convergence time."""
     with _style() as plt:
         fig, ax = plt.subplots()
-        _errors_axes(ax, run)
+        _errors_axes(ax, run, metric=True)
         ax.set_title(title, loc="left") if title else _title(ax, run, "consensus error norms")
     return fig
 

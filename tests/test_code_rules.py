@@ -294,7 +294,7 @@ def _tracked_text():
 
 
 # a path into the repository, as code, docs and experiment files cite them
-_CITED_PATH = re.compile(r"(?<![\w/.-])((?:docs|tests|experiments|benchmarks|controllers|dacdr|mjcf)/[\w./-]*\w"
+_CITED_PATH = re.compile(r"(?<![\w/.-])((?:docs|tests|experiments|benchmarks|controllers|dacdr|mjcf|shared)/[\w./-]*\w"
                          r"\.(?:md|py|toml|xml|json|mplstyle))\b")
 
 
@@ -320,10 +320,12 @@ def test_nothing_points_at_a_file_that_is_not_in_the_repository():
 
 def test_the_reference_check_sees_a_missing_file(tmp_path):
     """The pattern of the check above finds a path to a file that does not exist."""
-    text = "see docs/no-such-page.md and tests/test_docs.py, not `experiments/paper/case9.toml`"
+    text = ("see docs/no-such-page.md and tests/test_docs.py, not `experiments/paper/case9.toml` or the notes "
+            "beside the repository (`shared/notes/x.md`)")
     found = [m.group(1) for m in _CITED_PATH.finditer(text)]
-    assert found == ["docs/no-such-page.md", "tests/test_docs.py", "experiments/paper/case9.toml"]
-    assert [f for f in found if not (ROOT / f).exists()] == ["docs/no-such-page.md", "experiments/paper/case9.toml"]
+    assert found == ["docs/no-such-page.md", "tests/test_docs.py", "experiments/paper/case9.toml", "shared/notes/x.md"]
+    assert [f for f in found if not (ROOT / f).exists()] == ["docs/no-such-page.md", "experiments/paper/case9.toml",
+                                                             "shared/notes/x.md"]
 
 
 def test_no_issue_numbers_in_code_tests_or_docs():

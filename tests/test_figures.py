@@ -73,7 +73,19 @@ def test_every_axis_has_a_unit_and_every_curve_kind_a_legend(mujoco_run, nofilte
             for label in (ax.get_xlabel(), ax.get_ylabel()):
                 assert UNIT.search(label), (name, label)
     errors = _legend_texts(figs["errors"].axes[0])
-    assert [f"$\\|\\xi_{{{i}}}\\|$" for i in run.followers] + ["tolerance 0.001"] == errors
+    ct = run.summary["convergence_time"]
+    assert [f"$\\|\\xi_{{{i}}}\\|$" for i in run.followers] + ["$\\|\\xi\\|$, every follower stacked", "tolerance 0.001"] \
+        + ([f"converged, t = {ct:g} s"] if ct is not None else []) == errors
+    # the stacked line is what the run's convergence is judged on: ||xi|| of every follower stacked
+    from dacdr.metrics import stacked_error
+    stacked = next(ln for ln in figs["errors"].axes[0].get_lines() if ln.get_label().endswith("stacked"))
+    np.testing.assert_allclose(stacked.get_ydata(), np.maximum(stacked_error(run.xi), 1e-16), rtol=1e-15)
+    np.testing.assert_allclose(stacked.get_ydata()[-1], run.summary["final_error"], rtol=1e-12)
+    run.summary = {**run.summary, "convergence_time": 1.5}       # and where it converged, when: a dashed line
+    fig = figures.errors_figure(run)
+    assert _legend_texts(fig.axes[0])[-1] == "converged, t = 1.5 s"
+    assert any(ln.get_linestyle() == "--" and list(ln.get_xdata()) == [1.5, 1.5] for ln in fig.axes[0].get_lines())
+    figures._plt().close(fig)
     kinds = " ".join(_legend_texts(figs["compare"].axes[0]))
     assert "(thick)" in kinds and "(thin)" in kinds and "no filter (dashed)" in kinds
     assert all(f"follower {i}" in kinds for i in run.followers)
