@@ -808,6 +808,10 @@ def _log_path(p: Path) -> Path:
     """The ``run.mcap`` of a run directory, or ``p`` itself; RunError where there is none."""
     mcap_path = p / "run.mcap" if p.is_dir() else p
     if not mcap_path.is_file():
+        config = p / "config.resolved.toml"
+        if p.is_dir() and (p / "summary.json").is_file() and config.is_file():   # a campaign's --keep summaries
+            raise RunError(f"no run log at {shown(mcap_path)}: the run was kept as its summary only (a campaign's "
+                           f"--keep summaries); dacdr run {shown(config)} runs it again with its log")
         raise RunError(f"no run log at {shown(mcap_path)}")
     return mcap_path
 

@@ -352,7 +352,10 @@ def test_a_run_past_its_timeout_is_a_timeout_row(tmp_path):
     assert not list((root / "runs").iterdir())
 
 
-def test_keep_summaries_and_the_report(tmp_path):
+def test_keep_summaries_and_the_report(tmp_path, capsys):
+    """``--keep summaries`` keeps each run's summary, record and resolved file, and the report
+    reads them; ``dacdr plot`` of such a run says in one line that it has no log and the command
+    that runs it again with one, which gives its numbers."""
     path = _campaign(tmp_path, grid={"protocol.sigma": "[0.0, 1.0]", "protocol.k": "[1.0, 2.0]"}, seeds=2)
     root, _ = run_campaign(path, tmp_path / "camp", workers=0, keep="summaries", progress=False)
     for d in (root / "runs").iterdir():
@@ -360,6 +363,16 @@ def test_keep_summaries_and_the_report(tmp_path):
     assert main(["report", str(root)]) == 0
     page = (root / "report.html").read_text()
     assert "<h2>protocol.k</h2>" in page and "<h2>protocol.k x protocol.sigma</h2>" in page and "Wilson 95 %" in page
+    one = sorted((root / "runs").iterdir())[0]
+    capsys.readouterr()
+    assert main(["plot", str(one)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    again = f"dacdr run {one / 'config.resolved.toml'} runs it again with its log"
+    assert len(err) == 1 and "kept as its summary only" in err[0] and err[0].endswith(again), err
+    assert main(["run", "--no-figures", str(one / "config.resolved.toml"), "--out", str(tmp_path / "again")]) == 0
+    a, b = (json.loads((d / "summary.json").read_text()) for d in (one, tmp_path / "again"))
+    for key in ("final_error", "max_error", "convergence_time", "peak_control"):
+        assert a[key] == b[key], key
 
 
 def test_keep_summaries_writes_no_log_and_the_same_summary(tmp_path, monkeypatch):
