@@ -25,6 +25,7 @@ import hashlib
 import importlib.util
 import inspect
 import os
+import re
 import sys
 import threading
 from dataclasses import dataclass
@@ -450,7 +451,8 @@ def compiled(lay: Layout) -> tuple[int, int, object]:
             spec.loader.exec_module(module)
         except Exception as exc:
             del sys.modules[modname]
-            raise ProtocolError(f"{label}: numba cannot compile its equations: {_first_line(exc)}") from None
+            raise ProtocolError(f"{label}: numba cannot compile its equations{_where(exc, eqs)}: "
+                                f"{_first_line(exc)}{_hint(exc)}") from None
         out = (module.protocol_real.address, module.protocol_complex.address, module)
         _LOADED[key] = out
         return out
@@ -458,6 +460,49 @@ def compiled(lay: Layout) -> tuple[int, int, object]:
 
 def _safe(name: str) -> str:
     return "".join(ch if ch.isalnum() else "_" for ch in str(name))[:40] or "protocol"
+
+
+def _where(exc, eqs) -> str:
+    """Which equation, and its line, numba was compiling where it failed (a lowering error's
+    message names neither): the innermost frame of the traceback that compiles one of the
+    protocol's equations ``eqs`` (a dispatcher's, a compiler's or a type inference's function),
+    and the last statement of that equation's file a frame below it was at; "" where none."""
+    by_id = {id(fn): key for key, fn in eqs.items()}
+    found, line, tb = None, None, exc.__traceback__
+    while tb is not None:
+        local = tb.tb_frame.f_locals
+        me = local.get("self")
+        for fn in (getattr(me, "py_func", None), getattr(getattr(me, "func_id", None), "func", None)):
+            if fn is not None and id(fn) in by_id:
+                found, line = by_id[id(fn)], None
+        if found is not None:
+            for name in ("inst", "stmt", "loc"):
+                loc = getattr(local.get(name), "loc", local.get(name))
+                if getattr(loc, "filename", None) == eqs[found].__code__.co_filename and getattr(loc, "line", None):
+                    line = loc.line
+        tb = tb.tb_next
+    if found is None:        # a typing error: its message quotes the function and line it was typing
+        for m in re.finditer(r'File "([^"]+)", line (\d+):\s*\n\s*def (\w+)\(', str(exc)):
+            key = next((k for k, fn in eqs.items() if getattr(fn, "__name__", None) == m.group(3)
+                        and Path(fn.__code__.co_filename).name == Path(m.group(1)).name), None)
+            if key is not None:
+                found, line = key, int(m.group(2))
+                break
+    if found is None:
+        return ""
+    fn = eqs[found]
+    return f" ({hook_name(found, fn)}, {Path(fn.__code__.co_filename).name}" + (f", line {line})" if line else ")")
+
+
+def _hint(exc) -> str:
+    """What to write instead, where numba failed on an order of complex numbers (the complex
+    copy of the equations, for their derivatives by complex step)."""
+    text = str(exc)
+    if "complex128" in text and any(f"function {op}>" in text for op in ("lt", "gt", "le", "ge")) or \
+            "complex128" in text and any(f"({op}" in text or f"{op}(" in text for op in ("min", "max")):
+        return (" (the derivatives run the equations on complex numbers, which have no order: min, max and "
+                "comparisons of a state, xi or e take x.real)")
+    return ""
 
 
 def _first_line(exc) -> str:

@@ -281,6 +281,15 @@ MyAdaptive.rates_jacobian = staticmethod(wrong_jacobian)
     "not a protocol": (MINE + "\nclass Helper:\n    pass\n", "Helper", r"Helper is not a protocol: a protocol subclasses "
                                                                        r"controllers.Protocol"),
     "no such class": (MINE, "Theirs", r"broken.py has no class Theirs"),
+    # numba's own errors, with the equation and (where numba says it) the line: an order of complex
+    # numbers (the derivatives' copy), the abs of an array
+    "a min of a state": (MINE.replace("    return filter_rate * (alpha - b)", "    return filter_rate * (min(alpha, 9.0) - b)"),
+                         "MyAdaptive", r"numba cannot compile its equations \(the rate of b \(b_rate\(\)\), broken.py\): "
+                                       r".*complex128.* min, max and comparisons of a state, xi or e take x.real\)$"),
+    "abs of an array": (MINE.replace("    return mv(Acl, theta) + (alpha", "    return abs(mv(Acl, theta)) + (alpha"),
+                        "MyAdaptive", r"numba cannot compile its equations \(the rate of theta \(theta_rate\(\)\), "
+                                      r"broken.py, line 10\): TypingError: No implementation of function "
+                                      r"Function\(<built-in function abs>\) found for signature: >>> abs\(array"),
 }
 
 
