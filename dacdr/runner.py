@@ -93,6 +93,7 @@ def simulate(setup: Setup, *, progress=None, sink=None, keep: bool = True):
             for k, t in enumerate(out["t"]):
                 sink(float(t), {key: a[k] for key, a in out.items() if key != "t"})
         info["interrupted"] = False
+        info.setdefault("diverged", None)         # the keys of a sampled plant's summary (a solver failure raises)
         return out, info
     from dacdr.sampled import run_sampled
     from dacdr.threads import for_run

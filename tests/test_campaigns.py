@@ -404,7 +404,8 @@ def test_wilson_interval():
 
 
 BAD = [
-    ("unknown dotted key", {"grid": {"protocol.sigmaa": "[0.0, 1.0]"}}, r"unknown key protocol.sigmaa"),
+    ("unknown dotted key", {"grid": {"protocol.sigmaa": "[0.0, 1.0]"}},
+     r"^dacdr: error: sweep.grid names a key the experiment has not: unknown key protocol.sigmaa \(protocol"),
     ("empty ranges", {"sampler": "lhs", "n": 4, "ranges": {}}, r"sweep.ranges is empty: sampler = 'lhs' needs"),
     ("empty grid list", {"grid": {"protocol.sigma": "[]"}}, r'sweep.grid."protocol.sigma" should be a non-empty list'),
     ("an unquoted dotted key", {"grid": {"protocol.sigma": "[0.5, 1.0]"}, "unquoted": True},
@@ -424,7 +425,13 @@ BAD = [
      r"sweep.n is missing: sampler = 'lhs' needs the number of points"),
     ("grid keys under random", {"sampler": "random", "n": 4, "grid": {"protocol.sigma": "[0.0, 1.0]"}},
      r"sweep.grid \(protocol.sigma\) is for sampler = 'grid'"),
-    ("bad value", {"grid": {"protocol.sigma": "[0.0, -1.0]"}}, r"point 1 \(protocol.sigma = -1.0\) .*protocol.sigma should be >= 0"),
+    # a bad value is blamed on the key and value; two values fine alone but not together on the point
+    ("bad value", {"grid": {"protocol.sigma": "[0.0, -1.0]"}},
+     r"^dacdr: error: sweep.grid: protocol.sigma = -1.0 makes no valid experiment: protocol.sigma should be >= 0"),
+    ("a bad pair of values", {"grid": {"experiment.plant": '["mujoco", "linear"]', "network.delay": "[0.0, 0.02]"},
+                              "plant_swept": True},
+     r"^dacdr: error: sweep: point 2 \(experiment.plant = 'linear', network.delay = 0.0\) is no valid experiment: "
+     r"experiment.plant = 'linear' is the ideal continuous-time reference"),
     # a mistake of sweep.set breaks every point: it is blamed on sweep.set, not on point 0's values
     ("bad set key", {"grid": {"protocol.sigma": "[0.0, 1.0]"}, "sets": {"experiment.duraton": 1.0}},
      r"^dacdr: error: sweep.set makes no valid experiment \(at every point\): unknown key experiment.duraton"),
@@ -434,8 +441,11 @@ BAD = [
 @pytest.mark.parametrize("label, spec, match", BAD, ids=[b[0] for b in BAD])
 def test_bad_campaign_files_exit_2_one_line_nothing_written(tmp_path, capsys, label, spec, match):
     import re
-    path = _campaign(tmp_path, **{k: v for k, v in spec.items() if k not in ("grid", "unquoted", "under_sweep")},
+    path = _campaign(tmp_path, **{k: v for k, v in spec.items() if k not in ("grid", "unquoted", "under_sweep",
+                                                                            "plant_swept")},
                      grid=spec.get("grid"))
+    if spec.get("plant_swept"):                   # the plant a key of the grid, not of sweep.set
+        path.write_text(path.read_text().replace('"experiment.plant" = "linear-sampled"\n', ""))
     if spec.get("unquoted"):                      # as TOML reads protocol.sigma = [...]: [sweep.grid.protocol]
         path.write_text(path.read_text().replace('"protocol.sigma" =', "protocol.sigma ="))
     if spec.get("under_sweep"):

@@ -31,6 +31,7 @@ def test_resolved_config_reproduces_the_run_bit_for_bit(tmp_path, paper_dir, cap
     sa, sb = a.summary, b.summary
     for key in ("final_error", "peak_control", "final_alpha", "final_b", "convergence_time"):
         assert sa[key] == sb[key]
+    assert sa["interrupted"] is False and sa["diverged"] is None        # the keys a sampled plant's summary has
     # a different seed draws different states
     third = tmp_path / "third"
     assert main(["run", "--no-figures", str(paper_dir / "case2.toml"), "--out", str(third), "--duration", "1",

@@ -170,8 +170,15 @@ class Campaign:
             return False
         if fails(self.base):
             return f"sweep.experiment: {shown(self.experiment_path)} is no valid experiment: {exc}"
-        if self.set and fails(apply_overrides(self.base, list(self.set.items()), "sweep.set", base=self.path.parent)):
+        with_set = apply_overrides(self.base, list(self.set.items()), "sweep.set", base=self.path.parent)
+        if self.set and fails(with_set):
             return f"sweep.set makes no valid experiment (at every point): {exc}"
+        where = "sweep." + ("grid" if self.sampler == "grid" else "ranges")
+        for k, v in values.items():            # one key of the point alone: the key itself, or its value
+            if fails(apply_overrides(with_set, [(k, v)], where, base=self.path.parent)):
+                if f"unknown key {k} " in f"{exc} ":
+                    return f"{where} names a key the experiment has not: {exc}"
+                return f"{where}: {k} = {v!r} makes no valid experiment: {exc}"
         at = ", ".join(f"{k} = {v!r}" for k, v in values.items())
         return f"sweep: point {p} ({at}) is no valid experiment: {exc}"
 
