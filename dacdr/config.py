@@ -602,10 +602,16 @@ def _initial_section(doc: dict, decl) -> tuple:
                 raise ConfigError(f"initial.{key}.uniform has lo > hi: got [{lo}, {hi}]")
             initial[key] = Uniform(lo, hi)
         elif not isinstance(v, list):
+            if not is_number(v):
+                raise ConfigError(f"initial.{key} should be a number (for every agent and entry), a list of every "
+                                  f"agent's values or {{ uniform = [lo, hi] }}: got {_type_name(v)} ({v!r:.60})")
             initial[key] = _number({key: v}, key, "initial")          # one number for every agent and entry
         else:
             scalar = key in decl.states and decl.states[key].size is None
-            initial[key] = _array(v, f"initial.{key}", ndim=1 if scalar else 2)
+            initial[key] = _array(v, f"initial.{key}", ndim=1 if scalar else 2,
+                                  what="one value for every follower" if scalar else
+                                  f"a row of {'x' if key == 'x' else key}'s entries for every "
+                                  f"{'agent' if key == 'x' else 'follower'}")
     offset = _array(t["offset"], "initial.offset", shape=(6,)) if "offset" in t else None
     return initial, offset
 

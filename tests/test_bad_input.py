@@ -106,6 +106,12 @@ CASES = [
      r"protocol.rho = 20.0 is below Theorem 1's bound 4 c g_max / lambda_0 = 31.2517"),
     ("explicit x shape", lambda d: edit(d, "initial", "x", [[0.0] * 6] * 5),
      r"initial.x has the wrong shape; expected \(6, 6\)"),
+    ("a flat list of a vector state", lambda d: edit(d, "initial", "theta", [1.0, 2.0]),
+     r"initial.theta should be 2-dimensional \(a row of theta's entries for every follower\); got an array of shape "
+     r"\(2,\)$"),
+    ("a string for a state", lambda d: edit(d, "initial", "theta", "a"),
+     r"initial.theta should be a number \(for every agent and entry\), a list of every agent's values or "
+     r"\{ uniform = \[lo, hi\] \}: got a string \('a'\)$"),
     ("rates do not divide", lambda d: edit(edit(d, "experiment", "physics_rate", 1000.0), "experiment", "control_rate", 300.0),
      r"experiment.physics_rate \(1000 Hz\) must be an integer multiple of experiment.control_rate \(300 Hz\)"),
     ("mujoco needs hill", lambda d: edit(edit_matrices(d), "experiment", "plant", "mujoco"),
