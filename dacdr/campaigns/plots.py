@@ -29,6 +29,9 @@ __all__ = ["Metric", "METRICS", "MAX_SERIES", "error_note", "SUCCESS_LABEL", "va
 
 #: more combinations of the other swept keys than this, and a panel pools them
 MAX_SERIES = 6
+#: how far apart the series (and, a third of it, a value's runs) are drawn at a value, in the
+#: smallest gap between the values
+SPREAD = 0.08
 
 SUCCESS_LABEL = "success rate (converged; Wilson 95 %)"
 
@@ -107,7 +110,9 @@ class _XAxis:
         self.continuous = continuous
         vals = list(dict.fromkeys(col.tolist()))
         self.numeric = continuous or is_numeric(col)
+        self.names = {}                     # a numeric value's tick label: as the tables write it (0.0, 2)
         if self.numeric:
+            self.names = {float(v): str(v) for v in vals}
             vals = sorted(float(v) for v in vals)
         else:
             try:
@@ -141,7 +146,7 @@ class _XAxis:
                           else 0, ha="right" if len(self.values) > 3 else "center", fontsize=8)
             ax.set_xlim(-0.5, len(self.values) - 0.5)
         elif not self.continuous and len(self.values) <= 8:
-            ax.set_xticks(self.values, [f"{v:g}" for v in self.values])
+            ax.set_xticks(self.values, [self.names.get(v, f"{v:g}") for v in self.values])
             ax.xaxis.set_minor_locator(NullLocator())
 
 
@@ -162,7 +167,7 @@ def _series(done, key: str, keys, continuous: bool):
         sel = np.ones(len(done), bool)
         for k, v in zip(others, c):
             sel &= (done[k] == v).to_numpy()
-        out.append((", ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in c), done[sel]))
+        out.append((", ".join(str(v) for v in c), done[sel]))             # as the tables write them
     return out, ", ".join(others)
 
 
@@ -212,7 +217,9 @@ def metric_figure(frame, key: str, *, keys=None, continuous: bool = False, model
         fig.delaxes(extra)
     colors = plt.get_cmap("tab10")
     m = len(series)
-    shifts = [0.0] if m == 1 or continuous else list(np.linspace(-0.15, 0.15, m))
+    # several series at a value are drawn a little apart (within a tenth of the smallest gap between
+    # values, the caption says so), so that their bars and dots can be told apart
+    shifts = [0.0] if m == 1 or continuous else list(np.linspace(-SPREAD, SPREAD, m))
 
     ax = axes.flat[0]
     for i, (label, rows) in enumerate(series):
@@ -244,7 +251,7 @@ def metric_figure(frame, key: str, *, keys=None, continuous: bool = False, model
                     ok = np.isfinite(y)
                     ax.plot(g[key].astype(float).to_numpy()[ok], y[ok], ".", color=c, alpha=0.45, ms=4)
                 else:
-                    spread = np.linspace(-0.04, 0.04, len(vals)) if len(vals) > 1 else np.zeros(1)
+                    spread = np.linspace(-SPREAD / 3, SPREAD / 3, len(vals)) if len(vals) > 1 else np.zeros(1)
                     ax.plot([axis.at(x, shifts[i] + s) for s in spread], vals, ".", color=c, alpha=0.45, ms=4)
                 xs_med.append(x if continuous else axis.at(x, shifts[i]))
                 med.append(float(np.median(vals)))

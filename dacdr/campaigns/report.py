@@ -97,8 +97,10 @@ def _caption(metrics, model, *, against: bool = True) -> str:
     from dacdr.campaigns.plots import error_note
     from dacdr.models import metric_units
     note = error_note(model)
-    words = ["Each dot a run, the line the median per value. Success rate: the converged among the finished (ok or "
-             "diverged) runs, bars its Wilson 95 % interval." if against else
+    words = ["Each dot a run, the line the median per value; where several series share a value they are drawn a "
+             "little apart, the runs of a value too (within a tenth of the gap between values), so that they can be "
+             "told apart. Success rate: the converged among the finished (ok or diverged) runs, bars its Wilson 95 % "
+             "interval." if against else
              "Success rate (in the title): the converged among the finished (ok or diverged) runs, with its Wilson "
              "95 % interval; each tick under a histogram a run."]
     if any(m.column == "convergence_time" for m in metrics):
@@ -232,7 +234,9 @@ def write_campaign_report(root, out) -> Path:
         parts += _seeds_section(ran, done, model)
     bad = frame[frame["status"].isin(["failed", "timeout"])]
     parts.append(f"<h2>Failed runs ({len(bad)})</h2>")
-    if len(bad):
+    if not len(bad):
+        parts.append("<p>None: every run finished (ok, or diverged: a result, counted above).</p>")
+    else:
         parts.append("<table><tr><th>run</th><th>point</th><th>status</th><th>error</th><th>rerun</th></tr>")
         for _, row in bad.iterrows():
             parts.append(f"<tr><td>{row['run_id']}</td><td>{int(row['point'])}</td><td>{row['status']}</td>"
