@@ -253,6 +253,8 @@ def plot_compare(run, other, outdir, *, formats=("png",), dpi=None) -> list[Path
         raise RunError(f"the comparison figure needs runs of the same followers: {len(run.followers)} against "
                        f"{len(other.followers)}")
     name = other.config["experiment"]["name"]
+    if name == run.config["experiment"]["name"]:          # two runs of one experiment: the plant or what was set
+        name = describe(other)
     return plot_adaptive(run, Path(outdir) / compare_name(other), compare=other, compare_label=name, formats=formats,
                          dpi=dpi, title="\n".join(textwrap.wrap(
                              f"{describe(run)} (solid) vs {describe(other)} (dashed): adaptive couplings", 80)))

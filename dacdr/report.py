@@ -67,8 +67,13 @@ def _fmt(v) -> str:
 
 
 def _matrix(M) -> str:
+    """A matrix to 4 significant digits of its largest entry: an entry below 5e-5 of it (an LMI
+    solver's round-off, 1e-17 beside 1.66) is written 0."""
+    M = np.atleast_2d(np.asarray(M, float))
+    scale = float(np.max(np.abs(M))) if M.size and np.all(np.isfinite(M)) else 0.0
+    shown = np.where(np.abs(M) < 5e-5 * scale, 0.0, M)
     rows = "".join("<tr>" + "".join(f"<td>{x + 0.0: .4g}</td>" for x in row) + "</tr>"     # (+ 0.0: no "-0")
-                   for row in np.atleast_2d(np.asarray(M, float)))
+                   for row in shown)
     return f"<div class='scroll'><table class='m'>{rows}</table></div>"
 
 
@@ -111,7 +116,7 @@ def _design(d: dict) -> list[str]:
         parts.append("<div class='mats'>" + "".join(f"<div><b>{k}</b>{_matrix(d[k])}</div>" for k in mats)
                      + "</div>")                # side by side where they fit, else one under the other
     if d.get("checks"):
-        parts.append("<table><tr><th>check</th><th>passed</th><th>detail</th></tr>" + "".join(
+        parts.append("<table><tr><th>check</th><th>ok</th><th>detail</th></tr>" + "".join(
             f"<tr><td>{html.escape(k)}</td><td>{_fmt(v['passed'])}</td><td>{html.escape(v['detail'])}</td></tr>"
             for k, v in d["checks"].items()) + "</table>")
     return parts
@@ -127,9 +132,10 @@ def _conditions(summary: dict) -> list[str]:
     out = []
     faults = summary.get("faults")
     if faults:
-        out.append("<h3>Real conditions</h3><table><tr><th>what</th><th>as run</th></tr>")
-        for name, value in faults.items():
-            out.append(f"<tr><td>{html.escape(name)}</td><td><code>{html.escape(json.dumps(value))[:4000]}</code></td></tr>")
+        out.append("<h3>Real conditions</h3><table><tr><th>layer</th><th>as run</th></tr>")
+        for name, value in faults.items():      # (the layer's name whole: the settings wrap beside it)
+            out.append(f"<tr><td style='white-space:nowrap'>{html.escape(name)}</td>"
+                       f"<td>{html.escape(_settings(value))[:4000]}</td></tr>")
         out.append("</table>")
     for line in summary.get("conditions_not_applied", []):
         out.append(f"<p>not applied: {html.escape(line)}</p>")
@@ -138,8 +144,27 @@ def _conditions(summary: dict) -> list[str]:
         out.append("<h3>Links</h3><table><tr>" + "".join(f"<th>{h}</th>" for _, h in _LINK_COLUMNS) + "</tr>")
         for ln in links:
             out.append("<tr>" + "".join(f"<td>{_fmt(ln.get(key))}</td>" for key, _ in _LINK_COLUMNS) + "</tr>")
-        out.append("</table>")
+        out.append("</table><p class='note'>A link for every edge between followers: a leader sends no messages "
+                   "(the edges from a leader are measured, not sent on).</p>")
     return out
+
+
+def _settings(value, prefix: str = "") -> str:
+    """A layer's settings as run, ``key = value`` each, nested keys dotted, those not set (null,
+    empty) left out; "none" where nothing is set."""
+    if not isinstance(value, dict):
+        return json.dumps(value)
+    pairs = []
+    for k, v in value.items():
+        if v is None or v == [] or v == {}:
+            continue
+        if isinstance(v, dict):
+            pairs.append(_settings(v, f"{prefix}{k}."))
+        elif isinstance(v, list) and all(isinstance(x, dict) for x in v):      # one entry a table: each in ( )
+            pairs.append(f"{prefix}{k} = " + "; ".join(f"({_settings(x)})" for x in v))
+        else:
+            pairs.append(f"{prefix}{k} = {json.dumps(v)}")
+    return ", ".join(p for p in pairs if p) or ("" if prefix else "none")
 
 
 def run_figures(run, src, scratch) -> list[Path]:

@@ -3,6 +3,7 @@ stream, the resolved configuration reruns bit for bit, model mismatch and failin
 
 import copy
 import json
+import re
 import tomllib
 from pathlib import Path
 
@@ -192,6 +193,13 @@ def test_report_shows_the_links_and_the_faults(tmp_path):
     page = write_report([out], tmp_path / "report.html").read_text()
     summary = json.loads((out / "summary.json").read_text())
     assert "<h3>Links</h3>" in page and "<h3>Real conditions</h3>" in page and "gilbert_elliott" in page
+    # each setting as key = value, nested keys dotted, a list of tables an entry each, what is not set left out
+    net = summary["faults"]["network"]
+    assert net["default"]["jitter"] is None and net["links"][0]["down"] == [[5.0, 10.0]]
+    row = re.search(r"<tr><td>network</td><td>(.*?)</td></tr>", page).group(1)
+    assert row.startswith("default.delay = 0.0, default.loss.kind = &quot;gilbert_elliott&quot;, default.loss.p = 0.05")
+    assert "links = (edge = [3, 1], delay = 0.0, loss.kind = " in row and "down = [[5.0, 10.0]])" in row
+    assert "jitter" not in row and "null" not in row
     first = summary["links"][0]
     assert f"<td>{first['edge'][0]}, {first['edge'][1]}</td><td>{first['sent']}</td>" in page
 

@@ -98,6 +98,24 @@ def test_every_axis_has_a_unit_and_every_curve_kind_a_legend(mujoco_run, nofilte
         figures._plt().close(fig)
 
 
+def test_two_runs_of_one_experiment_are_told_apart_in_the_comparison(mujoco_run, nofilter, tmp_path, monkeypatch):
+    """The dashed run of a comparison is named by its experiment; where both runs are of the same
+    one (the same file on two plants), by its plant and what was set, as the titles name it."""
+    run, other = load_run(mujoco_run), load_run(nofilter)
+    labels = []
+    real = figures.adaptive_figure
+
+    def recorded(*a, compare_label="no filter", **kw):
+        fig = real(*a, compare_label=compare_label, **kw)
+        labels.append([t for t in _legend_texts(fig.axes[0]) if "(dashed)" in t])
+        return fig
+    monkeypatch.setattr(figures, "adaptive_figure", recorded)
+    figures.plot_compare(run, run, tmp_path)
+    figures.plot_compare(run, other, tmp_path)
+    assert labels == [["$\\alpha_i$, paper-case2 on mujoco; set: experiment.duration = 2 (dashed)"],
+                      ["$\\alpha_i$, paper-case2-nofilter (dashed)"]], labels
+
+
 def test_titles_name_the_plant_and_what_was_set(mujoco_run, nofilter):
     run, other = load_run(mujoco_run), load_run(nofilter)
     assert figures.describe(run) == "paper-case2 on mujoco; set: experiment.duration = 2"
