@@ -196,7 +196,7 @@ def test_report_shows_the_links_and_the_faults(tmp_path):
     # each setting as key = value, nested keys dotted, a list of tables an entry each, what is not set left out
     net = summary["faults"]["network"]
     assert net["default"]["jitter"] is None and net["links"][0]["down"] == [[5.0, 10.0]]
-    row = re.search(r"<tr><td>network</td><td>(.*?)</td></tr>", page).group(1)
+    row = re.search(r"<tr><td[^>]*>network</td><td>(.*?)</td></tr>", page).group(1)
     assert row.startswith("default.delay = 0.0, default.loss.kind = &quot;gilbert_elliott&quot;, default.loss.p = 0.05")
     assert "links = (edge = [3, 1], delay = 0.0, loss.kind = " in row and "down = [[5.0, 10.0]])" in row
     assert "jitter" not in row and "null" not in row
