@@ -25,6 +25,11 @@ def check_keys(table: dict, known, where: str, *, owner: str = "", header: bool 
                           + (owner or f" (known keys{of}: {', '.join(sorted(known))})"))
 
 
+def names_unknown_key(exc, key: str) -> bool:
+    """Whether the error ``exc`` is :func:`check_keys`'s refusal of the dotted ``key`` itself."""
+    return f"{exc} ".startswith(f"unknown key {key} ")
+
+
 #: the largest integer a file may give (TOML's are 64-bit; a --set value's are not)
 MAX_INT = 2 ** 63 - 1
 

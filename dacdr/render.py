@@ -3,8 +3,8 @@
 ``MUJOCO_GL`` is chosen before mujoco is imported: EGL when libEGL is present, OSMesa as
 the fallback, and a clear error naming both when neither is.  Frames show the spacecraft
 (leaders gold with red markers, followers grey), the communication graph as lines from
-sender to receiver, short trails, the sim time, and a camera that keeps the formation in
-view.  They are encoded to H.264 MP4 by the ffmpeg that imageio-ffmpeg carries.
+sender to receiver with an arrowhead at the receiver, short trails, the sim time, a scale bar
+(metres at the formation's depth), and a camera that keeps the formation in view.  They are encoded to H.264 MP4 by the ffmpeg that imageio-ffmpeg carries.
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ MIN_DISTANCE = 5.0                     # m: the closest the camera comes (a conv
 MARGIN = 0.8                           # of the half-frame the formation may fill
 BODY_RADIUS = 0.85                     # m: a spacecraft's bounding sphere (hull and panels)
 MARKER = 0.006                         # marker radius per metre of camera distance (a few pixels)
+HEAD = 25.0                            # degrees: the half-angle of an edge's arrowhead
 
 
 def camera_axes(azimuth: float, elevation: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -106,7 +107,7 @@ def check_video_options(*, width: int = 640, height: int = 480, fps: float = 30.
             raise ConfigError(f"video {name} should be a finite number > 0: got {v!r}")
 
 
-# a 5x7 bitmap font for the time stamp ("t = 12.34 s")
+# a 5x7 bitmap font for the time stamp ("t = 12.34 s") and the scale bar ("10 m")
 _FONT = {
     "0": ["01110", "10001", "10011", "10101", "11001", "10001", "01110"],
     "1": ["00100", "01100", "00100", "00100", "00100", "00100", "01110"],
@@ -122,6 +123,7 @@ _FONT = {
     "t": ["01000", "01000", "11100", "01000", "01000", "01001", "00110"],
     "s": ["00000", "00000", "01111", "10000", "01110", "00001", "11110"],
     "=": ["00000", "00000", "11111", "00000", "11111", "00000", "00000"],
+    "m": ["00000", "00000", "11010", "10101", "10101", "10001", "10001"],
     " ": ["00000"] * 7,
 }
 
@@ -140,6 +142,47 @@ def _stamp_text(img: np.ndarray, text: str, *, x: int = 10, y: int = 10, scale: 
                     y0, x0 = y + scale + r * scale, cx + c * scale
                     img[y0:y0 + scale, x0:x0 + scale] = 255
         cx += 6 * scale
+
+
+def _scale_bar(img: np.ndarray, metres_per_pixel: float, *, scale: int = 3) -> float:
+    """A bar of a round length (1, 2 or 5 x 10^k m, some tenth to a quarter of the frame's width
+    at the formation's depth) and its length written beside it, in place, bottom-left; returns
+    the length (m)."""
+    height, width = img.shape[:2]
+    target = 0.18 * width * metres_per_pixel
+    k = math.floor(math.log10(target))
+    metres = max((c * 10.0 ** k for c in (1, 2, 5, 10) if c * 10.0 ** k <= 1.4 * target), default=10.0 ** k)
+    pixels = int(round(metres / metres_per_pixel))
+    x, y = 10, height - 10 - 9 * scale
+    label = f"{metres:g} m"
+    img[y:y + 9 * scale, x:x + pixels + 2 * scale + 6 * scale * (len(label) + 1)] //= 3
+    bar = y + 4 * scale
+    img[bar:bar + scale, x + scale:x + scale + pixels] = 255
+    img[bar - 2 * scale:bar + 3 * scale, x + scale:x + 2 * scale] = 255           # the bar's two ends
+    img[bar - 2 * scale:bar + 3 * scale, x + pixels:x + pixels + scale] = 255
+    _stamp_text(img, label, x=x + pixels + 2 * scale, y=y, scale=scale)
+    return metres
+
+
+def _arrowheads(pos: np.ndarray, E: np.ndarray, dist: float, stroke: float) -> tuple[np.ndarray, np.ndarray]:
+    """The two strokes of an arrowhead at the receiver's end of each edge ``E`` (sender,
+    receiver): from just outside the receiver's body (or its marker, from far) back towards the
+    sender, ``stroke`` metres long (at most a quarter of the edge), one either side of the edge in
+    the image's plane, :data:`HEAD` degrees off it; (2 len(E), 3) from and to, the first strokes
+    of every edge, then the second."""
+    fwd, up, _ = camera_axes(AZIMUTH, ELEVATION)
+    a, b = pos[E[:, 0]], pos[E[:, 1]]
+    dif = b - a
+    length = np.sqrt((dif * dif).sum(1))
+    u = dif / np.maximum(length, 1e-12)[:, None]
+    size = max(BODY_RADIUS, MARKER * dist)
+    tip = b - u * np.minimum(size, 0.5 * length)[:, None]
+    h = np.minimum(stroke, 0.25 * length)[:, None]
+    side = np.cross(u, fwd)
+    n = np.sqrt((side * side).sum(1))
+    side = np.where(n[:, None] > 1e-9, side / np.maximum(n, 1e-12)[:, None], up)    # an edge along the view: any
+    back, out = -u * math.cos(math.radians(HEAD)), side * math.sin(math.radians(HEAD))
+    return np.concatenate([tip, tip]), np.concatenate([tip + h * (back + out), tip + h * (back - out)])
 
 
 class _Decor:
@@ -426,10 +469,12 @@ def _draw(renderer, run, look, k: int, width: int, height: int, trail_s: float, 
     camera = _gl_camera(scn)
     lw = max(1.0, width / 320)
     r = MARKER * dist
+    per_pixel = 2.0 * dist * math.tan(math.radians(look["fovy"]) / 2) / height      # m at the formation's depth
+    head = width / 50 * per_pixel                                                  # an arrowhead's stroke
     E = look["edges"]
     # trails: up to 20 segments each, fewer where the scene's geoms would not hold every
     # agent's (1000 spacecraft), so that no agent's trail is left out
-    room = scn.maxgeom - scn.ngeom - (n_agents if r > 0.1 else 0) - len(E)
+    room = scn.maxgeom - scn.ngeom - (n_agents if r > 0.1 else 0) - 3 * len(E)      # an edge: a line, its arrowhead
     segments = min(20, max(0, room) // n_agents)
     lo = max(0, k - int(trail_s / max(run.t[1] - run.t[0], 1e-9)))
     hist = drawn_positions(run.x[lo:k + 1:max(1, -(-(k + 1 - lo) // max(segments, 1)))], drawn)
@@ -437,18 +482,21 @@ def _draw(renderer, run, look, k: int, width: int, height: int, trail_s: float, 
         if r > 0.1:                                  # markers once a hull is a few pixels
             decor.spheres(pos, r, look["colours"])
         decor.lines(pos[E[:, 0]], pos[E[:, 1]], lw, _EDGE_RGBA)
+        if len(E):
+            decor.lines(*_arrowheads(pos, E, dist, head), lw, _EDGE_RGBA)
         if segments > 0 and len(hist) > 1:           # agent by agent, segment by segment
             frm = hist[:-1].transpose(1, 0, 2).reshape(-1, 3)
             to = hist[1:].transpose(1, 0, 2).reshape(-1, 3)
             decor.lines(frm, to, lw, np.repeat(look["trail_colours"], len(hist) - 1, axis=0))
     else:
-        _draw_one_by_one(scn, pos, r, E, hist if segments > 0 else hist[:1], lw, look)
+        _draw_one_by_one(scn, pos, r, E, hist if segments > 0 else hist[:1], lw, look, dist, head)
     renderer.render(out=img)
     _stamp_text(img, f"t = {run.t[k]:.2f} s", scale=max(2, height // 160))
+    _scale_bar(img, per_pixel, scale=max(2, height // 160))
     return camera, (*at, dist)
 
 
-def _draw_one_by_one(scn, pos, r, E, hist, lw, look) -> None:
+def _draw_one_by_one(scn, pos, r, E, hist, lw, look, dist, head) -> None:
     """The overlays as MuJoCo's own calls make them, geom by geom (what :class:`_Decor` writes in bulk)."""
     import mujoco
 
@@ -468,6 +516,11 @@ def _draw_one_by_one(scn, pos, r, E, hist, lw, look) -> None:
         g = add(mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), _EDGE_RGBA)
         if g is not None:
             mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, lw, pos[sender], pos[receiver])
+    if len(E):
+        for frm, to in zip(*_arrowheads(pos, E, dist, head)):
+            g = add(mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), _EDGE_RGBA)
+            if g is not None:
+                mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, lw, frm, to)
     for a in range(len(pos)):
         for s in range(len(hist) - 1):
             g = add(mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), look["trail_colours"][a])

@@ -172,3 +172,59 @@ def test_overlapped_frames_are_those_drawn_one_at_a_time(tmp_path, mujoco_run):
         diff = np.abs(x.astype(int) - y.astype(int))
         assert diff.mean() < 0.5 and diff.max() <= 24, (k, diff.mean(), diff.max())
     assert np.abs(fa[0].astype(int) - fa[-1].astype(int)).mean() > 1.0
+
+
+def test_each_edge_has_an_arrowhead_at_its_receiver():
+    """An edge's arrowhead: two strokes from a tip on the edge, just outside the receiver's body
+    (or its marker, seen from far), back towards the sender, HEAD degrees either side of the edge
+    and in the picture's plane (the two ends differ across the view, not along it); a stroke is
+    at most a quarter of its edge, and an edge of no length has a head of no length."""
+    from dacdr.render import AZIMUTH, BODY_RADIUS, ELEVATION, HEAD, MARKER, _arrowheads, camera_axes
+    rng = np.random.default_rng(7)
+    pos = rng.uniform(-20.0, 20.0, (6, 3))
+    pos[5] = pos[4]                                              # two agents on top of each other
+    E = np.array([[0, 1], [1, 2], [3, 0], [2, 4], [4, 5]])        # (sender, receiver)
+    fwd = camera_axes(AZIMUTH, ELEVATION)[0]
+    for dist, stroke in ((10.0, 0.8), (2000.0, 30.0)):
+        frm, to = _arrowheads(pos, E, dist, stroke)
+        size = max(BODY_RADIUS, MARKER * dist)
+        for e, (s, r) in enumerate(E):
+            edge = pos[r] - pos[s]
+            length = np.linalg.norm(edge)
+            tip, a, b = frm[e], to[e], to[len(E) + e]
+            np.testing.assert_array_equal(frm[len(E) + e], tip)
+            if length == 0:
+                np.testing.assert_allclose([a, b], [pos[r], pos[r]], atol=1e-12)
+                continue
+            u = edge / length
+            h = min(stroke, 0.25 * length)
+            np.testing.assert_allclose(tip, pos[r] - u * min(size, 0.5 * length), atol=1e-9)
+            for end in (a, b):
+                np.testing.assert_allclose(np.linalg.norm(end - tip), h, rtol=1e-9)
+                np.testing.assert_allclose((end - tip) @ u, -h * np.cos(np.radians(HEAD)), rtol=1e-9)
+            np.testing.assert_allclose((a - b) @ fwd, 0.0, atol=1e-9)       # across the picture
+            np.testing.assert_allclose((a - tip) + (b - tip), -2 * h * np.cos(np.radians(HEAD)) * u, atol=1e-9)
+
+
+def test_the_scale_bar_is_as_long_as_its_metres_at_the_formations_depth(tmp_path, mujoco_run):
+    """The bar at the bottom left of a frame is as many pixels long as a round number of metres
+    (1, 2 or 5 x 10^k) at the depth the camera looks at: that length measured by projecting two
+    points that far apart across the view through the frame's own camera."""
+    run = load_run(mujoco_run)
+    w, h = 320, 240
+    info = render_run(run, tmp_path / "v.mp4", width=w, height=h, speed=4.0, max_frames=1)
+    import imageio_ffmpeg
+    gen = imageio_ffmpeg.read_frames(str(tmp_path / "v.mp4"))
+    next(gen)
+    frame = np.frombuffer(next(gen), np.uint8).reshape(h, w, 3).astype(int).sum(axis=2)
+    rows = frame[h - 40:, :w // 2] > 600                            # white: the bar and its label
+    runs = [np.diff(np.flatnonzero(np.diff(np.concatenate([[0], r, [0]])))) [::2] for r in rows.astype(int)]
+    bar = max(int(r.max()) for r in runs if len(r))                 # the bar: the longest white run of a row
+    cam, at = info["cameras"][0], info["lookat"][0]
+    right = np.cross(cam[3:6], cam[6:9])
+    uv, _ = project(cam, np.array([at - right / 2, at + right / 2]), w, h)
+    per_metre = float(np.linalg.norm(uv[1] - uv[0]))
+    metres = bar / per_metre
+    k = np.floor(np.log10(metres))
+    lead = metres / 10 ** k
+    assert min(abs(lead - c) / c for c in (1.0, 2.0, 5.0, 10.0)) < 0.06, (bar, per_metre, metres)

@@ -161,6 +161,7 @@ class Campaign:
         """Why point ``p`` is no valid experiment, blamed where the fault is: the experiment file
         itself, or ``sweep.set`` (every point fails alike), or else the point's values."""
         from dacdr.config import parse_experiment
+        from dacdr.readers import names_unknown_key
 
         def fails(doc) -> bool:
             try:
@@ -176,7 +177,7 @@ class Campaign:
         where = "sweep." + ("grid" if self.sampler == "grid" else "ranges")
         for k, v in values.items():            # one key of the point alone: the key itself, or its value
             if fails(apply_overrides(with_set, [(k, v)], where, base=self.path.parent)):
-                if f"unknown key {k} " in f"{exc} ":
+                if names_unknown_key(exc, k):
                     return f"{where} names a key the experiment has not: {exc}"
                 return f"{where}: {k} = {v!r} makes no valid experiment: {exc}"
         at = ", ".join(f"{k} = {v!r}" for k, v in values.items())
