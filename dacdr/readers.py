@@ -9,7 +9,7 @@ import numpy as np
 
 from dacdr.errors import ConfigError
 
-__all__ = ["type_name", "check_sizes", "check_keys", "is_number", "is_integer", "number", "integer", "string", "boolean", "array"]
+__all__ = ["type_name", "check_sizes", "check_keys", "names_unknown_key", "is_number", "is_integer", "number", "integer", "string", "boolean", "array"]
 
 
 def check_keys(table: dict, known, where: str, *, owner: str = "", header: bool = True) -> None:
