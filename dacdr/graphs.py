@@ -107,9 +107,12 @@ class Digraph:
                              f"{named('agent', sorted(set(self_loops)))}")
         unknown = sorted({k for e in edges for k in e} - known)
         if unknown:
-            raise GraphError(f"an edge names agent {_fmt(unknown)}, which is neither a leader nor a follower"
-                             if len(unknown) == 1 else
-                             f"edges name agents {_fmt(unknown)}, which are neither leaders nor followers")
+            which = [list(e) for e in edges if set(e) & set(unknown)]
+            shown = ", ".join(str(e) for e in which[:4]) + (f" and {len(which) - 4} more" if len(which) > 4 else "")
+            raise GraphError((f"an edge names agent {_fmt(unknown)}, which is neither a leader nor a follower"
+                              if len(unknown) == 1 else
+                              f"edges name agents {_fmt(unknown)}, which are neither leaders nor followers")
+                             + f" (graph.edges {shown}, [receiver, sender])")
         into_leaders = sorted({i for i, _ in edges if i in set(leaders)})
         if into_leaders:
             bad_e = [list(e) for e in edges if e[0] in set(leaders)]

@@ -46,7 +46,7 @@ CASES = [
      r"self-loops are not allowed: edges into themselves at agent 2$"),
     ("unknown agent", lambda d: edit(edit(d, "graph", "followers", [1, 2, 3, 4, 5]), "graph", "edges",
                                      d["graph"]["edges"] + [[3, 9]]),
-     r"an edge names agent 9, which is neither a leader nor a follower"),
+     r"an edge names agent 9, which is neither a leader nor a follower \(graph.edges \[3, 9\], \[receiver, sender\]\)$"),
     ("weights count", lambda d: edit(d, "graph", "weights", [1.0, 1.0]),
      r"graph.weights has the wrong length; expected 7 \(one per edge\), got 2"),
     ("weights <= 0", lambda d: edit(d, "graph", "weights", [1.0, 1.0, -2.0, 1.0, 1.0, 1.0, 1.0]),
