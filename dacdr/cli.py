@@ -85,7 +85,8 @@ def _cmd_design(args) -> int:
     print(f"c            {des.c:.6g}")
     print(f"g            {np.round(des.g, 6).tolist()}")
     print(f"lambda0      {des.lambda0:.6g}")
-    print(f"rho_min      {des.rho_min:.6g}   (Theorem 1: rho >= 4 c g_max / lambda_0)")
+    if "rho" in decl.params:             # Theorem 1's bound, of the static coupling's rho (--json has it always)
+        print(f"rho_min      {des.rho_min:.6g}   (Theorem 1: rho >= 4 c g_max / lambda_0)")
     for name in ("P", "K", "Gamma", "L", "F"):
         print(f"{name} =\n{np.asarray(d[name])}")
     print("checks:")

@@ -125,6 +125,9 @@ def test_design_json_cli(capsys, paper_dir):
     assert d["checks"]["theorem1_bound"]["passed"] and d["checks"]["lmi"]["passed"]
     assert main(["design", str(paper_dir / "case1.toml")]) == 0
     assert "rho_min      31.2517" in capsys.readouterr().out
+    # Theorem 1's bound printed where the protocol has its rho (the static coupling's), not beside others
+    assert main(["design", str(paper_dir / "case2.toml")]) == 0
+    assert "rho_min" not in capsys.readouterr().out
 
 
 def test_installed_copy_finds_its_experiments(tmp_path, monkeypatch, capsys):
