@@ -98,8 +98,12 @@ def _cmd_design(args) -> int:
 def _cmd_protocols(args) -> int:
     from controllers import BUILT_IN
 
-    rows = [(name, f"built in: kind = {name!r}", cls) for name, cls in BUILT_IN.items()]
-    rows += [(cls.name, f"class = {spec!r} beside experiments/{folder}", cls) for folder, spec, cls in _shipped_protocols()]
+    if args.file:
+        rows = [(cls.name, f"class = {spec!r}", cls) for spec, cls in _protocols_of(args.file)]
+    else:
+        rows = [(name, f"built in: kind = {name!r}", cls) for name, cls in BUILT_IN.items()]
+        rows += [(cls.name, f"class = {spec!r} beside experiments/{folder}", cls)
+                 for folder, spec, cls in _shipped_protocols()]
     for name, where, cls in rows:
         info = cls.describe()
         print(f"{name}  ({where})" + (f"\n  {info['doc']}" if info["doc"] else ""))
@@ -313,6 +317,43 @@ def _cmd_list(args) -> int:
     return 0
 
 
+def _protocols_of(given: str) -> list:
+    """("FILE.py:Class", class) of the protocol ``given`` names (``FILE.py:Class``), or of every
+    protocol in ``FILE.py``; a ConfigError in one line where there is none."""
+    import inspect
+
+    from controllers import Protocol
+    from controllers.custom import load_class
+    from controllers.protocol import ProtocolError
+    where, colon, name = given.rpartition(":") if given.rpartition(":")[0].endswith(".py") else (given, "", "")
+    path = Path(where).expanduser().resolve()
+    if not where.endswith(".py"):
+        raise ConfigError(f"dacdr protocols FILE: a protocol's file, FILE.py or FILE.py:Class: got {given!r}")
+    if not path.is_file():
+        raise ConfigError(f"dacdr protocols: no file {shown(path)}")
+    try:
+        if name:
+            return [(f"{shown(path)}:{name}", _a_protocol(load_class(f"{path}:{name}"), given))]
+        text = path.read_text()
+        found = [(f"{shown(path)}:{n}", obj) for n in sorted(set(re.findall(r"^class (\w+)\(", text, flags=re.M)))
+                 if inspect.isclass(obj := load_class(f"{path}:{n}")) and issubclass(obj, Protocol)
+                 and obj is not Protocol]
+    except ProtocolError as exc:
+        raise ConfigError(f"dacdr protocols {given}: {exc}") from None
+    if not found:
+        raise ConfigError(f"dacdr protocols: {shown(path)} defines no protocol (a class of controllers.Protocol)")
+    return found
+
+
+def _a_protocol(obj, given: str):
+    import inspect
+
+    from controllers import Protocol
+    if not (inspect.isclass(obj) and issubclass(obj, Protocol)):
+        raise ConfigError(f"dacdr protocols {given}: not a protocol (a protocol subclasses controllers.Protocol)")
+    return obj
+
+
 def _shipped_protocols() -> list:
     """(folder, "FILE.py:Class", class) of every protocol in the shipped experiments' Python files."""
     import inspect
@@ -515,7 +556,10 @@ def build_parser() -> argparse.ArgumentParser:
     lo.set_defaults(func=_cmd_layout)
     ls = sub.add_parser("experiments", help="list the experiment and campaign files shipped with dacdr, by name")
     ls.set_defaults(func=_cmd_list)
-    pr = sub.add_parser("protocols", help="list the built-in and shipped protocols with their states and parameters")
+    pr = sub.add_parser("protocols", help="list the built-in and shipped protocols with their states and parameters, "
+                                          "or those of a file of your own")
+    pr.add_argument("file", nargs="?", metavar="FILE.py[:Class]",
+                    help="a protocol's file (every protocol in it) or one class of it")
     pr.set_defaults(func=_cmd_protocols)
     return ap
 
@@ -604,7 +648,7 @@ def _main(argv) -> int:
         print(f"dacdr: error: --seed should be >= 0: got {args.seed}", file=sys.stderr)
         return 2
     try:
-        with _protocol_notices(args.func is not _cmd_protocols):
+        with _protocol_notices(args.func is not _cmd_protocols or bool(getattr(args, "file", None))):
             return args.func(args)
     except DacdrError as exc:
         print(f"dacdr: error: {one_line(str(exc))}", file=sys.stderr)

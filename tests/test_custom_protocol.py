@@ -480,3 +480,24 @@ def test_a_matrix_parameter_takes_its_shape_one_number_or_one_per_follower():
     with pytest.raises(ProtocolError, match=r"^protocol.h has the wrong shape; expected \(4,\) or \(3, 4\) \(one per "
                                             r"follower \[1, 2, 3\]\) or one number \(every entry\), got \(2, 4\)$"):
         each.parse(rows[:2], "protocol.h", followers=ids, dims=dims)
+
+
+def test_dacdr_protocols_describes_a_file_of_your_own(tmp_path, capsys):
+    """``dacdr protocols FILE.py`` describes every protocol of a file of your own as it lists the
+    shipped ones (states, parameters, what it sends), ``FILE.py:Class`` one of them; a file that
+    is not there, a class it has not, a file that is not a protocol's, each in one line, exit 2."""
+    mine = Path(__file__).parent / "my_adaptive.py"
+    capsys.readouterr()
+    assert main(["protocols", str(mine)]) == 0
+    out = capsys.readouterr().out
+    from dacdr.assets import shown
+    assert out.startswith(f"MyAdaptive  (class = '{shown(mine)}:MyAdaptive')"), out     # the file as paths are shown
+    for line in ("  state      theta", "  state      alpha", "  parameter  k ", "  parameter  sigma "):
+        assert line in out, (line, out)
+    assert main(["protocols", f"{mine}:MyAdaptive"]) == 0 and capsys.readouterr().out == out
+    for given, said in [(str(tmp_path / "none.py"), "dacdr protocols: no file "),
+                        (f"{mine}:Theirs", "my_adaptive.py has no class Theirs"),
+                        (str(tmp_path / "exp.toml"), "a protocol's file, FILE.py or FILE.py:Class")]:
+        assert main(["protocols", given]) == 2
+        err = [ln for ln in capsys.readouterr().err.strip().splitlines() if "running protocol code" not in ln]
+        assert len(err) == 1 and err[0].startswith("dacdr: error: ") and said in err[0], err
