@@ -742,7 +742,10 @@ def _protocol_section(doc: dict, source: str, graph) -> tuple[ProtocolSection, d
         if cls is None:
             raise ConfigError(str(exc)) from None
         file = cls.rpartition(":")[0]                   # said as the file is shown, not the installed path
-        raise ConfigError(f"protocol.class = {shown_class(cls)!r}: {str(exc).replace(file, shown(file))}") from None
+        msg = str(exc).replace(file, shown(file))
+        if msg.startswith("protocol '"):               # it names the protocol and its file itself, as elsewhere
+            raise ConfigError(msg) from None
+        raise ConfigError(f"protocol.class = {shown_class(cls)!r}: {msg}") from None
     if "class" not in raw and _LEGACY_PROTOCOL <= set(raw):
         doc = _legacy(copy.deepcopy(doc), decl)
     has = f"has the parameters {', '.join(decl.params)}, beside" if decl.params else "has no parameters but"
