@@ -7,7 +7,8 @@ every kind of curve is in a legend; a title names the experiment, the plant and 
 over the file (``--set``, ``--plant``, ``--duration``, ``--seed``).
 
 * ``error_norms``: ||xi_i(t)|| per follower, log scale, with the tolerance (Fig. 2a, 2b), and
-  the stacked ||xi|| the run's convergence is judged on, with its convergence time,
+  what the run's convergence is judged on (the stacked ||xi||, or the containment error), with
+  its convergence time,
 * ``alpha_b``: alpha_i thick, b_i thin, and another run's alpha_i dashed (Fig. 2c),
 * :func:`plot_fig2`: the three panels of Fig. 2, (a) case 1's errors, (b) case 2's, (c) case 2's
   alpha_i and b_i with the no-filter run's alpha_i dashed, captioned as in the paper.
@@ -129,8 +130,8 @@ def _save(fig, stem: Path, formats, dpi) -> list[Path]:
 
 def _errors_axes(ax, run, *, legend: bool = True, metric: bool = False):
     """||xi_i(t)|| per follower and the tolerance (the paper's Fig. 2a, 2b); ``metric``: with what
-    the run's convergence is judged on beside them, the stacked ||xi|| (tracking: the containment
-    error of a run of several leaders is of x, not drawn here) and the convergence time."""
+    the run's convergence is judged on beside them, the stacked ||xi|| (tracking) or the stacked
+    containment error (several leaders), and the convergence time."""
     err = error_norms(run.xi)
     many = err.shape[1] > MANY
     for i, (fid, c) in enumerate(zip(run.followers, _colors(len(run.followers)))):
@@ -143,12 +144,14 @@ def _errors_axes(ax, run, *, legend: bool = True, metric: bool = False):
     if metric and tracking:
         ax.semilogy(run.t, np.maximum(stacked_error(run.xi), 1e-16), color="k", lw=1.6,
                     label=r"$\|\xi\|$, every follower stacked")
+    elif metric and (held := _containment_error(run)) is not None:
+        ax.semilogy(run.t, np.maximum(held, 1e-16), color="k", lw=1.6,
+                    label=r"$\|x_F - (W \otimes I) x_L\|$, the containment error")
     tol = run.config["experiment"]["tolerance"]
     ax.axhline(tol, color="k", ls=":", lw=0.8, label=f"tolerance {tol:g}")
     ct = summary.get("convergence_time")
     if ct is not None:
-        ax.axvline(ct, color="k", ls="--", lw=0.8,
-                   label=f"converged, t = {ct:g} s" + ("" if tracking else " (the containment error)"))
+        ax.axvline(ct, color="k", ls="--", lw=0.8, label=f"converged, t = {ct:g} s")
     ax.set_xlabel("t (s)")
     ax.set_ylabel(rf"$\|\xi_i\|$ ({_xi_unit(run)})")
     if legend:
@@ -184,9 +187,23 @@ def _adaptive_axes(ax, run, *, compare=None, compare_label="no filter", legend: 
     plt.setp(first.get_texts(), fontsize="small")
 
 
+def _containment_error(run):
+    """The stacked ||x_F - (W (x) I) x_L|| of a run of several leaders (W of its graph, Lemma 5),
+    (T,); None where its file no longer makes a graph."""
+    from dacdr.assembly import build_graph
+    from dacdr.config import parse_experiment
+    from dacdr.errors import DacdrError
+    from dacdr.metrics import containment_error
+    try:
+        W = build_graph(parse_experiment(run.config)).containment_weights
+    except (DacdrError, KeyError, ValueError):
+        return None
+    return stacked_error(containment_error(run.x, run.agents, run.leaders, W))
+
+
 def errors_figure(run, *, title=None):
     """Fig. 2a/2b as a matplotlib Figure: ||xi_i(t)|| per follower, log scale, the tolerance, with
-    the stacked ||xi|| the run's convergence is judged on and its convergence time."""
+    what the run's convergence is judged on (:func:`_errors_axes`) and its convergence time."""
     with _style() as plt:
         fig, ax = plt.subplots()
         _errors_axes(ax, run, metric=True)

@@ -98,6 +98,22 @@ def test_every_axis_has_a_unit_and_every_curve_kind_a_legend(mujoco_run, nofilte
         figures._plt().close(fig)
 
 
+def test_a_containment_runs_error_figure_draws_the_containment_error(paper_run):
+    """Of a run of several leaders, the error figure draws what its convergence is judged on, the
+    stacked containment error ||x_F - (W (x) I) x_L|| (W of its graph, Lemma 5), beside each
+    follower's ||xi_i||: it ends at the summary's final error and is first below the tolerance
+    from the convergence time on."""
+    run = paper_run("containment")
+    fig = figures.errors_figure(run)
+    line = next(ln for ln in fig.axes[0].get_lines() if "containment error" in ln.get_label())
+    y, t = np.asarray(line.get_ydata()), run.t
+    np.testing.assert_allclose(y[-1], run.summary["final_error"], rtol=1e-12)
+    ct, tol = run.summary["convergence_time"], run.config["experiment"]["tolerance"]
+    assert ct is not None and np.all(y[t >= ct] < tol) and y[t < ct][-1] >= tol
+    assert f"converged, t = {ct:g} s" in _legend_texts(fig.axes[0])
+    figures._plt().close(fig)
+
+
 def test_two_runs_of_one_experiment_are_told_apart_in_the_comparison(mujoco_run, nofilter, tmp_path, monkeypatch):
     """The dashed run of a comparison is named by its experiment; where both runs are of the same
     one (the same file on two plants), by its plant and what was set, as the titles name it."""
