@@ -40,8 +40,7 @@ log = logging.getLogger("dacdr.protocols")
 
 
 def _running(path) -> None:
-    log.info("running protocol code from %s (named by the experiment; it runs as Python with your permissions)",
-             path)
+    log.info("running protocol code from %s (it runs as Python with your permissions)", path)
 
 
 class JacobianMismatch(ProtocolError):

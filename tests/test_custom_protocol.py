@@ -294,7 +294,7 @@ MyAdaptive.rates_jacobian = staticmethod(wrong_jacobian)
 
 
 #: what dacdr run and dacdr sweep print before they run a protocol file's code
-NOTICE = "dacdr: running protocol code from {} (named by the experiment; it runs as Python with your permissions)"
+NOTICE = "dacdr: running protocol code from {} (it runs as Python with your permissions)"
 
 
 def test_run_and_sweep_say_which_protocol_file_they_run(tmp_path, capsys):
