@@ -313,6 +313,31 @@ def test_ctrl_c_at_the_terminal_stops_the_campaign_in_one_line_that_says_how_to_
     assert capsys.readouterr().out.split() == [str(root), "runs=6", "ok=6"]
 
 
+def test_a_ctrl_c_that_lands_in_a_garbage_collection_still_stops_the_campaign(tmp_path, capsys):
+    """Python drops an exception raised in a garbage collector's callback (it prints it as
+    "ignored" and goes on): a Ctrl-C whose signal lands in one (distributed runs such a callback
+    in the driver) would be lost and the campaign run to its end.  The driver raises it again: the
+    campaign stops with its one line, nothing "ignored" printed."""
+    import gc
+    path = _campaign(tmp_path, grid={"protocol.sigma": "[0.0, 0.5, 1.0]"}, seeds=2)
+    armed = [True]
+
+    def landed(phase, info):                      # the signal's KeyboardInterrupt, raised inside the callback
+        if armed[0] and phase == "start":
+            armed[0] = False
+            raise KeyboardInterrupt
+    gc.callbacks.append(landed)
+    try:
+        with pytest.raises(KeyboardInterrupt, match=r"the campaign stopped with [0-5] of 6 runs done: dacdr sweep"):
+            run_campaign(path, tmp_path / "camp", workers=0, progress=False)
+                                                  # (the campaign's first runs make garbage enough)
+    finally:
+        gc.callbacks.remove(landed)
+    assert not armed[0]
+    err = capsys.readouterr().err
+    assert "ignored" not in err and "Traceback" not in err, err
+
+
 def test_runs_that_raise_or_kill_their_worker_are_failed_rows(tmp_path, capsys):
     """A protocol of one's own run three ways: it runs, it raises a while into its run, it kills its
     process (the C library's _exit) there.  The campaign finishes with a failed row for each of the

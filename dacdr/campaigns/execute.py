@@ -392,6 +392,31 @@ class _quiet_distributed:
             logging.getLogger(name).setLevel(level)
 
 
+@contextmanager
+def _interrupts_kept():
+    """Within it, Ctrl-C always reaches the driver: a KeyboardInterrupt that Python drops because
+    the signal landed inside a garbage-collection callback (distributed runs one in the driver;
+    Python reports its exception as "ignored" and goes on, and the campaign would run to its end)
+    is raised again in the main thread, and not printed."""
+    import _thread
+    import threading
+    previous = sys.unraisablehook
+
+    def hook(unraisable):
+        if isinstance(unraisable.exc_value, KeyboardInterrupt):
+            # again from another thread, a moment later: the collection over (here, in it, the
+            # signal's handler would raise inside the callback again)
+            threading.Timer(0.02, _thread.interrupt_main).start()
+            return
+        previous(unraisable)
+    sys.unraisablehook = hook
+    try:
+        yield
+    finally:
+        sys.unraisablehook = previous
+
+
+@_interrupts_kept()
 def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str | None = None, keep: str = "logs",
                  resume: bool = False, progress: bool = True) -> tuple[Path, dict]:
     """Run the campaign file ``path`` into ``out``; returns (the directory, counts by status).
