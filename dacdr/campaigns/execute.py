@@ -398,15 +398,15 @@ def _interrupts_kept():
     the signal landed inside a garbage-collection callback (distributed runs one in the driver;
     Python reports its exception as "ignored" and goes on, and the campaign would run to its end)
     is raised again in the main thread, and not printed."""
-    import _thread
+    import signal
     import threading
     previous = sys.unraisablehook
 
     def hook(unraisable):
         if isinstance(unraisable.exc_value, KeyboardInterrupt):
-            # again from another thread, a moment later: the collection over (here, in it, the
-            # signal's handler would raise inside the callback again)
-            threading.Timer(0.02, _thread.interrupt_main).start()
+            # the signal again, from another thread a moment later, the collection over (raised
+            # here, in it, its handler would raise inside the callback again)
+            threading.Timer(0.02, signal.raise_signal, (signal.SIGINT,)).start()
             return
         previous(unraisable)
     sys.unraisablehook = hook
