@@ -313,18 +313,29 @@ def test_ctrl_c_at_the_terminal_stops_the_campaign_in_one_line_that_says_how_to_
     assert capsys.readouterr().out.split() == [str(root), "runs=6", "ok=6"]
 
 
-def test_a_ctrl_c_that_lands_in_a_garbage_collection_still_stops_the_campaign(tmp_path, capsys):
+def test_a_ctrl_c_that_lands_in_a_garbage_collection_still_stops_the_campaign(tmp_path, capsys, monkeypatch):
     """Python drops an exception raised in a garbage collector's callback (it prints it as
     "ignored" and goes on): a Ctrl-C whose signal lands in one (distributed runs such a callback
     in the driver) would be lost and the campaign run to its end.  The driver raises it again: the
     campaign stops with its one line, nothing "ignored" printed."""
     import gc
+
+    import dacdr.campaigns.execute as execute
     path = _campaign(tmp_path, grid={"protocol.sigma": "[0.0, 0.5, 1.0]"}, seeds=2)
-    armed = [True]
+    armed = [False]
+    real = execute.execute_run
+
+    def first_run(task):                          # armed once the campaign runs (no collection before it)
+        if armed != [None]:
+            armed[0] = True
+        return real(task)
+    monkeypatch.setattr(execute, "execute_run", first_run)
+    # Ctrl-C's handler, as in a command at a terminal (a pytest-xdist worker ignores SIGINT)
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def landed(phase, info):                      # the signal's KeyboardInterrupt, raised inside the callback
         if armed[0] and phase == "start":
-            armed[0] = False
+            armed[0] = None
             raise KeyboardInterrupt
     gc.callbacks.append(landed)
     try:
@@ -333,9 +344,49 @@ def test_a_ctrl_c_that_lands_in_a_garbage_collection_still_stops_the_campaign(tm
                                                   # (the campaign's first runs make garbage enough)
     finally:
         gc.callbacks.remove(landed)
-    assert not armed[0]
+        signal.signal(signal.SIGINT, before)
+    assert armed == [None]                        # it raised, once
     err = capsys.readouterr().err
     assert "ignored" not in err and "Traceback" not in err, err
+
+
+def test_ctrl_c_in_a_serial_campaign_keeps_no_run_it_cut_short(tmp_path, capsys, monkeypatch):
+    """A serial campaign (``--workers 0``) runs its runs in the driver's process, where Ctrl-C
+    during a run stops that run early (a run's own Ctrl-C: its log finished, its summary marked
+    interrupted).  In a campaign that run is no result: the campaign stops with its one line, the
+    cut run is not kept (no row, no run directory), and --resume runs it whole."""
+    import dacdr.runner
+    path = _campaign(tmp_path, grid={"protocol.sigma": "[0.0, 0.5]"}, seeds=2, sets={"experiment.duration": 10.0})
+    root = tmp_path / "camp"
+    real, pressed = dacdr.runner.run_experiment, []
+
+    def ctrl_c_in_the_second_run(*a, **kw):        # Ctrl-C once, 1 s into the second run's simulation
+        def progress(t):
+            if t >= 1.0 and len(calls) == 2 and not pressed:
+                pressed.append(t)
+                signal.raise_signal(signal.SIGINT)
+        calls.append(1)
+        return real(*a, progress=progress, **kw)
+    calls = []
+    monkeypatch.setattr(dacdr.runner, "run_experiment", ctrl_c_in_the_second_run)
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)    # as at a terminal
+    try:
+        with pytest.raises(KeyboardInterrupt, match=r"the campaign stopped with 1 of 4 runs done"):
+            run_campaign(path, root, workers=0, progress=False)
+    finally:
+        signal.signal(signal.SIGINT, before)
+    assert pressed and len(calls) == 2
+    kept = [d for d in (root / "runs").iterdir() if d.name != ".tmp"]
+    assert len(kept) == 1
+    for d in kept:                                 # every kept run ran whole
+        summary = json.loads((d / "summary.json").read_text())
+        assert summary["interrupted"] is False and summary["samples"] == 1001, summary
+    assert not [p for p in (root / "runs" / ".tmp").glob("*")] if (root / "runs" / ".tmp").exists() else True
+    frame = load_campaign(root)
+    assert set(frame["status"].dropna()) <= {"ok"} and frame["status"].notna().sum() == len(kept)
+    monkeypatch.setattr(dacdr.runner, "run_experiment", real)
+    _, counts = run_campaign(path, root, workers=0, resume=True, progress=False)
+    assert counts == {"ok": 4}
 
 
 def test_runs_that_raise_or_kill_their_worker_are_failed_rows(tmp_path, capsys):

@@ -151,6 +151,9 @@ def execute_run(task: dict) -> dict:
         line = f"{type(exc).__name__}: {exc}".splitlines()[0]
         return _fail(cdir, run_id, "failed", line, worker, time.perf_counter() - t0)
     summary = json.loads((out / "summary.json").read_text())
+    if summary.get("interrupted"):     # Ctrl-C in a run of this process (a serial campaign): cut short, no result
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise KeyboardInterrupt
     rec = {"run_id": run_id, "status": "diverged" if summary.get("diverged") else "ok", "error": summary.get("diverged"),
            "worker": worker, "threads": summary.get("threads"), "task_wall_s": time.perf_counter() - t0}
     try:
