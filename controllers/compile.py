@@ -498,8 +498,9 @@ def _hint(exc) -> str:
     """What to write instead, where numba failed on an order of complex numbers (the complex
     copy of the equations, for their derivatives by complex step)."""
     text = str(exc)
-    if "complex128" in text and any(f"function {op}>" in text for op in ("lt", "gt", "le", "ge")) or \
-            "complex128" in text and any(f"({op}" in text or f"{op}(" in text for op in ("min", "max")):
+    compared = any(f"function {op}>" in text for op in ("lt", "gt", "le", "ge"))
+    clipped = any(f"({op}" in text or f"{op}(" in text for op in ("min", "max"))
+    if "complex128" in text and (compared or clipped):
         return (" (the derivatives run the equations on complex numbers, which have no order: min, max and "
                 "comparisons of a state, xi or e take x.real)")
     return ""

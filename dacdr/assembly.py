@@ -14,8 +14,7 @@ import numpy as np
 
 from controllers import BUILT_IN, BoundProtocol, CheckContext, ProtocolError, bind
 from controllers.custom import check_equations
-from dacdr.assets import shown_class
-from dacdr.config import Experiment
+from dacdr.config import Experiment, class_said
 from dacdr.design import Design, design, theorem1_bound
 from dacdr.disturbance import HarmonicDisturbance
 from dacdr.errors import ConfigError, DesignError, ModelError, UnreachableError
@@ -172,12 +171,9 @@ def build_protocol(exp: Experiment, graph: Digraph, model: LinearModel, S: np.nd
 
 
 def _located(p, msg: str) -> str:
-    """``msg`` of the experiment's protocol ``p``, where it is said once: a message that begins
-    with the protocol's label (its name and file) as it is, any other after the key naming a
-    protocol of your own (its file shown as paths are, :func:`dacdr.assets.shown_class`)."""
-    if p.cls is None or msg.startswith(p.protocol.label()):
-        return msg
-    return f"protocol.class = {shown_class(p.cls)!r}: {msg}"
+    """``msg`` of the experiment's protocol ``p``: a built-in's as it is, one of your own's said
+    once (:func:`dacdr.config.class_said`)."""
+    return msg if p.cls is None else class_said(p.cls, msg)
 
 
 def protocol_checks(exp: Experiment, graph: Digraph, des: Design, schedule: Schedule | None = None,

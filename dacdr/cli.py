@@ -320,10 +320,7 @@ def _cmd_list(args) -> int:
 def _protocols_of(given: str) -> list:
     """("FILE.py:Class", class) of the protocol ``given`` names (``FILE.py:Class``), or of every
     protocol in ``FILE.py``; a ConfigError in one line where there is none."""
-    import inspect
-
-    from controllers import Protocol
-    from controllers.custom import load_class
+    from controllers.custom import load_protocol
     from controllers.protocol import ProtocolError
     where, colon, name = given.rpartition(":") if given.rpartition(":")[0].endswith(".py") else (given, "", "")
     path = Path(where).expanduser().resolve()
@@ -332,47 +329,34 @@ def _protocols_of(given: str) -> list:
     if not path.is_file():
         raise ConfigError(f"dacdr protocols: no file {shown(path)}")
     try:
-        if name:
-            return [(f"{shown(path)}:{name}", _a_protocol(load_class(f"{path}:{name}"), given))]
-        text = path.read_text()
-        found = [(f"{shown(path)}:{n}", obj) for n in sorted(set(re.findall(r"^class (\w+)\(", text, flags=re.M)))
-                 if inspect.isclass(obj := load_class(f"{path}:{n}")) and issubclass(obj, Protocol)
-                 and obj is not Protocol]
+        found = [(name, load_protocol(None, f"{path}:{name}"))] if name else _protocols_in(path)
     except ProtocolError as exc:
         raise ConfigError(f"dacdr protocols {given}: {exc}") from None
     if not found:
         raise ConfigError(f"dacdr protocols: {shown(path)} defines no protocol (a class of controllers.Protocol)")
-    return found
+    return [(f"{shown(path)}:{n}", cls) for n, cls in found]
 
 
-def _a_protocol(obj, given: str):
-    import inspect
-
-    from controllers import Protocol
-    if not (inspect.isclass(obj) and issubclass(obj, Protocol)):
-        raise ConfigError(f"dacdr protocols {given}: not a protocol (a protocol subclasses controllers.Protocol)")
-    return obj
-
-
-def _shipped_protocols() -> list:
-    """(folder, "FILE.py:Class", class) of every protocol in the shipped experiments' Python files."""
+def _protocols_in(path: Path) -> list:
+    """(name, class) of every protocol a Python file defines (``class NAME(...)`` lines whose class
+    subclasses controllers.Protocol, the paper's own that it imports left out)."""
     import inspect
 
     from controllers import Protocol
     from controllers.custom import load_class
-    from dacdr.assets import experiments_dir
-
     out = []
-    root = experiments_dir()
-    for path in sorted(root.glob("*/*.py")):
-        if path.name == "__init__.py" or path.name == "figure.py":
-            continue
-        text = path.read_text()
-        for name in sorted(set(re.findall(r"^class (\w+)\(", text, flags=re.M))):
-            obj = load_class(f"{path}:{name}")
-            if inspect.isclass(obj) and issubclass(obj, Protocol) and obj.__module__ != "controllers.paper":
-                out.append((path.parent.name, f"{path.name}:{name}", obj))
+    for name in sorted(set(re.findall(r"^class (\w+)\(", path.read_text(), flags=re.M))):
+        obj = load_class(f"{path}:{name}")
+        if inspect.isclass(obj) and issubclass(obj, Protocol) and obj.__module__ != "controllers.paper":
+            out.append((name, obj))
     return out
+
+
+def _shipped_protocols() -> list:
+    """(folder, "FILE.py:Class", class) of every protocol in the shipped experiments' Python files."""
+    from dacdr.assets import experiments_dir
+    return [(path.parent.name, f"{path.name}:{name}", obj) for path in sorted(experiments_dir().glob("*/*.py"))
+            if path.name not in ("__init__.py", "figure.py") for name, obj in _protocols_in(path)]
 
 
 def _count(text):
@@ -610,7 +594,7 @@ def one_line(text: str) -> str:
 
 
 @contextlib.contextmanager
-def _protocol_notices(on: bool = True):
+def _protocol_notices(on: bool):
     """Every command that loads a file of protocol code an experiment names (``dacdr design``,
     ``run``, ``sweep``, ``warm``, ``render`` of such a run, ...) says on stderr which file it runs
     (:data:`controllers.custom.log`), before it runs it; not ``dacdr protocols``, the listing of

@@ -33,7 +33,8 @@ from dacdr.tomlio import dumps_toml, load_toml, loads_toml
 ORBIT_KEYS = {"gravity", "mu", "eccentricity", "true_anomaly", "inclination", "raan", "arg_perigee", "j2", "radius",
               "drag", "gravity_gradient_torque"}
 
-__all__ = ["Experiment", "load_experiment", "parse_experiment", "PLANTS", "PROTOCOLS", "LegacyConfigWarning"]
+__all__ = ["Experiment", "load_experiment", "parse_experiment", "PLANTS", "PROTOCOLS", "LegacyConfigWarning",
+           "class_said"]
 
 
 class LegacyConfigWarning(UserWarning):
@@ -610,8 +611,7 @@ def _initial_section(doc: dict, decl) -> tuple:
             scalar = key in decl.states and decl.states[key].size is None
             initial[key] = _array(v, f"initial.{key}", ndim=1 if scalar else 2,
                                   what="one value for every follower" if scalar else
-                                  f"a row of {'x' if key == 'x' else key}'s entries for every "
-                                  f"{'agent' if key == 'x' else 'follower'}")
+                                  f"a row of {key}'s entries for every {'agent' if key == 'x' else 'follower'}")
     offset = _array(t["offset"], "initial.offset", shape=(6,)) if "offset" in t else None
     return initial, offset
 
@@ -719,6 +719,14 @@ def _initial_shapes(ids, dims: dict, decl) -> dict:
     return out
 
 
+def class_said(cls: str, msg: str) -> str:
+    """``msg`` about the protocol of your own ``cls`` (``"FILE.py:Class"``), where it is said
+    once: as it is where it begins with the protocol's label (``protocol 'name' (file.py)``), any
+    other after the key that names the class (its file shown as paths are,
+    :func:`dacdr.assets.shown_class`)."""
+    return msg if msg.startswith("protocol '") else f"protocol.class = {shown_class(cls)!r}: {msg}"
+
+
 def _protocol_section(doc: dict, source: str, graph) -> tuple[ProtocolSection, dict]:
     """``[protocol]``: the protocol (a built-in kind or a class), the design's keys, and every
     parameter the protocol declares, validated (type, shape, per-agent length, range); and the
@@ -742,10 +750,7 @@ def _protocol_section(doc: dict, source: str, graph) -> tuple[ProtocolSection, d
         if cls is None:
             raise ConfigError(str(exc)) from None
         file = cls.rpartition(":")[0]                   # said as the file is shown, not the installed path
-        msg = str(exc).replace(file, shown(file))
-        if msg.startswith("protocol '"):               # it names the protocol and its file itself, as elsewhere
-            raise ConfigError(msg) from None
-        raise ConfigError(f"protocol.class = {shown_class(cls)!r}: {msg}") from None
+        raise ConfigError(class_said(cls, str(exc).replace(file, shown(file)))) from None
     if "class" not in raw and _LEGACY_PROTOCOL <= set(raw):
         doc = _legacy(copy.deepcopy(doc), decl)
     has = f"has the parameters {', '.join(decl.params)}, beside" if decl.params else "has no parameters but"

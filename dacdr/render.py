@@ -4,7 +4,8 @@
 the fallback, and a clear error naming both when neither is.  Frames show the spacecraft
 (leaders gold with red markers, followers grey), the communication graph as lines from
 sender to receiver with an arrowhead at the receiver, short trails, the sim time, a scale bar
-(metres at the formation's depth), and a camera that keeps the formation in view.  They are encoded to H.264 MP4 by the ffmpeg that imageio-ffmpeg carries.
+(metres at the formation's depth), and a camera that keeps the formation in view.  They are
+encoded to H.264 MP4 by the ffmpeg that imageio-ffmpeg carries.
 """
 
 from __future__ import annotations

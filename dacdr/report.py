@@ -71,9 +71,9 @@ def _matrix(M) -> str:
     solver's round-off, 1e-17 beside 1.66) is written 0."""
     M = np.atleast_2d(np.asarray(M, float))
     scale = float(np.max(np.abs(M))) if M.size and np.all(np.isfinite(M)) else 0.0
-    shown = np.where(np.abs(M) < 5e-5 * scale, 0.0, M)
+    written = np.where(np.abs(M) < 5e-5 * scale, 0.0, M)
     rows = "".join("<tr>" + "".join(f"<td>{x + 0.0: .4g}</td>" for x in row) + "</tr>"     # (+ 0.0: no "-0")
-                   for row in shown)
+                   for row in written)
     return f"<div class='scroll'><table class='m'>{rows}</table></div>"
 
 

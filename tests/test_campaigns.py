@@ -381,7 +381,7 @@ def test_ctrl_c_in_a_serial_campaign_keeps_no_run_it_cut_short(tmp_path, capsys,
     for d in kept:                                 # every kept run ran whole
         summary = json.loads((d / "summary.json").read_text())
         assert summary["interrupted"] is False and summary["samples"] == 1001, summary
-    assert not [p for p in (root / "runs" / ".tmp").glob("*")] if (root / "runs" / ".tmp").exists() else True
+    assert not list((root / "runs" / ".tmp").glob("*"))           # nothing of the cut run left either
     frame = load_campaign(root)
     assert set(frame["status"].dropna()) <= {"ok"} and frame["status"].notna().sum() == len(kept)
     monkeypatch.setattr(dacdr.runner, "run_experiment", real)

@@ -218,7 +218,7 @@ def test_the_scale_bar_is_as_long_as_its_metres_at_the_formations_depth(tmp_path
     next(gen)
     frame = np.frombuffer(next(gen), np.uint8).reshape(h, w, 3).astype(int).sum(axis=2)
     rows = frame[h - 40:, :w // 2] > 600                            # white: the bar and its label
-    runs = [np.diff(np.flatnonzero(np.diff(np.concatenate([[0], r, [0]])))) [::2] for r in rows.astype(int)]
+    runs = [np.diff(np.flatnonzero(np.diff(np.concatenate([[0], r, [0]]))))[::2] for r in rows.astype(int)]
     bar = max(int(r.max()) for r in runs if len(r))                 # the bar: the longest white run of a row
     cam, at = info["cameras"][0], info["lookat"][0]
     right = np.cross(cam[3:6], cam[6:9])
