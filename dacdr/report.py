@@ -60,7 +60,7 @@ def _fmt(v) -> str:
     if isinstance(v, bool):
         return "yes" if v else "no"
     if isinstance(v, float):
-        return f"{v:.4g}"
+        return f"{v + 0.0:.4g}"                  # (+ 0.0: no "-0")
     if isinstance(v, list):
         return ", ".join(_fmt(x) for x in v)
     return html.escape(str(v))
