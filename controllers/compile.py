@@ -498,11 +498,14 @@ def _hint(exc) -> str:
     """What to write instead, where numba failed on an order of complex numbers (the complex
     copy of the equations, for their derivatives by complex step)."""
     text = str(exc)
-    compared = any(f"function {op}>" in text for op in ("lt", "gt", "le", "ge"))
-    clipped = any(f"({op}" in text or f"{op}(" in text for op in ("min", "max"))
-    if "complex128" in text and (compared or clipped):
+    compared = re.search(r"function (?:lt|gt|le|ge)>\((?:[^)]*, )?complex", text)      # lowering a < of complex
+    clipped = re.search(r">>> (?:min|max)\([^)]*complex", text)                       # typing min(complex, ...)
+    if compared or clipped:
         return (" (the derivatives run the equations on complex numbers, which have no order: min, max and "
                 "comparisons of a state, xi or e take x.real)")
+    if re.search(r"Function\(<function \w+ at [^>]*>\) found for signature:\s*>>> \w+\([^)]*complex", text):
+        return (" (the derivatives call it with complex numbers: where it fills an array it made real, "
+                "np.zeros(...), make that array from its input instead, v * 0.0)")
     return ""
 
 

@@ -220,7 +220,8 @@ class Param:
                f"< {self.lt}" if self.lt is not None else "", f"<= {self.le}" if self.le is not None else ""]
         rng = ", ".join(r for r in rng if r)
         return (f"{self.name} ({kind}{', per agent' if self.per_agent else ''}"
-                f"{', ' + rng if rng else ''}; {'required' if self.required else f'default {self.default!r}'})"
+                f"{', ' + rng if rng else ''}{', in ' + self.unit if self.unit else ''}; "
+                f"{'required' if self.required else f'default {self.default!r}'})"
                 + (f": {self.doc}" if self.doc else ""))
 
     # ------------------------------------------------------------------ values

@@ -245,6 +245,16 @@ class Gained(Protocol):
 '''
 
 
+#: a helper that fills an array it made with np.zeros: real, where the derivatives give it complex numbers
+TWICE = """def twice(v):
+    out = np.zeros(v.shape[0])
+    for j in range(v.shape[0]):
+        out[j] = 2.0 * v[j]
+    return out
+
+
+"""
+
 BAD = {
     "syntax error": ("def control(:\n    pass\n", "Broken", r"importing .*broken.py failed: SyntaxError: .*line 1"),
     "an exception in a rate": (MINE.replace("    return filter_rate * (alpha - b)",
@@ -286,6 +296,11 @@ MyAdaptive.rates_jacobian = staticmethod(wrong_jacobian)
     "a min of a state": (MINE.replace("    return filter_rate * (alpha - b)", "    return filter_rate * (min(alpha, 9.0) - b)"),
                          "MyAdaptive", r"numba cannot compile its equations \(the rate of b \(b_rate\(\)\), broken.py\): "
                                        r".*complex128.* min, max and comparisons of a state, xi or e take x.real\)$"),
+    "a helper's real scratch array": ("import numpy as np\n" + MINE.replace("def theta_rate(", TWICE + "def theta_rate(").replace(
+        "    return mv(Acl, theta) + (alpha", "    return 0.5 * twice(mv(Acl, theta)) + (alpha"),
+        "MyAdaptive", r"numba cannot compile its equations \(the rate of theta \(theta_rate\(\)\), broken.py, line \d+\): "
+                      r"TypingError: .*twice.* \(the derivatives call it with complex numbers: where it fills an array "
+                      r"it made real, np.zeros\(...\), make that array from its input instead, v \* 0.0\)$"),
     "abs of an array": (MINE.replace("    return mv(Acl, theta) + (alpha", "    return abs(mv(Acl, theta)) + (alpha"),
                         "MyAdaptive", r"numba cannot compile its equations \(the rate of theta \(theta_rate\(\)\), "
                                       r"broken.py, line 10\): TypingError: No implementation of function "
