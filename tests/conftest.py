@@ -1,5 +1,6 @@
 import fcntl
 import os
+import sys
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -9,6 +10,13 @@ ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "experiments" / "paper"
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# the suite starts some sixty Python processes (its workers, campaign workers, clusters, dacdr
+# commands): where PYTHONDONTWRITEBYTECODE is set (as on this project's CI machine) and nothing was
+# byte-compiled at install (the README's pip install --no-compile), each of them compiled every
+# module it imported from source again, some 1.5 s of each process's start (docs/performance.md);
+# so this process and those it starts write the bytecode they compile, as Python does by default
+sys.dont_write_bytecode = False
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 # dacdr run compiles its loop in a second process on a cold cache (dacdr/warm.py): in the suite, whose
 # workers hold every core, each in-process run would start one; tests/test_warm.py turns it on
 os.environ.setdefault("DACDR_WARM", "0")
