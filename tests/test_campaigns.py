@@ -161,8 +161,10 @@ def look():
 
 if __name__ == "__main__":
     seen = []
-    for changed in (False, False, True):
-        if changed:
+    for step in ("first", "of the moment", "changed"):
+        if step == "of the moment":                  # what pytest sets for every test: no run reads it
+            os.environ["PYTEST_CURRENT_TEST"] = "tests/another.py::test_other (call)"
+        if step == "changed":
             os.environ["DACDR_SEEN"] = "changed"
         client, end = execute._client(2, None)
         try:
@@ -176,7 +178,8 @@ if __name__ == "__main__":
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_a_campaigns_own_workers_are_forked_from_one_server_with_one_thread(tmp_path):
     """The workers of a campaign's own cluster are forked from one server process (which imported
-    what a run needs once), a second cluster's too, and start with one thread for numba (read
+    what a run needs once), a second cluster's too (after only pytest's name of the test it runs
+    changed: a variable of the moment), and start with one thread for numba (read
     as numba is imported: in that server), OpenMP and BLAS, and distributed's one hash seed;
     once this process's environment has changed, its workers are started afresh (spawned) and see
     the change (their numba was imported with this script, before the nanny's environment: a

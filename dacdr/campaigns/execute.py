@@ -326,6 +326,12 @@ FORKSERVER_PRELOAD = ["dacdr.campaigns.serve", "distributed", __name__, "dacdr.r
 
 _served = {}          # the environment the fork server was started in ("env"), where it was
 
+#: variables of the environment that say what the process that set them is doing at the moment,
+#: which no run reads: one that changed since the fork server started starts no worker afresh
+#: (distributed's own mark of a nanny's parent; pytest's name of the test it is running, which
+#: otherwise made every campaign of the suite but each worker's first spawn its workers)
+_OF_THE_MOMENT = frozenset({"__DASK_PARENT_PID", "PYTEST_CURRENT_TEST"})
+
 
 def _start_method() -> str:
     """How the workers of a campaign's own cluster start: forked from one server process that has
@@ -349,7 +355,7 @@ def _start_method() -> str:
     if env.get("PYTHONHASHSEED") in (None, "0"):
         env["PYTHONHASHSEED"] = "6640"                          # distributed's own choice
     env.update(WORKER_ENV)
-    now = {k: v for k, v in os.environ.items() if k not in env and k != "__DASK_PARENT_PID"}
+    now = {k: v for k, v in os.environ.items() if k not in env and k not in _OF_THE_MOMENT}
     if _served.setdefault("env", now) != now:
         return "spawn"
     multiprocessing.get_context("forkserver").set_forkserver_preload(FORKSERVER_PRELOAD)
