@@ -163,7 +163,7 @@ if __name__ == "__main__":
     seen = []
     for step in ("first", "of the moment", "changed"):
         if step == "of the moment":                  # what pytest sets for every test: no run reads it
-            os.environ["PYTEST_CURRENT_TEST"] = "tests/another.py::test_other (call)"
+            os.environ["PYTEST_CURRENT_TEST"] = "test_another_one (call)"
         if step == "changed":
             os.environ["DACDR_SEEN"] = "changed"
         client, end = execute._client(2, None)
