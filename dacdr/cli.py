@@ -322,7 +322,9 @@ def _protocols_of(given: str) -> list:
     protocol in ``FILE.py``; a ConfigError in one line where there is none."""
     from controllers.custom import load_protocol
     from controllers.protocol import ProtocolError
-    where, colon, name = given.rpartition(":") if given.rpartition(":")[0].endswith(".py") else (given, "", "")
+    where, _, name = given.rpartition(":")
+    if not where.endswith(".py"):                       # no :Class (or a colon in the path itself)
+        where, name = given, ""
     path = Path(where).expanduser().resolve()
     if not where.endswith(".py"):
         raise ConfigError(f"dacdr protocols FILE: a protocol's file, FILE.py or FILE.py:Class: got {given!r}")
