@@ -41,6 +41,7 @@ def _load(file, sets=()):
 
 def _cmd_design(args) -> int:
     from dacdr.assembly import build_design, build_protocol, protocol_checks
+    from dacdr.design import bound_applies
 
     given = _load(args.file, args.set)
     exp = given.resolve()                                 # the protocol's checks see its initial states
@@ -85,7 +86,7 @@ def _cmd_design(args) -> int:
     print(f"c            {des.c:.6g}")
     print(f"g            {np.round(des.g, 6).tolist()}")
     print(f"lambda0      {des.lambda0:.6g}")
-    if "rho" in decl.params:             # Theorem 1's bound, of the static coupling's rho (--json has it always)
+    if bound_applies(decl.params):
         print(f"rho_min      {des.rho_min:.6g}   (Theorem 1: rho >= 4 c g_max / lambda_0)")
     for name in ("P", "K", "Gamma", "L", "F"):
         print(f"{name} =\n{np.asarray(d[name])}")

@@ -16,13 +16,19 @@ from dacdr.errors import DesignError
 from dacdr.graphs import Digraph
 from dacdr.models import LinearModel, check_stabilizable, matching_F
 
-__all__ = ["Design", "solve_lmi", "check_lmi", "design", "theorem1_bound"]
+__all__ = ["Design", "solve_lmi", "check_lmi", "design", "theorem1_bound", "bound_applies"]
 
 
 def theorem1_bound(c: float, g, lambda0: float) -> float:
     """Theorem 1's bound on the static coupling, ``rho >= 4 c g_max / lambda_0`` (Lemma 2's g and
     lambda_0 of the graph, or of one mode of a switching graph)."""
     return 4.0 * float(c) * float(np.max(g)) / float(lambda0)
+
+
+def bound_applies(params) -> bool:
+    """Whether Theorem 1's bound is said beside a design: for a protocol with a static coupling
+    ``rho`` among its parameters ``params`` (names); a design's JSON has it always."""
+    return "rho" in params
 
 
 @dataclass(frozen=True)

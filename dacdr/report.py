@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from dacdr.assets import shown
+from dacdr.design import bound_applies
 from dacdr.errors import RunError
 from dacdr.figures import figure_names, plot_run
 from dacdr.models import metric_units
@@ -104,10 +105,13 @@ def _differing(flats: list[dict]) -> list[str]:
     return [k for k in keys if len({json.dumps(f.get(k, missing), default=str) for f in flats}) > 1]
 
 
-def _design(d: dict) -> list[str]:
+def _design(d: dict, params) -> list[str]:
+    """The design ``d`` of a run whose protocol has the parameters ``params`` (names)."""
     parts = []
     values = [(k, label) for k, label in (("c", "c"), ("g", "g"), ("lambda0", "lambda0"),
                                           ("rho_min", "rho_min = 4 c g_max / lambda0")) if k in d]
+    if not bound_applies(params):
+        values = [(k, label) for k, label in values if k != "rho_min"]
     if values:
         parts.append("<p>" + ", ".join(f"{label} = {_fmt(d[k])}" for k, label in values)
                      + (f"; P from {html.escape(str(d['P_source']))}" if "P_source" in d else "") + "</p>")
@@ -235,7 +239,7 @@ def write_report(runs, out) -> Path:
         for k, (r, src, flat) in enumerate(zip(loaded, runs, flats), start=1):
             parts.append(f"<h2>Run {k}: {names[k - 1]}</h2><p><code>{html.escape(shown(src))}</code></p>")
             parts.append("<h3>Design</h3>")
-            parts += _design(r.design or {})
+            parts += _design(r.design or {}, (r.config or {}).get("protocol", {}))
             parts.append(f"<details><summary>Configuration ({len(flat)} keys"
                          + (f", {sum(key in flat for key in differ)} differing, highlighted" if differ else "")
                          + ")</summary><div class='scroll'><table class='config'><tr><th>key</th><th>value</th></tr>"

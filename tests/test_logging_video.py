@@ -198,6 +198,17 @@ def test_report_html(tmp_path, mujoco_run):
     page = out.read_text()
     assert "<h2>Metrics</h2>" in page and "paper-case2" in page and "data:image/png;base64," in page
     assert "lambda0 = 1.79" in page
+    assert "rho_min" not in page                 # Theorem 1's bound: not beside the adaptive protocol's design
+
+
+def test_report_says_theorem_1s_bound_beside_the_static_coupling(tmp_path, paper_dir):
+    """Case 1's protocol has the static coupling rho: its report says the bound rho_min beside
+    the design, as ``dacdr design`` does (31.25, the paper's)."""
+    run = tmp_path / "case1"
+    assert main(["run", str(paper_dir / "case1.toml"), "--plant", "linear", "--duration", "1", "--no-figures",
+                 "--out", str(run)]) == 0
+    assert main(["report", str(run), "--out", str(tmp_path / "report.html")]) == 0
+    assert "rho_min = 4 c g_max / lambda0 = 31.25" in (tmp_path / "report.html").read_text()
 
 
 def test_report_reuses_the_runs_figures_and_writes_nothing_into_runs(tmp_path, mujoco_run):
