@@ -6,8 +6,8 @@ on the fault layers' loop), runs ``dacdr run`` in a fresh process with an empty 
 fresh process on the cache the first one filled, and prints for each the simulation's wall
 time (``summary.json``'s ``wall_time_s``: what ``dacdr run`` prints as ``wall``) and the
 whole process's.  The first run is measured twice, on two empty caches: as ``dacdr run`` makes it
-(its loop compiled beside it by ``dacdr warm`` in a second process, :mod:`dacdr.warm`, where a
-second core is free) and with that turned off (``DACDR_WARM=0``: everything compiled in the run's
+(where a second core is free, ``dacdr warm --beside`` in a second process compiles the row step,
+then the loop for later runs, while the run steps its periods from Python: :mod:`dacdr.warm`) and with that turned off (``DACDR_WARM=0``: everything compiled in the run's
 own process, one thing after the other).  ``--vs DIR`` runs the same in another checkout (``PYTHONPATH=DIR``, e.g.
 ``git worktree add /tmp/before <commit>``) beside each, so that the cached runs are compared
 on the same machine at the same time; ``--threads N`` sets ``NUMBA_NUM_THREADS`` for all.

@@ -362,20 +362,27 @@ class LoopTypes:
     (:func:`dacdr.testbed.loop.periods_runner`: :meth:`stepper`, :attr:`q`, :attr:`deg`), of
     the same types as :class:`AgentController`'s, with nothing of the protocol compiled (its
     functions' addresses are 0): a compile ahead (:mod:`dacdr.warm`) types the loop with them
-    while the protocol compiles elsewhere.  A loop given them must never run.
+    while the protocol compiles elsewhere.  A loop given them must never run."""
 
-    ``row_step=False``: the row step is not compiled either (its address 0, the same type): the
-    loop compiles while another process compiles the row step."""
-
-    def __init__(self, protocol, *, newton_tol: float = 1e-11, max_newton: int = 8, max_split: int | None = None,
-                 row_step: bool = True):
+    def __init__(self, protocol, *, newton_tol: float = 1e-11, max_newton: int = 8, max_split: int | None = None):
         self.protocol = protocol
         self.q = np.zeros((protocol.k, protocol.p))
         self.deg = np.zeros(protocol.k)
         self.newton_tol, self.max_newton, self.max_split = newton_tol, max_newton, max_split
         self.kernel = _kernel(protocol, compiled=False) if protocol.has_dynamics else None
-        self._rows = None if row_step else native.NONE
+        self._rows = None
         self._steppers = {}
 
     levels = AgentController.levels
     stepper = AgentController.stepper
+
+    def compile_serial(self, dt: float, physics_steps: int) -> None:
+        """Compile (or read from numba's cache) the serial step a period from Python takes on one
+        thread with a plant's physics beside (:meth:`AgentController.advance` with ``beside``:
+        :func:`controllers.kernels.advance_serial`), for the types it is called with; nothing runs."""
+        st = self.stepper(dt, 1)
+        if st is None:
+            return
+        pr = self.protocol
+        abi.entry(kernels.advance_serial, kernels.Job(0, 0, 0, int(physics_steps)), st, np.zeros((pr.k, pr.p)), 0.0,
+                  float(dt), np.zeros((pr.k, pr.n)), np.zeros((pr.k, pr.P)), np.zeros(pr.k))

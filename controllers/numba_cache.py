@@ -11,9 +11,11 @@ folder and a fresh compile.  ``<base>`` is ``$NUMBA_CACHE_DIR`` where set, else
 compiled function is defined: both packages call it first thing.
 
 Another process may be compiling into the same folder ahead of this one (``dacdr run`` starts
-``dacdr warm`` beside itself: :mod:`dacdr.warm`).  :func:`compiling_ahead` records it, and
-:func:`wait_ahead`, called where this process would compile what that one compiles, waits for it
-to end, so that numba then reads its work from the cache instead of compiling it a second time.
+``dacdr warm --beside`` beside itself: :mod:`dacdr.warm`).  :func:`compiling_ahead` records it, and
+:func:`wait_ahead`, called before this process needs what that one compiles first, waits until
+that one says it is in the cache (:data:`READY` on its standard output) or ends, so that numba
+then reads it from the cache instead of compiling it a second time.  :func:`ahead_of_this` stays
+true while it is recorded: it compiles the loop of whole periods after that, for later runs.
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ import hashlib
 import os
 from pathlib import Path
 
-__all__ = ["OPT_LEVEL", "configure", "source_hash", "compiling_ahead", "ahead_of_this", "wait_ahead"]
+__all__ = ["OPT_LEVEL", "READY", "configure", "source_hash", "compiling_ahead", "ahead_of_this", "wait_ahead",
+           "done_ahead", "said_ahead"]
 
 _ROOT = Path(__file__).resolve().parents[1]
 
@@ -70,27 +73,56 @@ def configure() -> str | None:
 
 
 _ahead: list = []          # processes compiling into this cache ahead of this one (subprocess.Popen)
+_heard: dict = {}          # what those of them waited for said on their standard output (bytes)
+
+#: the line a process compiling ahead writes on its standard output once what a run beside it
+#: needs first is in the cache (:func:`wait_ahead`)
+READY = "dacdr warm: ready for the run beside"
 
 
 def compiling_ahead(process) -> None:
-    """Record ``process`` (a :class:`subprocess.Popen`) as compiling into this cache ahead of
-    this process: :func:`wait_ahead` waits for it."""
+    """Record ``process`` (a :class:`subprocess.Popen` whose standard output is a pipe) as
+    compiling into this cache ahead of this process: :func:`wait_ahead` waits for it."""
     _ahead.append(process)
 
 
 def ahead_of_this() -> bool:
-    """Whether a process recorded with :func:`compiling_ahead` may still be compiling."""
+    """Whether a process recorded with :func:`compiling_ahead` (and not :func:`done_ahead` yet)
+    compiles ahead of this one."""
     return bool(_ahead)
 
 
+def done_ahead(process) -> None:
+    """``process`` no longer compiles ahead of this one (it ended, or was stopped)."""
+    if process in _ahead:
+        _ahead.remove(process)
+    _heard.pop(process, None)
+
+
+def said_ahead(process) -> bytes:
+    """What ``process`` wrote on its standard output that :func:`wait_ahead` read."""
+    return _heard.get(process, b"")
+
+
 def wait_ahead(timeout: float = 600.0) -> None:
-    """Wait for the processes compiling ahead (:func:`compiling_ahead`) to end, each at most
-    ``timeout`` s (then it is stopped, and this process compiles what it needs itself)."""
-    import subprocess
-    while _ahead:
-        process = _ahead.pop()
-        try:
-            process.wait(timeout)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
+    """Wait until each process compiling ahead (:func:`compiling_ahead`) has written :data:`READY`
+    on its standard output, or has ended, each at most ``timeout`` s (then it is stopped, and this
+    process compiles what it needs itself)."""
+    import select
+    import time
+    for process in list(_ahead):
+        if process in _heard:
+            continue
+        fd, end = process.stdout.fileno(), time.monotonic() + timeout
+        _heard[process] = b""
+        while READY.encode() not in _heard[process]:
+            left = end - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                process.kill()
+                process.wait()
+                done_ahead(process)
+                break
+            chunk = os.read(fd, 4096)
+            if not chunk:                        # it ended (what it made is in the cache, or compiled here)
+                break
+            _heard[process] += chunk

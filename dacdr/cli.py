@@ -138,10 +138,16 @@ def _cmd_run(args) -> int:
     from dacdr.assets import find_experiment
     from dacdr.warm import ahead
     try:
-        with ahead(find_experiment(args.file), sets, args.plant, exp):     # the loop compiled beside, on a cold cache
+        with ahead(find_experiment(args.file), sets, args.plant, exp) as beside:   # on a cold cache: the loop
             out = run_experiment(exp, Path(args.out) if args.out else None, seed=args.seed, duration=args.duration,
                                  plant=args.plant, figures=not args.no_figures, quiet=False, video=args.video,
                                  video_options=video, live=live)
+            if beside is not None and beside.poll() is None:       # compiled for later runs, beside this one
+                if json.loads((out / "summary.json").read_text()).get("interrupted"):
+                    beside.kill()
+                else:
+                    print("dacdr: a first run on this numba cache: finishing the loop of whole periods for the runs "
+                          "after it", file=sys.stderr, flush=True)
     finally:
         if live is not None:
             live.close()
@@ -169,8 +175,10 @@ def _cmd_warm(args) -> int:
     t0 = time.perf_counter()
     exp = _load(args.file, sets + ([f"experiment.threads={args.threads}"] if args.threads is not None else []))
     threads = choose(exp.experiment.threads)
+    from controllers.numba_cache import READY
     with pinned(threads):
-        made = warm(exp, plant=args.plant, beside=args.beside)
+        made = warm(exp, plant=args.plant, beside=args.beside,
+                    ready=(lambda: print(READY, flush=True)) if args.beside else None)
     if not args.beside:                          # (beside a run, the run marks it once its own share is done)
         mark_ready(find_experiment(args.file), sets, args.plant, threads)      # what dacdr run looks for
     print(f"{shown(args.file)}  ready in {time.perf_counter() - t0:.1f} s: "
@@ -496,8 +504,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--plant", type=_plant_arg, metavar="PLANT", help=_plant_help())
     w.add_argument("--threads", type=int, help="the threads the runs will take (default: as dacdr run chooses)")
     w.add_argument("--beside", action="store_true",
-                   help="what dacdr run on a cold cache starts beside itself while it compiles the loop (the row "
-                        "step, the fault layers' sense, the force callback)")
+                   help="what dacdr run on a cold cache starts beside itself: the row step and the fault layers' "
+                        "functions, then the loop for later runs (not the force callback, which the run compiles)")
     _set_arg(w)
     w.set_defaults(func=_cmd_warm)
     v = sub.add_parser("render", help="render a finished run to MP4 from its log")

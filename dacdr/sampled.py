@@ -159,13 +159,11 @@ class Layers:
         if self.triggered:
             self.e_last[:] = e
 
-    def loop_parts(self, fns=True) -> tuple:
+    def loop_parts(self) -> tuple:
         """What the compiled loop of whole periods (:mod:`dacdr.testbed.loop`) takes of these
         layers: (the run's graph, :class:`LoopGraph`; the fault layers, :class:`FaultArrays`, or
         None where the layers are ideal: the loop then leaves them out of its compiled code).
-        ``fns``: which of the layers' functions (:class:`LayerFns` field names; True: all) are
-        compiled; the others' addresses are 0, of the same types (for a loop compiled while another
-        process compiles them; it must not run)."""
+        The layers' functions are compiled (or read from numba's cache) for it."""
         s, net = self.sensing, self.network
         graph = LoopGraph(s.L1_csr, s.L2_csr, net.A_csr)
         if self.ideal:
@@ -173,13 +171,20 @@ class Layers:
         none = np.zeros((net.N, self.P))
         faults = FaultArrays(s.compiled, net.compiled, net.drop, self.dead_from, bool(self.triggered),
                              none if self.sent is None else self.sent, none if self.e_last is None else self.e_last,
-                             self._layer_fns(LAYER_FNS if fns is True else fns or ()))
+                             self._layer_fns())
         return graph, faults
 
-    def _layer_fns(self, which) -> LayerFns:
-        """The layers' functions named in ``which`` compiled for their arrays' types and the loop's
-        (C-contiguous float64: the measured states, xi, the messages and inboxes (N, .), the degrees
-        (N,)), the others :data:`controllers.native.NONE`."""
+    def compile_functions(self, names=LAYER_FNS) -> None:
+        """Compile (or read from numba's cache) the layers' functions ``names`` (:class:`LayerFns`
+        field names) for the types a run gives them, running nothing (a compile ahead:
+        :mod:`dacdr.warm`); nothing where the layers are ideal."""
+        if not self.ideal:
+            self._layer_fns(names)
+
+    def _layer_fns(self, names=LAYER_FNS) -> LayerFns:
+        """The layers' functions ``names`` compiled for their arrays' types and the loop's (C-contiguous
+        float64: the measured states, xi, the messages and inboxes (N, .), the degrees (N,)); the
+        others :data:`controllers.native.NONE`."""
         from numba import typeof, types
 
         from dacdr.faults.network import deliver, route
@@ -189,7 +194,7 @@ class Layers:
         drop, arrays = typeof(net.drop), typeof(net.compiled)
         typed = {"sense": (sense, (k, a2, a2, typeof(s.compiled), a2, drop)), "route": (route, (k, arrays, drop)),
                  "deliver": (deliver, (k, a2, arrays, a2, a1))}
-        return LayerFns(*(native.native(*typed[f]) if f in which else native.NONE for f in LAYER_FNS))
+        return LayerFns(*(native.native(*typed[f]) if f in names else native.NONE for f in LAYER_FNS))
 
 
 def build_layers(setup: Setup, timing: Timing) -> Layers:

@@ -1,26 +1,28 @@
 """Compiling ahead: what a run compiles that its protocol's equations do not change.
 
 On a new machine (or after an edit of dacdr, which makes numba's cache a new folder:
-:mod:`controllers.numba_cache`) a run on the ``mujoco`` plant compiles two things one after
-the other on one core: its protocol's equations (when the experiment is checked) and then the
-compiled loop of whole periods with the plant's force callback (when the simulation starts,
-the larger part).  The loop takes the protocol as addresses (:mod:`dacdr.testbed.loop`), so its
-types, and its compiled code, do not depend on the protocol: :func:`warm` compiles it without
-compiling the protocol at all, typing it with :class:`controllers.agent.LoopTypes`.
+:mod:`controllers.numba_cache`) a run on the ``mujoco`` plant would compile, one after the other
+on one core, its protocol's equations (when the experiment is checked), the controllers' row
+step, the plant's force callback and then the compiled loop of whole periods (the largest
+part).  The loop takes the protocol as addresses (:mod:`dacdr.testbed.loop`), so its types, and
+its compiled code, do not depend on the protocol: :func:`warm` compiles it without compiling
+the protocol at all, typing it with :class:`controllers.agent.LoopTypes`.
 
 ``dacdr warm FILE`` does that alone: a cluster's node or a CI image filled ahead of its runs.
 ``dacdr run`` shares it with a process beside itself (:func:`ahead`): where this experiment was
 not made ahead in this cache yet and a second core is free, it starts ``dacdr warm --beside`` in
-another process, which compiles what the loop calls through addresses (the controllers' row
-step, the fault layers' ``sense``) and the plant's force callback, while the run compiles its
-protocol's equations, designs, builds the scene and then compiles the loop itself
-(:func:`run_share`, typed without what the other process compiles: the same types) and the
-fault layers' other functions.  The run
-waits for that process where it would compile what that one compiles
-(:func:`controllers.numba_cache.wait_ahead`: before the force callback is installed), then reads
-it from the cache.  The two shares are of some equal size on this project's machine
-(``docs/performance.md``).  Both type the same loop: the run's thread count is chosen before the
-other process starts, and both take it.  ``DACDR_WARM=0`` turns it off.
+another process.  That one compiles first what the run steps its periods with (the controllers'
+row step, the fault layers' functions but :data:`RUN_LAYER_FNS`, what stepping a period from
+Python calls), says so (:data:`controllers.numba_cache.READY`), and then compiles the loop of
+whole periods for the runs after this one.  The run meanwhile compiles its protocol's equations,
+designs, builds the scene, compiles its share (:func:`run_share`) and the force callback, waits
+for that line (:func:`controllers.numba_cache.wait_ahead`, before its first period), reads the
+rest from the cache, and steps every period from Python on one thread (the same sequence of the
+same compiled functions as the loop, bit for bit: tested), which costs it some 1-2 s over a
+run's 40,000 periods against the loop's compile of 5-8 s before its first.  At its end the run
+waits for that process and marks the experiment ready, so that later runs start nothing and
+take the loop from the cache.  ``DACDR_WARM=0`` turns it off: the run
+compiles everything itself, the loop too.
 """
 
 from __future__ import annotations
@@ -41,18 +43,19 @@ _CLI = "import sys; sys.path.insert(0, sys.argv.pop(1)); from dacdr.cli import m
 _HERE = str(Path(__file__).resolve().parents[1])
 
 
-def warm(exp, *, plant: str | None = None, beside: bool = False) -> list[str]:
+def warm(exp, *, plant: str | None = None, beside: bool = False, ready=None) -> list[str]:
     """Compile (or read from numba's cache) what a run of the experiment ``exp`` on its plant
-    (``plant``: another) compiles that its protocol's equations do not change: the loop of whole
-    periods of this run's kind (its fault layers, its thrusters, and the threads it would take
-    now, :func:`dacdr.threads.choose`) with the controllers' row step and the fault layers'
-    functions it calls, then the plant's force callback.  ``beside``:
-    all but the loop itself and the fault layers' :data:`RUN_LAYER_FNS`, which a run beside this
-    process compiles meanwhile (:func:`run_share`).  Nothing is run and the protocol's equations
-    are not compiled.  A sampled plant stepped from Python (``linear-sampled``, most of your own)
-    has no loop of whole periods: its first few control periods are run instead
-    (:func:`dacdr.runner.warm_up`, nothing written), which compiles the protocol's equations too.
-    Returns what it made ready, one line each."""
+    (``plant``: another) compiles that its protocol's equations do not change: the controllers'
+    row step and the fault layers' functions, then the loop of whole periods of this run's kind
+    (its fault layers, its thrusters, and the threads it would take now,
+    :func:`dacdr.threads.choose`), then the plant's force callback.  ``ready()``, where given,
+    is called once the row step and the layers' functions are made (what a run beside this
+    process steps its periods with); ``beside``: not the force callback, which that run compiles
+    itself meanwhile.  Nothing is run and the protocol's equations are not compiled.  A sampled
+    plant stepped from Python (``linear-sampled``, most of your own) has no loop of whole periods:
+    its first few control periods are run instead (:func:`dacdr.runner.warm_up`, nothing
+    written), which compiles the protocol's equations too.  Returns what it made ready, one line
+    each."""
     from controllers.agent import LoopTypes
     from dacdr.assembly import build_setup
     from dacdr.plants import plant as plant_kind
@@ -79,52 +82,47 @@ def warm(exp, *, plant: str | None = None, beside: bool = False) -> list[str]:
     with for_run(e.threads) as threads:
         if setup.protocol.has_dynamics:
             layers = build_layers(setup, timing)
-            if beside:                         # what the loop calls through addresses, less the run's share
-                LoopTypes(setup.protocol).stepper(timing.control_dt)
-                own = tuple(f for f in LAYER_FNS if f not in RUN_LAYER_FNS)
-                layers.loop_parts(own)
-                made.append("the controllers' row step"
-                            + ("" if layers.ideal else f" and the fault layers' {', '.join(own)}"))
-            else:
-                kind.load()(setup, timing).compile_periods(LoopTypes(setup.protocol), layers)
-                made.append(f"the loop of whole periods on {threads} thread{'s' if threads > 1 else ''}")
-        with kind.open(setup, timing):
-            made.append(f"the {e.plant} plant's force callback")
-    made[-1] += " (the protocol's equations compile at its first run)"
+            types = LoopTypes(setup.protocol)
+            types.stepper(timing.control_dt)           # the row step
+            layers.compile_functions([f for f in LAYER_FNS if not beside or f not in RUN_LAYER_FNS])
+            p = kind.load()(setup, timing)
+            if beside:                                 # what the run beside steps its periods with
+                xF, xL = p.compile_steps()
+                layers.sensing.xi(xF, xL)
+                types.compile_serial(timing.control_dt, timing.physics_per_control)
+            made.append("the controllers' row step" + ("" if layers.ideal else " and the fault layers' functions")
+                        + (" and the steps of a period from Python" if beside else ""))
+            if ready is not None:
+                ready()
+            p.compile_periods(types, layers)
+            made.append(f"the loop of whole periods on {threads} thread{'s' if threads > 1 else ''}")
+        elif ready is not None:
+            ready()
+        if not beside:
+            with kind.open(setup, timing):
+                made.append(f"the {e.plant} plant's force callback")
+    if made:
+        made[-1] += " (the protocol's equations compile at its first run)"
     return made
 
 
-def run_share(setup, timing, plant) -> None:
-    """A run's own share of a compile ahead: where a process beside this one compiles ahead into
-    the cache (:func:`ahead`: ``dacdr warm --beside``, the row step, the fault layers' ``sense``
-    and the force callback), compile the loop of whole periods that ``plant`` (just made, its
-    force callback not installed yet) runs, typed with :class:`controllers.agent.LoopTypes`
-    without what that process compiles (the same types), then the fault layers'
-    :data:`RUN_LAYER_FNS` and the protocol's linear states' matrices, so that the two processes
-    compile at the same time.  Called by
-    :meth:`dacdr.plants.Plant.open`; nothing where no process is ahead."""
-    from controllers.agent import LoopTypes
+def run_share(setup, timing) -> None:
+    """A run's own share of a compile ahead, where a process beside this one compiles ahead
+    (:func:`ahead`), made now, before the run waits for that process: the protocol's linear
+    states' matrices (compiled code of the protocol's, kept by it; else made at the first period)
+    and the fault layers' :data:`RUN_LAYER_FNS`.  The run's plant compiles its force callback
+    next.  Called by :meth:`dacdr.plants.Plant.open`."""
     from controllers.numba_cache import ahead_of_this
     from dacdr.sampled import build_layers
-
-    if not ahead_of_this():
-        return
-    if hasattr(plant, "compile_periods") and setup.protocol.has_dynamics:
-        layers = build_layers(setup, timing)
-        plant.compile_periods(LoopTypes(setup.protocol, row_step=False), layers, fns=False)
-        layers.loop_parts(RUN_LAYER_FNS)
-        setup.protocol.linear_matrices()       # (the controllers' own, kept: made now, while that one compiles)
-    _shared["loop"] = True
+    if ahead_of_this() and setup.protocol.has_dynamics:
+        setup.protocol.linear_matrices()
+        build_layers(setup, timing).compile_functions(RUN_LAYER_FNS)
 
 
-#: the fault layers' functions (:class:`dacdr.sampled.LayerFns`) a run compiles itself after its
-#: loop, beside ``dacdr warm --beside``, which compiles the others (``sense``, ``deliver``): so the
-#: two shares are of some equal size (measured, ``docs/performance.md``)
-RUN_LAYER_FNS = ("route",)
-
-
-#: whether this run's share of the compile ahead (:func:`run_share`) is done
-_shared = {"loop": False}
+#: the fault layers' functions a run compiles itself beside ``dacdr warm --beside``
+#: (:func:`run_share`), which compiles the others: so that the two end their shares together
+#: (measured, ``docs/performance.md``)
+RUN_LAYER_FNS = ("sense",)
 
 
 def _compiles_periods(kind) -> bool:
@@ -137,7 +135,7 @@ def _compiles_periods(kind) -> bool:
 
 def mark_ready(path, sets=(), plant: str | None = None, threads: int | None = None) -> None:
     """Write the :func:`marker` of the experiment file ``path`` (after :func:`warm` made all of it
-    ready; :func:`ahead` writes it after both shares of a compile beside a run)."""
+    ready; :func:`ahead` writes it after a run that the process it started beside ended well with)."""
     done = marker(path, sets, plant, threads)
     done.parent.mkdir(parents=True, exist_ok=True)
     done.touch()
@@ -156,14 +154,15 @@ def marker(path, sets=(), plant: str | None = None, threads: int | None = None) 
 @contextmanager
 def ahead(path, sets, plant: str | None, exp):
     """For ``dacdr run`` of the experiment file ``path`` (``exp`` as loaded from it with
-    ``sets``, on ``plant``): where it is worth it (a sampled plant, this experiment not made
-    ready in this cache before, a second core free), start ``dacdr warm`` for it in another
-    process, recorded with :func:`controllers.numba_cache.compiling_ahead`, and hold the run's
-    threads at the count chosen now (:func:`dacdr.threads.pinned`), which that process takes too.
-    That process is stopped at the end where it still runs; where it ended well and the run
-    compiled its own share (:func:`run_share`), the experiment's :func:`marker` is written.
-    Yields it, or None."""
-    from controllers.numba_cache import compiling_ahead
+    ``sets``, on ``plant``): where it is worth it (a sampled plant that runs whole periods
+    compiled, this experiment not made ready in this cache before, a second core free), start
+    ``dacdr warm --beside`` for it in another process, recorded with
+    :func:`controllers.numba_cache.compiling_ahead`, with the thread count later runs will take
+    (:func:`dacdr.threads.choose`, now); this run takes one thread (the other core compiles),
+    unless its file or ``--threads`` says how many.  Where the run ends well, it waits for that
+    process, and where that one ended well too, writes the experiment's :func:`marker`; where
+    the run raises, that process is stopped.  Yields it, or None."""
+    from controllers.numba_cache import compiling_ahead, done_ahead, said_ahead
     from dacdr.plants import plant as plant_kind
     from dacdr.threads import choose, free_cores, pinned
 
@@ -180,18 +179,29 @@ def ahead(path, sets, plant: str | None, exp):
     cmd += [a for s in sets for a in ("--set", s)] + (["--plant", plant] if plant else [])
     try:
         done.parent.mkdir(parents=True, exist_ok=True)
-        with open(done.with_suffix(".log"), "w") as log:
-            process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+        log = done.with_suffix(".log")
+        with open(log, "wb") as err:
+            process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err)
     except OSError:                  # a cache folder this user cannot write: the run compiles alone, as numba can
         yield None
         return
     compiling_ahead(process)
-    _shared["loop"] = False
+    ended = False
     try:
-        with pinned(threads):
+        with pinned(1 if exp.experiment.threads is None else threads):
             yield process
+        ended = True
     finally:
-        if process.poll() is None:
+        try:
+            if not ended:
+                process.kill()
+            said = said_ahead(process) + process.communicate()[0]      # the loop's compile, for later runs
+        except KeyboardInterrupt:     # Ctrl-C while it finishes: stopped, the run's results are written
             process.kill()
-        if process.wait() == 0 and _shared["loop"]:     # both shares in the cache: later runs start nothing
+            said, ended = b"", False
+        finally:
+            done_ahead(process)
+        with open(log, "ab") as f:
+            f.write(said)
+        if ended and process.wait() == 0:          # in the cache: later runs start nothing
             done.touch()

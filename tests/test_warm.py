@@ -12,6 +12,7 @@ import pytest
 from numba import typeof
 
 from conftest import ROOT
+from controllers.numba_cache import READY
 from controllers import AgentController
 from controllers.agent import LoopTypes
 from dacdr.assembly import build_setup
@@ -44,69 +45,6 @@ def test_the_loop_types_are_the_controllers_types(name):
     assert typeof(ahead.q) == typeof(real.q) and typeof(ahead.deg) == typeof(real.deg)
     assert ahead.stepper(0.01).kernel.fn_r == 0 and ahead.stepper(0.01).kernel.fn_c == 0
     assert real.stepper(0.01).kernel.fn_r != 0
-    bare = LoopTypes(pr, row_step=False)                     # a run's own share: the row step compiled beside
-    assert typeof(bare.stepper(0.01)) == typeof(real.stepper(0.01)) and bare.stepper(0.01).rows.fn == 0
-    assert real.stepper(0.01).rows.fn != 0
-
-
-def test_the_layers_parts_without_their_functions_are_of_the_same_types():
-    """The fault layers as a run's own share of a compile ahead types the loop with them (their
-    functions not compiled: compiled beside) are of the types of the layers a run builds."""
-    from dacdr.runner import check_plant
-    from dacdr.sampled import build_layers
-    setup = _setup("robustness/loss.toml")
-    layers = build_layers(setup, check_plant(setup))
-    assert not layers.ideal
-    (g1, bare), (g2, real) = layers.loop_parts(fns=False), layers.loop_parts()
-    (_, part) = layers.loop_parts(("route", "deliver"))
-    assert typeof(bare) == typeof(real) == typeof(part) and typeof(g1) == typeof(g2)
-    assert set(bare.fns.sense) == set(bare.fns.route) == set(part.fns.sense) == {0} and real.fns.sense.fn != 0
-    assert part.fns.route == real.fns.route and part.fns.deliver == real.fns.deliver != (0, 0)
-
-
-_RUN = r"""
-import json, sys
-import dacdr.threads
-dacdr.threads.free_cores = lambda *a, **k: 2       # a second core free, whatever the suite's other worker does
-from dacdr.cli import main
-code = main(sys.argv[1:])
-from controllers.kernels import advance_rows
-from dacdr.testbed import forces
-from dacdr.testbed.loop import run_periods
-print(json.dumps({"code": code, **{f.__name__: [sum(f.stats.cache_hits.values()), sum(f.stats.cache_misses.values())]
-                                   for f in (advance_rows, run_periods)},
-                  "force callback": forces._native["linear"].cache_hits}))
-"""
-
-
-def test_a_cold_run_shares_its_compile_with_the_process_beside_it(tmp_path):
-    """``dacdr run`` on an empty numba cache starts ``dacdr warm --beside`` beside itself, which
-    compiles the controllers' row step and the force callback while the run compiles its protocol
-    and the loop; the run waits for it before it installs the force callback and reads both from
-    the cache (numba's cache: a hit each, no miss; the force callback's C function whole, with
-    what it calls), the loop its own compile (one miss); the marker
-    says the experiment is ready, so the next run starts nothing; and the run's numbers are those
-    of a run that compiled everything itself."""
-    cache = tmp_path / "numba"
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), DACDR_WARM="1")
-    args = ["run", "--no-figures", "paper/case1", "--duration", "0.2", "--threads", "1"]
-    here = tmp_path / "elsewhere"                  # a user's folder, not the checkout
-    here.mkdir()
-    done = subprocess.run([sys.executable, "-c", _RUN, *args, "--out", str(tmp_path / "beside")], cwd=here, env=env,
-                          capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-3000:]
-    stats = json.loads(done.stdout.strip().splitlines()[-1])
-    assert stats == {"code": 0, "advance_rows": [1, 0], "run_periods": [0, 1], "force callback": 1}, stats
-    logs = list(cache.glob("*/warm/*.log"))
-    assert len(logs) == 1, logs
-    said = logs[0].read_text()
-    assert "ready in" in said and "row step" in said and "force callback" in said and "loop" not in said, said
-    assert logs[0].with_suffix("").exists()                   # the marker: the next run starts nothing
-
-    assert main([*args, "--out", str(tmp_path / "alone")]) == 0           # this process, compiling itself
-    a, b = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("beside", "alone"))
-    for key in ("final_error", "peak_control", "convergence_time", "converged"):
-        assert a[key] == b[key], key
 
 
 _COUNTED = r"""
@@ -124,6 +62,53 @@ from dacdr.cli import main
 code = main(sys.argv[1:])
 print(json.dumps({"code": code, "compiled": compiled}))
 """
+
+
+def test_a_cold_run_steps_from_python_while_the_loop_compiles_beside_it(tmp_path):
+    """``dacdr run`` on an empty numba cache starts ``dacdr warm --beside`` beside itself, which
+    compiles the controllers' row step and what stepping a period from Python calls, says so, and
+    then compiles the loop of whole periods; the run meanwhile compiles its protocol's equations,
+    their linear matrices and the force callback, and nothing else (numba's compile events in the
+    run's process), steps every period from Python on one thread, and waits for that process at
+    its end.  The marker then says the experiment is ready: the next run starts nothing, compiles
+    nothing at all, and runs its periods in the compiled loop.  Both runs' numbers, and their
+    logged states, are bit for bit those of a run that compiled everything itself."""
+    from dacdr.runlog import load_run
+    cache = tmp_path / "numba"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), DACDR_WARM="1")
+    args = ["run", "--no-figures", "paper/case2", "--duration", "0.3"]
+    here = tmp_path / "elsewhere"                  # a user's folder, not the checkout
+    here.mkdir()
+    free = "import dacdr.threads; dacdr.threads.free_cores = lambda *a, **k: 2\n"   # whatever the suite's other worker does
+    said = {}
+    for name in ("first", "next"):
+        done = subprocess.run([sys.executable, "-c", free + _COUNTED, *args, "--out", str(tmp_path / name)], cwd=here,
+                              env=env, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-3000:]
+        said[name] = json.loads(done.stdout.strip().splitlines()[-1])
+        assert said[name]["code"] == 0
+        if name == "first":
+            logs = list(cache.glob("*/warm/*.log"))
+            assert len(logs) == 1, logs
+            text = logs[0].read_text()
+            assert READY in text and "row step and the steps of a period from Python" in text, text
+            assert "the loop of whole periods on 2 threads" in text, text
+            assert logs[0].with_suffix("").exists()                   # the marker: the next run starts nothing
+    own = set(said["first"]["compiled"])
+    # the protocol's equations, their linear matrices, the force callback (with what it calls)
+    assert {"adaptive_theta_rate", "observed_theta_control", "linear_matrix", "_apply_linear"} <= own, own
+    beside = {"advance_rows", "advance_serial", "run_periods", "gather_states", "csr_product", "command_thrust",
+              "max_tilt"}
+    assert not own & beside, own & beside
+    assert said["next"]["compiled"] == [], said["next"]
+    assert main([*args, "--out", str(tmp_path / "alone")]) == 0           # this process (DACDR_WARM=0), everything
+    runs = {d: json.loads((tmp_path / d / "summary.json").read_text()) for d in ("first", "next", "alone")}
+    assert runs["first"]["compiled_periods"] == 0 and runs["first"]["threads"] == 1
+    assert runs["next"]["compiled_periods"] > 250 and runs["next"]["threads"] == 2
+    for d in ("first", "next"):
+        for key in ("final_error", "peak_control", "max_attitude_error_rad", "controller_split_periods"):
+            assert runs[d][key] == runs["alone"][key], (d, key)
+        np.testing.assert_array_equal(load_run(tmp_path / d).x, load_run(tmp_path / "alone").x)
 
 
 def test_dacdr_warm_on_a_plant_stepped_from_python_leaves_nothing_for_the_run_to_compile(tmp_path):

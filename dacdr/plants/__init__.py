@@ -50,7 +50,7 @@ class Plant:
         Whether the plant takes real conditions (``[sensing]``, ``[network]``, ...).
     whole_periods : bool
         It runs whole control periods compiled (its class offers ``compile_periods``): on an empty
-        numba cache ``dacdr run`` compiles them ahead in a process beside itself
+        numba cache ``dacdr run`` compiles them in a process beside itself for later runs
         (:mod:`dacdr.warm`), decided from this flag before the plant's module is imported.
     applies : frozenset
         Which of ``"thrusters"``, ``"inertia"`` (mismatch of the inertia), ``"orbit"`` (the exact
@@ -111,7 +111,7 @@ class Plant:
 
         from dacdr.warm import run_share
         p = self.load()(setup, timing)
-        run_share(setup, timing, p)            # where a process beside compiles ahead: this run's share
+        run_share(setup, timing)               # where a process beside compiles ahead: this run's share
         return p if hasattr(p, "__enter__") else contextlib.nullcontext(p)
 
 

@@ -206,13 +206,12 @@ class MujocoPlant:
 
     # ------------------------------------------------------------ context
     def __enter__(self):
-        # where another process compiles ahead (dacdr warm beside a run: the force callback, the row
-        # step and the layers' functions), what it compiles is read from the cache once that one is
-        # done; periods_runner, which needs the C callback installed here, comes after
-        numba_cache.wait_ahead()
         self._ctx = control_callback(self.d, self._forces, native=self._native if self._use_native else None)
         self._ctx.__enter__()
         self._native_in = native_active()
+        # where another process compiles ahead (dacdr warm beside a run: the row step and the
+        # layers' functions, then the loop), the periods start once the first are in the cache
+        numba_cache.wait_ahead()
         return self
 
     def __exit__(self, *exc):
@@ -299,11 +298,15 @@ class MujocoPlant:
         what :func:`dacdr.sampled.run_sampled` does period by period
         (:func:`dacdr.testbed.loop.periods_runner`, which says what ``run`` takes and gives), with
         the run's ``layers`` (:class:`dacdr.sampled.Layers`), keeping this plant's bookkeeping;
-        None where the C callback is not installed or the controllers have nothing to integrate.
-        After a ``run`` that says MuJoCo's time stalled, call :meth:`stepped`, which says why."""
+        None where the C callback is not installed, the controllers have nothing to integrate, or
+        another process compiles the loop for later runs (:mod:`dacdr.warm`: this run steps its
+        periods from Python meanwhile, the same run).  After a ``run`` that says MuJoCo's time
+        stalled, call :meth:`stepped`, which says why."""
         from dacdr.testbed.forces import time_offset
         from dacdr.testbed.loop import Physics, periods_runner
 
+        if numba_cache.ahead_of_this():
+            return None
         toff = time_offset()
         job = self._physics_job()
         if toff is None or job is None or self.native_step(self.timing.control_dt) is None:
@@ -317,18 +320,27 @@ class MujocoPlant:
         return periods_runner(phys, *self._loop_actuation(), ctrl, layers, self.timing.control_dt, still=still,
                               took=self._took_periods)
 
-    def compile_periods(self, ctrl, layers, *, fns=True) -> None:
+    def compile_periods(self, ctrl, layers) -> None:
         """Compile (or read from numba's cache) the loop :meth:`periods_runner` runs with the
         controllers ``ctrl`` and the ``layers``, without the C callback installed and without
         running anything (a compile ahead: :mod:`dacdr.warm`; the loop's types do not depend on
-        the addresses it is given, here 0; ``fns``: which of the layers' functions are compiled,
-        :meth:`dacdr.sampled.Layers.loop_parts`)."""
+        the addresses it is given, here 0)."""
         from dacdr.testbed.loop import Physics, periods_runner
 
         d = self.d
         phys = Physics(Job(0, 0, 0, self.timing.physics_per_control), 0, d.qpos, d.qvel)
         periods_runner(phys, *self._loop_actuation(), ctrl, layers, self.timing.control_dt, still=lambda: False,
-                       took=None, fns=fns)
+                       took=None)
+
+    def compile_steps(self) -> tuple:
+        """Compile (or read from numba's cache) what stepping a period from Python calls of this
+        plant (:func:`dacdr.sampled.run_sampled` with the C callback): its measurement, thrust
+        allocation and bookkeeping, with the types a run gives them, stepping nothing (a compile
+        ahead: :mod:`dacdr.warm`).  Returns the measured states, (followers, leaders)."""
+        xF, xL = self.measure()
+        self.apply(np.zeros((len(self.foll_rows), 3)))
+        max_tilt(self.d.qpos, len(self.agents))
+        return xF, xL
 
     def _loop_actuation(self) -> tuple:
         """The loop's :class:`~dacdr.testbed.loop.Actuation` of this plant, and its thrusters'

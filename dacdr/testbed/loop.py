@@ -248,7 +248,7 @@ def run_periods(n, k0, phys, act, graph, faults, thrusters, st, Q, dt, w, report
     return worst
 
 
-def periods_runner(phys: Physics, act: Actuation, thrusters, ctrl, layers, dt: float, *, still, took, fns=True):
+def periods_runner(phys: Physics, act: Actuation, thrusters, ctrl, layers, dt: float, *, still, took):
     """A function ``run(n, k, given) -> (done, failed, stalled)`` that runs ``n`` whole control
     periods of ``dt`` from period ``k`` of the sampled loop in one compiled call (:func:`run_periods`),
     with the plant's ``phys``, ``act`` and ``thrusters`` (None where ideal), the controllers
@@ -262,15 +262,12 @@ def periods_runner(phys: Physics, act: Actuation, thrusters, ctrl, layers, dt: f
     caller, with these (``deg`` None where no messages are); only its step runs.  ``done``: the
     periods completed; ``failed``: the row of an agent whose step failed in the next period (its
     physics stepped), else -1; ``stalled``: MuJoCo's time did not advance in the next period
-    (stepped whole).  An equation of the protocol that raises raises here, as it does in Python.
-    ``fns``: which of the layers' functions are compiled (:meth:`dacdr.sampled.Layers.loop_parts`;
-    the others' addresses 0: a loop compiled ahead, never run).  Where another process compiles ahead into numba's cache
-    (:mod:`dacdr.warm`), the caller waits for it first (:func:`controllers.numba_cache.wait_ahead`)."""
+    (stepped whole).  An equation of the protocol that raises raises here, as it does in Python."""
     st = ctrl.stepper(dt)
     if st is None:
         return None
     pr = ctrl.protocol
-    graph, faults = layers.loop_parts(fns)
+    graph, faults = layers.loop_parts()
     w = work_arrays(pr.k, pr.n, pr.m, pr.P, ctrl.deg)
     report = np.zeros(6, np.int64)
     dt = float(dt)
