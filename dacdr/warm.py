@@ -13,7 +13,7 @@ the protocol at all, typing it with :class:`controllers.agent.LoopTypes`.
 not made ahead in this cache yet and a second core is free, it starts ``dacdr warm --beside`` in
 another process.  That one compiles first what the run steps its periods with (the controllers'
 row step, the fault layers' functions but :data:`RUN_LAYER_FNS`, what stepping a period from
-Python calls), says so (:data:`controllers.numba_cache.READY`), and then compiles the loop of
+Python calls but, where the layers are ideal, the plant's own), says so (:data:`controllers.numba_cache.READY`), and then compiles the loop of
 whole periods for the runs after this one.  The run meanwhile compiles its protocol's equations,
 designs, builds the scene, compiles its share (:func:`run_share`) and the force callback, waits
 for that line (:func:`controllers.numba_cache.wait_ahead`, before its first period), reads the
@@ -33,6 +33,8 @@ import subprocess
 import sys
 from contextlib import contextmanager
 from pathlib import Path
+
+import numpy as np
 
 __all__ = ["warm", "run_share", "ahead", "marker", "mark_ready"]
 
@@ -87,8 +89,8 @@ def warm(exp, *, plant: str | None = None, beside: bool = False, ready=None) -> 
             layers.compile_functions([f for f in LAYER_FNS if not beside or f not in RUN_LAYER_FNS])
             p = kind.load()(setup, timing)
             if beside:                                 # what the run beside steps its periods with
-                xF, xL = p.compile_steps()
-                layers.sensing.xi(xF, xL)
+                if not layers.ideal:                   # (else the run's own share: run_share)
+                    _period_steps(setup, layers, p)
                 types.compile_serial(timing.control_dt, timing.physics_per_control)
             made.append("the controllers' row step" + ("" if layers.ideal else " and the fault layers' functions")
                         + (" and the steps of a period from Python" if beside else ""))
@@ -106,17 +108,31 @@ def warm(exp, *, plant: str | None = None, beside: bool = False, ready=None) -> 
     return made
 
 
-def run_share(setup, timing) -> None:
+def run_share(setup, timing, plant) -> None:
     """A run's own share of a compile ahead, where a process beside this one compiles ahead
     (:func:`ahead`), made now, before the run waits for that process: the protocol's linear
-    states' matrices (compiled code of the protocol's, kept by it; else made at the first period)
-    and the fault layers' :data:`RUN_LAYER_FNS`.  The run's plant compiles its force callback
-    next.  Called by :meth:`dacdr.plants.Plant.open`."""
+    states' matrices (compiled code of the protocol's, kept by it; else made at the first period),
+    then the fault layers' :data:`RUN_LAYER_FNS`, or where the layers are ideal what a period
+    from Python calls of the ``plant`` and the layers: so that the two shares end together (measured,
+    ``docs/performance.md``).  The plant compiles its force callback next.  Called by
+    :meth:`dacdr.plants.Plant.open`."""
     from controllers.numba_cache import ahead_of_this
     from dacdr.sampled import build_layers
     if ahead_of_this() and setup.protocol.has_dynamics:
         setup.protocol.linear_matrices()
-        build_layers(setup, timing).compile_functions(RUN_LAYER_FNS)
+        layers = build_layers(setup, timing)
+        if not layers.ideal:
+            layers.compile_functions(RUN_LAYER_FNS)
+        elif hasattr(plant, "compile_steps"):
+            _period_steps(setup, layers, plant)
+
+
+def _period_steps(setup, layers, plant) -> None:
+    """Compile what stepping a period from Python calls of the ``plant`` (its ``compile_steps``)
+    and of the ``layers`` (the exact measurement's products, on states of the run's shapes)."""
+    plant.compile_steps()
+    g, n = setup.graph, setup.model.n
+    layers.sensing.xi(np.zeros((len(g.followers), n)), np.zeros((len(g.leaders), n)))
 
 
 #: the fault layers' functions a run compiles itself beside ``dacdr warm --beside``

@@ -42,7 +42,7 @@ import mujoco  # noqa: E402
 
 from dacdr.errors import ConfigError, DivergedError
 from controllers import numba_cache
-from controllers.abi import Typed
+from controllers.abi import Typed, entry
 from controllers.kernels import Job
 from dacdr.faults.actuation import Thrusters
 from dacdr.faults.spec import N_THRUSTERS
@@ -332,15 +332,16 @@ class MujocoPlant:
         periods_runner(phys, *self._loop_actuation(), ctrl, layers, self.timing.control_dt, still=lambda: False,
                        took=None)
 
-    def compile_steps(self) -> tuple:
+    def compile_steps(self) -> None:
         """Compile (or read from numba's cache) what stepping a period from Python calls of this
         plant (:func:`dacdr.sampled.run_sampled` with the C callback): its measurement, thrust
-        allocation and bookkeeping, with the types a run gives them, stepping nothing (a compile
-        ahead: :mod:`dacdr.warm`).  Returns the measured states, (followers, leaders)."""
-        xF, xL = self.measure()
-        self.apply(np.zeros((len(self.foll_rows), 3)))
-        max_tilt(self.d.qpos, len(self.agents))
-        return xF, xL
+        allocation and bookkeeping, for the types a run gives them; nothing runs and nothing of
+        the plant changes (a compile ahead: :mod:`dacdr.warm`)."""
+        d = self.d
+        entry(gather_states, d.qpos, d.qvel, self.foll_rows)
+        entry(command_thrust, d.qpos, self._f_world, self._axis, self._r_x_axis, float(self.max_thrust),
+              self.thrust_command, self._f_thr, self._tau_thr)
+        entry(max_tilt, d.qpos, len(self.agents))
 
     def _loop_actuation(self) -> tuple:
         """The loop's :class:`~dacdr.testbed.loop.Actuation` of this plant, and its thrusters'
