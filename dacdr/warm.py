@@ -12,17 +12,17 @@ the protocol at all, typing it with :class:`controllers.agent.LoopTypes`.
 ``dacdr run`` shares it with a process beside itself (:func:`ahead`): where this experiment was
 not made ahead in this cache yet and a second core is free, it starts ``dacdr warm --beside`` in
 another process.  That one compiles first what the run steps its periods with (the controllers'
-row step, the fault layers' functions but :data:`RUN_LAYER_FNS`, what stepping a period from
-Python calls but, where the layers are ideal, the plant's own), says so (:data:`controllers.numba_cache.READY`), and then compiles the loop of
-whole periods for the runs after this one.  The run meanwhile compiles its protocol's equations,
-designs, builds the scene, compiles its share (:func:`run_share`) and the force callback, waits
-for that line (:func:`controllers.numba_cache.wait_ahead`, before its first period), reads the
-rest from the cache, and steps every period from Python on one thread (the same sequence of the
-same compiled functions as the loop, bit for bit: tested), which costs it some 1-2 s over a
-run's 40,000 periods against the loop's compile of 5-8 s before its first.  At its end the run
-waits for that process and marks the experiment ready, so that later runs start nothing and
-take the loop from the cache.  ``DACDR_WARM=0`` turns it off: the run
-compiles everything itself, the loop too.
+row step and serial step; with fault layers, their functions but :data:`RUN_LAYER_FNS` and what
+a period from Python calls of the plant and the layers), says so
+(:data:`controllers.numba_cache.READY`), and then compiles the loop of whole periods for the
+runs after this one.  The run meanwhile compiles its protocol's equations, designs, builds the
+scene, compiles its share (:func:`run_share`) and the force callback, waits for that line
+(:func:`controllers.numba_cache.wait_ahead`, before its first period), reads the rest from the
+cache, and steps every period from Python on one thread (the same sequence of the same compiled
+functions as the loop, bit for bit: tested), which costs it some 1-2 s over a run's 40,000
+periods against the loop's compile of 5-8 s before its first.  At its end the run waits for that
+process and marks the experiment ready, so that later runs start nothing and take the loop from
+the cache.  ``DACDR_WARM=0`` turns it off: the run compiles everything itself, the loop too.
 """
 
 from __future__ import annotations
@@ -50,10 +50,10 @@ def warm(exp, *, plant: str | None = None, beside: bool = False, ready=None) -> 
     (``plant``: another) compiles that its protocol's equations do not change: the controllers'
     row step and the fault layers' functions, then the loop of whole periods of this run's kind
     (its fault layers, its thrusters, and the threads it would take now,
-    :func:`dacdr.threads.choose`), then the plant's force callback.  ``ready()``, where given,
-    is called once the row step and the layers' functions are made (what a run beside this
-    process steps its periods with); ``beside``: not the force callback, which that run compiles
-    itself meanwhile.  Nothing is run and the protocol's equations are not compiled.  A sampled
+    :func:`dacdr.threads.choose`), then the plant's force callback.  ``beside``: for a run beside
+    this process (:func:`ahead`), first what that run steps its periods with but its own share
+    (:func:`run_share`), then ``ready()``, then the loop; not the force callback, which that run
+    compiles itself meanwhile.  Nothing is run and the protocol's equations are not compiled.  A sampled
     plant stepped from Python (``linear-sampled``, most of your own) has no loop of whole periods:
     its first few control periods are run instead (:func:`dacdr.runner.warm_up`, nothing
     written), which compiles the protocol's equations too.  Returns what it made ready, one line

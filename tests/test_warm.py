@@ -69,17 +69,19 @@ def test_a_cold_run_steps_from_python_while_the_loop_compiles_beside_it(tmp_path
     compiles the controllers' row step and what stepping a period from Python calls but the plant's
     own, says so, and then compiles the loop of whole periods; the run meanwhile compiles its
     protocol's equations, their linear matrices, the plant's steps and the force callback, and
-    nothing of the other's (numba's compile events in the run's process), steps every period from Python on one thread, and waits for that process at
-    its end.  The marker then says the experiment is ready: the next run starts nothing, compiles
-    nothing at all, and runs its periods in the compiled loop.  Both runs' numbers, and their
-    logged states, are bit for bit those of a run that compiled everything itself."""
+    nothing of the other's (numba's compile events in the run's process), steps every period from
+    Python on one thread, and waits for that process at its end.  The marker then says the
+    experiment is ready: the next run starts nothing, compiles nothing at all, and runs its periods
+    in the compiled loop.  Both runs' numbers, and their logged states, are bit for bit those of a
+    run that compiled everything itself."""
     from dacdr.runlog import load_run
     cache = tmp_path / "numba"
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), DACDR_WARM="1")
     args = ["run", "--no-figures", "paper/case2", "--duration", "0.3"]
     here = tmp_path / "elsewhere"                  # a user's folder, not the checkout
     here.mkdir()
-    free = "import dacdr.threads; dacdr.threads.free_cores = lambda *a, **k: 2\n"   # whatever the suite's other worker does
+    # a second core free, whatever the suite's other worker does
+    free = "import dacdr.threads; dacdr.threads.free_cores = lambda *a, **k: 2\n"
     said = {}
     for name in ("first", "next"):
         done = subprocess.run([sys.executable, "-c", free + _COUNTED, *args, "--out", str(tmp_path / name)], cwd=here,
