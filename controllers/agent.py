@@ -231,12 +231,13 @@ class AgentController:
     def _advance_compiled(self, dt, xi, inbox, beside=None, deg=None, t=0.0):
         kn = self.kernel
         before = int(kn["splits"].sum())
-        st = self.stepper(dt, kernels.threads() if beside is not None else kn["threads"])
+        n = kernels.threads()
+        st = self.stepper(dt, n if beside is not None else kn["threads"])
         q = self.q.copy()             # a new array each period: whoever holds the old one keeps it
         t, dt = float(t), float(dt)
         xi, inbox = np.ascontiguousarray(xi, float), np.ascontiguousarray(inbox, float)
         deg = np.ascontiguousarray(self._degree(deg), float)
-        if beside is not None and kernels.threads() == 1:
+        if beside is not None and n == 1:
             fn, args = kernels.advance_serial, (beside, st, q, t, dt, xi, inbox, deg)
         elif beside is not None:
             fn, args = kernels.advance_shared, (beside, st, q, t, dt, xi, inbox, deg)

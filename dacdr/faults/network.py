@@ -303,6 +303,7 @@ class Network:
         #: the sensing layer's edges left out this period (written by :meth:`route`)
         self.drop = np.zeros(len(union_edges), np.bool_)
         self._route, self._deliver = Typed(route), Typed(deliver)      # the arrays keep their types
+        self._product = Typed(csr_product)          # the ideal inbox's, at every period: typed once
 
     def route(self, k: int) -> np.ndarray:
         """Period k's channels (:func:`route`); returns the edges left out this period (edges,) bool."""
@@ -332,7 +333,7 @@ class Network:
         if sent.ndim != 2:
             return self.A_FF @ sent
         out = np.empty((self.A_FF.shape[0], sent.shape[1]))
-        csr_product(*self.A_csr, sent, out, False)
+        self._product(*self.A_csr, sent, out, False)
         return out
 
     def link_stats(self) -> list[dict]:

@@ -255,6 +255,7 @@ class Sensing:
         self.N, self.n = N, n
         self.no_drop = np.zeros(E, np.bool_)
         self._sense = Typed(sense)                  # the arrays keep their types
+        self._products = (Typed(csr_product), Typed(csr_product))       # xi's, at every period: typed once
 
     def measure(self, k: int, xF, xL, drop=None) -> np.ndarray:
         """The controllers' xi (N, n) of control period ``k`` (once per period, in order), without
@@ -271,6 +272,7 @@ class Sensing:
         """(N, n): the exact sum_j a_ij (x_i - x_j) + a_i0 (x_i - x_0) over the run's graph."""
         xF, xL = np.ascontiguousarray(xF, float), np.ascontiguousarray(xL, float)
         out = np.empty((self.L1.shape[0], xF.shape[1]))
-        csr_product(*self.L1_csr, xF, out, False)
-        csr_product(*self.L2_csr, xL, out, True)
+        followers, leaders = self._products
+        followers(*self.L1_csr, xF, out, False)
+        leaders(*self.L2_csr, xL, out, True)
         return out

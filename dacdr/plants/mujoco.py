@@ -104,6 +104,9 @@ class MujocoPlant:
         self.max_attitude_error = 0.0
         self._ctx = None
         self._stage_forces = Typed(stage_forces)    # the Python callback's: the arrays keep their types
+        # a period stepped from Python calls these once or twice each: typed once, each call site its own
+        self._gather = (Typed(gather_states), Typed(gather_states))
+        self._command, self._tilt = Typed(command_thrust), Typed(max_tilt)
         self._pwm_row = None
         self._use_native = bool(native_callback)
         self._native_in = False
@@ -235,14 +238,15 @@ class MujocoPlant:
     def measure(self):
         """Measured states (Hill frame) of followers and leaders, ascending id each."""
         d = self.d
-        return gather_states(d.qpos, d.qvel, self.foll_rows), gather_states(d.qpos, d.qvel, self.lead_rows)
+        foll, lead = self._gather
+        return foll(d.qpos, d.qvel, self.foll_rows), lead(d.qpos, d.qvel, self.lead_rows)
 
     def apply(self, uF: np.ndarray, *, period: int = 0) -> None:
         """Allocate the followers' desired accelerations u (N, 3) to thrusters, held for the period
         (control period ``period``: the thrusters' faults of then)."""
         f_world = self._f_world
         f_world[self.foll_rows] = self.mass * uF
-        if command_thrust(self.d.qpos, f_world, self._axis, self._r_x_axis, float(self.max_thrust),
+        if self._command(self.d.qpos, f_world, self._axis, self._r_x_axis, float(self.max_thrust),
                           self.thrust_command, self._f_thr, self._tau_thr):
             self.saturated_periods += 1
         if self.thrusters is not None:
@@ -371,7 +375,7 @@ class MujocoPlant:
             # the warnings read, which costs ten times as much
             self._check_reset()
         self._t_stepped = t
-        self.max_attitude_error = max(self.max_attitude_error, max_tilt(self.d.qpos, len(self.agents)))
+        self.max_attitude_error = max(self.max_attitude_error, self._tilt(self.d.qpos, len(self.agents)))
 
     def _check_reset(self) -> None:
         w = self.d.warning
