@@ -142,8 +142,9 @@ def _cmd_run(args) -> int:
             out = run_experiment(exp, Path(args.out) if args.out else None, seed=args.seed, duration=args.duration,
                                  plant=args.plant, figures=not args.no_figures, quiet=False, video=args.video,
                                  video_options=video, live=live)
+            summary = json.loads((out / "summary.json").read_text())
             if beside is not None and beside.poll() is None:       # compiled for later runs, beside this one
-                if json.loads((out / "summary.json").read_text()).get("interrupted"):
+                if summary.get("interrupted"):
                     beside.kill()
                 else:
                     print("dacdr: a first run on this numba cache: finishing the loop of whole periods for the runs "
@@ -151,7 +152,6 @@ def _cmd_run(args) -> int:
     finally:
         if live is not None:
             live.close()
-    summary = json.loads((out / "summary.json").read_text())
     ct, fe, pk = summary["convergence_time"], summary["final_error"], summary["peak_control"]
     print(f"{shown(out)}  converged={summary['converged']}  "
           f"convergence_time={'-' if ct is None else f'{ct:.3f} s'}  "
@@ -166,6 +166,7 @@ def _cmd_run(args) -> int:
 def _cmd_warm(args) -> int:
     import time
 
+    from controllers.numba_cache import READY
     from dacdr.assets import find_experiment
     from dacdr.threads import choose, pinned
     from dacdr.warm import mark_ready, warm
@@ -175,11 +176,10 @@ def _cmd_warm(args) -> int:
     t0 = time.perf_counter()
     exp = _load(args.file, sets + ([f"experiment.threads={args.threads}"] if args.threads is not None else []))
     threads = choose(exp.experiment.threads)
-    from controllers.numba_cache import READY
     with pinned(threads):
         made = warm(exp, plant=args.plant, beside=args.beside,
                     ready=(lambda: print(READY, flush=True)) if args.beside else None)
-    if not args.beside:                          # (beside a run, the run marks it once its own share is done)
+    if not args.beside:                          # (beside a run, the run marks it once both ended well)
         mark_ready(find_experiment(args.file), sets, args.plant, threads)      # what dacdr run looks for
     print(f"{shown(args.file)}  ready in {time.perf_counter() - t0:.1f} s: "
           + (", ".join(made) if made else

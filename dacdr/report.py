@@ -109,9 +109,8 @@ def _design(d: dict, params) -> list[str]:
     """The design ``d`` of a run whose protocol has the parameters ``params`` (names)."""
     parts = []
     values = [(k, label) for k, label in (("c", "c"), ("g", "g"), ("lambda0", "lambda0"),
-                                          ("rho_min", "rho_min = 4 c g_max / lambda0")) if k in d]
-    if not bound_applies(params):
-        values = [(k, label) for k, label in values if k != "rho_min"]
+                                          ("rho_min", "rho_min = 4 c g_max / lambda0"))
+              if k in d and (k != "rho_min" or bound_applies(params))]
     if values:
         parts.append("<p>" + ", ".join(f"{label} = {_fmt(d[k])}" for k, label in values)
                      + (f"; P from {html.escape(str(d['P_source']))}" if "P_source" in d else "") + "</p>")

@@ -208,16 +208,17 @@ def ahead(path, sets, plant: str | None, exp):
             yield process
         ended = True
     finally:
+        if not ended:
+            process.kill()
+        said = said_ahead(process)
+        done_ahead(process)
         try:
-            if not ended:
-                process.kill()
-            said = said_ahead(process) + process.communicate()[0]      # the loop's compile, for later runs
+            said += process.communicate()[0]        # the loop's compile, for later runs
         except KeyboardInterrupt:     # Ctrl-C while it finishes: stopped, the run's results are written
             process.kill()
-            said, ended = b"", False
-        finally:
-            done_ahead(process)
+            process.wait()
+            ended = False
         with open(log, "ab") as f:
             f.write(said)
-        if ended and process.wait() == 0:          # in the cache: later runs start nothing
+        if ended and process.returncode == 0:      # in the cache: later runs start nothing
             done.touch()
