@@ -71,9 +71,12 @@ def entry(dispatcher, *args):
     Python, field by field (some microseconds an array): for the named structures that cross into
     the compiled code (:class:`Kernel`, :class:`controllers.kernels.Stepper`, a layer's arrays)
     that would be paid at every period.  Typed once here, a call costs what the old positional
-    arguments cost."""
+    arguments cost.  Compiled by one process at a time of those sharing numba's cache
+    (:func:`controllers.numba_cache.compile_once`)."""
     from numba import typeof
-    return dispatcher.compile(tuple(typeof(a) for a in args))
+
+    from controllers.numba_cache import compile_once
+    return compile_once(dispatcher, tuple(typeof(a) for a in args))
 
 
 class Typed:

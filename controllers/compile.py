@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from controllers import abi
+from controllers.numba_cache import one_compiler
 from controllers.protocol import (DESIGN, DESIGN_SHAPES, DIMS, EquationRaised, Message, ProtocolError, equation_names,
                                   hook_name)
 
@@ -448,7 +449,8 @@ def compiled(lay: Layout) -> tuple[int, int, object]:
         module = importlib.util.module_from_spec(spec)
         sys.modules[modname] = module            # numba finds a function's module there (its cache needs it)
         try:
-            spec.loader.exec_module(module)
+            with one_compiler(modname):          # one process of those sharing the cache compiles it
+                spec.loader.exec_module(module)
         except Exception as exc:
             del sys.modules[modname]
             raise ProtocolError(f"{label}: numba cannot compile its equations{_where(exc, eqs)}: "

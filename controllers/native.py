@@ -52,9 +52,11 @@ def key_of(argtypes) -> int:
 def native(dispatcher, argtypes) -> Native:
     """The numba ``dispatcher`` compiled (or loaded from numba's cache) for the numba types
     ``argtypes``, as a :class:`Native` to :func:`call` from compiled code.  Its result must be
-    an int64."""
+    an int64.  Compiled by one process at a time of those sharing numba's cache
+    (:func:`controllers.numba_cache.compile_once`)."""
+    from controllers.numba_cache import compile_once
     sig = tuple(argtypes)
-    dispatcher.compile(sig)
+    compile_once(dispatcher, sig)
     cres = dispatcher.overloads[sig]
     if cres.signature.return_type != types.int64:
         raise TypeError(f"{dispatcher.__name__} returns {cres.signature.return_type}, not int64: "

@@ -16,16 +16,25 @@ Another process may be compiling into the same folder ahead of this one (``dacdr
 that one says it is in the cache (:data:`READY` on its standard output) or ends, so that numba
 then reads it from the cache instead of compiling it a second time.  :func:`ahead_of_this` stays
 true while it is recorded: it compiles the loop of whole periods after that, for later runs.
+
+Processes that share a cache and were not started together (runs side by side on a new machine,
+the workers of a cluster on one file system, the test suite's workers) may each need the same
+function at the same time.  :func:`compile_once` compiles a cached numba function for one signature
+while holding a lock of the cache's on that function and signature (``flock``, let go by the
+system where the process dies): the first process to take it compiles and writes the cache, and
+the others, waiting meanwhile, then read it from there.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import time
+from contextlib import contextmanager
 from pathlib import Path
 
 __all__ = ["OPT_LEVEL", "READY", "configure", "source_hash", "compiling_ahead", "ahead_of_this", "wait_ahead",
-           "done_ahead", "said_ahead"]
+           "done_ahead", "said_ahead", "compile_once", "one_compiler"]
 
 _ROOT = Path(__file__).resolve().parents[1]
 
@@ -126,3 +135,50 @@ def wait_ahead(timeout: float = 600.0) -> None:
             if not chunk:                        # it ended (what it made is in the cache, or compiled here)
                 break
             _heard[process] += chunk
+
+
+def compile_once(dispatcher, sig: tuple):
+    """``dispatcher.compile(sig)`` (numba types), what it returns, compiled by one process of
+    those that share this cache at a time where the function is cached (:func:`one_compiler`):
+    the others wait and read it from the cache.  Where this process has it already, at once."""
+    if tuple(sig) in dispatcher.overloads or dispatcher.stats.cache_path is None:
+        return dispatcher.compile(sig)
+    fn = dispatcher.py_func
+    with one_compiler(f"{fn.__module__}.{fn.__qualname__}", repr(tuple(sig))):
+        return dispatcher.compile(sig)
+
+
+@contextmanager
+def one_compiler(name: str, detail: str = "", timeout: float = 900.0):
+    """Hold the lock of numba's cache folder on ``name`` and ``detail`` (what is compiled, and its
+    signature) while this process compiles it: another process that takes the same lock waits
+    until this one has let it go (by leaving, or by dying), at most ``timeout`` s, and then
+    compiles it itself, which where this one wrote it to the cache is a read.  Where the folder
+    cannot be written or the system has no ``flock``, no lock: each process compiles alone."""
+    try:
+        import fcntl
+        import numba
+        if not numba.config.CACHE_DIR:          # not configured: beside the sources, no lock
+            raise OSError
+        folder = Path(numba.config.CACHE_DIR) / "locks"
+        folder.mkdir(parents=True, exist_ok=True)
+        key = hashlib.sha1(f"{name}|{detail}".encode()).hexdigest()[:20]
+        fd = os.open(folder / f"{name[-60:]}-{key}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    except (ImportError, OSError):
+        yield
+        return
+    try:
+        end = time.monotonic() + timeout
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > end:
+                    break
+                time.sleep(0.02)
+            except OSError:                     # a file system without locks
+                break
+        yield
+    finally:
+        os.close(fd)                            # the lock goes with it

@@ -38,6 +38,7 @@ from numba import carray, cfunc, njit, types
 from numba.core.extending import intrinsic
 
 from controllers.kernels import call_c
+from controllers.numba_cache import one_compiler
 from dacdr.disturbance import row_at
 from dacdr.faults.actuation import pwm_step_thrust
 from dacdr.orbit import (N_PARAMS, P_GG, P_MU, P_SCALE, chief_derivatives, hill_frame, relative_acceleration,
@@ -353,9 +354,11 @@ def _table_symbol() -> None:
 def _cached_cfunc(fn):
     """``fn`` as a C function ``void (void *, void *)``, compiled once per cache: numba keeps the
     machine code with everything it calls (a callback made in every process compiled all of
-    :func:`stage_forces` again, some 0.5-1 s of each run)."""
+    :func:`stage_forces` again, some 0.5-1 s of each run), by one process at a time of those
+    sharing the cache (:func:`controllers.numba_cache.one_compiler`)."""
     _table_symbol()
-    return cfunc(_SIG, cache=True, error_model="numpy")(fn)
+    with one_compiler(f"{fn.__module__}.{fn.__qualname__}", str(_SIG)):
+        return cfunc(_SIG, cache=True, error_model="numpy")(fn)
 
 
 _NSLOTS, _NCOLS, _FN, _TOFF = _MAX_SLOTS, len(_COLS), _COLS.index("fn"), _COLS.index("toff")
