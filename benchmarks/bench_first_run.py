@@ -11,8 +11,12 @@ then the loop for later runs, while the run steps its periods from Python: :mod:
 own process, one thing after the other).  ``--vs DIR`` runs the same in another checkout (``PYTHONPATH=DIR``, e.g.
 ``git worktree add /tmp/before <commit>``) beside each, so that the cached runs are compared
 on the same machine at the same time; ``--threads N`` sets ``NUMBA_NUM_THREADS`` for all.
+``--together N`` then starts N first runs of each experiment at once on one empty cache (a user's
+runs side by side on a new machine, each with its own seed), where the processes sharing the cache
+compile each function once (:func:`controllers.numba_cache.compile_once`), and prints each one's
+simulation wall and when the last one ended.
 
-    python benchmarks/bench_first_run.py [--vs DIR] [--threads N] [--only case2]
+    python benchmarks/bench_first_run.py [--vs DIR] [--threads N] [--only case2] [--together N]
 """
 
 from __future__ import annotations
@@ -46,11 +50,30 @@ def run(tree: Path, experiment: str, cache: str, out: Path, threads: int | None,
     return json.loads((out / "summary.json").read_text())["wall_time_s"], took
 
 
+def together(tree: Path, experiment: str, cache: str, out: str, n: int, threads: int | None) -> tuple[list, float]:
+    """``n`` first runs of ``experiment`` from ``tree`` started at once on the empty ``cache``, seeds
+    1 to n: (their simulation walls, when the last one ended, s)."""
+    env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=cache, DACDR_WARM="1")
+    if threads is not None:
+        env["NUMBA_NUM_THREADS"] = str(threads)
+    t0 = time.perf_counter()
+    procs = [subprocess.Popen([sys.executable, "-c", _CLI, "run", experiment, "--out", f"{out}-{i}", "--set",
+                               f"experiment.seed={i}"], cwd=tree, env=env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True) for i in range(1, n + 1)]
+    for p in procs:
+        err = p.communicate()[1]
+        if p.returncode != 0:
+            raise SystemExit(f"dacdr run {experiment} in {tree} failed ({p.returncode}):\n{err[-2000:]}")
+    took = time.perf_counter() - t0
+    return [json.loads(Path(f"{out}-{i}/summary.json").read_text())["wall_time_s"] for i in range(1, n + 1)], took
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--vs", type=Path, help="another checkout to measure beside this one")
     ap.add_argument("--threads", type=int)
     ap.add_argument("--only", choices=sorted(EXPERIMENTS), action="append")
+    ap.add_argument("--together", type=int, default=0, help="N first runs at once on one empty cache")
     a = ap.parse_args()
     trees = [("this tree", ROOT)] + ([("--vs", a.vs.resolve())] if a.vs else [])
     print(f"numba threads: {a.threads or 'default'}; simulation wall (process wall), s")
@@ -66,6 +89,12 @@ def main() -> None:
                 print(f"{EXPERIMENTS[key]:16s} {label:10s} first {first[0]:6.2f} ({first[1]:6.2f})   "
                       f"first, DACDR_WARM=0 {alone[0]:6.2f} ({alone[1]:6.2f})   "
                       f"cached {cached[0]:6.2f} ({cached[1]:6.2f})", flush=True)
+        for key in (a.only or EXPERIMENTS) if a.together else ():
+            for label, tree in trees:
+                walls, took = together(tree, EXPERIMENTS[key], tempfile.mkdtemp(dir=tmp, prefix="numba-"),
+                                       f"{tmp}/{key}-{id(tree)}-together", a.together, a.threads)
+                print(f"{EXPERIMENTS[key]:16s} {label:10s} {a.together} first runs at once: "
+                      f"{' '.join(f'{w:6.2f}' for w in walls)}, the last ended after {took:6.2f}", flush=True)
 
 
 if __name__ == "__main__":

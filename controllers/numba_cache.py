@@ -149,11 +149,12 @@ def compile_once(dispatcher, sig: tuple):
 
 
 @contextmanager
-def one_compiler(name: str, detail: str = "", timeout: float = 900.0):
+def one_compiler(name: str, detail: str = "", timeout: float = 120.0):
     """Hold the lock of numba's cache folder on ``name`` and ``detail`` (what is compiled, and its
     signature) while this process compiles it: another process that takes the same lock waits
-    until this one has let it go (by leaving, or by dying), at most ``timeout`` s, and then
-    compiles it itself, which where this one wrote it to the cache is a read.  Where the folder
+    until this one has let it go (by leaving, or by dying), at most ``timeout`` s (a compile
+    takes seconds; a holder stopped with Ctrl-Z would hold it for ever), and then compiles it
+    itself, which where this one wrote it to the cache is a read.  Where the folder
     cannot be written or the system has no ``flock``, no lock: each process compiles alone."""
     try:
         import fcntl
