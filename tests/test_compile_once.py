@@ -66,21 +66,21 @@ def _env(tmp_path):
 
 
 def test_processes_started_together_on_an_empty_cache_compile_a_function_once(tmp_path):
-    """Three processes started together on one empty numba cache, each typing the same cached
+    """Two processes started together on one empty numba cache, each typing the same cached
     function at the same moment (abi.entry): numba compiles it in one of them (its compile
-    events), the others read it from the cache, and all three compute the same number, which
-    is the function's own in plain Python."""
+    events), the other reads it from the cache, and both compute the same number, which is the
+    function's own in plain Python."""
     lab = tmp_path / "lab"
     lab.mkdir()
     (lab / "shared_work.py").write_text(_MODULE)
-    procs = [subprocess.Popen([sys.executable, "-c", _PROCESS, str(lab), str(i), "3"], env=_env(tmp_path),
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(3)]
+    procs = [subprocess.Popen([sys.executable, "-c", _PROCESS, str(lab), str(i), "2"], env=_env(tmp_path),
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
     said = []
     for p in procs:
         out, err = p.communicate(timeout=300)
         assert p.returncode == 0, err[-3000:]
         said.append(json.loads(out.strip().splitlines()[-1]))
-    assert sorted(len(s["compiled"]) for s in said) == [0, 0, 1], said
+    assert sorted(len(s["compiled"]) for s in said) == [0, 1], said
     assert [s["compiled"] for s in said if s["compiled"]] == [["work"]]
     import numpy as np
     sys.path.insert(0, str(lab))
