@@ -15,10 +15,15 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit
 
-__all__ = ["csr_product", "csr_arrays", "CSR", "matmul_t"]
+__all__ = ["csr_product", "csr_arrays", "CSR", "matmul_t", "ADD", "SET"]
 
 #: a sparse matrix's CSR arrays (int64, int64, float64), as the compiled code takes them
 CSR = namedtuple("CSR", "indptr indices data")
+
+#: ``accumulate`` of :func:`csr_product` and :func:`matmul_t` from compiled code: out += and
+#: out =.  A literal True or False there would have numba compile the function once for each
+#: (its type is the literal value); these are bools of the run time, one compile for both.
+ADD, SET = np.bool_(True), np.bool_(False)
 
 
 @njit(cache=True, error_model="numpy")

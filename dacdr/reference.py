@@ -27,7 +27,7 @@ from numba import njit
 from scipy.integrate import solve_ivp
 
 from controllers import BoundProtocol, abi
-from dacdr.csr import csr_arrays, csr_product, matmul_t
+from dacdr.csr import ADD, SET, csr_arrays, csr_product, matmul_t
 from dacdr.disturbance import HarmonicDisturbance, modes_at
 from dacdr.errors import RunError
 from dacdr.graphs import Digraph
@@ -88,23 +88,23 @@ def _rhs(t, y, out, R):
     for i in range(M):
         for j in range(n):
             R.xL[i, j] = y[oL + i * n + j]
-    csr_product(R.L1.indptr, R.L1.indices, R.L1.data, R.xF, R.xi, False)      # xi = L1 xF + L2 xL
-    csr_product(R.L2.indptr, R.L2.indices, R.L2.data, R.xL, R.xi2, False)
+    csr_product(R.L1.indptr, R.L1.indices, R.L1.data, R.xF, R.xi, SET)      # xi = L1 xF + L2 xL
+    csr_product(R.L2.indptr, R.L2.indices, R.L2.data, R.xL, R.xi2, SET)
     for i in range(N):
         for j in range(n):
             R.xi[i, j] += R.xi2[i, j]
     if R.m.shape[1]:                                                         # e = L1 m(q, xi)
         if abi.batch(R.fn, abi.MESSAGE, R.P, R.PC, t, R.q, R.xi, R.xi, R.m) >= 0:
             return abi.MESSAGE
-        csr_product(R.L1.indptr, R.L1.indices, R.L1.data, R.m, R.e, False)
+        csr_product(R.L1.indptr, R.L1.indices, R.L1.data, R.m, R.e, SET)
     if abi.batch(R.fn, abi.CONTROL, R.P, R.PC, t, R.q, R.xi, R.e, R.u) >= 0:
         return abi.CONTROL
     modes_at(R.V, R.lam, R.c, t, R.d)                                        # d(t), exactly
     dxF = out[:oL].reshape((N, n))
-    matmul_t(R.xF, R.A, dxF, False)                                         # A x + B u + E d
-    matmul_t(R.u, R.B, dxF, True)
-    matmul_t(R.d, R.E, dxF, True)
-    matmul_t(R.xL, R.A, out[oL:oq].reshape((M, n)), False)
+    matmul_t(R.xF, R.A, dxF, SET)                                         # A x + B u + E d
+    matmul_t(R.u, R.B, dxF, ADD)
+    matmul_t(R.d, R.E, dxF, ADD)
+    matmul_t(R.xL, R.A, out[oL:oq].reshape((M, n)), SET)
     if p:
         if abi.batch(R.fn, abi.RATES, R.P, R.PC, t, R.q, R.xi, R.e, R.dq) >= 0:
             return abi.RATES

@@ -51,7 +51,7 @@ import numpy as np
 from numba import njit
 
 from controllers.abi import Typed
-from dacdr.csr import csr_arrays, csr_product
+from dacdr.csr import SET, csr_arrays, csr_product
 from dacdr.faults import streams
 from dacdr.faults.sensing import _mode
 from dacdr.faults.spec import agent_fault_periods, period_at
@@ -172,7 +172,7 @@ def deliver(k, PAY, NET, INB, DEG):
     Returns 0."""
     N, P = PAY.shape
     if not NET.general:
-        csr_product(NET.A.indptr, NET.A.indices, NET.A.data, PAY, INB, False)
+        csr_product(NET.A.indptr, NET.A.indices, NET.A.data, PAY, INB, SET)
         for i in range(N):
             DEG[i] = NET.deg_mode[0, i]
         return np.int64(0)

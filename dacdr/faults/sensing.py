@@ -48,7 +48,7 @@ import numpy as np
 from numba import njit
 
 from controllers.abi import Typed
-from dacdr.csr import csr_arrays, csr_product
+from dacdr.csr import ADD, SET, csr_arrays, csr_product
 from dacdr.faults import streams
 from dacdr.faults.spec import period_at
 
@@ -126,8 +126,8 @@ def sense(k, xF, xL, S, XI, DROP):
         xF = ringF[km % (D + 1)]
         xL = ringL[km % (D + 1)]
     if not quant and not switching:                # one graph: L1 x_F + L2 x_L over its CSR rows
-        csr_product(S.L1.indptr, S.L1.indices, S.L1.data, xF, XI, False)
-        csr_product(S.L2.indptr, S.L2.indices, S.L2.data, xL, XI, True)
+        csr_product(S.L1.indptr, S.L1.indices, S.L1.data, xF, XI, SET)
+        csr_product(S.L2.indptr, S.L2.indices, S.L2.data, xL, XI, ADD)
         if dropping:
             for e in range(e_recv.shape[0]):
                 if DROP[e]:

@@ -120,9 +120,10 @@ def _fill(w, blk, period, k0, k1):
 
 @njit(cache=True, inline="always")
 def start(w, period, k0, k1):
-    """Begin thing (k0, k1)'s stream of control period ``period``; returns ``used`` (0)."""
-    _fill(w, 1, period, k0, k1)
-    return 0
+    """Begin thing (k0, k1)'s stream of control period ``period``; returns ``used`` (0, an int64:
+    a literal 0 would have numba compile what is called with it once more for its literal type)."""
+    _fill(w, np.int64(1), period, k0, k1)
+    return np.int64(0)
 
 
 @njit(cache=True, inline="always")

@@ -14,7 +14,7 @@ from scipy.linalg import expm
 
 from controllers.abi import Typed
 from dacdr.assembly import Setup, split_initial_x
-from dacdr.csr import matmul_t
+from dacdr.csr import SET, matmul_t
 from dacdr.disturbance import modes_at
 from dacdr.errors import DivergedError
 
@@ -54,7 +54,7 @@ def _step(xF, xL, u, t, K):
             xF[i, r] = K.a[i, r]
             if bad < 0 and not np.isfinite(xF[i, r]):
                 bad = i
-    matmul_t(xL, K.Phi, K.b, False)                        # the leaders: xL Phi^T
+    matmul_t(xL, K.Phi, K.b, SET)                        # the leaders: xL Phi^T
     for i in range(xL.shape[0]):
         for r in range(n):
             xL[i, r] = K.b[i, r]

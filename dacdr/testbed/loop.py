@@ -42,7 +42,7 @@ import numpy as np
 from numba import njit
 
 from controllers import abi, kernels, native
-from dacdr.csr import csr_product
+from dacdr.csr import ADD, SET, csr_product
 from dacdr.faults.actuation import cut_dead, thrust
 from dacdr.testbed.forces import command_thrust, gather_states, max_tilt, read_f64
 
@@ -116,12 +116,12 @@ def _start(phys, act, graph, kn, Q, w, t, report):
     and their sums, output."""
     xF = gather_states(phys.qpos, phys.qvel, act.foll_rows)
     xL = gather_states(phys.qpos, phys.qvel, act.lead_rows)
-    csr_product(graph.L1.indptr, graph.L1.indices, graph.L1.data, xF, w.xi, False)
-    csr_product(graph.L2.indptr, graph.L2.indices, graph.L2.data, xL, w.xi, True)
+    csr_product(graph.L1.indptr, graph.L1.indices, graph.L1.data, xF, w.xi, SET)
+    csr_product(graph.L2.indptr, graph.L2.indices, graph.L2.data, xL, w.xi, ADD)
     if not _messages(kn, Q, w, t, report):
         return False
     if w.messages.shape[1] > 0:
-        csr_product(graph.A.indptr, graph.A.indices, graph.A.data, w.messages, w.inbox, False)
+        csr_product(graph.A.indptr, graph.A.indices, graph.A.data, w.messages, w.inbox, SET)
     return _control(kn, Q, w, t, report)
 
 
