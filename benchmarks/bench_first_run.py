@@ -35,12 +35,19 @@ EXPERIMENTS = {"case2": "paper/case2", "loss": "robustness/loss"}
 _CLI = "import sys; from dacdr.cli import main; sys.exit(main(sys.argv[1:]))"
 
 
-def run(tree: Path, experiment: str, cache: str, out: Path, threads: int | None, warm: bool = True) -> tuple[float, float]:
-    """(simulation wall, process wall) of ``dacdr run experiment`` from ``tree`` on ``cache``
-    (``warm=False``: with ``DACDR_WARM=0``)."""
+def _env(tree: Path, cache: str, threads: int | None, warm: bool) -> dict:
+    """The environment of ``dacdr run`` from ``tree`` on the numba ``cache`` (``warm=False``:
+    ``DACDR_WARM=0``; ``threads``: ``NUMBA_NUM_THREADS``)."""
     env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=cache, DACDR_WARM="1" if warm else "0")
     if threads is not None:
         env["NUMBA_NUM_THREADS"] = str(threads)
+    return env
+
+
+def run(tree: Path, experiment: str, cache: str, out: Path, threads: int | None, warm: bool = True) -> tuple[float, float]:
+    """(simulation wall, process wall) of ``dacdr run experiment`` from ``tree`` on ``cache``
+    (``warm=False``: with ``DACDR_WARM=0``)."""
+    env = _env(tree, cache, threads, warm)
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-c", _CLI, "run", experiment, "--out", str(out)], cwd=tree, env=env,
                           capture_output=True, text=True)
@@ -53,9 +60,7 @@ def run(tree: Path, experiment: str, cache: str, out: Path, threads: int | None,
 def together(tree: Path, experiment: str, cache: str, out: str, n: int, threads: int | None) -> tuple[list, float]:
     """``n`` first runs of ``experiment`` from ``tree`` started at once on the empty ``cache``, seeds
     1 to n: (their simulation walls, when the last one ended, s)."""
-    env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=cache, DACDR_WARM="1")
-    if threads is not None:
-        env["NUMBA_NUM_THREADS"] = str(threads)
+    env = _env(tree, cache, threads, True)
     t0 = time.perf_counter()
     procs = [subprocess.Popen([sys.executable, "-c", _CLI, "run", experiment, "--out", f"{out}-{i}", "--set",
                                f"experiment.seed={i}"], cwd=tree, env=env, stdout=subprocess.DEVNULL,

@@ -118,7 +118,6 @@ def wait_ahead(timeout: float = 600.0) -> None:
     on its standard output, or has ended, each at most ``timeout`` s (then it is stopped, and this
     process compiles what it needs itself)."""
     import select
-    import time
     for process in list(_ahead):
         if process in _heard:
             continue
