@@ -12,7 +12,7 @@ PAPER = ROOT / "experiments" / "paper"
 os.environ.setdefault("MPLBACKEND", "Agg")
 # the suite starts some sixty Python processes (its workers, campaign workers, clusters, dacdr
 # commands): where PYTHONDONTWRITEBYTECODE is set (as on this project's machines) and nothing was
-# byte-compiled at install (the README's pip install --no-compile), each of them compiled every
+# byte-compiled at install (the README's uv pip install byte-compiles nothing), each compiled every
 # module it imported from source again, some 1.5 s of each process's start (docs/performance.md);
 # so this process and those it starts write the bytecode they compile, as Python does by default
 sys.dont_write_bytecode = False
