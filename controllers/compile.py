@@ -430,9 +430,7 @@ def compiled(lay: Layout) -> tuple[int, int, object]:
         label = protocol.label()
         token = hashlib.sha1(f"{protocol.__module__}.{protocol.__qualname__}|{lay.signature()}|{stamp}".encode()
                              ).hexdigest()[:20]
-        import numba
         callable_helpers(protocol)
-        _REGISTRY[token] = {k: numba.njit(error_model="numpy")(fn) for k, fn in eqs.items() if k != "constants"}
         text = _source(lay, eqs, token, label, stamp)
         folder = _folder()
         path = folder / f"{_safe(protocol.name)}_{token}.py"
@@ -445,19 +443,37 @@ def compiled(lay: Layout) -> tuple[int, int, object]:
         except OSError as exc:
             raise ProtocolError(f"{label}: cannot write its compiled code to {folder}: {exc.strerror}") from None
         modname = f"dacdr_glue_{token}"
-        spec = importlib.util.spec_from_file_location(modname, path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[modname] = module            # numba finds a function's module there (its cache needs it)
         try:
-            with one_compiler(modname):          # one process of those sharing the cache compiles it
-                spec.loader.exec_module(module)
-        except Exception as exc:
-            del sys.modules[modname]
-            raise ProtocolError(f"{label}: numba cannot compile its equations{_where(exc, eqs)}: "
-                                f"{_first_line(exc)}{_hint(exc)}") from None
+            module = _load(modname, path, token, eqs, inline=True)
+        except Exception:
+            try:             # numba's error names no equation where they were inlined: compiled apart, it does
+                module = _load(modname, path, token, eqs, inline=False)
+            except Exception as exc:
+                raise ProtocolError(f"{label}: numba cannot compile its equations{_where(exc, eqs)}: "
+                                    f"{_first_line(exc)}{_hint(exc)}") from None
         out = (module.protocol_real.address, module.protocol_complex.address, module)
         _LOADED[key] = out
         return out
+
+
+def _load(modname: str, path: Path, token: str, eqs: dict, *, inline: bool):
+    """Import the generated module at ``path`` as ``modname``: its C functions compiled (or read
+    from numba's cache) with the equations ``eqs`` registered as ``token``, inlined into their
+    bodies (``inline``: numba types each where it is called and optimises it once, inside the C
+    function, instead of compiling it apart first) or called.  Raises numba's error."""
+    import numba
+    _REGISTRY[token] = {k: numba.njit(error_model="numpy", inline="always" if inline else "never")(fn)
+                        for k, fn in eqs.items() if k != "constants"}
+    spec = importlib.util.spec_from_file_location(modname, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[modname] = module            # numba finds a function's module there (its cache needs it)
+    try:
+        with one_compiler(modname):          # one process of those sharing the cache compiles it
+            spec.loader.exec_module(module)
+    except Exception:
+        del sys.modules[modname]
+        raise
+    return module
 
 
 def _safe(name: str) -> str:

@@ -87,7 +87,7 @@ def equation(fn):
     functions of the protocol's own file (and of the files it imports them from) are made
     callable when it is compiled (:func:`controllers.compile.callable_helpers`)."""
     if not getattr(fn, "__dacdr_equation__", False):
-        register_jitable(fn)
+        register_jitable(inline="always")(fn)     # typed where it is called: optimised once, in the C function
         fn.__dacdr_equation__ = True
     return fn
 

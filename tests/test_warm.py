@@ -60,6 +60,10 @@ class Counted(event.Listener):
 event.register("numba:compile", Counted())
 from dacdr.cli import main
 code = main(sys.argv[1:])
+# a protocol's C functions (numba cfuncs, its equations inlined) send no such event: one that was not
+# read from the cache was compiled
+compiled += [f"{fn}" for name, mod in sorted(sys.modules.items()) if name.startswith("dacdr_glue_")
+             for fn in ("protocol_real", "protocol_complex") if getattr(mod, fn).cache_hits == 0]
 print(json.dumps({"code": code, "compiled": compiled}))
 """
 
@@ -97,8 +101,9 @@ def test_a_cold_run_steps_from_python_while_the_loop_compiles_beside_it(tmp_path
             assert "the loop of whole periods on 2 threads" in text, text
             assert logs[0].with_suffix("").exists()                   # the marker: the next run starts nothing
     own = set(said["first"]["compiled"])
-    # the protocol's equations, their linear matrices, the plant's steps, the force callback (with what it calls)
-    assert {"adaptive_theta_rate", "observed_theta_control", "linear_matrix", "gather_states", "command_thrust",
+    # the protocol's C functions (its equations inlined), their linear matrices, the plant's steps, the force
+    # callback (with what it calls)
+    assert {"protocol_real", "protocol_complex", "linear_matrix", "gather_states", "command_thrust",
             "max_tilt", "csr_product", "_apply_linear"} <= own, own
     beside = {"advance_rows", "advance_serial", "run_periods"}
     assert not own & beside, own & beside
