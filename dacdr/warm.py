@@ -11,9 +11,10 @@ the protocol at all, typing it with :class:`controllers.agent.LoopTypes`.
 ``dacdr warm FILE`` does that alone: a cluster's node or a CI image filled ahead of its runs.
 ``dacdr run`` shares it with a process beside itself (:func:`ahead`): where this experiment was
 not made ahead in this cache yet and a second core is free, it starts ``dacdr warm --beside`` in
-another process.  That one compiles first what the run steps its periods with (the controllers'
-row step and serial step; with fault layers, their functions but :data:`RUN_LAYER_FNS` and what
-a period from Python calls of the plant and the layers), says so
+another process (a fork of itself where it can: it starts compiling some 1 s sooner than a new
+interpreter).  That one compiles first what the run steps its periods with (the controllers'
+row step and serial step, what a period from Python calls of the plant and the layers, and
+the fault layers' functions but :data:`RUN_LAYER_FNS`), says so
 (:data:`controllers.numba_cache.READY`), and then compiles the loop of whole periods for the
 runs after this one.  The run meanwhile compiles its protocol's equations, designs, builds the
 scene, compiles its share (:func:`run_share`) and the force callback, waits for that line
@@ -29,6 +30,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import signal
 import subprocess
 import sys
 from contextlib import contextmanager
@@ -89,8 +91,7 @@ def warm(exp, *, plant: str | None = None, beside: bool = False, ready=None) -> 
             layers.compile_functions([f for f in LAYER_FNS if not beside or f not in RUN_LAYER_FNS])
             p = kind.load()(setup, timing)
             if beside:                                 # what the run beside steps its periods with
-                if not layers.ideal:                   # (else the run's own share: run_share)
-                    _period_steps(setup, layers, p)
+                _period_steps(setup, layers, p)
                 types.compile_serial(timing.control_dt, timing.physics_per_control)
             made.append("the controllers' row step" + ("" if layers.ideal else " and the fault layers' functions")
                         + (" and the steps of a period from Python" if beside else ""))
@@ -108,12 +109,88 @@ def warm(exp, *, plant: str | None = None, beside: bool = False, ready=None) -> 
     return made
 
 
-def run_share(setup, timing, plant) -> None:
+def _beside(args: list[str], err):
+    """``dacdr`` ``args`` in another process, its standard output a pipe this one reads and its
+    errors into the file ``err``: a fork of this one where nothing but this thread runs (it has
+    imported dacdr and read the experiment already: it starts compiling some 1 s sooner than a
+    new interpreter would), else a new interpreter (:data:`_CLI`).  A :class:`subprocess.Popen`,
+    or a :class:`Forked` that answers as one."""
+    import threading
+    if not hasattr(os, "fork") or threading.active_count() > 1:       # a live view's server: no fork
+        return subprocess.Popen([sys.executable, "-c", _CLI, _HERE, *args], stdin=subprocess.DEVNULL,
+                                stdout=subprocess.PIPE, stderr=err)
+    r, w = os.pipe()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    pid = os.fork()
+    if pid == 0:                     # the child: dacdr warm --beside, then gone, running nothing of the parent's
+        code = 1
+        try:
+            os.close(r)
+            null = os.open(os.devnull, os.O_RDONLY)
+            os.dup2(null, 0)
+            os.dup2(w, 1)
+            os.dup2(err.fileno(), 2)
+            # the files themselves, whatever this process's sys.stdout was (a test's capture, say)
+            sys.stdout = open(1, "w", buffering=1, closefd=False)
+            sys.stderr = open(2, "w", buffering=1, closefd=False)
+            from dacdr.cli import main
+            code = main(args)
+            sys.stdout.flush()
+        except BaseException:                # Ctrl-C, or a failure: said in the log; the run compiles alone
+            import traceback
+            traceback.print_exc()
+        finally:
+            try:
+                sys.stderr.flush()
+            finally:
+                os._exit(code)
+    os.close(w)
+    return Forked(pid, os.fdopen(r, "rb", buffering=0))
+
+
+class Forked:
+    """A forked child process, answering as the parts of :class:`subprocess.Popen` that
+    :func:`ahead` and :func:`controllers.numba_cache.wait_ahead` use: ``stdout`` (the read end
+    of its standard output), ``kill``, ``wait``, ``communicate`` and ``returncode``."""
+
+    def __init__(self, pid: int, stdout):
+        self.pid, self.stdout, self.returncode = pid, stdout, None
+
+    def poll(self):
+        if self.returncode is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self):
+        if self.returncode is None:
+            self.returncode = os.waitstatus_to_exitcode(os.waitpid(self.pid, 0)[1])
+        return self.returncode
+
+    def kill(self):
+        if self.poll() is None:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+    def communicate(self):
+        """What it writes on its standard output until it ends, and None (no errors read)."""
+        try:
+            out = self.stdout.read()
+        finally:
+            self.stdout.close()
+        self.wait()
+        return out, None
+
+
+def run_share(setup, timing) -> None:
     """A run's own share of a compile ahead, where a process beside this one compiles ahead
     (:func:`ahead`), made now, before the run waits for that process: the protocol's linear
     states' matrices (compiled code of the protocol's, kept by it; else made at the first period),
-    then the fault layers' :data:`RUN_LAYER_FNS`, or where the layers are ideal what a period
-    from Python calls of the ``plant`` and the layers: so that the two shares end together (measured,
+    then the fault layers' :data:`RUN_LAYER_FNS`: so that the two shares end together (measured,
     ``docs/performance.md``).  The plant compiles its force callback next.  Called by
     :meth:`dacdr.plants.Plant.open`."""
     from controllers.numba_cache import ahead_of_this
@@ -123,8 +200,6 @@ def run_share(setup, timing, plant) -> None:
         layers = build_layers(setup, timing)
         if not layers.ideal:
             layers.compile_functions(RUN_LAYER_FNS)
-        elif hasattr(plant, "compile_steps"):
-            _period_steps(setup, layers, plant)
 
 
 def _period_steps(setup, layers, plant) -> None:
@@ -172,7 +247,7 @@ def ahead(path, sets, plant: str | None, exp):
     """For ``dacdr run`` of the experiment file ``path`` (``exp`` as loaded from it with
     ``sets``, on ``plant``): where it is worth it (a sampled plant that runs whole periods
     compiled, this experiment not made ready in this cache before, a second core free), start
-    ``dacdr warm --beside`` for it in another process, recorded with
+    ``dacdr warm --beside`` for it in another process (:func:`_beside`), recorded with
     :func:`controllers.numba_cache.compiling_ahead`, with the thread count later runs will take
     (:func:`dacdr.threads.choose`, now); this run takes one thread (the other core compiles),
     unless its file or ``--threads`` says how many.  Where the run ends well, it waits for that
@@ -191,13 +266,13 @@ def ahead(path, sets, plant: str | None, exp):
     if free < 2 or done.exists():
         yield None
         return
-    cmd = [sys.executable, "-c", _CLI, _HERE, "warm", str(path), "--threads", str(threads), "--beside"]
-    cmd += [a for s in sets for a in ("--set", s)] + (["--plant", plant] if plant else [])
+    args = ["warm", str(path), "--threads", str(threads), "--beside"]
+    args += [a for s in sets for a in ("--set", s)] + (["--plant", plant] if plant else [])
     try:
         done.parent.mkdir(parents=True, exist_ok=True)
         log = done.with_suffix(".log")
         with open(log, "wb") as err:
-            process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err)
+            process = _beside(args, err)
     except OSError:                  # a cache folder this user cannot write: the run compiles alone, as numba can
         yield None
         return

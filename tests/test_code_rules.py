@@ -83,6 +83,10 @@ def _our_imports(tree) -> set[str]:
     return names
 
 
+#: names with a leading underscore that the standard library documents as public, by module
+DOCUMENTED = {"os": {"_exit"}}
+
+
 def private_reads(trees: dict) -> list[str]:
     """Every place in ``trees`` ({name: ast}) that reads a private name that is not ours: an
     attribute with a leading underscore read on ``self``/``cls`` that the project never defines
@@ -99,7 +103,7 @@ def private_reads(trees: dict) -> list[str]:
                 base = node.value.id if isinstance(node.value, ast.Name) else None
                 allowed = (ours if base in ("self", "cls") else
                            methods | module_level if base in imported else methods)
-                if node.attr not in allowed:
+                if node.attr not in allowed and node.attr not in DOCUMENTED.get(base, ()):
                     found.append(f"{rel}:{node.lineno}: .{node.attr}")
             elif isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] not in OURS:
                 if _private(node.module.split(".")[-1]) or any(_private(a.name) for a in node.names):
@@ -127,15 +131,17 @@ def test_the_check_sees_a_private_name_of_a_dependency():
     module reading mujoco's ``_address``, another object's ``_writer`` (a name the project uses
     for an attribute of its own), a dependency's base class's private attribute through ``self``,
     a private ``getattr`` or a private module is caught; a method of one of our classes on one of
-    our objects is not."""
+    our objects is not, nor a name the standard library documents (``os._exit``), while another
+    private name of the same module is."""
     trees = {str(p.relative_to(ROOT)): t for p, t in _trees().items()}
     assert "_writer" in _our_methods_and_module_names(trees.values())[1]     # a name of ours (a function)
     toy = ast.parse("import mujoco\nd = mujoco.MjData(m)\na = d._address\nb = getattr(w, '_Writer__chunk_builder')\n"
                     "from foxglove._foxglove_py import BaseChannel\nc = log._writer\n"
                     "class Mine(Base):\n    def f(self):\n        return self._base_private\n"
-                    "def ok(g):\n    return g._check_reachable(0)\n")
+                    "def ok(g):\n    return g._check_reachable(0)\n"
+                    "import os\nos._exit(0)\nos._wrap_close\n")
     found = sorted(f for f in private_reads({**trees, "toy.py": toy}) if f.startswith("toy.py"))
-    assert found == ["toy.py:3: ._address", "toy.py:4: getattr(..., '_Writer__chunk_builder')",
+    assert found == ["toy.py:14: ._wrap_close", "toy.py:3: ._address", "toy.py:4: getattr(..., '_Writer__chunk_builder')",
                      "toy.py:5: from foxglove._foxglove_py import BaseChannel", "toy.py:6: ._writer",
                      "toy.py:9: ._base_private"], found
 

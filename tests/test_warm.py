@@ -70,10 +70,9 @@ print(json.dumps({"code": code, "compiled": compiled}))
 
 def test_a_cold_run_steps_from_python_while_the_loop_compiles_beside_it(tmp_path):
     """``dacdr run`` on an empty numba cache starts ``dacdr warm --beside`` beside itself, which
-    compiles the controllers' row step and what stepping a period from Python calls but the plant's
-    own, says so, and then compiles the loop of whole periods; the run meanwhile compiles its
-    protocol's equations, their linear matrices, the plant's steps and the force callback, and
-    nothing of the other's (numba's compile events in the run's process), steps every period from
+    compiles the controllers' row step and what stepping a period from Python calls, says so, and
+    then compiles the loop of whole periods; the run meanwhile compiles its protocol's equations,
+    their linear matrices and the force callback, and nothing of the other's (numba's compile events in the run's process), steps every period from
     Python on one thread, and waits for that process at its end.  The marker then says the
     experiment is ready: the next run starts nothing, compiles nothing at all, and runs its periods
     in the compiled loop.  Both runs' numbers, and their logged states, are bit for bit those of a
@@ -101,11 +100,10 @@ def test_a_cold_run_steps_from_python_while_the_loop_compiles_beside_it(tmp_path
             assert "the loop of whole periods on 2 threads" in text, text
             assert logs[0].with_suffix("").exists()                   # the marker: the next run starts nothing
     own = set(said["first"]["compiled"])
-    # the protocol's C functions (its equations inlined), their linear matrices, the plant's steps, the force
-    # callback (with what it calls)
-    assert {"protocol_real", "protocol_complex", "linear_matrix", "gather_states", "command_thrust",
-            "max_tilt", "csr_product", "_apply_linear"} <= own, own
-    beside = {"advance_rows", "advance_serial", "run_periods"}
+    # the protocol's C functions (its equations inlined), their linear matrices, the force callback (with what
+    # it calls); beside it the row step, the plant's steps of a period from Python, the serial step, the loop
+    assert {"protocol_real", "protocol_complex", "linear_matrix", "_apply_linear"} <= own, own
+    beside = {"advance_rows", "gather_states", "command_thrust", "max_tilt", "advance_serial", "run_periods"}
     assert not own & beside, own & beside
     assert said["next"]["compiled"] == [], said["next"]
     assert main([*args, "--out", str(tmp_path / "alone")]) == 0           # this process (DACDR_WARM=0), everything
@@ -181,3 +179,42 @@ def test_dacdr_warm_marks_the_experiment_ready(tmp_path, capsys, monkeypatch):
     assert main(["warm", str(tmp_path / "nothing.toml")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("dacdr: error: ") and "nothing.toml" in err[0], err
+
+
+_FORKED = r"""
+import io, json, sys, threading
+from dacdr import warm
+from dacdr.cli import main
+said = {}
+with open(sys.argv[1], "wb") as err:
+    sys.stdout = io.StringIO()                   # a capture of this process's output (as pytest's)
+    p = warm._beside(["experiments"], err)
+    sys.stdout = sys.__stdout__
+    said["alone"] = [type(p).__name__, p.communicate()[0].decode(), p.returncode]
+    p = warm._beside(["warm", "nothing.toml"], err)            # refused: its exit code
+    said["refused"] = [type(p).__name__, p.communicate()[0].decode(), p.returncode]
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    p = warm._beside(["experiments"], err)                    # a thread beside this one: no fork
+    said["thread"] = [type(p).__name__, p.communicate()[0].decode(), p.returncode]
+    stop.set()
+    t.join()
+main(["experiments"])
+print(json.dumps(said))
+"""
+
+
+def test_the_process_beside_is_a_fork_where_nothing_else_runs(tmp_path):
+    """The process a run starts beside itself (``dacdr warm --beside``) is a fork of the run where
+    this thread is its only one: its standard output is the pipe the run reads, whatever the run's
+    ``sys.stdout`` is, and its exit code is the command's; where another thread runs (a live view's
+    server), a new interpreter; both say what ``dacdr`` in this process says."""
+    done = subprocess.run([sys.executable, "-c", _FORKED, str(tmp_path / "err.log")], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    lines = done.stdout.splitlines()
+    said, own = json.loads(lines[-1]), "\n".join(lines[:-1]) + "\n"
+    assert said["alone"] == ["Forked", own, 0] and said["thread"] == ["Popen", own, 0], said
+    assert said["refused"] == ["Forked", "", 2], said
+    assert "nothing.toml" in (tmp_path / "err.log").read_text()
