@@ -13,8 +13,8 @@ the protocol at all, typing it with :class:`controllers.agent.LoopTypes`.
 not made ahead in this cache yet and a second core is free, it starts ``dacdr warm --beside`` in
 another process (a fork of itself where it can: it starts compiling some 1 s sooner than a new
 interpreter).  That one compiles first what the run steps its periods with (the controllers'
-row step and serial step, what a period from Python calls of the plant and the layers, and
-the fault layers' functions but :data:`RUN_LAYER_FNS`), says so
+row step and serial step; with fault layers, their functions but :data:`RUN_LAYER_FNS` and what
+a period from Python calls of the plant and the layers), says so
 (:data:`controllers.numba_cache.READY`), and then compiles the loop of whole periods for the
 runs after this one.  The run meanwhile compiles its protocol's equations, designs, builds the
 scene, compiles its share (:func:`run_share`) and the force callback, waits for that line
@@ -91,7 +91,8 @@ def warm(exp, *, plant: str | None = None, beside: bool = False, ready=None) -> 
             layers.compile_functions([f for f in LAYER_FNS if not beside or f not in RUN_LAYER_FNS])
             p = kind.load()(setup, timing)
             if beside:                                 # what the run beside steps its periods with
-                _period_steps(setup, layers, p)
+                if not layers.ideal:                   # (else the run's own share: run_share)
+                    _period_steps(setup, layers, p)
                 types.compile_serial(timing.control_dt, timing.physics_per_control)
             made.append("the controllers' row step" + ("" if layers.ideal else " and the fault layers' functions")
                         + (" and the steps of a period from Python" if beside else ""))
@@ -186,11 +187,12 @@ class Forked:
         return out, None
 
 
-def run_share(setup, timing) -> None:
+def run_share(setup, timing, plant) -> None:
     """A run's own share of a compile ahead, where a process beside this one compiles ahead
     (:func:`ahead`), made now, before the run waits for that process: the protocol's linear
     states' matrices (compiled code of the protocol's, kept by it; else made at the first period),
-    then the fault layers' :data:`RUN_LAYER_FNS`: so that the two shares end together (measured,
+    then the fault layers' :data:`RUN_LAYER_FNS`, or where the layers are ideal what a period
+    from Python calls of the ``plant`` and the layers: so that the two shares end together (measured,
     ``docs/performance.md``).  The plant compiles its force callback next.  Called by
     :meth:`dacdr.plants.Plant.open`."""
     from controllers.numba_cache import ahead_of_this
@@ -200,6 +202,8 @@ def run_share(setup, timing) -> None:
         layers = build_layers(setup, timing)
         if not layers.ideal:
             layers.compile_functions(RUN_LAYER_FNS)
+        elif hasattr(plant, "compile_steps"):
+            _period_steps(setup, layers, plant)
 
 
 def _period_steps(setup, layers, plant) -> None:

@@ -70,9 +70,10 @@ print(json.dumps({"code": code, "compiled": compiled}))
 
 def test_a_cold_run_steps_from_python_while_the_loop_compiles_beside_it(tmp_path):
     """``dacdr run`` on an empty numba cache starts ``dacdr warm --beside`` beside itself, which
-    compiles the controllers' row step and what stepping a period from Python calls, says so, and
-    then compiles the loop of whole periods; the run meanwhile compiles its protocol's equations,
-    their linear matrices and the force callback, and nothing of the other's (numba's compile events in the run's process), steps every period from
+    compiles the controllers' row step and what stepping a period from Python calls but the plant's
+    own, says so, and then compiles the loop of whole periods; the run meanwhile compiles its
+    protocol's equations, their linear matrices, the plant's steps and the force callback, and
+    nothing of the other's (numba's compile events in the run's process), steps every period from
     Python on one thread, and waits for that process at its end.  The marker then says the
     experiment is ready: the next run starts nothing, compiles nothing at all, and runs its periods
     in the compiled loop.  Both runs' numbers, and their logged states, are bit for bit those of a
@@ -100,10 +101,11 @@ def test_a_cold_run_steps_from_python_while_the_loop_compiles_beside_it(tmp_path
             assert "the loop of whole periods on 2 threads" in text, text
             assert logs[0].with_suffix("").exists()                   # the marker: the next run starts nothing
     own = set(said["first"]["compiled"])
-    # the protocol's C functions (its equations inlined), their linear matrices, the force callback (with what
-    # it calls); beside it the row step, the plant's steps of a period from Python, the serial step, the loop
-    assert {"protocol_real", "protocol_complex", "linear_matrix", "_apply_linear"} <= own, own
-    beside = {"advance_rows", "gather_states", "command_thrust", "max_tilt", "advance_serial", "run_periods"}
+    # the protocol's C functions (its equations inlined), their linear matrices, the plant's steps, the force
+    # callback (with what it calls)
+    assert {"protocol_real", "protocol_complex", "linear_matrix", "gather_states", "command_thrust",
+            "max_tilt", "csr_product", "_apply_linear"} <= own, own
+    beside = {"advance_rows", "advance_serial", "run_periods"}
     assert not own & beside, own & beside
     assert said["next"]["compiled"] == [], said["next"]
     assert main([*args, "--out", str(tmp_path / "alone")]) == 0           # this process (DACDR_WARM=0), everything

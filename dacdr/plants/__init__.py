@@ -111,7 +111,7 @@ class Plant:
 
         from dacdr.warm import run_share
         p = self.load()(setup, timing)
-        run_share(setup, timing)               # where a process beside compiles ahead: this run's share
+        run_share(setup, timing, p)            # where a process beside compiles ahead: this run's share
         return p if hasattr(p, "__enter__") else contextlib.nullcontext(p)
 
 
