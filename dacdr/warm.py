@@ -120,9 +120,12 @@ def _beside(args: list[str], err):
     if not hasattr(os, "fork") or threading.active_count() > 1:       # a live view's server: no fork
         return subprocess.Popen([sys.executable, "-c", _CLI, _HERE, *args], stdin=subprocess.DEVNULL,
                                 stdout=subprocess.PIPE, stderr=err)
+    for stream in (sys.stdout, sys.stderr):       # nothing of this process's output written twice
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):     # closed, or not there
+            pass
     r, w = os.pipe()
-    sys.stdout.flush()
-    sys.stderr.flush()
     pid = os.fork()
     if pid == 0:                     # the child: dacdr warm --beside, then gone, running nothing of the parent's
         code = 1
