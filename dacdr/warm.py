@@ -112,10 +112,11 @@ def warm(exp, *, plant: str | None = None, beside: bool = False, ready=None) -> 
 
 def _beside(args: list[str], err):
     """``dacdr`` ``args`` in another process, its standard output a pipe this one reads and its
-    errors into the file ``err``: a fork of this one where nothing but this thread runs (it has
+    errors into the file ``err``: a fork of this one where no other Python thread runs (it has
     imported dacdr and read the experiment already: it starts compiling some 1 s sooner than a
-    new interpreter would), else a new interpreter (:data:`_CLI`).  A :class:`subprocess.Popen`,
-    or a :class:`Forked` that answers as one."""
+    new interpreter would; a library's own pool, OpenBLAS's, survives a fork as it does under
+    multiprocessing's), else a new interpreter (:data:`_CLI`).  A :class:`subprocess.Popen`, or
+    a :class:`Forked` that answers as one."""
     import threading
     if not hasattr(os, "fork") or threading.active_count() > 1:       # a live view's server: no fork
         return subprocess.Popen([sys.executable, "-c", _CLI, _HERE, *args], stdin=subprocess.DEVNULL,
