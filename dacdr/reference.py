@@ -88,7 +88,7 @@ def _rhs(t, y, out, R):
     for i in range(M):
         for j in range(n):
             R.xL[i, j] = y[oL + i * n + j]
-    csr_product(R.L1.indptr, R.L1.indices, R.L1.data, R.xF, R.xi, SET)      # xi = L1 xF + L2 xL
+    csr_product(R.L1.indptr, R.L1.indices, R.L1.data, R.xF, R.xi, SET)        # xi = L1 xF + L2 xL
     csr_product(R.L2.indptr, R.L2.indices, R.L2.data, R.xL, R.xi2, SET)
     for i in range(N):
         for j in range(n):
@@ -101,7 +101,7 @@ def _rhs(t, y, out, R):
         return abi.CONTROL
     modes_at(R.V, R.lam, R.c, t, R.d)                                        # d(t), exactly
     dxF = out[:oL].reshape((N, n))
-    matmul_t(R.xF, R.A, dxF, SET)                                         # A x + B u + E d
+    matmul_t(R.xF, R.A, dxF, SET)                                           # A x + B u + E d
     matmul_t(R.u, R.B, dxF, ADD)
     matmul_t(R.d, R.E, dxF, ADD)
     matmul_t(R.xL, R.A, out[oL:oq].reshape((M, n)), SET)

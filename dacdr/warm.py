@@ -136,6 +136,8 @@ def _beside(args: list[str], err):
             os.dup2(null, 0)
             os.dup2(w, 1)
             os.dup2(err.fileno(), 2)
+            os.close(null)
+            os.close(w)
             # the files themselves, whatever this process's sys.stdout was (a test's capture, say)
             sys.stdout = open(1, "w", buffering=1, closefd=False)
             sys.stderr = open(2, "w", buffering=1, closefd=False)

@@ -62,7 +62,7 @@ from dacdr.cli import main
 code = main(sys.argv[1:])
 # a protocol's C functions (numba cfuncs, its equations inlined) send no such event: one that was not
 # read from the cache was compiled
-compiled += [f"{fn}" for name, mod in sorted(sys.modules.items()) if name.startswith("dacdr_glue_")
+compiled += [fn for name, mod in sorted(sys.modules.items()) if name.startswith("dacdr_glue_")
              for fn in ("protocol_real", "protocol_complex") if getattr(mod, fn).cache_hits == 0]
 print(json.dumps({"code": code, "compiled": compiled}))
 """

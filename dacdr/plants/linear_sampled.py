@@ -54,7 +54,7 @@ def _step(xF, xL, u, t, K):
             xF[i, r] = K.a[i, r]
             if bad < 0 and not np.isfinite(xF[i, r]):
                 bad = i
-    matmul_t(xL, K.Phi, K.b, SET)                        # the leaders: xL Phi^T
+    matmul_t(xL, K.Phi, K.b, SET)                          # the leaders: xL Phi^T
     for i in range(xL.shape[0]):
         for r in range(n):
             xL[i, r] = K.b[i, r]
