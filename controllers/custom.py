@@ -65,6 +65,10 @@ def load_class(spec: str) -> type:
             module.__dacdr_stamp__ = _file_stamp(path)
             sys.modules[modname] = module            # dataclasses, pickling and numba look the module up
             _running(path)
+            # its folder first on the import path while it runs, as for a script: a module of
+            # helpers beside it imports by its name
+            folder = str(path.resolve().parent)
+            sys.path.insert(0, folder)
             try:
                 spec_.loader.exec_module(module)
             except Exception as exc:
@@ -73,6 +77,8 @@ def load_class(spec: str) -> type:
                 if isinstance(exc, SyntaxError):
                     detail = f"SyntaxError: {exc.msg} (line {exc.lineno})"
                 raise ProtocolError(f"importing {path} failed: {detail}") from None
+            finally:
+                sys.path.remove(folder)
     else:
         if where not in sys.modules:
             try:

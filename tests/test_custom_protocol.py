@@ -225,6 +225,51 @@ def test_a_relative_class_resolves_against_the_file_that_names_it(lab, monkeypat
     assert exp.protocol.cls == f"{(lab / 'mine.py').resolve()}:MyAdaptive" and exp.protocol.name == "MyAdaptive"
 
 
+#: a protocol whose rate calls a helper of a module beside its file (undecorated), and its twin
+#: with the same helper in its own file
+BESIDE = """from controllers import Protocol, State, mv
+{how}
+
+
+def theta_rate(theta, xi):
+    return follow(theta, xi)
+
+
+class Follows(Protocol):
+    theta = State("n", rate=theta_rate)
+
+    def control(theta, K, c):
+        return c * mv(K, theta)
+"""
+FOLLOW = "def follow(theta, xi):\n    return xi - 0.5 * theta\n"
+
+
+def test_a_helper_in_a_module_beside_the_protocol_imports_and_compiles(paper_dir, tmp_path):
+    """A protocol file that imports a plain function from a module of its own beside it (``from
+    my_helpers import follow``, no decorator) loads without that folder on the import path, its
+    equations compile with the helper (the helper's file is among its sources), and it runs as its
+    twin with the helper in its own file does, bit for bit, on linear-sampled; the import path is
+    as it was after."""
+    from controllers.compile import source_files
+    from controllers.custom import load_class
+    (tmp_path / "my_helpers.py").write_text(FOLLOW)
+    (tmp_path / "beside.py").write_text(BESIDE.format(how="from my_helpers import follow"))
+    (tmp_path / "own.py").write_text(BESIDE.format(how="\n\n" + FOLLOW))
+    path = list(sys.path)
+    assert (tmp_path / "my_helpers.py").resolve() in source_files(load_class(f"{tmp_path / 'beside.py'}:Follows"))
+    assert sys.path == path
+    runs = []
+    for name in ("beside", "own"):
+        doc = _case2(paper_dir, **{"class": f"{name}.py:Follows"})
+        doc["protocol"] = {k: v for k, v in doc["protocol"].items() if k in ("class", "c", "mu", "P")}
+        doc["initial"] = {k: doc["initial"][k] for k in ("x", "d")}
+        doc["experiment"]["duration"] = 0.2
+        runs.append(_run(doc, tmp_path, "linear-sampled", name=f"{name}.toml")[0])
+    assert np.all(np.isfinite(runs[0]["x"])) and np.abs(runs[0]["theta"]).max() > 0
+    for key in ("x", "u", "theta"):
+        np.testing.assert_array_equal(runs[0][key], runs[1][key], err_msg=key)
+
+
 #: a protocol whose constants() is written beside its class, where it is not the protocol's
 LOOSE_CONSTANTS = '''from controllers import Protocol, State, mv
 
