@@ -188,11 +188,10 @@ class Layers:
         from numba import typeof, types
 
         from dacdr.faults.network import deliver, route
-        from dacdr.faults.sensing import sense
         s, net = self.sensing, self.network
         a2, a1, k = types.float64[:, ::1], types.float64[::1], types.int64
         drop, arrays = typeof(net.drop), typeof(net.compiled)
-        typed = {"sense": (sense, (k, a2, a2, typeof(s.compiled), a2, drop)), "route": (route, (k, arrays, drop)),
+        typed = {"sense": (s.function, (k, a2, a2, typeof(s.compiled), a2, drop)), "route": (route, (k, arrays, drop)),
                  "deliver": (deliver, (k, a2, arrays, a2, a1))}
         return LayerFns(*(native.native(*typed[f]) if f in names else native.NONE for f in LAYER_FNS))
 

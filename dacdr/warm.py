@@ -13,7 +13,7 @@ the protocol at all, typing it with :class:`controllers.agent.LoopTypes`.
 not made ahead in this cache yet and a second core is free, it starts ``dacdr warm --beside`` in
 another process (a fork of itself where it can: it starts compiling some 1 s sooner than a new
 interpreter).  That one compiles first what the run steps its periods with (the controllers'
-row step and serial step; with fault layers, their functions but :data:`RUN_LAYER_FNS` and what
+row step and serial step; with fault layers, their functions but :func:`run_layer_fns` and what
 a period from Python calls of the plant and the layers), says so
 (:data:`controllers.numba_cache.READY`), and then compiles the loop of whole periods for the
 runs after this one.  The run meanwhile compiles its protocol's equations, designs, builds the
@@ -88,7 +88,7 @@ def warm(exp, *, plant: str | None = None, beside: bool = False, ready=None) -> 
             layers = build_layers(setup, timing)
             types = LoopTypes(setup.protocol)
             types.stepper(timing.control_dt)           # the row step
-            layers.compile_functions([f for f in LAYER_FNS if not beside or f not in RUN_LAYER_FNS])
+            layers.compile_functions([f for f in LAYER_FNS if not beside or f not in run_layer_fns(layers)])
             p = kind.load()(setup, timing)
             if beside:                                 # what the run beside steps its periods with
                 if not layers.ideal:                   # (else the run's own share: run_share)
@@ -197,7 +197,7 @@ def run_share(setup, timing, plant) -> None:
     """A run's own share of a compile ahead, where a process beside this one compiles ahead
     (:func:`ahead`), made now, before the run waits for that process: the protocol's linear
     states' matrices (compiled code of the protocol's, kept by it; else made at the first period),
-    then the fault layers' :data:`RUN_LAYER_FNS`, or where the layers are ideal what a period
+    then the fault layers' :func:`run_layer_fns`, or where the layers are ideal what a period
     from Python calls of the ``plant`` and the layers: so that the two shares end together (measured,
     ``docs/performance.md``).  The plant compiles its force callback next.  Called by
     :meth:`dacdr.plants.Plant.open`."""
@@ -207,7 +207,7 @@ def run_share(setup, timing, plant) -> None:
         setup.protocol.linear_matrices()
         layers = build_layers(setup, timing)
         if not layers.ideal:
-            layers.compile_functions(RUN_LAYER_FNS)
+            layers.compile_functions(run_layer_fns(layers))
         elif hasattr(plant, "compile_steps"):
             _period_steps(setup, layers, plant)
 
@@ -220,10 +220,14 @@ def _period_steps(setup, layers, plant) -> None:
     layers.sensing.xi(np.zeros((len(g.followers), n)), np.zeros((len(g.leaders), n)))
 
 
-#: the fault layers' functions a run compiles itself beside ``dacdr warm --beside``
-#: (:func:`run_share`), which compiles the others: so that the two end their shares together
-#: (measured, ``docs/performance.md``)
-RUN_LAYER_FNS = ("sense",)
+def run_layer_fns(layers) -> tuple:
+    """The fault layers' functions (:data:`dacdr.sampled.LAYER_FNS` names) a run compiles itself
+    beside ``dacdr warm --beside`` (:func:`run_share`), which compiles the others: so that the two
+    end their shares together (measured, ``docs/performance.md``).  ``sense``, and ``deliver`` too
+    where the sensing layer adds no error of its own to an edge's measurement (its function then
+    :func:`dacdr.faults.sensing.sense_exact`, compiled in some 1.5 s less)."""
+    from dacdr.faults.sensing import sense_exact
+    return ("sense", "deliver") if layers.sensing.function is sense_exact else ("sense",)
 
 
 def _compiles_periods(kind) -> bool:

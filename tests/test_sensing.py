@@ -102,3 +102,40 @@ def test_quantised_measurements_and_bias():
     qb = np.array([q[0] * np.round(bias[0] / q[0])] * 3 + [q[1] * np.round(bias[1] / q[1])] * 3)
     np.testing.assert_allclose(xi, np.broadcast_to(w_sum[:, None] * qb, xi.shape), rtol=1e-12, atol=0)
     assert qb[0] == 0.02 and qb[3] == -0.004
+
+
+def test_a_layer_without_errors_of_its_own_runs_its_exact_function_and_measures_the_closed_form():
+    """With a delay, links that drop and a graph that switches but no noise, walk, bias or quantum,
+    the layer runs :func:`sense_exact` (compiled without the errors' code), and every period's xi
+    is the closed form: zero until the first measurement arrives, then
+    sum_j a_ij (x_i - x_j) + a_i0 (x_i - x_0) over the edges of the period's graph whose link
+    delivered, of the states measured d periods before (to 1e-12: another order of the sums), and
+    bit for bit what the full :func:`sense` gives on the same layer; on one graph too (its CSR
+    products, then the dropped edges taken out)."""
+    from controllers.abi import Typed
+    from dacdr.faults.sensing import Sensing, sense, sense_exact
+    from dacdr.faults.spec import SensingSpec
+    from dacdr.faults.switching import Mode, Schedule
+    from dacdr.graphs import Digraph
+    g1 = Digraph.from_edges([0], [(1, 0), (2, 1), (3, 2), (3, 1)], weights=[1.0, 0.5, 2.0, 1.5])
+    g2 = Digraph.from_edges([0], [(1, 0), (2, 1), (3, 2), (3, 1), (2, 3)], weights=[1.0, 0.5, 2.0, 1.5, 0.7])
+    rng = np.random.default_rng(11)
+    d, periods = 3, 120
+    xF, xL = rng.standard_normal((periods, 3, 6)), rng.standard_normal((periods, 1, 6))
+    for schedule in (g1, Schedule((Mode(0, 0.0, g1, ()), Mode(1, 0.05, g2, ())), g2, None)):
+        modes = [(0, g1)] if schedule is g1 else [(0, g1), (50, g2)]
+        exact, full = (Sensing(schedule, 1e-3, SensingSpec(delay=d * 1e-3), dropping=True) for _ in range(2))
+        assert exact.function is sense_exact
+        full._sense = Typed(sense)
+        drops = rng.random((periods, len(exact.edges))) < 0.3
+        for k in range(periods):
+            a = exact.measure(k, xF[k], xL[k], drops[k])
+            np.testing.assert_array_equal(a, full.measure(k, xF[k], xL[k], drops[k]))
+            want = np.zeros((3, 6))
+            if k >= d:
+                g = [gr for start, gr in modes if start <= k][-1]
+                x = {0: xL[k - d][0], 1: xF[k - d][0], 2: xF[k - d][1], 3: xF[k - d][2]}
+                for (i, j), w in zip(g.edges, g.weights):
+                    if not drops[k][exact.edges.index((i, j))]:
+                        want[i - 1] += w * (x[i] - x[j])
+            np.testing.assert_allclose(a, want, rtol=0, atol=1e-12)

@@ -52,7 +52,7 @@ from dacdr.csr import ADD, SET, csr_arrays, csr_product
 from dacdr.faults import streams
 from dacdr.faults.spec import period_at
 
-__all__ = ["Sensing", "SensingArrays", "sense"]
+__all__ = ["Sensing", "SensingArrays", "sense", "sense_exact"]
 
 #: the sensing layer's arrays, as :func:`sense` takes them: what is on (noisy, walking, quant,
 #: delayed, biased, dropping, switching), the modes' first periods, the run's graph (L1, L2:
@@ -100,18 +100,17 @@ def _zero(X):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def sense(k, xF, xL, S, XI, DROP):
-    """The controllers' xi (N, n) of control period ``k`` into XI, from the measured states xF
-    (N, n) and xL (M, n); S: the layer's arrays (:attr:`Sensing.compiled`); DROP (edges,): the
-    edges the communication layer leaves out this period (no usable message on the link).
-    Called once per period, in order (the walk and the delay line are states).  Returns 0 (a
-    function of an int64 result: the compiled loop calls it through its address)."""
+def sense_exact(k, xF, xL, S, XI, DROP):
+    """:func:`sense` without the edges' own errors (noise, walk, bias, quantum), for a layer that
+    has none of them (delays, losses and switching graphs alone), compiled without their code: the
+    delay line, then the exact relative states over the period's graph without the edges DROP
+    leaves out (zero where the edges' measurements are quantised: :func:`sense` forms those).
+    Returns the period the states were measured in, or -1 where nothing measured has arrived yet
+    (XI zero): an int64, as the compiled loop calls it through its address."""
     mode_start, e_recv, e_send, e_lead, e_w = S.mode_start, S.e_recv, S.e_send, S.e_lead, S.e_w
-    std, bias, walk, phi, drive, quantum = S.std, S.bias, S.walk, S.phi, S.drive, S.quantum
-    noisy, walking, quant, delayed, biased = S.noisy, S.walking, S.quant, S.delayed, S.biased
-    dropping, switching, last = S.dropping, S.switching, S.last
+    quant, delayed, dropping, switching, last = S.quant, S.delayed, S.dropping, S.switching, S.last
     m = _mode(k, mode_start)
-    N, n = XI.shape
+    n = XI.shape[1]
     last[0] = k
     km = k                                        # the period the relative states were measured in
     if delayed:
@@ -121,7 +120,7 @@ def sense(k, xF, xL, S, XI, DROP):
         _put(ringL, k % (D + 1), xL)
         if k < D:                                 # nothing measured has arrived yet
             _zero(XI)
-            return np.int64(0)
+            return -1
         km = k - D
         xF = ringF[km % (D + 1)]
         xL = ringL[km % (D + 1)]
@@ -144,6 +143,28 @@ def sense(k, xF, xL, S, XI, DROP):
                 i, j = e_recv[e], e_send[e]
                 for c in range(n):
                     XI[i, c] += a_e * (xF[i, c] - (xL[j, c] if e_lead[e] else xF[j, c]))
+    return km
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def sense(k, xF, xL, S, XI, DROP):
+    """The controllers' xi (N, n) of control period ``k`` into XI, from the measured states xF
+    (N, n) and xL (M, n); S: the layer's arrays (:attr:`Sensing.compiled`); DROP (edges,): the
+    edges the communication layer leaves out this period (no usable message on the link).
+    Called once per period, in order (the walk and the delay line are states).  Returns 0 (a
+    function of an int64 result: the compiled loop calls it through its address)."""
+    km = sense_exact(k, xF, xL, S, XI, DROP)
+    if km < 0:
+        return np.int64(0)
+    e_recv, e_send, e_lead, e_w = S.e_recv, S.e_send, S.e_lead, S.e_w
+    std, bias, walk, phi, drive, quantum = S.std, S.bias, S.walk, S.phi, S.drive, S.quantum
+    noisy, walking, quant, biased = S.noisy, S.walking, S.quant, S.biased
+    m = _mode(k, S.mode_start)
+    n = XI.shape[1]
+    if S.delayed:
+        D = S.ring_followers.shape[0] - 1
+        xF = S.ring_followers[km % (D + 1)]
+        xL = S.ring_leaders[km % (D + 1)]
     if noisy or walking or quant or biased:
         w = np.empty(8, np.uint64)
         nu = np.zeros((2, n))                          # the edge's walk and white-noise normals
@@ -254,7 +275,10 @@ class Sensing:
             ring_leaders=np.zeros((d + 1, g.n_leaders, n)), last=np.full(1, -1, np.int64))
         self.N, self.n = N, n
         self.no_drop = np.zeros(E, np.bool_)
-        self._sense = Typed(sense)                  # the arrays keep their types
+        #: the compiled function of a period (:func:`sense`; :func:`sense_exact` where no edge's
+        #: measurement has an error of its own: what a run compiles of this layer)
+        self.function = sense if noise or walking or quant or biased else sense_exact
+        self._sense = Typed(self.function)          # the arrays keep their types
         self._products = (Typed(csr_product), Typed(csr_product))       # xi's, at every period: typed once
 
     def measure(self, k: int, xF, xL, drop=None) -> np.ndarray:
