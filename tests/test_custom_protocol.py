@@ -324,7 +324,9 @@ import numpy as np
 
 def wrong_jacobian(theta, alpha, b, z, xi, e, Acl):
     Fq = np.zeros((10, 10))
-    Fq[:6, :6] = Acl
+    for i in range(6):          # element by element: a slice assigned from an array compiles 3 s longer
+        for j in range(6):
+            Fq[i, j] = Acl[i, j]
     return Fq, np.zeros((10, 6)), np.zeros((10, 6))
 
 
