@@ -34,7 +34,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 __all__ = ["OPT_LEVEL", "READY", "configure", "source_hash", "compiling_ahead", "ahead_of_this", "wait_ahead",
-           "done_ahead", "said_ahead", "compile_once", "one_compiler"]
+           "ended_ahead", "done_ahead", "said_ahead", "compile_once", "one_compiler"]
 
 _ROOT = Path(__file__).resolve().parents[1]
 
@@ -83,16 +83,30 @@ def configure() -> str | None:
 
 _ahead: list = []          # processes compiling into this cache ahead of this one (subprocess.Popen)
 _heard: dict = {}          # what those of them waited for said on their standard output (bytes)
+_threads: dict = {}        # the threads each of them compiles the loop of whole periods for
 
 #: the line a process compiling ahead writes on its standard output once what a run beside it
 #: needs first is in the cache (:func:`wait_ahead`)
 READY = "dacdr warm: ready for the run beside"
 
 
-def compiling_ahead(process) -> None:
+def compiling_ahead(process, threads: int | None = None) -> None:
     """Record ``process`` (a :class:`subprocess.Popen` whose standard output is a pipe) as
-    compiling into this cache ahead of this process: :func:`wait_ahead` waits for it."""
+    compiling into this cache ahead of this process: :func:`wait_ahead` waits for it.
+    ``threads``: the thread count it compiles the loop of whole periods for (:func:`ended_ahead`)."""
     _ahead.append(process)
+    _threads[process] = threads
+
+
+def ended_ahead() -> int | None:
+    """Where every process compiling ahead of this one (:func:`compiling_ahead`) has ended, each
+    with exit code 0 (all it compiles is in the cache) and all for one thread count: that count;
+    else None.  Waits for nothing (a poll of each)."""
+    codes = [p.poll() for p in _ahead]
+    if not _ahead or any(code != 0 for code in codes):
+        return None
+    counts = {_threads.get(p) for p in _ahead}
+    return counts.pop() if len(counts) == 1 else None
 
 
 def ahead_of_this() -> bool:
@@ -106,6 +120,7 @@ def done_ahead(process) -> None:
     if process in _ahead:
         _ahead.remove(process)
     _heard.pop(process, None)
+    _threads.pop(process, None)
 
 
 def said_ahead(process) -> bytes:

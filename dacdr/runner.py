@@ -100,7 +100,7 @@ def simulate(setup: Setup, *, progress=None, sink=None, keep: bool = True):
     with for_run(e.threads) as threads, kind.open(setup, timing) as p:
         result = run_sampled(setup, p, timing, progress=progress, sink=sink, keep=keep)
         info = p.info()
-    info["threads"] = threads
+    info["threads"] = threads if result.threads is None else result.threads
     info["controller_split_periods"] = result.controller_splits
     info["interrupted"] = result.interrupted
     info["diverged"] = result.diverged

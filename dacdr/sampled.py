@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers import AgentController, StepFailed, native
+from controllers import AgentController, StepFailed, native, numba_cache
 from controllers.agent import not_converged
 from dacdr.errors import ConfigError, DivergedError, RunError
 from dacdr.faults.actuation import NEVER, cut_dead
@@ -234,6 +234,9 @@ class SampledRun:
         Why the run stopped where the plant or the controllers became unstable; None otherwise.
     layers : Layers
         The run's sensing, network and actuation layers (their link statistics).
+    threads : int or None
+        The threads the run took from the period it went over to whole periods compiled by a
+        process beside it (:meth:`_Loop.whole`); None where it kept those it started with.
     """
 
     outputs: dict
@@ -241,6 +244,7 @@ class SampledRun:
     interrupted: bool
     diverged: str | None
     layers: "Layers"
+    threads: int | None = None
 
 
 def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None, whole_periods: bool = True,
@@ -281,7 +285,7 @@ def run_sampled(setup: Setup, plant, timing: Timing, *, progress=None, sink=None
         diverged = str(exc)
     outputs = stack_samples(loop.samples) if keep else {"t": np.frombuffer(loop.times, float).copy()}
     return SampledRun(outputs=outputs, controller_splits=int(loop.ctrl.splits),
-                      interrupted=interrupted, diverged=diverged, layers=loop.layers)
+                      interrupted=interrupted, diverged=diverged, layers=loop.layers, threads=loop.threads)
 
 
 class _Unstable(Exception):
@@ -303,7 +307,12 @@ class _Loop:
         self.measured_once = False                     # the plant's measurement checked (its first)
         self.native = getattr(plant, "native_step", None)
         runner = getattr(plant, "periods_runner", None)
-        self.runner = runner(self.ctrl, layers) if runner is not None and whole_periods else None
+        self.make_runner = (lambda: runner(self.ctrl, layers)) if runner is not None and whole_periods else None
+        # a first run steps from Python while a process beside it compiles the loop of whole
+        # periods (dacdr.warm), and takes the loop once that one has ended (:meth:`_take_loop`)
+        self.awaiting = self.make_runner is not None and numba_cache.ahead_of_this()
+        self.runner = self.make_runner() if self.make_runner is not None and not self.awaiting else None
+        self.threads: int | None = None
         self.samples: list[dict] = []
         self.keep = keep
         self.times = array("d")                     # the samples' times (keep=False: all that is kept)
@@ -355,9 +364,10 @@ class _Loop:
         """Period k's step and the whole periods up to the next log sample (at most WHOLE_PERIODS
         at a time, so that Ctrl-C is heard) in one compiled call, given period k's start: the next
         period to start, or None where the plant cannot run them compiled (any more)."""
-        if self.runner is None:
-            return None
         tm = self.timing
+        if self.runner is None:
+            if not self.awaiting or k % tm.controls_per_log or not self._take_loop():
+                return None
         n = min((k // tm.controls_per_log + 1) * tm.controls_per_log, tm.n_controls) - k
         res = self.runner(min(n, WHOLE_PERIODS), k, given)
         if res is None:
@@ -374,6 +384,26 @@ class _Loop:
                 raise _Unstable(self._why(k * tm.control_dt, exc)) from None
             k += 1
         return k
+
+    def _take_loop(self) -> bool:
+        """Whether the loop of whole periods, compiled by the process that compiled ahead of this
+        run beside it (:mod:`dacdr.warm`) and now ended, runs this run's periods from here on:
+        on the threads that process compiled it for (the core it compiled on is free now), so
+        that the loop is read from the cache.  Asked at log samples until that process ends
+        (a poll)."""
+        threads = numba_cache.ended_ahead()
+        if threads is None:
+            return False
+        import numba
+        self.awaiting = False
+        before = numba.get_num_threads()
+        numba.set_num_threads(threads)       # restored with the run's own count (dacdr.threads.for_run)
+        self.runner = self.make_runner()
+        if self.runner is None:
+            numba.set_num_threads(before)
+            return False
+        self.threads = threads
+        return True
 
     def one(self, k: int, given) -> int:
         """Period k's step from Python: the next period."""

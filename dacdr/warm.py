@@ -19,11 +19,14 @@ a period from Python calls of the plant and the layers), says so
 runs after this one.  The run meanwhile compiles its protocol's equations, designs, builds the
 scene, compiles its share (:func:`run_share`) and the force callback, waits for that line
 (:func:`controllers.numba_cache.wait_ahead`, before its first period), reads the rest from the
-cache, and steps every period from Python on one thread (the same sequence of the same compiled
+cache, and steps its periods from Python on one thread (the same sequence of the same compiled
 functions as the loop, bit for bit: tested), which costs it some 1-2 s over a run's 40,000
-periods against the loop's compile of 5-8 s before its first.  At its end the run waits for that
-process and marks the experiment ready, so that later runs start nothing and take the loop from
-the cache.  ``DACDR_WARM=0`` turns it off: the run compiles everything itself, the loop too.
+periods against the loop's compile of 5-8 s before its first.  Where that process ends before
+the run does (a long run), the run takes the loop it compiled from the cache at the next log
+sample, on the threads it was compiled for (the core it compiled on is free then:
+:meth:`dacdr.sampled._Loop.whole`), and runs the rest of its periods in it.  At its end the run
+waits for that process and marks the experiment ready, so that later runs start nothing and take
+the loop from the cache.  ``DACDR_WARM=0`` turns it off: the run compiles everything itself, the loop too.
 """
 
 from __future__ import annotations
@@ -290,7 +293,7 @@ def ahead(path, sets, plant: str | None, exp):
     except OSError:                  # a cache folder this user cannot write: the run compiles alone, as numba can
         yield None
         return
-    compiling_ahead(process)
+    compiling_ahead(process, threads)
     ended = False
     try:
         with pinned(1 if exp.experiment.threads is None else threads):

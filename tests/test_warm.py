@@ -118,6 +118,58 @@ def test_a_cold_run_steps_from_python_while_the_loop_compiles_beside_it(tmp_path
         np.testing.assert_array_equal(load_run(tmp_path / d).x, load_run(tmp_path / "alone").x)
 
 
+
+def test_a_run_takes_the_loop_once_the_process_compiling_it_beside_has_ended(paper_dir):
+    """A run with a process recorded as compiling ahead of it (a real one: it says READY, then
+    ends when the run's progress passes t = 1 s) steps its periods from Python until that
+    process has ended with exit code 0, then takes the loop of whole periods on the threads that
+    process compiled it for, from the next log sample: some of the run's periods compiled, none
+    before t = 1 s, and the run bit for bit that of the loop from its start.  A process that
+    ends with another code leaves the run stepping from Python to its end."""
+    from controllers import numba_cache
+    from dacdr.config import loads_experiment
+    from dacdr.runner import simulate
+    from dacdr.threads import pinned
+    from dacdr.tomlio import dumps_toml
+    import tomllib
+    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
+    doc["experiment"]["duration"] = 3.0
+    text = dumps_toml(doc)
+
+    def setup():
+        return build_setup(loads_experiment(text, source=str(paper_dir / "case2.toml")).resolve(plant="mujoco"))
+
+    def beside(code):
+        return subprocess.Popen([sys.executable, "-c", f"import sys; print({READY!r}, flush=True); sys.stdin.read(); "
+                                 f"sys.exit({code})"], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+
+    with pinned(1):
+        whole, info = simulate(setup())
+        assert info["compiled_periods"] == 3000 and info["threads"] == 1
+        for code, taken in ((0, True), (3, False)):
+            process = beside(code)
+            numba_cache.compiling_ahead(process, 1)
+            ends = []
+
+            def progress(t, process=process, ends=ends):
+                if t >= 1.0 and not process.stdin.closed:
+                    process.stdin.close()               # it ends now
+                    ends.append(t)
+            try:
+                out, got = simulate(setup(), progress=progress)
+            finally:
+                numba_cache.done_ahead(process)
+                process.kill()
+                process.wait()
+            assert ends and ends[0] >= 1.0
+            if taken:
+                assert 0 < got["compiled_periods"] <= 3000 - 1000, got["compiled_periods"]
+                assert got["threads"] == 1
+            else:
+                assert got["compiled_periods"] == 0
+            for key in ("x", "u", "theta", "alpha", "dhat"):
+                np.testing.assert_array_equal(out[key], whole[key], err_msg=(code, key))
+
 def test_dacdr_warm_on_a_plant_stepped_from_python_leaves_nothing_for_the_run_to_compile(tmp_path):
     """``dacdr warm paper/case2 --plant linear-sampled`` on an empty numba cache (a new machine)
     runs a few control periods, writing nothing, after which a run of it in a new process compiles
