@@ -304,8 +304,8 @@ class MujocoPlant:
         the run's ``layers`` (:class:`dacdr.sampled.Layers`), keeping this plant's bookkeeping;
         None where the C callback is not installed, the controllers have nothing to integrate, or
         another process compiles the loop for later runs (:mod:`dacdr.warm`: this run steps its
-        periods from Python meanwhile, the same run, until that process has ended).  After a ``run`` that says MuJoCo's time
-        stalled, call :meth:`stepped`, which says why."""
+        periods from Python meanwhile, the same run, until that process has ended).  After a
+        ``run`` that says MuJoCo's time stalled, call :meth:`stepped`, which says why."""
         from dacdr.testbed.forces import time_offset
         from dacdr.testbed.loop import Physics, periods_runner
 
