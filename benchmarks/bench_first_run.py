@@ -17,6 +17,11 @@ compile each function once (:func:`controllers.numba_cache.compile_once`), and p
 simulation wall and when the last one ended.
 
     python benchmarks/bench_first_run.py [--vs DIR] [--threads N] [--only case2] [--together N]
+                                         [--experiment literature/li2015 ...]
+
+``--experiment NAME`` measures a shipped experiment (``dacdr experiments``) instead (or, with
+``--only``, beside those); each first run prints the periods the compiled loop ran (a long run
+takes the loop once the process beside it has compiled it: :mod:`dacdr.warm`).
 """
 
 from __future__ import annotations
@@ -44,9 +49,9 @@ def _env(tree: Path, cache: str, threads: int | None, warm: bool) -> dict:
     return env
 
 
-def run(tree: Path, experiment: str, cache: str, out: Path, threads: int | None, warm: bool = True) -> tuple[float, float]:
-    """(simulation wall, process wall) of ``dacdr run experiment`` from ``tree`` on ``cache``
-    (``warm=False``: with ``DACDR_WARM=0``)."""
+def run(tree: Path, experiment: str, cache: str, out: Path, threads: int | None, warm: bool = True) -> tuple:
+    """(simulation wall, process wall, the periods the compiled loop ran) of ``dacdr run
+    experiment`` from ``tree`` on ``cache`` (``warm=False``: with ``DACDR_WARM=0``)."""
     env = _env(tree, cache, threads, warm)
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-c", _CLI, "run", experiment, "--out", str(out)], cwd=tree, env=env,
@@ -54,7 +59,8 @@ def run(tree: Path, experiment: str, cache: str, out: Path, threads: int | None,
     took = time.perf_counter() - t0
     if done.returncode != 0:
         raise SystemExit(f"dacdr run {experiment} in {tree} failed ({done.returncode}):\n{done.stderr[-2000:]}")
-    return json.loads((out / "summary.json").read_text())["wall_time_s"], took
+    summary = json.loads((out / "summary.json").read_text())
+    return summary["wall_time_s"], took, summary.get("compiled_periods")
 
 
 def together(tree: Path, experiment: str, cache: str, out: str, n: int, threads: int | None) -> tuple[list, float]:
@@ -78,27 +84,30 @@ def main() -> None:
     ap.add_argument("--vs", type=Path, help="another checkout to measure beside this one")
     ap.add_argument("--threads", type=int)
     ap.add_argument("--only", choices=sorted(EXPERIMENTS), action="append")
+    ap.add_argument("--experiment", action="append", metavar="NAME",
+                    help="a shipped experiment (dacdr experiments), instead of the two unless --only too")
     ap.add_argument("--together", type=int, default=0, help="N first runs at once on one empty cache")
     a = ap.parse_args()
     trees = [("this tree", ROOT)] + ([("--vs", a.vs.resolve())] if a.vs else [])
     print(f"numba threads: {a.threads or 'default'}; simulation wall (process wall), s")
+    names = [EXPERIMENTS[k] for k in a.only or ([] if a.experiment else EXPERIMENTS)] + (a.experiment or [])
     with tempfile.TemporaryDirectory(prefix="bench-first-") as tmp:
-        for key in a.only or EXPERIMENTS:
+        for name in names:
             for label, tree in trees:
-                out = f"{tmp}/{key}-{id(tree)}"
-                alone = run(tree, EXPERIMENTS[key], tempfile.mkdtemp(dir=tmp, prefix="numba-"), Path(f"{out}-alone"),
+                out = f"{tmp}/{name.replace('/', '-')}-{id(tree)}"
+                alone = run(tree, name, tempfile.mkdtemp(dir=tmp, prefix="numba-"), Path(f"{out}-alone"),
                             a.threads, warm=False)
                 cache = tempfile.mkdtemp(dir=tmp, prefix="numba-")
-                first = run(tree, EXPERIMENTS[key], cache, Path(f"{out}-first"), a.threads)
-                cached = run(tree, EXPERIMENTS[key], cache, Path(f"{out}-cached"), a.threads)
-                print(f"{EXPERIMENTS[key]:16s} {label:10s} first {first[0]:6.2f} ({first[1]:6.2f})   "
-                      f"first, DACDR_WARM=0 {alone[0]:6.2f} ({alone[1]:6.2f})   "
+                first = run(tree, name, cache, Path(f"{out}-first"), a.threads)
+                cached = run(tree, name, cache, Path(f"{out}-cached"), a.threads)
+                print(f"{name:18s} {label:10s} first {first[0]:6.2f} ({first[1]:6.2f}, the loop ran "
+                      f"{first[2]} periods)   first, DACDR_WARM=0 {alone[0]:6.2f} ({alone[1]:6.2f})   "
                       f"cached {cached[0]:6.2f} ({cached[1]:6.2f})", flush=True)
-        for key in (a.only or EXPERIMENTS) if a.together else ():
+        for name in names if a.together else ():
             for label, tree in trees:
-                walls, took = together(tree, EXPERIMENTS[key], tempfile.mkdtemp(dir=tmp, prefix="numba-"),
-                                       f"{tmp}/{key}-{id(tree)}-together", a.together, a.threads)
-                print(f"{EXPERIMENTS[key]:16s} {label:10s} {a.together} first runs at once: "
+                walls, took = together(tree, name, tempfile.mkdtemp(dir=tmp, prefix="numba-"),
+                                       f"{tmp}/{name.replace('/', '-')}-{id(tree)}-together", a.together, a.threads)
+                print(f"{name:18s} {label:10s} {a.together} first runs at once: "
                       f"{' '.join(f'{w:6.2f}' for w in walls)}, the last ended after {took:6.2f}", flush=True)
 
 
