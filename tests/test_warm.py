@@ -4,6 +4,7 @@ instead of compiling it again, with the same results."""
 
 import json
 import os
+import shlex
 import subprocess
 import sys
 
@@ -118,7 +119,6 @@ def test_a_cold_run_steps_from_python_while_the_loop_compiles_beside_it(tmp_path
         np.testing.assert_array_equal(load_run(tmp_path / d).x, load_run(tmp_path / "alone").x)
 
 
-
 def test_a_run_takes_the_loop_once_the_process_compiling_it_beside_has_ended(paper_dir):
     """A run with a process recorded as compiling ahead of it (a real one: it says READY, then
     ends when the run's progress passes t = 1 s) steps its periods from Python until that
@@ -139,9 +139,9 @@ def test_a_run_takes_the_loop_once_the_process_compiling_it_beside_has_ended(pap
     def setup():
         return build_setup(loads_experiment(text, source=str(paper_dir / "case2.toml")).resolve(plant="mujoco"))
 
-    def beside(code):
-        return subprocess.Popen([sys.executable, "-c", f"import sys; print({READY!r}, flush=True); sys.stdin.read(); "
-                                 f"sys.exit({code})"], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    def beside(code):               # a shell: it ends within a millisecond of its input's end
+        return subprocess.Popen(["sh", "-c", f"printf '%s\\n' {shlex.quote(READY)}; cat >/dev/null; exit {code}"],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE)
 
     with pinned(1):
         whole, info = simulate(setup())
@@ -169,6 +169,7 @@ def test_a_run_takes_the_loop_once_the_process_compiling_it_beside_has_ended(pap
                 assert got["compiled_periods"] == 0
             for key in ("x", "u", "theta", "alpha", "dhat"):
                 np.testing.assert_array_equal(out[key], whole[key], err_msg=(code, key))
+
 
 def test_dacdr_warm_on_a_plant_stepped_from_python_leaves_nothing_for_the_run_to_compile(tmp_path):
     """``dacdr warm paper/case2 --plant linear-sampled`` on an empty numba cache (a new machine)
