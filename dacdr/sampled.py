@@ -389,13 +389,17 @@ class _Loop:
         """Whether the loop of whole periods, compiled by the process that compiled ahead of this
         run beside it (:mod:`dacdr.warm`) and now ended, runs this run's periods from here on:
         on the threads that process compiled it for (the core it compiled on is free now), so
-        that the loop is read from the cache.  Asked at log samples until that process ends
-        (a poll)."""
+        that the loop is read from the cache; where fewer cores than those are free then (other
+        work started meanwhile), the run stays on its one thread, stepping from Python.  Asked
+        at log samples until that process ends (a poll)."""
         threads = numba_cache.ended_ahead()
         if threads is None:
             return False
         import numba
+        from dacdr.threads import free_cores
         self.awaiting = False
+        if threads > 1 and free_cores() < threads:
+            return False
         before = numba.get_num_threads()
         numba.set_num_threads(threads)       # restored with the run's own count (dacdr.threads.for_run)
         self.runner = self.make_runner()

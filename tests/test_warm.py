@@ -119,19 +119,22 @@ def test_a_cold_run_steps_from_python_while_the_loop_compiles_beside_it(tmp_path
         np.testing.assert_array_equal(load_run(tmp_path / d).x, load_run(tmp_path / "alone").x)
 
 
-def test_a_run_takes_the_loop_once_the_process_compiling_it_beside_has_ended(paper_dir):
+def test_a_run_takes_the_loop_once_the_process_compiling_it_beside_has_ended(paper_dir, monkeypatch):
     """A run with a process recorded as compiling ahead of it (a real one: it says READY, then
     ends when the run's progress passes t = 1 s) steps its periods from Python until that
     process has ended with exit code 0, then takes the loop of whole periods on the threads that
     process compiled it for, from the next log sample: some of the run's periods compiled, none
     before t = 1 s, and the run bit for bit that of the loop from its start.  A process that
-    ends with another code leaves the run stepping from Python to its end."""
+    ends with another code leaves the run stepping from Python to its end, and so does one that
+    compiled the loop for two threads where one core is free."""
     from controllers import numba_cache
     from dacdr.config import loads_experiment
     from dacdr.runner import simulate
+    from dacdr import threads
     from dacdr.threads import pinned
     from dacdr.tomlio import dumps_toml
     import tomllib
+    monkeypatch.setattr(threads, "free_cores", lambda *a, **k: 1)       # one core free when it ends
     doc = tomllib.loads((paper_dir / "case2.toml").read_text())
     doc["experiment"]["duration"] = 3.0
     text = dumps_toml(doc)
@@ -146,9 +149,9 @@ def test_a_run_takes_the_loop_once_the_process_compiling_it_beside_has_ended(pap
     with pinned(1):
         whole, info = simulate(setup())
         assert info["compiled_periods"] == 3000 and info["threads"] == 1
-        for code, taken in ((0, True), (3, False)):
+        for code, compiled_for, taken in ((0, 1, True), (3, 1, False), (0, 2, False)):
             process = beside(code)
-            numba_cache.compiling_ahead(process, 1)
+            numba_cache.compiling_ahead(process, compiled_for)
             ends = []
 
             def progress(t, process=process, ends=ends):
@@ -168,7 +171,7 @@ def test_a_run_takes_the_loop_once_the_process_compiling_it_beside_has_ended(pap
             else:
                 assert got["compiled_periods"] == 0
             for key in ("x", "u", "theta", "alpha", "dhat"):
-                np.testing.assert_array_equal(out[key], whole[key], err_msg=(code, key))
+                np.testing.assert_array_equal(out[key], whole[key], err_msg=(code, compiled_for, key))
 
 
 def test_dacdr_warm_on_a_plant_stepped_from_python_leaves_nothing_for_the_run_to_compile(tmp_path):
