@@ -309,7 +309,8 @@ class _Loop:
         runner = getattr(plant, "periods_runner", None)
         self.make_runner = (lambda: runner(self.ctrl, layers)) if runner is not None and whole_periods else None
         # a first run steps from Python while a process beside it compiles the loop of whole
-        # periods (dacdr.warm), and takes the loop once that one has ended (:meth:`_take_loop`)
+        # periods (dacdr.warm), asking the plant for none, and takes the loop once that one has
+        # ended (:meth:`_take_loop`)
         self.awaiting = self.make_runner is not None and numba_cache.ahead_of_this()
         self.runner = self.make_runner() if self.make_runner is not None and not self.awaiting else None
         self.threads: int | None = None

@@ -302,15 +302,13 @@ class MujocoPlant:
         what :func:`dacdr.sampled.run_sampled` does period by period
         (:func:`dacdr.testbed.loop.periods_runner`, which says what ``run`` takes and gives), with
         the run's ``layers`` (:class:`dacdr.sampled.Layers`), keeping this plant's bookkeeping;
-        None where the C callback is not installed, the controllers have nothing to integrate, or
-        another process compiles the loop for later runs (:mod:`dacdr.warm`: this run steps its
-        periods from Python meanwhile, the same run, until that process has ended).  After a
-        ``run`` that says MuJoCo's time stalled, call :meth:`stepped`, which says why."""
+        None where the C callback is not installed or the controllers have nothing to integrate
+        (while another process compiles the loop beside a first run, the sampled loop asks for
+        none: :mod:`dacdr.warm`).  After a ``run`` that says MuJoCo's time stalled, call
+        :meth:`stepped`, which says why."""
         from dacdr.testbed.forces import time_offset
         from dacdr.testbed.loop import Physics, periods_runner
 
-        if numba_cache.ahead_of_this() and numba_cache.ended_ahead() is None:
-            return None
         toff = time_offset()
         job = self._physics_job()
         if toff is None or job is None or self.native_step(self.timing.control_dt) is None:
