@@ -210,6 +210,12 @@ class BoundProtocol:
             row = derive.blocks(fc, self.buf, self.cbuf, float(t), Q, XI, E, derive.Partials(**J))
         if row >= 0:
             self.explain("rates", row, Q[row], XI[row], E[row], t)
+        for key, block in J.items():
+            bad = ~np.isfinite(block).all(axis=(1, 2))
+            if bad.any():
+                row = self._row(int(np.argmax(bad)))
+                raise ProtocolFailed(self.label(), _OF[key[0]], row, None, t=t, who=self.who(row),
+                                     said=_not_finite(self.label(), key, self.who(row), t))
         return J
 
     def own_jacobian(self, Q, XI, INB, DEG, t: float = 0.0) -> np.ndarray:
@@ -227,6 +233,10 @@ class BoundProtocol:
         return J
 
     # --------------------------------------------------------------- failures
+    def _row(self, i: int) -> int:
+        """Agent ``i`` of this protocol as a row of the whole one."""
+        return i if self.origin is None else int(self.origin[i])
+
     def explain(self, what, i, a, b, c, t, *, row=None):
         """A compiled call of ``what`` raised for agent ``i`` (its arrays a, b, c as the op took
         them): run the same equations in Python and raise what they raise (the exception itself,
@@ -234,7 +244,7 @@ class BoundProtocol:
         not reproduce it."""
         py = self.python
         if row is None:
-            row = i if self.origin is None else int(self.origin[i])
+            row = self._row(i)
         a, b, c = np.asarray(a), np.asarray(b), np.asarray(c)
         e = c
         try:
@@ -293,6 +303,20 @@ class BoundProtocol:
         return new
 
 
+#: the equations of :meth:`BoundProtocol.jacobians`'s blocks, by the blocks' first letter
+_OF = {"F": "rates", "U": "control", "M": "message"}
+
+
+def _not_finite(label: str, key: str, who: str, t: float) -> str:
+    """What a derivative that is not finite says: ``key`` the block of
+    :meth:`BoundProtocol.jacobians` (``Fq``: the rates by the states, ...)."""
+    by = {"q": "its states", "xi": "xi", "e": "e"}[key[1:]]
+    return (f"{label}: the derivatives of its {_OF[key[0]]} by {by} ({key}) are not finite (inf or nan) for {who} at "
+            f"t = {t:.6g} s: numba's complex arithmetic of the derivatives (the complex step) can overflow where "
+            "the values do not, as np.tanh of a number whose real part is over some 355 does (docs/protocols.md, "
+            "Derivatives)")
+
+
 _WHAT = {abi.RATES: "rates", abi.CORE: "rates", abi.LINEAR: "rates", abi.CONTROL: "control", abi.MESSAGE: "message",
          abi.OUTPUTS: "outputs", abi.TRIGGER: "send_when", abi.RATES_JACOBIAN: "rates_jacobian"}
 
@@ -300,9 +324,11 @@ _WHAT = {abi.RATES: "rates", abi.CORE: "rates", abi.LINEAR: "rates", abi.CONTROL
 class ProtocolFailed(ProtocolError):
     """An equation raised while a run was under way (agent ``row``); ``error`` the Python exception."""
 
-    def __init__(self, label, what, row, error, *, t=None, finite=True, who=None):
+    def __init__(self, label, what, row, error, *, t=None, finite=True, who=None, said=None):
         self.row, self.error, self.what = row, error, what
-        if error is None:
+        if said is not None:                 # what failed, said by the caller
+            msg = said
+        elif error is None:
             at = "" if t is None else f" at t = {t:.6g} s"
             msg = (f"{label}: its compiled {what} failed for {who or f'agent row {row}'}{at}, but the same equations in "
                    "Python do not "

@@ -451,6 +451,27 @@ def test_an_equation_that_fails_inside_a_control_period_is_named(paper_dir, tmp_
     assert not (tmp_path / "run").exists()
 
 
+
+def test_a_derivative_that_is_not_finite_is_named_on_the_continuous_reference(paper_dir, tmp_path, capsys):
+    """A control saturated with np.tanh of a large argument (numba's complex tanh gives nan past a
+    real part of some 355, numpy 1) has finite values but derivatives that are not: the continuous
+    reference, which takes them, stops in one line that names the derivative, the follower
+    and the time, exit code 2, nothing written (not the stiff solver's traceback)."""
+    (tmp_path / "sat.py").write_text("import numpy as np\n" + MINE.replace(
+        "        u = c * mv(K, theta)\n", "        u = c * mv(K, theta) + 50.0 * np.tanh(1e3 * mv(K, xi) / 50.0)\n"))
+    doc = _case2(paper_dir, **{"class": "sat.py:MyAdaptive"})
+    doc["experiment"]["duration"] = 0.1
+    f = tmp_path / "exp.toml"
+    f.write_text(dumps_toml(doc))
+    capsys.readouterr()
+    assert main(["run", str(f), "--plant", "linear", "--no-figures", "--out", str(tmp_path / "run")]) == 2
+    captured = capsys.readouterr()
+    lines = [ln for ln in captured.err.strip().splitlines() if "running protocol code" not in ln]
+    assert len(lines) == 1 and "Traceback" not in captured.err, captured.err
+    assert re.match(r"dacdr: error: protocol 'MyAdaptive' \(sat\.py\): the derivatives of its control by "
+                    r"(its states|xi) \((Uq|Uxi)\) are not finite \(inf or nan\) for follower \d+ at t = [0-9.e-]+ s: .*np\.tanh", lines[0]), lines[0]
+    assert not (tmp_path / "run").exists()
+
 OUTPUTS = '''
 from controllers import Output, Protocol, State, mv, quad
 
