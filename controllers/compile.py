@@ -513,8 +513,9 @@ def _where(exc, eqs) -> str:
 
 
 def _hint(exc) -> str:
-    """What to write instead, where numba failed on an order of complex numbers (the complex
-    copy of the equations, for their derivatives by complex step)."""
+    """What to write instead, where numba failed on complex numbers (the complex copy of the
+    equations, for their derivatives by complex step): an order of them, or one stored into a
+    real array."""
     text = str(exc)
     compared = re.search(r"function (?:lt|gt|le|ge)>\((?:[^)]*, )?complex", text)      # lowering a < of complex
     clipped = re.search(r">>> (?:min|max)\([^)]*complex", text)                       # typing min(complex, ...)
@@ -524,6 +525,9 @@ def _hint(exc) -> str:
     if re.search(r"Function\(<function \w+ at [^>]*>\) found for signature:\s*>>> \w+\([^)]*complex", text):
         return (" (the derivatives call it with complex numbers: where it fills an array it made real, "
                 "np.zeros(...), make that array from its input instead, v * 0.0)")
+    if re.search(r">>> setitem\(array\(float64, [^)]*\), .*complex", text):             # a complex into a real array
+        return (" (the derivatives run the equations on complex numbers, which an array made real, "
+                "np.zeros(...), cannot hold: make that array from the equation's input instead, v * 0.0)")
     return ""
 
 

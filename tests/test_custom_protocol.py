@@ -541,6 +541,46 @@ def test_an_equation_that_complex_step_cannot_differentiate_is_named_before_anyt
         r"write x \* x, compare x.real\)", err[0]), err
 
 
+def test_a_complex_number_stored_into_a_real_array_gets_the_hint_of_what_to_write():
+    """An equation that fills an array it made real (np.zeros) compiles in its real copy and fails
+    in its complex one (the derivatives by complex step); numba's own error for it, a setitem of a
+    complex into a float64 array, element or slice, gets the hint of making the array from the
+    input (v * 0.0), which then compiles; an error that is not about complex numbers gets none."""
+    import numba
+    from controllers.compile import _hint
+
+    def fills(v):
+        out = np.zeros(v.shape[0])
+        for j in range(v.shape[0]):
+            out[j] = 2.0 * v[j]
+        return out
+
+    def slices(v):
+        out = np.zeros(v.shape[0])
+        out[:] = 2.0 * v
+        return out
+
+    def fixed(v):
+        out = v * 0.0
+        for j in range(v.shape[0]):
+            out[j] = 2.0 * v[j]
+        return out
+
+    real, cplx = np.ones(3), np.ones(3) + 1j
+    for fn in (fills, slices):
+        np.testing.assert_array_equal(numba.njit(fn)(real), 2.0 * real)
+        with pytest.raises(numba.core.errors.TypingError) as failed:
+            numba.njit(fn)(cplx)
+        assert "setitem" in str(failed.value) and "complex128" in str(failed.value)
+        assert _hint(failed.value) == (" (the derivatives run the equations on complex numbers, which an array "
+                                       "made real, np.zeros(...), cannot hold: make that array from the equation's "
+                                       "input instead, v * 0.0)")
+    np.testing.assert_array_equal(numba.njit(fixed)(cplx), 2.0 * cplx)
+    with pytest.raises(numba.core.errors.TypingError) as other:
+        numba.njit(lambda v: v.no_such_attribute)(real)
+    assert _hint(other.value) == ""
+
+
 def test_a_matrix_parameter_takes_its_shape_one_number_or_one_per_follower():
     """Param(shape=...): the key takes an array of that shape, or one number for every entry (so
     that a default of 0.0 is a zero vector); with per_agent, also one array per follower
