@@ -529,6 +529,11 @@ class Run:
             return extra[name]
         raise AttributeError(name)
 
+    def __dir__(self):
+        """The attributes, and every series of :attr:`extra` by its name (a protocol's own states
+        and outputs, the plant's), as a shell's completion lists them."""
+        return sorted({*super().__dir__(), *self.extra})
+
     def _protocol(self, key: str) -> dict:
         names = self.layout.get(key)
         if names is None:                     # a log written before the protocol's names were kept
@@ -665,6 +670,10 @@ class AgentSeries:
             raise AttributeError(name)
         role = "a leader" if self.leader else "a follower"
         raise AttributeError(f"agent {self.id} ({role}) has no series {name!r}; it has {', '.join(series)}")
+
+    def __dir__(self):
+        """The attributes, and every series of the agent by its name."""
+        return sorted({*super().__dir__(), *self.series})
 
     def __repr__(self) -> str:
         role = "leader" if self.leader else f"follower (row {self.follower_index} of run.xi)"

@@ -110,6 +110,20 @@ def test_repr_is_short_and_names_the_plant_and_series(renamed_run):
     assert names[:9] == ["t", "x", "u", "xi", "theta", "d", "dhat", "alpha", "b"] and "config" in names
 
 
+def test_dir_lists_every_series_a_run_and_an_agent_read_by_name(renamed_run):
+    """dir() (what a shell completes) lists the series read as attributes but not fields: the
+    run's error_norm and z, and an agent's every series; each name it lists reads."""
+    run = renamed_run
+    assert {"error_norm", "z", "x", "alpha", "agent", "states"} <= set(dir(run)), dir(run)
+    assert set(run.extra) <= set(dir(run))
+    for name in run.extra:
+        assert getattr(run, name) is run.extra[name]
+    agent = run.agent(1)
+    assert set(agent.series) <= set(dir(agent)) and {"x", "xi", "z", "error_norm"} <= set(dir(agent))
+    for name in agent.series:
+        assert getattr(agent, name) is agent.series[name]
+
+
 def test_repr_says_which_series_the_protocol_has_not(tmp_path, capsys):
     """The static protocol has no alpha or b: read back as NaN, and the repr says so."""
     out = tmp_path / "run"
