@@ -451,7 +451,6 @@ def test_an_equation_that_fails_inside_a_control_period_is_named(paper_dir, tmp_
     assert not (tmp_path / "run").exists()
 
 
-
 def test_a_derivative_that_is_not_finite_is_named_on_the_continuous_reference(paper_dir, tmp_path, capsys):
     """A control saturated with np.tanh of a large argument (numba's complex tanh gives nan past a
     real part of some 355, numpy 1) has finite values but derivatives that are not: the continuous
@@ -471,6 +470,7 @@ def test_a_derivative_that_is_not_finite_is_named_on_the_continuous_reference(pa
     assert re.match(r"dacdr: error: protocol 'MyAdaptive' \(sat\.py\): the derivatives of its control by "
                     r"(its states|xi) \((Uq|Uxi)\) are not finite \(inf or nan\) for follower \d+ at t = [0-9.e-]+ s: .*np\.tanh", lines[0]), lines[0]
     assert not (tmp_path / "run").exists()
+
 
 OUTPUTS = '''
 from controllers import Output, Protocol, State, mv, quad
