@@ -520,14 +520,16 @@ def _hint(exc) -> str:
     compared = re.search(r"function (?:lt|gt|le|ge)>\((?:[^)]*, )?complex", text)      # lowering a < of complex
     clipped = re.search(r">>> (?:min|max)\([^)]*complex", text)                       # typing min(complex, ...)
     if compared or clipped:
-        return (" (the derivatives run the equations on complex numbers, which have no order: min, max and "
-                "comparisons of a state, xi or e take x.real)")
+        return (" (the derivatives run the equations on complex numbers, which have no order: compare the real "
+                "part of a state, xi or e and keep the value itself where it passes, x if x.real < c else "
+                "c + 0.0 * x; min(x.real, c) would drop its derivative)")
     if re.search(r"Function\(<function \w+ at [^>]*>\) found for signature:\s*>>> \w+\([^)]*complex", text):
         return (" (the derivatives call it with complex numbers: where it fills an array it made real, "
                 "np.zeros(...), make that array from its input instead, v * 0.0)")
     if re.search(r">>> setitem\(array\(float64, [^)]*\), .*complex", text):             # a complex into a real array
         return (" (the derivatives run the equations on complex numbers, which an array made real, "
-                "np.zeros(...), cannot hold: make that array from the equation's input instead, v * 0.0)")
+                "np.zeros(...), cannot hold: make that array from one of the equation's inputs instead, x * 0.0 for "
+                "an input x)")
     return ""
 
 

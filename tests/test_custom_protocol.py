@@ -342,7 +342,9 @@ MyAdaptive.rates_jacobian = staticmethod(wrong_jacobian)
     # numbers (the derivatives' copy), the abs of an array
     "a min of a state": (MINE.replace("    return filter_rate * (alpha - b)", "    return filter_rate * (min(alpha, 9.0) - b)"),
                          "MyAdaptive", r"numba cannot compile its equations \(the rate of b \(b_rate\(\)\), broken.py\): "
-                                       r".*complex128.* min, max and comparisons of a state, xi or e take x.real\)$"),
+                                       r".*complex128.* compare the real part of a state, xi or e and keep the value "
+                                       r"itself where it passes, x if x.real < c else c \+ 0.0 \* x; min\(x.real, c\) "
+                                       r"would drop its derivative\)$"),
     "a helper's real scratch array": ("import numpy as np\n" + MINE.replace("def theta_rate(", TWICE + "def theta_rate(").replace(
         "    return mv(Acl, theta) + (alpha", "    return 0.5 * twice(mv(Acl, theta)) + (alpha"),
         "MyAdaptive", r"numba cannot compile its equations \(the rate of theta \(theta_rate\(\)\), broken.py, line \d+\): "
@@ -545,7 +547,7 @@ def test_a_complex_number_stored_into_a_real_array_gets_the_hint_of_what_to_writ
     """An equation that fills an array it made real (np.zeros) compiles in its real copy and fails
     in its complex one (the derivatives by complex step); numba's own error for it, a setitem of a
     complex into a float64 array, element or slice, gets the hint of making the array from the
-    input (v * 0.0), which then compiles; an error that is not about complex numbers gets none."""
+    input (x * 0.0), which then compiles; an error that is not about complex numbers gets none."""
     import numba
     from controllers.compile import _hint
 
@@ -573,8 +575,8 @@ def test_a_complex_number_stored_into_a_real_array_gets_the_hint_of_what_to_writ
             numba.njit(fn)(cplx)
         assert "setitem" in str(failed.value) and "complex128" in str(failed.value)
         assert _hint(failed.value) == (" (the derivatives run the equations on complex numbers, which an array "
-                                       "made real, np.zeros(...), cannot hold: make that array from the equation's "
-                                       "input instead, v * 0.0)")
+                                       "made real, np.zeros(...), cannot hold: make that array from one of the "
+                                       "equation's inputs instead, x * 0.0 for an input x)")
     np.testing.assert_array_equal(numba.njit(fixed)(cplx), 2.0 * cplx)
     with pytest.raises(numba.core.errors.TypingError) as other:
         numba.njit(lambda v: v.no_such_attribute)(real)
