@@ -449,7 +449,8 @@ def compiled(lay: Layout) -> tuple[int, int, object]:
             try:             # numba's error names no equation where they were inlined: compiled apart, it does
                 module = _load(modname, path, token, eqs, inline=False)
             except Exception as exc:
-                raise ProtocolError(f"{label}: numba cannot compile its equations{_where(exc, eqs)}: "
+                raise ProtocolError(f"{label}: numba cannot compile its equations"
+                                    f"{_where(exc, eqs, {f.name for f in source_files(protocol)})}: "
                                     f"{_first_line(exc)}{_hint(exc)}") from None
         out = (module.protocol_real.address, module.protocol_complex.address, module)
         _LOADED[key] = out
@@ -480,36 +481,45 @@ def _safe(name: str) -> str:
     return "".join(ch if ch.isalnum() else "_" for ch in str(name))[:40] or "protocol"
 
 
-def _where(exc, eqs) -> str:
+def _where(exc, eqs, files) -> str:
     """Which equation, and its line, numba was compiling where it failed (a lowering error's
     message names neither): the innermost frame of the traceback that compiles one of the
     protocol's equations ``eqs`` (a dispatcher's, a compiler's or a type inference's function),
-    and the last statement of that equation's file a frame below it was at; "" where none."""
+    and the last statement of that equation's file a frame below it was at; then, where the
+    failure was inside a function of the user's that the equation calls (a helper), that
+    function and its own line, as the innermost frame of numba's message names them; "" where
+    none.  ``files``: the names of the protocol's source files."""
     by_id = {id(fn): key for key, fn in eqs.items()}
     found, line, tb = None, None, exc.__traceback__
     while tb is not None:
         local = tb.tb_frame.f_locals
         me = local.get("self")
         for fn in (getattr(me, "py_func", None), getattr(getattr(me, "func_id", None), "func", None)):
-            if fn is not None and id(fn) in by_id:
+            if fn is not None and id(fn) in by_id and by_id[id(fn)] != found:   # the same one deeper keeps its line
                 found, line = by_id[id(fn)], None
         if found is not None:
-            for name in ("inst", "stmt", "loc"):
+            for name in ("inst", "stmt", "expr", "loc"):
                 loc = getattr(local.get(name), "loc", local.get(name))
                 if getattr(loc, "filename", None) == eqs[found].__code__.co_filename and getattr(loc, "line", None):
                     line = loc.line
         tb = tb.tb_next
+    frames = [(m.group(3), Path(m.group(1)).name, int(m.group(2)))       # innermost first, as numba nests them
+              for m in re.finditer(r'File "([^"]+)", line (\d+):\s*\n\s*def (\w+)\(', str(exc))]
+    names = {getattr(fn, "__name__", None): key for key, fn in eqs.items()}
     if found is None:        # a typing error: its message quotes the function and line it was typing
-        for m in re.finditer(r'File "([^"]+)", line (\d+):\s*\n\s*def (\w+)\(', str(exc)):
-            key = next((k for k, fn in eqs.items() if getattr(fn, "__name__", None) == m.group(3)
-                        and Path(fn.__code__.co_filename).name == Path(m.group(1)).name), None)
-            if key is not None:
-                found, line = key, int(m.group(2))
+        for fname, file, ln in frames:
+            key = names.get(fname)
+            if key is not None and Path(eqs[key].__code__.co_filename).name == file:
+                found, line = key, ln
                 break
     if found is None:
         return ""
     fn = eqs[found]
-    return f" ({hook_name(found, fn)}, {Path(fn.__code__.co_filename).name}" + (f", line {line})" if line else ")")
+    where = f" ({hook_name(found, fn)}, {Path(fn.__code__.co_filename).name}" + (f", line {line}" if line else "")
+    helper = next(((f, file, ln) for f, file, ln in frames if f not in names and file in files), None)
+    if helper is not None:
+        where += f"; in {helper[0]}(), {helper[1]}, line {helper[2]}"
+    return where + ")"
 
 
 def _hint(exc) -> str:
@@ -536,6 +546,9 @@ def _hint(exc) -> str:
 def _first_line(exc) -> str:
     """The line of a numba error that says what failed (its messages run to dozens of lines)."""
     text = str(exc)
+    inner = "raised a specific error:"         # a function the equation calls failed: that failure
+    if inner in text:
+        text = text[text.rindex(inner) + len(inner):]
     lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
     for pat in ("No implementation of function", "Unknown attribute", "Untyped global name", "Cannot unify",
                 "Invalid use of", "Cannot determine Numba type", "NameError", "non-precise type"):

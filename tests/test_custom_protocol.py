@@ -300,6 +300,17 @@ TWICE = """def twice(v):
 
 """
 
+
+def _line(src: str, text: str) -> int:
+    """The line of ``src`` (from 1) that holds ``text``, the one line a message should name."""
+    (n,) = [i + 1 for i, ln in enumerate(src.splitlines()) if text in ln]
+    return n
+
+
+MIN_OF_A_STATE = MINE.replace("    return filter_rate * (alpha - b)", "    return filter_rate * (min(alpha, 9.0) - b)")
+HELPER_SCRATCH = "import numpy as np\n" + MINE.replace("def theta_rate(", TWICE + "def theta_rate(").replace(
+    "    return mv(Acl, theta) + (alpha", "    return 0.5 * twice(mv(Acl, theta)) + (alpha")
+
 BAD = {
     "syntax error": ("def control(:\n    pass\n", "Broken", r"importing .*broken.py failed: SyntaxError: .*line 1"),
     "an exception in a rate": (MINE.replace("    return filter_rate * (alpha - b)",
@@ -340,16 +351,19 @@ MyAdaptive.rates_jacobian = staticmethod(wrong_jacobian)
     "no such class": (MINE, "Theirs", r"broken.py has no class Theirs"),
     # numba's own errors, with the equation and (where numba says it) the line: an order of complex
     # numbers (the derivatives' copy), the abs of an array
-    "a min of a state": (MINE.replace("    return filter_rate * (alpha - b)", "    return filter_rate * (min(alpha, 9.0) - b)"),
-                         "MyAdaptive", r"numba cannot compile its equations \(the rate of b \(b_rate\(\)\), broken.py\): "
-                                       r".*complex128.* compare the real part of a state, xi or e and keep the value "
-                                       r"itself where it passes, x if x.real < c else c \+ 0.0 \* x; min\(x.real, c\) "
-                                       r"would drop its derivative\)$"),
-    "a helper's real scratch array": ("import numpy as np\n" + MINE.replace("def theta_rate(", TWICE + "def theta_rate(").replace(
-        "    return mv(Acl, theta) + (alpha", "    return 0.5 * twice(mv(Acl, theta)) + (alpha"),
-        "MyAdaptive", r"numba cannot compile its equations \(the rate of theta \(theta_rate\(\)\), broken.py, line \d+\): "
-                      r"TypingError: .*twice.* \(the derivatives call it with complex numbers: where it fills an array "
-                      r"it made real, np.zeros\(...\), make that array from its input instead, v \* 0.0\)$"),
+    "a min of a state": (MIN_OF_A_STATE, "MyAdaptive",
+                         rf"numba cannot compile its equations \(the rate of b \(b_rate\(\)\), broken.py, line "
+                         rf"{_line(MIN_OF_A_STATE, 'min(alpha')}\): .*complex128.* compare the real part of a state, xi "
+                         r"or e and keep the value itself where it passes, x if x.real < c else c \+ 0.0 \* x; "
+                         r"min\(x.real, c\) would drop its derivative\)$"),
+    "a helper's real scratch array": (HELPER_SCRATCH, "MyAdaptive",
+                                      rf"numba cannot compile its equations \(the rate of theta \(theta_rate\(\)\), "
+                                      rf"broken.py, line {_line(HELPER_SCRATCH, '0.5 * twice(')}; in twice\(\), "
+                                      rf"broken.py, line {_line(HELPER_SCRATCH, 'out[j] = 2.0')}\): TypingError: No "
+                                      r"implementation of function Function\(<built-in function setitem>\) found for "
+                                      r"signature: >>> setitem\(array\(float64, 1d, C\), int64, complex128\) \(the "
+                                      r"derivatives call it with complex numbers: where it fills an array it made real, "
+                                      r"np.zeros\(...\), make that array from its input instead, v \* 0.0\)$"),
     "abs of an array": (MINE.replace("    return mv(Acl, theta) + (alpha", "    return abs(mv(Acl, theta)) + (alpha"),
                         "MyAdaptive", r"numba cannot compile its equations \(the rate of theta \(theta_rate\(\)\), "
                                       r"broken.py, line 10\): TypingError: No implementation of function "
