@@ -98,8 +98,14 @@ def simulate(setup: Setup, *, progress=None, sink=None, keep: bool = True):
     from dacdr.sampled import run_sampled
     from dacdr.threads import for_run
     with for_run(e.threads) as threads, kind.open(setup, timing) as p:
+        try:
+            _plant_info(setup, p)                 # its keys, before any period
+        except RunError:
+            raise
+        except Exception:                         # an info() that needs the run first: checked at its end
+            pass
         result = run_sampled(setup, p, timing, progress=progress, sink=sink, keep=keep)
-        info = p.info()
+        info = _plant_info(setup, p)
     info["threads"] = threads if result.threads is None else result.threads
     info["controller_split_periods"] = result.controller_splits
     info["interrupted"] = result.interrupted
@@ -107,6 +113,34 @@ def simulate(setup: Setup, *, progress=None, sink=None, keep: bool = True):
     if result.layers.network.general:
         info["links"] = result.layers.network.link_stats()
     return result.outputs, info
+
+
+#: the keys of ``summary.json`` that the run itself writes (:func:`run_summary`, :func:`simulate` and
+#: the metrics of :mod:`dacdr.metrics`), which a plant's ``info()`` may not give
+RUN_KEYS = frozenset({
+    "converged", "convergence_time", "final_error", "max_error", "error_kind", "tolerance", "peak_control",
+    "peak_control_time", "peak_control_agent", "final_alpha", "final_b", "final_states",
+    "name", "plant", "protocol", "protocol_class", "observer", "protocol_params", "duration", "seed", "overrides",
+    "n_followers", "n_leaders", "samples", "simulated_until", "wall_time_s",
+    "threads", "controller_split_periods", "interrupted", "diverged", "links", "orbit", "faults",
+    "conditions_not_applied"})
+
+
+def _plant_info(setup: Setup, p) -> dict:
+    """The sampled plant ``p``'s ``info()``: a RunError in one line where it is not a dict or gives
+    a key of the run's own summary (:data:`RUN_KEYS`), which would overwrite the run's number."""
+    info = p.info()
+    cls = type(p)
+    plant = f"the plant {setup.experiment.experiment.plant!r} ({cls.__module__}.{cls.__qualname__})"
+    if not isinstance(info, dict):
+        raise RunError(f"{plant}: info() gave a {type(info).__name__}; expected a dict of what the run's summary "
+                       "says of the plant")
+    clash = sorted(RUN_KEYS.intersection(info))
+    if clash:
+        raise RunError(f"{plant}: info() gives {', '.join(map(repr, clash))}, which the run's summary.json says "
+                       "itself; give the plant's own under other names (the run's keys: "
+                       "dacdr.runner.RUN_KEYS)")
+    return info
 
 
 def _source_bytes(exp: Experiment, fallback: str) -> bytes:

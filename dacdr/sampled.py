@@ -318,19 +318,24 @@ class _Loop:
         self.keep = keep
         self.times = array("d")                     # the samples' times (keep=False: all that is kept)
 
-    def _check_measured(self, xF, xL) -> None:
-        """The plant's first measurement is of the formation's shapes, (N, n) and (M, n): a
-        RunError that names the plant's class and what it gave, else (a plant of one's own) the
-        controllers would raise somewhere below it."""
+    def _check_measured(self, measured) -> None:
+        """The plant's first measurement is two arrays of the formation's shapes, (N, n) and (M,
+        n): a RunError that names the plant's class and what it gave, else (a plant of one's own)
+        the controllers would raise somewhere below it."""
         g, n = self.setup.graph, self.setup.model.n
         want = ((len(g.followers), n), (len(g.leaders), n))
-        got = tuple(np.shape(a) for a in (xF, xL))
+        cls = type(self.plant)
+        plant = f"the plant {self.setup.experiment.experiment.plant!r} ({cls.__module__}.{cls.__qualname__})"
+        if not isinstance(measured, (tuple, list)) or len(measured) != 2:
+            what = (f"a {type(measured).__name__} of {len(measured)}" if isinstance(measured, (tuple, list)) else
+                    f"a {type(measured).__name__}" + (f" of shape {np.shape(measured)}" if np.ndim(measured) else ""))
+            raise RunError(f"{plant}: measure() gave {what}; expected two arrays, the followers' states {want[0]} "
+                           f"and the leaders' {want[1]}: return xF, xL")
+        got = tuple(np.shape(a) for a in measured)
         for who, w, gv in zip(("followers'", "leaders'"), want, got):
             if gv != w:
-                cls = type(self.plant)
-                raise RunError(f"the plant {self.setup.experiment.experiment.plant!r} ({cls.__module__}.{cls.__qualname__}): "
-                               f"measure() gave the {who} states of shape {gv}; expected {w} (one row for every "
-                               f"{who[:-2]}, n = {n} states)")
+                raise RunError(f"{plant}: measure() gave the {who} states of shape {gv}; expected {w} (one row for "
+                               f"every {who[:-2]}, n = {n} states)")
         self.measured_once = True
 
     def start(self, k: int) -> tuple:
@@ -338,9 +343,10 @@ class _Loop:
         controllers' step takes, (xi, inbox, deg)."""
         setup, plant, layers, ctrl, pr = self.setup, self.plant, self.layers, self.ctrl, self.setup.protocol
         t = k * self.timing.control_dt
-        xF, xL = plant.measure()
+        measured = plant.measure()
         if not self.measured_once:
-            self._check_measured(xF, xL)
+            self._check_measured(measured)
+        xF, xL = measured
         xi = layers.measure(k, xF, xL, ctrl, t)
         m, inbox, deg = layers.exchange(k, ctrl, xi, t)
         e = (ctrl.deg if deg is None else deg)[:, None] * m - inbox          # e_i = deg_i m_i - inbox_i

@@ -9,7 +9,7 @@ import pytest
 from dacdr.config import load_experiment
 from dacdr.plants import REGISTRY, plant_names
 from dacdr.runlog import load_run
-from dacdr.runner import run_experiment
+from dacdr.runner import RUN_KEYS, run_experiment
 
 TOY = '''
 """A toy plant: the linear model integrated by solve_ivp (DOP853) over each period, the
@@ -89,6 +89,8 @@ def test_a_plant_of_your_own_runs_from_an_experiment_file(toy, paper_dir):
                    toy / "ls_run", figures=False)
     mine, ref = load_run(toy / "toy_run"), load_run(toy / "ls_run")
     assert mine.summary["plant"] == "toy" and mine.summary["toy_periods"] == 200
+    # every key of the summary but the plant's own is one the plant may not give (RUN_KEYS)
+    assert set(mine.summary) - {"toy_periods", "toy_pid"} <= RUN_KEYS, set(mine.summary) - RUN_KEYS
     assert mine.x.shape == ref.x.shape
     scale = np.max(np.abs(ref.x))
     np.testing.assert_allclose(mine.x, ref.x, rtol=0, atol=1e-8 * scale)
@@ -162,16 +164,30 @@ def test_a_plant_of_your_own_named_by_its_file_runs_from_the_command_line(tmp_pa
         assert not (tmp_path / "bad").exists()
 
 
-@pytest.mark.parametrize("wrong", ["followers", "leaders"])
-def test_a_plant_that_measures_the_wrong_shape_is_one_line(tmp_path, paper_dir, capsys, monkeypatch, wrong):
+_MEASURE = "return self.xF.copy(), self.xL.copy()"
+_INFO = 'return {"toy_periods": self.periods, "toy_pid": os.getpid()}'
+_PLANT = "dacdr: error: the plant 'toy' (toy_plant.ToyPlant): "
+
+
+@pytest.mark.parametrize("old, new, said", [
+    (_MEASURE, "return self.xF[:, :3].copy(), self.xL.copy()",
+     "measure() gave the followers' states of shape (5, 3); expected (5, 6) (one row for every follower, n = 6 states)"),
+    (_MEASURE, "return self.xF.copy(), np.vstack([self.xL, self.xL])",
+     "measure() gave the leaders' states of shape (2, 6); expected (1, 6) (one row for every leader, n = 6 states)"),
+    (_MEASURE, "return np.vstack([self.xL, self.xF])",
+     "measure() gave a ndarray of shape (6, 6); expected two arrays, the followers' states (5, 6) and the leaders' "
+     "(1, 6): return xF, xL"),
+    (_INFO, 'return {"final_error": 1.0, "converged": True, "toy_periods": self.periods}',
+     "info() gives 'converged', 'final_error', which the run's summary.json says itself; give the plant's own under "
+     "other names (the run's keys: dacdr.runner.RUN_KEYS)")], ids=["followers", "leaders", "one array", "info"])
+def test_a_plant_that_gives_the_wrong_shapes_is_one_line(tmp_path, paper_dir, capsys, monkeypatch, old, new, said):
     """A plant of your own whose ``measure()`` gives the followers' states of the wrong shape (three
-    columns, not the model's six) or the leaders' of one too many rows: ``dacdr run`` stops at its
-    first measurement with one line that names the plant, its class and the shapes given and
-    expected, exit code 2, nothing written."""
-    bad = {"followers": "return self.xF[:, :3].copy(), self.xL.copy()",
-           "leaders": "return self.xF.copy(), np.vstack([self.xL, self.xL])"}[wrong]
-    (tmp_path / "toy_plant.py").write_text(textwrap.dedent(TOY).replace(
-        "return self.xF.copy(), self.xL.copy()", bad))
+    columns, not the model's six), the leaders' of one too many rows, or one array where it gives two,
+    or whose ``info()`` gives keys the run's summary writes itself (which would overwrite the run's
+    numbers): ``dacdr run`` stops before its first period with one line that names the plant, its
+    class and what it gave and what was expected, exit code 2, nothing written."""
+    assert old in TOY
+    (tmp_path / "toy_plant.py").write_text(textwrap.dedent(TOY).replace(old, new))
     monkeypatch.chdir(tmp_path)
     from dacdr.cli import main
     capsys.readouterr()
@@ -184,10 +200,7 @@ def test_a_plant_that_measures_the_wrong_shape_is_one_line(tmp_path, paper_dir, 
         REGISTRY.update(before)
         sys.modules.pop("toy_plant", None)
     errors = [ln for ln in capsys.readouterr().err.strip().splitlines() if not ln.startswith("dacdr: running")]
-    given, expected = {"followers": ("(5, 3)", "(5, 6)"), "leaders": ("(2, 6)", "(1, 6)")}[wrong]
-    assert code == 2 and errors == [
-        f"dacdr: error: the plant 'toy' (toy_plant.ToyPlant): measure() gave the {wrong}' states of shape {given}; "
-        f"expected {expected} (one row for every {wrong[:-1]}, n = 6 states)"], errors
+    assert code == 2 and errors == [_PLANT + said], errors
     assert not (tmp_path / "run").exists()
 
 
@@ -261,6 +274,25 @@ class _NoExtras:
         return {}
 
 
+class _Plain(_NoExtras):
+    def extras(self):
+        return {}
+
+
+class _NoPeriod(_Plain):
+    """A plant whose apply takes no period (the loop calls apply(u, period=k))."""
+
+    def apply(self, uF):
+        pass
+
+
+class _NoStep(_Plain):
+    """A plant whose advance takes no step length."""
+
+    def advance(self):
+        pass
+
+
 @pytest.mark.parametrize("target, said", [
     ("no_such_module_xyz:ToyPlant", "plant 'broken' is registered as 'no_such_module_xyz:ToyPlant', which cannot be "
                                     "loaded: ModuleNotFoundError: No module named 'no_such_module_xyz' "
@@ -268,11 +300,16 @@ class _NoExtras:
     ("test_plants_registry:ToyPlnt", "which cannot be loaded: AttributeError: module 'test_plants_registry' has no "
                                      "attribute 'ToyPlnt'"),
     ("test_plants_registry:_NoExtras", "plant 'broken' (test_plants_registry:_NoExtras) has no extras: a sampled "
-                                       "plant's class has measure, apply, advance, extras, info")])
+                                       "plant's class has measure, apply, advance, extras, info"),
+    ("test_plants_registry:_NoPeriod", "plant 'broken' (test_plants_registry:_NoPeriod): its apply(uF) cannot be called "
+                                       "as apply(u, period=k): a sampled plant's methods are measure(), apply(u, *, "
+                                       "period), advance(dt), extras(), info() (dacdr.plants.SampledPlant)"),
+    ("test_plants_registry:_NoStep", "plant 'broken' (test_plants_registry:_NoStep): its advance() cannot be called as "
+                                     "advance(dt)")])
 def test_a_registration_that_cannot_be_loaded_is_refused_before_anything_is_written(tmp_path, capsys, paper_dir,
                                                                                     monkeypatch, target, said):
-    """A registration whose module is not there, whose class is misspelt, or whose class lacks a
-    method the sampled-data loop calls: ``dacdr run`` says so in one line, exit code 2, before the
+    """A registration whose module is not there, whose class is misspelt, whose class lacks a
+    method the sampled-data loop calls or has one that cannot be called as the loop calls it: ``dacdr run`` says so in one line, exit code 2, before the
     run directory is made (no traceback from inside the run)."""
     from dacdr.cli import main
     from dacdr.plants import Plant

@@ -92,6 +92,12 @@ class Plant:
             if missing:
                 raise ConfigError(f"plant {self.name!r} ({self.target}) has no {', '.join(missing)}: a sampled "
                                   f"plant's class has {', '.join(_SAMPLED_METHODS)} (dacdr.plants.SampledPlant)")
+            for m, (args, kwargs) in _SAMPLED_METHODS.items():
+                if not _takes(getattr(obj, m), args, kwargs):
+                    called = ", ".join([*("u" if a is None else "dt" for a in args), *(f"{k}=k" for k in kwargs)])
+                    raise ConfigError(f"plant {self.name!r} ({self.target}): its {m}{_shown(getattr(obj, m))} cannot be "
+                                      f"called as {m}({called}): a sampled plant's methods are "
+                                      f"{', '.join(_SHAPES)} (dacdr.plants.SampledPlant)")
         elif not callable(obj):
             raise ConfigError(f"plant {self.name!r} ({self.target}) is not callable: a plant solved whole "
                               "(sampled=False) is a function run(setup, times, progress=None) -> (outputs, info)")
@@ -115,8 +121,34 @@ class Plant:
         return p if hasattr(p, "__enter__") else contextlib.nullcontext(p)
 
 
-#: what the sampled-data loop calls on a sampled plant (:class:`SampledPlant`)
-_SAMPLED_METHODS = ("measure", "apply", "advance", "extras", "info")
+#: what the sampled-data loop calls on a sampled plant (:class:`SampledPlant`), with what: positional
+#: arguments (None: the inputs u, else the period dt) and keywords
+_SAMPLED_METHODS = {"measure": ((), ()), "apply": ((None,), ("period",)), "advance": ((0.0,), ()),
+                    "extras": ((), ()), "info": ((), ())}
+_SHAPES = ("measure()", "apply(u, *, period)", "advance(dt)", "extras()", "info()")
+
+
+def _takes(method, args, kwargs) -> bool:
+    """Whether a plant class's ``method`` (a function of ``self`` first) can be called with ``args``
+    and the keywords ``kwargs``; True where its signature cannot be read (a compiled method)."""
+    import inspect
+    try:
+        sig = inspect.signature(method)
+    except (TypeError, ValueError):
+        return True
+    try:
+        sig.bind(None, *args, **{k: 0 for k in kwargs})
+    except TypeError:
+        return False
+    return True
+
+
+def _shown(method) -> str:
+    import inspect
+    try:
+        return str(inspect.signature(method)).replace("(self, ", "(").replace("(self)", "()")
+    except (TypeError, ValueError):
+        return "()"
 
 
 #: the plants by name, in the order they were registered
