@@ -311,7 +311,7 @@ def test_ctrl_c_at_the_terminal_stops_the_campaign_in_one_line_that_says_how_to_
     assert proc.returncode == 130 and "Traceback" not in err and "KeyboardInterrupt" not in err, err
     last = err.strip().splitlines()[-1]
     assert re.fullmatch(rf"dacdr: interrupted; the campaign stopped with [1-5] of 6 runs done: dacdr sweep {path} "
-                        rf"--resume {root} goes on", last), err
+                        rf"--resume {root} --workers 2 goes on", last), err
     assert main(["sweep", str(path), "--resume", str(root), "--workers", "2"]) == 0
     assert capsys.readouterr().out.split() == [str(root), "runs=6", "ok=6"]
 
@@ -357,7 +357,9 @@ def test_ctrl_c_in_a_serial_campaign_keeps_no_run_it_cut_short(tmp_path, capsys,
     """A serial campaign (``--workers 0``) runs its runs in the driver's process, where Ctrl-C
     during a run stops that run early (a run's own Ctrl-C: its log finished, its summary marked
     interrupted).  In a campaign that run is no result: the campaign stops with its one line, the
-    cut run is not kept (no row, no run directory), and --resume runs it whole."""
+    cut run is not kept (no row, no run directory), and --resume runs it whole.  The line's command
+    goes on as the campaign was started (its summaries only, serially), so that following it keeps
+    no run's log."""
     import dacdr.runner
     path = _campaign(tmp_path, grid={"protocol.sigma": "[0.0, 0.5]"}, seeds=2, sets={"experiment.duration": 10.0})
     root = tmp_path / "camp"
@@ -374,8 +376,9 @@ def test_ctrl_c_in_a_serial_campaign_keeps_no_run_it_cut_short(tmp_path, capsys,
     monkeypatch.setattr(dacdr.runner, "run_experiment", ctrl_c_in_the_second_run)
     before = signal.signal(signal.SIGINT, signal.default_int_handler)    # as at a terminal
     try:
-        with pytest.raises(KeyboardInterrupt, match=r"the campaign stopped with 1 of 4 runs done"):
-            run_campaign(path, root, workers=0, progress=False)
+        with pytest.raises(KeyboardInterrupt, match=rf"the campaign stopped with 1 of 4 runs done: dacdr sweep {path} "
+                                                    rf"--resume {root} --keep summaries --workers 0 goes on$"):
+            run_campaign(path, root, workers=0, keep="summaries", progress=False)
     finally:
         signal.signal(signal.SIGINT, before)
     assert pressed and len(calls) == 2
@@ -388,8 +391,9 @@ def test_ctrl_c_in_a_serial_campaign_keeps_no_run_it_cut_short(tmp_path, capsys,
     frame = load_campaign(root)
     assert set(frame["status"].dropna()) <= {"ok"} and frame["status"].notna().sum() == len(kept)
     monkeypatch.setattr(dacdr.runner, "run_experiment", real)
-    _, counts = run_campaign(path, root, workers=0, resume=True, progress=False)
+    _, counts = run_campaign(path, root, workers=0, keep="summaries", resume=True, progress=False)   # as the line says
     assert counts == {"ok": 4}
+    assert len(list(root.glob("runs/*/summary.json"))) == 4 and not list(root.glob("runs/*/run.mcap"))
 
 
 def test_runs_that_raise_or_kill_their_worker_are_failed_rows(tmp_path, capsys):

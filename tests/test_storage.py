@@ -155,7 +155,7 @@ def test_a_campaign_past_the_file_size_limit_stops_and_resumes(tmp_path, capsys)
     assert r.returncode == 2, r.stderr
     line = _one_error_line(r.stderr)
     assert "the file size limit" in line and "the campaign stopped with 0 of 4 runs done" in line
-    assert f"--resume {root}" in line
+    assert f"--resume {root} --workers 0" in line
     assert not any((root / "failed").iterdir()) and not [p for p in root.rglob("*") if ".partial" in p.name]
     assert pd.read_parquet(root / "results.parquet")["status"].isna().all()
     from dacdr.cli import main

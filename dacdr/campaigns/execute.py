@@ -425,6 +425,14 @@ def _interrupts_kept():
         sys.unraisablehook = previous
 
 
+def _options(keep: str, workers: int | None, scheduler: str | None) -> str:
+    """The options of ``dacdr sweep`` a campaign was started with, for the command that goes on with
+    it: the same runs kept (a resume with its logs would mix runs with and without), on the same
+    workers or cluster."""
+    return ((" --keep summaries" if keep == "summaries" else "") + (f" --workers {workers}" if workers is not None
+            else "") + (f" --scheduler {scheduler}" if scheduler else ""))
+
+
 @_interrupts_kept()
 def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str | None = None, keep: str = "logs",
                  resume: bool = False, progress: bool = True) -> tuple[Path, dict]:
@@ -463,14 +471,16 @@ def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str |
         if not cdir.campaign.is_file():
             raise
         raise StorageError(f"{exc}; the campaign stopped with {_done(cdir, unique)} of {len(unique)} runs done: make "
-                           f"room, then dacdr sweep {shown(path)} --resume {shown(cdir.root)}") from None
+                           f"room, then dacdr sweep {shown(path)} --resume {shown(cdir.root)}"
+                           f"{_options(keep, workers, scheduler)}") from None
     except KeyboardInterrupt:
         if not cdir.campaign.is_file():
             raise
         raise KeyboardInterrupt(f"the campaign stopped with {_done(cdir, unique)} of {len(unique)} runs done: dacdr "
-                                f"sweep {shown(path)} --resume {shown(cdir.root)} goes on") from None
+                                f"sweep {shown(path)} --resume {shown(cdir.root)}{_options(keep, workers, scheduler)} "
+                                "goes on") from None
     except ClusterLost as exc:
-        again = " --scheduler ADDRESS (a new one)" if scheduler else ""
+        again = _options(keep, workers, None) + (" --scheduler ADDRESS (a new one)" if scheduler else "")
         raise ClusterLost(f"{exc}; the campaign stopped with {_done(cdir, unique)} of {len(unique)} runs done: start "
                           f"a cluster, then dacdr sweep {shown(path)} --resume {shown(cdir.root)}{again}") from None
     counts = {}
