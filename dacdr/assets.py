@@ -118,6 +118,16 @@ def shown_class(spec) -> str:
     return f"{shown(where)}:{name}" if where.endswith(".py") else spec
 
 
+def suggested(name) -> str:
+    """What to say after "no such file" for ``name``: the shipped experiment it is closest to, where
+    one is close (a misspelt ``paper/case_2``), and where the list is."""
+    import difflib
+    stem = Path(str(name)).with_suffix("").as_posix() if str(name).endswith(".toml") else str(name)
+    stem = stem[len("experiments/"):] if stem.startswith("experiments/") else stem
+    close = difflib.get_close_matches(stem, list_experiments(), n=1, cutoff=0.75)
+    return (f" (did you mean {close[0]}? " if close else " (") + "dacdr experiments lists the shipped ones)"
+
+
 def find_experiment(name) -> Path:
     """A path as given when it exists, else the shipped experiment of that name.
 

@@ -527,7 +527,21 @@ class Run:
         extra = self.__dict__.get("extra", {})
         if name in extra:
             return extra[name]
-        raise AttributeError(name)
+        if name.startswith("_") or "extra" not in self.__dict__:
+            raise AttributeError(name)
+        raise AttributeError(f"a run has no {name!r}: its series are {', '.join(['t', *self.series])}; run.name and "
+                             "run.plant say what ran, run.summary and run.config hold its summary.json and its "
+                             "resolved experiment file")
+
+    @property
+    def name(self) -> str | None:
+        """The experiment's name (``experiment.name``), as the run's first printed line says it."""
+        return self.config.get("experiment", {}).get("name")
+
+    @property
+    def plant(self) -> str | None:
+        """The plant the run ran on (``experiment.plant``)."""
+        return self.config.get("experiment", {}).get("plant") or self.metadata.get("plant")
 
     def __dir__(self):
         """The attributes, and every series of :attr:`extra` by its name (a protocol's own states
@@ -603,8 +617,8 @@ class Run:
         e, p = self.config.get("experiment", {}), self.config.get("protocol", {})
         where = f"  ({shown(self.path)})" if self.path is not None else ""
         protocol = p.get("kind") or shown_class(p.get("class", "?"))
-        lines = [f"Run {e.get('name', '?')!r}{where}",
-                 f"  plant      {e.get('plant') or self.metadata.get('plant', '?')}; protocol {protocol}",
+        lines = [f"Run {self.name or '?'!r}{where}",
+                 f"  plant      {self.plant or '?'}; protocol {protocol}",
                  f"  agents     {len(self.agents)}: {len(self.leaders)} leader(s) {_ids(self.leaders)}; "
                  f"{len(self.followers)} follower(s) {_ids(self.followers)}"]
         T = len(self.t)

@@ -11,7 +11,7 @@ import tomllib
 
 import tomli_w
 
-from dacdr.assets import shown
+from dacdr.assets import shown, suggested
 from dacdr.errors import ConfigError
 
 __all__ = ["load_toml", "loads_toml", "dumps_toml"]
@@ -32,7 +32,8 @@ def load_toml(path) -> dict:
         with open(path, "rb") as fh:
             data = fh.read()
     except OSError as exc:
-        raise ConfigError(f"cannot read experiment file {shown(path)}: {exc.strerror}") from None
+        raise ConfigError(f"cannot read experiment file {shown(path)}: {exc.strerror}"
+                          + (suggested(path) if isinstance(exc, FileNotFoundError) else "")) from None
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError:

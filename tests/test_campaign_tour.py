@@ -193,6 +193,10 @@ def test_the_metric_figure_on_a_results_table(tmp_path):
         assert ax.get_xlabel() == "experiment.plant"
         assert [t.get_text() for t in ax.get_xticklabels()] == ["linear", "linear-sampled"]
         assert list(ax.get_xticks()) == [0, 1]
+    # a key named without its table, as a user might: the swept keys, as the campaign file names them
+    with pytest.raises(KeyError, match=r"the campaign's table has no column 'sigma'; its swept keys are "
+                                       r"experiment.plant, protocol.sigma \("):
+        metric_figure(frame, "sigma", keys=keys)
     import matplotlib.pyplot as plt
     plt.close(fig)
     plt.close(fig2)

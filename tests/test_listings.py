@@ -253,3 +253,23 @@ def test_design_of_a_containment_says_where_each_follower_goes(capsys, paper_dir
     assert "containment  the followers go to x_F* = (W (x) I) x_L" in capsys.readouterr().out
     assert main(["design", "--json", "paper/case2"]) == 0
     assert "containment" not in json.loads(capsys.readouterr().out)
+
+
+def test_a_misspelt_shipped_experiment_is_refused_with_the_one_meant(tmp_path, monkeypatch, capsys):
+    """A name one letter off a shipped experiment's (``paper/case_2``, ``paper/cas2``) is refused in
+    one line that names the shipped one it is closest to and where the list is; a name close to none
+    says only where the list is; a campaign's ``sweep.experiment`` the same."""
+    monkeypatch.chdir(tmp_path)
+    listing = "dacdr experiments lists the shipped ones)"
+    for name, meant in [("paper/case_2", "paper/case2"), ("paper/cas2", "paper/case2"),
+                        ("robustness/los", "robustness/loss"), ("nothing/like/this", None)]:
+        assert main(["design", name]) == 2
+        hint = f" (did you mean {meant}? " if meant else " ("
+        assert capsys.readouterr().err.splitlines() == [
+            f"dacdr: error: cannot read experiment file {name}: No such file or directory{hint}{listing}"]
+    camp = tmp_path / "c.toml"
+    camp.write_text('[sweep]\nexperiment = "paper/case_1"\n[sweep.grid]\n"protocol.sigma" = [0.0]\n')
+    assert main(["sweep", str(camp)]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        "dacdr: error: sweep.experiment = 'paper/case_1': no such file beside c.toml and no shipped experiment of that "
+        f"name (did you mean paper/case1? {listing}"]

@@ -112,7 +112,8 @@ def test_repr_is_short_and_names_the_plant_and_series(renamed_run):
 
 def test_dir_lists_every_series_a_run_and_an_agent_read_by_name(renamed_run):
     """dir() (what a shell completes) lists the series read as attributes but not fields: the
-    run's error_norm and z, and an agent's every series; each name it lists reads."""
+    run's error_norm and z, and an agent's every series; each name it lists reads.  The run's
+    name and plant read as attributes too, and a misspelt name says what the run has."""
     run = renamed_run
     assert {"error_norm", "z", "x", "alpha", "agent", "states"} <= set(dir(run)), dir(run)
     assert set(run.extra) <= set(dir(run))
@@ -122,6 +123,11 @@ def test_dir_lists_every_series_a_run_and_an_agent_read_by_name(renamed_run):
     assert set(agent.series) <= set(dir(agent)) and {"x", "xi", "z", "error_norm"} <= set(dir(agent))
     for name in agent.series:
         assert getattr(agent, name) is agent.series[name]
+    # what the first printed lines name, read by name; a name that is none says what there is
+    assert run.name == "paper-case2" and run.plant == "linear" and {"name", "plant"} <= set(dir(run))
+    with pytest.raises(AttributeError, match=r"a run has no 'nmae': its series are t, x, u, xi, .*error_norm.*; "
+                                             r"run.name and run.plant say what ran"):
+        run.nmae
 
 
 def test_repr_says_which_series_the_protocol_has_not(tmp_path, capsys):

@@ -205,6 +205,10 @@ def metric_figure(frame, key: str, *, keys=None, continuous: bool = False, model
     """
     import pandas as pd
     plt = _plt()
+    if key not in frame.columns:
+        swept = [c for c in frame.columns if "." in c]          # the swept keys: protocol.sigma, network.delay
+        raise KeyError(f"the campaign's table has no column {key!r}; its swept keys are "
+                       f"{', '.join(swept) or 'none'} (key is one of them, as the campaign file names it)")
     done = finished(frame)
     metrics = varying_metrics(done)
     axis = _XAxis(done[key], continuous)

@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dacdr.assets import shown
+from dacdr.assets import shown, suggested
 from dacdr.errors import ConfigError
 from dacdr.overrides import apply_overrides, check_key
 from dacdr.readers import check_keys, is_integer, is_number, integer, number, string, type_name
@@ -280,7 +280,7 @@ def load_campaign_file(path) -> Campaign:
     exp_path = cand if cand.is_file() else find_experiment(name)
     if not Path(exp_path).is_file():
         raise ConfigError(f"sweep.experiment = {name!r}: no such file beside {shown(path)} and no shipped experiment "
-                          "of that name")
+                          f"of that name{suggested(name)}")
     base = load_toml(exp_path)
     seed = integer(t, "seed", "sweep", 0, nonneg=True)
     seeds = t.get("seeds", 1)
