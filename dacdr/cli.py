@@ -537,8 +537,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--workers", type=_count, help="worker processes of a local cluster (default: as many as cores); "
                                                    "0: serially in this process")
     sw.add_argument("--scheduler", help="address of an existing Dask cluster, e.g. tcp://host:8786")
-    sw.add_argument("--keep", choices=("logs", "summaries"), default="logs",
-                    help="what each run keeps: its whole directory, or only summary.json and config.resolved.toml")
+    sw.add_argument("--keep", choices=("logs", "summaries"), default=None,
+                    help="what each run keeps: its whole directory (the default), or only summary.json and "
+                         "config.resolved.toml; a resume keeps what the campaign started with")
     sw.add_argument("--resume", metavar="DIR", help="run what a campaign directory is missing")
     sw.add_argument("--check", action="store_true",
                     help="check every run of the campaign and count them; nothing runs, nothing is written")

@@ -21,6 +21,7 @@ from dacdr.campaigns.results import load_campaign
 from tables import same_table
 from dacdr.campaigns.spec import SamplerWarning, load_campaign_file
 from dacdr.cli import main
+from dacdr.errors import ConfigError
 
 pytestmark = pytest.mark.xdist_group("campaigns")   # its module fixtures made once (on one pytest-xdist worker)
 
@@ -358,8 +359,8 @@ def test_ctrl_c_in_a_serial_campaign_keeps_no_run_it_cut_short(tmp_path, capsys,
     during a run stops that run early (a run's own Ctrl-C: its log finished, its summary marked
     interrupted).  In a campaign that run is no result: the campaign stops with its one line, the
     cut run is not kept (no row, no run directory), and --resume runs it whole.  The line's command
-    goes on as the campaign was started (its summaries only, serially), so that following it keeps
-    no run's log."""
+    goes on as the campaign was started (its summaries only, serially); a resume keeps what the
+    campaign's runs keep without being told, and refuses to keep them another way."""
     import dacdr.runner
     path = _campaign(tmp_path, grid={"protocol.sigma": "[0.0, 0.5]"}, seeds=2, sets={"experiment.duration": 10.0})
     root = tmp_path / "camp"
@@ -391,7 +392,10 @@ def test_ctrl_c_in_a_serial_campaign_keeps_no_run_it_cut_short(tmp_path, capsys,
     frame = load_campaign(root)
     assert set(frame["status"].dropna()) <= {"ok"} and frame["status"].notna().sum() == len(kept)
     monkeypatch.setattr(dacdr.runner, "run_experiment", real)
-    _, counts = run_campaign(path, root, workers=0, keep="summaries", resume=True, progress=False)   # as the line says
+    with pytest.raises(ConfigError, match=rf"--resume {root} --keep logs: the campaign keeps summaries \(it started "
+                                          r"with --keep summaries\), and its runs would be kept two ways"):
+        run_campaign(path, root, workers=0, keep="logs", resume=True, progress=False)
+    _, counts = run_campaign(path, root, workers=0, resume=True, progress=False)   # it keeps what it started with
     assert counts == {"ok": 4}
     assert len(list(root.glob("runs/*/summary.json"))) == 4 and not list(root.glob("runs/*/run.mcap"))
 

@@ -171,8 +171,9 @@ def execute_run(task: dict) -> dict:
 
 
 # ----------------------------------------------------------------------------- the driver
-def _check_dir(campaign, out: Path, resume: bool) -> CampaignDir:
-    """The directory a campaign may go into (nothing is written here)."""
+def _check_dir(campaign, out: Path, resume: bool, keep: str | None = None) -> CampaignDir:
+    """The directory a campaign may go into (nothing is written here); a resume given another
+    ``keep`` than the campaign's runs keep (:func:`kept`) is refused."""
     cdir = CampaignDir(out)
     if resume:
         if not cdir.campaign.is_file():
@@ -182,9 +183,22 @@ def _check_dir(campaign, out: Path, resume: bool) -> CampaignDir:
         if stored != campaign.hash:
             raise ConfigError(f"--resume {shown(out)}: the campaign changed since it started (hash {stored}, now "
                               f"{campaign.hash}: its file or its experiment's); start it in another directory")
+        was = kept(cdir)
+        if keep is not None and was is not None and keep != was:
+            raise ConfigError(f"--resume {shown(out)} --keep {keep}: the campaign keeps {was} (it started with --keep "
+                              f"{was}), and its runs would be kept two ways; leave --keep out, or give --keep {was}")
     elif out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise RunError(f"--out {shown(out)} already exists and is not empty; choose another directory or --resume it")
     return cdir
+
+
+def kept(cdir: CampaignDir) -> str | None:
+    """What the runs of the campaign in ``cdir`` keep, ``logs`` or ``summaries``, as its start wrote it
+    into ``campaign.toml`` (None where it did not say: a campaign started before it was written)."""
+    for line in cdir.campaign.read_text().splitlines()[:4]:
+        if line.startswith("# keep = "):
+            return line.removeprefix("# keep = ").strip()
+    return None
 
 
 @contextmanager
@@ -217,12 +231,12 @@ def _driver_lock(cdir: CampaignDir, check):
         os.close(fd)
 
 
-def _prepare(cdir: CampaignDir, campaign, runs, resume: bool) -> None:
-    """Make the directory; a new campaign's campaign.toml and points.parquet first of all (a resumed
-    one's points where its start could not write them)."""
+def _prepare(cdir: CampaignDir, campaign, runs, resume: bool, keep: str = "logs") -> None:
+    """Make the directory; a new campaign's campaign.toml (with what its runs ``keep``) and
+    points.parquet first of all (a resumed one's points where its start could not write them)."""
     from dacdr.campaigns.results import write_points
     if not resume:
-        write_text(cdir.campaign, campaign.to_toml())
+        write_text(cdir.campaign, campaign.to_toml(keep))
     if not resume or not cdir.points.is_file():
         write_points(cdir.points, campaign, runs)
     with writing(cdir.root, "the campaign directory", verb="create"):
@@ -434,26 +448,29 @@ def _options(keep: str, workers: int | None, scheduler: str | None) -> str:
 
 
 @_interrupts_kept()
-def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str | None = None, keep: str = "logs",
+def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str | None = None, keep: str | None = None,
                  resume: bool = False, progress: bool = True) -> tuple[Path, dict]:
     """Run the campaign file ``path`` into ``out``; returns (the directory, counts by status).
 
     ``workers``: processes of a LocalCluster (default: as many as cores), 0: serially in this
-    process; ``scheduler``: the address of an existing cluster instead."""
+    process; ``scheduler``: the address of an existing cluster instead; ``keep``: ``"logs"`` (the
+    default) or ``"summaries"``, and for a resume what the campaign started with."""
     from dacdr.campaigns.spec import load_campaign_file
     campaign = load_campaign_file(path)
-    if keep not in ("logs", "summaries"):
+    if keep not in (None, "logs", "summaries"):
         raise ConfigError(f"--keep should be 'logs' or 'summaries': got {keep!r}")
     out = Path(out) if out is not None else Path("campaigns") / Path(path).stem
     runs = campaign.runs()                                   # every run checked before anything is written
-    cdir = _check_dir(campaign, out, resume)
+    cdir = _check_dir(campaign, out, resume, keep)
+    if keep is None:
+        keep = (kept(cdir) if resume else None) or "logs"
     unique = {}
     for r in runs:
         unique.setdefault(r.run_id, r)
     records: dict = {}
     client = end = None
     try:
-        with _driver_lock(cdir, lambda: _check_dir(campaign, out, resume)):
+        with _driver_lock(cdir, lambda: _check_dir(campaign, out, resume, keep)):
             if resume:
                 records = read_done(cdir, unique, {})
             pending = [r for rid, r in unique.items() if rid not in records]
@@ -466,7 +483,7 @@ def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str |
                      for r in pending]
             if pending and (n_workers > 0 or scheduler):      # an unreachable scheduler: before writing
                 client, end = _client(n_workers, scheduler)
-            _drive(cdir, campaign, runs, unique, records, tasks, resume, client, progress, end)   # it ends the client
+            _drive(cdir, campaign, runs, unique, records, tasks, resume, client, progress, end, keep)   # ends the client
     except StorageError as exc:
         if not cdir.campaign.is_file():
             raise
@@ -511,7 +528,8 @@ def _last_table(cdir: CampaignDir, campaign, runs, unique, records, done: bool) 
                 raise
 
 
-def _drive(cdir: CampaignDir, campaign, runs, unique, records, tasks, resume, client, progress, end=None) -> None:
+def _drive(cdir: CampaignDir, campaign, runs, unique, records, tasks, resume, client, progress, end=None,
+           keep: str = "logs") -> None:
     """The campaign's pending ``tasks`` run (serially without a client), ``records`` filled and
     the table rewritten as they finish, under the driver's lock; ``end`` (ends the client and its
     cluster) is called however it ends, before the last table is written."""
@@ -519,7 +537,7 @@ def _drive(cdir: CampaignDir, campaign, runs, unique, records, tasks, resume, cl
     bar = None
     done = False
     try:
-        _prepare(cdir, campaign, runs, resume)
+        _prepare(cdir, campaign, runs, resume, keep)
         write_results(cdir.results, campaign, runs, records)
         bar = _Bar(len(unique), len(records), enabled=progress)
         if tasks:

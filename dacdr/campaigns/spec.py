@@ -202,10 +202,11 @@ class Campaign:
         r["sweep"].pop("experiment")
         return canonical_hash(r)
 
-    def to_toml(self) -> str:
-        """``campaign.toml``: :meth:`resolved` and its hash."""
+    def to_toml(self, keep: str = "logs") -> str:
+        """``campaign.toml``: :meth:`resolved` and its hash, and what its runs keep (``--keep``,
+        which a resume keeps too)."""
         import tomli_w
-        return (f"# the resolved campaign of {shown(self.path)}\n# hash = {self.hash}\n\n"
+        return (f"# the resolved campaign of {shown(self.path)}\n# hash = {self.hash}\n# keep = {keep}\n\n"
                 + tomli_w.dumps(self.resolved()))
 
 
