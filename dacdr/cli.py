@@ -126,7 +126,8 @@ def _cmd_run(args) -> int:
     if args.threads is not None:                 # --threads N is [experiment] threads = N
         sets.append(f"experiment.threads={args.threads}")
     args.plant = _plant_given(args.plant, sets)
-    exp = _load(args.file, sets)
+    # --duration is experiment.duration for the file's checks too (a fault's time against the run's length)
+    exp = _load(args.file, sets + ([f"experiment.duration={args.duration!r}"] if args.duration is not None else []))
     video = {"width": args.width, "height": args.height, "fps": args.fps} if args.video else None
     live = None
     if args.live:                   # listening first: a port in use stops the run before it starts

@@ -339,9 +339,13 @@ def parse_orbit(t: dict, eta0: float | None) -> OrbitSection | None:
         check_keys(dr, {"density", "scale_height"}, "orbit.drag", header=False)
         density = _number(dr, "density", "orbit.drag", required=True, nonneg=True)
         scale_height = _number(dr, "scale_height", "orbit.drag", required=True, positive=True)
+    inclination = _number(t, "inclination", "orbit", 0.0)
+    if not 0.0 <= inclination <= math.pi:
+        raise ConfigError(f"orbit.inclination should be in [0, pi] rad: got {inclination:g} (the angles of [orbit] "
+                          f"are in radians: {inclination:g} degrees is {math.radians(inclination):.6g} rad)")
     o = OrbitSection(gravity=gravity, mu=mu, eccentricity=e,
                      true_anomaly=_number(t, "true_anomaly", "orbit", 0.0),
-                     inclination=_number(t, "inclination", "orbit", 0.0),
+                     inclination=inclination,
                      raan=_number(t, "raan", "orbit", 0.0), arg_perigee=_number(t, "arg_perigee", "orbit", 0.0),
                      j2=j2, radius=radius, density=density, scale_height=scale_height,
                      gravity_gradient_torque=_boolean(t, "gravity_gradient_torque", "orbit", True))

@@ -165,7 +165,8 @@ def scheduled_events(setup: Setup) -> list[tuple]:
                 ev.append((t0, "warning", f"link {list(e)} down (until t = {t1:g} s)"))
                 if t1 < setup.experiment.experiment.duration:
                     ev.append((t1, "info", f"link {list(e)} up again"))
-    for f in (c.thrusters.faults if c.thrusters is not None else ()):
+    thrusters = "thrusters" in plant_kind(setup.experiment.experiment.plant).applies    # else not flown: not said
+    for f in (c.thrusters.faults if c.thrusters is not None and thrusters else ()):
         ev.append((f.at, "error", f"thruster {f.thruster} of agent {f.agent} {'fails off' if f.mode == 'off' else 'is stuck on'}"))
     for f in c.agent_faults:
         ev.append((f.at, "error", f"agent {f.agent} " + ("falls silent (stops sending)" if f.mode == "silent" else
@@ -190,8 +191,8 @@ def conditions_summary(setup: Setup) -> dict:
                             "modes_without_spanning_tree": sum(not m.spanning for m in modes), "first_modes": [
             {"from": m.start, "edges": [list(e) for e in m.graph.edges], "weights": list(m.graph.weights),
              "spanning_tree": m.spanning} for m in modes[:20]]}
-    if c.thrusters is not None:
-        out["thrusters"] = dataclasses.asdict(c.thrusters)
+    if c.thrusters is not None and "thrusters" in plant_kind(setup.experiment.experiment.plant).applies:
+        out["thrusters"] = dataclasses.asdict(c.thrusters)         # (else in conditions_not_applied)
     if c.mismatch is not None:
         pt = setup.plant
         out["mismatch"] = {**dataclasses.asdict(c.mismatch), "agents": list(setup.graph.agents),

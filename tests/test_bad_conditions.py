@@ -89,6 +89,20 @@ CASES = [
     ("mass spread of 1", lambda d: put(d, "mismatch", mass=1.0), r"mismatch.mass is a relative spread .*got 1.0"),
     ("orbit rate offset of -1", lambda d: put(d, "mismatch", eta0=-1.0), r"mismatch.eta0 is a relative offset .*got -1.0"),
     ("unknown key", lambda d: put(d, "sensing", nosie=[0.1, 0.01]), r"unknown key sensing.nosie"),
+    ("a message delay in ms", lambda d: put(d, "network", delay=60.0),
+     r"network.delay = 60 s is not shorter than the run \(experiment.duration = 40 s\): no message would arrive "
+     r"\(delays are in s\)$"),
+    ("a measurement delay of the run's length", lambda d: put(d, "sensing", delay=40.0),
+     r"sensing.delay = 40 s is not shorter than the run \(experiment.duration = 40 s\): no measurement would arrive"),
+    ("a link's delay and jitter past the run",
+     lambda d: put(d, "network", link=[{"edge": [3, 1], "delay": 39.0, "jitter": {"uniform": [2.0, 3.0]}}]),
+     r"network.link\[0\].delay \+ jitter's lower bound = 41 s is not shorter than the run"),
+    ("thruster fault of a leader",
+     lambda d: put(d, "thrusters", fault=[{"agent": 0, "thruster": 0, "mode": "stuck-on", "at": 1.0}]),
+     r"thrusters.fault\[0\].agent = 0 is a leader: a leader flies its own reference and does not thrust"),
+    ("an inclination in degrees", lambda d: put(d, "orbit", inclination=98.0),
+     r"orbit.inclination should be in \[0, pi\] rad: got 98 \(the angles of \[orbit\] are in radians: 98 degrees is "
+     r"1.71042 rad\)$"),
     ("faults on the linear plant", lambda d: put(put(d, "sensing", noise=[0.1, 0.01]), "experiment", plant="linear"),
      r"experiment.plant = 'linear' is the ideal continuous-time reference and takes no real conditions; got "
      r"sensing.noise"),
@@ -110,3 +124,20 @@ def test_faults_on_the_linear_plant_from_the_command_line(tmp_path, capsys, case
                    "real conditions; got network.delay, network.loss, mismatch.mass: run them on 'linear-sampled' or "
                    "'mujoco'")
     assert list(tmp_path.iterdir()) == [f]
+
+
+def test_times_and_delays_are_checked_against_the_duration_given_on_the_command_line(tmp_path, capsys, case2):
+    """``dacdr run --duration 5`` checks an agent's fault time and a delay against the 5 s run it
+    makes, as ``--set experiment.duration=5`` does: one line that says the run's 5 s, not the file's
+    40 s."""
+    for change, said in [
+        (lambda d: put(d, "faults", agent=[{"agent": 3, "at": 8.0, "mode": "dead"}]),
+         "faults.agent[0].at = 8.0 is outside the run: it should be in [0, 5) (experiment.duration = 5 s)"),
+        (lambda d: put(d, "network", delay=6.0),
+         "network.delay = 6 s is not shorter than the run (experiment.duration = 5 s): no message would arrive "
+         "(delays are in s)")]:
+        f = tmp_path / "bad.toml"
+        f.write_text(dumps_toml(change(case2)))
+        assert main(["run", str(f), "--duration", "5", "--out", str(tmp_path / "run")]) == 2
+        assert capsys.readouterr().err.strip().splitlines() == [f"dacdr: error: {said}"]
+        assert list(tmp_path.iterdir()) == [f]

@@ -131,6 +131,17 @@ def test_a_thruster_that_fails_off_is_visible_in_the_log_and_the_summary(tmp_pat
     from foxglove_official import log_entries
     logs = [(round(t * 1e9), m) for t, _, m in log_entries(out / "run.mcap")]
     assert (5_000_000_000, "thruster 0 of agent 2 fails off") in logs
+    # on linear-sampled, which applies the input exactly, the fault is said not to apply, and neither
+    # the log nor the summary's faults say it happened
+    doc["experiment"]["duration"] = 0.5
+    doc["thrusters"]["fault"][0]["at"] = 0.2
+    with pytest.warns(UserWarning, match=r"\[thrusters\] applies to the mujoco plant's thrusters; linear-sampled"):
+        out = run_experiment(parse_experiment(copy.deepcopy(doc), source=str(tmp_path / "f.toml")), tmp_path / "ls",
+                             plant="linear-sampled", figures=False)
+    summary = json.loads((out / "summary.json").read_text())
+    assert "thrusters" not in summary.get("faults", {}) and any("[thrusters]" in ln for ln in
+                                                                 summary["conditions_not_applied"])
+    assert not [m for _, _, m in log_entries(out / "run.mcap") if "thruster" in m]
 
 
 def test_misaligned_thrusters_keep_the_attitude_within_the_loops_bound():

@@ -250,6 +250,15 @@ def _edge(v, where):
     return (v[0], v[1])
 
 
+def _within(delay: float, where: str, duration: float, what: str) -> float:
+    """A delay (s) shorter than the run: one of the run's length or more delivers nothing (a delay
+    written in ms, say)."""
+    if delay >= duration:
+        raise ConfigError(f"{where} = {delay:g} s is not shorter than the run (experiment.duration = {duration:g} s): "
+                          f"no {what} would arrive (delays are in s)")
+    return delay
+
+
 def _time(tbl, key, where, duration, *, required=True):
     """A time in [0, duration): when something happens in the run."""
     if key not in tbl:
@@ -264,7 +273,7 @@ def _time(tbl, key, where, duration, *, required=True):
 
 
 # ----------------------------------------------------------------------------- sections
-def _sensing(t) -> SensingSpec:
+def _sensing(t, duration) -> SensingSpec:
     w = "sensing"
     bias = bias_std = walk_std = walk_tau = None
     if "bias" in t:
@@ -287,7 +296,7 @@ def _sensing(t) -> SensingSpec:
         noise=_pair(t["noise"], f"{w}.noise") if "noise" in t else None,
         bias=bias, bias_std=bias_std, walk_std=walk_std, walk_tau=walk_tau,
         quantum=_pair(t["quantum"], f"{w}.quantum") if "quantum" in t else None,
-        delay=number(t, "delay", w, 0.0, nonneg=True))
+        delay=_within(number(t, "delay", w, 0.0, nonneg=True), f"{w}.delay", duration, "measurement"))
 
 
 def _loss(v, where) -> Loss:
@@ -335,6 +344,8 @@ def _channel(t, where, base: LinkSpec | None) -> LinkSpec:
 
 def _network(t, edges, leaders, duration) -> NetworkSpec:
     default = _channel(t, "network", None)
+    _within(default.delay + (default.jitter[0] if default.jitter else 0.0), "network.delay" + (
+        " + jitter's lower bound" if default.jitter and default.jitter[0] else ""), duration, "message")
     links = {}
     for i, lt in enumerate(_tables(t.get("link", []), "network.link", _LINK_KEYS)):
         w = f"network.link[{i}]"
@@ -350,6 +361,8 @@ def _network(t, edges, leaders, duration) -> NetworkSpec:
             raise ConfigError(f"{w}.edge = {list(e)} is a leader's edge: leaders send no messages (theta_0 = 0 is "
                               "known), so only links between followers carry messages")
         spec = _channel(lt, w, default)
+        _within(spec.delay + (spec.jitter[0] if spec.jitter else 0.0), f"{w}.delay" + (
+            " + jitter's lower bound" if spec.jitter and spec.jitter[0] else ""), duration, "message on this link")
         down = []
         intervals = lt.get("down", [])
         if not isinstance(intervals, list):
@@ -427,7 +440,7 @@ def _switches(g, agents, duration):
         r += 1
 
 
-def _thrusters(t, agents, duration) -> ThrustersSpec:
+def _thrusters(t, agents, leaders, duration) -> ThrustersSpec:
     w = "thrusters"
     mis = number(t, "misalignment_deg", w, 0.0, nonneg=True)
     if mis >= 90.0:
@@ -440,6 +453,9 @@ def _thrusters(t, agents, duration) -> ThrustersSpec:
             if k not in ft:
                 raise ConfigError(f"{fw}.{k} is missing (agent, thruster, mode = 'off' | 'stuck-on', at)")
         agent = _agent_id(ft["agent"], f"{fw}.agent", agents)
+        if agent in leaders:
+            raise ConfigError(f"{fw}.agent = {agent} is a leader: a leader flies its own reference and does not "
+                              "thrust, so its thrusters cannot fail; thrusters.fault is for followers")
         th = ft["thruster"]
         if not is_integer(th):
             raise ConfigError(f"{fw}.thruster should be a thruster index (an integer): got {th!r:.40}")
@@ -517,10 +533,10 @@ def parse_conditions(doc: dict, *, leaders, followers, edges, duration: float) -
         given += [f"{name}.{k}" for k in sorted(t)]
     net = sections.get("network")
     return Conditions(
-        sensing=_sensing(sections["sensing"]) if "sensing" in sections else None,
+        sensing=_sensing(sections["sensing"], duration) if "sensing" in sections else None,
         network=_network(net, all_edges, set(leaders), duration) if net is not None else None,
         switches=switches, dwell=dwell,
-        thrusters=_thrusters(sections["thrusters"], agents, duration) if "thrusters" in sections else None,
+        thrusters=_thrusters(sections["thrusters"], agents, set(leaders), duration) if "thrusters" in sections else None,
         mismatch=_mismatch(sections["mismatch"]) if "mismatch" in sections else None,
         agent_faults=_agent_faults(sections["faults"], agents, set(leaders), duration) if "faults" in sections else (),
         given=tuple(given))
