@@ -465,9 +465,9 @@ def _set_arg(p) -> None:
 
 
 def _video_args(p) -> None:
-    p.add_argument("--width", type=_frame_size, default=640)
-    p.add_argument("--height", type=_frame_size, default=480)
-    p.add_argument("--fps", type=_positive_float, default=30.0)
+    p.add_argument("--width", type=_frame_size, default=640, help="pixels (default 640)")
+    p.add_argument("--height", type=_frame_size, default=480, help="pixels (default 480)")
+    p.add_argument("--fps", type=_positive_float, default=30.0, help="video frames per second (default 30)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -511,8 +511,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.set_defaults(func=_cmd_warm)
     v = sub.add_parser("render", help="render a finished run to MP4 from its log")
     v.add_argument("run")
-    v.add_argument("--out")
-    v.add_argument("--speed", type=_positive_float, default=4.0, help="sim seconds per video second")
+    v.add_argument("--out", help="the MP4 file (default RUN/video.mp4)")
+    v.add_argument("--speed", type=_positive_float, default=4.0,
+                   help="sim seconds per video second (default 4: a 40 s run is a 10 s video)")
     _video_args(v)
     v.set_defaults(func=_cmd_render)
     rp = sub.add_parser("report", help="one HTML page: design, metrics side by side, plots, videos")

@@ -115,7 +115,8 @@ def test_bad_conditions_exit_2_one_line_nothing_written(tmp_path, capsys, case2,
 
 
 def test_faults_on_the_linear_plant_from_the_command_line(tmp_path, capsys, case2):
-    """--plant linear on a file with real conditions is refused too, naming every key given."""
+    """--plant linear on a file with real conditions is refused too, naming every key given (a
+    switching schedule's too)."""
     f = tmp_path / "net.toml"
     f.write_text(dumps_toml(put(put(case2, "network", delay=0.01, loss=0.1), "mismatch", mass=0.1)))
     assert main(["run", str(f), "--plant", "linear", "--out", str(tmp_path / "run")]) == 2
@@ -123,6 +124,12 @@ def test_faults_on_the_linear_plant_from_the_command_line(tmp_path, capsys, case
     assert err == ("dacdr: error: experiment.plant = 'linear' is the ideal continuous-time reference and takes no "
                    "real conditions; got network.delay, network.loss, mismatch.mass: run them on 'linear-sampled' or "
                    "'mujoco'")
+    assert list(tmp_path.iterdir()) == [f]
+    # a switching schedule: every key of it named
+    assert main(["run", "robustness/switching", "--plant", "linear", "--out", str(tmp_path / "run")]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "dacdr: error: experiment.plant = 'linear' is the ideal continuous-time reference and takes no real "
+        "conditions; got graph.switch, graph.dwell, graph.repeat: run them on 'linear-sampled' or 'mujoco'")
     assert list(tmp_path.iterdir()) == [f]
 
 

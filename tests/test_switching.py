@@ -61,11 +61,23 @@ def test_graphs_without_spanning_trees_whose_union_has_one_converge_on_mujoco():
 def test_a_schedule_that_fails_the_window_check_is_refused_before_running(tmp_path):
     """The same alternation with a dwell of one period: the window [0, 0.01) s holds mode A alone.
     At the command line: exit 2, one line naming the window, the modes and the followers, nothing
-    written."""
+    written.  Where the mode that fails is the last, to the end of the run, the line says that no
+    dwell helps."""
     doc = _alternating("case2", 0.01, 2.0, 0.01)
     with pytest.raises(GraphError, match=r"graph.dwell = 0.01: in the window \[0, 0.01\) s the union of the graphs "
-                                         r"active in it \(modes 0\) leaves followers 2, 4, 5 without a path"):
+                                         r"active in it \(mode 0\) leaves followers 2, 4, 5 without a path.*: "
+                                         r"lengthen the dwell, add edges, or switch more often$"):
         build_setup(parse_experiment(copy.deepcopy(doc)).resolve())
+    # a last mode without a spanning tree, to the end of the run: no dwell helps, and the line says so
+    last = copy.deepcopy(doc)
+    last["experiment"]["duration"] = 5.0
+    last["graph"].pop("repeat", None)
+    last["graph"]["dwell"] = 3.0
+    last["graph"]["switch"] = [{"at": 2.0, "edges": [[2, 1], [3, 2], [4, 3], [5, 4]]}]
+    with pytest.raises(GraphError, match=r"in the window \[2, 5\) s .* \(mode 1\) leaves followers 1, 2, 3, 4, 5 "
+                                         r"without a path.*: mode 1 lasts from t = 2 s to the end of the run, so no "
+                                         r"dwell helps: add edges to it or switch again before the end$"):
+        build_setup(parse_experiment(last).resolve())
     path = tmp_path / "bad.toml"
     from dacdr.tomlio import dumps_toml
     path.write_text(dumps_toml(doc))

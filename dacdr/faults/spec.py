@@ -517,7 +517,7 @@ def parse_conditions(doc: dict, *, leaders, followers, edges, duration: float) -
     switches = _switches(g, agents, duration)
     dwell = number(g, "dwell", "graph", None, positive=True)
     if switches:
-        given.append("graph.switch")
+        given += ["graph.switch"] + [f"graph.{k}" for k in ("dwell", "repeat") if k in g]
     if dwell is not None and not switches:
         raise ConfigError("graph.dwell is the window of the switching check: it needs a schedule ([[graph.switch]])")
     all_edges = {tuple(e) for e in edges} | {e for s in switches for e in s.edges}

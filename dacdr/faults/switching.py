@@ -219,8 +219,13 @@ def _check_windows(sched: Schedule, duration: float) -> None:
             seen[key] = _unreached(g.leaders, g.followers, [e for e, a in zip(edges, on) if a])
         lost = seen[key]
         if lost:
+            which = f"mode {active[0]}" if len(active) == 1 else f"modes {_fmt(active)}"
+            if len(active) == 1 and k == len(modes) - 1:     # the last mode alone, to the end: no window helps
+                advice = (f"mode {k} lasts from t = {m.start:g} s to the end of the run, so no dwell helps: add edges "
+                          "to it or switch again before the end")
+            else:
+                advice = "lengthen the dwell, add edges, or switch more often"
             raise GraphError(
                 f"graph.dwell = {T:g}: in the window [{t0:g}, {t1:g}) s the union of the graphs active in it "
-                f"(modes {_fmt(active)}) leaves {named('follower', lost)} without a path from a leader; every "
-                f"window of the dwell must have a directed spanning tree in its union (Ren & Beard 2005): shorten the dwell, "
-                "add edges, or switch more often")
+                f"({which}) leaves {named('follower', lost)} without a path from a leader; every "
+                f"window of the dwell must have a directed spanning tree in its union (Ren & Beard 2005): {advice}")
