@@ -269,6 +269,14 @@ def _say_what_does_not_apply(exp: Experiment, schedule: Schedule) -> tuple:
     if o is not None and o.exact and "orbit" not in applies:
         said.append(f"[orbit] gravity = {o.gravity!r} applies to the {those('orbit')} plant; {plant} runs the linear "
                     f"Hill model of dynamics.eta0 = {exp.dynamics.eta0:g} rad/s")
+    elif o is not None and not o.exact:        # the linear Hill terms: the chief's orbit and force model unused
+        from dacdr.orbit import OrbitSection
+        unused = [k for k in ("mu", "eccentricity", "true_anomaly", "inclination", "raan", "arg_perigee", "j2", "radius",
+                              "density", "gravity_gradient_torque") if getattr(o, k) != getattr(OrbitSection(), k)]
+        if unused:
+            said.append(f"[orbit] gravity = 'hill' runs the linear Hill terms of dynamics.eta0, which have no "
+                        f"{', '.join('orbit.drag' if k == 'density' else f'orbit.{k}' for k in unused)}: those apply "
+                        "with gravity = 'two-body' or 'two-body-j2'")
     for line in said:
         warnings.warn(line, ConditionsWarning, stacklevel=3)
     return tuple(said)

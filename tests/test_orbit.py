@@ -265,7 +265,7 @@ def test_hill_against_two_body_grows_as_rho_squared_and_is_the_energy_drift():
     x = np.vstack([np.zeros(6), np.hstack([q0, qd0])])
     got = {}
     for gravity in ("hill", "two-body"):
-        orbit = {"gravity": gravity, "eccentricity": 0.0, **ELEMENTS}
+        orbit = {"gravity": gravity, "eccentricity": 0.0, **(ELEMENTS if gravity != "hill" else {})}   # hill has none
         with Flight(free_doc(x, n, orbit)) as f:
             got[gravity] = f.at(6000.0).states()[1:]
     diff = np.linalg.norm(got["two-body"][:, :3] - got["hill"][:, :3], axis=1)
@@ -476,6 +476,14 @@ def test_orbit_on_a_linear_plant_is_one_warning_and_in_the_summary(tmp_path, pap
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["orbit"]["gravity"] == "two-body-j2" and summary["orbit"]["applied"] is False
     assert summary["orbit"]["eccentricity"] == 0.1
+    # gravity = "hill" (the linear terms) with the keys of the exact orbit: one warning naming them
+    doc["orbit"] = {"gravity": "hill", "eccentricity": 0.3, "inclination": 1.7}
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        build_setup(parse_experiment(doc).resolve())
+    assert [str(w.message) for w in said if "[orbit]" in str(w.message)] == [
+        "[orbit] gravity = 'hill' runs the linear Hill terms of dynamics.eta0, which have no orbit.eccentricity, "
+        "orbit.inclination: those apply with gravity = 'two-body' or 'two-body-j2'"]
 
 
 # ----------------------------------------------------------------------------- bad input
