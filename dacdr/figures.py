@@ -30,7 +30,7 @@ from dacdr.models import units
 from dacdr.readers import is_number
 
 __all__ = ["FORMATS", "STYLE", "check_formats", "styled", "describe", "figure_names", "errors_figure", "adaptive_figure",
-           "fig2_figure", "plot_errors", "plot_adaptive", "plot_run", "plot_compare", "plot_fig2"]
+           "fig2_figure", "plot_errors", "plot_adaptive", "plot_run", "plot_compare", "plot_fig2", "described"]
 
 #: the formats a figure can be written in
 FORMATS = ("png", "pdf", "svg")
@@ -101,6 +101,21 @@ def describe(run) -> str:
     if overrides:
         text += "; set: " + ", ".join(f"{k} = {_value(v)}" for k, v in overrides.items())
     return text
+
+
+def _folder(run) -> str:
+    """The name of the folder a run was read from (its directory, or its run.mcap's)."""
+    if run.path is None:
+        return "?"
+    p = Path(run.path)
+    return p.parent.name if p.suffix == ".mcap" else p.name
+
+
+def described(runs) -> list[str]:
+    """:func:`describe` of each of ``runs``, with its folder's name where two would read the same
+    (copies of one file, run under one name with other conditions)."""
+    texts = [describe(r) for r in runs]
+    return [f"{t} ({_folder(r)})" if texts.count(t) > 1 else t for t, r in zip(texts, runs)]
 
 
 def _title(ax, run, what: str, width: int = 80):
@@ -252,9 +267,13 @@ def plot_run(run, outdir, *, formats=("png",), dpi=None) -> list[Path]:
     return paths
 
 
-def compare_name(other) -> str:
-    """The stem of :func:`plot_compare`'s figure: ``alpha_b_vs_<the other run's name>``."""
-    return f"alpha_b_vs_{other.config['experiment']['name']}"
+def compare_name(other, run=None) -> str:
+    """The stem of :func:`plot_compare`'s figure: ``alpha_b_vs_<the other run's name>``, or where
+    ``run`` has that name too, ``alpha_b_vs_<the other run's folder>``."""
+    name = other.config["experiment"]["name"]
+    if run is not None and run.config["experiment"]["name"] == name:
+        name = _folder(other)
+    return f"alpha_b_vs_{name}"
 
 
 def plot_compare(run, other, outdir, *, formats=("png",), dpi=None) -> list[Path]:
@@ -269,12 +288,13 @@ def plot_compare(run, other, outdir, *, formats=("png",), dpi=None) -> list[Path
         from dacdr.errors import RunError
         raise RunError(f"the comparison figure needs runs of the same followers: {len(run.followers)} against "
                        f"{len(other.followers)}")
+    mine, theirs = described([run, other])
     name = other.config["experiment"]["name"]
     if name == run.config["experiment"]["name"]:          # two runs of one experiment: the plant or what was set
-        name = describe(other)
-    return plot_adaptive(run, Path(outdir) / compare_name(other), compare=other, compare_label=name, formats=formats,
-                         dpi=dpi, title="\n".join(textwrap.wrap(
-                             f"{describe(run)} (solid) vs {describe(other)} (dashed): adaptive couplings", 80)))
+        name = theirs
+    return plot_adaptive(run, Path(outdir) / compare_name(other, run), compare=other, compare_label=name,
+                         formats=formats, dpi=dpi, title="\n".join(textwrap.wrap(
+                             f"{mine} (solid) vs {theirs} (dashed): adaptive couplings", 80)))
 
 
 def fig2_figure(case1, case2, nofilter):

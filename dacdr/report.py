@@ -189,14 +189,14 @@ def _img(png: Path, cls: str = "") -> str:
 def write_report(runs, out) -> Path:
     """Write ``out`` (an .html file) for the run directories ``runs``; its folder is made where
     missing, and the page is written under a hidden name and renamed when complete."""
-    from dacdr.figures import compare_name, describe, plot_compare
+    from dacdr.figures import compare_name, described, plot_compare
 
     out = Path(out)
     if out.is_dir():
         raise RunError(f"--out {shown(out)} is a directory; give the report's file name, such as "
                        f"{shown(out / 'report.html')}")
     loaded = [load_run(r) for r in runs]
-    names = [html.escape(describe(r)) for r in loaded]
+    names = [html.escape(d) for d in described(loaded)]
     flats = [_flatten(r.config) for r in loaded]
     differ = _differing(flats) if len(loaded) > 1 else []
     parts = ["<!doctype html><html><head><meta charset='utf-8'>"
@@ -233,7 +233,7 @@ def write_report(runs, out) -> Path:
         if compared:
             parts.append("<h2>Compared</h2>")
             for k, png in compared:
-                parts.append(f"<p>run 1 (solid) against run {k} (dashed): <code>{compare_name(loaded[k - 1])}</code></p>"
+                parts.append(f"<p>run 1 (solid) against run {k} (dashed): <code>{compare_name(loaded[k - 1], loaded[0])}</code></p>"
                              + _img(png, "wide compare"))
         for k, (r, src, flat) in enumerate(zip(loaded, runs, flats), start=1):
             parts.append(f"<h2>Run {k}: {names[k - 1]}</h2><p><code>{html.escape(shown(src))}</code></p>")

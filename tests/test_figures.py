@@ -116,7 +116,8 @@ def test_a_containment_runs_error_figure_draws_the_containment_error(paper_run):
 
 def test_two_runs_of_one_experiment_are_told_apart_in_the_comparison(mujoco_run, nofilter, tmp_path, monkeypatch):
     """The dashed run of a comparison is named by its experiment; where both runs are of the same
-    one (the same file on two plants), by its plant and what was set, as the titles name it."""
+    one (the same file on two plants), by its plant and what was set, as the titles name it; where
+    that reads the same too (one file run twice), by its folder, in the figure's name as well."""
     run, other = load_run(mujoco_run), load_run(nofilter)
     labels = []
     real = figures.adaptive_figure
@@ -126,10 +127,16 @@ def test_two_runs_of_one_experiment_are_told_apart_in_the_comparison(mujoco_run,
         labels.append([t for t in _legend_texts(fig.axes[0]) if "(dashed)" in t])
         return fig
     monkeypatch.setattr(figures, "adaptive_figure", recorded)
-    figures.plot_compare(run, run, tmp_path)
+    import shutil
+    again = load_run(shutil.copytree(mujoco_run, tmp_path / "again"))       # the same file, run into another folder
+    paths = figures.plot_compare(run, again, tmp_path)
     figures.plot_compare(run, other, tmp_path)
-    assert labels == [["$\\alpha_i$, paper-case2 on mujoco; set: experiment.duration = 2 (dashed)"],
+    assert labels == [["$\\alpha_i$, paper-case2 on mujoco; set: experiment.duration = 2 (again) (dashed)"],
                       ["$\\alpha_i$, paper-case2-nofilter (dashed)"]], labels
+    assert [p.name for p in paths] == ["alpha_b_vs_again.png"]
+    assert figures.described([run, again, other]) == [
+        f"paper-case2 on mujoco; set: experiment.duration = 2 ({mujoco_run.name})",
+        "paper-case2 on mujoco; set: experiment.duration = 2 (again)", figures.describe(other)]
 
 
 def test_titles_name_the_plant_and_what_was_set(mujoco_run, nofilter):
