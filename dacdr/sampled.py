@@ -207,7 +207,8 @@ def build_layers(setup: Setup, timing: Timing) -> Layers:
                           "out-neighbours hold what it last sent (on_loss = 'hold')")
     network = Network(setup.schedule, timing.control_dt, c.network, c.agent_faults, seed=seed,
                       payload=max(pr.P, 1), general=triggered)
-    sensing = Sensing(setup.schedule, timing.control_dt, c.sensing, seed=seed, n=pr.n, dropping=network.general)
+    sensing = Sensing(setup.schedule, timing.control_dt, c.sensing, seed=seed, n=pr.n, dropping=network.general,
+                      positions=exp.dynamics.positions)
     dead = agent_fault_periods(c.agent_faults, setup.graph.followers, timing.control_dt, modes=("dead",))
     N = setup.graph.n_followers
     return Layers(sensing, network, pr.P, dead, triggered, np.zeros((N, pr.P)) if triggered else None,

@@ -139,3 +139,29 @@ def test_a_layer_without_errors_of_its_own_runs_its_exact_function_and_measures_
                     if not drops[k][exact.edges.index((i, j))]:
                         want[i - 1] += w * (x[i] - x[j])
             np.testing.assert_allclose(a, want, rtol=0, atol=1e-12)
+
+
+def test_a_position_and_velocity_pair_applies_by_the_models_positions():
+    """``[sensing] noise``, ``bias`` (given or drawn) and ``walk`` give a [position, velocity] pair:
+    the first for the entries of x that ``[dynamics] positions`` names, the second for the others,
+    on a model of any size (a 2-D double integrator, x = (px, py, vx, vy), positions [0, 1]; an
+    oscillator, x = (q, q'), positions [0]), as Hill's x[0:3] and x[3:6].  One edge of weight 1: the
+    measured xi of zero states is the edge's error itself."""
+    from dacdr.faults.sensing import Sensing
+    from dacdr.faults.spec import SensingSpec
+    from dacdr.graphs import Digraph
+    g = Digraph.from_edges([0], [(1, 0)])
+    for n, positions in ((4, (0, 1)), (2, (0,)), (6, None)):
+        want = np.where(np.isin(np.arange(n), (0, 1, 2) if positions is None else positions), 0.01, 0.02)
+        zF, zL = np.zeros((1, n)), np.zeros((1, n))
+        s = Sensing(g, 1e-3, SensingSpec(noise=(0.01, 0.02)), seed=3, n=n, positions=positions)
+        white = np.stack([s.measure(k, zF, zL)[0] for k in range(4000)])
+        np.testing.assert_allclose(white.std(axis=0), want, rtol=0.05)          # 4000 draws: ~1.1 % of std
+        s = Sensing(g, 1e-3, SensingSpec(bias=(0.01, 0.02)), n=n, positions=positions)
+        np.testing.assert_array_equal(s.measure(0, zF, zL)[0], want)
+        s = Sensing(g, 1e-3, SensingSpec(bias_std=(0.01, 0.02)), seed=3, n=n, positions=positions)
+        drawn = s.measure(0, zF, zL)[0]
+        assert drawn.shape == (n,) and np.all(drawn != 0.0)
+        s = Sensing(g, 1e-3, SensingSpec(walk_std=(0.01, 0.02), walk_tau=1e-3), seed=3, n=n, positions=positions)
+        walk = np.stack([s.measure(k, zF, zL)[0] for k in range(4000)])      # tau = one period: near white
+        np.testing.assert_allclose(walk.std(axis=0), want, rtol=0.1)

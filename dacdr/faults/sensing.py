@@ -219,7 +219,7 @@ class Sensing:
     """
 
     def __init__(self, schedule, control_dt: float = 1.0, spec=None, *, seed: int = 0, n: int = 6,
-                 dropping: bool = False):
+                 dropping: bool = False, positions=None):
         from dacdr.faults.switching import Schedule, Mode
         if not isinstance(schedule, Schedule):
             schedule = Schedule((Mode(0, 0.0, schedule, ()),), schedule, None)
@@ -242,23 +242,30 @@ class Sensing:
         sp = spec
         noise = sp is not None and sp.noise is not None and any(sp.noise)
         walking = sp is not None and sp.walk_std is not None and any(sp.walk_std)
+        # a [position, velocity] pair per entry of x: the first for the entries ``positions`` names
+        # (``[dynamics] positions``; Hill's x[0:3]), the second for the others
+        is_pos = np.zeros(n, np.bool_)
+        is_pos[list(range(min(3, n)) if positions is None else positions)] = True
+
+        def per_entry(pair):
+            return np.where(is_pos, float(pair[0]), float(pair[1]))
         quantum = np.zeros(n)
         if sp is not None and sp.quantum is not None:
-            quantum[:3], quantum[3:] = sp.quantum[0], sp.quantum[1]
+            quantum[:] = per_entry(sp.quantum)
         quant = bool(np.any(quantum > 0))
         std = np.zeros(2 * n)                     # [white (n), walk (n)]
         if noise:
-            std[:3], std[3:n] = sp.noise[0], sp.noise[1]
+            std[:n] = per_entry(sp.noise)
         phi, drive = 0.0, np.zeros(n)
         if walking:
-            std[n:n + 3], std[n + 3:] = sp.walk_std[0], sp.walk_std[1]
+            std[n:] = per_entry(sp.walk_std)
             phi = math.exp(-control_dt / sp.walk_tau)
             drive = std[n:] * math.sqrt(1.0 - phi * phi)
         bias = np.zeros((E, n))
         if sp is not None and sp.bias is not None:
-            bias[:, :3], bias[:, 3:] = sp.bias[0], sp.bias[1]
+            bias[:, :] = per_entry(sp.bias)
         if sp is not None and sp.bias_std is not None and any(sp.bias_std):
-            scale = np.array([sp.bias_std[0]] * 3 + [sp.bias_std[1]] * 3)
+            scale = per_entry(sp.bias_std)
             for r, (i, j) in enumerate(edges):
                 bias[r] = scale * streams.generator(seed, "sensing.bias", i, j).standard_normal(n)
         biased = bool(np.any(bias != 0.0))
