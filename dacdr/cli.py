@@ -126,8 +126,7 @@ def _cmd_run(args) -> int:
     if args.threads is not None:                 # --threads N is [experiment] threads = N
         sets.append(f"experiment.threads={args.threads}")
     args.plant = _plant_given(args.plant, sets)
-    # --duration is experiment.duration for the file's checks too (a fault's time against the run's length)
-    exp = _load(args.file, sets + ([f"experiment.duration={args.duration!r}"] if args.duration is not None else []))
+    exp = _load(args.file, sets + _checked_as_run(args.plant, args.duration))
     video = {"width": args.width, "height": args.height, "fps": args.fps} if args.video else None
     live = None
     if args.live:                   # listening first: a port in use stops the run before it starts
@@ -175,7 +174,8 @@ def _cmd_warm(args) -> int:
     sets = list(args.set or ())
     args.plant = _plant_given(args.plant, sets)
     t0 = time.perf_counter()
-    exp = _load(args.file, sets + ([f"experiment.threads={args.threads}"] if args.threads is not None else []))
+    exp = _load(args.file, sets + ([f"experiment.threads={args.threads}"] if args.threads is not None else [])
+                + _checked_as_run(args.plant, None))
     threads = choose(exp.experiment.threads)
     with pinned(threads):
         made = warm(exp, plant=args.plant, beside=args.beside,
@@ -446,6 +446,14 @@ def _plant_given(plant: str | None, sets: list) -> str | None:
         return plant
     sets.append(f"experiment.plant={json.dumps(plant)}")
     return None
+
+
+def _checked_as_run(plant: str | None, duration: float | None) -> list:
+    """``--set`` items for a registered ``--plant`` and ``--duration``, so that the file is checked as
+    the run it makes (its real conditions against the plant that runs them, a fault's time against
+    the run's length), not only run so."""
+    return (([f"experiment.plant={json.dumps(plant)}"] if plant is not None else [])
+            + ([f"experiment.duration={duration!r}"] if duration is not None else []))
 
 
 def _port(text):

@@ -148,3 +148,18 @@ def test_times_and_delays_are_checked_against_the_duration_given_on_the_command_
         assert main(["run", str(f), "--duration", "5", "--out", str(tmp_path / "run")]) == 2
         assert capsys.readouterr().err.strip().splitlines() == [f"dacdr: error: {said}"]
         assert list(tmp_path.iterdir()) == [f]
+
+
+def test_a_file_on_the_linear_plant_runs_its_conditions_on_the_plant_given_on_the_command_line(tmp_path, capsys, case2):
+    """A file that says ``plant = "linear"`` and has real conditions is refused as it is, and runs
+    them with ``--plant linear-sampled`` (the file checked as the run it makes)."""
+    doc = put(put(case2, "sensing", noise=[0.01, 0.001]), "experiment", plant="linear")
+    f = tmp_path / "lin.toml"
+    f.write_text(dumps_toml(doc))
+    assert main(["run", str(f), "--duration", "0.1", "--no-figures", "--out", str(tmp_path / "refused")]) == 2
+    assert "takes no real conditions; got sensing.noise" in capsys.readouterr().err
+    assert main(["run", str(f), "--plant", "linear-sampled", "--duration", "0.1", "--no-figures", "--out",
+                 str(tmp_path / "run")]) == 0
+    import json
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["plant"] == "linear-sampled" and summary["faults"]["sensing"]["noise"] == [0.01, 0.001]
