@@ -282,6 +282,16 @@ def _say_what_does_not_apply(exp: Experiment, schedule: Schedule) -> tuple:
     return tuple(said)
 
 
+def design_record(des: Design, graph: Digraph) -> dict:
+    """The design as ``dacdr design --json`` and a run's log give it (``run.design``): the gains and
+    checks, and for a containment (more than one leader) where each follower goes, W (Theorem 3)."""
+    d = des.to_dict()
+    if graph.n_leaders > 1:
+        d["containment"] = {"followers": list(graph.followers), "leaders": list(graph.leaders),
+                            "W": graph.containment_weights.tolist()}
+    return d
+
+
 def split_initial_x(setup: Setup):
     """Initial x (ascending id) split into followers (N, n) and leaders (M, n), ascending id each."""
     x = setup.initial["x"]

@@ -40,7 +40,7 @@ def _load(file, sets=()):
 
 
 def _cmd_design(args) -> int:
-    from dacdr.assembly import build_design, build_protocol, protocol_checks
+    from dacdr.assembly import build_design, build_protocol, design_record, protocol_checks
     from dacdr.design import bound_applies
 
     given = _load(args.file, args.set)
@@ -51,10 +51,7 @@ def _cmd_design(args) -> int:
     graph, model, S, des = build_design(exp, schedule)
     protocol = build_protocol(exp, graph, model, S, des)
     checks = protocol_checks(exp, graph, des, schedule, protocol)
-    d = des.to_dict()
-    if graph.n_leaders > 1:                           # Theorem 3: where each follower goes
-        d["containment"] = {"followers": list(graph.followers), "leaders": list(graph.leaders),
-                            "W": graph.containment_weights.tolist()}
+    d = design_record(des, graph)                     # with Theorem 3's W, where each follower goes
     for name, passed, detail in checks:
         d["checks"][name] = {"passed": bool(passed), "detail": detail}
     p = exp.protocol

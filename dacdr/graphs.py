@@ -88,7 +88,8 @@ class Digraph:
             raise GraphError("the graph has no followers: add edges [receiver, sender] into followers")
         both = sorted(set(leaders) & set(followers))
         if both:
-            raise GraphError(f"agents {_fmt(both)} are listed both as leaders and followers")
+            raise GraphError(f"{named('agent', both)} " + ("is listed both as a leader and as a follower" if len(both) == 1
+                                                           else "are listed both as leaders and as followers"))
         if weights is None:
             weights = (1.0,) * len(edges)
         else:

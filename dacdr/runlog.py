@@ -481,7 +481,8 @@ class Run:
     config : dict
         The resolved experiment file.
     design : dict
-        Same keys as ``dacdr design --json``.
+        The keys of ``dacdr design --json`` (a containment's W in ``["containment"]["W"]``) but its
+        ``protocol``, which :attr:`config` and :attr:`layout` hold.
     summary : dict or None
         ``summary.json`` when a run directory was given.
     path : Path

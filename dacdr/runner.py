@@ -28,7 +28,7 @@ from dacdr.metrics import RunningSummary
 from dacdr.models import units
 from dacdr.plants import plant as plant_kind
 from dacdr.runlog import RunWriter, load_run, run_metadata
-from dacdr.assembly import Setup, build_setup
+from dacdr.assembly import Setup, build_setup, design_record
 
 __all__ = ["run_experiment", "log_times", "simulate", "warm_up"]
 
@@ -481,7 +481,7 @@ def _open_log(tmp: Path, exp: Experiment, resolved: Experiment, setup: Setup, co
         attachments[f"protocol/{Path(where).name}"] = ("text/x-python", Path(where).read_bytes())
     attachments.update(plant_kind(e.plant).files())
     graphs = [(m.start, [list(ed) for ed in m.graph.edges]) for m in setup.schedule.modes]
-    return RunWriter(tmp / "run.mcap", config_toml=config_toml, design=setup.design.to_dict(), layout=layout,
+    return RunWriter(tmp / "run.mcap", config_toml=config_toml, design=design_record(setup.design, setup.graph), layout=layout,
                      metadata=run_metadata(e.plant, exp.source), attachments=attachments, graphs=graphs,
                      events=scheduled_events(setup), context=live.context if live is not None else None)
 

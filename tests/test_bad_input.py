@@ -42,6 +42,8 @@ CASES = [
      r"followers are the agents the edges name"),
     ("edge into a leader", lambda d: edit(d, "graph", "edges", d["graph"]["edges"] + [[0, 3]]),
      r"leader 0 has in-edges \[\[0, 3\]\]"),
+    ("a leader listed as a follower", lambda d: edit(d, "graph", "followers", [0, 1, 2, 3, 4, 5]),
+     r"agent 0 is listed both as a leader and as a follower$"),
     ("self-loop", lambda d: edit(d, "graph", "edges", d["graph"]["edges"] + [[2, 2]]),
      r"self-loops are not allowed: edges into themselves at agent 2$"),
     ("unknown agent", lambda d: edit(edit(d, "graph", "followers", [1, 2, 3, 4, 5]), "graph", "edges",

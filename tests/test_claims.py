@@ -81,6 +81,9 @@ def test_containment_followers_reach_the_hull(paper_run, plant):
     in-neighbours, the fixed point that puts it in the leaders' convex hull."""
     run = paper_run("containment", plant)
     W = _W(run)
+    # the run's own design (its log's, as dacdr design --json gives it) has the same W
+    assert run.design["containment"]["leaders"] == run.leaders
+    np.testing.assert_allclose(run.design["containment"]["W"], W, rtol=0, atol=1e-12)
     lead = np.isin(run.agents, run.leaders)
     target = np.einsum("ij,tjk->tik", W, run.x[:, lead])
     err = stacked(run.x[:, ~lead] - target)
