@@ -637,8 +637,11 @@ class PythonEquations:
         v = self._apply("send_when", _Binder(self.lay, "send_when", ("t", "e", "sent", "message")), q,
                         {"t": t, "e": e, "sent": sent, "message": message}, i)
         if not isinstance(v, (bool, np.bool_)):
-            raise ProtocolError(f"{self.lay.protocol.label()}: send_when() returned {type(v).__name__}; expected a "
-                                "boolean (True: the agent sends now)")
+            shape = f" of shape {np.shape(v)}" if np.ndim(v) else ""
+            hint = (": one test of the whole message, a norm (sq(theta - sent) > delta * delta) or np.any(...)"
+                    if np.ndim(v) else "")
+            raise ProtocolError(f"{self.lay.protocol.label()}: send_when() returned {type(v).__name__}{shape}; expected a "
+                                f"boolean (True: the agent sends now){hint}")
         return bool(v)
 
     def rates_jacobian(self, q, xi, e, t, i):

@@ -23,6 +23,7 @@ import importlib.util
 import inspect
 import logging
 import sys
+import traceback
 from pathlib import Path
 
 import numpy as np
@@ -76,6 +77,10 @@ def load_class(spec: str) -> type:
                 detail = f"{type(exc).__name__}: {exc}"
                 if isinstance(exc, SyntaxError):
                     detail = f"SyntaxError: {exc.msg} (line {exc.lineno})"
+                else:                        # the file's own line it was at (the last of its frames)
+                    lines = [tb.lineno for tb in traceback.extract_tb(exc.__traceback__)
+                             if Path(tb.filename).resolve() == path.resolve()]
+                    detail += f" (line {lines[-1]})" if lines else ""
                 raise ProtocolError(f"importing {path} failed: {detail}") from None
             finally:
                 sys.path.remove(folder)

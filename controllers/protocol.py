@@ -175,6 +175,17 @@ def _initial_text(initial) -> str:
     return repr(initial)
 
 
+def _numbers(v) -> bool:
+    """A number, or a list (array) of numbers at any depth: what a parameter's default may be."""
+    if isinstance(v, (bool, np.bool_)):
+        return False
+    if isinstance(v, (int, float, np.integer, np.floating)):
+        return True
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return len(v) > 0 and all(_numbers(x) for x in v)
+    return False
+
+
 class Param:
     """A parameter of a protocol: a key of ``[protocol]``.
 
@@ -199,6 +210,9 @@ class Param:
                  unit: str = "", doc: str = ""):
         self.default = default
         self.boolean = isinstance(default, (bool, np.bool_))
+        if not (default is REQUIRED or self.boolean or _numbers(default)):
+            raise ProtocolError(f"Param: the default {default!r:.60} is {_type_name(default)}; expected a number (or a "
+                                "list of them, for a matrix or per-agent parameter), true or false, or no default")
         self.per_agent = bool(per_agent)
         self.shape = None if shape is None else tuple(_size(s, "Param shape") for s in shape)
         if self.boolean and (self.shape is not None or self.per_agent):

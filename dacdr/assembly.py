@@ -165,9 +165,14 @@ def build_protocol(exp: Experiment, graph: Digraph, model: LinearModel, S: np.nd
               "Gamma": des.Gamma, "L": des.L, "F": des.F, "c": des.c}
     p = exp.protocol
     try:
-        return bind(p.protocol, design=design, S=S, params=p.params, dims=exp.dims(), ids=graph.followers)
+        bound = bind(p.protocol, design=design, S=S, params=p.params, dims=exp.dims(), ids=graph.followers)
     except ProtocolError as exc:
         raise ConfigError(_located(p, str(exc))) from None
+    net = exp.conditions.network
+    if bound.triggered and net is not None and any(ls.on_loss != "hold" for ls in [net.default, *net.links.values()]):
+        raise ConfigError(f"network.on_loss = 'zero' with {bound.label()}, which decides when it sends: its "
+                          "out-neighbours hold what it last sent (on_loss = 'hold')")
+    return bound
 
 
 def _located(p, msg: str) -> str:
@@ -265,6 +270,10 @@ def _say_what_does_not_apply(exp: Experiment, schedule: Schedule) -> tuple:
                         "exactly and ignores it")
         if c.mismatch is not None and c.mismatch.inertia > 0 and "inertia" not in applies:
             said.append(f"mismatch.inertia has no effect on {plant} (no attitude); it applies on {those('inertia')}")
+    if not plant_kind(plant).sampled and exp.protocol.protocol.equation("send_when") is not None:
+        said.append(f"protocol {exp.protocol.protocol.name!r} decides when it sends (send_when), and the {plant} plant "
+                    "is continuous in time: every agent's message is there at every instant, the trigger and its "
+                    "parameters are not applied; run it on a sampled plant (linear-sampled or mujoco)")
     o = exp.orbit
     if o is not None and o.exact and "orbit" not in applies:
         said.append(f"[orbit] gravity = {o.gravity!r} applies to the {those('orbit')} plant; {plant} runs the linear "

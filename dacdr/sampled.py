@@ -200,11 +200,7 @@ def build_layers(setup: Setup, timing: Timing) -> Layers:
     """The layers of a sampled run of ``setup``, their random streams keyed by its seed."""
     exp, pr = setup.experiment, setup.protocol
     c, seed = exp.conditions, exp.experiment.seed
-    triggered = pr.triggered
-    if triggered and c.network is not None and any(ls.on_loss != "hold" for ls in
-                                                    [c.network.default, *c.network.links.values()]):
-        raise ConfigError(f"network.on_loss = 'zero' with {pr.label()}, which decides when it sends: its "
-                          "out-neighbours hold what it last sent (on_loss = 'hold')")
+    triggered = pr.triggered                   # (a trigger with on_loss = 'zero' was refused: build_protocol)
     network = Network(setup.schedule, timing.control_dt, c.network, c.agent_faults, seed=seed,
                       payload=max(pr.P, 1), general=triggered)
     sensing = Sensing(setup.schedule, timing.control_dt, c.sensing, seed=seed, n=pr.n, dropping=network.general,

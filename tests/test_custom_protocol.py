@@ -364,6 +364,15 @@ MyAdaptive.rates_jacobian = staticmethod(wrong_jacobian)
                                       r"signature: >>> setitem\(array\(float64, 1d, C\), int64, complex128\) \(the "
                                       r"derivatives call it with complex numbers: where it fills an array it made real, "
                                       r"np.zeros\(...\), make that array from its input instead, v \* 0.0\)$"),
+    "a parameter's default of the wrong type": (MINE.replace("sigma = Param(0.5,", 'sigma = Param("0.5",'), "MyAdaptive",
+                                                r"importing .*broken.py failed: ProtocolError: Param: the default '0.5' "
+                                                r"is a string; expected a number .* \(line 40\)$"),
+    "a trigger that gives an array": (MINE.replace("    def constants(A, B, K, L, c):",
+                                                   "    def send_when(theta, sent):\n        return abs(theta - sent) > 0.1"
+                                                   "\n\n    def constants(A, B, K, L, c):"), "MyAdaptive",
+                                      r"protocol 'MyAdaptive' \(broken.py\): send_when\(\) returned ndarray of shape "
+                                      r"\(6,\); expected a boolean \(True: the agent sends now\): one test of the whole "
+                                      r"message, a norm \(sq\(theta - sent\) > delta \* delta\) or np.any\(...\)$"),
     "abs of an array": (MINE.replace("    return mv(Acl, theta) + (alpha", "    return abs(mv(Acl, theta)) + (alpha"),
                         "MyAdaptive", r"numba cannot compile its equations \(the rate of theta \(theta_rate\(\)\), "
                                       r"broken.py, line 10\): TypingError: No implementation of function "

@@ -168,3 +168,29 @@ def test_event_triggers_in_the_compiled_loop_are_the_python_loops():
         np.testing.assert_array_equal(runs[True][0][key], runs[False][0][key], err_msg=key)
     assert runs[True][2] == runs[False][2]
     assert 0 < sum(ln["sent"] for ln in runs[True][2]) < 6 * 51
+
+
+def test_a_trigger_is_said_where_it_cannot_act(capsys, tmp_path):
+    """A protocol that decides when it sends (event_triggered's send_when): on the linear plant,
+    continuous in time, its trigger does not act, said in one warning and in the summary's
+    conditions_not_applied; ``dacdr design`` refuses it with on_loss = 'zero', as ``dacdr run`` does
+    (its out-neighbours hold what it last sent)."""
+    import warnings
+
+    from dacdr.assembly import ConditionsWarning, build_setup
+    from dacdr.config import load_experiment
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        setup = build_setup(load_experiment(LIT / "event_triggered.toml",
+                                            [("experiment.plant", "linear")]).resolve())
+    lines = [str(w.message) for w in said if issubclass(w.category, ConditionsWarning)]
+    assert lines == list(setup.not_applied) and len(lines) == 1, lines
+    assert lines[0].startswith("protocol 'event_triggered' decides when it sends (send_when), and the linear plant "
+                               "is continuous in time") and "linear-sampled or mujoco" in lines[0]
+    for command in ("design", "run"):
+        out = ["--out", str(tmp_path / "run")] if command == "run" else []
+        assert main([command, str(LIT / "event_triggered.toml"), "--set", 'network.on_loss="zero"', *out]) == 2
+        err = [ln for ln in capsys.readouterr().err.splitlines() if not ln.startswith("dacdr: running")]
+        assert err == ["dacdr: error: network.on_loss = 'zero' with protocol 'event_triggered' (event_triggered.py), "
+                       "which decides when it sends: its out-neighbours hold what it last sent (on_loss = 'hold')"], err
+    assert list(tmp_path.iterdir()) == []
