@@ -638,7 +638,8 @@ class PythonEquations:
                         {"t": t, "e": e, "sent": sent, "message": message}, i)
         if not isinstance(v, (bool, np.bool_)):
             shape = f" of shape {np.shape(v)}" if np.ndim(v) else ""
-            hint = (": one test of the whole message, a norm (sq(theta - sent) > delta * delta) or np.any(...)"
+            hint = (": one test of the whole message, a norm (sq(x - sent) > delta * delta for a sent state x) or "
+                    "np.any(...)"
                     if np.ndim(v) else "")
             raise ProtocolError(f"{self.lay.protocol.label()}: send_when() returned {type(v).__name__}{shape}; expected a "
                                 f"boolean (True: the agent sends now){hint}")

@@ -372,7 +372,7 @@ MyAdaptive.rates_jacobian = staticmethod(wrong_jacobian)
                                                    "\n\n    def constants(A, B, K, L, c):"), "MyAdaptive",
                                       r"protocol 'MyAdaptive' \(broken.py\): send_when\(\) returned ndarray of shape "
                                       r"\(6,\); expected a boolean \(True: the agent sends now\): one test of the whole "
-                                      r"message, a norm \(sq\(theta - sent\) > delta \* delta\) or np.any\(...\)$"),
+                                      r"message, a norm \(sq\(x - sent\) > delta \* delta for a sent state x\) or np.any\(...\)$"),
     "abs of an array": (MINE.replace("    return mv(Acl, theta) + (alpha", "    return abs(mv(Acl, theta)) + (alpha"),
                         "MyAdaptive", r"numba cannot compile its equations \(the rate of theta \(theta_rate\(\)\), "
                                       r"broken.py, line 10\): TypingError: No implementation of function "
