@@ -112,6 +112,9 @@ def simulate(setup: Setup, *, progress=None, sink=None, keep: bool = True):
     info["diverged"] = result.diverged
     if result.layers.network.general:
         info["links"] = result.layers.network.link_stats()
+        # the totals as scalars: a campaign's table has a column of each (a trigger's threshold swept)
+        info["messages_sent"] = sum(ln["sent"] for ln in info["links"])
+        info["messages_delivered"] = sum(ln["delivered"] for ln in info["links"])
     return result.outputs, info
 
 
@@ -122,7 +125,8 @@ RUN_KEYS = frozenset({
     "peak_control_time", "peak_control_agent", "final_alpha", "final_b", "final_states",
     "name", "plant", "protocol", "protocol_class", "observer", "protocol_params", "duration", "seed", "overrides",
     "n_followers", "n_leaders", "samples", "simulated_until", "wall_time_s",
-    "threads", "controller_split_periods", "interrupted", "diverged", "links", "orbit", "faults",
+    "threads", "controller_split_periods", "interrupted", "diverged", "links", "messages_sent", "messages_delivered",
+    "orbit", "faults",
     "conditions_not_applied"})
 
 

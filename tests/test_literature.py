@@ -128,6 +128,9 @@ def test_event_triggered_sends_few_messages_and_converges_within_its_bound():
     out, info, setup = _simulate(_doc("event_triggered"), plant="linear-sampled")
     sent = _links(info)
     assert len(sent) == 6 and all(0 < v < 0.1 * 4001 for v in sent.values()), sent
+    # the totals, scalars of the summary (a campaign's columns), are the links' sums
+    assert info["messages_sent"] == sum(sent.values())
+    assert info["messages_delivered"] == sum(ln["delivered"] for ln in info["links"]) > 0
     err = np.sqrt(np.sum(out["xi"] ** 2, axis=(1, 2)))
     assert err[-1] < 1e-3 and err[0] > 10.0
 
