@@ -26,7 +26,7 @@ from dacdr.errors import RunError, RunTimeout, StorageError
 from dacdr.files import why_not_written
 from dacdr.metrics import RunningSummary
 from dacdr.models import units
-from dacdr.plants import plant as plant_kind
+from dacdr.plants import plant as plant_kind, said
 from dacdr.runlog import RunWriter, load_run, run_metadata
 from dacdr.assembly import Setup, build_setup, design_record
 
@@ -134,8 +134,7 @@ def _plant_info(setup: Setup, p) -> dict:
     """The sampled plant ``p``'s ``info()``: a RunError in one line where it is not a dict or gives
     a key of the run's own summary (:data:`RUN_KEYS`), which would overwrite the run's number."""
     info = p.info()
-    cls = type(p)
-    plant = f"the plant {setup.experiment.experiment.plant!r} ({cls.__module__}.{cls.__qualname__})"
+    plant = said(setup.experiment.experiment.plant, p)
     if not isinstance(info, dict):
         raise RunError(f"{plant}: info() gave a {type(info).__name__}; expected a dict of what the run's summary "
                        "says of the plant")

@@ -39,6 +39,7 @@ from dacdr.faults.actuation import NEVER, cut_dead
 from dacdr.faults.spec import agent_fault_periods
 from dacdr.faults.network import Network
 from dacdr.faults.sensing import Sensing
+from dacdr.plants import said
 from dacdr.assembly import Setup, initial_q, log_sample, stack_samples
 
 __all__ = ["Timing", "check_rates", "Layers", "build_layers", "run_sampled", "SampledRun", "WHOLE_PERIODS",
@@ -321,8 +322,7 @@ class _Loop:
         the controllers would raise somewhere below it."""
         g, n = self.setup.graph, self.setup.model.n
         want = ((len(g.followers), n), (len(g.leaders), n))
-        cls = type(self.plant)
-        plant = f"the plant {self.setup.experiment.experiment.plant!r} ({cls.__module__}.{cls.__qualname__})"
+        plant = said(self.setup.experiment.experiment.plant, self.plant)
         if not isinstance(measured, (tuple, list)) or len(measured) != 2:
             what = (f"a {type(measured).__name__} of {len(measured)}" if isinstance(measured, (tuple, list)) else
                     f"a {type(measured).__name__}" + (f" of shape {np.shape(measured)}" if np.ndim(measured) else ""))

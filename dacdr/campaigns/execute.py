@@ -173,17 +173,18 @@ def execute_run(task: dict) -> dict:
 # ----------------------------------------------------------------------------- the driver
 def _check_dir(campaign, out: Path, resume: bool, keep: str | None = None) -> CampaignDir:
     """The directory a campaign may go into (nothing is written here); a resume given another
-    ``keep`` than the campaign's runs keep (:func:`kept`) is refused."""
+    ``keep`` than the campaign's runs keep (:func:`_header`) is refused."""
     cdir = CampaignDir(out)
     if resume:
         if not cdir.campaign.is_file():
             raise RunError(f"--resume {shown(out)}: no campaign.toml there (not a campaign directory, or one whose "
                            "start could not write it: start it again without --resume)")
-        stored = cdir.campaign.read_text().splitlines()[1].removeprefix("# hash = ").strip()
+        header = _header(cdir)
+        stored = header.get("hash")
         if stored != campaign.hash:
             raise ConfigError(f"--resume {shown(out)}: the campaign changed since it started (hash {stored}, now "
                               f"{campaign.hash}: its file or its experiment's); start it in another directory")
-        was = kept(cdir)
+        was = header.get("keep")
         if keep is not None and was is not None and keep != was:
             raise ConfigError(f"--resume {shown(out)} --keep {keep}: the campaign keeps {was} (it started with --keep "
                               f"{was}), and its runs would be kept two ways; leave --keep out, or give --keep {was}")
@@ -192,13 +193,18 @@ def _check_dir(campaign, out: Path, resume: bool, keep: str | None = None) -> Ca
     return cdir
 
 
-def kept(cdir: CampaignDir) -> str | None:
-    """What the runs of the campaign in ``cdir`` keep, ``logs`` or ``summaries``, as its start wrote it
-    into ``campaign.toml`` (None where it did not say: a campaign started before it was written)."""
-    for line in cdir.campaign.read_text().splitlines()[:4]:
-        if line.startswith("# keep = "):
-            return line.removeprefix("# keep = ").strip()
-    return None
+def _header(cdir: CampaignDir) -> dict:
+    """What the comment lines opening ``campaign.toml`` say (``Campaign.to_toml``): its ``hash``,
+    and ``keep``, what its runs keep (absent from a campaign started before it was written)."""
+    out = {}
+    for line in cdir.campaign.read_text().splitlines():
+        if not line.startswith("#"):
+            break
+        key, eq, value = line.lstrip("# ").partition(" = ")
+        if eq:
+            out[key] = value.strip()
+    return out
+
 
 
 @contextmanager
@@ -463,7 +469,7 @@ def run_campaign(path, out=None, *, workers: int | None = None, scheduler: str |
     runs = campaign.runs()                                   # every run checked before anything is written
     cdir = _check_dir(campaign, out, resume, keep)
     if keep is None:
-        keep = (kept(cdir) if resume else None) or "logs"
+        keep = (_header(cdir).get("keep") if resume else None) or "logs"
     unique = {}
     for r in runs:
         unique.setdefault(r.run_id, r)

@@ -259,6 +259,12 @@ def _within(delay: float, where: str, duration: float, what: str) -> float:
     return delay
 
 
+def _arrives(spec, where: str, duration: float, what: str) -> None:
+    """A channel's earliest arrival, its delay and jitter's lower bound, within the run (:func:`_within`)."""
+    lo = spec.jitter[0] if spec.jitter else 0.0
+    _within(spec.delay + lo, f"{where}.delay" + (" + jitter's lower bound" if lo else ""), duration, what)
+
+
 def _time(tbl, key, where, duration, *, required=True):
     """A time in [0, duration): when something happens in the run."""
     if key not in tbl:
@@ -344,8 +350,7 @@ def _channel(t, where, base: LinkSpec | None) -> LinkSpec:
 
 def _network(t, edges, leaders, duration) -> NetworkSpec:
     default = _channel(t, "network", None)
-    _within(default.delay + (default.jitter[0] if default.jitter else 0.0), "network.delay" + (
-        " + jitter's lower bound" if default.jitter and default.jitter[0] else ""), duration, "message")
+    _arrives(default, "network", duration, "message")
     links = {}
     for i, lt in enumerate(_tables(t.get("link", []), "network.link", _LINK_KEYS)):
         w = f"network.link[{i}]"
@@ -361,8 +366,7 @@ def _network(t, edges, leaders, duration) -> NetworkSpec:
             raise ConfigError(f"{w}.edge = {list(e)} is a leader's edge: leaders send no messages (theta_0 = 0 is "
                               "known), so only links between followers carry messages")
         spec = _channel(lt, w, default)
-        _within(spec.delay + (spec.jitter[0] if spec.jitter else 0.0), f"{w}.delay" + (
-            " + jitter's lower bound" if spec.jitter and spec.jitter[0] else ""), duration, "message on this link")
+        _arrives(spec, w, duration, "message on this link")
         down = []
         intervals = lt.get("down", [])
         if not isinstance(intervals, list):

@@ -125,7 +125,16 @@ class Plant:
 #: arguments (None: the inputs u, else the period dt) and keywords
 _SAMPLED_METHODS = {"measure": ((), ()), "apply": ((None,), ("period",)), "advance": ((0.0,), ()),
                     "extras": ((), ()), "info": ((), ())}
-_SHAPES = ("measure()", "apply(u, *, period)", "advance(dt)", "extras()", "info()")
+#: how each is called, as the refusals say it: measure(), apply(u, *, period), ...
+_SHAPES = tuple(f"{m}({', '.join(['u' if a is None else 'dt' for a in args] + (['*', *kws] if kws else []))})"
+                for m, (args, kws) in _SAMPLED_METHODS.items())
+
+
+def said(name: str, obj) -> str:
+    """A plant as a refusal names it: ``the plant 'toy' (toy_plant.ToyPlant)``, its registered
+    ``name`` and the class of ``obj`` (the plant made for the run)."""
+    cls = type(obj)
+    return f"the plant {name!r} ({cls.__module__}.{cls.__qualname__})"
 
 
 def _takes(method, args, kwargs) -> bool:
