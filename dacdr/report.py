@@ -217,9 +217,12 @@ def write_report(runs, out) -> Path:
     parts.append("<h2>Metrics</h2><div class='scroll'><table id='metrics'><tr><th>metric</th>" + "".join(
         f"<th>run {k + 1}: {n}</th>" for k, n in enumerate(names)) + "</tr>")
     unit = _units(loaded)
-    for key, label in _METRICS:
-        label = label.format(**unit)
-        values = [(r.summary or {}).get(key) for r in loaded]
+    own = dict.fromkeys(k for r in loaded for k in ((r.summary or {}).get("final_states") or {}) if k != "alpha")
+    rows = [(key, label.format(**unit), (lambda s, key=key: s.get(key))) for key, label in _METRICS]
+    rows += [(f"final_{k}", f"final {k} (the protocol's state)", (lambda s, k=k: (s.get("final_states") or {}).get(k)))
+             for k in own]                    # a protocol's own scalar states (alpha has its row above)
+    for key, label, value in rows:
+        values = [value(r.summary or {}) for r in loaded]
         cls = " class='diff'" if len(loaded) > 1 and len({json.dumps(v) for v in values}) > 1 else ""
         parts.append(f"<tr{cls}><td>{label}</td>" + "".join(f"<td>{_fmt(v)}</td>" for v in values) + "</tr>")
     parts.append("</table></div>")

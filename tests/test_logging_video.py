@@ -199,6 +199,12 @@ def test_report_html(tmp_path, mujoco_run):
     assert "<h2>Metrics</h2>" in page and "paper-case2" in page and "data:image/png;base64," in page
     assert "lambda0 = 1.79" in page
     assert "rho_min" not in page                 # Theorem 1's bound: not beside the adaptive protocol's design
+    # the protocol's own scalar state b (alpha has its row): its final value per follower, as summary.json has it
+    import re
+    b = json.loads((mujoco_run / "summary.json").read_text())["final_states"]["b"]
+    row = re.search(r"<tr[^>]*><td>final b \(the protocol's state\)</td><td>([^<]*)</td></tr>", page)
+    assert row is not None and row.group(1) == ", ".join(f"{v:.4g}" for v in b), page[page.index("<h2>Metrics"):][:3000]
+    assert "<td>final alpha (the protocol's state)</td>" not in page          # alpha: its own row
 
 
 def test_report_says_theorem_1s_bound_beside_the_static_coupling(tmp_path, paper_dir):
