@@ -198,6 +198,9 @@ class _Decor:
     rounding (``tests/test_video_camera.py::test_bulk_decor_is_what_mujoco_writes``).
     """
 
+    _MARKS = (0x5A3C0000, 0x3C5A0000)     # the values the layout probe writes (mark + i for int i)
+    _INTS = ("type", "dataid", "objtype", "objid", "category", "matid", "texid", "texuniform", "texcoord", "segid")
+
     def __init__(self, scn, start: int, stride: int, fields: dict):
         import ctypes
         base = _address(scn.geoms[0].size) + start
@@ -212,28 +215,40 @@ class _Decor:
     def make(cls, scn):
         """A writer for ``scn``, or None where the layout of ``mjvGeom`` is not the one expected."""
         import mujoco
-        probe = mujoco.MjvScene(mujoco.MjModel.from_xml_string("<mujoco/>"), maxgeom=2)
+        # three geoms: the middle one is probed, and the window read is the stride of bytes before
+        # its size, all inside the scene's own array (the first geom's tail and its own head), so
+        # nothing outside it can be read; it is zeroed first, since a new scene's geoms are not
+        # (a freed earlier probe's marks were found in them)
+        probe = mujoco.MjvScene(mujoco.MjModel.from_xml_string("<mujoco/>"), maxgeom=3)
         g0, g1 = probe.geoms[0], probe.geoms[1]
         stride = _address(g1.size) - _address(g0.size)
-        base = _address(g0.size)
-        ints = ("type", "dataid", "objtype", "objid", "category", "matid", "texid", "texuniform", "texcoord", "segid")
+        base = _address(g1.size)
+        ints = cls._INTS
+        if stride <= 0 or stride % 4:
+            return None
         try:
-            for i, name in enumerate(ints):
-                setattr(g0, name, 1000 + i)
             import ctypes
-            window = np.frombuffer((ctypes.c_uint8 * 128).from_address(base - 128), np.int32)
-            offsets = []
-            for i, name in enumerate(ints):
-                hit = np.flatnonzero(window == 1000 + i)
-                if len(hit) != 1:
+            window = np.frombuffer((ctypes.c_uint8 * stride).from_address(base - stride), np.int32)
+            window[:] = 0
+            offsets = None
+            for mark in cls._MARKS:                     # twice, with other values, to be sure
+                for i, name in enumerate(ints):
+                    setattr(g1, name, mark + i)
+                found = []
+                for i, name in enumerate(ints):
+                    hit = np.flatnonzero(window == mark + i)
+                    if len(hit) != 1:
+                        return None
+                    found.append(4 * int(hit[0]) - stride)
+                if offsets is not None and found != offsets:
                     return None
-                offsets.append(4 * int(hit[0]) - 128)
+                offsets = found
         except (TypeError, AttributeError, ValueError):
             return None
         start = min(offsets)
-        fields = {name: (_address(getattr(g0, name)) - base - start) // 4 for name in ("size", "pos", "mat", "rgba")}
+        fields = {name: (_address(getattr(g1, name)) - base - start) // 4 for name in ("size", "pos", "mat", "rgba")}
         ends = [fields["mat"] * 4 + 36, fields["rgba"] * 4 + 16, fields["pos"] * 4 + 12]
-        if start >= 0 or stride <= 0 or max(ends) > stride or start % 4:
+        if start >= 0 or max(ends) > stride or start % 4:
             return None
         return cls(scn, start, stride, fields)
 

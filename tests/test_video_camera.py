@@ -109,6 +109,38 @@ _GEOM_FIELDS = ("type", "dataid", "objtype", "objid", "category", "matid", "texi
                 "modelrbound")
 
 
+def test_decor_layout_is_found_every_time():
+    """The layout of ``mjvGeom`` is found on every try, and the same, even where the memory of a
+    new probe held the probe's own marks before: a new scene's geoms are not zeroed, and memory
+    freed by an earlier probe, its marks still in it, once made a try fail (seen in CI; 3 of 3000
+    tries in one process). Here two scenes whose every geom holds the marks are freed before each
+    of 1500 tries (without the probe's zeroing of its window, a try in the first few hundred fails)."""
+    import mujoco
+    from dacdr.render import _Decor
+
+    m = mujoco.MjModel.from_xml_string("<mujoco/>")
+    scn = mujoco.MjvScene(m, maxgeom=10)
+    first = _Decor.make(scn)
+    assert first is not None, "the layout of mjvGeom was not found"
+    marks = getattr(_Decor, "_MARKS", (1000,))
+    for k in range(1500):
+        poison = [mujoco.MjvScene(m, maxgeom=3) for _ in range(2)]
+        for j, p in enumerate(poison):
+            mark = marks[(k + j) % len(marks)]
+            for g in p.geoms:
+                for i, name in enumerate(getattr(_Decor, "_INTS", ())):
+                    setattr(g, name, mark + i)
+        del poison, p, g
+        d = _Decor.make(scn)
+        assert d is not None, f"the layout of mjvGeom was not found on try {k + 1}"
+        assert d.raw.shape == first.raw.shape and _address(d.size) == _address(first.size)
+        assert _address(d.rgba) == _address(first.rgba) and _address(d.mat) == _address(first.mat)
+
+
+def _address(a):
+    return a.__array_interface__["data"][0]
+
+
 def test_bulk_decor_is_what_mujoco_writes():
     """Lines and spheres written in bulk (one geom made by MuJoCo, copied, then its size, position,
     orientation and colour written as arrays) are, field by field, what ``mjv_initGeom`` and
