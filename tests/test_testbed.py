@@ -427,14 +427,14 @@ _SAMPLED: dict = {}
 
 
 def _sampled_vs_continuous(paper_dir, ref, paper_run):
-    """Case 2 on mujoco at 1 kHz (the experiment's own rates: the session's run of it) and at 10 kHz
-    (run once, until 2 s past the reference's convergence time: ten times the steps of the 1 kHz
+    """Case 2 on mujoco at 1 kHz (the experiment's own rates: the session's run of it) and at 5 kHz
+    (run once, until 2 s past the reference's convergence time: five times the steps of the 1 kHz
     run a second, and the error only decays from there) against the continuous reference."""
     from dacdr.metrics import convergence_time, stacked_error
     if _SAMPLED:
         return _SAMPLED["errs"], _SAMPLED["conv"]
     errs, conv = {}, {}
-    for rate in (1000.0, 10000.0):
+    for rate in (1000.0, 5000.0):
         doc = _doc(paper_dir, "case2")
         if rate == doc["experiment"].get("physics_rate", 1000.0) == doc["experiment"].get("control_rate", rate):
             run = paper_run("case2", "mujoco")
@@ -453,14 +453,14 @@ def _sampled_vs_continuous(paper_dir, ref, paper_run):
 
 
 def test_sampled_data_approaches_continuous_time(paper_dir, paper_run):
-    """mujoco at 1 kHz within 3e-2 of the continuous reference, at 10 kHz within 5e-3, the error
+    """mujoco at 1 kHz within 3e-2 of the continuous reference, at 5 kHz within 5e-3, the error
     decreasing with the period; convergence times within 2 % (measured 24.63 s and 24.66 s
     against 24.66 s)."""
     ref = paper_run("case2", "linear")
     errs, conv = _sampled_vs_continuous(paper_dir, ref, paper_run)
     assert errs[1000.0] < 3e-2                                   # measured 9.4e-5
-    assert errs[10000.0] < 5e-3                                  # measured 3.2e-5 (over its 26 s)
-    assert errs[10000.0] < errs[1000.0]
+    assert errs[5000.0] < 5e-3                                   # measured 5.9e-5 (over its 27 s; 3.2e-5 at 10 kHz)
+    assert errs[5000.0] < errs[1000.0]
     for rate in conv:
         assert abs(conv[rate] - ref.summary["convergence_time"]) < 0.02 * ref.summary["convergence_time"]
 
