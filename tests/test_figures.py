@@ -56,11 +56,11 @@ def test_plot_writes_png_pdf_and_svg_that_parse_back(tmp_path, mujoco_run, capsy
         assert root.tag == "{http://www.w3.org/2000/svg}svg"
         svg_text = " ".join(t for t in root.itertext())
         assert "t (s)" in svg_text                                  # text kept as text
-    # the PNG's pixel width follows the dpi: 300 dpi gives twice 150 dpi's (the same figure, tight box)
-    out2 = tmp_path / "figs300"
-    assert main(["plot", str(mujoco_run), "--out", str(out2), "--dpi", "300"]) == 0
-    w150, w300 = Image.open(out / "error_norms.png").size[0], Image.open(out2 / "error_norms.png").size[0]
-    assert w300 == pytest.approx(2 * w150, rel=0.02)
+    # the PNG's pixel width follows the dpi: 150 dpi gives twice 75 dpi's (the same figure, tight box)
+    out2 = tmp_path / "figs75"
+    assert main(["plot", str(mujoco_run), "--out", str(out2), "--dpi", "75"]) == 0
+    w150, w75 = Image.open(out / "error_norms.png").size[0], Image.open(out2 / "error_norms.png").size[0]
+    assert w150 == pytest.approx(2 * w75, rel=0.02)
 
 
 def test_every_axis_has_a_unit_and_every_curve_kind_a_legend(mujoco_run, nofilter, paper_dir, tmp_path):
