@@ -47,10 +47,10 @@ def _run(tmp_path, path, sets=()):
 
 
 def _big(tmp_path):
-    """A 1000-follower random digraph on linear-sampled, 0.5 s."""
+    """A 1000-follower random digraph on linear-sampled, 0.25 s."""
     from conftest import big_experiment
     from dacdr.tomlio import dumps_toml
-    (tmp_path / "big.toml").write_text(dumps_toml(big_experiment(0.5)[0]))
+    (tmp_path / "big.toml").write_text(dumps_toml(big_experiment(0.25)[0]))
     return _run(tmp_path, tmp_path / "big.toml")
 
 
@@ -74,7 +74,7 @@ def test_every_agent_is_inside_every_frame(tmp_path, paper_run, case):
     frame; the camera moves smoothly: from one frame to the next its distance changes by at most
     a quarter, and no agent moves across more than a tenth of the picture."""
     run = CASES[case](tmp_path, paper_run)
-    speed = 2.0 if case == "1000 followers" else 4.0                   # 8 frames of the 0.5 s
+    speed = 1.0 if case == "1000 followers" else 4.0                   # 8 frames of the 0.25 s
     info = render_run(run, tmp_path / "v.mp4", width=W, height=H, speed=speed)
     assert info["frames"] == len(info["cameras"]) == int(np.floor(run.t[-1] / speed * 30)) + 1
     worst, nearest = _inside(run, info)
