@@ -14,7 +14,7 @@ import numpy as np
 
 from controllers import BUILT_IN, BoundProtocol, CheckContext, ProtocolError, bind
 from controllers.custom import check_equations
-from dacdr.config import Experiment, class_said
+from dacdr.config import Experiment, class_said, spacecraft_set
 from dacdr.design import Design, design, theorem1_bound
 from dacdr.disturbance import HarmonicDisturbance
 from dacdr.errors import ConfigError, DesignError, ModelError, UnreachableError
@@ -270,6 +270,10 @@ def _say_what_does_not_apply(exp: Experiment, schedule: Schedule) -> tuple:
                         "exactly and ignores it")
         if c.mismatch is not None and c.mismatch.inertia > 0 and "inertia" not in applies:
             said.append(f"mismatch.inertia has no effect on {plant} (no attitude); it applies on {those('inertia')}")
+    given = spacecraft_set(exp.spacecraft)
+    if given and "spacecraft" not in applies:
+        said.append(f"[spacecraft] ({', '.join(f'spacecraft.{k}' for k in given)}) describes the {those('spacecraft')} "
+                    f"plant's bodies; {plant} moves the model's states by the input itself and applies none of it")
     if not plant_kind(plant).sampled and exp.protocol.protocol.equation("send_when") is not None:
         said.append(f"protocol {exp.protocol.protocol.name!r} decides when it sends (send_when), and the {plant} plant "
                     "is continuous in time: every agent's message is there at every instant, the trigger and its "

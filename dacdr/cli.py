@@ -40,13 +40,15 @@ def _load(file, sets=()):
 
 
 def _cmd_design(args) -> int:
-    from dacdr.assembly import build_design, build_protocol, design_record, protocol_checks
+    from dacdr.assembly import build_design, build_protocol, build_schedule, design_record, protocol_checks
     from dacdr.design import bound_applies
+    from dacdr.runner import checked_for_plant
 
-    given = _load(args.file, args.set)
+    sets = list(args.set or ())
+    plant = _plant_given(args.plant, sets)
+    given = _load(args.file, sets + _checked_as_run(plant, None))
     exp = given.resolve()                                 # the protocol's checks see its initial states
-    schedule = None
-    from dacdr.assembly import build_schedule
+    checked_for_plant(exp)                                # what the run's plant refuses, design refuses too
     schedule = build_schedule(exp)
     graph, model, S, des = build_design(exp, schedule)
     protocol = build_protocol(exp, graph, model, S, des)
@@ -481,6 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("design", help="print the gain design and the checks of an experiment file")
     d.add_argument("file")
     d.add_argument("--json", action="store_true", help="print a JSON object")
+    d.add_argument("--plant", type=_plant_arg, metavar="PLANT", help=_plant_help())
     _set_arg(d)
     d.set_defaults(func=_cmd_design)
     r = sub.add_parser("run", help="run an experiment file and write a run directory")

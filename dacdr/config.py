@@ -620,6 +620,13 @@ def _initial_section(doc: dict, decl) -> tuple:
     return initial, offset
 
 
+def spacecraft_set(sc: SpacecraftSection) -> list:
+    """The keys of ``[spacecraft]`` whose values are not the defaults, in the section's order."""
+    default = _spacecraft_section({})
+    return [f.name for f in dataclasses.fields(sc)
+            if not np.array_equal(np.asarray(getattr(sc, f.name), float), np.asarray(getattr(default, f.name), float))]
+
+
 def _spacecraft_section(t: dict) -> SpacecraftSection:
     """``[spacecraft]``: mass, inertia (a rigid body's), thrust, drag, attitude hold."""
     inertia = t.get("inertia", [0.1, 0.1, 0.1])

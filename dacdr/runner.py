@@ -61,16 +61,23 @@ class _Progress:
 
 def check_plant(setup: Setup):
     """Plant-specific checks, made before anything is written; returns the sampled timing or None."""
-    e = setup.experiment.experiment
+    return checked_for_plant(setup.experiment)
+
+
+def checked_for_plant(exp):
+    """The checks of the experiment's plant (its rates, where sampled, and its own, such as the
+    mujoco plant's model), which ``dacdr run`` and ``dacdr design`` make before anything else;
+    returns the sampled timing or None.  Raises ConfigError."""
+    e = exp.experiment
     kind = plant_kind(e.plant)
     kind.load()                          # a registration that cannot be loaded: said here, before any write
     if not kind.sampled:
-        kind.check_experiment(setup.experiment)
+        kind.check_experiment(exp)
         return None
     from dacdr.sampled import check_rates
     timing = check_rates(physics_rate=e.physics_rate, control_rate=e.control_rate, log_rate=e.log_rate,
                          duration=e.duration)
-    kind.check_experiment(setup.experiment)
+    kind.check_experiment(exp)
     return timing
 
 

@@ -163,3 +163,32 @@ def test_a_file_on_the_linear_plant_runs_its_conditions_on_the_plant_given_on_th
     import json
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["plant"] == "linear-sampled" and summary["faults"]["sensing"]["noise"] == [0.01, 0.001]
+
+
+@pytest.mark.parametrize("plant", ["linear", "linear-sampled"])
+def test_spacecraft_on_a_plant_without_bodies_is_one_warning_naming_the_keys_set(case2, plant):
+    """``[spacecraft]`` describes the mujoco plant's bodies: on a linear plant, which moves the
+    model's states by the input itself, a run says so in one warning line (and in what it lists as
+    not applied) naming the keys set to other than their defaults; a key at its default, no
+    ``[spacecraft]`` at all, or the mujoco plant say nothing of it."""
+    import warnings
+
+    from dacdr.assembly import ConditionsWarning, build_setup
+    from dacdr.config import parse_experiment
+
+    def said(doc, plant):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            setup = build_setup(parse_experiment(copy.deepcopy(doc)).resolve(plant=plant, duration=0.1))
+        lines = [str(w.message) for w in caught
+                 if issubclass(w.category, ConditionsWarning) and "[spacecraft]" in str(w.message)]
+        assert lines == [x for x in setup.not_applied if "[spacecraft]" in x]
+        return lines
+
+    doc = put(case2, "spacecraft", mass=1.0, max_thrust=10.0, drag_area=[2.0] * 6)    # mass = 1.0: the default
+    assert said(doc, plant) == [
+        f"[spacecraft] (spacecraft.max_thrust, spacecraft.drag_area) describes the mujoco plant's bodies; {plant} "
+        "moves the model's states by the input itself and applies none of it"]
+    assert said(put(case2, "spacecraft", mass=1.0), plant) == []
+    assert said(case2, plant) == []
+    assert said(doc, "mujoco") == []

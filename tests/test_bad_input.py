@@ -262,3 +262,31 @@ def test_a_leader_no_follower_hears_is_one_warning_line(tmp_path):
     assert W.shape == (6, 4) and np.all(W[:, 3] == 0.0)
     plain = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path)
     assert plain.returncode == 0 and plain.stderr == "", plain.stderr
+
+
+def test_design_refuses_what_the_run_refuses_and_takes_the_plant_the_run_would(tmp_path, capsys):
+    """A model of your own (``model = "matrices"``) in a file that runs on mujoco: ``dacdr design``
+    refuses it in the very line ``dacdr run`` gives (exit 2, nothing written), and with
+    ``--plant linear-sampled`` designs it, as ``dacdr run --plant linear-sampled`` runs it; a plant
+    given to ``design`` is checked as the run's (its rates)."""
+    from conftest import own_model_experiment
+    doc = own_model_experiment({"model": "matrices", "A": [[0.0, 1.0], [0.0, 0.0]], "B": [[0.0], [1.0]],
+                                "E": [[0.0], [1.0]]}, disturbance={"S": [[[0.0]]] * 5})
+    doc["experiment"]["plant"] = "mujoco"
+    f = tmp_path / "own.toml"
+    f.write_text(dumps_toml(doc))
+    said = {}
+    for cmd in (["design", str(f)], ["run", str(f), "--out", str(tmp_path / "run")]):
+        assert main(cmd) == 2
+        said[cmd[0]] = capsys.readouterr().err.strip().splitlines()
+    assert said["design"] == said["run"] and len(said["design"]) == 1, said
+    assert said["design"][0].startswith("dacdr: error: experiment.plant = 'mujoco' needs dynamics.model = 'hill'")
+    assert list(tmp_path.iterdir()) == [f]
+    assert main(["design", str(f), "--plant", "linear-sampled"]) == 0
+    out = capsys.readouterr().out
+    assert "[ok] lemma2" in out and "[fail]" not in out, out
+    doc["experiment"].update(control_rate=300.0)                        # 1000 / 300: not whole
+    f.write_text(dumps_toml(doc))
+    assert main(["design", str(f), "--plant", "linear-sampled"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "control_rate" in err[0], err

@@ -54,7 +54,8 @@ class Plant:
         (:mod:`dacdr.warm`), decided from this flag before the plant's module is imported.
     applies : frozenset
         Which of ``"thrusters"``, ``"inertia"`` (mismatch of the inertia), ``"orbit"`` (the exact
-        orbit) it applies; a run says in one warning line what it ignores.
+        orbit), ``"spacecraft"`` (the ``[spacecraft]`` bodies) it applies; a run says in one warning
+        line what it ignores.
     doc : str
         One line for listings.
     """
@@ -195,7 +196,7 @@ register("linear-sampled", "dacdr.plants.linear_sampled:LinearSampledPlant",
          doc="the linear model, discretised exactly under held input")
 register("mujoco", "dacdr.plants.mujoco:MujocoPlant", check="dacdr.plants.mujoco:check_model",
          attachments="dacdr.plants.mujoco:attachments", whole_periods=True,
-         applies=frozenset({"thrusters", "inertia", "orbit"}),
+         applies=frozenset({"thrusters", "inertia", "orbit", "spacecraft"}),
          doc="rigid spacecraft in MuJoCo moved by thrusters")
 
 #: the values of ``experiment.plant`` when this package was imported (:func:`plant_names` for now)
