@@ -58,7 +58,9 @@ def _cmd_design(args) -> int:
         d["checks"][name] = {"passed": bool(passed), "detail": detail}
     p = exp.protocol
     decl = p.protocol
+    written = set(given.doc.get("protocol") or {})        # the file's keys and --set's
     d["protocol"] = {"name": decl.name, "class": shown_class(p.cls), "params": p.params,
+                     "defaults": [name for name in decl.params if name not in written],
                      "states": {name: st.describe(given.initial.get(name)) for name, st in decl.states.items()},
                      "sends": decl.describe()["sends"], "trigger": protocol.triggered,
                      "outputs": list(decl.outputs)}
@@ -75,7 +77,8 @@ def _cmd_design(args) -> int:
     for name in decl.states:
         print(f"  state      {d['protocol']['states'][name]}")      # initial as the experiment gives it
     for name, prm in decl.params.items():
-        print(f"  parameter  {name} = {p.params[name]!r}   ({prm.describe()})")
+        left = " (the default; not in the file)" if name in d["protocol"]["defaults"] else ""
+        print(f"  parameter  {name} = {p.params[name]!r}{left}   ({prm.describe()})")
     print(f"  sends      {d['protocol']['sends'] or 'nothing'}" + ("  (when send_when says so)" if protocol.triggered
                                                                    else ""))
     for name, out in decl.outputs.items():

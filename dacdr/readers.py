@@ -115,6 +115,28 @@ def boolean(tbl, key, where, default):
     return v
 
 
+def _ragged(v, key: str) -> str:
+    """Where the nested lists ``v`` first stop being a block: ``": KEY[i] has a entries where
+    KEY[0] has b"`` (a number counted as no list), or an empty string."""
+    def size(x):
+        return f"{len(x)} entr{'y' if len(x) == 1 else 'ies'}" if isinstance(x, list) else "a number"
+
+    def walk(x, at):
+        if not isinstance(x, list) or not x:
+            return ""
+        first = x[0]
+        for i, y in enumerate(x[1:], 1):
+            if isinstance(y, list) != isinstance(first, list) or (isinstance(y, list) and len(y) != len(first)):
+                name = key + "".join(f"[{j}]" for j in at)
+                return f": {name}[{i}] has {size(y)} where {name}[0] has {size(first)}"
+        for i, y in enumerate(x):
+            found = walk(y, at + (i,))
+            if found:
+                return found
+        return ""
+    return walk(v, ())
+
+
 def array(v, key, *, shape=None, ndim=None, what: str = ""):
     """Numeric array from nested lists, with the shape checked (None entries = any); ``what``: what
     the array is, said where its number of dimensions is wrong."""
@@ -136,7 +158,8 @@ def array(v, key, *, shape=None, ndim=None, what: str = ""):
     try:
         a = np.array(v, dtype=float)
     except ValueError:
-        raise ConfigError(f"{key} has rows of unequal length") from None
+        raise ConfigError(f"{key} has rows of unequal length{_ragged(v, key)}"
+                          f"{f' ({what})' if what else ''}") from None
     if ndim is not None and a.ndim != ndim:
         raise ConfigError(f"{key} should be {ndim}-dimensional{f' ({what})' if what else ''}; got an array of shape "
                           f"{a.shape}")

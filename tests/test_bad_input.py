@@ -55,6 +55,10 @@ CASES = [
      r"graph.weights must be > 0; got -2.0 for edge \[2, 5\]"),
     ("omega count", lambda d: edit(d, "disturbance", "omega", [1.0, 2.0]),
      r"disturbance.omega has the wrong length; expected 5 .*got 2"),
+    ("S of mixed sizes", lambda d: edit(edit(d, "disturbance", "omega", DELETE), "disturbance", "S",
+                                        [[[0.0, 1.0], [-1.0, 0.0]], [[0.0]]] + [[[0.0, 1.0], [-1.0, 0.0]]] * 3),
+     r"disturbance.S has rows of unequal length: disturbance.S\[1\] has 1 entry where disturbance.S\[0\] has 2 "
+     r"entries \(one s x s exosystem matrix per follower: \(N, s, s\)\)$"),
     ("S count", lambda d: edit(edit(d, "disturbance", "omega", DELETE), "disturbance", "S", [[[0.0, 1.0], [-1.0, 0.0]]]),
      r"disturbance.S has the wrong number of matrices; expected 5 .*got 1"),
     ("S one matrix for all", lambda d: edit(edit(d, "disturbance", "omega", DELETE), "disturbance", "S",

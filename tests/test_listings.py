@@ -273,3 +273,23 @@ def test_a_misspelt_shipped_experiment_is_refused_with_the_one_meant(tmp_path, m
     assert capsys.readouterr().err.splitlines() == [
         "dacdr: error: sweep.experiment = 'paper/case_1': no such file beside c.toml and no shipped experiment of that "
         f"name (did you mean paper/case1? {listing}"]
+
+
+def test_design_marks_the_parameters_the_file_leaves_to_their_defaults(tmp_path, paper_dir, capsys):
+    """A parameter neither the file nor ``--set`` gives is said to be the default, in the text and
+    in the JSON's ``defaults``; one given (even at the default's value) is not."""
+    import json
+
+    from dacdr.tomlio import dumps_toml
+    doc = tomllib.loads((paper_dir / "case2.toml").read_text())
+    for key in ("k", "observer"):
+        del doc["protocol"][key]
+    f = tmp_path / "c.toml"
+    f.write_text(dumps_toml(doc))
+    assert main(["design", str(f), "--set", "protocol.filter_rate=1.0"]) == 0
+    lines = {ln.split()[1]: ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("  parameter ")}
+    assert sorted(lines) == ["filter_rate", "k", "observer", "sigma"]
+    marked = sorted(name for name, ln in lines.items() if "(the default; not in the file)" in ln)
+    assert marked == ["k", "observer"], lines
+    assert main(["design", "--json", str(f)]) == 0
+    assert json.loads(capsys.readouterr().out)["protocol"]["defaults"] == ["k", "observer"]
