@@ -122,7 +122,10 @@ def suggested(name) -> str:
     """What to say after "no such file" for ``name``: the shipped experiment it is closest to, where
     one is close (a misspelt ``paper/case_2``), and where the list is."""
     import difflib
-    stem = Path(str(name)).with_suffix("").as_posix() if str(name).endswith(".toml") else str(name)
+    p = Path(str(name))
+    if p.suffix not in ("", ".toml") and p.with_suffix(".toml").is_file():    # case2.tom beside case2.toml
+        return f" (did you mean {p.with_suffix('.toml')}?)"
+    stem = p.with_suffix("").as_posix() if str(name).endswith(".toml") else str(name)
     stem = stem[len("experiments/"):] if stem.startswith("experiments/") else stem
     close = difflib.get_close_matches(stem, list_experiments(), n=1, cutoff=0.75)
     return (f" (did you mean {close[0]}? " if close else " (") + "dacdr experiments lists the shipped ones)"
@@ -132,12 +135,19 @@ def find_experiment(name) -> Path:
     """A path as given when it exists, else the shipped experiment of that name.
 
     ``paper/case2``, ``paper/case2.toml`` and ``experiments/paper/case2.toml`` all name
-    the shipped Case 2 when no such file exists in the current directory.
+    the shipped Case 2 when no such file exists in the current directory; a name without its
+    ``.toml`` is a file here first (``experiments/paper/case2`` is this folder's copy where it has
+    one).  A name with another ending (``case2.tom``) is no shipped experiment: it is returned as
+    given, for the reader to say that it cannot be read, never the shipped file in its place.
     """
     p = Path(name)
     if p.exists():
         return p
+    if p.suffix not in ("", ".toml"):
+        return p
     rel = p.with_suffix(".toml") if p.suffix != ".toml" else p
+    if rel.is_file():                                   # this folder's file, named without its ending
+        return rel
     parts = rel.parts[1:] if rel.parts and rel.parts[0] == "experiments" else rel.parts
     cand = experiments_dir().joinpath(*parts) if parts else None
     if cand is not None and cand.is_file():

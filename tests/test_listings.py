@@ -293,3 +293,29 @@ def test_design_marks_the_parameters_the_file_leaves_to_their_defaults(tmp_path,
     assert marked == ["k", "observer"], lines
     assert main(["design", "--json", str(f)]) == 0
     assert json.loads(capsys.readouterr().out)["protocol"]["defaults"] == ["k", "observer"]
+
+
+def test_a_mistyped_path_to_your_own_copy_is_refused_never_the_shipped_file(tmp_path, monkeypatch, capsys):
+    """In a folder with its own ``experiments/paper/case2.toml`` (another name, another sigma): a
+    path to it with another ending (``.tom``) or a shipped name with one (``paper/case2.xyz``) is
+    refused (exit 2, one line, the copy it is closest to named) and never runs the shipped file in
+    its place; the path without its ending is the folder's copy; the shipped name alone is the
+    shipped file."""
+    import json
+    from dacdr.tomlio import dumps_toml
+    doc = tomllib.loads((experiments_dir() / "paper" / "case2.toml").read_text())
+    doc["experiment"]["name"], doc["protocol"]["sigma"] = "my-case2", 1.75
+    (tmp_path / "experiments" / "paper").mkdir(parents=True)
+    (tmp_path / "experiments" / "paper" / "case2.toml").write_text(dumps_toml(doc))
+    monkeypatch.chdir(tmp_path)
+    for name, said in (("experiments/paper/case2.tom", "(did you mean experiments/paper/case2.toml?)"),
+                       ("paper/case2.xyz", "(did you mean paper/case2? ")):
+        assert main(["design", name]) == 2, name
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"dacdr: error: cannot read experiment file {name}") and said in err[0]
+    assert main(["run", "experiments/paper/case2.tom", "--out", "r"]) == 2
+    capsys.readouterr()
+    assert not (tmp_path / "r").exists()
+    for name, sigma in (("experiments/paper/case2", 1.75), ("experiments/paper/case2.toml", 1.75), ("paper/case2", 0.5)):
+        assert main(["design", "--json", name]) == 0
+        assert json.loads(capsys.readouterr().out)["protocol"]["params"]["sigma"] == sigma, name
