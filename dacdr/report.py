@@ -34,7 +34,8 @@ __all__ = ["write_report"]
 
 #: the metrics' rows: key, label ({error} and {u}: the units of the runs' models, :func:`_units`)
 _METRICS = (("plant", "plant"), ("protocol", "protocol"), ("observer", "observer"), ("converged", "converged"),
-            ("convergence_time", "convergence time (s)"), ("final_error", "final error ({error})"),
+            ("error_kind", "the error measured"), ("convergence_time", "convergence time (s)"),
+            ("final_error", "final error ({error})"),
             ("max_error", "largest error ({error})"), ("peak_control", "peak ||u|| ({u})"),
             ("peak_control_time", "peak ||u|| at (s)"), ("final_alpha", "final alpha_i (dimensionless)"),
             ("duration", "duration (s)"), ("wall_time_s", "wall time (s)"), ("interrupted", "interrupted"))
@@ -219,7 +220,7 @@ def write_report(runs, out) -> Path:
     unit = _units(loaded)
     own = dict.fromkeys(k for r in loaded for k in ((r.summary or {}).get("final_states") or {}) if k != "alpha")
     rows = [(key, label.format(**unit), (lambda s, key=key: s.get(key))) for key, label in _METRICS]
-    rows += [(f"final_{k}", f"final {k} (the protocol's state)", (lambda s, k=k: (s.get("final_states") or {}).get(k)))
+    rows += [(f"final_{k}", f"final {k}_i (a state of the protocol)", (lambda s, k=k: (s.get("final_states") or {}).get(k)))
              for k in own]                    # a protocol's own scalar states (alpha has its row above)
     for key, label, value in rows:
         values = [value(r.summary or {}) for r in loaded]

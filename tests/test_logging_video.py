@@ -1,5 +1,6 @@
 """The log in Foxglove's terms, crash safety, video, report."""
 
+import html
 import json
 import os
 import signal
@@ -7,6 +8,7 @@ import subprocess
 import sys
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -202,9 +204,24 @@ def test_report_html(tmp_path, mujoco_run):
     # the protocol's own scalar state b (alpha has its row): its final value per follower, as summary.json has it
     import re
     b = json.loads((mujoco_run / "summary.json").read_text())["final_states"]["b"]
-    row = re.search(r"<tr[^>]*><td>final b \(the protocol's state\)</td><td>([^<]*)</td></tr>", page)
+    row = re.search(r"<tr[^>]*><td>final b_i \(a state of the protocol\)</td><td>([^<]*)</td></tr>", page)
     assert row is not None and row.group(1) == ", ".join(f"{v:.4g}" for v in b), page[page.index("<h2>Metrics"):][:3000]
-    assert "<td>final alpha (the protocol's state)</td>" not in page          # alpha: its own row
+    assert "<td>final alpha_i (a state of the protocol)</td>" not in page          # alpha: its own row
+
+
+def test_report_says_which_error_each_run_measures(tmp_path, mujoco_run, paper_run):
+    """Case 2 (one leader: the tracking error, ||xi|| stacked) beside the containment (several
+    leaders: the distance to the leaders' hull) in one report: a row says which error each run's
+    final error is, highlighted as the two differ, as each run's summary.json says it."""
+    import re
+    cont = paper_run("containment", "mujoco").path
+    out = tmp_path / "report.html"
+    assert main(["report", str(mujoco_run), str(cont), "--out", str(out)]) == 0
+    page = out.read_text()
+    kinds = [json.loads((Path(d) / "summary.json").read_text())["error_kind"] for d in (mujoco_run, cont)]
+    assert kinds[0].startswith("tracking") and kinds[1].startswith("containment")
+    row = re.search(r"<tr class='diff'><td>the error measured</td><td>([^<]*)</td><td>([^<]*)</td></tr>", page)
+    assert row is not None and [html.unescape(g) for g in row.groups()] == kinds, page[page.index("<h2>Metrics"):][:2000]
 
 
 def test_report_says_theorem_1s_bound_beside_the_static_coupling(tmp_path, paper_dir):
