@@ -531,3 +531,23 @@ def test_sampled_data_error_proportional_to_period_past_the_first_periods(paper_
         errs[rate] = _pos_rel(out["x"], ref["x"])
     assert errs[1000.0] < 3e-2
     assert errs[10000.0] <= errs[1000.0] / 10.0
+
+
+def test_sampled_dhat_estimates_the_disturbance_half_a_period_ahead(paper_run):
+    """On a sampled plant the held input of a period meets the disturbance over the whole period:
+    to first order its value at the period's middle, which the disturbance observer (7) estimates.
+    Case 2 on mujoco at 1 kHz, past t = 35 s: |dhat - d| is the first-order floor
+    max_i |d_i| w_i T / 2 to 1 % (measured 4.1433e-3 against 4.1436e-3), and d taken half a period
+    ahead through its own exosystem (exp(S T/2) d) removes it (1.8e-6); on the continuous
+    reference the same case has no such floor (|dhat - d| 2.0e-6)."""
+    from scipy.linalg import expm
+    run, ref = paper_run("case2", "mujoco"), paper_run("case2", "linear")
+    omega = np.asarray(run.config["disturbance"]["omega"], float)
+    T = 1.0 / run.config["experiment"]["control_rate"]
+    late = run.t >= 35.0
+    d, dhat = run.d[late], run.dhat[late]
+    ahead = np.stack([d[:, k] @ expm(np.array([[0.0, w], [-w, 0.0]]) * T / 2).T for k, w in enumerate(omega)], axis=1)
+    floor = float(np.max(np.linalg.norm(d, axis=2).max(axis=0) * omega * T / 2))
+    assert abs(np.abs(dhat - d).max() - floor) < 0.01 * floor, (np.abs(dhat - d).max(), floor)
+    assert np.abs(dhat - ahead).max() < 1e-3 * floor
+    assert np.abs(ref.dhat[ref.t >= 35.0] - ref.d[ref.t >= 35.0]).max() < 1e-3 * floor
