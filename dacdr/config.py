@@ -26,7 +26,7 @@ from dacdr.orbit import GRAVITY, J2_EARTH, MU_EARTH, R_EARTH, OrbitSection
 from dacdr.faults.spec import SCHEDULE_KEYS, SECTIONS, Conditions, parse_conditions
 from dacdr.plants import REGISTRY as _PLANTS, forms as plant_forms, plant_names
 from dacdr.readers import check_keys, check_sizes, is_integer, is_number, array as _array, boolean as _boolean, integer as _integer
-from dacdr.readers import number as _number, string as _string, type_name as _type_name
+from dacdr.readers import did_you_mean, number as _number, string as _string, type_name as _type_name
 from dacdr.tomlio import dumps_toml, load_toml, loads_toml
 
 #: the keys of ``[orbit]``
@@ -395,7 +395,8 @@ def _check_sections(doc: dict, source: str) -> None:
         raise ConfigError(f"{name} is a campaign file (it has a [sweep] table), not an experiment: run it with "
                           f"dacdr sweep {name}")
     if unknown:
-        raise ConfigError(f"unknown section [{unknown[0]}] (known sections: {', '.join(_SCHEMA)})")
+        raise ConfigError(f"unknown section [{unknown[0]}] ({did_you_mean(unknown[0], _SCHEMA)}known sections: "
+                          f"{', '.join(_SCHEMA)})")
     for name in _REQUIRED_SECTIONS:
         if name not in doc:
             raise ConfigError(f"section [{name}] is missing")

@@ -21,8 +21,17 @@ def check_keys(table: dict, known, where: str, *, owner: str = "", header: bool 
     unknown = sorted(set(table) - set(known))
     if unknown:
         of = f" of [{where}]" if header else ""
-        raise ConfigError(f"unknown key {where}.{unknown[0]}"
-                          + (owner or f" (known keys{of}: {', '.join(sorted(known))})"))
+        said = owner or f" (known keys{of}: {', '.join(sorted(known))})"
+        hint = did_you_mean(unknown[0], known, where + ".")
+        raise ConfigError(f"unknown key {where}.{unknown[0]}" + said.replace(" (", f" ({hint}", 1))
+
+
+def did_you_mean(name: str, known, prefix: str = "") -> str:
+    """``"did you mean PREFIXNAME? "`` for the one of ``known`` closest to a misspelt ``name``, or
+    an empty string where none is close."""
+    import difflib
+    close = difflib.get_close_matches(str(name), sorted(map(str, known)), n=1, cutoff=0.75)
+    return f"did you mean {prefix}{close[0]}? " if close else ""
 
 
 def names_unknown_key(exc, key: str) -> bool:

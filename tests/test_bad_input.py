@@ -96,7 +96,11 @@ CASES = [
     ("unknown initial key", lambda d: edit(d, "initial", "gamma", 1.0),
      r"unknown key initial.gamma \(known keys of \[initial\]: the plant's x, d and offset, and the states of "
      r"protocol 'static': theta, z\)$"),
-    ("unknown section", lambda d: d | {"solver": {"x": 1}}, r"unknown section \[solver\]"),
+    ("unknown section", lambda d: d | {"solver": {"x": 1}}, r"unknown section \[solver\] \(known sections: "),
+    ("a misspelt section", lambda d: d | {"protocl": {"rho": 40.0}},
+     r"unknown section \[protocl\] \(did you mean protocol\? known sections: experiment, "),
+    ("a misspelt key", lambda d: edit(d, "experiment", "duraton", 3.0),
+     r"unknown key experiment.duraton \(did you mean experiment.duration\? known keys of \[experiment\]: atol, "),
     ("positions in the hill model", lambda d: edit(d, "dynamics", "positions", [0, 1]),
      r"dynamics.positions is only used with model = \"matrices\"; in the hill model an agent's position is x\[0:3\]$"),
     ("positions beyond the state", lambda d: edit_matrices(d, positions=[0, 6]),

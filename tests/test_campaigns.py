@@ -492,7 +492,8 @@ def test_wilson_interval():
 
 BAD = [
     ("unknown dotted key", {"grid": {"protocol.sigmaa": "[0.0, 1.0]"}},
-     r"^dacdr: error: sweep.grid names a key the experiment has not: unknown key protocol.sigmaa \(protocol"),
+     r"^dacdr: error: sweep.grid names a key the experiment has not: unknown key protocol.sigmaa \(did you mean "
+     r"protocol.sigma\? protocol"),
     ("empty ranges", {"sampler": "lhs", "n": 4, "ranges": {}}, r"sweep.ranges is empty: sampler = 'lhs' needs"),
     ("empty grid list", {"grid": {"protocol.sigma": "[]"}}, r'sweep.grid."protocol.sigma" should be a non-empty list'),
     ("an unquoted dotted key", {"grid": {"protocol.sigma": "[0.5, 1.0]"}, "unquoted": True},
