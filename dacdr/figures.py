@@ -173,7 +173,9 @@ def _errors_axes(ax, run, *, legend: bool = True, metric: bool = False):
         ax.legend(ncol=2 if not many else 1, loc="upper right")
 
 
-def _adaptive_axes(ax, run, *, compare=None, compare_label="no filter", legend: bool = True):
+def _adaptive_axes(ax, run, *, compare=None, compare_label="no filter", legend: bool = True, who: bool = True):
+    """alpha_i thick, b_i thin (``compare``'s alpha_i dashed) on ``ax``; ``legend``: the line kinds'
+    legend, with (``who``) the followers' colours beside it."""
     from matplotlib.lines import Line2D
     plt = _plt()
     cols = _colors(len(run.followers))
@@ -194,11 +196,15 @@ def _adaptive_axes(ax, run, *, compare=None, compare_label="no filter", legend: 
         kinds.append(Line2D([], [], color="0.3", lw=0.8, label=r"$b_i$, the filter (thin)"))
     if compare is not None:
         kinds.append(Line2D([], [], color="0.3", lw=1.3, ls="--", label=rf"$\alpha_i$, {compare_label} (dashed)"))
+    # the legends above the curves, in headroom of their own: inside the axes they covered the
+    # gains' first seconds, where alpha_i starts highest (tests/test_figures.py)
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi + 0.45 * (hi - lo))
     first = ax.legend(handles=kinds, loc="upper left")
-    if not many:
+    if who and not many:
         ax.add_artist(first)
         who = [Line2D([], [], color=c, lw=2.0, label=f"follower {fid}") for fid, c in zip(run.followers, cols)]
-        ax.legend(handles=who, loc="lower right", ncol=2)
+        ax.legend(handles=who, loc="upper right", ncol=2 if len(who) > 3 else 1, fontsize="small")
     plt.setp(first.get_texts(), fontsize="small")
 
 
@@ -305,7 +311,8 @@ def fig2_figure(case1, case2, nofilter):
         fig, axes = plt.subplots(1, 3, figsize=(10.0, 3.6))
         _errors_axes(axes[0], case1)
         _errors_axes(axes[1], case2)
-        _adaptive_axes(axes[2], case2, compare=nofilter, compare_label="no filter")
+        # the followers' colours are panels (a) and (b)'s: their legends name them
+        _adaptive_axes(axes[2], case2, compare=nofilter, compare_label="no filter", who=False)
         n1, n2 = len(case1.followers), len(case2.followers)
         captions = [rf"(a) Case 1: norm of consensus error $\xi_i$, " + "i = 1, ..., ".replace(" ", "\u00a0") + f"{n1}",
                     rf"(b) Case 2: norm of consensus error $\xi_i$, " + "i = 1, ..., ".replace(" ", "\u00a0") + f"{n2}",

@@ -173,3 +173,36 @@ def test_bad_figure_options_exit_2_with_one_line_and_write_nothing(tmp_path, cap
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and re.search(match, err[0]), err
     assert not out.exists()
+
+
+def _covered(fig, panel: int = 0) -> list[int]:
+    """For each legend of the figure's axes ``panel``, how many points of its curves it covers
+    (drawn); -1 for a legend that overlaps another."""
+    from matplotlib.legend import Legend
+    fig.canvas.draw()
+    ax = fig.axes[panel]
+    pts = np.concatenate([ax.transData.transform(np.column_stack(ln.get_data())) for ln in ax.get_lines()
+                          if len(ln.get_xdata())])
+    boxes = [a.get_window_extent() for a in ax.get_children() if isinstance(a, Legend)]
+    return [-1 if any(b.overlaps(o) for o in boxes if o is not b) else
+            int(np.sum((pts[:, 0] >= b.x0) & (pts[:, 0] <= b.x1) & (pts[:, 1] >= b.y0) & (pts[:, 1] <= b.y1)))
+            for b in boxes]
+
+
+def test_the_gains_legends_cover_no_curve(mujoco_run, nofilter, paper_run):
+    """The adaptive gains' figure, alone and with a run compared (dashed), and case 2's whole 40 s:
+    its two legends (line kinds, followers) cover no point of any curve nor each other (they
+    covered alpha_i's first seconds, where the gains start highest, and a compared run's dashed
+    lines); in the paper's Fig. 2 the narrow panel (c) has the line kinds' legend alone (the
+    followers' colours are those panels (a) and (b) name), covering no curve either."""
+    import matplotlib.pyplot as plt
+    run, other = load_run(mujoco_run), load_run(nofilter)
+    case2, nof = paper_run("case2", "mujoco"), paper_run("case2_nofilter", "mujoco")
+    for fig, panel, legends in ((figures.adaptive_figure(run), 0, 2),
+                                (figures.adaptive_figure(run, compare=other), 0, 2),
+                                (figures.adaptive_figure(case2, compare=nof), 0, 2),
+                                (figures.fig2_figure(paper_run("case1", "mujoco"), case2, nof), 2, 1)):
+        try:
+            assert _covered(fig, panel) == [0] * legends
+        finally:
+            plt.close(fig)
