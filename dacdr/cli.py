@@ -531,7 +531,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("runs", nargs="+")
     rp.add_argument("--out")
     rp.set_defaults(func=_cmd_report)
-    p = sub.add_parser("plot", help="plot a run (Fig. 2); --compare adds another run's alpha dashed")
+    p = sub.add_parser("plot", help="plot a run (Fig. 2); --compare adds another run's errors and alpha dashed")
     p.add_argument("run")
     p.add_argument("--compare")
     p.add_argument("--out")

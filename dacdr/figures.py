@@ -232,6 +232,38 @@ def errors_figure(run, *, title=None):
     return fig
 
 
+def _judged(run):
+    """What the run's convergence is judged on, (T,), and its name: the stacked ||xi|| (tracking),
+    or with several leaders the stacked containment error (None where its graph cannot be made)."""
+    if str((run.summary or {}).get("error_kind", "tracking")).startswith("tracking"):
+        return stacked_error(run.xi), r"$\|\xi\|$"
+    return _containment_error(run), r"$\|x_F - (W \otimes I) x_L\|$"
+
+
+def errors_compare_figure(run, other, *, names=("", ""), title=None):
+    """Two runs' errors on one log scale, each as its convergence is judged (the stacked ||xi|| or
+    the containment error): ``run`` solid, ``other`` dashed, with each one's tolerance and
+    convergence time; ``names`` label the two in the legend."""
+    with _style() as plt:
+        fig, ax = plt.subplots()
+        tolerances = []
+        for r, ls, c, name in ((run, "-", "C0", names[0]), (other, "--", "C3", names[1])):
+            err, what = _judged(r)
+            if err is not None:
+                ax.semilogy(r.t, np.maximum(err, 1e-16), color=c, ls=ls, lw=1.6, label=f"{what}, {name}")
+            ct = (r.summary or {}).get("convergence_time")
+            if ct is not None:
+                ax.axvline(ct, color=c, ls=":", lw=0.9, label=f"converged, t = {ct:g} s")
+            tolerances.append(r.config["experiment"]["tolerance"])
+        for tol in dict.fromkeys(tolerances):
+            ax.axhline(tol, color="k", ls=":", lw=0.8, label=f"tolerance {tol:g}")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(f"error ({_xi_unit(run)})")
+        ax.legend(loc="lower left", fontsize="small")       # errors fall from the upper left: free there
+        ax.set_title(title, loc="left") if title else _title(ax, run, "the errors compared")
+    return fig
+
+
 def adaptive_figure(run, *, compare=None, title=None, compare_label="no filter"):
     """Fig. 2c as a Figure: alpha_i thick, b_i thin; with ``compare`` its alpha_i dashed."""
     with _style() as plt:
@@ -273,34 +305,49 @@ def plot_run(run, outdir, *, formats=("png",), dpi=None) -> list[Path]:
     return paths
 
 
-def compare_name(other, run=None) -> str:
-    """The stem of :func:`plot_compare`'s figure: ``alpha_b_vs_<the other run's name>``, or where
-    ``run`` has that name too, ``alpha_b_vs_<the other run's folder>``."""
+def compare_name(other, run=None, what: str = "alpha_b") -> str:
+    """The stem of a figure of :func:`plot_compare`: ``alpha_b_vs_<the other run's name>``
+    (``what``: ``error_norms`` for the errors'), or where ``run`` has that name too,
+    ``..._vs_<the other run's folder>``."""
     name = other.config["experiment"]["name"]
     if run is not None and run.config["experiment"]["name"] == name:
         name = _folder(other)
-    return f"alpha_b_vs_{name}"
+    return f"{what}_vs_{name}"
 
 
 def plot_compare(run, other, outdir, *, formats=("png",), dpi=None) -> list[Path]:
-    """Fig. 2c with ``other`` (e.g. the no-filter run) dashed beside ``run``."""
+    """``other`` dashed beside ``run``: their errors (:func:`errors_compare_figure`, where both
+    measure the same error) and Fig. 2c's gains (where both have alpha_i, of the same followers).
+    RunError where neither can be drawn, saying why."""
+    from dacdr.errors import RunError
     formats = check_formats(formats, dpi)
-    if not (_has_alpha(run) and _has_alpha(other)):
-        from dacdr.errors import RunError
-        which = run if not _has_alpha(run) else other
-        raise RunError(f"the comparison figure draws alpha_i of both runs: {which.config['experiment']['name']} has none "
-                       f"(protocol {(which.summary or {}).get('protocol', '?')})")
-    if len(other.followers) != len(run.followers):
-        from dacdr.errors import RunError
-        raise RunError(f"the comparison figure needs runs of the same followers: {len(run.followers)} against "
-                       f"{len(other.followers)}")
     mine, theirs = described([run, other])
-    name = other.config["experiment"]["name"]
-    if name == run.config["experiment"]["name"]:          # two runs of one experiment: the plant or what was set
-        name = theirs
-    return plot_adaptive(run, Path(outdir) / compare_name(other, run), compare=other, compare_label=name,
-                         formats=formats, dpi=dpi, title="\n".join(textwrap.wrap(
-                             f"{mine} (solid) vs {theirs} (dashed): adaptive couplings", 80)))
+    kinds = [str((r.summary or {}).get("error_kind", "tracking")).split(":")[0] for r in (run, other)]
+    why = []
+    if kinds[0] != kinds[1]:
+        why.append(f"the errors are of two kinds ({kinds[0]} against {kinds[1]})")
+    if not (_has_alpha(run) and _has_alpha(other)):
+        which = run if not _has_alpha(run) else other
+        why.append(f"the gains figure draws alpha_i of both runs: {which.config['experiment']['name']} has none "
+                   f"(protocol {(which.summary or {}).get('protocol', '?')})")
+    elif len(other.followers) != len(run.followers):
+        why.append(f"the gains figure needs runs of the same followers: {len(run.followers)} against "
+                   f"{len(other.followers)}")
+    out = []
+    if kinds[0] == kinds[1]:
+        out += _save(errors_compare_figure(run, other, names=(f"{mine} (solid)", f"{theirs} (dashed)"), title="\n".join(
+            textwrap.wrap(f"{mine} (solid) vs {theirs} (dashed): the errors", 80))),
+            Path(outdir) / compare_name(other, run, "error_norms"), formats, dpi)
+    if _has_alpha(run) and _has_alpha(other) and len(other.followers) == len(run.followers):
+        name = other.config["experiment"]["name"]
+        if name == run.config["experiment"]["name"]:          # two runs of one experiment: the plant or what was set
+            name = theirs
+        out += plot_adaptive(run, Path(outdir) / compare_name(other, run), compare=other, compare_label=name,
+                             formats=formats, dpi=dpi, title="\n".join(textwrap.wrap(
+                                 f"{mine} (solid) vs {theirs} (dashed): adaptive couplings", 80)))
+    if not out:
+        raise RunError("no figure compares these runs: " + "; ".join(why))
+    return out
 
 
 def fig2_figure(case1, case2, nofilter):

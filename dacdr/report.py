@@ -190,7 +190,7 @@ def _img(png: Path, cls: str = "") -> str:
 def write_report(runs, out) -> Path:
     """Write ``out`` (an .html file) for the run directories ``runs``; its folder is made where
     missing, and the page is written under a hidden name and renamed when complete."""
-    from dacdr.figures import compare_name, described, plot_compare
+    from dacdr.figures import described, plot_compare
 
     out = Path(out)
     if out.is_dir():
@@ -232,12 +232,12 @@ def write_report(runs, out) -> Path:
         for k, other in enumerate(loaded[1:], start=2):
             try:
                 compared += [(k, p) for p in plot_compare(loaded[0], other, Path(scratch) / f"compare{k}")]
-            except RunError as exc:                # no alpha in one of them, or other followers
+            except RunError as exc:                # errors of two kinds, and no gains of both to draw
                 parts.append(f"<p>run 1 against run {k}: no figure of both ({html.escape(str(exc))})</p>")
         if compared:
             parts.append("<h2>Compared</h2>")
             for k, png in compared:
-                parts.append(f"<p>run 1 (solid) against run {k} (dashed): <code>{compare_name(loaded[k - 1], loaded[0])}</code></p>"
+                parts.append(f"<p>run 1 (solid) against run {k} (dashed): <code>{html.escape(png.stem)}</code></p>"
                              + _img(png, "wide compare"))
         for k, (r, src, flat) in enumerate(zip(loaded, runs, flats), start=1):
             parts.append(f"<h2>Run {k}: {names[k - 1]}</h2><p><code>{html.escape(shown(src))}</code></p>")

@@ -133,7 +133,7 @@ def test_two_runs_of_one_experiment_are_told_apart_in_the_comparison(mujoco_run,
     figures.plot_compare(run, other, tmp_path)
     assert labels == [["$\\alpha_i$, paper-case2 on mujoco; set: experiment.duration = 2 (again) (dashed)"],
                       ["$\\alpha_i$, paper-case2-nofilter (dashed)"]], labels
-    assert [p.name for p in paths] == ["alpha_b_vs_again.png"]
+    assert [p.name for p in paths] == ["error_norms_vs_again.png", "alpha_b_vs_again.png"]
     assert figures.described([run, again, other]) == [
         f"paper-case2 on mujoco; set: experiment.duration = 2 ({mujoco_run.name})",
         "paper-case2 on mujoco; set: experiment.duration = 2 (again)", figures.describe(other)]
@@ -206,3 +206,36 @@ def test_the_gains_legends_cover_no_curve(mujoco_run, nofilter, paper_run):
             assert _covered(fig, panel) == [0] * legends
         finally:
             plt.close(fig)
+
+
+def test_compare_draws_both_runs_errors_as_each_is_judged(tmp_path, paper_run):
+    """``plot --compare``'s figure of the errors: each run's stacked error as its summary judges
+    convergence (case 2 and its no-filter run, 40 s on mujoco), solid and dashed, their final
+    values those of summary.json, each convergence time marked, the legend over no curve; runs
+    whose errors are of two kinds (a containment beside a tracking error) are refused in one line
+    that says why, as no figure compares them."""
+    import matplotlib.pyplot as plt
+    from dacdr.errors import RunError
+    run, other = paper_run("case2", "mujoco"), paper_run("case2_nofilter", "mujoco")
+    fig = figures.errors_compare_figure(run, other, names=("a", "b"))
+    try:
+        ax = fig.axes[0]
+        curves = [ln for ln in ax.get_lines() if len(ln.get_xdata()) > 2]
+        assert [ln.get_linestyle() for ln in curves] == ["-", "--"]
+        for ln, r in zip(curves, (run, other)):
+            assert ln.get_ydata()[-1] == pytest.approx(r.summary["final_error"], rel=1e-12)
+        marks = sorted(ln.get_xdata()[0] for ln in ax.get_lines() if len(ln.get_xdata()) == 2 and ln.get_xdata()[0] ==
+                       ln.get_xdata()[1])
+        assert marks == sorted([run.summary["convergence_time"], other.summary["convergence_time"]])
+        from matplotlib.legend import Legend
+        fig.canvas.draw()
+        box = [a for a in ax.get_children() if isinstance(a, Legend)][0].get_window_extent()
+        pts = np.concatenate([ax.transData.transform(np.column_stack(ln.get_data())) for ln in curves])
+        assert not np.any((pts[:, 0] >= box.x0) & (pts[:, 0] <= box.x1) & (pts[:, 1] >= box.y0) & (pts[:, 1] <= box.y1))
+    finally:
+        plt.close(fig)
+    names = [p.name for p in figures.plot_compare(run, other, tmp_path)]
+    assert names == ["error_norms_vs_paper-case2-nofilter.png", "alpha_b_vs_paper-case2-nofilter.png"]
+    with pytest.raises(RunError, match=r"^no figure compares these runs: the errors are of two kinds \(tracking against "
+                                       r"containment\); the gains figure needs runs of the same followers: 5 against 6$"):
+        figures.plot_compare(run, paper_run("containment", "mujoco"), tmp_path)

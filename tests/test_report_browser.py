@@ -92,7 +92,7 @@ def test_the_report_fits_the_page_and_compares(tmp_path, three_runs, width):
     assert got["wide"] == [], got["wide"][:20]
     # the keys in which the runs differ, highlighted: the plant, the filter, the network
     assert {"experiment.plant", "experiment.name", "network.delay"} <= set(got["differ"]), got["differ"]
-    # the compare figures (run 1's alpha_i against each other's) and every image drawn, within the page
+    # the compare figures (run 1's errors and alpha_i against each other's) and every image drawn, within the page
     compare = [im for im in got["images"] if "compare" in im["cls"]]
-    assert len(compare) == 2 and all(im["natural"] > 0 for im in compare), got["images"]
+    assert len(compare) == 4 and all(im["natural"] > 0 for im in compare), got["images"]
     assert all(0 < im["shown"] <= got["clientWidth"] for im in got["images"]), got["images"]
