@@ -159,7 +159,8 @@ def _errors_axes(ax, run, *, legend: bool = True, metric: bool = False):
     if metric and tracking:
         ax.semilogy(run.t, np.maximum(stacked_error(run.xi), 1e-16), color="k", lw=1.6,
                     label=r"$\|\xi\|$, every follower stacked")
-    elif metric and (held := _containment_error(run)) is not None:
+    held = _containment_error(run) if metric and not tracking else None
+    if held is not None:
         ax.semilogy(run.t, np.maximum(held, 1e-16), color="k", lw=1.6,
                     label=r"$\|x_F - (W \otimes I) x_L\|$, the containment error")
     tol = run.config["experiment"]["tolerance"]
@@ -168,7 +169,8 @@ def _errors_axes(ax, run, *, legend: bool = True, metric: bool = False):
     if ct is not None:
         ax.axvline(ct, color="k", ls="--", lw=0.8, label=f"converged, t = {ct:g} s")
     ax.set_xlabel("t (s)")
-    ax.set_ylabel(rf"$\|\xi_i\|$ ({_xi_unit(run)})")
+    # the y axis names the containment error where it is drawn beside the ||xi_i||
+    ax.set_ylabel((r"$\|\xi_i\|$, the containment error" if held is not None else r"$\|\xi_i\|$") + f" ({_xi_unit(run)})")
     if legend:
         ax.legend(ncol=2 if not many else 1, loc="upper right")
 

@@ -111,6 +111,10 @@ def test_a_containment_runs_error_figure_draws_the_containment_error(paper_run):
     ct, tol = run.summary["convergence_time"], run.config["experiment"]["tolerance"]
     assert ct is not None and np.all(y[t >= ct] < tol) and y[t < ct][-1] >= tol
     assert f"converged, t = {ct:g} s" in _legend_texts(fig.axes[0])
+    assert fig.axes[0].get_ylabel().startswith(r"$\|\xi_i\|$, the containment error (")     # the axis names both
+    figures._plt().close(fig)
+    fig = figures.errors_figure(paper_run("case2"))                  # one leader: the axis is ||xi_i|| alone
+    assert fig.axes[0].get_ylabel().startswith(r"$\|\xi_i\|$ (")
     figures._plt().close(fig)
 
 
