@@ -172,7 +172,7 @@ def _errors_axes(ax, run, *, legend: bool = True, metric: bool = False):
     # the y axis names the containment error where it is drawn beside the ||xi_i||
     ax.set_ylabel((r"$\|\xi_i\|$, the containment error" if held is not None else r"$\|\xi_i\|$") + f" ({_xi_unit(run)})")
     if legend:
-        ax.legend(ncol=2 if not many else 1, loc="upper right")
+        ax.legend(ncol=2 if not many else 1, loc="best")     # where it covers least of the curves
 
 
 def _adaptive_axes(ax, run, *, compare=None, compare_label="no filter", legend: bool = True, who: bool = True):

@@ -180,13 +180,13 @@ def test_bad_figure_options_exit_2_with_one_line_and_write_nothing(tmp_path, cap
 
 
 def _covered(fig, panel: int = 0) -> list[int]:
-    """For each legend of the figure's axes ``panel``, how many points of its curves it covers
-    (drawn); -1 for a legend that overlaps another."""
+    """For each legend of the figure's axes ``panel``, how many points of its curves (not the
+    tolerance's or a time's straight line) it covers (drawn); -1 for a legend that overlaps another."""
     from matplotlib.legend import Legend
     fig.canvas.draw()
     ax = fig.axes[panel]
     pts = np.concatenate([ax.transData.transform(np.column_stack(ln.get_data())) for ln in ax.get_lines()
-                          if len(ln.get_xdata())])
+                          if len(ln.get_xdata()) > 2])
     boxes = [a.get_window_extent() for a in ax.get_children() if isinstance(a, Legend)]
     return [-1 if any(b.overlaps(o) for o in boxes if o is not b) else
             int(np.sum((pts[:, 0] >= b.x0) & (pts[:, 0] <= b.x1) & (pts[:, 1] >= b.y0) & (pts[:, 1] <= b.y1)))
@@ -210,6 +210,18 @@ def test_the_gains_legends_cover_no_curve(mujoco_run, nofilter, paper_run):
             assert _covered(fig, panel) == [0] * legends
         finally:
             plt.close(fig)
+
+
+@pytest.mark.parametrize("case", ["case1", "case2", "containment", "case1_noobserver"])
+def test_the_error_figures_legend_covers_no_curve(paper_run, case):
+    """The error figure of each of the paper's runs on mujoco: its legend covers no point of any
+    curve; without the observer, whose errors stay high, the upper right it took covered 4887."""
+    import matplotlib.pyplot as plt
+    fig = figures.errors_figure(paper_run(case, "mujoco"))
+    try:
+        assert _covered(fig) == [0]
+    finally:
+        plt.close(fig)
 
 
 def test_compare_draws_both_runs_errors_as_each_is_judged(tmp_path, paper_run):
