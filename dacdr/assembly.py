@@ -14,7 +14,7 @@ import numpy as np
 
 from controllers import BUILT_IN, BoundProtocol, CheckContext, ProtocolError, bind
 from controllers.custom import check_equations
-from dacdr.config import Experiment, class_said, spacecraft_set
+from dacdr.config import Experiment, changed, class_said, spacecraft_set
 from dacdr.design import Design, design, theorem1_bound
 from dacdr.disturbance import HarmonicDisturbance
 from dacdr.errors import ConfigError, DesignError, ModelError, UnreachableError
@@ -284,8 +284,8 @@ def _say_what_does_not_apply(exp: Experiment, schedule: Schedule) -> tuple:
                     f"Hill model of dynamics.eta0 = {exp.dynamics.eta0:g} rad/s")
     elif o is not None and not o.exact:        # the linear Hill terms: the chief's orbit and force model unused
         from dacdr.orbit import OrbitSection
-        unused = [k for k in ("mu", "eccentricity", "true_anomaly", "inclination", "raan", "arg_perigee", "j2", "radius",
-                              "density", "gravity_gradient_torque") if getattr(o, k) != getattr(OrbitSection(), k)]
+        unused = changed(o, OrbitSection(), ("mu", "eccentricity", "true_anomaly", "inclination", "raan", "arg_perigee",
+                                             "j2", "radius", "density", "gravity_gradient_torque"))
         if unused:
             said.append(f"[orbit] gravity = 'hill' runs the linear Hill terms of dynamics.eta0, which have no "
                         f"{', '.join('orbit.drag' if k == 'density' else f'orbit.{k}' for k in unused)}: those apply "

@@ -621,11 +621,17 @@ def _initial_section(doc: dict, decl) -> tuple:
     return initial, offset
 
 
+def changed(section, default, keys=None) -> list:
+    """The fields of the dataclass ``section`` (those named in ``keys``, else all, in order) whose
+    values are not ``default``'s (numbers, tuples of them, None)."""
+    names = keys if keys is not None else [f.name for f in dataclasses.fields(section)]
+    return [k for k in names if not np.array_equal(np.asarray(getattr(section, k), dtype=object),
+                                                   np.asarray(getattr(default, k), dtype=object))]
+
+
 def spacecraft_set(sc: SpacecraftSection) -> list:
     """The keys of ``[spacecraft]`` whose values are not the defaults, in the section's order."""
-    default = _spacecraft_section({})
-    return [f.name for f in dataclasses.fields(sc)
-            if not np.array_equal(np.asarray(getattr(sc, f.name), float), np.asarray(getattr(default, f.name), float))]
+    return changed(sc, _spacecraft_section({}))
 
 
 def _spacecraft_section(t: dict) -> SpacecraftSection:

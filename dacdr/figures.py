@@ -155,14 +155,11 @@ def _errors_axes(ax, run, *, legend: bool = True, metric: bool = False):
     if many:
         ax.plot([], [], color="0.4", lw=0.8, label=rf"$\|\xi_i\|$, each of {err.shape[1]} followers")
     summary = (run.summary or {}) if metric else {}
-    tracking = str(summary.get("error_kind", "tracking")).startswith("tracking")
-    if metric and tracking:
-        ax.semilogy(run.t, np.maximum(stacked_error(run.xi), 1e-16), color="k", lw=1.6,
-                    label=r"$\|\xi\|$, every follower stacked")
-    held = _containment_error(run) if metric and not tracking else None
-    if held is not None:
-        ax.semilogy(run.t, np.maximum(held, 1e-16), color="k", lw=1.6,
-                    label=r"$\|x_F - (W \otimes I) x_L\|$, the containment error")
+    judged, what = _judged(run) if metric else (None, "")
+    containment = judged is not None and _kind(run) != "tracking"
+    if judged is not None:
+        ax.semilogy(run.t, np.maximum(judged, 1e-16), color="k", lw=1.6,
+                    label=what + (", the containment error" if containment else ", every follower stacked"))
     tol = run.config["experiment"]["tolerance"]
     ax.axhline(tol, color="k", ls=":", lw=0.8, label=f"tolerance {tol:g}")
     ct = summary.get("convergence_time")
@@ -170,7 +167,7 @@ def _errors_axes(ax, run, *, legend: bool = True, metric: bool = False):
         ax.axvline(ct, color="k", ls="--", lw=0.8, label=f"converged, t = {ct:g} s")
     ax.set_xlabel("t (s)")
     # the y axis names the containment error where it is drawn beside the ||xi_i||
-    ax.set_ylabel((r"$\|\xi_i\|$, the containment error" if held is not None else r"$\|\xi_i\|$") + f" ({_xi_unit(run)})")
+    ax.set_ylabel((r"$\|\xi_i\|$, the containment error" if containment else r"$\|\xi_i\|$") + f" ({_xi_unit(run)})")
     if legend:
         ax.legend(ncol=2 if not many else 1, loc="best")     # where it covers least of the curves
 
@@ -234,10 +231,16 @@ def errors_figure(run, *, title=None):
     return fig
 
 
+def _kind(run) -> str:
+    """The kind of error the run's summary judges convergence on: ``"tracking"`` (the default) or
+    ``"containment"``."""
+    return str((run.summary or {}).get("error_kind", "tracking")).split(":")[0]
+
+
 def _judged(run):
     """What the run's convergence is judged on, (T,), and its name: the stacked ||xi|| (tracking),
     or with several leaders the stacked containment error (None where its graph cannot be made)."""
-    if str((run.summary or {}).get("error_kind", "tracking")).startswith("tracking"):
+    if _kind(run) == "tracking":
         return stacked_error(run.xi), r"$\|\xi\|$"
     return _containment_error(run), r"$\|x_F - (W \otimes I) x_L\|$"
 
@@ -324,23 +327,22 @@ def plot_compare(run, other, outdir, *, formats=("png",), dpi=None) -> list[Path
     from dacdr.errors import RunError
     formats = check_formats(formats, dpi)
     mine, theirs = described([run, other])
-    kinds = [str((r.summary or {}).get("error_kind", "tracking")).split(":")[0] for r in (run, other)]
-    why = []
-    if kinds[0] != kinds[1]:
-        why.append(f"the errors are of two kinds ({kinds[0]} against {kinds[1]})")
+    kinds = [_kind(run), _kind(other)]
+    no_errors = None if kinds[0] == kinds[1] else f"the errors are of two kinds ({kinds[0]} against {kinds[1]})"
+    no_gains = None
     if not (_has_alpha(run) and _has_alpha(other)):
         which = run if not _has_alpha(run) else other
-        why.append(f"the gains figure draws alpha_i of both runs: {which.config['experiment']['name']} has none "
-                   f"(protocol {(which.summary or {}).get('protocol', '?')})")
+        no_gains = (f"the gains figure draws alpha_i of both runs: {which.config['experiment']['name']} has none "
+                    f"(protocol {(which.summary or {}).get('protocol', '?')})")
     elif len(other.followers) != len(run.followers):
-        why.append(f"the gains figure needs runs of the same followers: {len(run.followers)} against "
-                   f"{len(other.followers)}")
+        no_gains = (f"the gains figure needs runs of the same followers: {len(run.followers)} against "
+                    f"{len(other.followers)}")
     out = []
-    if kinds[0] == kinds[1]:
+    if no_errors is None:
         out += _save(errors_compare_figure(run, other, names=(f"{mine} (solid)", f"{theirs} (dashed)"), title="\n".join(
             textwrap.wrap(f"{mine} (solid) vs {theirs} (dashed): the errors", 80))),
             Path(outdir) / compare_name(other, run, "error_norms"), formats, dpi)
-    if _has_alpha(run) and _has_alpha(other) and len(other.followers) == len(run.followers):
+    if no_gains is None:
         name = other.config["experiment"]["name"]
         if name == run.config["experiment"]["name"]:          # two runs of one experiment: the plant or what was set
             name = theirs
@@ -348,7 +350,7 @@ def plot_compare(run, other, outdir, *, formats=("png",), dpi=None) -> list[Path
                              formats=formats, dpi=dpi, title="\n".join(textwrap.wrap(
                                  f"{mine} (solid) vs {theirs} (dashed): adaptive couplings", 80)))
     if not out:
-        raise RunError("no figure compares these runs: " + "; ".join(why))
+        raise RunError(f"no figure compares these runs: {no_errors}; {no_gains}")
     return out
 
 

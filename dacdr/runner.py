@@ -59,11 +59,6 @@ class _Progress:
         self._bar.close()
 
 
-def check_plant(setup: Setup):
-    """Plant-specific checks, made before anything is written; returns the sampled timing or None."""
-    return checked_for_plant(setup.experiment)
-
-
 def checked_for_plant(exp):
     """The checks of the experiment's plant (its rates, where sampled, and its own, such as the
     mujoco plant's model), which ``dacdr run`` and ``dacdr design`` make before anything else;
@@ -89,7 +84,7 @@ def simulate(setup: Setup, *, progress=None, sink=None, keep: bool = True):
     sampled plant's outputs are ``t`` alone, its samples not kept (they went to the sink).
     """
     e = setup.experiment.experiment
-    timing = check_plant(setup)
+    timing = checked_for_plant(setup.experiment)
     kind = plant_kind(e.plant)
     if not kind.sampled:
         try:
@@ -427,7 +422,7 @@ def _checked(exp: Experiment, *, seed, duration, plant, video_options) -> tuple:
     video's options (None: no video) are checked now, as the video is made at the end."""
     resolved = exp.resolve(seed=seed, duration=duration, plant=plant)
     setup = build_setup(resolved)
-    check_plant(setup)
+    checked_for_plant(setup.experiment)
     if video_options is not None:
         from dacdr.gl import select_gl
         from dacdr.render import check_video_options

@@ -66,7 +66,7 @@ def warm(exp, *, plant: str | None = None, beside: bool = False, ready=None) -> 
     from controllers.agent import LoopTypes
     from dacdr.assembly import build_setup
     from dacdr.plants import plant as plant_kind
-    from dacdr.runner import check_plant
+    from dacdr.runner import checked_for_plant
     from dacdr.sampled import LAYER_FNS, build_layers
     from dacdr.threads import for_run
 
@@ -84,7 +84,7 @@ def warm(exp, *, plant: str | None = None, beside: bool = False, ready=None) -> 
             warm_up(exp, plant=plant)
         return [f"the protocol's equations, the controllers' row step and what the {e.plant} plant compiles "
                 "(a few control periods run)"]
-    timing = check_plant(setup)
+    timing = checked_for_plant(setup.experiment)
     made = []
     with for_run(e.threads) as threads:
         if setup.protocol.has_dynamics:
